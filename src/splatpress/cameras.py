@@ -1,0 +1,110 @@
+"""Pinhole cameras and their constructors.
+
+Conventions (as COLMAP and the reference 3DGS): world → camera is x_c = R·x_w + t, camera axes x right, y down,
+z forward. ``cx, cy`` is the principal point in pixels, measured from the top-left corner of the image (COLMAP's
+convention), so a centred principal point is (W/2, H/2); the renderer maps it to its pixel-centre-at-integer frame.
+File readers live in :mod:`splatpress.camera_io`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Camera:
+    """One posed pinhole camera."""
+
+    name: str
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    R: np.ndarray = field(repr=False)
+    t: np.ndarray = field(repr=False)
+    image_path: Path | None = None
+    uid: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "R", np.asarray(self.R, dtype=np.float64).reshape(3, 3))
+        object.__setattr__(self, "t", np.asarray(self.t, dtype=np.float64).reshape(3))
+
+    @property
+    def center(self) -> np.ndarray:
+        """Camera centre in world coordinates, −Rᵀt."""
+        return -self.R.T @ self.t
+
+    @property
+    def world_to_camera(self) -> np.ndarray:
+        """4×4 world → camera matrix."""
+        m = np.eye(4)
+        m[:3, :3] = self.R
+        m[:3, 3] = self.t
+        return m
+
+    @property
+    def fov_x(self) -> float:
+        return 2.0 * math.atan(self.width / (2.0 * self.fx))
+
+    @property
+    def fov_y(self) -> float:
+        return 2.0 * math.atan(self.height / (2.0 * self.fy))
+
+    @property
+    def K(self) -> np.ndarray:
+        """3×3 intrinsic matrix (principal point in the corner-origin convention of this class)."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def resized(self, width: int, height: int) -> Camera:
+        """The same camera at another image size: the field of view is kept, as in the reference loader."""
+        sx, sy = width / self.width, height / self.height
+        return replace(self, width=int(width), height=int(height), fx=self.fx * sx, fy=self.fy * sy,
+                       cx=self.cx * sx, cy=self.cy * sy)
+
+
+def look_at(
+    eye: np.ndarray, target: np.ndarray, up: np.ndarray, width: int, height: int, fov_x: float, name: str = "view",
+    uid: int = 0,
+) -> Camera:
+    """A centred pinhole camera at ``eye`` looking at ``target``; ``up`` is the world's up direction."""
+    eye = np.asarray(eye, dtype=np.float64)
+    forward = np.asarray(target, dtype=np.float64) - eye
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, np.asarray(up, dtype=np.float64))
+    if np.linalg.norm(right) < 1e-9:  # looking along `up`: pick any perpendicular
+        right = np.cross(forward, np.array([1.0, 0.0, 0.0]) if abs(forward[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    R = np.stack([right, down, forward])
+    fx = width / (2.0 * math.tan(fov_x / 2.0))
+    return Camera(name, width, height, fx, fx, width / 2.0, height / 2.0, R, -R @ eye, uid=uid)
+
+
+def orbit_cameras(
+    center: np.ndarray, radius: float, count: int, width: int, height: int, fov_x: float = math.radians(60.0),
+    elevation: float = math.radians(20.0), up: np.ndarray | None = None, prefix: str = "orbit",
+) -> list[Camera]:
+    """``count`` cameras evenly spaced on a circle of ``radius`` around ``center`` at ``elevation``, looking in.
+
+    The circle lies in the plane perpendicular to ``up`` (default +z).
+    """
+    up = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    a = np.cross(up, [1.0, 0.0, 0.0])
+    if np.linalg.norm(a) < 1e-6:
+        a = np.cross(up, [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(up, a)
+    center = np.asarray(center, dtype=np.float64)
+    cams = []
+    for i in range(count):
+        phi = 2.0 * math.pi * i / count
+        direction = math.cos(elevation) * (math.cos(phi) * a + math.sin(phi) * b) + math.sin(elevation) * up
+        eye = center + radius * direction
+        cams.append(look_at(eye, center, up, width, height, fov_x, name=f"{prefix}_{i:03d}", uid=i))
+    return cams
