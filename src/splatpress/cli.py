@@ -1,0 +1,176 @@
+"""The ``splatpress`` command line: thin wrappers over the library, one line per error."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+
+from splatpress import __version__
+from splatpress.errors import InputError, SplatpressError
+
+
+def _set_threads(threads: int | None) -> None:
+    if threads:
+        import numba
+
+        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+
+
+def _write_json(data: dict, path: str) -> None:
+    from splatpress.fileio import atomic_write_bytes
+
+    atomic_write_bytes(path, (json.dumps(data, indent=2) + "\n").encode())
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from splatpress.model import find_ply
+    from splatpress.scene import read_ply
+
+    ply, _ = find_ply(args.file)
+    scene = read_ply(ply)
+    lo, hi = scene.bounds()
+    size = ply.stat().st_size
+    print(f"file            {ply}")
+    print(f"splats          {scene.num_splats:,}")
+    print(f"sh degree       {scene.sh_degree}")
+    print(f"bounding box    min ({lo[0]:.4g}, {lo[1]:.4g}, {lo[2]:.4g})  max ({hi[0]:.4g}, {hi[1]:.4g}, {hi[2]:.4g})")
+    print(f"file size       {size:,} bytes")
+    print(f"bytes per splat {size / scene.num_splats:.1f}")
+    return 0
+
+
+def _cameras_for(args: argparse.Namespace, model, need_images: bool):
+    """Views for a command: the source's split with ``-s``, else the model's cameras.json (no images)."""
+    from splatpress.dataset import View, load_dataset
+
+    if args.source:
+        ds = load_dataset(args.source, resolution=args.resolution, eval_split=args.split != "all",
+                          load_images=need_images)
+        if args.split == "train":
+            return ds.train
+        if args.split == "test":
+            if not ds.test:
+                raise InputError(f"{args.source}: the source has no test views")
+            return ds.test
+        return ds.train + ds.test
+    if need_images:
+        raise InputError("evaluate needs the source images: pass -s SOURCE")
+    if not model.cameras:
+        raise InputError(f"{args.model}: no cameras.json in the model; pass -s SOURCE for cameras")
+    cams = model.cameras
+    if args.resolution not in (None, 1, -1):
+        from splatpress.dataset import target_size
+
+        cams = [c.resized(*target_size(c.width, c.height, args.resolution)) for c in cams]
+    return [View(c, None) for c in cams]
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from splatpress.evaluation import render_to_dir
+    from splatpress.model import load_model
+
+    model = load_model(args.model)
+    views = _cameras_for(args, model, need_images=False)
+    start = time.perf_counter()
+    paths = render_to_dir(model.scene, [v.camera for v in views], args.output, progress=not args.quiet)
+    elapsed = time.perf_counter() - start
+    print(f"rendered {len(paths)} views to {args.output} ({1000 * elapsed / max(1, len(paths)):.1f} ms per view)")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from splatpress.evaluation import evaluate_scene
+    from splatpress.model import load_model
+
+    model = load_model(args.model)
+    views = _cameras_for(args, model, need_images=True)
+    report = evaluate_scene(model.scene, views, use_lpips=not args.no_lpips, progress=not args.quiet,
+                            lpips_backbone=args.lpips_backbone, lpips_linear=args.lpips_linear)
+    mean = report.summary()
+    print(f"{'view':<24} {'PSNR':>8} {'SSIM':>8} {'LPIPS':>8} {'ms':>8}")
+    for v in report.views:
+        lp = f"{v.lpips:.4f}" if v.lpips is not None else "n/a"
+        print(f"{v.name:<24} {v.psnr:8.3f} {v.ssim:8.4f} {lp:>8} {v.render_ms:8.1f}")
+    lp = f"{mean['lpips']:.4f}" if mean["lpips"] is not None else "n/a"
+    print(f"{'mean (' + str(mean['views']) + ' views)':<24} {mean['psnr']:8.3f} {mean['ssim']:8.4f} {lp:>8} "
+          f"{mean['render_ms_per_frame']:8.1f}")
+    if report.lpips_note:
+        print(report.lpips_note)
+    if args.json:
+        data = report.to_json()
+        data["model"] = str(model.ply_path)
+        data["splats"] = model.scene.num_splats
+        _write_json(data, args.json)
+    return 0
+
+
+def cmd_example(args: argparse.Namespace) -> int:
+    from splatpress.example import make_example
+
+    out = make_example(args.output, show_progress=not args.quiet)
+    print(f"example written: model {out / 'model'}, source {out / 'data'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="splatpress", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"splatpress {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
+    common.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("info", parents=[common], help="describe a scene")
+    p.add_argument("file", help="a point_cloud.ply or an INRIA model folder")
+    p.set_defaults(func=cmd_info)
+
+    def views_args(p: argparse.ArgumentParser, default_split: str) -> None:
+        p.add_argument("-m", "--model", required=True, help="INRIA model folder or a .ply")
+        p.add_argument("-s", "--source", help="training data: COLMAP folder or transforms.json folder")
+        p.add_argument("-r", "--resolution", type=int, default=-1,
+                       help="3DGS resolution rule: 1, 2, 4, 8, or -1 (longest side at most 1600)")
+        p.add_argument("--split", choices=["train", "test", "all"], default=default_split,
+                       help="which views of the source (every 8th image is a test view)")
+
+    p = sub.add_parser("render", parents=[common], help="render a model's views to PNG")
+    views_args(p, "all")
+    p.add_argument("-o", "--output", required=True, help="output folder")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("evaluate", parents=[common], help="PSNR / SSIM / LPIPS against the source images")
+    views_args(p, "test")
+    p.add_argument("--json", help="write the report as JSON")
+    p.add_argument("--no-lpips", action="store_true", help="skip LPIPS")
+    p.add_argument("--lpips-backbone", help="path of torchvision's vgg16 weights (vgg16-397923af.pth)")
+    p.add_argument("--lpips-linear", help="path of the LPIPS v0.1 VGG linear-layer weights (vgg.pth)")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("example", parents=[common], help="write a small generated example dataset and model")
+    p.add_argument("output", help="output folder")
+    p.set_defaults(func=cmd_example)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        _set_threads(args.threads)
+        return int(args.func(args) or 0)
+    except SplatpressError as exc:
+        print(f"splatpress: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("splatpress: interrupted", file=sys.stderr)
+        return 130
+    except OSError as exc:
+        name = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"splatpress: error: {name}{exc.strerror or exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

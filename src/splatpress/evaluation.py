@@ -1,0 +1,100 @@
+"""Rendering views and measuring quality against reference photos (PSNR, SSIM, LPIPS)."""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from splatpress.cameras import Camera
+from splatpress.dataset import View
+from splatpress.example import save_png
+from splatpress.render import render
+from splatpress.scene import GaussianScene
+
+
+@dataclass
+class ViewScore:
+    name: str
+    psnr: float
+    ssim: float
+    lpips: float | None
+    render_ms: float
+
+
+@dataclass
+class EvaluationReport:
+    """Per-view and mean metrics; ``lpips`` is None when the LPIPS network is unavailable (see ``lpips_note``)."""
+
+    views: list[ViewScore] = field(default_factory=list)
+    lpips_note: str | None = None
+
+    def mean(self, key: str) -> float | None:
+        values = [getattr(v, key) for v in self.views]
+        if not values or any(v is None for v in values):
+            return None
+        return float(np.mean(values))
+
+    def summary(self) -> dict:
+        return {
+            "views": len(self.views),
+            "psnr": self.mean("psnr"),
+            "ssim": self.mean("ssim"),
+            "lpips": self.mean("lpips"),
+            "lpips_note": self.lpips_note,
+            "render_ms_per_frame": self.mean("render_ms"),
+        }
+
+    def to_json(self) -> dict:
+        return {"mean": self.summary(), "per_view": [asdict(v) for v in self.views]}
+
+
+def evaluate_scene(scene: GaussianScene, views: list[View], use_lpips: bool = True, progress: bool = True,
+                   lpips_backbone: str | None = None, lpips_linear: str | None = None) -> EvaluationReport:
+    """Render ``scene`` from every view and score it against the view's image."""
+    from splatpress import metrics
+
+    report = EvaluationReport()
+    lp_ok = False
+    if use_lpips:
+        lp_ok, reason = metrics.lpips_available(lpips_backbone, lpips_linear)
+        if not lp_ok:
+            report.lpips_note = f"LPIPS unavailable: {reason}"
+    else:
+        report.lpips_note = "LPIPS not requested"
+    for view in tqdm(views, desc="evaluate", unit="view", disable=not progress):
+        if view.image is None:
+            raise ValueError(f"view {view.camera.name} has no image")
+        start = time.perf_counter()
+        rgb = render(scene, view.camera).rgb
+        ms = (time.perf_counter() - start) * 1000.0
+        img = np.clip(rgb, 0.0, 1.0)
+        lp = metrics.lpips(img, view.image, lpips_backbone, lpips_linear) if lp_ok else None
+        report.views.append(ViewScore(view.camera.name, metrics.psnr(img, view.image),
+                                      metrics.ssim(img, view.image), lp, ms))
+    return report
+
+
+_IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".exr"}
+
+
+def image_stem(name: str) -> str:
+    """An image name without its image-file extension (names such as ``frame.001`` keep their dot)."""
+    path = Path(name)
+    return path.stem if path.suffix.lower() in _IMAGE_SUFFIXES else path.name
+
+
+def render_to_dir(scene: GaussianScene, cameras: list[Camera], out_dir: str | os.PathLike[str],
+                  progress: bool = True) -> list[Path]:
+    """Render every camera to ``out_dir/<name without extension>.png``."""
+    out = Path(out_dir)
+    paths = []
+    for cam in tqdm(cameras, desc="render", unit="view", disable=not progress):
+        path = out / f"{image_stem(cam.name)}.png"
+        save_png(render(scene, cam).rgb, path)
+        paths.append(path)
+    return paths

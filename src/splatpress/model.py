@@ -1,0 +1,59 @@
+"""Locating and loading a trained model: an INRIA model folder or a bare ``.ply``."""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from splatpress.cameras import Camera
+from splatpress.errors import InputError
+from splatpress.scene import GaussianScene, read_ply
+
+_ITERATION = re.compile(r"^iteration_(\d+)$")
+
+
+@dataclass
+class Model:
+    """A loaded scene, the ply it came from, and the cameras of ``cameras.json`` when the folder has one."""
+
+    scene: GaussianScene
+    ply_path: Path
+    cameras: list[Camera] | None
+    iteration: int | None
+
+
+def find_ply(model: str | os.PathLike[str]) -> tuple[Path, int | None]:
+    """The ply of ``model``: the file itself, or ``point_cloud/iteration_N/point_cloud.ply`` with the highest N."""
+    path = Path(model)
+    if path.is_file():
+        return path, None
+    if not path.is_dir():
+        raise InputError(f"{path}: no such model folder or .ply file")
+    root = path / "point_cloud"
+    found: list[tuple[int, Path]] = []
+    if root.is_dir():
+        for child in root.iterdir():
+            match = _ITERATION.match(child.name)
+            if match and (child / "point_cloud.ply").is_file():
+                found.append((int(match.group(1)), child / "point_cloud.ply"))
+    if found:
+        iteration, ply = max(found)
+        return ply, iteration
+    if (path / "point_cloud.ply").is_file():
+        return path / "point_cloud.ply", None
+    raise InputError(f"{path}: no point_cloud/iteration_*/point_cloud.ply or point_cloud.ply in the model folder")
+
+
+def load_model(model: str | os.PathLike[str]) -> Model:
+    """Load a model folder (scene of the highest iteration plus ``cameras.json`` if present) or a bare ply."""
+    from splatpress.camera_io import read_cameras_json
+
+    ply, iteration = find_ply(model)
+    scene = read_ply(ply)
+    cameras = None
+    folder = Path(model) if Path(model).is_dir() else None
+    if folder is not None and (folder / "cameras.json").is_file():
+        cameras = read_cameras_json(folder / "cameras.json")
+    return Model(scene, ply, cameras, iteration)

@@ -1,0 +1,96 @@
+"""The command line on the generated example: real files end to end, and one-line errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from splatpress.cli import main
+from splatpress.dataset import load_dataset
+from splatpress.evaluation import evaluate_scene
+from splatpress.example import example_scene, make_example
+
+
+@pytest.fixture(scope="module")
+def example(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("example")
+    return make_example(out, num_splats=4000, num_views=16, width=160, height=120, show_progress=False)
+
+
+def test_example_photos_match_the_truth_through_colmap(example: Path) -> None:
+    """The photos were rendered from the truth, the cameras written as COLMAP text and read back: rendering the
+    truth from the read cameras must reproduce the photos to 8-bit rounding, so every convention in the chain agrees."""
+    ds = load_dataset(example / "data", resolution=1, eval_split=True)
+    assert len(ds.train) == 14 and len(ds.test) == 2
+    truth = example_scene(4000, seed=0)
+    report = evaluate_scene(truth, ds.test + ds.train[:2], use_lpips=False, progress=False)
+    assert min(v.psnr for v in report.views) > 50.0
+
+
+def test_info(example: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["info", str(example / "model")]) == 0
+    out = capsys.readouterr().out
+    assert "4,000" in out and "sh degree       3" in out
+
+
+def test_render_from_cameras_json(example: Path, tmp_path: Path) -> None:
+    assert main(["render", "-q", "-m", str(example / "model"), "-o", str(tmp_path / "r")]) == 0
+    names = sorted(p.name for p in (tmp_path / "r").iterdir())
+    assert names == [f"view_{i:03d}.png" for i in range(16)]
+
+
+def test_render_source_split(example: Path, tmp_path: Path) -> None:
+    args = ["render", "-q", "-m", str(example / "model"), "-s", str(example / "data"), "--split", "test",
+            "-r", "2", "-o", str(tmp_path / "t")]
+    assert main(args) == 0
+    from PIL import Image
+
+    files = sorted((tmp_path / "t").iterdir())
+    assert [p.name for p in files] == ["view_000.png", "view_008.png"]
+    assert Image.open(files[0]).size == (80, 60)
+
+
+def test_evaluate_json(example: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    report = tmp_path / "report.json"
+    args = ["evaluate", "-q", "--no-lpips", "-m", str(example / "model"), "-s", str(example / "data"),
+            "--json", str(report)]
+    assert main(args) == 0
+    data = json.loads(report.read_text())
+    assert data["mean"]["views"] == 2
+    psnrs = [v["psnr"] for v in data["per_view"]]
+    assert np.isclose(data["mean"]["psnr"], np.mean(psnrs))
+    # the model is the truth with parameter noise: good but far from the 8-bit ceiling of the truth itself
+    assert 20.0 < data["mean"]["psnr"] < 50.0
+    assert 0.5 < data["mean"]["ssim"] <= 1.0
+    assert "mean (2 views)" in capsys.readouterr().out
+
+
+def _run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "splatpress.cli", *args], capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_bad_input_is_one_line_without_traceback(tmp_path: Path) -> None:
+    bad = tmp_path / "broken.ply"
+    bad.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\nend_header\n")
+    for args in (["info", str(bad)],
+                 ["render", "-m", str(bad), "-o", str(tmp_path / "out")],
+                 ["info", str(tmp_path / "missing.ply")]):
+        proc = _run(*args)
+        assert proc.returncode == 2, proc.stderr
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("splatpress: error: "), proc.stderr
+        assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_render_without_cameras_names_the_problem(tmp_path: Path, example: Path) -> None:
+    ply = next((example / "model" / "point_cloud").rglob("point_cloud.ply"))
+    proc = _run("render", "-m", str(ply), "-o", str(tmp_path / "o"))
+    assert proc.returncode == 2
+    assert "no cameras.json" in proc.stderr
