@@ -73,7 +73,7 @@ def evaluate_scene(scene: GaussianScene, views: list[View], use_lpips: bool = Tr
         rgb = render(scene, view.camera).rgb
         ms = (time.perf_counter() - start) * 1000.0
         img = np.clip(rgb, 0.0, 1.0)
-        lp = metrics.lpips(img, view.image, lpips_backbone, lpips_linear) if lp_ok else None
+        lp = metrics.lpips(img, view.image, lpips_backbone, lpips_linear, convention="3dgs") if lp_ok else None
         report.views.append(ViewScore(view.camera.name, metrics.psnr(img, view.image),
                                       metrics.ssim(img, view.image), lp, ms))
     return report
