@@ -4,8 +4,8 @@ Two scenes, measured in the same run:
 - the real trained scene in ``../shared/data/trained_ply_unpaired/`` from an 8-view orbit at 800×600;
 - a generated 500,000-splat scene (the example's geometry, denser) at 1280×720.
 
-Thread counts are interleaved (1, 2, 1, 2, …) and the best of the repeats is kept, so a noisy neighbour
-hurts both counts alike. Run: ``python benchmarks/render_speed.py [--repeats 3]``.
+Thread counts are interleaved frame by frame (1, 2, 1, 2, …) and each frame's best time over the repeats is
+kept, so a noisy neighbour hurts both counts alike. Run: ``python benchmarks/render_speed.py [--repeats 5]``.
 """
 
 from __future__ import annotations
@@ -36,19 +36,20 @@ def orbit_for(scene: GaussianScene, count: int, width: int, height: int):
 
 
 def measure(scene: GaussianScene, cameras, repeats: int, label: str) -> dict:
+    """Per frame, the best time over ``repeats`` interleaved rounds at 1 and at 2 threads; then the means."""
     render(scene, cameras[0])  # compile / warm up
-    best = {1: math.inf, 2: math.inf}
-    evals = pixels = 0
+    times = {1: np.full(len(cameras), math.inf), 2: np.full(len(cameras), math.inf)}
+    evals = np.zeros(len(cameras))
     for _ in tqdm(range(repeats), desc=label, unit="round"):
-        for threads in (1, 2):
-            numba.set_num_threads(threads)
-            start = time.perf_counter()
-            total_evals = 0
-            for cam in cameras:
-                total_evals += render(scene, cam).evaluations
-            best[threads] = min(best[threads], (time.perf_counter() - start) / len(cameras))
-            evals = total_evals / len(cameras)
+        for c, cam in enumerate(cameras):
+            for threads in (1, 2):
+                numba.set_num_threads(threads)
+                start = time.perf_counter()
+                evals[c] = render(scene, cam).evaluations
+                times[threads][c] = min(times[threads][c], time.perf_counter() - start)
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    best = {k: float(v.mean()) for k, v in times.items()}
+    evals = float(evals.mean())
     pixels = cameras[0].width * cameras[0].height
     return {
         "scene": label,
@@ -65,7 +66,7 @@ def measure(scene: GaussianScene, cameras, repeats: int, label: str) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     rows = []
     if TRAINED.is_file():

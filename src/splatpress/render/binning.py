@@ -19,10 +19,16 @@ from splatpress.render.project import Projection
 
 @dataclass
 class TileBins:
-    """Per-tile splat lists: tile ``t`` draws ``ids[offsets[t]:offsets[t + 1]]`` front to back."""
+    """Per-tile splat lists: tile ``t`` draws ``ids[offsets[t]:offsets[t + 1]]`` front to back.
+
+    ``order`` holds the drawn splats in depth order and ``ranks`` the same lists as positions in ``order``
+    (``ids == order[ranks]``): kernels that gather splat data into depth order read it with ``ranks``.
+    """
 
     offsets: np.ndarray  # (tiles + 1,) int64
-    ids: np.ndarray  # (intersections,) int32
+    ids: np.ndarray  # (intersections,) int32 splat indices
+    ranks: np.ndarray  # (intersections,) int32 positions in `order`
+    order: np.ndarray  # (drawn,) int32 splat indices in depth order
     tiles_x: int
     tiles_y: int
 
@@ -52,6 +58,7 @@ def _bin_kernel(order, rects, tiles_x, n_tiles, n_chunks):
             running += counts[ci, tile]
     offsets[n_tiles] = running
     ids = np.empty(running, np.int32)
+    ranks = np.empty(running, np.int32)
     for ci in prange(n_chunks):
         pos = starts[ci]
         for k in range(ci * chunk, min(n, (ci + 1) * chunk)):
@@ -60,19 +67,26 @@ def _bin_kernel(order, rects, tiles_x, n_tiles, n_chunks):
                 for tx in range(rects[i, 0], rects[i, 2]):
                     tile = ty * tiles_x + tx
                     ids[pos[tile]] = i
+                    ranks[pos[tile]] = k
                     pos[tile] += 1
-    return offsets, ids
+    return offsets, ids, ranks
 
 
 def depth_order(proj: Projection) -> np.ndarray:
-    """Indices of the drawn splats in ascending depth, ties by index (a stable sort)."""
-    drawn = np.flatnonzero(proj.radii > 0).astype(np.int32)
-    return drawn[np.argsort(proj.depths[drawn], kind="stable")]
+    """Indices of the drawn splats in ascending depth, ties by index (the order of a stable sort).
+
+    Drawn splats have depth > 0.2, and the bit patterns of positive float32 values order as the values do, so
+    sorting the unique 64-bit keys (depth bits, index) gives the stable order with numpy's fast integer sort.
+    """
+    drawn = np.flatnonzero(proj.radii > 0).astype(np.uint64)
+    keys = (proj.depths[drawn.astype(np.int64)].view(np.uint32).astype(np.uint64) << np.uint64(32)) | drawn
+    keys.sort()
+    return (keys & np.uint64(0xFFFFFFFF)).astype(np.int32)
 
 
 def bin_tiles(proj: Projection, n_chunks: int = 16) -> TileBins:
     """Build the depth-ordered splat list of every tile."""
     order = depth_order(proj)
     tiles_x, tiles_y = proj.tiles_x, proj.tiles_y
-    offsets, ids = _bin_kernel(order, proj.rects, tiles_x, tiles_x * tiles_y, max(1, n_chunks))
-    return TileBins(offsets, ids, tiles_x, tiles_y)
+    offsets, ids, ranks = _bin_kernel(order, proj.rects, tiles_x, tiles_x * tiles_y, max(1, n_chunks))
+    return TileBins(offsets, ids, ranks, order, tiles_x, tiles_y)

@@ -5,8 +5,9 @@ For pixel x and the depth-ordered splats of its tile: power = −½(a·dx² + c�
 otherwise c(x) += T·α·c_k and T ← T·(1 − α). Arithmetic is float32, in the reference's operation order.
 
 The kernel processes the 256 pixels of a tile together: a branch-free pass evaluates the Gaussian's exponent at
-every pixel (it vectorises), and only pixels whose exponent can give α ≥ 1/255 (a conservative bound from the
-splat's opacity) take the exact scalar path. Tiles are independent, so any thread count gives the same image.
+every pixel (it vectorises) and counts, per row, the pixels whose exponent can give α ≥ 1/255 (a conservative
+bound from the splat's opacity); only those rows take the exact scalar path, which recomputes the exponent in the
+same operation order. Tiles are independent, so any thread count gives the same image.
 """
 
 from __future__ import annotations
@@ -28,7 +29,6 @@ _ALPHA_MAX = F32(0.99)
 _ALPHA_MIN = F32(1.0 / 255.0)
 _T_STOP = F32(1e-4)
 _GATE_MARGIN = 1e-3  # exponent slack of the α ≥ 1/255 pre-test; far above float32 rounding, so it is exact
-TILE_PIXELS = TILE * TILE
 
 
 @numba.njit(cache=True)
@@ -39,118 +39,148 @@ def alpha_gate(opacity: float) -> np.float32:
     return F32(math.log((1.0 / 255.0) / opacity) - _GATE_MARGIN)
 
 
+# columns of the packed, depth-ordered splat table the compositor reads
+P_MX, P_MY, P_CA, P_CB, P_CC, P_OP, P_GATE, P_R, P_G, P_B, P_Z = range(11)
+PACK_COLUMNS = 12
+
+
+@numba.njit(parallel=True, cache=True)
+def pack_splats(order, means2d, conics, opacities, colors, depths):
+    """Gather the drawn splats' screen-space data into one row each, in depth order (sequential reads later)."""
+    n = order.shape[0]
+    pack = np.zeros((n, PACK_COLUMNS), np.float32)
+    for k in prange(n):
+        i = order[k]
+        pack[k, P_MX] = means2d[i, 0]
+        pack[k, P_MY] = means2d[i, 1]
+        pack[k, P_CA] = conics[i, 0]
+        pack[k, P_CB] = conics[i, 1]
+        pack[k, P_CC] = conics[i, 2]
+        pack[k, P_OP] = opacities[i]
+        pack[k, P_GATE] = alpha_gate(opacities[i])
+        pack[k, P_R] = colors[i, 0]
+        pack[k, P_G] = colors[i, 1]
+        pack[k, P_B] = colors[i, 2]
+        pack[k, P_Z] = depths[i]
+    return pack
+
+
+@numba.njit(cache=True, inline="always")
+def gaussian_power(mx, my, ca, cb, cc, px, py):
+    """The exponent −½(a·dx² + c·dy²) − b·dx·dy at pixel (px, py), in the reference's float32 operation order."""
+    dx = mx - px
+    dy = my - py
+    return -_HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+
+
 @numba.njit(cache=True)
-def tile_pixel_grid(tile: int, tiles_x: int, width: int, height: int, pxs, pys, inside) -> int:
-    """Pixel coordinates of a tile's 256 slots; slots outside the image are marked not inside. Returns the count."""
-    tx = tile % tiles_x
-    ty = tile // tiles_x
-    x0 = tx * TILE
-    y0 = ty * TILE
-    count = 0
-    for p in range(TILE_PIXELS):
-        lx = p % TILE
-        ly = p // TILE
-        pxs[p] = F32(x0 + lx)
-        pys[p] = F32(y0 + ly)
-        ok = (x0 + lx < width) and (y0 + ly < height)
-        inside[p] = ok
-        count += ok
-    return count
+def row_hits(mx, my, ca, cb, cc, gate, x0, y0, rows) -> int:
+    """Pass 1, branch-free so it vectorises: per tile row, how many pixels have an exponent ≥ ``gate``."""
+    total = 0
+    for ly in range(TILE):
+        py = F32(y0 + ly)
+        hits = 0
+        for lx in range(TILE):
+            hits += gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py) >= gate
+        rows[ly] = hits
+        total += hits
+    return total
+
+
+@numba.njit(cache=True)
+def composite_tile(
+    tile, offsets, ranks, pack, width, height, tiles_x, background, want_depth, out_rgb, out_alpha, out_depth,
+) -> int:
+    """Composite one tile into the output images; returns the splat-pixel evaluations made."""
+    x0 = (tile % tiles_x) * TILE
+    y0 = (tile // tiles_x) * TILE
+    tw = min(TILE, width - x0)
+    th = min(TILE, height - y0)
+    trans = np.ones((TILE, TILE), np.float32)
+    acc = np.zeros((TILE, TILE, 3), np.float32)
+    dacc = np.zeros((TILE, TILE), np.float32)
+    active = np.zeros((TILE, TILE), np.bool_)
+    active[:th, :tw] = True
+    rows = np.zeros(TILE, np.int32)
+    n_active = tw * th
+    evals = 0
+    for j in range(offsets[tile], offsets[tile + 1]):
+        if n_active == 0:
+            break
+        k = ranks[j]
+        mx = pack[k, P_MX]
+        my = pack[k, P_MY]
+        ca = pack[k, P_CA]
+        cb = pack[k, P_CB]
+        cc = pack[k, P_CC]
+        op = pack[k, P_OP]
+        gate = pack[k, P_GATE]
+        evals += tw * th
+        if row_hits(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
+            continue
+        cr = pack[k, P_R]
+        cg = pack[k, P_G]
+        cbl = pack[k, P_B]
+        z = pack[k, P_Z]
+        # pass 2, exact and scalar, only on the rows the splat can reach
+        for ly in range(th):
+            if rows[ly] == 0:
+                continue
+            py = F32(y0 + ly)
+            for lx in range(tw):
+                if not active[ly, lx]:
+                    continue
+                pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
+                if pw > _ZERO or pw < gate:
+                    continue
+                alpha = min(_ALPHA_MAX, op * np.float32(math.exp(pw)))
+                if alpha < _ALPHA_MIN:
+                    continue
+                t = trans[ly, lx]
+                test_t = t * (_ONE - alpha)
+                if test_t < _T_STOP:
+                    active[ly, lx] = False
+                    n_active -= 1
+                    continue
+                w = alpha * t
+                acc[ly, lx, 0] += cr * w
+                acc[ly, lx, 1] += cg * w
+                acc[ly, lx, 2] += cbl * w
+                if want_depth:
+                    dacc[ly, lx] += z * w
+                trans[ly, lx] = test_t
+    for ly in range(th):
+        for lx in range(tw):
+            t = trans[ly, lx]
+            y = y0 + ly
+            x = x0 + lx
+            out_rgb[y, x, 0] = acc[ly, lx, 0] + t * background[0]
+            out_rgb[y, x, 1] = acc[ly, lx, 1] + t * background[1]
+            out_rgb[y, x, 2] = acc[ly, lx, 2] + t * background[2]
+            out_alpha[y, x] = _ONE - t
+            if want_depth:
+                out_depth[y, x] = dacc[ly, lx]
+    return evals
 
 
 @numba.njit(parallel=True, cache=True)
 def _composite_kernel(
-    tile_order, offsets, ids, means2d, conics, opacities, colors, depths, width, height, tiles_x, background,
-    want_depth, out_rgb, out_alpha, out_depth, evals_per_tile,
+    tile_order, offsets, ranks, pack, width, height, tiles_x, background, want_depth, out_rgb, out_alpha, out_depth,
+    evals_per_tile, lanes,
 ):
-    for k in prange(tile_order.shape[0]):
-        tile = tile_order[k]
-        pxs = np.empty(TILE_PIXELS, np.float32)
-        pys = np.empty(TILE_PIXELS, np.float32)
-        inside = np.empty(TILE_PIXELS, np.bool_)
-        power = np.empty(TILE_PIXELS, np.float32)
-        trans = np.ones(TILE_PIXELS, np.float32)
-        acc = np.zeros((TILE_PIXELS, 3), np.float32)
-        dacc = np.zeros(TILE_PIXELS, np.float32)
-        rows = np.zeros(TILE, np.int32)
-        npix = tile_pixel_grid(tile, tiles_x, width, height, pxs, pys, inside)
-        active = inside.copy()
-        n_active = npix
-        evals = 0
-        for j in range(offsets[tile], offsets[tile + 1]):
-            if n_active == 0:
-                break
-            i = ids[j]
-            mx = means2d[i, 0]
-            my = means2d[i, 1]
-            ca = conics[i, 0]
-            cb = conics[i, 1]
-            cc = conics[i, 2]
-            op = opacities[i]
-            gate = alpha_gate(op)
-            # pass 1, branch-free and vectorised: the exponent at every pixel, and which rows can reach α ≥ 1/255
-            any_hit = 0
-            for ly in range(TILE):
-                dy = my - pys[ly * TILE]
-                row_hits = 0
-                for lx in range(TILE):
-                    p = ly * TILE + lx
-                    dx = mx - pxs[p]
-                    pw = -_HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
-                    power[p] = pw
-                    row_hits += pw >= gate
-                rows[ly] = row_hits
-                any_hit += row_hits
-            evals += npix
-            if any_hit == 0:
-                continue
-            cr = colors[i, 0]
-            cg = colors[i, 1]
-            cbl = colors[i, 2]
-            z = depths[i]
-            # pass 2, exact and scalar, only on rows the splat can reach
-            for ly in range(TILE):
-                if rows[ly] == 0:
-                    continue
-                for p in range(ly * TILE, ly * TILE + TILE):
-                    pw = power[p]
-                    if pw < gate or pw > _ZERO or not active[p]:
-                        continue
-                    alpha = min(_ALPHA_MAX, op * np.float32(math.exp(pw)))
-                    if alpha < _ALPHA_MIN:
-                        continue
-                    t = trans[p]
-                    test_t = t * (_ONE - alpha)
-                    if test_t < _T_STOP:
-                        active[p] = False
-                        n_active -= 1
-                        continue
-                    w = alpha * t
-                    acc[p, 0] += cr * w
-                    acc[p, 1] += cg * w
-                    acc[p, 2] += cbl * w
-                    if want_depth:
-                        dacc[p] += z * w
-                    trans[p] = test_t
-        evals_per_tile[tile] = evals
-        x0 = (tile % tiles_x) * TILE
-        y0 = (tile // tiles_x) * TILE
-        for p in range(TILE_PIXELS):
-            if not inside[p]:
-                continue
-            x = x0 + p % TILE
-            y = y0 + p // TILE
-            t = trans[p]
-            out_rgb[y, x, 0] = acc[p, 0] + t * background[0]
-            out_rgb[y, x, 1] = acc[p, 1] + t * background[1]
-            out_rgb[y, x, 2] = acc[p, 2] + t * background[2]
-            out_alpha[y, x] = _ONE - t
-            if want_depth:
-                out_depth[y, x] = dacc[p]
+    # One lane per thread; lane l takes tiles l, l + lanes, ... of the heaviest-first order, which balances the
+    # threads (prange alone hands each thread one contiguous block: all heavy tiles to the first).
+    for lane in prange(lanes):
+        for k in range(lane, tile_order.shape[0], lanes):
+            tile = tile_order[k]
+            evals_per_tile[tile] = composite_tile(
+                tile, offsets, ranks, pack, width, height, tiles_x, background, want_depth, out_rgb, out_alpha,
+                out_depth,
+            )
 
 
 def balanced_tile_order(bins: TileBins) -> np.ndarray:
-    """Tiles in descending list length (stable), so dynamic scheduling starts with the heaviest work."""
+    """Tiles in descending list length (stable): dealt round-robin to the threads, this balances their work."""
     lengths = np.diff(bins.offsets)
     return np.argsort(-lengths, kind="stable").astype(np.int64)
 
@@ -167,9 +197,9 @@ def composite(
     depth = np.empty((h, w), np.float32) if want_depth else np.empty((1, 1), np.float32)
     n_tiles = bins.tiles_x * bins.tiles_y
     evals = np.zeros(n_tiles, np.int64)
-    with numba.parallel_chunksize(1):
-        _composite_kernel(
-            balanced_tile_order(bins), bins.offsets, bins.ids, proj.means2d, proj.conics, proj.opacities,
-            proj.colors, proj.depths, w, h, bins.tiles_x, bg, want_depth, rgb, alpha, depth, evals,
-        )
+    pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, proj.colors, proj.depths)
+    _composite_kernel(
+        balanced_tile_order(bins), bins.offsets, bins.ranks, pack, w, h, bins.tiles_x, bg, want_depth, rgb, alpha,
+        depth, evals, numba.get_num_threads(),
+    )
     return rgb, alpha, (depth if want_depth else None), int(evals.sum())
