@@ -121,22 +121,6 @@ def balanced_tile_order(bins: TileBins) -> np.ndarray:
     return np.argsort(-np.diff(bins.offsets), kind="stable").astype(np.int64)
 
 
-_POW2 = np.array([2.0**k for k in range(-127, 1)], dtype=np.float32)
-
-
-@numba.njit(cache=True, inline="always")
-def fast_exp(v):
-    """exp(v) for float32 v ≤ 0, within 1 ulp (Cephes ``expf``: v = n·ln 2 + r, |r| ≤ ln 2/2, a degree-7
-    polynomial for e^r, and 2^n from a table), branch-free so that it inlines into the pixel loops."""
-    v = max(v, F32(-80.0))
-    fx = np.floor(v * F32(1.44269504088896341) + _HALF)
-    r = v - fx * F32(0.693359375) - fx * F32(-2.12194440e-4)
-    z = r * r
-    y = (((((F32(1.9875691500e-4) * r + F32(1.3981999507e-3)) * r + F32(8.3334519073e-3)) * r
-           + F32(4.1665795894e-2)) * r + F32(1.6666665459e-1)) * r + F32(5.0000001201e-1)) * z + r + _ONE
-    return y * _POW2[np.int32(fx) + np.int32(127)]
-
-
 _RHO_SLACK = 1e-3  # added to the ellipse's level: float32 rounding of power is < 1e-5 here, so no pixel is missed
 _PIXEL_SLACK = 1e-3  # pixels of slack on each side of an analytic row span
 
@@ -267,7 +251,7 @@ def _forward_kernel(tile_order, offsets, rec, width, height, tiles_x, background
                     pw = -_HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
                     if pw < gate or pw > _ZERO:
                         continue
-                    alpha = min(_ALPHA_MAX, op * fast_exp(pw))
+                    alpha = min(_ALPHA_MAX, op * np.float32(math.exp(pw)))
                     if alpha < _ALPHA_MIN:
                         continue
                     t = trans[p]
@@ -334,17 +318,23 @@ def forward(
 @numba.njit(parallel=True, cache=True)
 def _backward_tiles_kernel(tile_order, offsets, rec, width, height, tiles_x, rgb, n_contrib, grad_rgb, out):
     """Per (tile, splat) intersection j, ∂L/∂(μ'x, μ'y, a, b, c, o, r, g, b) summed over the tile's pixels,
-    written to ``out[j]`` (each row by its own tile only). Contributors are revisited front to back with the
-    forward's float32 arithmetic, so T_k and every decision are the forward's."""
+    written to ``out[j]`` (each row by its own tile only).
+
+    Contributors are revisited front to back with the forward's float32 arithmetic, so T_k and every decision
+    are the forward's. With g = ∂L/∂C of the pixel, the colour sums are folded into two scalars per pixel:
+    g·C (fixed) and g·Σ_{i≤k} T_i α_i c_i (running), so g·∂C/∂α_k = T_k (g·c_k) − (g·C − g·Σ_{i≤k})/(1 − α_k).
+    """
     for k in prange(tile_order.shape[0]):
         tile = tile_order[k]
         pxs = np.empty(TILE_PIXELS, np.float32)
         pys = np.empty(TILE_PIXELS, np.float32)
         inside = np.empty(TILE_PIXELS, np.bool_)
         trans = np.ones(TILE_PIXELS, np.float32)
-        acc = np.zeros((TILE_PIXELS, 3), np.float32)
-        final = np.zeros((TILE_PIXELS, 3), np.float32)
-        dpix = np.zeros((TILE_PIXELS, 3), np.float32)
+        g_acc = np.zeros(TILE_PIXELS, np.float32)  # g·Σ_{i≤k} T_i α_i c_i
+        g_final = np.zeros(TILE_PIXELS, np.float32)  # g·C
+        g0s = np.zeros(TILE_PIXELS, np.float32)
+        g1s = np.zeros(TILE_PIXELS, np.float32)
+        g2s = np.zeros(TILE_PIXELS, np.float32)
         last = np.full(TILE_PIXELS, -1, np.int32)
         xlo = np.empty(TILE, np.int64)
         xhi = np.empty(TILE, np.int64)
@@ -359,9 +349,13 @@ def _backward_tiles_kernel(tile_order, offsets, rec, width, height, tiles_x, rgb
             y = y0 + p // TILE
             last[p] = n_contrib[y, x]
             jmax = max(jmax, last[p])
-            for ch in range(3):
-                final[p, ch] = rgb[y, x, ch]
-                dpix[p, ch] = grad_rgb[y, x, ch]
+            g0 = grad_rgb[y, x, 0]
+            g1 = grad_rgb[y, x, 1]
+            g2 = grad_rgb[y, x, 2]
+            g0s[p] = g0
+            g1s[p] = g1
+            g2s[p] = g2
+            g_final[p] = g0 * rgb[y, x, 0] + g1 * rgb[y, x, 1] + g2 * rgb[y, x, 2]
         start = offsets[tile]
         for jj in range(jmax + 1):
             j = start + jj
@@ -377,15 +371,15 @@ def _backward_tiles_kernel(tile_order, offsets, rec, width, height, tiles_x, rgb
             cr = rec[j, 6]
             cg = rec[j, 7]
             cbl = rec[j, 8]
-            g_mx = 0.0
-            g_my = 0.0
-            g_ca = 0.0
-            g_cb = 0.0
-            g_cc = 0.0
-            g_op = 0.0
-            g_r = 0.0
-            g_g = 0.0
-            g_b = 0.0
+            g_mx = _ZERO
+            g_my = _ZERO
+            g_ca = _ZERO
+            g_cb = _ZERO
+            g_cc = _ZERO
+            g_op = _ZERO
+            g_r = _ZERO
+            g_g = _ZERO
+            g_b = _ZERO
             for ly in range(TILE):
                 if xlo[ly] > xhi[ly]:
                     continue
@@ -397,41 +391,34 @@ def _backward_tiles_kernel(tile_order, offsets, rec, width, height, tiles_x, rgb
                     pw = -_HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
                     if pw < gate or pw > _ZERO:
                         continue
-                    gauss = fast_exp(pw)
+                    gauss = np.float32(math.exp(pw))
                     raw = op * gauss
                     alpha = min(_ALPHA_MAX, raw)
                     if alpha < _ALPHA_MIN:
                         continue
                     t = trans[p]
                     w = alpha * t
-                    a0 = acc[p, 0] + cr * w
-                    a1 = acc[p, 1] + cg * w
-                    a2 = acc[p, 2] + cbl * w
-                    acc[p, 0] = a0
-                    acc[p, 1] = a1
-                    acc[p, 2] = a2
+                    d0 = g0s[p]
+                    d1 = g1s[p]
+                    d2 = g2s[p]
+                    dc = d0 * cr + d1 * cg + d2 * cbl
+                    acc = g_acc[p] + w * dc
+                    g_acc[p] = acc
                     trans[p] = t * (_ONE - alpha)
-                    d0 = dpix[p, 0]
-                    d1 = dpix[p, 1]
-                    d2 = dpix[p, 2]
                     # ∂C/∂c_k = T_k α_k
                     g_r += w * d0
                     g_g += w * d1
                     g_b += w * d2
                     if raw >= _ALPHA_MAX:
                         continue  # α clamped at 0.99: no gradient to o or to the Gaussian
-                    # ∂C/∂α_k = T_k c_k − R_k/(1 − α_k), R_k = C − Σ_{i≤k} T_i α_i c_i
-                    inv = 1.0 / (1.0 - float(alpha))
-                    dl_da = (d0 * (cr * t - (final[p, 0] - a0) * inv)
-                             + d1 * (cg * t - (final[p, 1] - a1) * inv)
-                             + d2 * (cbl * t - (final[p, 2] - a2) * inv))
+                    dl_da = t * dc - (g_final[p] - acc) / (_ONE - alpha)
                     g_op += gauss * dl_da
                     dl_dp = raw * dl_da  # ∂α/∂power = o·G
-                    g_ca += -0.5 * dx * dx * dl_dp
-                    g_cb += -dx * dy * dl_dp
-                    g_cc += -0.5 * dy * dy * dl_dp
-                    g_mx += -(ca * dx + cb * dy) * dl_dp
-                    g_my += -(cc * dy + cb * dx) * dl_dp
+                    g_ca -= _HALF * dx * dx * dl_dp
+                    g_cb -= dx * dy * dl_dp
+                    g_cc -= _HALF * dy * dy * dl_dp
+                    g_mx -= (ca * dx + cb * dy) * dl_dp
+                    g_my -= (cc * dy + cb * dx) * dl_dp
             out[j, 0] = g_mx
             out[j, 1] = g_my
             out[j, 2] = g_ca

@@ -41,7 +41,7 @@ def alpha_gate(opacity: float) -> np.float32:
 
 # columns of the packed, depth-ordered splat table the compositor reads
 P_MX, P_MY, P_CA, P_CB, P_CC, P_OP, P_GATE, P_R, P_G, P_B, P_Z = range(11)
-PACK_COLUMNS = 12
+PACK_COLUMNS = 16  # a 64-byte row
 
 
 @numba.njit(parallel=True, cache=True)
@@ -63,6 +63,23 @@ def pack_splats(order, means2d, conics, opacities, colors, depths):
         pack[k, P_B] = colors[i, 2]
         pack[k, P_Z] = depths[i]
     return pack
+
+
+@numba.njit(parallel=True, cache=True)
+def gather_rows(pack, ranks):
+    """``pack[ranks]`` in parallel: one row per tile-list entry, so each tile then reads one contiguous block."""
+    out = np.empty((ranks.shape[0], pack.shape[1]), np.float32)
+    for j in prange(ranks.shape[0]):
+        k = ranks[j]
+        for c in range(pack.shape[1]):
+            out[j, c] = pack[k, c]
+    return out
+
+
+# Above this size the depth-ordered splat table no longer stays in a core's cache, and copying it into tile-list
+# order (a streaming read per tile) beats gathering scattered rows tile by tile: measured 1.5x -> 1.8x from 1 to
+# 2 threads on a 500k-splat frame, while a 9k-splat frame with many large splats is faster without the copy.
+GATHER_MIN_BYTES = 1 << 21
 
 
 @numba.njit(cache=True, inline="always")
@@ -198,8 +215,12 @@ def composite(
     n_tiles = bins.tiles_x * bins.tiles_y
     evals = np.zeros(n_tiles, np.int64)
     pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, proj.colors, proj.depths)
+    rows = bins.ranks
+    if pack.nbytes > GATHER_MIN_BYTES:
+        pack = gather_rows(pack, bins.ranks)
+        rows = np.arange(bins.num_intersections, dtype=np.int32)
     _composite_kernel(
-        balanced_tile_order(bins), bins.offsets, bins.ranks, pack, w, h, bins.tiles_x, bg, want_depth, rgb, alpha,
+        balanced_tile_order(bins), bins.offsets, rows, pack, w, h, bins.tiles_x, bg, want_depth, rgb, alpha,
         depth, evals, numba.get_num_threads(),
     )
     return rgb, alpha, (depth if want_depth else None), int(evals.sum())
