@@ -28,6 +28,30 @@ ROOT = Path(__file__).resolve().parents[1]
 TRAINED = ROOT.parent / "shared" / "data" / "trained_ply_unpaired" / "point_cloud.ply"
 
 
+@numba.njit(parallel=True)
+def _ceiling_loop(out, n):
+    for k in numba.prange(out.shape[0]):
+        s = 0.0
+        for i in range(n):
+            s += math.exp(-i * 1e-9)
+        out[k] = s
+
+
+def machine_ceiling(repeats: int) -> float:
+    """The 1- to 2-thread speedup of a trivially parallel compute loop: what this machine allows at best."""
+    out = np.zeros(64)
+    _ceiling_loop(out, 10)
+    best = {1: math.inf, 2: math.inf}
+    for _ in range(repeats):
+        for threads in (1, 2):
+            numba.set_num_threads(threads)
+            start = time.perf_counter()
+            _ceiling_loop(out, 400_000)
+            best[threads] = min(best[threads], time.perf_counter() - start)
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    return best[1] / best[2]
+
+
 def orbit_for(scene: GaussianScene, count: int, width: int, height: int):
     """An orbit around the robust centre of the splats, far enough to frame 90 % of them."""
     centre = np.median(scene.means, axis=0)
@@ -77,7 +101,9 @@ def main() -> None:
     big = example_scene(500_000, seed=0)
     cams = [c.resized(1280, 720) for c in example_cameras(8, 320, 180)]
     rows.append(measure(big, cams, args.repeats, "generated 1280x720"))
+    ceiling = machine_ceiling(args.repeats)
     print()
+    print(f"machine ceiling: a trivially parallel loop runs {ceiling:.2f}x faster on 2 threads than on 1")
     print("| scene | splats | pixels | ms/frame 1T | ms/frame 2T | evals/frame | M evals/s 1T | M evals/s/core 2T "
           "| speedup 2T/1T |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")

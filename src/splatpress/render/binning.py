@@ -38,16 +38,19 @@ class TileBins:
 
 
 @numba.njit(parallel=True, cache=True)
-def _bin_kernel(order, rects, tiles_x, n_tiles, n_chunks):
+def _bin_kernel(order, rects, tiles_x, n_tiles, n_chunks, lanes):
+    # chunks are dealt round-robin to the lanes (one per thread): near splats, first in depth order, cover
+    # more tiles, so contiguous blocks of chunks would load the first thread most
     n = order.shape[0]
     chunk = (n + n_chunks - 1) // n_chunks
     counts = np.zeros((n_chunks, n_tiles), np.int64)
-    for ci in prange(n_chunks):
-        for k in range(ci * chunk, min(n, (ci + 1) * chunk)):
-            i = order[k]
-            for ty in range(rects[i, 1], rects[i, 3]):
-                for tx in range(rects[i, 0], rects[i, 2]):
-                    counts[ci, ty * tiles_x + tx] += 1
+    for lane in prange(lanes):
+        for ci in range(lane, n_chunks, lanes):
+            for k in range(ci * chunk, min(n, (ci + 1) * chunk)):
+                i = order[k]
+                for ty in range(rects[i, 1], rects[i, 3]):
+                    for tx in range(rects[i, 0], rects[i, 2]):
+                        counts[ci, ty * tiles_x + tx] += 1
     offsets = np.empty(n_tiles + 1, np.int64)
     starts = np.empty((n_chunks, n_tiles), np.int64)
     running = 0
@@ -59,16 +62,17 @@ def _bin_kernel(order, rects, tiles_x, n_tiles, n_chunks):
     offsets[n_tiles] = running
     ids = np.empty(running, np.int32)
     ranks = np.empty(running, np.int32)
-    for ci in prange(n_chunks):
-        pos = starts[ci]
-        for k in range(ci * chunk, min(n, (ci + 1) * chunk)):
-            i = order[k]
-            for ty in range(rects[i, 1], rects[i, 3]):
-                for tx in range(rects[i, 0], rects[i, 2]):
-                    tile = ty * tiles_x + tx
-                    ids[pos[tile]] = i
-                    ranks[pos[tile]] = k
-                    pos[tile] += 1
+    for lane in prange(lanes):
+        for ci in range(lane, n_chunks, lanes):
+            pos = starts[ci]
+            for k in range(ci * chunk, min(n, (ci + 1) * chunk)):
+                i = order[k]
+                for ty in range(rects[i, 1], rects[i, 3]):
+                    for tx in range(rects[i, 0], rects[i, 2]):
+                        tile = ty * tiles_x + tx
+                        ids[pos[tile]] = i
+                        ranks[pos[tile]] = k
+                        pos[tile] += 1
     return offsets, ids, ranks
 
 
@@ -84,9 +88,10 @@ def depth_order(proj: Projection) -> np.ndarray:
     return (keys & np.uint64(0xFFFFFFFF)).astype(np.int32)
 
 
-def bin_tiles(proj: Projection, n_chunks: int = 16) -> TileBins:
-    """Build the depth-ordered splat list of every tile."""
+def bin_tiles(proj: Projection, n_chunks: int = 32) -> TileBins:
+    """Build the depth-ordered splat list of every tile (the same lists for any thread count)."""
     order = depth_order(proj)
     tiles_x, tiles_y = proj.tiles_x, proj.tiles_y
-    offsets, ids, ranks = _bin_kernel(order, proj.rects, tiles_x, tiles_x * tiles_y, max(1, n_chunks))
+    offsets, ids, ranks = _bin_kernel(order, proj.rects, tiles_x, tiles_x * tiles_y, max(1, n_chunks),
+                                      numba.get_num_threads())
     return TileBins(offsets, ids, ranks, order, tiles_x, tiles_y)
