@@ -26,9 +26,13 @@ def _write_json(data: dict, path: str) -> None:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
+    from splatpress.codec.files import describe, is_compressed_file
     from splatpress.model import find_ply
     from splatpress.scene import read_ply
 
+    if is_compressed_file(args.file):
+        print(describe(args.file))
+        return 0
     ply, _ = find_ply(args.file)
     scene = read_ply(ply)
     lo, hi = scene.bounds()
@@ -107,6 +111,26 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compress(args: argparse.Namespace) -> int:
+    from splatpress.codec.files import compress_model
+
+    if not (args.no_cull and args.no_compact):
+        raise SplatpressError("culling and SH compaction are not available yet: pass --no-cull --no-compact")
+    encoded = compress_model(args.model, args.output)
+    n = encoded.header.num_splats
+    print(f"compressed {n:,} splats to {args.output}: {len(encoded.data):,} bytes "
+          f"({len(encoded.data) / max(n, 1):.2f} bytes per splat)")
+    return 0
+
+
+def cmd_decompress(args: argparse.Namespace) -> int:
+    from splatpress.codec.files import decompress_file
+
+    scene, ply = decompress_file(args.file, args.output)
+    print(f"decompressed {scene.num_splats:,} splats to {ply}")
+    return 0
+
+
 def cmd_example(args: argparse.Namespace) -> int:
     from splatpress.example import make_example
 
@@ -124,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("info", parents=[common], help="describe a scene")
-    p.add_argument("file", help="a point_cloud.ply or an INRIA model folder")
+    p.add_argument("file", help="a point_cloud.ply, an INRIA model folder or a .splatpress file")
     p.set_defaults(func=cmd_info)
 
     def views_args(p: argparse.ArgumentParser, default_split: str) -> None:
@@ -147,6 +171,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lpips-backbone", help="path of torchvision's vgg16 weights (vgg16-397923af.pth)")
     p.add_argument("--lpips-linear", help="path of the LPIPS v0.1 VGG linear-layer weights (vgg.pth)")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("compress", parents=[common], help="compress a model to a .splatpress file")
+    p.add_argument("-m", "--model", required=True, help="INRIA model folder or a .ply")
+    p.add_argument("-o", "--output", required=True, help="output file (.splatpress)")
+    p.add_argument("--no-cull", action="store_true", help="skip splat culling")
+    p.add_argument("--no-compact", action="store_true", help="skip SH energy compaction")
+    p.set_defaults(func=cmd_compress)
+
+    p = sub.add_parser("decompress", parents=[common], help="decode a .splatpress file to an INRIA ply or model folder")
+    p.add_argument("file", help="a .splatpress file")
+    p.add_argument("-o", "--output", required=True, help="OUT.ply, or a folder for an INRIA model layout")
+    p.set_defaults(func=cmd_decompress)
 
     p = sub.add_parser("example", parents=[common], help="write a small generated example dataset and model")
     p.add_argument("output", help="output folder")

@@ -1,0 +1,275 @@
+"""The container: header, stream table and zstd frames of a compressed scene (thesis 8.2, 8.3).
+
+Layout, all little-endian (``python -m splatpress info FILE`` prints it for a file)::
+
+    offset  size  field
+    0       8     magic b"\\x89SPLATP\\n"
+    8       2     version (1)
+    10      2     header size H (fixed part + stream table + frame table)
+    12      4     CRC-32 of every byte from offset 16 to the end of the file
+    16      4     N, number of splats
+    20      4     number of octree nodes (= bytes of the octree stream)
+    24      4     number of octree leaves
+    28      1     SH degree (0–3)
+    29      1     colour space of the lighting coefficients (0 RGB, 1 YCoCg)
+    30      1     colour channels (3)
+    31      1     frame mode (0: one zstd frame for all streams, 1: one frame per stream)
+    32      1     flags (bit 0: DC coefficients differentially coded)
+    33      1     position rule of Eq. 8.1 (0: nearest camera, 1: scene extent, no cameras)
+    34      2     reserved (0)
+    36      24    octree root corner (3 × f64)
+    60      8     octree root side (f64)
+    68      8     position PF (Eq. 8.1; informative, the tree carries the positions)
+    76      8     R of the camera-free position rule (0 with cameras; informative)
+    84      48    PF of scale, opacity, opacity boost b, PF of rotation, DC, AC (6 × f64; Eq. 8.2)
+    132     4     training iteration of the source model (0xFFFFFFFF: unknown)
+    136     1     number of streams S (7)
+    137     1     number of frames F (1 or S)
+    138     2     reserved (0)
+    140     2·S   per stream: value width in bytes (1, 2, 4), layout bits (1 component-major, 2 byte planes)
+    …       8·F   per frame: compressed length
+    H       …     the frames, back to back, to the end of the file
+
+Streams, in this order, each contiguous: octree occupancy bytes (u8, depth first), splats per leaf minus one,
+log-scales (N × 3), opacity (N), quaternion x, y, z (N × 3), DC (N × 3), AC (N × 3(M−1)). Attribute streams are
+zigzag-coded signed integers. Element counts are never read from the file: they follow from N, the node and leaf
+counts and the SH degree, and every length is checked against the real bytes before anything is allocated. Beyond
+65,536 splats a file must hold at least one byte per splat (real scenes take 5–25), so that a small file cannot make
+the decoder allocate for a huge scene; the encoder refuses scenes that would compress below that.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import zlib
+from dataclasses import dataclass, field
+
+from splatpress.codec import entropy, streams
+from splatpress.codec.errors import CorruptFileError
+from splatpress.codec.octree import MAX_DEPTH
+
+MAGIC = b"\x89SPLATP\n"
+VERSION = 1
+MAX_SPLATS = 1 << 30
+#: Decoder memory grows with the splat count, so a file must hold at least one byte per splat beyond this many
+#: splats (real scenes take 5–25): a small file cannot make the decoder allocate for a huge scene.
+FREE_SPLATS = 1 << 16
+SINGLE_FRAME = 0
+PER_STREAM = 1
+FLAG_DC_DIFFERENTIAL = 1
+RULE_CAMERAS = 0
+RULE_EXTENT = 1
+UNKNOWN_ITERATION = 0xFFFFFFFF
+COLOUR_SPACE_IDS = {"rgb": 0, "ycocg": 1}
+
+_FIXED = struct.Struct("<8sHHIIIIBBBBBBH12dIBBH")
+_PREFIX = 16  # magic, version, header size, CRC
+
+#: (name, attribute class of Table 8.2, signed)
+STREAMS = (
+    ("octree", "position", False),
+    ("leaf_counts", "position", False),
+    ("scale", "scale", True),
+    ("opacity", "opacity", True),
+    ("rotation", "rotation", True),
+    ("dc", "dc", True),
+    ("ac", "ac", True),
+)
+CLASSES = ("position", "scale", "opacity", "rotation", "dc", "ac")
+#: float32 values per splat of each class in an INRIA ply (positions 3, quaternion 4, …); AC per (M − 1).
+PLY_FLOATS = {"position": 3, "scale": 3, "opacity": 1, "rotation": 4, "dc": 3, "ac": 3}
+
+
+@dataclass
+class Header:
+    """Everything the decoder needs, as read from or written to the file."""
+
+    num_splats: int
+    num_nodes: int
+    num_leaves: int
+    sh_degree: int
+    colour_space: str
+    frame_mode: int
+    dc_differential: bool
+    position_rule: int
+    origin: tuple[float, float, float]
+    side: float
+    position_pf: float
+    extent_radius: float
+    scale_pf: float
+    opacity_pf: float
+    opacity_boost: float
+    rotation_pf: float
+    dc_pf: float
+    ac_pf: float
+    iteration: int | None
+    widths: list[int]
+    layouts: list[int]
+    frame_lengths: list[int] = field(default_factory=list)
+    file_size: int = 0
+
+    @property
+    def header_size(self) -> int:
+        return _FIXED.size + 2 * len(STREAMS) + 8 * len(self.frame_lengths)
+
+    def stream_shapes(self) -> list[tuple[int, int]]:
+        """(elements, components) of every stream, from the counts alone."""
+        n = self.num_splats
+        m = (self.sh_degree + 1) ** 2
+        return [(self.num_nodes, 1), (self.num_leaves, 1), (n, 3), (n, 1), (n, 3), (n, 3), (n, 3 * (m - 1))]
+
+    def raw_lengths(self) -> list[int]:
+        return [streams.raw_length(c, k, w) for (c, k), w in zip(self.stream_shapes(), self.widths, strict=True)]
+
+
+def write(header: Header, raw_streams: list[bytes]) -> bytes:
+    """Compress ``raw_streams`` (in :data:`STREAMS` order) and assemble the file."""
+    if header.frame_mode == SINGLE_FRAME:
+        frames = [entropy.compress(b"".join(raw_streams))]
+    else:
+        frames = [entropy.compress(raw) for raw in raw_streams]
+    header.frame_lengths = [len(f) for f in frames]
+    flags = FLAG_DC_DIFFERENTIAL if header.dc_differential else 0
+    iteration = UNKNOWN_ITERATION if header.iteration is None else header.iteration
+    fixed = _FIXED.pack(
+        MAGIC, VERSION, header.header_size, 0, header.num_splats, header.num_nodes, header.num_leaves,
+        header.sh_degree, COLOUR_SPACE_IDS[header.colour_space], 3, header.frame_mode, flags, header.position_rule, 0,
+        *header.origin, header.side, header.position_pf, header.extent_radius, header.scale_pf, header.opacity_pf,
+        header.opacity_boost, header.rotation_pf, header.dc_pf, header.ac_pf, iteration, len(STREAMS), len(frames), 0,
+    )
+    table = b"".join(struct.pack("<BB", w, lay) for w, lay in zip(header.widths, header.layouts, strict=True))
+    table += b"".join(struct.pack("<Q", n) for n in header.frame_lengths)
+    body = fixed[_PREFIX:] + table + b"".join(frames)
+    crc = zlib.crc32(body)
+    data = fixed[:12] + struct.pack("<I", crc) + body
+    header.file_size = len(data)
+    if header.num_splats > max(FREE_SPLATS, len(data)):
+        raise ValueError(f"{header.num_splats:,} splats compress to {len(data):,} bytes, under one byte per splat: "
+                         "the format refuses such degenerate scenes (thousands of identical splats?)")
+    return data
+
+
+def is_container(data: bytes | memoryview) -> bool:
+    """Whether ``data`` starts with the container's magic."""
+    return bytes(data[: len(MAGIC)]) == MAGIC
+
+
+def _fail(name: str, problem: str) -> CorruptFileError:
+    return CorruptFileError(f"{name}: {problem}")
+
+
+def _pf(name: str, what: str, value: float) -> float:
+    if not (math.isfinite(value) and 0.0 < value < 2.0**24):
+        raise _fail(name, f"invalid {what} precision factor {value!r}")
+    return value
+
+
+def read_header(data: bytes | memoryview, name: str = "input") -> Header:
+    """Parse and validate the header, the stream table, the frame table and the checksum.
+
+    Every count is checked against the format's limits and every length against the file's real size.
+    """
+    view = memoryview(data)
+    size = len(view)
+    if size < len(MAGIC) or bytes(view[: len(MAGIC)]) != MAGIC:
+        raise _fail(name, "not a splatpress file (bad magic)")
+    if size < _PREFIX:
+        raise _fail(name, f"truncated header ({size} bytes)")
+    version, header_size, crc = struct.unpack_from("<HHI", view, 8)
+    if version != VERSION:
+        raise _fail(name, f"unsupported container version {version} (this build reads version {VERSION})")
+    if size < _FIXED.size:
+        raise _fail(name, f"truncated header ({size} of {_FIXED.size} bytes)")
+    if zlib.crc32(view[_PREFIX:]) != crc:
+        raise _fail(name, "checksum mismatch (the file is corrupted or truncated)")
+    (_, _, _, _, n, nodes, leaves, degree, colour, channels, frame_mode, flags, rule, reserved, ox, oy, oz, side,
+     position_pf, radius, scale_pf, opacity_pf, boost, rotation_pf, dc_pf, ac_pf, iteration, num_streams,
+     num_frames, reserved2) = _FIXED.unpack_from(view, 0)
+    if n > MAX_SPLATS:
+        raise _fail(name, f"{n:,} splats is more than the format allows ({MAX_SPLATS:,})")
+    if n > max(FREE_SPLATS, size):
+        raise _fail(name, f"{n:,} splats cannot be held in {size:,} bytes (the format needs one byte per splat "
+                          f"beyond {FREE_SPLATS:,})")
+    if leaves > n or (n > 0) != (leaves > 0):
+        raise _fail(name, f"{leaves:,} octree leaves cannot hold {n:,} splats")
+    if nodes < leaves or nodes > (MAX_DEPTH + 1) * leaves:
+        raise _fail(name, f"{nodes:,} octree nodes do not fit {leaves:,} leaves")
+    if degree > 3:
+        raise _fail(name, f"SH degree {degree} (0–3 supported)")
+    if colour not in COLOUR_SPACE_IDS.values():
+        raise _fail(name, f"unknown colour space {colour}")
+    if channels != 3:
+        raise _fail(name, f"{channels} colour channels (3 supported)")
+    if frame_mode not in (SINGLE_FRAME, PER_STREAM):
+        raise _fail(name, f"unknown frame mode {frame_mode}")
+    if flags & ~FLAG_DC_DIFFERENTIAL or reserved or reserved2:
+        raise _fail(name, "unknown flags or non-zero reserved fields")
+    if rule not in (RULE_CAMERAS, RULE_EXTENT):
+        raise _fail(name, f"unknown position rule {rule}")
+    if num_streams != len(STREAMS):
+        raise _fail(name, f"{num_streams} streams (expected {len(STREAMS)})")
+    expected_frames = 1 if frame_mode == SINGLE_FRAME else len(STREAMS)
+    if num_frames != expected_frames:
+        raise _fail(name, f"{num_frames} frames (frame mode {frame_mode} has {expected_frames})")
+    origin = (ox, oy, oz)
+    if not all(math.isfinite(v) for v in (*origin, side, radius)) or not side > 0.0 or not radius >= 0.0:
+        raise _fail(name, "invalid octree root cube or position parameters")
+    _pf(name, "position", position_pf)
+    if not 0.0 <= boost < 1.0:
+        raise _fail(name, f"invalid opacity boost {boost!r}")
+    expected_size = _FIXED.size + 2 * num_streams + 8 * num_frames
+    if header_size != expected_size:
+        raise _fail(name, f"header size {header_size} (expected {expected_size})")
+    if size < header_size:
+        raise _fail(name, f"truncated stream table ({size} of {header_size} bytes)")
+    widths, layouts = [], []
+    for i, (stream, _, _) in enumerate(STREAMS):
+        w, lay = struct.unpack_from("<BB", view, _FIXED.size + 2 * i)
+        if w not in streams.WIDTHS or lay & ~streams.LAYOUT_BITS or (stream == "octree" and w != 1):
+            raise _fail(name, f"invalid width {w} or layout {lay} of the {stream} stream")
+        widths.append(w)
+        layouts.append(lay)
+    frame_lengths = list(struct.unpack_from(f"<{num_frames}Q", view, _FIXED.size + 2 * num_streams))
+    if sum(frame_lengths) != size - header_size:
+        raise _fail(name, f"the frames take {sum(frame_lengths):,} bytes, the file has {size - header_size:,} after "
+                          "the header")
+    header = Header(
+        num_splats=n, num_nodes=nodes, num_leaves=leaves, sh_degree=degree,
+        colour_space=next(k for k, v in COLOUR_SPACE_IDS.items() if v == colour), frame_mode=frame_mode,
+        dc_differential=bool(flags & FLAG_DC_DIFFERENTIAL), position_rule=rule, origin=origin, side=side,
+        position_pf=position_pf, extent_radius=radius, scale_pf=_pf(name, "scale", scale_pf),
+        opacity_pf=_pf(name, "opacity", opacity_pf), opacity_boost=boost,
+        rotation_pf=_pf(name, "rotation", rotation_pf), dc_pf=_pf(name, "DC", dc_pf), ac_pf=_pf(name, "AC", ac_pf),
+        iteration=None if iteration == UNKNOWN_ITERATION else iteration, widths=widths, layouts=layouts,
+        frame_lengths=frame_lengths, file_size=size,
+    )
+    return header
+
+
+def read_streams(data: bytes | memoryview, header: Header, name: str = "input") -> list[memoryview]:
+    """Decompress the frames of a file whose header :func:`read_header` accepted; one raw buffer per stream,
+    each exactly as long as the counts imply."""
+    view = memoryview(data)
+    raw_lengths = header.raw_lengths()
+    offsets = [header.header_size]
+    for n in header.frame_lengths:
+        offsets.append(offsets[-1] + n)
+    frames = [view[a:b] for a, b in zip(offsets[:-1], offsets[1:], strict=True)]
+    try:
+        if header.frame_mode == SINGLE_FRAME:
+            whole = memoryview(entropy.decompress(frames[0], sum(raw_lengths)))
+            out, pos = [], 0
+            for n in raw_lengths:
+                out.append(whole[pos:pos + n])
+                pos += n
+            return out
+        out = []
+        for (stream, _, _), frame, n in zip(STREAMS, frames, raw_lengths, strict=True):
+            try:
+                out.append(memoryview(entropy.decompress(frame, n)))
+            except entropy.FrameError as exc:
+                raise entropy.FrameError(f"the {stream} stream {exc}") from None
+        return out
+    except entropy.FrameError as exc:
+        raise _fail(name, str(exc)) from None

@@ -1,0 +1,51 @@
+"""The codec's hyperparameters: one precision factor PF per attribute (thesis 8.1, Eq. 8.1 and 8.2).
+
+Defaults come from the sweep of ``benchmarks/codec.py --calibrate`` (the trained scene in
+``../shared/data/trained_ply_unpaired`` self-referenced, and the generated example on its photos): each attribute's
+quantization alone costs at most 0.02 dB there (at a 30 dB test-view PSNR), the whole codec about 0.04 dB. The
+position PF is the thesis's 3·10⁻⁵. The opacity boost defaults to 0: the thesis's b = 0.33 was tuned after culling,
+and on an unculled scene it costs 10× more than it saves (measured in the same benchmark).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+COLOUR_SPACES = ("rgb", "ycocg")
+
+#: No cameras: the distance l_j^min of Eq. 8.1 is replaced by max(R, |μ_j − m|), with m the per-axis median of
+#: the centres and R this percentile of the centres' distances to m (see :func:`splatpress.codec.octree.gamma`).
+EXTENT_PERCENTILE = 90.0
+
+
+@dataclass(frozen=True)
+class CodecParams:
+    """Precision factors and switches of the quantizer.
+
+    - ``position_pf``: PF of Eq. 8.1, γ_j = PF·l_j^min, l_j^min the distance of splat j to its nearest camera;
+    - ``scale_pf``, ``opacity_pf``, ``rotation_pf``, ``dc_pf``, ``ac_pf``: PF of Eq. 8.2, q(x) = ⌊½ + x·PF⌋, for the
+      log-scales, the opacity sigmoid(o), the quaternion's x, y, z (w ≥ 0 dropped), the DC and the AC lighting
+      coefficients (in ``colour_space``);
+    - ``opacity_boost``: b of 8.2.3, opacity reconstructed as (q + b)/PF;
+    - ``dc_differential``: DC coefficients coded as differences along the octree order (8.2.1).
+    """
+
+    position_pf: float = 3e-5
+    scale_pf: float = 32.0
+    opacity_pf: float = 128.0
+    opacity_boost: float = 0.0
+    rotation_pf: float = 128.0
+    dc_pf: float = 64.0
+    ac_pf: float = 32.0
+    colour_space: str = "rgb"
+    dc_differential: bool = True
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name.endswith("_pf") and not (isinstance(value, (int, float)) and 0.0 < value < 2.0**24):
+                raise ValueError(f"{f.name} must be a positive number below 2^24, got {value!r}")
+        if not 0.0 <= self.opacity_boost < 1.0:
+            raise ValueError(f"opacity_boost must lie in [0, 1), got {self.opacity_boost!r}")
+        if self.colour_space not in COLOUR_SPACES:
+            raise ValueError(f"colour_space must be one of {COLOUR_SPACES}, got {self.colour_space!r}")

@@ -1,0 +1,116 @@
+"""Uniform quantization of the non-positional attributes (thesis 8.1, Eq. 8.2; serialization tricks of 8.2).
+
+q(x) = ⌊½ + x·PF⌋ (Eq. 8.2) and x̂ = (q + b)/PF, with the boost b used for the opacity only (8.2.3). Per attribute:
+
+- scale: the raw log-scales s (scale = exp(s));
+- opacity: α = sigmoid(o), reconstructed as (q + b)/PF clipped to [0, 1], written back as a logit;
+- rotation: the normalised quaternion made canonical (w ≥ 0, since q and −q are the same rotation), then x, y, z
+  quantized and w dropped; the decoder restores w = √(1 − x² − y² − z²), so no sign is stored (8.2.2);
+- DC and AC lighting coefficients in the header's colour space (RGB or YCoCg); the DC integers are sent as
+  differences along the octree order (8.2.1), undone here by a cumulative sum.
+
+:func:`dequantize` is the decoder's arithmetic; ``decode(encode(s))`` equals ``dequantize(quantize(s))`` bit for bit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from splatpress.codec.params import CodecParams
+from splatpress.scene import GaussianScene
+from splatpress.sh import rgb_to_ycocg, ycocg_to_rgb
+
+ATTRIBUTES = ("scale", "opacity", "rotation", "dc", "ac")
+
+# Opacity reconstructions are kept this far inside (0, 1) so that the logit is finite (|o| ≤ 16.6).
+_ALPHA_EPS = 2.0**-24
+
+
+@dataclass
+class QuantizedAttributes:
+    """The integers of Eq. 8.2 in the octree order: ``scale`` (N, 3), ``opacity`` (N,), ``rotation`` (N, 3),
+    ``dc`` (N, 3) (absolute values, not differences), ``ac`` (N, M−1, 3); all int64."""
+
+    scale: np.ndarray
+    opacity: np.ndarray
+    rotation: np.ndarray
+    dc: np.ndarray
+    ac: np.ndarray
+
+
+def quantize_values(x: np.ndarray, pf: float) -> np.ndarray:
+    """q(x) = ⌊½ + x·PF⌋ (Eq. 8.2), computed in float64, as int64."""
+    return np.floor(0.5 + np.asarray(x, dtype=np.float64) * pf).astype(np.int64)
+
+
+def dequantize_values(q: np.ndarray, pf: float, boost: float = 0.0) -> np.ndarray:
+    """x̂ = (q + b)/PF (8.1, and 8.2.3 for the boost b), float64."""
+    return (q.astype(np.float64) + boost) / pf
+
+
+def canonical_quaternions(quats: np.ndarray) -> np.ndarray:
+    """Unit quaternions (w, x, y, z) with w ≥ 0, float64 (zero-length inputs become the identity)."""
+    q = np.asarray(quats, dtype=np.float64)
+    norm = np.linalg.norm(q, axis=1, keepdims=True)
+    q = np.where(norm > 0, q / np.where(norm > 0, norm, 1.0), np.array([1.0, 0.0, 0.0, 0.0]))
+    return np.where(q[:, :1] < 0, -q, q)
+
+
+def to_colour_space(sh: np.ndarray, colour_space: str) -> np.ndarray:
+    sh = np.asarray(sh, dtype=np.float64)
+    return rgb_to_ycocg(sh) if colour_space == "ycocg" else sh
+
+
+def from_colour_space(sh: np.ndarray, colour_space: str) -> np.ndarray:
+    return ycocg_to_rgb(sh) if colour_space == "ycocg" else sh
+
+
+def quantize(scene: GaussianScene, params: CodecParams, order: np.ndarray | None = None) -> QuantizedAttributes:
+    """Quantize every non-positional attribute of ``scene`` (taken in ``order``) with Eq. 8.2."""
+    if order is not None:
+        scene = scene.subset(order)
+    alpha = 1.0 / (1.0 + np.exp(-scene.opacity_logits.astype(np.float64)))
+    quats = canonical_quaternions(scene.quats)
+    sh = to_colour_space(scene.sh, params.colour_space)
+    return QuantizedAttributes(
+        scale=quantize_values(scene.log_scales, params.scale_pf),
+        opacity=quantize_values(alpha, params.opacity_pf),
+        rotation=quantize_values(quats[:, 1:], params.rotation_pf),
+        dc=quantize_values(sh[:, 0], params.dc_pf),
+        ac=quantize_values(sh[:, 1:], params.ac_pf),
+    )
+
+
+def dequantize(positions: np.ndarray, q: QuantizedAttributes, params: CodecParams) -> GaussianScene:
+    """The decoder's reconstruction of a scene from octree positions and the integers of Eq. 8.2."""
+    log_scales = dequantize_values(q.scale, params.scale_pf)
+    alpha = np.clip(dequantize_values(q.opacity, params.opacity_pf, params.opacity_boost), _ALPHA_EPS,
+                    1.0 - _ALPHA_EPS)
+    logits = np.log(alpha) - np.log1p(-alpha)
+    xyz = dequantize_values(q.rotation, params.rotation_pf)
+    n2 = (xyz * xyz).sum(axis=1, keepdims=True)
+    over = n2 > 1.0
+    xyz = np.where(over, xyz / np.sqrt(np.where(over, n2, 1.0)), xyz)
+    w = np.sqrt(np.maximum(0.0, 1.0 - (xyz * xyz).sum(axis=1, keepdims=True)))
+    quats = np.concatenate([w, xyz], axis=1)
+    m = q.ac.shape[1] + 1
+    # the AC coefficients are most of the data: de-quantized in float32 (q/PF rounded once)
+    sh = np.empty((q.dc.shape[0], m, 3), dtype=np.float32)
+    sh[:, 0] = dequantize_values(q.dc, params.dc_pf)
+    np.divide(q.ac, np.float32(params.ac_pf), out=sh[:, 1:], dtype=np.float32, casting="unsafe")
+    sh = from_colour_space(sh, params.colour_space)
+    return GaussianScene(positions, log_scales, quats, logits, sh)
+
+
+def dc_differences(dc: np.ndarray) -> np.ndarray:
+    """Differential coding of the DC integers along the octree order (8.2.1): d_j = q_j − q_{j−1}, q_{−1} = 0."""
+    out = dc.copy()
+    out[1:] -= dc[:-1]
+    return out
+
+
+def dc_from_differences(diff: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`dc_differences`."""
+    return np.cumsum(diff, axis=0, dtype=np.int64)

@@ -1,0 +1,351 @@
+"""The codec (thesis chapter 8): exactness, the γ bound of Eq. 8.1, Eq. 8.2's error bounds, determinism, the
+octree on coincident splats and by hand, the container's refusals, and the command line."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import struct
+import subprocess
+import sys
+import zlib
+from collections.abc import Callable
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+
+from splatpress import codec
+from splatpress.cameras import Camera
+from splatpress.cli import main
+from splatpress.codec import container, octree, quantize, streams
+from splatpress.codec.errors import CorruptFileError
+from splatpress.codec.params import CodecParams
+from splatpress.errors import InputError
+from splatpress.scene import GaussianScene, read_ply, write_ply
+
+FIELDS = ("means", "log_scales", "quats", "opacity_logits", "sh")
+
+
+def bits_equal(a: GaussianScene, b: GaussianScene) -> bool:
+    return all(np.array_equal(getattr(a, f).view(np.uint32), getattr(b, f).view(np.uint32)) for f in FIELDS)
+
+
+def refix_crc(data: bytes) -> bytes:
+    """The file with its CRC recomputed, as a forger would."""
+    return data[:12] + struct.pack("<I", zlib.crc32(data[16:])) + data[16:]
+
+
+@pytest.fixture(scope="module")
+def scene(scene_factory: Callable[..., GaussianScene]) -> GaussianScene:
+    return scene_factory(11, n=1500)
+
+
+@pytest.fixture(scope="module")
+def cameras(camera_factory: Callable[..., dict[str, Camera]]) -> list[Camera]:
+    return list(camera_factory(64, 48).values())
+
+
+# --- exactness and the bounds of Eq. 8.1 / 8.2 ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("degree", [0, 1, 2, 3])
+@pytest.mark.parametrize("colour_space", ["rgb", "ycocg"])
+def test_decode_is_the_dequantized_scene_bit_for_bit(scene_factory, cameras, degree: int, colour_space: str) -> None:
+    s = scene_factory(degree + 20, n=700, degree=degree)
+    enc = codec.encode_scene(s, cameras, CodecParams(colour_space=colour_space))
+    back = codec.decode(enc.data)
+    assert back.sh_degree == degree and back.num_splats == s.num_splats
+    assert bits_equal(back, enc.decoded)
+    # and that is dequantize(quantize(s)) computed independently of the file
+    q = quantize.quantize(s, CodecParams(colour_space=colour_space), enc.order)
+    assert bits_equal(back, quantize.dequantize(back.means, q, CodecParams(colour_space=colour_space)))
+    assert sorted(enc.order.tolist()) == list(range(s.num_splats))
+
+
+def test_every_position_is_within_gamma(scene: GaussianScene, cameras: list[Camera]) -> None:
+    """|decoded μ_j − μ_j| < γ_j = PF·l_j^min (Eq. 8.1), l_j^min the distance to the nearest camera."""
+    params = CodecParams(position_pf=1e-3)
+    enc = codec.encode_scene(scene, cameras, params)
+    centres = np.stack([c.center for c in cameras])
+    l_min = np.sqrt(((scene.means[:, None, :].astype(np.float64) - centres[None]) ** 2).sum(-1)).min(1)
+    gamma = params.position_pf * l_min[enc.order]
+    err = np.linalg.norm(enc.decoded.means.astype(np.float64) - scene.means[enc.order].astype(np.float64), axis=1)
+    floor = octree.gamma_floor(*octree.root_cube(scene.means))
+    assert np.all(err < np.maximum(gamma, floor))
+    assert np.all(err < gamma)  # the float32 floor is far below PF·l here
+    assert np.allclose(enc.gamma, gamma)
+    # the tolerance is used: positions are not needlessly exact
+    assert np.median(err / gamma) > 0.2
+
+
+def test_without_cameras_the_extent_rule_sets_gamma(scene: GaussianScene) -> None:
+    params = CodecParams(position_pf=1e-3)
+    enc = codec.encode_scene(scene, None, params)
+    m = np.median(scene.means.astype(np.float64), axis=0)
+    d = np.linalg.norm(scene.means - m, axis=1)
+    radius = np.percentile(d, 90)
+    gamma = params.position_pf * np.maximum(d, radius)[enc.order]
+    err = np.linalg.norm(enc.decoded.means.astype(np.float64) - scene.means[enc.order].astype(np.float64), axis=1)
+    assert np.all(err < gamma)
+    assert enc.header.position_rule == container.RULE_EXTENT
+    assert enc.header.extent_radius == pytest.approx(radius)
+
+
+def test_quantization_errors_are_half_a_step(scene: GaussianScene) -> None:
+    """Eq. 8.2: |x̂ − x| ≤ ½/PF (plus float32 rounding) for the log-scales and the SH; the opacity error is ½/PF
+    around the boost; the rotation is the canonical one up to the quantization of x, y, z."""
+    p = CodecParams(opacity_boost=0.25)
+    enc = codec.encode_scene(scene, None, p)
+    s, d = scene.subset(enc.order), enc.decoded
+    assert np.abs(d.log_scales - s.log_scales).max() <= 0.5 / p.scale_pf + 1e-5
+    assert np.abs(d.sh[:, 0] - s.sh[:, 0]).max() <= 0.5 / p.dc_pf + 1e-5
+    assert np.abs(d.sh[:, 1:] - s.sh[:, 1:]).max() <= 0.5 / p.ac_pf + 1e-5
+    alpha = 1 / (1 + np.exp(-s.opacity_logits.astype(np.float64)))
+    alpha_hat = 1 / (1 + np.exp(-d.opacity_logits.astype(np.float64)))
+    shift = alpha_hat - alpha - p.opacity_boost / p.opacity_pf
+    inside = (alpha > 1e-3) & (alpha < 1 - 1e-3)
+    assert np.abs(shift[inside]).max() <= 0.5 / p.opacity_pf + 1e-5
+    qc = quantize.canonical_quaternions(s.quats)
+    assert np.all(d.quats[:, 0] >= 0)
+    dot = np.abs((qc * d.quats.astype(np.float64)).sum(1)) / np.linalg.norm(d.quats, axis=1)
+    angle = 2 * np.degrees(np.arccos(np.clip(dot, -1, 1)))
+    assert np.median(angle) < 120.0 / p.rotation_pf  # degrees: a few steps of 1/PF in x, y, z
+
+
+def test_quaternion_sign_is_not_stored() -> None:
+    """q and −q are the same rotation: both encode to the same file (w ≥ 0 canonical form, 8.2.2)."""
+    rng = np.random.default_rng(3)
+    n = 300
+    base = GaussianScene(rng.normal(size=(n, 3)), rng.normal(size=(n, 3)) - 3, rng.normal(size=(n, 4)),
+                         rng.normal(size=n), rng.normal(size=(n, 4, 3)))
+    flipped = base.copy()
+    flipped.quats = -flipped.quats
+    assert codec.encode(base) == codec.encode(flipped)
+
+
+def test_dc_differences_invert() -> None:
+    q = np.random.default_rng(0).integers(-300, 300, size=(50, 3))
+    assert np.array_equal(quantize.dc_from_differences(quantize.dc_differences(q)), q)
+
+
+@pytest.mark.parametrize("layout", [0, 1, 2, 3])
+def test_stream_layouts_round_trip(layout: int) -> None:
+    rng = np.random.default_rng(layout)
+    for hi in (100, 30000, 2**30):
+        v = rng.integers(-hi, hi, size=(37, 5))
+        raw, width = streams.pack(v, layout, signed=True)
+        assert np.array_equal(streams.unpack(raw, 37, 5, width, layout, signed=True), v)
+    assert streams.width_for(streams.zigzag(np.array([-128, 127]))) == 1
+
+
+@pytest.mark.parametrize("frame_mode", [container.SINGLE_FRAME, container.PER_STREAM])
+@pytest.mark.parametrize("layout", [0, streams.COMPONENT_MAJOR | streams.BYTE_PLANES])
+def test_every_framing_decodes(scene: GaussianScene, frame_mode: int, layout: int) -> None:
+    enc = codec.encode_scene(scene, None, None, layout=layout, frame_mode=frame_mode)
+    assert bits_equal(codec.decode(enc.data), enc.decoded)
+
+
+def test_tiny_scenes() -> None:
+    for n in (0, 1, 2):
+        rng = np.random.default_rng(n)
+        s = GaussianScene(rng.normal(size=(n, 3)), rng.normal(size=(n, 3)), rng.normal(size=(n, 4)),
+                          rng.normal(size=n), rng.normal(size=(n, 16, 3)))
+        enc = codec.encode_scene(s)
+        back = codec.decode(enc.data)
+        assert back.num_splats == n and bits_equal(back, enc.decoded)
+
+
+def test_non_finite_input_is_refused(scene: GaussianScene) -> None:
+    bad = scene.copy()
+    bad.sh[3, 2, 1] = np.nan
+    with pytest.raises(InputError, match="non-finite sh"):
+        codec.encode(bad)
+
+
+# --- determinism -----------------------------------------------------------------------------------------------
+
+
+def test_identical_bytes_across_runs_and_thread_counts(scene: GaussianScene, cameras: list[Camera]) -> None:
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = codec.encode(scene, cameras)
+        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+        two = codec.encode(scene, cameras)
+    finally:
+        numba.set_num_threads(before)
+    assert one == two == codec.encode(scene.copy(), cameras)
+
+
+def test_identical_bytes_in_a_fresh_process(tmp_path: Path, scene: GaussianScene) -> None:
+    ply = tmp_path / "s.ply"
+    write_ply(scene, ply)
+    here = hashlib.sha256(codec.encode(read_ply(ply))).hexdigest()
+    code = ("import hashlib, sys; from splatpress import codec; from splatpress.scene import read_ply; "
+            "print(hashlib.sha256(codec.encode(read_ply(sys.argv[1]))).hexdigest())")
+    env = dict(os.environ, NUMBA_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, "-c", code, str(ply)], capture_output=True, text=True, env=env,
+                         check=True)
+    assert out.stdout.strip() == here
+
+
+# --- the octree ---------------------------------------------------------------------------------------------
+
+
+def test_hand_made_octree() -> None:
+    """Three splats in the unit cube, checked by hand.
+
+    A = (0,0,0) with γ = 0.5, B = (1,1,1) with γ = 0.2, C = (0.1,0.9,0.1) with γ = 0.5. The root centre (½,½,½)
+    is √3/2 ≈ 0.87 from A: split. Depth 1: A in octant 0, C in octant 2 (y high), B in octant 7 → root byte
+    0b10000101. Octant 0's centre (¼,¼,¼) is 0.43 < 0.5 from A: leaf. Octant 2's centre (¼,¾,¼) is 0.26 from C:
+    leaf. Octant 7's centre (¾,¾,¾) is 0.43 ≥ 0.2 from B: split, only octant 7 occupied (0b10000000); its centre
+    (⅞,⅞,⅞) is 0.22 ≥ 0.2: split again (0b10000000); (15/16, …) is 0.108 < 0.2: leaf.
+    """
+    means = np.array([[0, 0, 0], [1, 1, 1], [0.1, 0.9, 0.1]], dtype=np.float32)
+    tree = octree.build_octree(means, np.array([0.5, 0.2, 0.5]))
+    assert tree.occupancy.tolist() == [0b10000101, 0, 0, 0b10000000, 0b10000000, 0]
+    assert tree.leaf_counts.tolist() == [1, 1, 1]
+    assert tree.order.tolist() == [0, 2, 1]
+    pos = octree.decode_positions(tree.occupancy, tree.leaf_counts, tree.origin, tree.side)
+    assert pos.tolist() == [[0.25, 0.25, 0.25], [0.25, 0.75, 0.25], [0.9375, 0.9375, 0.9375]]
+
+
+def test_coincident_splats_share_a_leaf() -> None:
+    rng = np.random.default_rng(5)
+    means = np.concatenate([np.tile([[0.3, -0.2, 0.7]], (100, 1)), rng.normal(size=(200, 3))]).astype(np.float32)
+    gamma = np.full(300, 1e-4)
+    tree = octree.build_octree(means, gamma)
+    assert 100 in tree.leaf_counts.tolist() and tree.leaf_counts.sum() == 300
+    pos = octree.decode_positions(tree.occupancy, tree.leaf_counts, tree.origin, tree.side)
+    err = np.linalg.norm(pos.astype(np.float64) - means[tree.order], axis=1)
+    assert np.all(err < gamma)
+
+
+@pytest.mark.parametrize("where", [0.0, 1.0, 1000.0, 3e7, 1e-30])
+def test_near_coincident_splats_and_zero_tolerance_terminate(where: float) -> None:
+    """Splats one float32 ulp apart with γ = 0 (a splat at a camera centre): the float32 floor of γ ends the split
+    by depth 24, far inside the format's limit of 32."""
+    base = np.float32(where)
+    x = [base]
+    for _ in range(7):
+        x.append(np.nextafter(x[-1], np.float32(np.inf)))
+    means = np.array([[v, v, -v] for v in x] + [[base, base, base]] * 3, dtype=np.float32)
+    tree = octree.build_octree(means, np.zeros(len(means)))
+    status, depths, _ = octree.decode_leaves(tree.occupancy, tree.num_leaves)
+    assert status == octree.OK and depths.max() <= 25
+    pos = octree.decode_positions(tree.occupancy, tree.leaf_counts, tree.origin, tree.side)
+    g = octree.effective_gamma(means, np.zeros(len(means)))[tree.order]
+    err = np.linalg.norm(pos.astype(np.float64) - means[tree.order].astype(np.float64), axis=1)
+    assert np.all(err < g)
+
+
+def test_all_splats_identical_at_the_origin() -> None:
+    means = np.zeros((50, 3), dtype=np.float32)
+    tree = octree.build_octree(means, np.zeros(50))
+    assert tree.leaf_counts.tolist() == [50]
+    pos = octree.decode_positions(tree.occupancy, tree.leaf_counts, tree.origin, tree.side)
+    assert np.abs(pos).max() < 1e-36
+
+
+def test_octree_decoder_refuses_malformed_trees() -> None:
+    deep = np.array([1] * 40 + [0], dtype=np.uint8)
+    assert octree.decode_leaves(deep, 1)[0] == octree.ERR_TOO_DEEP
+    assert octree.decode_leaves(np.array([3, 0], dtype=np.uint8), 2)[0] == octree.ERR_TRUNCATED
+    assert octree.decode_leaves(np.array([3, 0, 0, 0], dtype=np.uint8), 2)[0] == octree.ERR_TRAILING
+    assert octree.decode_leaves(np.array([3, 0, 0], dtype=np.uint8), 1)[0] == octree.ERR_TOO_MANY_LEAVES
+    assert octree.decode_leaves(np.array([3, 0, 0], dtype=np.uint8), 3)[0] == octree.ERR_TOO_FEW_LEAVES
+    assert octree.decode_leaves(np.array([255] + [0] * 8, dtype=np.uint8), 8)[0] == octree.OK
+
+
+# --- the container refuses bad files --------------------------------------------------------------------------
+
+
+def test_bad_files_get_one_line_errors(scene: GaussianScene) -> None:
+    data = codec.encode(scene)
+    cases = {
+        "bad magic": b"PLY\n" + data[4:],
+        "truncated header": data[:10],
+        "checksum": data[:-1] + bytes([data[-1] ^ 1]),
+        "checksum ": data[:len(data) // 2],
+        "version": data[:8] + struct.pack("<H", 9) + data[10:],
+    }
+    for expected, bad in cases.items():
+        with pytest.raises(CorruptFileError, match=expected.strip()) as info:
+            codec.decode(bad, "f.splatpress")
+        assert "\n" not in str(info.value) and str(info.value).startswith("f.splatpress: ")
+
+
+@pytest.mark.parametrize("offset, value, expected", [
+    (16, 1 << 31, "more than the format allows"),
+    (16, 60000, "decodes to"),
+    (24, 10**6, "leaves cannot hold"),
+    (20, 1, "nodes do not fit"),
+    (28, 7, "SH degree"),
+    (140, 3, "invalid width"),
+])
+def test_forged_counts_are_refused_before_allocating(scene: GaussianScene, offset: int, value: int,
+                                                     expected: str) -> None:
+    data = bytearray(codec.encode(scene))
+    fmt = "<B" if offset in (28, 140) else "<I"
+    struct.pack_into(fmt, data, offset, value)
+    with pytest.raises(CorruptFileError, match=expected):
+        codec.decode(refix_crc(bytes(data)))
+
+
+def test_forged_frame_lengths_and_pfs(scene: GaussianScene) -> None:
+    data = codec.encode(scene)
+    h = codec.read_header(data)
+    table = container._FIXED.size + 2 * len(container.STREAMS)
+    forged = bytearray(data)
+    struct.pack_into("<QQ", forged, table, h.frame_lengths[0] + 5, h.frame_lengths[1] - 5)
+    with pytest.raises(CorruptFileError):
+        codec.decode(refix_crc(bytes(forged)))
+    forged = bytearray(data)
+    struct.pack_into("<d", forged, 84, math.nan)
+    with pytest.raises(CorruptFileError, match="precision factor"):
+        codec.decode(refix_crc(bytes(forged)))
+
+
+def test_zip_bomb_is_refused() -> None:
+    """A small file may not describe a huge scene: one byte per splat beyond 65,536 splats."""
+    n = 200_000
+    s = GaussianScene(np.zeros((n, 3)), np.zeros((n, 3)), np.tile([1.0, 0, 0, 0], (n, 1)), np.zeros(n),
+                      np.zeros((n, 1, 3)))
+    with pytest.raises(InputError, match="under one byte per splat"):
+        codec.encode(s)
+
+
+# --- files and the command line -------------------------------------------------------------------------------
+
+
+def test_cli_compress_info_decompress(tmp_path: Path, scene: GaussianScene, capsys) -> None:
+    from splatpress.camera_io import write_cameras_json
+    from splatpress.example import example_cameras
+
+    model = tmp_path / "model"
+    write_ply(scene, model / "point_cloud" / "iteration_7000" / "point_cloud.ply")
+    write_cameras_json(example_cameras(8, 64, 48), model / "cameras.json")
+    out = tmp_path / "scene.splatpress"
+    assert main(["compress", "-m", str(model), "-o", str(out), "--no-cull", "--no-compact"]) == 0
+    assert main(["compress", "-m", str(model), "-o", str(tmp_path / "x")]) == 2
+    capsys.readouterr()
+    assert main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "splats          1,500" in text and "nearest camera" in text and "iteration       7000" in text
+    for cls in ("position", "scale", "opacity", "rotation", "dc", "ac", "total"):
+        assert f"\n{cls} " in text
+    assert main(["decompress", str(out), "-o", str(tmp_path / "out.ply")]) == 0
+    back = read_ply(tmp_path / "out.ply")
+    assert bits_equal(back, codec.decode(out.read_bytes()))
+    assert main(["decompress", str(out), "-o", str(tmp_path / "folder")]) == 0
+    assert (tmp_path / "folder" / "point_cloud" / "iteration_7000" / "point_cloud.ply").is_file()
+    assert main(["info", str(tmp_path / "out.ply")]) == 0  # the ply path still works
+    (tmp_path / "bad.splatpress").write_bytes(out.read_bytes()[:-3])
+    capsys.readouterr()
+    assert main(["decompress", str(tmp_path / "bad.splatpress"), "-o", str(tmp_path / "bad.ply")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "checksum" in err
+    assert not (tmp_path / "bad.ply").exists()
