@@ -1,0 +1,137 @@
+"""The score pass against brute force: remove each splat, re-render, measure (thesis Eq. 5.2, 6.2–6.5)."""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+import pytest
+from removal_twin import dense_delta_se
+
+from splatpress.cameras import look_at
+from splatpress.example import example_cameras, example_scene
+from splatpress.render import render
+from splatpress.scene import GaussianScene
+from splatpress.score import score_camera, score_views
+
+
+def brute_force_delta_se(scene: GaussianScene, camera, gt: np.ndarray) -> np.ndarray:
+    """ΔSE_j by definition: the squared error (clamped render, float64) without splat j minus with it."""
+    gt64 = gt.astype(np.float64)
+
+    def se(s: GaussianScene) -> float:
+        return float(((np.clip(render(s, camera).rgb.astype(np.float64), 0, 1) - gt64) ** 2).sum())
+
+    base = se(scene)
+    out = np.zeros(scene.num_splats)
+    keep = np.ones(scene.num_splats, bool)
+    for j in range(scene.num_splats):
+        keep[j] = False
+        out[j] = se(scene.subset(keep)) - base
+        keep[j] = True
+    return out
+
+
+def agreement(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float, int]:
+    """Fractions within 1 % and 5 % over splats whose |ΔSE| exceeds 1e-6 of the largest, and their count."""
+    big = np.abs(truth) > 1e-6 * np.abs(truth).max()
+    rel = np.abs(estimate[big] - truth[big]) / np.abs(truth[big])
+    return float((rel < 0.01).mean()), float((rel < 0.05).mean()), int(big.sum())
+
+
+def opaque_shell(n: int, seed: int) -> GaussianScene:
+    """Overlapping, nearly opaque splats (opacities 0.88–0.99) on a sphere: pixels stop early, so removals move it."""
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(n, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    m = 16
+    sh = rng.normal(0, 0.1, (n, m, 3))
+    sh[:, 0] = rng.normal(0, 0.8, (n, 3))
+    op = rng.uniform(0.88, 0.99, n)
+    return GaussianScene(v, np.log(rng.uniform(0.04, 0.09, (n, 3))), rng.normal(size=(n, 4)),
+                         np.log(op / (1 - op)), sh)
+
+
+@pytest.fixture(scope="module")
+def cases():
+    """Two scenes, each with a camera and a reference image that differs from the render (so ΔSE has both signs)."""
+    cam_a = example_cameras(4, 64, 48)[1]
+    surface = example_scene(1200, seed=1)
+    gt_a = np.clip(render(example_scene(1200, seed=2), cam_a).rgb, 0, 1)
+    shell = opaque_shell(1500, seed=4)
+    cam_b = look_at(np.array([0.0, -3.2, 0.6]), np.zeros(3), np.array([0.0, 0.0, 1.0]), 56, 44, math.radians(50))
+    rng = np.random.default_rng(5)
+    gt_b = np.clip(render(shell, cam_b).rgb + rng.normal(0, 0.05, (44, 56, 3)), 0, 1).astype(np.float32)
+    return [("surface", surface, cam_a, gt_a), ("opaque shell", shell, cam_b, gt_b)]
+
+
+@pytest.fixture(scope="module")
+def dense(cases):
+    return {name: dense_delta_se(scene, cam, gt) for name, scene, cam, gt in cases}
+
+
+def test_exact_delta_se_matches_brute_force_rendering(cases) -> None:
+    """End to end: remove each splat, re-render with the renderer, measure. The float32 re-render's own rounding
+    (~1e-7 per pixel) is the noise floor here; the dense reference below has none."""
+    name, scene, cam, gt = cases[0]
+    within1, within5, count = agreement(score_camera(scene, cam, gt).delta_se, brute_force_delta_se(scene, cam, gt))
+    assert count > 300
+    assert within1 >= 0.99, within1
+    assert within5 == 1.0, within5
+
+
+def test_exact_delta_se_matches_dense_removal(cases, dense) -> None:
+    for name, scene, cam, gt in cases:
+        within1, within5, count = agreement(score_camera(scene, cam, gt).delta_se, dense[name])
+        assert count > 300, name
+        assert within1 >= 0.99, (name, within1)
+        assert within5 == 1.0, (name, within5)
+
+
+def test_thesis_formula_is_worse_where_the_stop_moves(cases, dense) -> None:
+    """On the opaque shell the thesis's K' = K assumption fails for a visible share of splats."""
+    name, scene, cam, gt = cases[1]
+    thesis = agreement(score_camera(scene, cam, gt, exact=False).delta_se, dense[name])
+    exact = agreement(score_camera(scene, cam, gt).delta_se, dense[name])
+    assert thesis[0] < 0.9 and exact[0] >= 0.99
+
+
+def test_contributions_sum_to_the_rendered_alpha(cases) -> None:
+    """Σ_k T_k α_k = 1 − T_final per pixel (Eq. 3.5–3.6), so summed contributions equal the summed alpha."""
+    for _, scene, cam, gt in cases:
+        cs = score_camera(scene, cam, gt)
+        alpha = render(scene, cam).alpha.astype(np.float64).sum()
+        assert cs.contribution.sum() == pytest.approx(alpha, rel=1e-5)
+        assert (cs.contribution >= 0).all()
+
+
+def test_removing_an_invisible_splat_changes_nothing(cases) -> None:
+    _, scene, cam, gt = cases[0]
+    far = scene.copy()
+    far.means[0] = cam.center - 5.0 * cam.R[2]  # behind the camera
+    cs = score_camera(far, cam, gt)
+    assert cs.contribution[0] == 0.0 and cs.delta_se[0] == 0.0
+
+
+def test_deterministic_across_runs_and_threads(cases) -> None:
+    _, scene, cam, gt = cases[1]
+    before = numba.get_num_threads()
+    try:
+        runs = []
+        for threads in (1, 2, 2):
+            numba.set_num_threads(threads)
+            cs = score_camera(scene, cam, gt)
+            runs.append((cs.contribution.tobytes(), cs.delta_se.tobytes()))
+    finally:
+        numba.set_num_threads(before)
+    assert runs[0] == runs[1] == runs[2]
+
+
+def test_score_views_normalises_as_eq_5_3(cases) -> None:
+    name, scene, cam, gt = cases[0]
+    one = score_camera(scene, cam, gt)
+    both = score_views(scene, [(cam, gt), (cam, gt)], progress=False)
+    np.testing.assert_allclose(both.contribution, one.contribution / one.pixels)
+    np.testing.assert_allclose(both.delta_se, 2 * one.delta_se)
+    assert both.values == 2 * 3 * one.pixels
