@@ -135,3 +135,9 @@ def test_score_views_normalises_as_eq_5_3(cases) -> None:
     np.testing.assert_allclose(both.contribution, one.contribution / one.pixels)
     np.testing.assert_allclose(both.delta_se, 2 * one.delta_se)
     assert both.values == 2 * 3 * one.pixels
+
+
+def test_squared_error_matches_the_render(cases) -> None:
+    for _, scene, cam, gt in cases:
+        se = float(((np.clip(render(scene, cam).rgb.astype(np.float64), 0, 1) - gt.astype(np.float64)) ** 2).sum())
+        assert score_camera(scene, cam, gt).squared_error == pytest.approx(se, rel=1e-6)

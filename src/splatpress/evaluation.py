@@ -66,6 +66,8 @@ def evaluate_scene(scene: GaussianScene, views: list[View], use_lpips: bool = Tr
             report.lpips_note = f"LPIPS unavailable: {reason}"
     else:
         report.lpips_note = "LPIPS not requested"
+    if views:
+        render(scene, views[0].camera)  # warm-up, so the first view's time is not the kernels' loading
     for view in tqdm(views, desc="evaluate", unit="view", disable=not progress):
         if view.image is None:
             raise ValueError(f"view {view.camera.name} has no image")

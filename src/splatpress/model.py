@@ -57,3 +57,28 @@ def load_model(model: str | os.PathLike[str]) -> Model:
     if folder is not None and (folder / "cameras.json").is_file():
         cameras = read_cameras_json(folder / "cameras.json")
     return Model(scene, ply, cameras, iteration)
+
+
+DEFAULT_ITERATION = 30000
+
+
+def write_model(scene: GaussianScene, output: str | os.PathLike[str], cameras: list[Camera] | None = None,
+                iteration: int | None = None) -> Path:
+    """Write ``scene`` as a ``.ply`` (``output`` ending in ``.ply``) or as an INRIA model folder
+    (``point_cloud/iteration_N/point_cloud.ply``, ``cfg_args`` and, given cameras, ``cameras.json``).
+    Returns the ply's path."""
+    from splatpress.camera_io import write_cameras_json
+    from splatpress.fileio import atomic_write
+    from splatpress.scene import write_ply
+
+    out = Path(output)
+    if out.suffix.lower() == ".ply":
+        write_ply(scene, out)
+        return out
+    ply = out / "point_cloud" / f"iteration_{DEFAULT_ITERATION if iteration is None else iteration}" / "point_cloud.ply"
+    write_ply(scene, ply)
+    if cameras:
+        write_cameras_json(cameras, out / "cameras.json")
+    with atomic_write(out / "cfg_args") as handle:
+        handle.write(f"Namespace(sh_degree={scene.sh_degree}, white_background=False)".encode())
+    return ply

@@ -74,8 +74,9 @@ def _clip01(v: float) -> float:
 
 
 @numba.njit(cache=True)
-def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background, exact, contrib, dse):
-    """Score one tile: fills ``contrib`` and ``dse`` at this tile's intersections (list positions)."""
+def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background, exact, contrib, dse) -> float:
+    """Score one tile: fills ``contrib`` and ``dse`` at this tile's intersections (list positions); returns the
+    tile's squared error of the rendered (clamped) image against ``gt``."""
     x0 = (tile % tiles_x) * TILE
     y0 = (tile // tiles_x) * TILE
     tw = min(TILE, width - x0)
@@ -210,11 +211,14 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
 
     # per pixel: the rendered (clamped) colour and its squared error
     shown = np.zeros((TILE_PIXELS, 3), np.float64)
+    tile_se = 0.0
     for ly in range(th):
         for lx in range(tw):
             p = ly * TILE + lx
             for ch in range(3):
                 shown[p, ch] = _clip01(float(final_col[p, ch]) + float(final_t[p]) * background[ch])
+                e = shown[p, ch] - float(gt[y0 + ly, x0 + lx, ch])
+                tile_se += e * e
 
     # the stop splat: it is not composited, but removing it lets the pixel go on (the shadow colour)
     if exact:
@@ -300,15 +304,17 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 trans2[p] = t * (_ONE - alpha)
         contrib[j] += acc_i
         dse[j] += acc_d
+    return tile_se
 
 
 @numba.njit(parallel=True, cache=True)
 def _score_kernel(tile_order, offsets, ranks, pack, width, height, tiles_x, gt, background, exact, contrib, dse,
-                  lanes):
+                  tile_se, lanes):
     for lane in prange(lanes):
         for k in range(lane, tile_order.shape[0], lanes):
-            score_tile(tile_order[k], offsets, ranks, pack, width, height, tiles_x, gt, background, exact, contrib,
-                       dse)
+            tile = tile_order[k]
+            tile_se[tile] = score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background, exact,
+                                       contrib, dse)
 
 
 @numba.njit(cache=True)
@@ -325,6 +331,7 @@ class CameraScore:
     contribution: np.ndarray
     delta_se: np.ndarray
     pixels: int
+    squared_error: float  # of the rendered, clamped image against the reference
 
 
 def score_camera(scene: GaussianScene, camera: Camera, image: np.ndarray, exact: bool = True,
@@ -341,13 +348,14 @@ def score_camera(scene: GaussianScene, camera: Camera, image: np.ndarray, exact:
     n_int = bins.num_intersections
     contrib_int = np.zeros(n_int, np.float64)
     dse_int = np.zeros(n_int, np.float64)
+    tile_se = np.zeros(bins.tiles_x * bins.tiles_y, np.float64)
     _score_kernel(balanced_tile_order(bins), bins.offsets, bins.ranks, pack, camera.width, camera.height,
-                  bins.tiles_x, gt, bg, exact, contrib_int, dse_int, numba.get_num_threads())
+                  bins.tiles_x, gt, bg, exact, contrib_int, dse_int, tile_se, numba.get_num_threads())
     contribution = np.zeros(scene.num_splats, np.float64)
     delta_se = np.zeros(scene.num_splats, np.float64)
     _reduce_by_splat(bins.ids, contrib_int, contribution)
     _reduce_by_splat(bins.ids, dse_int, delta_se)
-    return CameraScore(contribution, delta_se, camera.width * camera.height)
+    return CameraScore(contribution, delta_se, camera.width * camera.height, float(tile_se.sum()))
 
 
 @dataclass
@@ -362,10 +370,15 @@ class SceneScore:
     contribution: np.ndarray
     delta_se: np.ndarray
     values: int  # pixels × channels summed over the cameras
+    squared_error: float  # of the current renders against the references, summed
 
     @property
     def delta_mse(self) -> np.ndarray:
         return self.delta_se / max(self.values, 1)
+
+    @property
+    def mse(self) -> float:
+        return self.squared_error / max(self.values, 1)
 
 
 def score_views(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], exact: bool = True,
@@ -375,11 +388,13 @@ def score_views(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]]
     contribution = np.zeros(scene.num_splats, np.float64)
     delta_se = np.zeros(scene.num_splats, np.float64)
     values = 0
+    squared_error = 0.0
     for index, (camera, image) in enumerate(tqdm(views, desc=desc, unit="view", disable=not progress, leave=False)):
         cs = score_camera(scene, camera, image, exact, background)
         contribution += cs.contribution / cs.pixels
         delta_se += cs.delta_se
         values += 3 * cs.pixels
+        squared_error += cs.squared_error
         if on_camera is not None:
             on_camera(index, cs)
-    return SceneScore(contribution / max(len(views), 1), delta_se, values)
+    return SceneScore(contribution / max(len(views), 1), delta_se, values, squared_error)

@@ -8,12 +8,11 @@ from pathlib import Path
 from splatpress.codec import Encoded, container, decode, encode_scene, read_header
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.params import CodecParams
-from splatpress.fileio import atomic_write, atomic_write_bytes
-from splatpress.scene import GaussianScene, write_ply
+from splatpress.fileio import atomic_write_bytes
+from splatpress.model import write_model
+from splatpress.scene import GaussianScene
 
 SUFFIX = ".splatpress"
-#: Iteration folder written when the compressed file does not know its model's training iteration.
-DEFAULT_ITERATION = 30000
 
 
 def compress_model(model: str | os.PathLike[str], output: str | os.PathLike[str],
@@ -48,16 +47,7 @@ def decompress_file(path: str | os.PathLike[str], output: str | os.PathLike[str]
     data = read_compressed(path)
     header = read_header(data, str(path))
     scene = decode(data, str(path))
-    out = Path(output)
-    if out.suffix.lower() == ".ply":
-        write_ply(scene, out)
-        return scene, out
-    iteration = DEFAULT_ITERATION if header.iteration is None else header.iteration
-    ply = out / "point_cloud" / f"iteration_{iteration}" / "point_cloud.ply"
-    write_ply(scene, ply)
-    with atomic_write(out / "cfg_args") as handle:
-        handle.write(f"Namespace(sh_degree={scene.sh_degree}, white_background=False)".encode())
-    return scene, ply
+    return scene, write_model(scene, output, iteration=header.iteration)
 
 
 def class_sizes(header: container.Header) -> dict[str, tuple[int, int | None]]:

@@ -1,0 +1,179 @@
+"""The culling controller (thesis 6.3, design 1; the k-d tree design 2 of 6.3.2 as an option).
+
+Each iteration scores the current scene against the reference images (:mod:`splatpress.score`), then removes a
+set S of splats:
+
+- candidates C = {j : ΔMSE_j < ΔMSE_MAX};
+- cull_budget = Σ_{k ∈ C} I_k / iterations_left (Eq. 6.11);
+- design 1 adds candidates to S in ascending m(ΔMSE_j / ΔMSE_MAX) (Eq. 6.13) until Σ_{k ∈ S} I_k ≥ cull_budget
+  (Eq. 6.12); m keeps small |x| first and spreads negative ΔMSE over iterations;
+- design 2 instead takes as many candidates as possible that are pairwise far apart in space, through a k-d tree
+  in which a splat descends only when |μ_i − P_i| > A·Σ_ii (Eq. 6.14).
+
+Removed splats are first disabled (opacity 0) and the arrays compacted once disabled splats exceed 5 %. Every
+iteration logs the splats left, the estimated ΔMSE of S (the culling approximation, Eq. 6.6), the real ΔMSE
+measured at the next scoring pass, and the PSNR against the references (Fig. 6.8).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from tqdm import tqdm
+
+from splatpress.cameras import Camera
+from splatpress.scene import GaussianScene
+from splatpress.score import score_views
+
+DISABLED_LOGIT = np.float32(-1e4)  # sigmoid → 0: the splat never reaches α ≥ 1/255
+COMPACT_FRACTION = 0.05
+
+
+def mapping(x: np.ndarray, a: float = 0.3) -> np.ndarray:
+    """m(x) of Eq. 6.13: x for x ≥ 0; a²/(2(1−a))·(sqrt(1 − 4(1−a)x/a²) − 1) for x < 0."""
+    x = np.asarray(x, dtype=np.float64)
+    neg = a * a / (2.0 * (1.0 - a)) * (np.sqrt(np.maximum(1.0 - 4.0 * (1.0 - a) * x / (a * a), 0.0)) - 1.0)
+    return np.where(x >= 0.0, x, neg)
+
+
+def cull_budget(contribution: np.ndarray, candidates: np.ndarray, iterations_left: int) -> float:
+    """Eq. 6.11: the candidates' total contribution spread over the iterations left."""
+    return float(contribution[candidates].sum()) / max(iterations_left, 1)
+
+
+def select_design1(delta_mse: np.ndarray, contribution: np.ndarray, dmse_max: float, iterations_left: int,
+                   a: float = 0.3) -> np.ndarray:
+    """Indices of S for design 1 (Eq. 6.11–6.13), in the order they were added."""
+    candidates = np.flatnonzero(delta_mse < dmse_max)
+    if candidates.size == 0:
+        return candidates
+    budget = cull_budget(contribution, candidates, iterations_left)
+    keys = mapping(delta_mse[candidates] / dmse_max, a)
+    ordered = candidates[np.argsort(keys, kind="stable")]
+    if iterations_left <= 1:
+        return ordered
+    spent = np.cumsum(contribution[ordered])
+    count = int(np.searchsorted(spent, budget, side="left")) + 1  # include the splat that reaches the budget
+    return ordered[: min(count, ordered.size)]
+
+
+def select_design2(delta_mse: np.ndarray, dmse_max: float, means: np.ndarray, variances: np.ndarray,
+                   strictness: float = 3.0) -> np.ndarray:
+    """Indices of S for design 2 (6.3.2): a k-d tree over the candidates in which a splat descends only when it is
+    far from the splitting plane (Eq. 6.14: |μ_i − P_i| > A·Σ_ii, A = ``strictness``); splats that stay at a node
+    straddle its plane. S takes, bottom up, as many splats as possible such that every root-to-leaf path holds at
+    most one of them, so any two splats of S are separated by some plane they are both far from."""
+    candidates = np.flatnonzero(delta_mse < dmse_max)
+    chosen: list[int] = []
+
+    def build(idx: np.ndarray, depth: int) -> bool:
+        """Choose within ``idx``; returns whether a splat was chosen somewhere below (blocking this path)."""
+        if idx.size == 0:
+            return False
+        if idx.size == 1 or depth > 64:
+            chosen.append(int(idx[0]))
+            return True
+        pts = means[idx]
+        axis = int(np.argmax(pts.var(axis=0)))
+        plane = float(pts[:, axis].mean())
+        offset = pts[:, axis] - plane
+        far = np.abs(offset) > strictness * variances[idx, axis]
+        left, right, stay = idx[far & (offset < 0)], idx[far & (offset >= 0)], idx[~far]
+        if stay.size == idx.size:  # nobody can descend: they all straddle the plane, keep one
+            chosen.append(int(idx[0]))
+            return True
+        below = build(left, depth + 1) | build(right, depth + 1)
+        if not below and stay.size:
+            chosen.append(int(stay[0]))
+            return True
+        return below
+
+    build(candidates, 0)
+    return np.sort(np.asarray(chosen, dtype=np.int64))
+
+
+@dataclass
+class CullIteration:
+    iteration: int
+    splats_left: int
+    removed: int
+    estimated_dmse: float  # Σ_{j ∈ S} ΔMSE_j
+    real_dmse: float | None  # MSE after the removal minus MSE before, measured at the next pass
+    psnr: float  # of the scene at the start of the iteration against the references
+
+
+@dataclass
+class CullReport:
+    initial_splats: int
+    final_splats: int
+    initial_psnr: float
+    final_psnr: float
+    iterations: list[CullIteration] = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        return {**{k: v for k, v in asdict(self).items() if k != "iterations"},
+                "iterations": [asdict(it) for it in self.iterations]}
+
+
+def _psnr(mse: float) -> float:
+    return 10.0 * math.log10(1.0 / mse) if mse > 0 else math.inf
+
+
+def cull(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], iterations: int = 32,
+         dmse_max: float = 5e-10, a: float = 0.3, design: int = 1, exact: bool = True, strictness: float = 3.0,
+         progress: bool = True) -> tuple[GaussianScene, CullReport]:
+    """Remove splats whose removal costs little against the (camera, reference image) ``views``.
+
+    Returns the culled scene (splats in their original order) and the per-iteration log.
+    """
+    if design not in (1, 2):
+        raise ValueError(f"culling design must be 1 or 2, not {design}")
+    work = scene.copy()
+    index = np.arange(scene.num_splats)  # original index of each row of `work`
+    enabled = np.ones(scene.num_splats, bool)
+    report: CullReport | None = None
+    last: CullIteration | None = None
+    last_mse = 0.0
+    bar = tqdm(range(iterations), desc="cull", unit="iter", disable=not progress)
+    for it in bar:
+        scores = score_views(work, views, exact=exact, progress=progress, desc=f"score {it + 1}/{iterations}")
+        mse = scores.mse
+        if report is None:
+            report = CullReport(scene.num_splats, scene.num_splats, _psnr(mse), _psnr(mse))
+        if last is not None:
+            last.real_dmse = mse - last_mse
+        dmse = np.where(enabled, scores.delta_mse, np.inf)
+        if design == 1:
+            chosen = select_design1(dmse, scores.contribution, dmse_max, iterations - it, a)
+        else:
+            variances = np.exp(2.0 * work.log_scales.astype(np.float64)).max(axis=1)
+            chosen = select_design2(dmse, dmse_max, work.means.astype(np.float64),
+                                    np.repeat(variances[:, None], 3, axis=1), strictness)
+        last = CullIteration(it, int(enabled.sum()), int(chosen.size), float(dmse[chosen].sum()) if chosen.size else
+                             0.0, None, _psnr(mse))
+        report.iterations.append(last)
+        last_mse = mse
+        enabled[chosen] = False
+        work.opacity_logits[chosen] = DISABLED_LOGIT
+        disabled = int((~enabled).sum())
+        if disabled > COMPACT_FRACTION * enabled.size:
+            work = work.subset(enabled)
+            index = index[enabled]
+            enabled = np.ones(work.num_splats, bool)
+        bar.set_postfix(splats=int(enabled.sum()), psnr=f"{_psnr(mse):.2f}")
+    final = work.subset(enabled)
+    index = index[enabled]
+    if report is None:  # zero iterations
+        mse = score_views(work, views, exact=exact, progress=False).mse
+        report = CullReport(scene.num_splats, scene.num_splats, _psnr(mse), _psnr(mse))
+    else:
+        mse = score_views(final, views, exact=exact, progress=progress, desc="final score").mse
+        if last is not None:
+            last.real_dmse = mse - last_mse
+    report.final_splats = final.num_splats
+    report.final_psnr = _psnr(mse)
+    order = np.argsort(index, kind="stable")
+    return final.subset(order), report
