@@ -11,6 +11,8 @@ from collections.abc import Sequence
 from splatpress import __version__
 from splatpress.errors import InputError, SplatpressError
 
+DEFAULT_TRAIN_ITERATIONS = 7000
+
 
 def _set_threads(threads: int | None) -> None:
     if threads:
@@ -131,6 +133,27 @@ def cmd_decompress(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_cull(args: argparse.Namespace) -> int:
+    from splatpress.pipeline import cull_model
+
+    report, ply, kind = cull_model(args.model, args.output, source=args.source, resolution=args.resolution,
+                                   iterations=args.iterations, dmse_max=args.dmse_max, design=args.design,
+                                   exact=not args.thesis_formula, progress=not args.quiet)
+    print(f"{'iter':>4} {'splats':>10} {'removed':>9} {'est. dMSE':>11} {'real dMSE':>11} {'PSNR':>8}")
+    for it in report.iterations:
+        real = f"{it.real_dmse:11.3e}" if it.real_dmse is not None else f"{'':>11}"
+        print(f"{it.iteration:4d} {it.splats_left:10,d} {it.removed:9,d} {it.estimated_dmse:11.3e} {real} "
+              f"{it.psnr:8.3f}")
+    kept = report.final_splats / max(report.initial_splats, 1)
+    print(f"culled {report.initial_splats:,} -> {report.final_splats:,} splats ({100 * (1 - kept):.1f} % removed), "
+          f"PSNR against {kind}: {report.initial_psnr:.3f} -> {report.final_psnr:.3f} dB; wrote {ply}")
+    if args.json:
+        data = report.to_json()
+        data["references"] = kind
+        _write_json(data, args.json)
+    return 0
+
+
 def cmd_example(args: argparse.Namespace) -> int:
     from splatpress.example import make_example
 
@@ -183,6 +206,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="a .splatpress file")
     p.add_argument("-o", "--output", required=True, help="OUT.ply, or a folder for an INRIA model layout")
     p.set_defaults(func=cmd_decompress)
+
+
+    p = sub.add_parser("cull", parents=[common], help="remove the splats that matter least (thesis chapter 6)")
+    p.add_argument("-m", "--model", required=True, help="INRIA model folder or a .ply")
+    p.add_argument("-s", "--source", help="training data; without it the model's own renders are the reference")
+    p.add_argument("-o", "--output", required=True, help="OUT.ply, or a folder for an INRIA model layout")
+    p.add_argument("-r", "--resolution", type=int, default=-1, help="3DGS resolution rule for the reference views")
+    p.add_argument("--iterations", type=int, default=32, help="culling iterations (default 32)")
+    p.add_argument("--dmse-max", type=float, default=5e-10, help="largest ΔMSE a removal may cost (default 5e-10)")
+    p.add_argument("--design", type=int, choices=[1, 2], default=1,
+                   help="1: contribution budget (default); 2: spatially dispersed k-d tree selection")
+    p.add_argument("--thesis-formula", action="store_true",
+                   help="score removals with the thesis's fixed-stop formula instead of the exact one")
+    p.add_argument("--json", help="write the per-iteration report as JSON")
+    p.set_defaults(func=cmd_cull)
 
     p = sub.add_parser("example", parents=[common], help="write a small generated example dataset and model")
     p.add_argument("output", help="output folder")
