@@ -94,3 +94,30 @@ def test_render_without_cameras_names_the_problem(tmp_path: Path, example: Path)
     proc = _run("render", "-m", str(ply), "-o", str(tmp_path / "o"))
     assert proc.returncode == 2
     assert "no cameras.json" in proc.stderr
+
+
+def test_cull_command(example: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    report = tmp_path / "cull.json"
+    out = tmp_path / "culled"
+    args = ["cull", "-q", "-m", str(example / "model"), "-s", str(example / "data"), "-r", "2", "-o", str(out),
+            "--iterations", "3", "--json", str(report)]
+    assert main(args) == 0
+    data = json.loads(report.read_text())
+    assert data["references"] == "source photos"
+    assert len(data["iterations"]) == 3
+    assert data["final_splats"] < data["initial_splats"] == 4000
+    from splatpress.model import load_model
+
+    culled = load_model(out)
+    assert culled.scene.num_splats == data["final_splats"]
+    assert culled.cameras is not None and len(culled.cameras) == 16
+    assert "removed" in capsys.readouterr().out
+
+
+def test_cull_self_referenced_bare_ply(example: Path, tmp_path: Path) -> None:
+    ply = next((example / "model" / "point_cloud").rglob("point_cloud.ply"))
+    out = tmp_path / "self.ply"
+    proc = _run("cull", "-q", "-m", str(ply), "-o", str(out), "--iterations", "2")
+    assert proc.returncode == 0, proc.stderr
+    assert "cameras around the scene" in proc.stdout
+    assert out.is_file()
