@@ -1,0 +1,39 @@
+"""Peak memory of culling a large scene: a generated 1,000,000-splat scene, 100 self-referenced cameras.
+
+Memory does not grow with the iteration count (scores stream over the cameras into per-splat sums), so one
+iteration shows the peak. Run under ``/usr/bin/time -v`` and read "Maximum resident set size":
+
+    /usr/bin/time -v python benchmarks/cull_memory.py [--splats 1000000] [--cameras 100] [--iterations 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+
+from splatpress.cull import cull
+from splatpress.example import example_scene
+from splatpress.reference import cameras_around, self_reference
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--splats", type=int, default=1_000_000)
+    parser.add_argument("--cameras", type=int, default=100)
+    parser.add_argument("--iterations", type=int, default=1)
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--height", type=int, default=480)
+    args = parser.parse_args()
+    start = time.perf_counter()
+    scene = example_scene(args.splats)
+    views = self_reference(scene, cameras_around(scene, args.cameras, args.width, args.height))
+    culled, report = cull(scene, views, iterations=args.iterations)
+    peak_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    print(f"{args.splats:,} splats, {args.cameras} cameras at {args.width}x{args.height}, {args.iterations} "
+          f"iteration(s): {report.final_splats:,} left, peak RSS {peak_gib:.2f} GiB, "
+          f"{time.perf_counter() - start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
