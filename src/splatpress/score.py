@@ -277,14 +277,22 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 e_b = float(final_col[p, 2])
                 t_end = float(final_t[p])
                 if exact:
-                    threshold = _T_STOP * (_ONE - alpha)
-                    for e in range(tail_start[p], tail_start[p + 1]):
-                        if tails[e, 0] < threshold:
-                            break
-                        t_end = float(tails[e, 0])
-                        e_r = float(tails[e, 1])
-                        e_g = float(tails[e, 2])
-                        e_b = float(tails[e, 3])
+                    # the tail's T decreases: binary-search the first entry below the moved stop; the entries
+                    # before it are composited once splat j is gone
+                    threshold = float(_T_STOP * (_ONE - alpha))
+                    lo = tail_start[p]
+                    hi = tail_start[p + 1]
+                    while lo < hi:
+                        mid = (lo + hi) // 2
+                        if tails[mid, 0] < threshold:
+                            hi = mid
+                        else:
+                            lo = mid + 1
+                    if lo > tail_start[p]:
+                        t_end = tails[lo - 1, 0]
+                        e_r = tails[lo - 1, 1]
+                        e_g = tails[lo - 1, 2]
+                        e_b = tails[lo - 1, 3]
                 d = 0.0
                 gy = y0 + ly
                 gx = x0 + lx
