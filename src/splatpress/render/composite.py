@@ -46,7 +46,8 @@ PACK_COLUMNS = 16  # a 64-byte row
 
 @numba.njit(parallel=True, cache=True)
 def pack_splats(order, means2d, conics, opacities, colors, depths):
-    """Gather the drawn splats' screen-space data into one row each, in depth order (sequential reads later)."""
+    """One row of screen-space data per entry of ``order``: the drawn splats in depth order, or every tile-list
+    entry (then each tile reads one contiguous block)."""
     n = order.shape[0]
     pack = np.zeros((n, PACK_COLUMNS), np.float32)
     for k in prange(n):
@@ -63,17 +64,6 @@ def pack_splats(order, means2d, conics, opacities, colors, depths):
         pack[k, P_B] = colors[i, 2]
         pack[k, P_Z] = depths[i]
     return pack
-
-
-@numba.njit(parallel=True, cache=True)
-def gather_rows(pack, ranks):
-    """``pack[ranks]`` in parallel: one row per tile-list entry, so each tile then reads one contiguous block."""
-    out = np.empty((ranks.shape[0], pack.shape[1]), np.float32)
-    for j in prange(ranks.shape[0]):
-        k = ranks[j]
-        for c in range(pack.shape[1]):
-            out[j, c] = pack[k, c]
-    return out
 
 
 # Above this size the depth-ordered splat table no longer stays in a core's cache, and copying it into tile-list
@@ -214,11 +204,13 @@ def composite(
     depth = np.empty((h, w), np.float32) if want_depth else np.empty((1, 1), np.float32)
     n_tiles = bins.tiles_x * bins.tiles_y
     evals = np.zeros(n_tiles, np.int64)
-    pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, proj.colors, proj.depths)
     rows = bins.ranks
-    if pack.nbytes > GATHER_MIN_BYTES:
-        pack = gather_rows(pack, bins.ranks)
+    if bins.order.shape[0] * PACK_COLUMNS * 4 > GATHER_MIN_BYTES:
+        # one row per tile-list entry, packed straight from the projection in one pass
+        pack = pack_splats(bins.ids, proj.means2d, proj.conics, proj.opacities, proj.colors, proj.depths)
         rows = np.arange(bins.num_intersections, dtype=np.int32)
+    else:
+        pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, proj.colors, proj.depths)
     _composite_kernel(
         balanced_tile_order(bins), bins.offsets, rows, pack, w, h, bins.tiles_x, bg, want_depth, rgb, alpha,
         depth, evals, numba.get_num_threads(),
