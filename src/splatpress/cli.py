@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from splatpress import __version__
 from splatpress.errors import InputError, SplatpressError
 
-DEFAULT_TRAIN_ITERATIONS = 7000
+DEFAULT_TRAIN_ITERATIONS = 4000
 
 
 def _set_threads(threads: int | None) -> None:
@@ -133,6 +133,18 @@ def cmd_decompress(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from splatpress.train import train
+
+    result = train(args.source, args.model, resolution=args.resolution, iterations=args.iterations,
+                   eval_split=args.eval, seed=args.seed, progress=not args.quiet)
+    test = (f", test PSNR {result.test_psnr:.2f} dB, SSIM {result.test_ssim:.4f}"
+            if result.test_psnr is not None else "")
+    print(f"trained {result.iterations:,} iterations in {result.train_seconds / 60:.1f} min: "
+          f"{result.num_splats:,} splats{test}; model written to {result.model_dir}")
+    return 0
+
+
 def cmd_cull(args: argparse.Namespace) -> int:
     from splatpress.pipeline import cull_model
 
@@ -207,6 +219,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="OUT.ply, or a folder for an INRIA model layout")
     p.set_defaults(func=cmd_decompress)
 
+    p = sub.add_parser("train", parents=[common], help="train a 3DGS scene from posed photos (CPU)")
+    p.add_argument("-s", "--source", required=True, help="training data: COLMAP folder or transforms.json folder")
+    p.add_argument("-m", "--model", required=True, help="output model folder (INRIA layout)")
+    p.add_argument("-r", "--resolution", type=int, default=-1,
+                   help="3DGS resolution rule: 1, 2, 4, 8, or -1 (longest side at most 1600)")
+    p.add_argument("--iterations", type=int, default=DEFAULT_TRAIN_ITERATIONS,
+                   help="iteration budget; the reference schedule is scaled to it "
+                        f"(default {DEFAULT_TRAIN_ITERATIONS})")
+    p.add_argument("--eval", action="store_true", help="hold out every 8th image as a test view")
+    p.add_argument("--seed", type=int, default=0, help="random seed (initialisation, view order, splits)")
+    p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("cull", parents=[common], help="remove the splats that matter least (thesis chapter 6)")
     p.add_argument("-m", "--model", required=True, help="INRIA model folder or a .ply")

@@ -126,56 +126,53 @@ _PIXEL_SLACK = 1e-3  # pixels of slack on each side of an analytic row span
 
 
 @numba.njit(cache=True, inline="always")
-def ellipse_spans(mx, my, ca, cb, cc, gate, x0, y0, width, height, xlo, xhi) -> int:
-    """The pixels of a tile where power ≥ ``gate`` is possible: for each of the 16 rows, the column span
-    [xlo, xhi] (empty if xlo > xhi). Returns the number of rows with a non-empty span.
+def ellipse_spans(mx, my, ca, cb, cc, gate, x0, y0, width, height, xlo, xhi):
+    """The pixels of a tile where power ≥ ``gate`` is possible: rows ``row_lo ≤ r < row_hi`` (returned) of the
+    tile, each with the column span [xlo[r], xhi[r]] in tile coordinates (empty if xlo[r] > xhi[r]).
 
     power ≥ gate ⇔ Q(d) = a·dx² + 2b·dx·dy + c·dy² ≤ ρ = −2·gate (the conic is positive definite, Eq. 3.3), an
-    ellipse; for a row at offset dy the span is the root interval dx = (−b·dy ± √((b·dy)² − a(c·dy² − ρ)))/a.
-    The level is widened by a small slack, so the spans are a superset of the pixels the exact per-pixel test
-    accepts: the compositing result is the one of visiting every pixel of the tile.
+    ellipse with half-extents √(ρ·c/det) across and √(ρ·a/det) down; for a row at offset dy the span is the root
+    interval dx = (−b·dy ± √((b·dy)² − a(c·dy² − ρ)))/a. The level is widened by a small slack, so the spans are a
+    superset of the pixels the exact per-pixel test accepts: compositing over them gives the result of visiting
+    every pixel of the tile.
     """
-    for r in range(TILE):
-        xlo[r] = 1
-        xhi[r] = 0
     if gate >= 0.0:  # α = o·exp(power) ≥ 1/255 needs power ≥ gate > 0, but power ≤ 0
-        return 0
+        return 0, 0
+    xe = min(x0 + TILE, width) - 1
+    ye = min(y0 + TILE, height) - 1
     a = float(ca)
     b = float(cb)
     c = float(cc)
     detq = a * c - b * b
-    xe = min(x0 + TILE, width) - 1
-    ye = min(y0 + TILE, height) - 1
     rho = -2.0 * float(gate) * (1.0 + 1e-6) + _RHO_SLACK
     if not (detq > 0.0 and a > 0.0):  # not positive definite (never for a dilated covariance): every pixel
-        n = 0
         for r in range(ye - y0 + 1):
-            xlo[r] = x0
-            xhi[r] = xe
-            n += 1
-        return n
+            xlo[r] = 0
+            xhi[r] = xe - x0
+        return 0, ye - y0 + 1
     fmx = float(mx)
     fmy = float(my)
+    hx = math.sqrt(rho * c / detq) + _PIXEL_SLACK
+    if fmx + hx < x0 or fmx - hx > xe:
+        return 0, 0
     hy = math.sqrt(rho * a / detq) + _PIXEL_SLACK
     ylo = max(y0, int(math.ceil(fmy - hy)))
     yhi = min(ye, int(math.floor(fmy + hy)))
-    n = 0
+    if ylo > yhi:
+        return 0, 0
     for y in range(ylo, yhi + 1):
+        r = y - y0
         dy = fmy - y
         disc = b * b * dy * dy - a * (c * dy * dy - rho)
         if disc < 0.0:
+            xlo[r] = 1
+            xhi[r] = 0
             continue
         sq = math.sqrt(disc)
         # x = mx − dx with dx in [(−b·dy − √disc)/a, (−b·dy + √disc)/a]
-        lo = fmx - (-b * dy + sq) / a - _PIXEL_SLACK
-        hi = fmx - (-b * dy - sq) / a + _PIXEL_SLACK
-        ilo = max(x0, int(math.ceil(lo)))
-        ihi = min(xe, int(math.floor(hi)))
-        if ilo <= ihi:
-            xlo[y - y0] = ilo - x0
-            xhi[y - y0] = ihi - x0
-            n += 1
-    return n
+        xlo[r] = max(x0, int(math.ceil(fmx - (-b * dy + sq) / a - _PIXEL_SLACK))) - x0
+        xhi[r] = min(xe, int(math.floor(fmx - (-b * dy - sq) / a + _PIXEL_SLACK))) - x0
+    return ylo - y0, yhi - y0 + 1
 
 
 #: Columns of a packed intersection record: μ'x, μ'y, conic a, b, c, opacity, r, g, b, α-gate exponent.
@@ -234,13 +231,14 @@ def _forward_kernel(tile_order, offsets, rec, width, height, tiles_x, background
             cc = rec[j, 4]
             op = rec[j, 5]
             gate = rec[j, 9]
-            if ellipse_spans(mx, my, ca, cb, cc, gate, x0, y0, width, height, xlo, xhi) == 0:
+            row_lo, row_hi = ellipse_spans(mx, my, ca, cb, cc, gate, x0, y0, width, height, xlo, xhi)
+            if row_lo >= row_hi:
                 continue
             cr = rec[j, 6]
             cg = rec[j, 7]
             cbl = rec[j, 8]
             local = np.int32(j - start)
-            for ly in range(TILE):
+            for ly in range(row_lo, row_hi):
                 if xlo[ly] > xhi[ly]:
                     continue
                 dy = my - pys[ly * TILE]
@@ -292,8 +290,8 @@ def _scene_view(scene: GaussianScene, sh_degree: int | None) -> tuple[GaussianSc
 def forward(
     scene: GaussianScene, camera: Camera, background: np.ndarray | None = None, sh_degree: int | None = None,
 ) -> ForwardState:
-    """Render ``scene`` for training: the image of :func:`splatpress.render.render` (bit for bit), T_N and the
-    last contributor per pixel. ``sh_degree`` limits the SH bands used (the reference's active degree)."""
+    """Render ``scene`` for training: the image of :func:`splatpress.render.render`, and per pixel T_N and the
+    list index of the last contributor. ``sh_degree`` limits the SH bands used (the reference's active degree)."""
     view, degree = _scene_view(scene, sh_degree)
     proj = project(view, camera)
     bins = bin_tiles(proj)
@@ -366,7 +364,8 @@ def _backward_tiles_kernel(tile_order, offsets, rec, width, height, tiles_x, rgb
             cc = rec[j, 4]
             op = rec[j, 5]
             gate = rec[j, 9]
-            if ellipse_spans(mx, my, ca, cb, cc, gate, x0, y0, width, height, xlo, xhi) == 0:
+            row_lo, row_hi = ellipse_spans(mx, my, ca, cb, cc, gate, x0, y0, width, height, xlo, xhi)
+            if row_lo >= row_hi:
                 continue
             cr = rec[j, 6]
             cg = rec[j, 7]
@@ -380,7 +379,7 @@ def _backward_tiles_kernel(tile_order, offsets, rec, width, height, tiles_x, rgb
             g_r = _ZERO
             g_g = _ZERO
             g_b = _ZERO
-            for ly in range(TILE):
+            for ly in range(row_lo, row_hi):
                 if xlo[ly] > xhi[ly]:
                     continue
                 dy = my - pys[ly * TILE]
