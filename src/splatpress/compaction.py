@@ -1,0 +1,644 @@
+"""Spherical-harmonics energy compaction and SH degree change after training (thesis chapter 7.4).
+
+Per splat k and colour channel, the lighting coefficients L (M per channel) are replaced by the ridge solution
+
+    L' = argmin_x ‖√W·(Y x − C)‖² + ‖Γ x‖²  =  (Yᵀ W Y + ΓᵀΓ)⁻¹ Yᵀ W C                 (Eq. 7.9, 7.11)
+
+with one row per camera i that sees the splat: Y_i = SH basis at d_i = normalize(μ_k − c_i) (Eq. 7.8), C_i the
+splat's colour for that camera as the original scene draws it, and Γ = √λ·diag(0, 1, …, 1) (Eq. 7.10: the DC
+term is not regularised). The colour model is YCoCg (7.4.1 "Color model"). On top of the closed form:
+
+- contribution weighting (Eq. 7.12–7.13): the rows are weighted by the splat's contribution to each camera (see
+  the weights below);
+- the column rule (Eq. 7.14): AC column i is zeroed (L'_i = 0) when |cosine similarity| > α with an earlier
+  column j < i of the weighted basis, cos(i, j) = (YᵀWY)_ij / √((YᵀWY)_ii (YᵀWY)_jj); every earlier column
+  counts, kept or not, as the thesis states (the rule is not transitive);
+- two-pass regularisation (7.4.1): the coefficients of the first solve that quantize to zero
+  (q(x) = ⌊½ + x·PF⌋ = 0, Eq. 8.2 with the codec's AC precision factor) are forced to exactly zero in their channel
+  and the remaining ones re-solved.
+
+Weights. The thesis multiplies the rows of Y and C by I_k(s_i) (Eq. 7.12–7.13) and argues that a splat drawn 10×
+more in one camera should be "punished 10 times as harshly" there. We follow the argument: the squared-error term of
+row i is weighted by w_i ∝ I_k(s_i) (rows of Y and C scaled by √w_i). That is also what a colour change costs in
+the image: changing splat k's colour by δ in camera i changes its pixels by T·α·δ, a squared error
+Σ_x (T·α)²·δ² ≤ I_k(s_i)·δ², linear in the contribution (equal for an opaque splat). Squaring the contribution
+(the literal substitution) would weight a splat twice as large in the image 4× as much.
+
+The scale of the weights fixes what λ means. Contributions in pixel units (Σ_x T·α) grow with the image size and
+summed over cameras with the camera count, so the same λ would regularise a scene differently at ``-r 1`` and
+``-r 2``, or with 50 or 200 photos. We normalise to a quantity that does not depend on either:
+
+    w_i = P_ref · (Σ_x T·α in camera i) / (W_i·H_i) / N_cameras,
+
+the fraction of image i the splat draws, averaged over all N cameras (those that do not see it add zero), in units
+of a reference image of P_ref = :data:`REFERENCE_PIXELS` pixels. Σ_i w_i·δ_i² is then P_ref times the splat's
+share of the mean (over cameras) per-pixel squared error that a colour error δ would cause — the quantity PSNR
+averages — and λ = 1 trades one unit of squared AC coefficient against 1/P_ref of mean per-pixel squared error,
+at any resolution and camera count. P_ref was calibrated on the trained fixtures (``benchmarks/sh_compaction.py
+--sweep``) so that the defaults λ = 1.0, α = 0.9 cost about 0.1–0.15 dB of test-view PSNR while ≥ 90 % of the AC
+coefficients quantize to zero.
+
+The target colours C are the original scene's colours as drawn: SH(d)·L + 0.5 clamped at 0 (DESIGN §3), minus the
+0.5 offset, converted to YCoCg. A splat no camera sees keeps its DC coefficients and loses its AC ones (the
+regulariser alone decides). Degree change uses the same solver with the lower degree's basis fitted to the
+original degree's colours (:func:`change_degree`); raising the degree pads with zeros.
+
+Everything per splat runs in float64 inside one numba kernel (the thesis notes float32 instabilities when the
+model is barely regularised, 7.4.1); splats are independent and each is computed in a fixed order, so the result
+is identical for any thread count. Memory: the observations are kept sparse (one int32 splat index and one
+float32 weight per (camera, splat) pair that contributes), never a dense per-camera basis array.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numba import prange
+from tqdm import tqdm
+
+from splatpress.cameras import Camera
+from splatpress.codec.params import CodecParams
+from splatpress.render.binning import bin_tiles
+from splatpress.render.composite import (
+    _ALPHA_MAX,
+    _ALPHA_MIN,
+    _ONE,
+    _T_STOP,
+    _ZERO,
+    P_CA,
+    P_CB,
+    P_CC,
+    P_GATE,
+    P_MX,
+    P_MY,
+    P_OP,
+    balanced_tile_order,
+    gaussian_power,
+    pack_splats,
+    row_hits,
+)
+from splatpress.render.project import TILE, project
+from splatpress.scene import GaussianScene
+from splatpress.sh import C0, C1, C2, C3, rgb_to_ycocg, ycocg_to_rgb
+
+F32 = np.float32
+
+#: P_ref of the weight normalisation (module docstring): the image size, in pixels, in whose units a splat's mean
+#: per-camera image fraction is expressed. Calibrated with ``benchmarks/sh_compaction.py --sweep``.
+REFERENCE_PIXELS = 1.0e6
+DEFAULT_LAMBDA = 1.0
+DEFAULT_ALPHA = 0.9
+#: A column whose weighted squared norm is below this fraction of the largest one is treated as zero (no data).
+_ZERO_COLUMN = 1e-12
+#: A Cholesky pivot below this fraction of its diagonal entry marks the column as dependent on the kept ones.
+_PIVOT_TOL = 1e-12
+_CHUNK = 256
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Contributions: Σ_x T·α per splat and camera (thesis Eq. 5.2, in pixels), without a reference image.
+# ---------------------------------------------------------------------------------------------------------------
+
+@numba.njit(cache=True)
+def _contribution_tile(tile, offsets, ranks, pack, width, height, tiles_x, contrib) -> None:
+    """Composite one tile as the renderer does and write each intersection's Σ_x T·α to ``contrib``."""
+    x0 = (tile % tiles_x) * TILE
+    y0 = (tile // tiles_x) * TILE
+    tw = min(TILE, width - x0)
+    th = min(TILE, height - y0)
+    trans = np.ones((TILE, TILE), np.float32)
+    active = np.zeros((TILE, TILE), np.bool_)
+    active[:th, :tw] = True
+    rows = np.zeros(TILE, np.int32)
+    n_active = tw * th
+    for j in range(offsets[tile], offsets[tile + 1]):
+        if n_active == 0:
+            break
+        k = ranks[j]
+        mx, my = pack[k, P_MX], pack[k, P_MY]
+        ca, cb, cc = pack[k, P_CA], pack[k, P_CB], pack[k, P_CC]
+        op, gate = pack[k, P_OP], pack[k, P_GATE]
+        if row_hits(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
+            continue
+        acc = 0.0
+        for ly in range(th):
+            if rows[ly] == 0:
+                continue
+            py = F32(y0 + ly)
+            for lx in range(tw):
+                if not active[ly, lx]:
+                    continue
+                pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
+                if pw > _ZERO or pw < gate:
+                    continue
+                alpha = min(_ALPHA_MAX, op * np.float32(math.exp(pw)))
+                if alpha < _ALPHA_MIN:
+                    continue
+                t = trans[ly, lx]
+                test_t = t * (_ONE - alpha)
+                if test_t < _T_STOP:
+                    active[ly, lx] = False
+                    n_active -= 1
+                    continue
+                acc += float(alpha * t)
+                trans[ly, lx] = test_t
+        contrib[j] = acc
+
+
+@numba.njit(parallel=True, cache=True)
+def _contribution_kernel(tile_order, offsets, ranks, pack, width, height, tiles_x, contrib, lanes):
+    for lane in prange(lanes):
+        for k in range(lane, tile_order.shape[0], lanes):
+            _contribution_tile(tile_order[k], offsets, ranks, pack, width, height, tiles_x, contrib)
+
+
+def camera_contribution(scene: GaussianScene, camera: Camera) -> np.ndarray:
+    """Every splat's contribution Σ_x T·α to ``camera`` in pixels (Eq. 5.2 × W·H), (N,) float64.
+
+    The same values as :func:`splatpress.score.score_camera`'s ``contribution`` (same compositing, same float64
+    reduction order), without its reference image and its removal bookkeeping."""
+    proj = project(scene, camera)
+    bins = bin_tiles(proj)
+    pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, proj.colors, proj.depths)
+    contrib_int = np.zeros(bins.num_intersections, np.float64)
+    _contribution_kernel(balanced_tile_order(bins), bins.offsets, bins.ranks, pack, camera.width, camera.height,
+                         bins.tiles_x, contrib_int, numba.get_num_threads())
+    # intersection order is a fixed order, so the float64 sum is fixed (bincount adds sequentially)
+    return np.bincount(bins.ids, weights=contrib_int, minlength=scene.num_splats)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Observations: which cameras see which splats, with the normalised row weights of Eq. 7.12–7.13.
+# ---------------------------------------------------------------------------------------------------------------
+
+@dataclass
+class Observations:
+    """The (camera, splat) pairs with a non-zero contribution and their row weights (normalised, see the module).
+
+    Stored by camera: camera c sees splats ``index[ptr[c]:ptr[c + 1]]`` (ascending) with weights
+    ``weight[ptr[c]:ptr[c + 1]]``; ``centres[c]`` is its centre."""
+
+    centres: np.ndarray  # (C, 3) float64
+    ptr: np.ndarray  # (C + 1,) int64
+    index: np.ndarray  # (nnz,) int32
+    weight: np.ndarray  # (nnz,) float32
+    num_splats: int
+
+    @property
+    def num_cameras(self) -> int:
+        return int(self.centres.shape[0])
+
+    @property
+    def num_pairs(self) -> int:
+        return int(self.index.shape[0])
+
+    def total_weight(self) -> np.ndarray:
+        """Σ_i w_i per splat, (N,) float64: zero for a splat no camera sees."""
+        return np.bincount(self.index, weights=self.weight.astype(np.float64), minlength=self.num_splats)
+
+
+def contribution_weights(contribution: np.ndarray, pixels: int, num_cameras: int,
+                         reference_pixels: float = REFERENCE_PIXELS) -> np.ndarray:
+    """The row weights of one camera: P_ref · contribution / pixels / N_cameras (module docstring), float64."""
+    return np.asarray(contribution, np.float64) * (reference_pixels / (float(pixels) * max(num_cameras, 1)))
+
+
+class ObservationBuilder:
+    """Collects one camera's contributions at a time (in any order) into :class:`Observations`."""
+
+    def __init__(self, num_splats: int, cameras: Sequence[Camera], reference_pixels: float = REFERENCE_PIXELS):
+        self.num_splats = int(num_splats)
+        self.cameras = list(cameras)
+        self.reference_pixels = float(reference_pixels)
+        self._index: list[np.ndarray | None] = [None] * len(self.cameras)
+        self._weight: list[np.ndarray | None] = [None] * len(self.cameras)
+
+    def add(self, camera_index: int, contribution: np.ndarray) -> None:
+        """Record camera ``camera_index``'s per-splat contributions Σ_x T·α in pixels, (N,)."""
+        contribution = np.asarray(contribution)
+        if contribution.shape != (self.num_splats,):
+            raise ValueError(f"contribution has shape {contribution.shape}, expected ({self.num_splats},)")
+        cam = self.cameras[camera_index]
+        nz = np.flatnonzero(contribution > 0.0)
+        self._index[camera_index] = nz.astype(np.int32)
+        self._weight[camera_index] = contribution_weights(contribution[nz], cam.width * cam.height,
+                                                          len(self.cameras), self.reference_pixels).astype(F32)
+
+    def build(self) -> Observations:
+        missing = [i for i, v in enumerate(self._index) if v is None]
+        if missing:
+            raise ValueError(f"no contributions recorded for camera(s) {missing[:5]}")
+        counts = np.array([v.shape[0] for v in self._index], np.int64)  # type: ignore[union-attr]
+        ptr = np.zeros(len(self.cameras) + 1, np.int64)
+        np.cumsum(counts, out=ptr[1:])
+        empty_i, empty_w = np.zeros(0, np.int32), np.zeros(0, F32)
+        index = np.concatenate(self._index) if self._index else empty_i  # type: ignore[arg-type]
+        weight = np.concatenate(self._weight) if self._weight else empty_w  # type: ignore[arg-type]
+        self._index = [None] * len(self.cameras)
+        self._weight = [None] * len(self.cameras)
+        centres = (np.stack([c.center for c in self.cameras]).astype(np.float64) if self.cameras
+                   else np.zeros((0, 3)))
+        return Observations(centres, ptr, index, weight, self.num_splats)
+
+
+def observe(scene: GaussianScene, cameras: Sequence[Camera], progress: bool = True, desc: str = "contributions",
+            reference_pixels: float = REFERENCE_PIXELS,
+            on_camera: Callable[[int, np.ndarray], None] | None = None) -> Observations:
+    """Run the contribution pass for every camera (one render each) and collect the observations."""
+    builder = ObservationBuilder(scene.num_splats, cameras, reference_pixels)
+    for i, cam in enumerate(tqdm(cameras, desc=desc, unit="view", disable=not progress, leave=False)):
+        contribution = camera_contribution(scene, cam)
+        builder.add(i, contribution)
+        if on_camera is not None:
+            on_camera(i, contribution)
+    return builder.build()
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The solver (Eq. 7.11 with 7.12–7.14 and the two passes), one splat at a time inside parallel kernels.
+# ---------------------------------------------------------------------------------------------------------------
+
+@numba.njit(cache=True, inline="always")
+def _basis(x, y, z, m, out) -> None:
+    """The first ``m`` real SH basis functions at unit direction (x, y, z), as :func:`splatpress.sh.sh_basis`."""
+    out[0] = C0
+    if m > 1:
+        out[1] = -C1 * y
+        out[2] = C1 * z
+        out[3] = -C1 * x
+    if m > 4:
+        xx, yy, zz = x * x, y * y, z * z
+        xy, yz, xz = x * y, y * z, x * z
+        out[4] = C2[0] * xy
+        out[5] = C2[1] * yz
+        out[6] = C2[2] * (2.0 * zz - xx - yy)
+        out[7] = C2[3] * xz
+        out[8] = C2[4] * (xx - yy)
+        if m > 9:
+            out[9] = C3[0] * y * (3.0 * xx - yy)
+            out[10] = C3[1] * xy * z
+            out[11] = C3[2] * y * (4.0 * zz - xx - yy)
+            out[12] = C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy)
+            out[13] = C3[4] * x * (4.0 * zz - xx - yy)
+            out[14] = C3[5] * z * (xx - yy)
+            out[15] = C3[6] * x * (xx - 3.0 * yy)
+
+
+@numba.njit(cache=True)
+def _solve_kept(A, b, m, reg, keep, ch0, ch1, x, L, idx) -> None:
+    """x[kept, ch0:ch1] = (A + diag(reg))_kept⁻¹ b[kept, ch0:ch1] by Cholesky, x[not kept, ch0:ch1] = 0.
+
+    A pivot that vanishes (a column dependent on the kept columns before it, possible only where reg = 0) drops
+    that column too: its coefficient is 0, as if it had not been kept."""
+    s = 0
+    for i in range(m):
+        if keep[i]:
+            idx[s] = i
+            s += 1
+        for c in range(ch0, ch1):
+            x[i, c] = 0.0
+    for p in range(s):
+        ip = idx[p]
+        for q in range(p + 1):
+            L[p, q] = A[ip, idx[q]]
+        L[p, p] += reg[ip]
+    for p in range(s):
+        ip = idx[p]
+        d = L[p, p]
+        for q in range(p):
+            d -= L[p, q] * L[p, q]
+        if not d > _PIVOT_TOL * (A[ip, ip] + reg[ip]):
+            # dependent: a unit pivot with zero off-diagonals and a zero right-hand side gives a zero coefficient
+            for q in range(p):
+                L[p, q] = 0.0
+            L[p, p] = 1.0
+            for r in range(p + 1, s):
+                L[r, p] = 0.0
+            idx[p] = -1 - ip
+            continue
+        d = math.sqrt(d)
+        L[p, p] = d
+        for r in range(p + 1, s):
+            v = L[r, p]
+            for q in range(p):
+                v -= L[r, q] * L[p, q]
+            L[r, p] = v / d
+    for c in range(ch0, ch1):
+        # forward: L z = b, z kept in x[idx]
+        for p in range(s):
+            ip = idx[p]
+            if ip < 0:
+                continue
+            v = b[ip, c]
+            for q in range(p):
+                iq = idx[q]
+                if iq >= 0:
+                    v -= L[p, q] * x[iq, c]
+            x[ip, c] = v / L[p, p]
+        # backward: Lᵀ x = z
+        for p in range(s - 1, -1, -1):
+            ip = idx[p]
+            if ip < 0:
+                continue
+            v = x[ip, c]
+            for r in range(p + 1, s):
+                ir = idx[r]
+                if ir >= 0:
+                    v -= L[r, p] * x[ir, c]
+            x[ip, c] = v / L[p, p]
+
+
+@numba.njit(cache=True, inline="always")
+def _quantizes_to_zero(v, pf) -> bool:
+    return math.floor(0.5 + v * pf) == 0.0
+
+
+@numba.njit(cache=True)
+def _fit(A, b, m, reg, alpha, pf, x, keep, keep_c, L, idx) -> int:
+    """Solve one splat from its normal equations: A = YᵀWY (m, m), b = YᵀWC (m, 3) → x (m, 3).
+
+    Column rule (Eq. 7.14) when ``alpha`` < 1, closed form (Eq. 7.11) with ΓᵀΓ = diag(reg), then, when ``pf`` > 0,
+    the second pass: per channel, the AC coefficients that quantize to zero are forced to zero and the rest
+    re-solved. Returns the number of AC columns the column rule removed (zero-norm columns included)."""
+    dmax = 0.0
+    for i in range(m):
+        dmax = max(dmax, A[i, i])
+    removed = 0
+    for i in range(m):
+        keep[i] = A[i, i] > _ZERO_COLUMN * dmax or (i == 0 and A[0, 0] > 0.0)
+        if i > 0 and not keep[i]:
+            removed += 1
+    if alpha < 1.0:
+        for i in range(1, m):
+            if not keep[i]:
+                continue
+            for j in range(i):
+                if not A[j, j] > _ZERO_COLUMN * dmax:
+                    continue  # a column without data has no direction
+                if abs(A[i, j]) > alpha * math.sqrt(A[i, i] * A[j, j]):
+                    keep[i] = False
+                    removed += 1
+                    break
+    _solve_kept(A, b, m, reg, keep, 0, 3, x, L, idx)
+    if pf > 0.0:
+        for c in range(3):
+            changed = False
+            keep_c[0] = keep[0]
+            for i in range(1, m):
+                keep_c[i] = keep[i] and not _quantizes_to_zero(x[i, c], pf)
+                changed = changed or (keep[i] and not keep_c[i])
+            if changed:
+                _solve_kept(A, b, m, reg, keep_c, c, c + 1, x, L, idx)
+    return removed
+
+
+@numba.njit(parallel=True, cache=True)
+def _gram_kernel(gram, rhs, reg, alpha, pf, out, removed, lanes):
+    n, m = gram.shape[0], gram.shape[1]
+    for lane in prange(lanes):
+        keep = np.empty(m, np.bool_)
+        keep_c = np.empty(m, np.bool_)
+        L = np.empty((m, m), np.float64)
+        idx = np.empty(m, np.int64)
+        x = np.empty((m, 3), np.float64)
+        for k in range(lane, n, lanes):
+            removed[k] = _fit(gram[k], rhs[k], m, reg, alpha, pf, x, keep, keep_c, L, idx)
+            out[k] = x
+
+
+@numba.njit(parallel=True, cache=True)
+def _scene_kernel(means, sh, centres, ptr, index, weight, m_out, reg, alpha, pf, out, total, removed, lanes):
+    """Per splat: accumulate A = Σ_i w_i y_i y_iᵀ and b = Σ_i w_i y_i c_iᵀ over the cameras that see it (the
+    weighted Eq. 7.8 system, never stored), then :func:`_fit`. ``out`` gets YCoCg coefficients."""
+    n = means.shape[0]
+    m_in = sh.shape[1]
+    n_cam = centres.shape[0]
+    n_chunks = (n + _CHUNK - 1) // _CHUNK
+    for lane in prange(lanes):
+        cursor = np.empty(n_cam, np.int64)
+        yb = np.empty(16, np.float64)
+        A = np.empty((m_out, m_out), np.float64)
+        b = np.empty((m_out, 3), np.float64)
+        keep = np.empty(m_out, np.bool_)
+        keep_c = np.empty(m_out, np.bool_)
+        L = np.empty((m_out, m_out), np.float64)
+        idx = np.empty(m_out, np.int64)
+        x = np.empty((m_out, 3), np.float64)
+        for ci in range(lane, n_chunks, lanes):
+            k0 = ci * _CHUNK
+            k1 = min(n, k0 + _CHUNK)
+            for c in range(n_cam):
+                cursor[c] = ptr[c] + np.searchsorted(index[ptr[c]:ptr[c + 1]], k0)
+            for k in range(k0, k1):
+                A[:, :] = 0.0
+                b[:, :] = 0.0
+                wsum = 0.0
+                mx, my, mz = float(means[k, 0]), float(means[k, 1]), float(means[k, 2])
+                for c in range(n_cam):
+                    p = cursor[c]
+                    if p >= ptr[c + 1] or index[p] != k:
+                        continue
+                    cursor[c] = p + 1
+                    w = float(weight[p])
+                    dx, dy, dz = mx - centres[c, 0], my - centres[c, 1], mz - centres[c, 2]
+                    dn = math.sqrt(dx * dx + dy * dy + dz * dz)
+                    if dn > 0.0:
+                        dx, dy, dz = dx / dn, dy / dn, dz / dn
+                    _basis(dx, dy, dz, m_in, yb)
+                    # the colour the original draws (SH·L + 0.5 clamped at 0), minus 0.5, in YCoCg
+                    r = 0.0
+                    g = 0.0
+                    bl = 0.0
+                    for l in range(m_in):
+                        r += yb[l] * sh[k, l, 0]
+                        g += yb[l] * sh[k, l, 1]
+                        bl += yb[l] * sh[k, l, 2]
+                    r = max(r + 0.5, 0.0) - 0.5
+                    g = max(g + 0.5, 0.0) - 0.5
+                    bl = max(bl + 0.5, 0.0) - 0.5
+                    t0 = 0.25 * r + 0.5 * g + 0.25 * bl
+                    t1 = 0.5 * r - 0.5 * bl
+                    t2 = -0.25 * r + 0.5 * g - 0.25 * bl
+                    for i in range(m_out):
+                        wy = w * yb[i]
+                        b[i, 0] += wy * t0
+                        b[i, 1] += wy * t1
+                        b[i, 2] += wy * t2
+                        for j in range(i, m_out):
+                            A[i, j] += wy * yb[j]
+                    wsum += w
+                total[k] = wsum
+                if wsum <= 0.0:
+                    for i in range(m_out):
+                        out[k, i, 0] = 0.0
+                        out[k, i, 1] = 0.0
+                        out[k, i, 2] = 0.0
+                    removed[k] = m_out - 1
+                    continue
+                for i in range(m_out):
+                    for j in range(i):
+                        A[i, j] = A[j, i]
+                removed[k] = _fit(A, b, m_out, reg, alpha, pf, x, keep, keep_c, L, idx)
+                for i in range(m_out):
+                    out[k, i, 0] = x[i, 0]
+                    out[k, i, 1] = x[i, 1]
+                    out[k, i, 2] = x[i, 2]
+
+
+def tikhonov_diagonal(m: int, lam: float) -> np.ndarray:
+    """diag(ΓᵀΓ) of Eq. 7.10: (0, λ, …, λ) for M = ``m`` coefficients per channel."""
+    reg = np.full(m, float(lam))
+    reg[0] = 0.0
+    return reg
+
+
+def check_parameters(lam: float, alpha: float) -> None:
+    if not (math.isfinite(lam) and lam >= 0.0):
+        raise ValueError(f"lambda must be a finite number >= 0, got {lam!r}")
+    if not (0.0 < alpha <= 1.0):
+        raise ValueError(f"alpha must lie in (0, 1] (1 turns the column rule off), got {alpha!r}")
+
+
+def solve_normal_equations(gram: np.ndarray, rhs: np.ndarray, lam: float | np.ndarray = DEFAULT_LAMBDA,
+                           alpha: float = DEFAULT_ALPHA, pf: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The batched solver on given normal equations: gram = YᵀWY (N, M, M), rhs = YᵀWC (N, M, 3).
+
+    ``lam`` is λ of Eq. 7.10 (ΓᵀΓ = diag(0, λ, …, λ)) or the whole diagonal of ΓᵀΓ, (M,); ``alpha`` the column
+    rule's threshold (Eq. 7.14; 1 turns it off); ``pf`` the AC precision factor of the second pass (None: one pass).
+    Returns L' (N, M, 3) float64 and the number of AC columns the column rule removed per splat."""
+    gram = np.ascontiguousarray(gram, np.float64)
+    rhs = np.ascontiguousarray(rhs, np.float64)
+    if gram.ndim != 3 or gram.shape[1] != gram.shape[2] or rhs.shape != (gram.shape[0], gram.shape[1], 3):
+        raise ValueError(f"gram {gram.shape} and rhs {rhs.shape} must be (N, M, M) and (N, M, 3)")
+    m = gram.shape[1]
+    reg = tikhonov_diagonal(m, float(lam)) if np.ndim(lam) == 0 else np.asarray(lam, np.float64).reshape(m)
+    check_parameters(float(reg.max(initial=0.0)), alpha)
+    out = np.zeros_like(rhs)
+    removed = np.zeros(gram.shape[0], np.int32)
+    _gram_kernel(gram, rhs, reg, float(alpha), 0.0 if pf is None else float(pf), out, removed,
+                 numba.get_num_threads())
+    return out, removed
+
+
+@dataclass
+class FitResult:
+    """A solved scene: ``sh`` (N, M', 3) float32 RGB; ``seen`` the splats some camera sees; ``column_rule`` the
+    AC columns per splat the column rule removed (Eq. 7.14; M' − 1 for unseen splats); ``seconds`` the solver time."""
+
+    sh: np.ndarray
+    seen: np.ndarray
+    column_rule: np.ndarray
+    seconds: float
+
+
+def fit_sh(scene: GaussianScene, observations: Observations, degree: int | None = None,
+           lam: float = DEFAULT_LAMBDA, alpha: float = DEFAULT_ALPHA, pf: float | None = None) -> FitResult:
+    """Fit degree-``degree`` lighting coefficients (default: the scene's) to the scene's drawn colours at the
+    observed directions: weighted ridge regression (Eq. 7.11–7.13) in YCoCg, column rule (7.14) and, with ``pf``,
+    the two-pass regularisation. A splat no camera sees keeps its DC coefficients, its AC ones become zero."""
+    if observations.num_splats != scene.num_splats:
+        raise ValueError(f"observations are for {observations.num_splats} splats, the scene has {scene.num_splats}")
+    degree = scene.sh_degree if degree is None else int(degree)
+    if not 0 <= degree <= scene.sh_degree:
+        raise ValueError(f"the solver fits degrees 0..{scene.sh_degree}, got {degree}")
+    check_parameters(lam, alpha)
+    m_out = (degree + 1) ** 2
+    n = scene.num_splats
+    out = np.zeros((n, m_out, 3), np.float64)
+    total = np.zeros(n, np.float64)
+    removed = np.zeros(n, np.int32)
+    start = time.perf_counter()
+    _scene_kernel(scene.means, scene.sh, observations.centres, observations.ptr, observations.index,
+                  observations.weight, m_out, tikhonov_diagonal(m_out, lam), float(alpha),
+                  0.0 if pf is None else float(pf), out, total, removed, numba.get_num_threads())
+    seconds = time.perf_counter() - start
+    seen = total > 0.0
+    sh = ycocg_to_rgb(out).astype(F32)
+    sh[~seen] = 0.0
+    sh[~seen, 0] = scene.sh[~seen, 0]
+    return FitResult(sh, seen, removed, seconds)
+
+
+def compact(scene: GaussianScene, observations: Observations, lam: float = DEFAULT_LAMBDA,
+            alpha: float = DEFAULT_ALPHA, ac_pf: float | None = None, two_pass: bool = True
+            ) -> tuple[GaussianScene, FitResult]:
+    """SH energy compaction of every splat (thesis 7.4): a copy of ``scene`` with compacted lighting coefficients.
+
+    ``ac_pf``: the AC precision factor whose zeros the second pass enforces (default: the codec's,
+    :class:`~splatpress.codec.params.CodecParams`). A degree-0 scene has nothing to compact and is returned as is."""
+    pf = CodecParams().ac_pf if ac_pf is None else float(ac_pf)
+    out = scene.copy()
+    if scene.sh_degree == 0:
+        check_parameters(lam, alpha)
+        return out, FitResult(out.sh.copy(), observations.total_weight() > 0, np.zeros(scene.num_splats, np.int32),
+                              0.0)
+    result = fit_sh(scene, observations, lam=lam, alpha=alpha, pf=pf if two_pass else None)
+    out.sh = result.sh
+    return out, result
+
+
+def pad_degree(scene: GaussianScene, degree: int) -> GaussianScene:
+    """``scene`` at a higher (or equal) SH degree: the new coefficients are zero, the colours unchanged."""
+    if degree < scene.sh_degree or degree > 3:
+        raise ValueError(f"pad to a degree between {scene.sh_degree} and 3, got {degree}")
+    out = scene.copy()
+    sh = np.zeros((scene.num_splats, (degree + 1) ** 2, 3), F32)
+    sh[:, : scene.sh.shape[1]] = scene.sh
+    out.sh = sh
+    return out
+
+
+def truncate_degree(scene: GaussianScene, degree: int) -> GaussianScene:
+    """``scene`` with the coefficients above ``degree`` dropped (the plain truncation)."""
+    if not 0 <= degree <= scene.sh_degree:
+        raise ValueError(f"truncate to a degree between 0 and {scene.sh_degree}, got {degree}")
+    out = scene.copy()
+    out.sh = np.ascontiguousarray(scene.sh[:, : (degree + 1) ** 2])
+    return out
+
+
+def change_degree(scene: GaussianScene, degree: int, observations: Observations | None = None,
+                  lam: float = 0.0, alpha: float = 1.0) -> tuple[GaussianScene, FitResult | None]:
+    """``scene`` at SH ``degree``: lower degrees by fitting the lower basis to the original colours at the observed
+    directions (:func:`fit_sh`, needs ``observations``), higher degrees by zero padding."""
+    if not 0 <= degree <= 3:
+        raise ValueError(f"SH degree must be 0..3, got {degree}")
+    if degree >= scene.sh_degree:
+        return pad_degree(scene, degree), None
+    if observations is None:
+        raise ValueError("lowering the SH degree needs observations (cameras and contributions)")
+    result = fit_sh(scene, observations, degree=degree, lam=lam, alpha=alpha)
+    out = scene.copy()
+    out.sh = result.sh
+    return out, result
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Measures of the AC coefficients (thesis 7.5).
+# ---------------------------------------------------------------------------------------------------------------
+
+CHANNELS = ("Y", "Co", "Cg")
+
+
+def ac_zero_fraction(sh: np.ndarray, pf: float | None = None) -> dict[str, float]:
+    """Fraction of AC coefficients that quantize to zero in YCoCg (q(x) = ⌊½ + x·PF⌋ = 0, Eq. 8.2; ``pf`` defaults
+    to the codec's AC precision factor): overall and per Y, Co, Cg channel."""
+    pf = CodecParams().ac_pf if pf is None else float(pf)
+    ac = rgb_to_ycocg(np.asarray(sh, np.float64)[:, 1:])
+    if ac.size == 0:
+        return {"all": 1.0, **{c: 1.0 for c in CHANNELS}}
+    zero = np.floor(0.5 + ac * pf) == 0.0
+    return {"all": float(zero.mean()), **{c: float(zero[..., i].mean()) for i, c in enumerate(CHANNELS)}}
+
+
+def mean_ac_norm(sh: np.ndarray) -> float:
+    """The mean over splats of the L2 norm of the AC coefficients (all channels, in YCoCg)."""
+    ac = rgb_to_ycocg(np.asarray(sh, np.float64)[:, 1:])
+    if ac.shape[0] == 0:
+        return 0.0
+    return float(np.sqrt((ac * ac).sum(axis=(1, 2))).mean())
