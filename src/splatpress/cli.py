@@ -166,6 +166,42 @@ def cmd_cull(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_sh_report(report, ply) -> None:
+    za, zb = report.zero_after, report.zero_before
+    if report.cameras:
+        print(f"weighted by {report.cameras} cameras ({report.references}): {report.seen_splats:,} of "
+              f"{report.splats:,} splats seen; contribution pass {report.contribution_seconds:.1f} s, "
+              f"solver {report.solver_seconds:.2f} s")
+    if zb:
+        print(f"AC coefficients quantizing to zero (PF {report.ac_pf:g}, YCoCg): {100 * zb['all']:.1f} % -> "
+              f"{100 * za['all']:.1f} % (Y {100 * za['Y']:.1f} %, Co {100 * za['Co']:.1f} %, "
+              f"Cg {100 * za['Cg']:.1f} %); mean AC L2 norm {report.ac_norm_before:.4f} -> {report.ac_norm_after:.4f}")
+    print(f"SH degree {report.degree_before} -> {report.degree_after} ({report.operation}); wrote {ply}")
+
+
+def cmd_compact(args: argparse.Namespace) -> int:
+    from splatpress.sh_pipeline import compact_model
+
+    report, ply = compact_model(args.model, args.output, source=args.source, resolution=args.resolution,
+                                lam=args.lam, alpha=args.alpha, progress=not args.quiet)
+    _print_sh_report(report, ply)
+    if args.json:
+        _write_json(report.to_json(), args.json)
+    return 0
+
+
+def cmd_sh(args: argparse.Namespace) -> int:
+    from splatpress.sh_pipeline import change_degree_model
+
+    report, ply = change_degree_model(args.model, args.output, args.degree, source=args.source,
+                                      resolution=args.resolution, lam=args.lam, alpha=args.alpha,
+                                      truncate=args.truncate, progress=not args.quiet)
+    _print_sh_report(report, ply)
+    if args.json:
+        _write_json(report.to_json(), args.json)
+    return 0
+
+
 def cmd_example(args: argparse.Namespace) -> int:
     from splatpress.example import make_example
 
@@ -244,6 +280,32 @@ def build_parser() -> argparse.ArgumentParser:
                    help="score removals with the thesis's fixed-stop formula instead of the exact one")
     p.add_argument("--json", help="write the per-iteration report as JSON")
     p.set_defaults(func=cmd_cull)
+
+    def sh_source_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument("-m", "--model", required=True, help="INRIA model folder or a .ply")
+        p.add_argument("-s", "--source", help="training data, for its cameras (no images are read); without it the "
+                       "model's cameras.json, else cameras around the scene")
+        p.add_argument("-o", "--output", required=True, help="OUT.ply, or a folder for an INRIA model layout")
+        p.add_argument("-r", "--resolution", type=int, default=-1, help="3DGS resolution rule for the cameras")
+        p.add_argument("--json", help="write the report as JSON")
+
+    p = sub.add_parser("compact", parents=[common], help="SH energy compaction (thesis chapter 7)")
+    sh_source_args(p)
+    p.add_argument("--lambda", dest="lam", type=float, default=1.0,
+                   help="regularisation strength λ of the AC coefficients (default 1.0)")
+    p.add_argument("--alpha", type=float, default=0.9,
+                   help="column rule: zero an AC basis more parallel than this to an earlier one (default 0.9; "
+                        "1 turns it off)")
+    p.set_defaults(func=cmd_compact)
+
+    p = sub.add_parser("sh", parents=[common], help="change the SH degree (lower: fitted to the original colours)")
+    sh_source_args(p)
+    p.add_argument("--degree", type=int, required=True, choices=[0, 1, 2, 3], help="the new SH degree")
+    p.add_argument("--truncate", action="store_true", help="lower the degree by dropping coefficients, no fit")
+    p.add_argument("--lambda", dest="lam", type=float, default=0.0,
+                   help="regularisation λ of the fitted AC coefficients (default 0: a plain weighted fit)")
+    p.add_argument("--alpha", type=float, default=1.0, help="column rule of the fit (default 1: off)")
+    p.set_defaults(func=cmd_sh)
 
     p = sub.add_parser("example", parents=[common], help="write a small generated example dataset and model")
     p.add_argument("output", help="output folder")

@@ -1,0 +1,137 @@
+"""Whole-model SH operations the command line runs: energy compaction and SH degree change (thesis chapter 7).
+
+Both need only cameras and each splat's contribution to them, never the images: with a source, its training
+cameras (the test split is held out); without one, the model's ``cameras.json``, or else the cameras that
+:func:`splatpress.reference.cameras_around` places around the scene (the same cameras the self-referenced culling
+uses).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from splatpress.cameras import Camera
+from splatpress.codec.params import CodecParams
+from splatpress.compaction import (
+    DEFAULT_ALPHA,
+    DEFAULT_LAMBDA,
+    REFERENCE_PIXELS,
+    ac_zero_fraction,
+    change_degree,
+    check_parameters,
+    compact,
+    mean_ac_norm,
+    observe,
+    pad_degree,
+    truncate_degree,
+)
+from splatpress.errors import InputError
+from splatpress.model import Model, load_model, write_model
+
+
+def observation_cameras(model: Model, source: str | os.PathLike[str] | None,
+                        resolution: int = -1) -> tuple[list[Camera], str]:
+    """The cameras the solver weights by: the source's training cameras, else the model's, else cameras around
+    the scene. Returns them and where they came from."""
+    from splatpress.dataset import load_dataset, target_size
+    from splatpress.reference import cameras_around
+
+    if source is not None:
+        ds = load_dataset(source, resolution=resolution, eval_split=True, load_images=False)
+        if not ds.train:
+            raise InputError(f"{source}: no training views")
+        return [v.camera for v in ds.train], "source cameras (train split)"
+    if model.cameras:
+        return ([c.resized(*target_size(c.width, c.height, resolution)) for c in model.cameras],
+                "self: cameras.json")
+    return cameras_around(model.scene), "self: cameras around the scene"
+
+
+@dataclass
+class ShReport:
+    """What an SH operation did: splats, cameras, parameters, sparsity and AC energy before and after, timings."""
+
+    operation: str
+    splats: int
+    degree_before: int
+    degree_after: int
+    cameras: int
+    references: str
+    lam: float | None = None
+    alpha: float | None = None
+    ac_pf: float = field(default_factory=lambda: CodecParams().ac_pf)
+    reference_pixels: float = REFERENCE_PIXELS
+    seen_splats: int | None = None
+    zero_before: dict[str, float] = field(default_factory=dict)
+    zero_after: dict[str, float] = field(default_factory=dict)
+    ac_norm_before: float = 0.0
+    ac_norm_after: float = 0.0
+    contribution_seconds: float = 0.0
+    solver_seconds: float = 0.0
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def compact_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str],
+                  source: str | os.PathLike[str] | None = None, resolution: int = -1, lam: float = DEFAULT_LAMBDA,
+                  alpha: float = DEFAULT_ALPHA, progress: bool = True) -> tuple[ShReport, Path]:
+    """SH energy compaction of a model (thesis 7.4), written as a ``.ply`` or a model folder."""
+    model = load_model(model_path)
+    scene = model.scene
+    pf = CodecParams().ac_pf
+    _validate(lam, alpha)  # before the (long) contribution pass
+    cameras, kind = observation_cameras(model, source, resolution)
+    start = time.perf_counter()
+    obs = observe(scene, cameras, progress=progress)
+    contribution_seconds = time.perf_counter() - start
+    out, result = compact(scene, obs, lam=lam, alpha=alpha, ac_pf=pf)
+    report = ShReport("compact", scene.num_splats, scene.sh_degree, out.sh_degree, len(cameras), kind, lam, alpha,
+                      pf, seen_splats=int(result.seen.sum()), zero_before=ac_zero_fraction(scene.sh, pf),
+                      zero_after=ac_zero_fraction(out.sh, pf), ac_norm_before=mean_ac_norm(scene.sh),
+                      ac_norm_after=mean_ac_norm(out.sh), contribution_seconds=contribution_seconds,
+                      solver_seconds=result.seconds)
+    ply = write_model(out, output, cameras=model.cameras, iteration=model.iteration)
+    return report, ply
+
+
+def _validate(lam: float, alpha: float) -> None:
+    try:
+        check_parameters(lam, alpha)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+
+
+def change_degree_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str], degree: int,
+                        source: str | os.PathLike[str] | None = None, resolution: int = -1, lam: float = 0.0,
+                        alpha: float = 1.0, truncate: bool = False, progress: bool = True) -> tuple[ShReport, Path]:
+    """A model at another SH degree: lowered by the solver (or plain truncation), raised by zero padding."""
+    if not 0 <= degree <= 3:
+        raise InputError(f"--degree must be 0, 1, 2 or 3, got {degree}")
+    _validate(lam, alpha)
+    model = load_model(model_path)
+    scene = model.scene
+    report = ShReport("pad" if degree >= scene.sh_degree else ("truncate" if truncate else "fit"),
+                      scene.num_splats, scene.sh_degree, degree, 0, "none")
+    if degree >= scene.sh_degree:
+        out = pad_degree(scene, degree)
+    elif truncate:
+        out = truncate_degree(scene, degree)
+    else:
+        cameras, kind = observation_cameras(model, source, resolution)
+        start = time.perf_counter()
+        obs = observe(scene, cameras, progress=progress)
+        report.contribution_seconds = time.perf_counter() - start
+        out, result = change_degree(scene, degree, obs, lam=lam, alpha=alpha)
+        assert result is not None
+        report.cameras, report.references, report.lam, report.alpha = len(cameras), kind, lam, alpha
+        report.seen_splats = int(result.seen.sum())
+        report.solver_seconds = result.seconds
+    pf = report.ac_pf
+    report.zero_before, report.zero_after = ac_zero_fraction(scene.sh, pf), ac_zero_fraction(out.sh, pf)
+    report.ac_norm_before, report.ac_norm_after = mean_ac_norm(scene.sh), mean_ac_norm(out.sh)
+    ply = write_model(out, output, cameras=model.cameras, iteration=model.iteration)
+    return report, ply
