@@ -70,3 +70,30 @@ def dense_delta_se(scene, camera, gt: np.ndarray) -> np.ndarray:
             se = ((shown - gt64[y, x]) ** 2).sum(axis=1)
             np.add.at(out, seq, se[1:] - se[0])
     return out
+
+
+def dense_hits(scene, camera) -> np.ndarray:
+    """The pixels each splat is composited in (passes the α tests and comes before the pixel's stop)."""
+    proj = project(scene, camera)
+    bins = bin_tiles(proj)
+    out = np.zeros(scene.num_splats, np.int64)
+    for y in range(camera.height):
+        for x in range(camera.width):
+            tile = (y // 16) * bins.tiles_x + x // 16
+            trans = np.float32(1.0)
+            for k in bins.ids[bins.offsets[tile]:bins.offsets[tile + 1]]:
+                dx = proj.means2d[k, 0] - np.float32(x)
+                dy = proj.means2d[k, 1] - np.float32(y)
+                ca, cb, cc = proj.conics[k]
+                power = np.float32(-0.5) * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+                if power > 0:
+                    continue
+                alpha = min(ALPHA_MAX, proj.opacities[k] * np.exp(power))
+                if alpha < ALPHA_MIN:
+                    continue
+                test = trans * (np.float32(1.0) - alpha)
+                if test < T_STOP:
+                    break
+                out[k] += 1
+                trans = test
+    return out

@@ -7,7 +7,7 @@ import math
 import numba
 import numpy as np
 import pytest
-from removal_twin import dense_delta_se
+from removal_twin import dense_delta_se, dense_hits
 
 from splatpress.cameras import look_at
 from splatpress.example import example_cameras, example_scene
@@ -104,6 +104,17 @@ def test_contributions_sum_to_the_rendered_alpha(cases) -> None:
         alpha = render(scene, cam).alpha.astype(np.float64).sum()
         assert cs.contribution.sum() == pytest.approx(alpha, rel=1e-5)
         assert (cs.contribution >= 0).all()
+
+
+def test_hit_counts_match_the_dense_twin(cases) -> None:
+    """The pixels a splat is composited in (LightGaussian's hit count), against per-pixel compositing."""
+    for _, scene, cam, gt in cases:
+        cs = score_camera(scene, cam, gt)
+        want = dense_hits(scene, cam)
+        assert want.sum() > 0
+        np.testing.assert_array_equal(cs.hits, want)
+    both = score_views(scene, [(cam, gt), (cam, gt)], progress=False)
+    np.testing.assert_array_equal(both.hits, 2 * want)
 
 
 def test_removing_an_invisible_splat_changes_nothing(cases) -> None:

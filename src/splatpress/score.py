@@ -74,8 +74,9 @@ def _clip01(v: float) -> float:
 
 
 @numba.njit(cache=True)
-def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background, exact, contrib, dse) -> float:
-    """Score one tile: fills ``contrib`` and ``dse`` at this tile's intersections (list positions); returns the
+def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background, exact, contrib, dse, hits) -> float:
+    """Score one tile: fills ``contrib``, ``dse`` and ``hits`` (the pixels a splat is composited in) at this tile's
+    intersections (list positions); returns the
     tile's squared error of the rendered (clamped) image against ``gt``."""
     x0 = (tile % tiles_x) * TILE
     y0 = (tile // tiles_x) * TILE
@@ -253,6 +254,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
         c_splat = (cr, cg, cbl)
         acc_i = 0.0
         acc_d = 0.0
+        acc_n = 0
         for ly in range(th):
             if rows[ly] == 0:
                 continue
@@ -270,6 +272,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 t = trans2[p]
                 w = float(alpha * t)
                 acc_i += w
+                acc_n += 1
                 # E_{K'} and T_{K'} after the removal
                 keep = 1.0 / (1.0 - float(alpha))
                 e_r = float(final_col[p, 0])
@@ -312,17 +315,18 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 trans2[p] = t * (_ONE - alpha)
         contrib[j] += acc_i
         dse[j] += acc_d
+        hits[j] += acc_n
     return tile_se
 
 
 @numba.njit(parallel=True, cache=True)
 def _score_kernel(tile_order, offsets, ranks, pack, width, height, tiles_x, gt, background, exact, contrib, dse,
-                  tile_se, lanes):
+                  hits, tile_se, lanes):
     for lane in prange(lanes):
         for k in range(lane, tile_order.shape[0], lanes):
             tile = tile_order[k]
             tile_se[tile] = score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background, exact,
-                                       contrib, dse)
+                                       contrib, dse, hits)
 
 
 @numba.njit(cache=True)
@@ -340,6 +344,7 @@ class CameraScore:
     delta_se: np.ndarray
     pixels: int
     squared_error: float  # of the rendered, clamped image against the reference
+    hits: np.ndarray  # int64: the pixels each splat is composited in (the hit count of LightGaussian's score)
 
 
 def score_camera(scene: GaussianScene, camera: Camera, image: np.ndarray, exact: bool = True,
@@ -356,14 +361,16 @@ def score_camera(scene: GaussianScene, camera: Camera, image: np.ndarray, exact:
     n_int = bins.num_intersections
     contrib_int = np.zeros(n_int, np.float64)
     dse_int = np.zeros(n_int, np.float64)
+    hits_int = np.zeros(n_int, np.int64)
     tile_se = np.zeros(bins.tiles_x * bins.tiles_y, np.float64)
     _score_kernel(balanced_tile_order(bins), bins.offsets, bins.ranks, pack, camera.width, camera.height,
-                  bins.tiles_x, gt, bg, exact, contrib_int, dse_int, tile_se, numba.get_num_threads())
+                  bins.tiles_x, gt, bg, exact, contrib_int, dse_int, hits_int, tile_se, numba.get_num_threads())
     contribution = np.zeros(scene.num_splats, np.float64)
     delta_se = np.zeros(scene.num_splats, np.float64)
     _reduce_by_splat(bins.ids, contrib_int, contribution)
     _reduce_by_splat(bins.ids, dse_int, delta_se)
-    return CameraScore(contribution, delta_se, camera.width * camera.height, float(tile_se.sum()))
+    hits = np.bincount(bins.ids, weights=hits_int, minlength=scene.num_splats).astype(np.int64)  # exact below 2^53
+    return CameraScore(contribution, delta_se, camera.width * camera.height, float(tile_se.sum()), hits)
 
 
 @dataclass
@@ -379,6 +386,7 @@ class SceneScore:
     delta_se: np.ndarray
     values: int  # pixels × channels summed over the cameras
     squared_error: float  # of the current renders against the references, summed
+    hits: np.ndarray  # int64: composited pixels summed over the cameras
 
     @property
     def delta_mse(self) -> np.ndarray:
@@ -395,14 +403,16 @@ def score_views(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]]
     """Score ``scene`` against every (camera, reference image) pair; cameras are summed in their given order."""
     contribution = np.zeros(scene.num_splats, np.float64)
     delta_se = np.zeros(scene.num_splats, np.float64)
+    hits = np.zeros(scene.num_splats, np.int64)
     values = 0
     squared_error = 0.0
     for index, (camera, image) in enumerate(tqdm(views, desc=desc, unit="view", disable=not progress, leave=False)):
         cs = score_camera(scene, camera, image, exact, background)
         contribution += cs.contribution / cs.pixels
         delta_se += cs.delta_se
+        hits += cs.hits
         values += 3 * cs.pixels
         squared_error += cs.squared_error
         if on_camera is not None:
             on_camera(index, cs)
-    return SceneScore(contribution / max(len(views), 1), delta_se, values, squared_error)
+    return SceneScore(contribution / max(len(views), 1), delta_se, values, squared_error, hits)
