@@ -97,3 +97,55 @@ def test_cameras_around_frame_the_scene() -> None:
     for cam in cams:
         cov = render(scene, cam).alpha.mean()
         assert 0.05 < cov < 0.98
+
+
+def _two_white_splats() -> tuple[GaussianScene, list]:
+    """Thesis 6.3's example: two coincident white splats make a spot brighter than the reference; removing either
+    alone brings it closer (ΔSE < 0 for both), removing both reveals the black background."""
+    from splatpress.cameras import look_at
+
+    cam = look_at(np.array([0.0, -3.0, 0.0]), np.zeros(3), np.array([0.0, 0.0, 1.0]), 32, 32, np.radians(40))
+    white = (1.0 - 0.5) / 0.28209479177387814
+    sh = np.zeros((2, 1, 3))
+    sh[:, 0] = white
+    op = 0.6
+    # splats far wider than the view, so α ≈ 0.6 everywhere: one splat shows ≈ 0.6, both ≈ 0.84
+    scene = GaussianScene(np.zeros((2, 3)), np.full((2, 3), np.log(5.0)), np.tile([1.0, 0, 0, 0], (2, 1)),
+                          np.full(2, np.log(op / (1 - op))), sh)
+    gt = np.full((32, 32, 3), 0.66, np.float32)
+    return scene, [(cam, gt)]
+
+
+def test_verification_puts_back_a_batch_the_approximation_got_wrong() -> None:
+    scene, views = _two_white_splats()
+    from splatpress.score import score_views
+
+    assert (score_views(scene, views, progress=False).delta_se < 0).all()
+    blind, blind_report = cull(scene, views, iterations=1, dmse_max=1e-6, verify=False, progress=False)
+    assert blind.num_splats == 0 and blind_report.final_psnr < blind_report.initial_psnr - 3.0
+    kept, report = cull(scene, views, iterations=1, dmse_max=1e-6, progress=False)
+    assert kept.num_splats == 2 and report.rejected == 1
+    assert report.final_psnr == report.initial_psnr
+
+
+def test_verified_culling_keeps_its_promise() -> None:
+    """With verification, the reference MSE rises by at most (splats removed)·ΔMSE_MAX, even against references
+    the scene does not match (so that many ΔSE are negative and the culling approximation is strained)."""
+    scene = example_scene(3000, seed=11)
+    cams = example_cameras(6, 64, 48)
+    other = example_scene(3000, seed=12)
+    views = [(c, np.clip(render(other, c).rgb, 0, 1)) for c in cams]
+    dmse_max = 2e-7
+    culled, report = cull(scene, views, iterations=4, dmse_max=dmse_max, progress=False)
+    removed = scene.num_splats - culled.num_splats
+    assert removed > 300
+    mse0 = 10.0 ** (-report.initial_psnr / 10.0)
+    mse1 = 10.0 ** (-report.final_psnr / 10.0)
+    assert mse1 - mse0 <= removed * dmse_max * (1 + 1e-9)
+    accepted = [it for it in report.iterations if not it.rejected]
+    assert sum(it.removed for it in accepted) == removed
+    assert all(it.real_dmse <= it.allowance for it in accepted)
+    assert report.rejected >= 1 and all(it.real_dmse > it.allowance for it in report.iterations if it.rejected)
+    # the thesis's controller, unverified, keeps a batch that broke the promise on this case
+    _, blind = cull(scene, views, iterations=4, dmse_max=dmse_max, verify=False, progress=False)
+    assert blind.rejected == 0 and any(it.real_dmse > it.allowance for it in blind.iterations)

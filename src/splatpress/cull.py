@@ -18,15 +18,15 @@ measured at the next scoring pass, and the PSNR against the references (Fig. 6.8
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 from tqdm import tqdm
 
 from splatpress.cameras import Camera
 from splatpress.scene import GaussianScene
-from splatpress.score import score_views
+from splatpress.score import SceneScore, score_views
 
 DISABLED_LOGIT = np.float32(-1e4)  # sigmoid → 0: the splat never reaches α ≥ 1/255
 COMPACT_FRACTION = 0.05
@@ -45,15 +45,16 @@ def cull_budget(contribution: np.ndarray, candidates: np.ndarray, iterations_lef
 
 
 def select_design1(delta_mse: np.ndarray, contribution: np.ndarray, dmse_max: float, iterations_left: int,
-                   a: float = 0.3) -> np.ndarray:
-    """Indices of S for design 1 (Eq. 6.11–6.13), in the order they were added."""
+                   a: float = 0.3, shrink: float = 1.0) -> np.ndarray:
+    """Indices of S for design 1 (Eq. 6.11–6.13), in the order they were added; ``shrink`` scales the budget
+    (after a rejected batch, see :func:`cull`)."""
     candidates = np.flatnonzero(delta_mse < dmse_max)
     if candidates.size == 0:
         return candidates
-    budget = cull_budget(contribution, candidates, iterations_left)
+    budget = shrink * cull_budget(contribution, candidates, iterations_left)
     keys = mapping(delta_mse[candidates] / dmse_max, a)
     ordered = candidates[np.argsort(keys, kind="stable")]
-    if iterations_left <= 1:
+    if iterations_left <= 1 and shrink >= 1.0:
         return ordered
     spent = np.cumsum(contribution[ordered])
     count = int(np.searchsorted(spent, budget, side="left")) + 1  # include the splat that reaches the budget
@@ -103,6 +104,8 @@ class CullIteration:
     estimated_dmse: float  # Σ_{j ∈ S} ΔMSE_j
     real_dmse: float | None  # MSE after the removal minus MSE before, measured at the next pass
     psnr: float  # of the scene at the start of the iteration against the references
+    allowance: float = 0.0  # |S|·ΔMSE_MAX: what the batch may cost before verification rejects it
+    rejected: bool = False  # the batch cost more than its allowance and was put back
 
 
 @dataclass
@@ -113,8 +116,12 @@ class CullReport:
     final_psnr: float
     iterations: list[CullIteration] = field(default_factory=list)
 
+    @property
+    def rejected(self) -> int:
+        return sum(it.rejected for it in self.iterations)
+
     def to_json(self) -> dict:
-        return {**{k: v for k, v in asdict(self).items() if k != "iterations"},
+        return {**{k: v for k, v in asdict(self).items() if k != "iterations"}, "rejected": self.rejected,
                 "iterations": [asdict(it) for it in self.iterations]}
 
 
@@ -122,12 +129,25 @@ def _psnr(mse: float) -> float:
     return 10.0 * math.log10(1.0 / mse) if mse > 0 else math.inf
 
 
+REJECT_SHRINK = 0.25  # a rejected batch's budget is retried at this fraction; accepted batches double it back to 1
+
+
 def cull(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], iterations: int = 32,
          dmse_max: float = 5e-10, a: float = 0.3, design: int = 1, exact: bool = True, strictness: float = 3.0,
-         progress: bool = True) -> tuple[GaussianScene, CullReport]:
+         verify: bool = True, progress: bool = True,
+         on_iteration: Callable[[int, GaussianScene], None] | None = None) -> tuple[GaussianScene, CullReport]:
     """Remove splats whose removal costs little against the (camera, reference image) ``views``.
 
-    Returns the culled scene (splats in their original order) and the per-iteration log.
+    ``iterations`` is the number of score passes (plus one final pass that measures the last batch). With
+    ``verify`` (beyond the thesis), each batch S is checked at the next pass against the promise of ΔMSE_MAX —
+    at most ΔMSE_MAX per removed splat, i.e. real ΔMSE_S ≤ |S|·ΔMSE_MAX: a batch for which the culling
+    approximation (Eq. 6.6) failed worse than that is put back, and the batch is chosen again from the scores of
+    the restored scene (which are the previous pass's, so no extra pass is spent) with its budget cut to
+    ``REJECT_SHRINK`` of Eq. 6.11's; each accepted batch doubles it back towards 1. The training-view MSE then
+    rises by at most (splats removed)·ΔMSE_MAX. ``verify=False`` is the thesis's controller.
+
+    Returns the culled scene (splats in their original order) and the per-iteration log. ``on_iteration(it,
+    scene)`` sees the scene left after each iteration's removal (its splats in no particular order).
     """
     if design not in (1, 2):
         raise ValueError(f"culling design must be 1 or 2, not {design}")
@@ -135,45 +155,58 @@ def cull(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], itera
     index = np.arange(scene.num_splats)  # original index of each row of `work`
     enabled = np.ones(scene.num_splats, bool)
     report: CullReport | None = None
-    last: CullIteration | None = None
-    last_mse = 0.0
-    bar = tqdm(range(iterations), desc="cull", unit="iter", disable=not progress)
+    pending: tuple[np.ndarray, np.ndarray, CullIteration, SceneScore] | None = None  # the unverified batch
+    shrink = 1.0
+    bar = tqdm(range(iterations + 1), desc="cull", unit="pass", disable=not progress)
     for it in bar:
-        scores = score_views(work, views, exact=exact, progress=progress, desc=f"score {it + 1}/{iterations}")
-        mse = scores.mse
+        last_pass = it == iterations
+        scores = score_views(work, views, exact=exact, progress=progress,
+                             desc="final score" if last_pass else f"score {it + 1}/{iterations}")
         if report is None:
-            report = CullReport(scene.num_splats, scene.num_splats, _psnr(mse), _psnr(mse))
-        if last is not None:
-            last.real_dmse = mse - last_mse
+            report = CullReport(scene.num_splats, scene.num_splats, _psnr(scores.mse), _psnr(scores.mse))
+        if pending is not None:
+            chosen, logits, log, before = pending
+            pending = None
+            log.real_dmse = scores.mse - before.mse
+            if verify and log.real_dmse > log.allowance:
+                log.rejected = True
+                work.opacity_logits[chosen] = logits
+                enabled[chosen] = True
+                scores = before
+                shrink *= REJECT_SHRINK
+            else:
+                shrink = min(1.0, 2.0 * shrink)
+                if on_iteration is not None:
+                    on_iteration(log.iteration, work.subset(enabled))
+                if int((~enabled).sum()) > COMPACT_FRACTION * enabled.size:
+                    work = work.subset(enabled)
+                    index = index[enabled]
+                    scores = replace(scores, contribution=scores.contribution[enabled],
+                                     delta_se=scores.delta_se[enabled], hits=scores.hits[enabled])
+                    enabled = np.ones(work.num_splats, bool)
+        bar.set_postfix(splats=int(enabled.sum()), psnr=f"{_psnr(scores.mse):.2f}")
+        if last_pass:
+            break
         dmse = np.where(enabled, scores.delta_mse, np.inf)
         if design == 1:
-            chosen = select_design1(dmse, scores.contribution, dmse_max, iterations - it, a)
+            chosen = select_design1(dmse, scores.contribution, dmse_max, iterations - it, a, shrink)
         else:
             variances = np.exp(2.0 * work.log_scales.astype(np.float64)).max(axis=1)
             chosen = select_design2(dmse, dmse_max, work.means.astype(np.float64),
                                     np.repeat(variances[:, None], 3, axis=1), strictness)
-        last = CullIteration(it, int(enabled.sum()), int(chosen.size), float(dmse[chosen].sum()) if chosen.size else
-                             0.0, None, _psnr(mse))
-        report.iterations.append(last)
-        last_mse = mse
+        log = CullIteration(it, int(enabled.sum()), int(chosen.size),
+                            float(dmse[chosen].sum()) if chosen.size else 0.0, None, _psnr(scores.mse),
+                            chosen.size * dmse_max)
+        report.iterations.append(log)
+        if chosen.size == 0:
+            log.real_dmse = 0.0
+            continue
+        pending = (chosen, work.opacity_logits[chosen].copy(), log, scores)
         enabled[chosen] = False
         work.opacity_logits[chosen] = DISABLED_LOGIT
-        disabled = int((~enabled).sum())
-        if disabled > COMPACT_FRACTION * enabled.size:
-            work = work.subset(enabled)
-            index = index[enabled]
-            enabled = np.ones(work.num_splats, bool)
-        bar.set_postfix(splats=int(enabled.sum()), psnr=f"{_psnr(mse):.2f}")
+    assert report is not None
     final = work.subset(enabled)
-    index = index[enabled]
-    if report is None:  # zero iterations
-        mse = score_views(work, views, exact=exact, progress=False).mse
-        report = CullReport(scene.num_splats, scene.num_splats, _psnr(mse), _psnr(mse))
-    else:
-        mse = score_views(final, views, exact=exact, progress=progress, desc="final score").mse
-        if last is not None:
-            last.real_dmse = mse - last_mse
     report.final_splats = final.num_splats
-    report.final_psnr = _psnr(mse)
-    order = np.argsort(index, kind="stable")
+    report.final_psnr = _psnr(scores.mse)
+    order = np.argsort(index[enabled], kind="stable")
     return final.subset(order), report

@@ -1,0 +1,140 @@
+"""Culling against the pruning rules other tools use, at the same numbers of splats kept (thesis 6.1, 6.4).
+
+On every trained fixture (``benchmarks/make_fixtures.py``), the culling controller runs against the training photos
+at the fixture's resolution; after chosen iterations its scene is kept, and each baseline prunes the *original*
+scene to the same splat count in one step:
+
+- opacity: keep the most opaque splats (the rule of the reference 3DGS trainer's pruning);
+- LightGaussian's global significance (Fan et al., *LightGaussian: Unbounded 3D Gaussian Compression with 15x
+  Reduction and 200+ FPS*): hit count × opacity × γ(Σ), the hit count being the training-view pixels the splat is
+  composited in and γ = (V / V₉₀)^β with V the product of the scales, V₉₀ the volume 90 % of the way down the
+  descending sort, β = 0.1 — without LightGaussian's fine-tuning afterwards, since everything here is post-training;
+- contribution: keep the splats with the largest I_k (Eq. 5.3).
+
+Every scene is scored on the held-out test views (PSNR, SSIM) and timed (mean render ms per test view, all in
+this one process so that the ratios are comparable).
+
+Run: ``python benchmarks/cull_baselines.py [--fixtures snowmiku_plush fox] [--json OUT]`` — a default culling run
+at ``-r 2`` takes 20–30 minutes per fixture on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from make_fixtures import DATA, FIXTURES, RESOLUTION, fixture_dir  # noqa: E402
+
+from splatpress.cull import cull  # noqa: E402
+from splatpress.dataset import load_dataset  # noqa: E402
+from splatpress.evaluation import evaluate_scene  # noqa: E402
+from splatpress.model import load_model  # noqa: E402
+from splatpress.scene import GaussianScene  # noqa: E402
+from splatpress.score import SceneScore, score_views  # noqa: E402
+
+BETA = 0.1  # LightGaussian's volume power
+
+
+def lightgaussian_significance(scene: GaussianScene, hits: np.ndarray, beta: float = BETA) -> np.ndarray:
+    """Global significance: hit count × opacity × (V / V₉₀)^β, V the product of the three scales."""
+    volume = np.exp(scene.log_scales.astype(np.float64).sum(axis=1))
+    v90 = np.sort(volume)[::-1][int(0.9 * volume.size)]
+    return hits.astype(np.float64) * scene.opacities.astype(np.float64) * (volume / v90) ** beta
+
+
+def baseline_rankings(scene: GaussianScene, scores: SceneScore) -> dict[str, np.ndarray]:
+    """Importance per splat for each baseline; a baseline keeping n splats keeps the n most important."""
+    return {
+        "opacity": scene.opacities.astype(np.float64),
+        "LightGaussian": lightgaussian_significance(scene, scores.hits),
+        "contribution": scores.contribution,
+    }
+
+
+def keep_top(scene: GaussianScene, importance: np.ndarray, count: int) -> GaussianScene:
+    order = np.argsort(-importance, kind="stable")[:count]
+    return scene.subset(np.sort(order))
+
+
+def run_fixture(name: str, checkpoints: list[int], iterations: int, dmse_max: float) -> list[dict]:
+    model = load_model(fixture_dir(name))
+    scene = model.scene
+    ds = load_dataset(DATA / name, resolution=RESOLUTION, eval_split=True, load_images=True)
+    views = [(v.camera, v.image) for v in ds.train]
+    print(f"\n### {name}: {scene.num_splats:,} splats, {len(views)} training views, {len(ds.test)} test views "
+          f"at -r {RESOLUTION}", flush=True)
+
+    snapshots: dict[int, GaussianScene] = {}
+
+    def keep(it: int, current: GaussianScene) -> None:
+        if it + 1 in checkpoints:
+            snapshots[it + 1] = current
+
+    start = time.perf_counter()
+    culled, report = cull(scene, views, iterations=iterations, dmse_max=dmse_max, on_iteration=keep)
+    cull_s = time.perf_counter() - start
+    snapshots[iterations] = culled
+    scores = score_views(scene, views, desc="baseline scores")
+    rankings = baseline_rankings(scene, scores)
+
+    rows = []
+    base = evaluate_scene(scene, ds.test, use_lpips=False, progress=False)
+    rows.append({"fixture": name, "method": "original", "iterations": 0, "splats": scene.num_splats,
+                 "psnr": base.mean("psnr"), "ssim": base.mean("ssim"), "render_ms": base.mean("render_ms")})
+    for it in sorted(snapshots):
+        kept = snapshots[it]
+        candidates = {"culling (design 1)": kept}
+        for method, importance in rankings.items():
+            candidates[method] = keep_top(scene, importance, kept.num_splats)
+        for method, s in candidates.items():
+            ev = evaluate_scene(s, ds.test, use_lpips=False, progress=False)
+            rows.append({"fixture": name, "method": method, "iterations": it, "splats": s.num_splats,
+                         "psnr": ev.mean("psnr"), "ssim": ev.mean("ssim"), "render_ms": ev.mean("render_ms")})
+        print(f"  after {it} iterations: {kept.num_splats:,} splats evaluated", flush=True)
+    print(f"  culling: {cull_s / 60:.1f} min, training-view PSNR {report.initial_psnr:.3f} -> "
+          f"{report.final_psnr:.3f}", flush=True)
+    rows.append({"fixture": name, "method": "cull log", "cull_minutes": cull_s / 60, "report": report.to_json()})
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| fixture | kept after | method | splats | removed | test PSNR | ΔPSNR | SSIM | render ms |",
+             "|---|---:|---|---:|---:|---:|---:|---:|---:|"]
+    base = {r["fixture"]: r for r in rows if r["method"] == "original"}
+    for r in rows:
+        if "psnr" not in r:
+            continue
+        b = base[r["fixture"]]
+        lines.append(f"| {r['fixture']} | {r['iterations']} it | {r['method']} | {r['splats']:,} | "
+                     f"{1 - r['splats'] / b['splats']:.1%} | {r['psnr']:.3f} | {r['psnr'] - b['psnr']:+.3f} | "
+                     f"{r['ssim']:.4f} | {r['render_ms']:.1f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--fixtures", nargs="+", default=[f.name for f in FIXTURES])
+    parser.add_argument("--iterations", type=int, default=32)
+    parser.add_argument("--dmse-max", type=float, default=5e-10)
+    parser.add_argument("--checkpoints", type=int, nargs="+", default=[4, 8, 16, 24],
+                        help="culling iterations after which the scene is compared (the last one always is)")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args(argv)
+    rows: list[dict] = []
+    for name in args.fixtures:
+        rows += run_fixture(name, sorted(set(args.checkpoints)), args.iterations, args.dmse_max)
+    print("\n" + table(rows))
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
