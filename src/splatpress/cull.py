@@ -198,9 +198,9 @@ def cull(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], itera
                             float(dmse[chosen].sum()) if chosen.size else 0.0, None, _psnr(scores.mse),
                             chosen.size * dmse_max)
         report.iterations.append(log)
-        if chosen.size == 0:
+        if chosen.size == 0:  # no candidate left: every later pass would score this same scene
             log.real_dmse = 0.0
-            continue
+            break
         pending = (chosen, work.opacity_logits[chosen].copy(), log, scores)
         enabled[chosen] = False
         work.opacity_logits[chosen] = DISABLED_LOGIT
