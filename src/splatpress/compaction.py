@@ -22,7 +22,9 @@ more in one camera should be "punished 10 times as harshly" there. We follow the
 row i is weighted by w_i ∝ I_k(s_i) (rows of Y and C scaled by √w_i). That is also what a colour change costs in
 the image: changing splat k's colour by δ in camera i changes its pixels by T·α·δ, a squared error
 Σ_x (T·α)²·δ² ≤ I_k(s_i)·δ², linear in the contribution (equal for an opaque splat). Squaring the contribution
-(the literal substitution) would weight a splat twice as large in the image 4× as much.
+(the literal substitution) would weight a splat twice as large in the image 4× as much; measured on the trained
+fixtures, it reaches nearly the same sparsity at the same PSNR cost (``benchmarks/sh_compaction.py
+--weight-power 2``), so the choice rests on the argument.
 
 The scale of the weights fixes what λ means. Contributions in pixel units (Σ_x T·α) grow with the image size and
 summed over cameras with the camera count, so the same λ would regularise a scene differently at ``-r 1`` and
@@ -89,10 +91,15 @@ from splatpress.sh import C0, C1, C2, C3, rgb_to_ycocg, ycocg_to_rgb
 F32 = np.float32
 
 #: P_ref of the weight normalisation (module docstring): the image size, in pixels, in whose units a splat's mean
-#: per-camera image fraction is expressed. Calibrated with ``benchmarks/sh_compaction.py --sweep``.
-REFERENCE_PIXELS = 1.0e6
+#: per-camera image fraction is expressed — a 4096×3072 (12.6-megapixel) photo. Calibrated with
+#: ``benchmarks/sh_compaction.py --sweep`` on the trained fixtures: at λ = 1, α = 0.9 the compaction costs
+#: 0.09 dB (snowmiku_plush) and 0.145 dB (fox) of test-view PSNR with 96 % and 95 % of the AC coefficients zero.
+REFERENCE_PIXELS = 4096 * 3072
 DEFAULT_LAMBDA = 1.0
 DEFAULT_ALPHA = 0.9
+#: λ of the degree change's fit (no column rule): a light ridge that keeps few-view splats from overfitting their
+#: extra coefficients (unregularised, 3 → 2 lost 1 dB on snowmiku_plush; see ``benchmarks/sh_compaction.py``).
+DEGREE_LAMBDA = 0.01
 #: A column whose weighted squared norm is below this fraction of the largest one is treated as zero (no data).
 _ZERO_COLUMN = 1e-12
 #: A Cholesky pivot below this fraction of its diagonal entry marks the column as dependent on the kept ones.
@@ -263,32 +270,6 @@ def observe(scene: GaussianScene, cameras: Sequence[Camera], progress: bool = Tr
 # The solver (Eq. 7.11 with 7.12–7.14 and the two passes), one splat at a time inside parallel kernels.
 # ---------------------------------------------------------------------------------------------------------------
 
-@numba.njit(cache=True, inline="always")
-def _basis(x, y, z, m, out) -> None:
-    """The first ``m`` real SH basis functions at unit direction (x, y, z), as :func:`splatpress.sh.sh_basis`."""
-    out[0] = C0
-    if m > 1:
-        out[1] = -C1 * y
-        out[2] = C1 * z
-        out[3] = -C1 * x
-    if m > 4:
-        xx, yy, zz = x * x, y * y, z * z
-        xy, yz, xz = x * y, y * z, x * z
-        out[4] = C2[0] * xy
-        out[5] = C2[1] * yz
-        out[6] = C2[2] * (2.0 * zz - xx - yy)
-        out[7] = C2[3] * xz
-        out[8] = C2[4] * (xx - yy)
-        if m > 9:
-            out[9] = C3[0] * y * (3.0 * xx - yy)
-            out[10] = C3[1] * xy * z
-            out[11] = C3[2] * y * (4.0 * zz - xx - yy)
-            out[12] = C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy)
-            out[13] = C3[4] * x * (4.0 * zz - xx - yy)
-            out[14] = C3[5] * z * (xx - yy)
-            out[15] = C3[6] * x * (xx - 3.0 * yy)
-
-
 @numba.njit(cache=True)
 def _solve_kept(A, b, m, reg, keep, ch0, ch1, x, L, idx) -> None:
     """x[kept, ch0:ch1] = (A + diag(reg))_kept⁻¹ b[kept, ch0:ch1] by Cholesky, x[not kept, ch0:ch1] = 0.
@@ -411,17 +392,93 @@ def _gram_kernel(gram, rhs, reg, alpha, pf, out, removed, lanes):
             out[k] = x
 
 
+@numba.njit(cache=True, fastmath={"contract"})
+def _rows(dx, dy, dz, w, rows, m_in, m_out, sh, k, Y, Yw, T) -> None:
+    """The weighted system of splat k over its ``rows`` observations, one row per column of the outputs: the basis
+    Y (m_in, rows) at the unit directions (Eq. 7.8), Yw = Y·w for the first m_out functions, and T (3, rows) the
+    colours the original draws (SH·L + 0.5 clamped at 0) minus 0.5, in YCoCg (the targets C)."""
+    for r in range(rows):
+        x, y, z = dx[r], dy[r], dz[r]
+        n = math.sqrt(x * x + y * y + z * z)
+        if n > 0.0:
+            x, y, z = x / n, y / n, z / n
+        Y[0, r] = C0
+        if m_in > 1:
+            Y[1, r] = -C1 * y
+            Y[2, r] = C1 * z
+            Y[3, r] = -C1 * x
+        if m_in > 4:
+            xx, yy, zz = x * x, y * y, z * z
+            xy, yz, xz = x * y, y * z, x * z
+            Y[4, r] = C2[0] * xy
+            Y[5, r] = C2[1] * yz
+            Y[6, r] = C2[2] * (2.0 * zz - xx - yy)
+            Y[7, r] = C2[3] * xz
+            Y[8, r] = C2[4] * (xx - yy)
+            if m_in > 9:
+                Y[9, r] = C3[0] * y * (3.0 * xx - yy)
+                Y[10, r] = C3[1] * xy * z
+                Y[11, r] = C3[2] * y * (4.0 * zz - xx - yy)
+                Y[12, r] = C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy)
+                Y[13, r] = C3[4] * x * (4.0 * zz - xx - yy)
+                Y[14, r] = C3[5] * z * (xx - yy)
+                Y[15, r] = C3[6] * x * (xx - 3.0 * yy)
+    for c in range(3):
+        for r in range(rows):
+            T[c, r] = 0.0
+    for l in range(m_in):
+        s0, s1, s2 = float(sh[k, l, 0]), float(sh[k, l, 1]), float(sh[k, l, 2])
+        for r in range(rows):
+            T[0, r] += Y[l, r] * s0
+            T[1, r] += Y[l, r] * s1
+            T[2, r] += Y[l, r] * s2
+    for r in range(rows):
+        red = max(T[0, r] + 0.5, 0.0) - 0.5
+        green = max(T[1, r] + 0.5, 0.0) - 0.5
+        blue = max(T[2, r] + 0.5, 0.0) - 0.5
+        T[0, r] = 0.25 * red + 0.5 * green + 0.25 * blue
+        T[1, r] = 0.5 * red - 0.5 * blue
+        T[2, r] = -0.25 * red + 0.5 * green - 0.25 * blue
+    for i in range(m_out):
+        for r in range(rows):
+            Yw[i, r] = Y[i, r] * w[r]
+
+
+@numba.njit(cache=True, fastmath={"reassoc", "contract"})
+def _normal_equations(Y, Yw, T, rows, m, A, b) -> None:
+    """A = Yᵀ W Y (m, m) and b = Yᵀ W C (m, 3) from the row-major outputs of :func:`_rows` (sums over the rows
+    reassociated, so they vectorise; the same code path for every splat and thread count)."""
+    for i in range(m):
+        for j in range(i, m):
+            acc = 0.0
+            for r in range(rows):
+                acc += Yw[i, r] * Y[j, r]
+            A[i, j] = acc
+            A[j, i] = acc
+        for c in range(3):
+            acc = 0.0
+            for r in range(rows):
+                acc += Yw[i, r] * T[c, r]
+            b[i, c] = acc
+
+
 @numba.njit(parallel=True, cache=True)
-def _scene_kernel(means, sh, centres, ptr, index, weight, m_out, reg, alpha, pf, out, total, removed, lanes):
-    """Per splat: accumulate A = Σ_i w_i y_i y_iᵀ and b = Σ_i w_i y_i c_iᵀ over the cameras that see it (the
-    weighted Eq. 7.8 system, never stored), then :func:`_fit`. ``out`` gets YCoCg coefficients."""
+def _scene_kernel(means, sh, centres, ptr, index, weight, m_out, reg, alpha, pf, out, total, removed):
+    """Per splat: gather the cameras that see it, build A = Σ_i w_i y_i y_iᵀ and b = Σ_i w_i y_i c_iᵀ (the weighted
+    Eq. 7.8 system, never stored for more than one splat), then :func:`_fit`. ``out`` gets YCoCg coefficients."""
     n = means.shape[0]
     m_in = sh.shape[1]
     n_cam = centres.shape[0]
     n_chunks = (n + _CHUNK - 1) // _CHUNK
-    for lane in prange(lanes):
+    for ci in prange(n_chunks):  # dealt dynamically, a chunk at a time (see fit_sh)
         cursor = np.empty(n_cam, np.int64)
-        yb = np.empty(16, np.float64)
+        dx = np.empty(n_cam, np.float64)
+        dy = np.empty(n_cam, np.float64)
+        dz = np.empty(n_cam, np.float64)
+        w = np.empty(n_cam, np.float64)
+        Y = np.empty((16, n_cam), np.float64)
+        Yw = np.empty((16, n_cam), np.float64)
+        T = np.empty((3, n_cam), np.float64)
         A = np.empty((m_out, m_out), np.float64)
         b = np.empty((m_out, 3), np.float64)
         keep = np.empty(m_out, np.bool_)
@@ -429,65 +486,40 @@ def _scene_kernel(means, sh, centres, ptr, index, weight, m_out, reg, alpha, pf,
         L = np.empty((m_out, m_out), np.float64)
         idx = np.empty(m_out, np.int64)
         x = np.empty((m_out, 3), np.float64)
-        for ci in range(lane, n_chunks, lanes):
-            k0 = ci * _CHUNK
-            k1 = min(n, k0 + _CHUNK)
+        k0 = ci * _CHUNK
+        k1 = min(n, k0 + _CHUNK)
+        for c in range(n_cam):
+            cursor[c] = ptr[c] + np.searchsorted(index[ptr[c]:ptr[c + 1]], k0)
+        for k in range(k0, k1):
+            mx, my, mz = float(means[k, 0]), float(means[k, 1]), float(means[k, 2])
+            rows = 0
+            wsum = 0.0
             for c in range(n_cam):
-                cursor[c] = ptr[c] + np.searchsorted(index[ptr[c]:ptr[c + 1]], k0)
-            for k in range(k0, k1):
-                A[:, :] = 0.0
-                b[:, :] = 0.0
-                wsum = 0.0
-                mx, my, mz = float(means[k, 0]), float(means[k, 1]), float(means[k, 2])
-                for c in range(n_cam):
-                    p = cursor[c]
-                    if p >= ptr[c + 1] or index[p] != k:
-                        continue
-                    cursor[c] = p + 1
-                    w = float(weight[p])
-                    dx, dy, dz = mx - centres[c, 0], my - centres[c, 1], mz - centres[c, 2]
-                    dn = math.sqrt(dx * dx + dy * dy + dz * dz)
-                    if dn > 0.0:
-                        dx, dy, dz = dx / dn, dy / dn, dz / dn
-                    _basis(dx, dy, dz, m_in, yb)
-                    # the colour the original draws (SH·L + 0.5 clamped at 0), minus 0.5, in YCoCg
-                    r = 0.0
-                    g = 0.0
-                    bl = 0.0
-                    for l in range(m_in):
-                        r += yb[l] * sh[k, l, 0]
-                        g += yb[l] * sh[k, l, 1]
-                        bl += yb[l] * sh[k, l, 2]
-                    r = max(r + 0.5, 0.0) - 0.5
-                    g = max(g + 0.5, 0.0) - 0.5
-                    bl = max(bl + 0.5, 0.0) - 0.5
-                    t0 = 0.25 * r + 0.5 * g + 0.25 * bl
-                    t1 = 0.5 * r - 0.5 * bl
-                    t2 = -0.25 * r + 0.5 * g - 0.25 * bl
-                    for i in range(m_out):
-                        wy = w * yb[i]
-                        b[i, 0] += wy * t0
-                        b[i, 1] += wy * t1
-                        b[i, 2] += wy * t2
-                        for j in range(i, m_out):
-                            A[i, j] += wy * yb[j]
-                    wsum += w
-                total[k] = wsum
-                if wsum <= 0.0:
-                    for i in range(m_out):
-                        out[k, i, 0] = 0.0
-                        out[k, i, 1] = 0.0
-                        out[k, i, 2] = 0.0
-                    removed[k] = m_out - 1
+                p = cursor[c]
+                if p >= ptr[c + 1] or index[p] != k:
                     continue
+                cursor[c] = p + 1
+                dx[rows] = mx - centres[c, 0]
+                dy[rows] = my - centres[c, 1]
+                dz[rows] = mz - centres[c, 2]
+                w[rows] = float(weight[p])
+                wsum += w[rows]
+                rows += 1
+            total[k] = wsum
+            if wsum <= 0.0:
                 for i in range(m_out):
-                    for j in range(i):
-                        A[i, j] = A[j, i]
-                removed[k] = _fit(A, b, m_out, reg, alpha, pf, x, keep, keep_c, L, idx)
-                for i in range(m_out):
-                    out[k, i, 0] = x[i, 0]
-                    out[k, i, 1] = x[i, 1]
-                    out[k, i, 2] = x[i, 2]
+                    out[k, i, 0] = 0.0
+                    out[k, i, 1] = 0.0
+                    out[k, i, 2] = 0.0
+                removed[k] = m_out - 1
+                continue
+            _rows(dx, dy, dz, w, rows, m_in, m_out, sh, k, Y, Yw, T)
+            _normal_equations(Y, Yw, T, rows, m_out, A, b)
+            removed[k] = _fit(A, b, m_out, reg, alpha, pf, x, keep, keep_c, L, idx)
+            for i in range(m_out):
+                out[k, i, 0] = x[i, 0]
+                out[k, i, 1] = x[i, 1]
+                out[k, i, 2] = x[i, 2]
 
 
 def tikhonov_diagonal(m: int, lam: float) -> np.ndarray:
@@ -553,9 +585,12 @@ def fit_sh(scene: GaussianScene, observations: Observations, degree: int | None 
     total = np.zeros(n, np.float64)
     removed = np.zeros(n, np.int32)
     start = time.perf_counter()
-    _scene_kernel(scene.means, scene.sh, observations.centres, observations.ptr, observations.index,
-                  observations.weight, m_out, tikhonov_diagonal(m_out, lam), float(alpha),
-                  0.0 if pf is None else float(pf), out, total, removed, numba.get_num_threads())
+    # chunks of splats are handed to the threads one at a time, so a core shared with another process does not
+    # hold the others up; every splat is solved alone, so the result is the same for any schedule
+    with numba.parallel_chunksize(1):
+        _scene_kernel(scene.means, scene.sh, observations.centres, observations.ptr, observations.index,
+                      observations.weight, m_out, tikhonov_diagonal(m_out, lam), float(alpha),
+                      0.0 if pf is None else float(pf), out, total, removed)
     seconds = time.perf_counter() - start
     seen = total > 0.0
     sh = ycocg_to_rgb(out).astype(F32)
@@ -603,7 +638,7 @@ def truncate_degree(scene: GaussianScene, degree: int) -> GaussianScene:
 
 
 def change_degree(scene: GaussianScene, degree: int, observations: Observations | None = None,
-                  lam: float = 0.0, alpha: float = 1.0) -> tuple[GaussianScene, FitResult | None]:
+                  lam: float = DEGREE_LAMBDA, alpha: float = 1.0) -> tuple[GaussianScene, FitResult | None]:
     """``scene`` at SH ``degree``: lower degrees by fitting the lower basis to the original colours at the observed
     directions (:func:`fit_sh`, needs ``observations``), higher degrees by zero padding."""
     if not 0 <= degree <= 3:
