@@ -395,7 +395,7 @@ def test_lowering_the_degree_fits_better_than_truncation(small_case) -> None:
     scene, cams, contributions = small_case
     obs = build(cams, contributions)
     for degree in (0, 1, 2):
-        fitted, result = change_degree(scene, degree, obs)
+        fitted, result = change_degree(scene, degree, obs, lam=0.0)
         assert fitted.sh_degree == degree and result is not None
         cut = truncate_degree(scene, degree)
         better = 0

@@ -302,8 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     sh_source_args(p)
     p.add_argument("--degree", type=int, required=True, choices=[0, 1, 2, 3], help="the new SH degree")
     p.add_argument("--truncate", action="store_true", help="lower the degree by dropping coefficients, no fit")
-    p.add_argument("--lambda", dest="lam", type=float, default=0.0,
-                   help="regularisation λ of the fitted AC coefficients (default 0: a plain weighted fit)")
+    p.add_argument("--lambda", dest="lam", type=float, default=0.01,
+                   help="regularisation λ of the fitted AC coefficients, in the units of compact's (default 0.01)")
     p.add_argument("--alpha", type=float, default=1.0, help="column rule of the fit (default 1: off)")
     p.set_defaults(func=cmd_sh)
 

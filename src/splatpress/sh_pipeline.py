@@ -18,6 +18,7 @@ from splatpress.codec.params import CodecParams
 from splatpress.compaction import (
     DEFAULT_ALPHA,
     DEFAULT_LAMBDA,
+    DEGREE_LAMBDA,
     REFERENCE_PIXELS,
     ac_zero_fraction,
     change_degree,
@@ -106,8 +107,9 @@ def _validate(lam: float, alpha: float) -> None:
 
 
 def change_degree_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str], degree: int,
-                        source: str | os.PathLike[str] | None = None, resolution: int = -1, lam: float = 0.0,
-                        alpha: float = 1.0, truncate: bool = False, progress: bool = True) -> tuple[ShReport, Path]:
+                        source: str | os.PathLike[str] | None = None, resolution: int = -1,
+                        lam: float = DEGREE_LAMBDA, alpha: float = 1.0, truncate: bool = False,
+                        progress: bool = True) -> tuple[ShReport, Path]:
     """A model at another SH degree: lowered by the solver (or plain truncation), raised by zero padding."""
     if not 0 <= degree <= 3:
         raise InputError(f"--degree must be 0, 1, 2 or 3, got {degree}")
