@@ -145,7 +145,7 @@ def measure_speed(scene: GaussianScene, cameras: int = 100) -> dict:
     threads = numba.get_num_threads()
     for t in sorted({1, threads}):
         numba.set_num_threads(t)
-        seconds = min(fit_sh(scene, obs, pf=pf).seconds for _ in range(2))
+        seconds = min(fit_sh(scene, obs, pf=pf).seconds for _ in range(3))
         out[f"threads={t}"] = {"seconds": seconds, "splats_per_second": scene.num_splats / seconds}
     numba.set_num_threads(threads)
     return out
@@ -157,6 +157,37 @@ def _head(obs: Observations, n: int) -> Observations:
     counts = np.array([keep[obs.ptr[c]:obs.ptr[c + 1]].sum() for c in range(obs.num_cameras)], np.int64)
     ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     return Observations(obs.centres, ptr, obs.index[keep], obs.weight[keep], min(n, obs.num_splats))
+
+
+def measure_memory(splats: int, cameras: int = 100, visible: float = 0.5, seed: int = 0) -> dict:
+    """Peak memory (numpy allocations, ``tracemalloc``) of collecting the observations of ``cameras`` cameras that
+    each see a random ``visible`` fraction of ``splats`` splats, and of solving them at degree 3."""
+    import tracemalloc
+
+    from splatpress.compaction import ObservationBuilder
+    from splatpress.reference import cameras_around
+
+    rng = np.random.default_rng(seed)
+    scene = GaussianScene(rng.normal(size=(splats, 3)), np.full((splats, 3), -3.0),
+                          np.tile([1.0, 0, 0, 0], (splats, 1)), np.zeros(splats), rng.normal(0.0, 0.1, (splats, 16, 3)))
+    cams = cameras_around(scene, count=cameras)
+    fit_sh(scene.subset(np.arange(256)), dense_observations(scene.subset(np.arange(256)), 4), pf=1.0)  # compile
+    scene_bytes = sum(a.nbytes for a in (scene.means, scene.log_scales, scene.quats, scene.opacity_logits, scene.sh))
+    tracemalloc.start()
+    builder = ObservationBuilder(splats, cams)
+    for i in range(cameras):
+        contribution = np.where(rng.random(splats) < visible, rng.lognormal(0.0, 1.0, splats), 0.0)
+        builder.add(i, contribution)
+        del contribution
+    obs = builder.build()
+    _, peak_build = tracemalloc.get_traced_memory()
+    tracemalloc.reset_peak()
+    result = fit_sh(scene, obs, pf=32.0)
+    _, peak_fit = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return {"splats": splats, "cameras": cameras, "visible": visible, "pairs": obs.num_pairs,
+            "observation_bytes": obs.index.nbytes + obs.weight.nbytes, "scene_bytes": scene_bytes,
+            "peak_build_bytes": peak_build, "peak_fit_bytes": peak_fit, "fit_seconds": result.seconds}
 
 
 def fmt_zero(z: dict) -> str:
@@ -174,6 +205,8 @@ def main() -> int:
                              "substitution of Eq. 7.12-7.13; the library uses 1)")
     parser.add_argument("--no-degrees", action="store_true", help="skip the degree-change comparison")
     parser.add_argument("--no-speed", action="store_true", help="skip the dense 100-camera speed measurement")
+    parser.add_argument("--memory-splats", type=int, default=0,
+                        help="also measure peak memory for this many generated splats and 100 cameras (e.g. 1000000)")
     parser.add_argument("--json", help="write every number as JSON")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     args = parser.parse_args()
@@ -241,6 +274,15 @@ def main() -> int:
         for key, v in speed.items():
             if key.startswith("threads="):
                 print(f"| {key[8:]} | {v['seconds']:.2f} | {v['splats_per_second']:,.0f} |")
+    if args.memory_splats:
+        mem = measure_memory(args.memory_splats)
+        results["memory"] = mem
+        gib = 2.0**30
+        print(f"\n### Memory: {mem['splats']:,} splats, {mem['cameras']} cameras each seeing "
+              f"{100 * mem['visible']:.0f} % ({mem['pairs']:,} pairs)\n")
+        print(f"observations {mem['observation_bytes'] / gib:.2f} GiB; peak while collecting "
+              f"{mem['peak_build_bytes'] / gib:.2f} GiB, while solving {mem['peak_fit_bytes'] / gib:.2f} GiB "
+              f"(the scene itself: {mem['scene_bytes'] / gib:.2f} GiB); solver {mem['fit_seconds']:.1f} s")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
     return 0

@@ -86,7 +86,7 @@ from splatpress.render.composite import (
 )
 from splatpress.render.project import TILE, project
 from splatpress.scene import GaussianScene
-from splatpress.sh import C0, C1, C2, C3, rgb_to_ycocg, ycocg_to_rgb
+from splatpress.sh import C0, C1, C2, C3, rgb_to_ycocg
 
 F32 = np.float32
 
@@ -465,7 +465,7 @@ def _normal_equations(Y, Yw, T, rows, m, A, b) -> None:
 @numba.njit(parallel=True, cache=True)
 def _scene_kernel(means, sh, centres, ptr, index, weight, m_out, reg, alpha, pf, out, total, removed):
     """Per splat: gather the cameras that see it, build A = Σ_i w_i y_i y_iᵀ and b = Σ_i w_i y_i c_iᵀ (the weighted
-    Eq. 7.8 system, never stored for more than one splat), then :func:`_fit`. ``out`` gets YCoCg coefficients."""
+    Eq. 7.8 system, never stored for more than one splat), then :func:`_fit` in YCoCg; ``out`` gets RGB."""
     n = means.shape[0]
     m_in = sh.shape[1]
     n_cam = centres.shape[0]
@@ -506,20 +506,20 @@ def _scene_kernel(means, sh, centres, ptr, index, weight, m_out, reg, alpha, pf,
                 wsum += w[rows]
                 rows += 1
             total[k] = wsum
-            if wsum <= 0.0:
+            if wsum <= 0.0:  # no data: the DC stays, the regulariser zeroes the AC
                 for i in range(m_out):
-                    out[k, i, 0] = 0.0
-                    out[k, i, 1] = 0.0
-                    out[k, i, 2] = 0.0
+                    for c in range(3):
+                        out[k, i, c] = sh[k, 0, c] if i == 0 else 0.0
                 removed[k] = m_out - 1
                 continue
             _rows(dx, dy, dz, w, rows, m_in, m_out, sh, k, Y, Yw, T)
             _normal_equations(Y, Yw, T, rows, m_out, A, b)
             removed[k] = _fit(A, b, m_out, reg, alpha, pf, x, keep, keep_c, L, idx)
-            for i in range(m_out):
-                out[k, i, 0] = x[i, 0]
-                out[k, i, 1] = x[i, 1]
-                out[k, i, 2] = x[i, 2]
+            for i in range(m_out):  # YCoCg -> RGB (splatpress.sh.ycocg_to_rgb)
+                tmp = x[i, 0] - x[i, 2]
+                out[k, i, 0] = tmp + x[i, 1]
+                out[k, i, 1] = x[i, 0] + x[i, 2]
+                out[k, i, 2] = tmp - x[i, 1]
 
 
 def tikhonov_diagonal(m: int, lam: float) -> np.ndarray:
@@ -581,7 +581,7 @@ def fit_sh(scene: GaussianScene, observations: Observations, degree: int | None 
     check_parameters(lam, alpha)
     m_out = (degree + 1) ** 2
     n = scene.num_splats
-    out = np.zeros((n, m_out, 3), np.float64)
+    out = np.empty((n, m_out, 3), F32)
     total = np.zeros(n, np.float64)
     removed = np.zeros(n, np.int32)
     start = time.perf_counter()
@@ -592,11 +592,7 @@ def fit_sh(scene: GaussianScene, observations: Observations, degree: int | None 
                       observations.weight, m_out, tikhonov_diagonal(m_out, lam), float(alpha),
                       0.0 if pf is None else float(pf), out, total, removed)
     seconds = time.perf_counter() - start
-    seen = total > 0.0
-    sh = ycocg_to_rgb(out).astype(F32)
-    sh[~seen] = 0.0
-    sh[~seen, 0] = scene.sh[~seen, 0]
-    return FitResult(sh, seen, removed, seconds)
+    return FitResult(out, total > 0.0, removed, seconds)
 
 
 def compact(scene: GaussianScene, observations: Observations, lam: float = DEFAULT_LAMBDA,

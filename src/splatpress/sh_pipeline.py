@@ -116,8 +116,9 @@ def change_degree_model(model_path: str | os.PathLike[str], output: str | os.Pat
     _validate(lam, alpha)
     model = load_model(model_path)
     scene = model.scene
-    report = ShReport("pad" if degree >= scene.sh_degree else ("truncate" if truncate else "fit"),
-                      scene.num_splats, scene.sh_degree, degree, 0, "none")
+    operation = ("unchanged" if degree == scene.sh_degree else "pad" if degree > scene.sh_degree
+                 else "truncate" if truncate else "fit")
+    report = ShReport(operation, scene.num_splats, scene.sh_degree, degree, 0, "none")
     if degree >= scene.sh_degree:
         out = pad_degree(scene, degree)
     elif truncate:
