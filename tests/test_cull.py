@@ -121,9 +121,10 @@ def test_verification_puts_back_a_batch_the_approximation_got_wrong() -> None:
     from splatpress.score import score_views
 
     assert (score_views(scene, views, progress=False).delta_se < 0).all()
-    blind, blind_report = cull(scene, views, iterations=1, dmse_max=1e-6, verify=False, progress=False)
+    blind, blind_report = cull(scene, views, iterations=1, dmse_max=1e-6, verify=False, objective="pooled",
+                               progress=False)
     assert blind.num_splats == 0 and blind_report.final_psnr < blind_report.initial_psnr - 3.0
-    kept, report = cull(scene, views, iterations=1, dmse_max=1e-6, progress=False)
+    kept, report = cull(scene, views, iterations=1, dmse_max=1e-6, objective="pooled", progress=False)
     assert kept.num_splats == 2 and report.rejected == 1
     assert report.final_psnr == report.initial_psnr
 
@@ -136,7 +137,7 @@ def test_verified_culling_keeps_its_promise() -> None:
     other = example_scene(3000, seed=12)
     views = [(c, np.clip(render(other, c).rgb, 0, 1)) for c in cams]
     dmse_max = 2e-7
-    culled, report = cull(scene, views, iterations=4, dmse_max=dmse_max, progress=False)
+    culled, report = cull(scene, views, iterations=4, dmse_max=dmse_max, objective="pooled", progress=False)
     removed = scene.num_splats - culled.num_splats
     assert removed > 300
     mse0 = 10.0 ** (-report.initial_psnr / 10.0)
@@ -147,5 +148,41 @@ def test_verified_culling_keeps_its_promise() -> None:
     assert all(it.real_dmse <= it.allowance for it in accepted)
     assert report.rejected >= 1 and all(it.real_dmse > it.allowance for it in report.iterations if it.rejected)
     # the thesis's controller, unverified, keeps a batch that broke the promise on this case
-    _, blind = cull(scene, views, iterations=4, dmse_max=dmse_max, verify=False, progress=False)
+    _, blind = cull(scene, views, iterations=4, dmse_max=dmse_max, verify=False, objective="pooled", progress=False)
     assert blind.rejected == 0 and any(it.real_dmse > it.allowance for it in blind.iterations)
+
+
+def test_view_objective_predicts_the_mean_per_view_psnr() -> None:
+    """objective_dmse("views") is, to first order, M·Δ(mean_v ln MSE_v): checked by removing single splats and
+    re-rendering, on views matched very differently well (so that the pooled ΔMSE would rank them otherwise)."""
+    from splatpress.score import score_views
+
+    scene = example_scene(1500, seed=21)
+    cams = example_cameras(4, 48, 36)
+    rng = np.random.default_rng(3)
+    noise = (0.01, 0.2, 0.03, 0.1)  # per-view reference noise: PSNR from ~40 to ~14 dB
+    views = [(c, np.clip(render(scene, c).rgb + rng.normal(0, n, (36, 48, 3)), 0, 1).astype(np.float32))
+             for c, n in zip(cams, noise, strict=True)]
+    scores = score_views(scene, views, progress=False)
+    est = scores.objective_dmse("views")
+    m0 = scores.geo_mse
+
+    def mean_log_mse(s: GaussianScene) -> float:
+        return float(np.mean([np.log(((np.clip(render(s, c).rgb.astype(np.float64), 0, 1) - img) ** 2).mean())
+                              for c, img in views]))
+
+    q0 = mean_log_mse(scene)
+    assert np.exp(q0) == pytest.approx(m0, rel=1e-5)
+    # splats that matter, but each little enough for the first order to hold (culling's candidates are smaller)
+    small = np.flatnonzero((np.abs(est) < 0.01 * m0) & (np.abs(est) > 0.001 * m0))
+    assert small.size >= 12
+    order = small[np.argsort(-np.abs(est[small]))[:12]]
+    keep = np.ones(scene.num_splats, bool)
+    for j in order:
+        keep[j] = False
+        real = m0 * (mean_log_mse(scene.subset(keep)) - q0)
+        keep[j] = True
+        assert real == pytest.approx(est[j], rel=0.02)
+    # the pooled ΔMSE is a different ranking on such views
+    pooled = scores.objective_dmse("pooled")
+    assert not np.array_equal(np.argsort(pooled)[:50], np.argsort(est)[:50])

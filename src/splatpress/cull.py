@@ -19,14 +19,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 from tqdm import tqdm
 
 from splatpress.cameras import Camera
 from splatpress.scene import GaussianScene
-from splatpress.score import SceneScore, score_views
+from splatpress.score import OBJECTIVES, SceneScore, score_views
 
 DISABLED_LOGIT = np.float32(-1e4)  # sigmoid → 0: the splat never reaches α ≥ 1/255
 COMPACT_FRACTION = 0.05
@@ -125,8 +125,13 @@ class CullReport:
                 "iterations": [asdict(it) for it in self.iterations]}
 
 
-def _psnr(mse: float) -> float:
-    return 10.0 * math.log10(1.0 / mse) if mse > 0 else math.inf
+def _real_change(after: SceneScore, before: SceneScore, objective: str) -> float:
+    """The measured cost of a batch, in the units of its estimate: the pooled MSE's change, or M·Δ(mean ln MSE_v)
+    (M the geometric-mean MSE before; the estimate of :meth:`SceneScore.objective_dmse` is its first order)."""
+    if objective == "pooled":
+        return after.mse - before.mse
+    m0, m1 = before.geo_mse, after.geo_mse
+    return m0 * math.log(m1 / m0) if m0 > 0 and m1 > 0 else m1 - m0
 
 
 REJECT_SHRINK = 0.25  # a rejected batch's budget is retried at this fraction; accepted batches double it back to 1
@@ -134,7 +139,7 @@ REJECT_SHRINK = 0.25  # a rejected batch's budget is retried at this fraction; a
 
 def cull(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], iterations: int = 32,
          dmse_max: float = 5e-10, a: float = 0.3, design: int = 1, exact: bool = True, strictness: float = 3.0,
-         verify: bool = True, progress: bool = True,
+         verify: bool = True, objective: str = "views", progress: bool = True,
          on_iteration: Callable[[int, GaussianScene], None] | None = None) -> tuple[GaussianScene, CullReport]:
     """Remove splats whose removal costs little against the (camera, reference image) ``views``.
 
@@ -146,11 +151,19 @@ def cull(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], itera
     ``REJECT_SHRINK`` of Eq. 6.11's; each accepted batch doubles it back towards 1. The training-view MSE then
     rises by at most (splats removed)·ΔMSE_MAX. ``verify=False`` is the thesis's controller.
 
+    ``objective`` (beyond the thesis) is what a removal costs: ``"pooled"`` is the thesis's ΔMSE (every pixel of
+    every view alike), ``"views"`` the change in the mean per-view PSNR expressed in MSE units
+    (:meth:`SceneScore.objective_dmse`), the quality that 3DGS evaluations report. Pooled, the worst-matched
+    views dominate: removals that help them a little are taken even where they cost the well-matched views far
+    more in dB. PSNRs in the log follow the objective (pooled PSNR, or the mean of the per-view PSNRs).
+
     Returns the culled scene (splats in their original order) and the per-iteration log. ``on_iteration(it,
     scene)`` sees the scene left after each iteration's removal (its splats in no particular order).
     """
     if design not in (1, 2):
         raise ValueError(f"culling design must be 1 or 2, not {design}")
+    if objective not in OBJECTIVES:
+        raise ValueError(f"culling objective must be one of {OBJECTIVES}, not {objective!r}")
     work = scene.copy()
     index = np.arange(scene.num_splats)  # original index of each row of `work`
     enabled = np.ones(scene.num_splats, bool)
@@ -163,11 +176,12 @@ def cull(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], itera
         scores = score_views(work, views, exact=exact, progress=progress,
                              desc="final score" if last_pass else f"score {it + 1}/{iterations}")
         if report is None:
-            report = CullReport(scene.num_splats, scene.num_splats, _psnr(scores.mse), _psnr(scores.mse))
+            start = scores.psnr(objective)
+            report = CullReport(scene.num_splats, scene.num_splats, start, start)
         if pending is not None:
             chosen, logits, log, before = pending
             pending = None
-            log.real_dmse = scores.mse - before.mse
+            log.real_dmse = _real_change(scores, before, objective)
             if verify and log.real_dmse > log.allowance:
                 log.rejected = True
                 work.opacity_logits[chosen] = logits
@@ -181,13 +195,12 @@ def cull(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], itera
                 if int((~enabled).sum()) > COMPACT_FRACTION * enabled.size:
                     work = work.subset(enabled)
                     index = index[enabled]
-                    scores = replace(scores, contribution=scores.contribution[enabled],
-                                     delta_se=scores.delta_se[enabled], hits=scores.hits[enabled])
+                    scores = scores.subset(enabled)
                     enabled = np.ones(work.num_splats, bool)
-        bar.set_postfix(splats=int(enabled.sum()), psnr=f"{_psnr(scores.mse):.2f}")
+        bar.set_postfix(splats=int(enabled.sum()), psnr=f"{scores.psnr(objective):.2f}")
         if last_pass:
             break
-        dmse = np.where(enabled, scores.delta_mse, np.inf)
+        dmse = np.where(enabled, scores.objective_dmse(objective), np.inf)
         if design == 1:
             chosen = select_design1(dmse, scores.contribution, dmse_max, iterations - it, a, shrink)
         else:
@@ -195,7 +208,8 @@ def cull(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], itera
             chosen = select_design2(dmse, dmse_max, work.means.astype(np.float64),
                                     np.repeat(variances[:, None], 3, axis=1), strictness)
         log = CullIteration(it, int(enabled.sum()), int(chosen.size),
-                            float(dmse[chosen].sum()) if chosen.size else 0.0, None, _psnr(scores.mse),
+                            float(dmse[chosen].sum()) if chosen.size else 0.0, None,
+                            scores.psnr(objective),
                             chosen.size * dmse_max)
         report.iterations.append(log)
         if chosen.size == 0:  # no candidate left: every later pass would score this same scene
@@ -207,6 +221,6 @@ def cull(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], itera
     assert report is not None
     final = work.subset(enabled)
     report.final_splats = final.num_splats
-    report.final_psnr = _psnr(scores.mse)
+    report.final_psnr = scores.psnr(objective)
     order = np.argsort(index[enabled], kind="stable")
     return final.subset(order), report
