@@ -315,8 +315,10 @@ def entropy_table(scene: GaussianScene, cameras: list[Camera] | None, params: Co
 VARIANTS = {
     "opacity boost b = 0.33 (thesis)": ("opacity", {"opacity_boost": 0.33}),
     "DC not differential": ("dc", {"dc_differential": False}),
-    "YCoCg DC": ("dc", {"colour_space": "ycocg"}),
-    "YCoCg AC": ("ac", {"colour_space": "ycocg"}),
+    "RGB DC": ("dc", {"colour_space": "rgb"}),
+    "RGB AC, PF 48": ("ac", {"colour_space": "rgb"}),
+    "RGB AC, PF 32": ("ac", {"colour_space": "rgb", "ac_pf": 32.0}),
+    "YCoCg AC, PF 32": ("ac", {"ac_pf": 32.0}),
 }
 
 

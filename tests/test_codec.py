@@ -94,15 +94,18 @@ def test_without_cameras_the_extent_rule_sets_gamma(scene: GaussianScene) -> Non
     assert enc.header.extent_radius == pytest.approx(radius)
 
 
-def test_quantization_errors_are_half_a_step(scene: GaussianScene) -> None:
-    """Eq. 8.2: |x̂ − x| ≤ ½/PF (plus float32 rounding) for the log-scales and the SH; the opacity error is ½/PF
-    around the boost; the rotation is the canonical one up to the quantization of x, y, z."""
-    p = CodecParams(opacity_boost=0.25)
+@pytest.mark.parametrize("colour_space", ["rgb", "ycocg"])
+def test_quantization_errors_are_half_a_step(scene: GaussianScene, colour_space: str) -> None:
+    """Eq. 8.2: |x̂ − x| ≤ ½/PF (plus float32 rounding) for the log-scales and the SH (in the colour space they are
+    coded in); the opacity error is ½/PF around the boost; the rotation is the canonical one up to the
+    quantization of x, y, z."""
+    p = CodecParams(opacity_boost=0.25, colour_space=colour_space)
     enc = codec.encode_scene(scene, None, p)
     s, d = scene.subset(enc.order), enc.decoded
     assert np.abs(d.log_scales - s.log_scales).max() <= 0.5 / p.scale_pf + 1e-5
-    assert np.abs(d.sh[:, 0] - s.sh[:, 0]).max() <= 0.5 / p.dc_pf + 1e-5
-    assert np.abs(d.sh[:, 1:] - s.sh[:, 1:]).max() <= 0.5 / p.ac_pf + 1e-5
+    sh_s, sh_d = quantize.to_colour_space(s.sh, colour_space), quantize.to_colour_space(d.sh, colour_space)
+    assert np.abs(sh_d[:, 0] - sh_s[:, 0]).max() <= 0.5 / p.dc_pf + 1e-5
+    assert np.abs(sh_d[:, 1:] - sh_s[:, 1:]).max() <= 0.5 / p.ac_pf + 1e-5
     alpha = 1 / (1 + np.exp(-s.opacity_logits.astype(np.float64)))
     alpha_hat = 1 / (1 + np.exp(-d.opacity_logits.astype(np.float64)))
     shift = alpha_hat - alpha - p.opacity_boost / p.opacity_pf

@@ -1,10 +1,11 @@
 """The codec's hyperparameters: one precision factor PF per attribute (thesis 8.1, Eq. 8.1 and 8.2).
 
-Defaults come from the sweep of ``benchmarks/codec.py --calibrate`` (the trained scene in
-``../shared/data/trained_ply_unpaired`` self-referenced, and the generated example on its photos): each attribute's
-quantization alone costs at most 0.02 dB there (at a 30 dB test-view PSNR), the whole codec about 0.04 dB. The
-position PF is the thesis's 3·10⁻⁵. The opacity boost defaults to 0: the thesis's b = 0.33 was tuned after culling,
-and on an unculled scene it costs 10× more than it saves (measured in the same benchmark).
+Defaults come from ``benchmarks/codec.py`` on the trained fixtures (test views against the photos) and the trained
+scene in ``../shared/data/trained_ply_unpaired`` (self-referenced): each attribute's quantization alone costs at
+most 0.05 dB. The position PF is the thesis's 3·10⁻⁵. The lighting coefficients are coded in YCoCg, the colour
+model of the energy compaction: on the fixtures YCoCg with an AC PF of 48 costs what RGB costs at 32 (0.03–0.05 dB)
+in 0.4–1.1 fewer bytes per splat, and the DC is smaller too. The opacity boost defaults to 0: the thesis's
+b = 0.33 was tuned after culling, and on an unculled scene it costs 10× more than it saves (same benchmark).
 """
 
 from __future__ import annotations
@@ -36,8 +37,8 @@ class CodecParams:
     opacity_boost: float = 0.0
     rotation_pf: float = 128.0
     dc_pf: float = 64.0
-    ac_pf: float = 32.0
-    colour_space: str = "rgb"
+    ac_pf: float = 48.0
+    colour_space: str = "ycocg"
     dc_differential: bool = True
 
     def __post_init__(self) -> None:
