@@ -93,6 +93,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     model = load_model(args.model)
     views = _cameras_for(args, model, need_images=True)
+    if args.compressed:
+        return _evaluate_compressed(args, model, views)
     report = evaluate_scene(model.scene, views, use_lpips=not args.no_lpips, progress=not args.quiet,
                             lpips_backbone=args.lpips_backbone, lpips_linear=args.lpips_linear)
     mean = report.summary()
@@ -113,15 +115,92 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_compress(args: argparse.Namespace) -> int:
-    from splatpress.codec.files import compress_model
+def _evaluate_compressed(args: argparse.Namespace, model, views) -> int:
+    """Table 8.1: the model and its compressed file side by side on the same views, with the deltas."""
+    from pathlib import Path
 
-    if not (args.no_cull and args.no_compact):
-        raise SplatpressError("culling and SH compaction are not available yet: pass --no-cull --no-compact")
-    encoded = compress_model(args.model, args.output)
-    n = encoded.header.num_splats
-    print(f"compressed {n:,} splats to {args.output}: {len(encoded.data):,} bytes "
-          f"({len(encoded.data) / max(n, 1):.2f} bytes per splat)")
+    from splatpress.codec import decode
+    from splatpress.codec.files import read_compressed
+    from splatpress.evaluation import evaluate_scene
+
+    data = read_compressed(args.compressed)
+    decoded = decode(data, str(args.compressed))
+    kw = {"use_lpips": not args.no_lpips, "progress": not args.quiet, "lpips_backbone": args.lpips_backbone,
+          "lpips_linear": args.lpips_linear}
+    before = evaluate_scene(model.scene, views, **kw).summary()
+    after = evaluate_scene(decoded, views, **kw).summary()
+    runtime = None
+    if args.compress_report:
+        try:
+            runtime = float(json.loads(Path(args.compress_report).read_text())["seconds"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise SplatpressError(f"{args.compress_report}: not a compress report ({exc})") from None
+    ply_bytes = model.ply_path.stat().st_size
+    rows = [
+        ("PSNR (dB)", before["psnr"], after["psnr"], "{:.3f}"),
+        ("SSIM", before["ssim"], after["ssim"], "{:.4f}"),
+        ("LPIPS", before["lpips"], after["lpips"], "{:.4f}"),
+        ("size (bytes)", ply_bytes, len(data), "{:,.0f}"),
+        ("compression factor", 1.0, ply_bytes / len(data), "{:.1f}x"),
+        ("splats", model.scene.num_splats, decoded.num_splats, "{:,.0f}"),
+        ("render ms/frame", before["render_ms_per_frame"], after["render_ms_per_frame"], "{:.1f}"),
+        ("fps", 1000.0 / before["render_ms_per_frame"], 1000.0 / after["render_ms_per_frame"], "{:.2f}"),
+    ]
+    print(f"{len(views)} views; before: {model.ply_path}; after: {args.compressed}")
+    print(f"{'':<20} {'before':>14} {'after':>14} {'delta':>14}")
+    table = {}
+    for name, b, a, fmt in rows:
+        if b is None or a is None:
+            print(f"{name:<20} {'n/a':>14} {'n/a':>14} {'':>14}")
+            continue
+        delta = a - b
+        signed = ("+" if delta >= 0 else "") + fmt.format(delta)
+        print(f"{name:<20} {fmt.format(b):>14} {fmt.format(a):>14} {signed:>14}")
+        table[name] = {"before": b, "after": a, "delta": delta}
+    print(f"{'runtime (s)':<20} {'':>14} {(f'{runtime:.1f}' if runtime is not None else 'n/a'):>14}")
+    if before["lpips_note"]:
+        print(before["lpips_note"])
+    if args.json:
+        _write_json({"views": len(views), "table": table, "runtime_s": runtime, "model": str(model.ply_path),
+                     "compressed": str(args.compressed)}, args.json)
+    return 0
+
+
+def cmd_compress(args: argparse.Namespace) -> int:
+    if args.no_cull and args.no_compact:
+        from splatpress.codec.files import compress_model
+
+        encoded = compress_model(args.model, args.output)
+        n = encoded.header.num_splats
+        print(f"compressed {n:,} splats to {args.output}: {len(encoded.data):,} bytes "
+              f"({len(encoded.data) / max(n, 1):.2f} bytes per splat)")
+        return 0
+    from splatpress.encoder import EncoderSettings
+    from splatpress.pipeline import compress_full
+
+    try:
+        settings = EncoderSettings(cull=not args.no_cull, compact=not args.no_compact, iterations=args.iterations,
+                                   final_iterations=min(args.final_iterations, args.iterations),
+                                   dmse_max=args.dmse_max, lam=args.lam, alpha=args.alpha)
+    except ValueError as exc:
+        raise SplatpressError(str(exc)) from None
+    encoded, report = compress_full(args.model, args.output, source=args.source, resolution=args.resolution,
+                                    settings=settings, progress=not args.quiet)
+    print(f"references: {report.references}; PSNR on {report.evaluation}")
+    print(f"{'step':<42} {'time s':>8} {'splats':>10} {'file bytes':>12} {'saved':>11} {'PSNR':>8} {'dB lost':>8}")
+    prev = None
+    for st in report.steps:
+        saved = f"{prev.bytes - st.bytes:11,d}" if prev else f"{'':>11}"
+        lost = f"{prev.psnr - st.psnr:8.3f}" if prev else f"{'':>8}"
+        print(f"{st.name:<42} {st.seconds:8.1f} {st.splats:10,d} {st.bytes:12,d} {saved} {st.psnr:8.3f} {lost}")
+        prev = st
+    ply_bytes = report.settings["input_ply_bytes"]
+    first, last = report.steps[0], report.steps[-1]
+    print(f"wrote {args.output}: {len(encoded.data):,} bytes, {ply_bytes / len(encoded.data):.1f}x smaller than the "
+          f"input ply ({ply_bytes:,} bytes), {first.splats:,} -> {last.splats:,} splats, PSNR {first.psnr:.3f} -> "
+          f"{last.psnr:.3f} dB, {report.seconds:.0f} s")
+    if args.report:
+        _write_json(report.to_json(), args.report)
     return 0
 
 
@@ -150,7 +229,8 @@ def cmd_cull(args: argparse.Namespace) -> int:
 
     report, ply, kind = cull_model(args.model, args.output, source=args.source, resolution=args.resolution,
                                    iterations=args.iterations, dmse_max=args.dmse_max, design=args.design,
-                                   exact=not args.thesis_formula, progress=not args.quiet)
+                                   exact=not args.thesis_formula, verify=not args.no_verify,
+                                   objective="pooled" if args.pooled else "views", progress=not args.quiet)
     print(f"{'iter':>4} {'splats':>10} {'removed':>9} {'est. dMSE':>11} {'real dMSE':>11} {'PSNR':>8}")
     for it in report.iterations:
         real = f"{it.real_dmse:11.3e}" if it.real_dmse is not None else f"{'':>11}"
@@ -241,13 +321,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-lpips", action="store_true", help="skip LPIPS")
     p.add_argument("--lpips-backbone", help="path of torchvision's vgg16 weights (vgg16-397923af.pth)")
     p.add_argument("--lpips-linear", help="path of the LPIPS v0.1 VGG linear-layer weights (vgg.pth)")
+    p.add_argument("--compressed", help="a .splatpress file of the model: both side by side, with the deltas")
+    p.add_argument("--compress-report", help="the compress --report JSON, for the runtime column")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("compress", parents=[common], help="compress a model to a .splatpress file")
     p.add_argument("-m", "--model", required=True, help="INRIA model folder or a .ply")
     p.add_argument("-o", "--output", required=True, help="output file (.splatpress)")
+    p.add_argument("-s", "--source", help="training data; without it the model's own renders are the reference")
+    p.add_argument("-r", "--resolution", type=int, default=-1, help="3DGS resolution rule for the reference views")
     p.add_argument("--no-cull", action="store_true", help="skip splat culling")
     p.add_argument("--no-compact", action="store_true", help="skip SH energy compaction")
+    p.add_argument("--iterations", type=int, default=32, help="culling iterations in all (default 32)")
+    p.add_argument("--final-iterations", type=int, default=4,
+                   help="of those, how many run after quantization and compaction (default 4)")
+    p.add_argument("--dmse-max", type=float, default=5e-10, help="largest ΔMSE a removal may cost (default 5e-10)")
+    p.add_argument("--lambda", dest="lam", type=float, default=1.0, help="compaction's ridge λ (default 1.0)")
+    p.add_argument("--alpha", type=float, default=0.9, help="compaction's column-rule α (default 0.9)")
+    p.add_argument("--report", help="write the step report as JSON")
     p.set_defaults(func=cmd_compress)
 
     p = sub.add_parser("decompress", parents=[common], help="decode a .splatpress file to an INRIA ply or model folder")
@@ -278,6 +369,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="1: contribution budget (default); 2: spatially dispersed k-d tree selection")
     p.add_argument("--thesis-formula", action="store_true",
                    help="score removals with the thesis's fixed-stop formula instead of the exact one")
+    p.add_argument("--pooled", action="store_true",
+                   help="cost a removal by the pooled ΔMSE of all pixels (the thesis) instead of its effect on the "
+                        "mean per-view PSNR")
+    p.add_argument("--no-verify", action="store_true",
+                   help="keep every batch, even one that cost more than |S|·ΔMSE_MAX (the thesis's controller)")
     p.add_argument("--json", help="write the per-iteration report as JSON")
     p.set_defaults(func=cmd_cull)
 

@@ -139,7 +139,7 @@ REJECT_SHRINK = 0.25  # a rejected batch's budget is retried at this fraction; a
 
 def cull(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], iterations: int = 32,
          dmse_max: float = 5e-10, a: float = 0.3, design: int = 1, exact: bool = True, strictness: float = 3.0,
-         verify: bool = True, objective: str = "views", progress: bool = True,
+         verify: bool = True, objective: str = "views", budget_iterations: int | None = None, progress: bool = True,
          on_iteration: Callable[[int, GaussianScene], None] | None = None) -> tuple[GaussianScene, CullReport]:
     """Remove splats whose removal costs little against the (camera, reference image) ``views``.
 
@@ -157,6 +157,10 @@ def cull(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], itera
     views dominate: removals that help them a little are taken even where they cost the well-matched views far
     more in dB. PSNRs in the log follow the objective (pooled PSNR, or the mean of the per-view PSNRs).
 
+    ``budget_iterations`` (default ``iterations``) is the number of iterations the budget of Eq. 6.11 is spread
+    over: a run that stops early so that other steps can come before the last iterations (the encoder, thesis 8.4)
+    passes the total, so that its last pass does not take every candidate.
+
     Returns the culled scene (splats in their original order) and the per-iteration log. ``on_iteration(it,
     scene)`` sees the scene left after each iteration's removal (its splats in no particular order).
     """
@@ -164,6 +168,7 @@ def cull(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], itera
         raise ValueError(f"culling design must be 1 or 2, not {design}")
     if objective not in OBJECTIVES:
         raise ValueError(f"culling objective must be one of {OBJECTIVES}, not {objective!r}")
+    total = iterations if budget_iterations is None else max(int(budget_iterations), iterations)
     work = scene.copy()
     index = np.arange(scene.num_splats)  # original index of each row of `work`
     enabled = np.ones(scene.num_splats, bool)
@@ -202,7 +207,7 @@ def cull(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], itera
             break
         dmse = np.where(enabled, scores.objective_dmse(objective), np.inf)
         if design == 1:
-            chosen = select_design1(dmse, scores.contribution, dmse_max, iterations - it, a, shrink)
+            chosen = select_design1(dmse, scores.contribution, dmse_max, total - it, a, shrink)
         else:
             variances = np.exp(2.0 * work.log_scales.astype(np.float64)).max(axis=1)
             chosen = select_design2(dmse, dmse_max, work.means.astype(np.float64),

@@ -3,24 +3,28 @@
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from splatpress.cameras import Camera
+from splatpress.codec import Encoded
 from splatpress.cull import CullReport, cull
+from splatpress.encoder import EncodeReport, EncoderSettings, compress_scene
 from splatpress.errors import InputError
+from splatpress.fileio import atomic_write_bytes
 from splatpress.model import Model, load_model, write_model
 from splatpress.reference import cameras_around, self_reference
 
 
 @dataclass
 class References:
-    """(camera, reference image) pairs and where they came from."""
+    """(camera, reference image) pairs and where they came from; with a source, also its held-out test views."""
 
     views: list[tuple[Camera, np.ndarray]]
     kind: str  # "source photos", "self: cameras.json" or "self: cameras around the scene"
+    test: list[tuple[Camera, np.ndarray]] = field(default_factory=list)
 
 
 def build_references(model: Model, source: str | os.PathLike[str] | None, resolution: int = -1,
@@ -32,7 +36,8 @@ def build_references(model: Model, source: str | os.PathLike[str] | None, resolu
         ds = load_dataset(source, resolution=resolution, eval_split=True, load_images=True)
         if not ds.train:
             raise InputError(f"{source}: no training views")
-        return References([(v.camera, v.image) for v in ds.train], "source photos")
+        return References([(v.camera, v.image) for v in ds.train], "source photos",
+                          [(v.camera, v.image) for v in ds.test])
     if model.cameras:
         from splatpress.dataset import target_size
 
@@ -44,13 +49,36 @@ def build_references(model: Model, source: str | os.PathLike[str] | None, resolu
 
 def cull_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str],
                source: str | os.PathLike[str] | None = None, resolution: int = -1, iterations: int = 32,
-               dmse_max: float = 5e-10, design: int = 1, exact: bool = True,
-               progress: bool = True) -> tuple[CullReport, Path, str]:
+               dmse_max: float = 5e-10, design: int = 1, exact: bool = True, verify: bool = True,
+               objective: str = "views", progress: bool = True) -> tuple[CullReport, Path, str]:
     """Cull a model and write the result (a ``.ply`` or a model folder). Returns the report, the ply written and
     the kind of references used."""
     model = load_model(model_path)
     refs = build_references(model, source, resolution, progress)
     culled, report = cull(model.scene, refs.views, iterations=iterations, dmse_max=dmse_max, design=design,
-                          exact=exact, progress=progress)
+                          exact=exact, verify=verify, objective=objective, progress=progress)
     ply = write_model(culled, output, cameras=model.cameras, iteration=model.iteration)
     return report, ply, refs.kind
+
+
+def compress_full(model_path: str | os.PathLike[str], output: str | os.PathLike[str],
+                  source: str | os.PathLike[str] | None = None, resolution: int = -1,
+                  settings: EncoderSettings | None = None, progress: bool = True) -> tuple[Encoded, EncodeReport]:
+    """The whole encoder (thesis 8.4) on a model, written atomically to ``output``.
+
+    References: the source's training photos, else the model's own renders (self-referenced). The report's PSNRs
+    are on the source's held-out test views when it has them, else on the references."""
+    model = load_model(model_path)
+    settings = settings or EncoderSettings()
+    refs = build_references(model, source, resolution, progress)
+    if refs.test:
+        evaluation, evaluation_kind = refs.test, f"{len(refs.test)} held-out test views"
+    else:
+        evaluation, evaluation_kind = refs.views, f"the {len(refs.views)} references ({refs.kind})"
+    position_cameras = model.cameras or [cam for cam, _ in refs.views if refs.kind == "source photos"] or None
+    encoded, report = compress_scene(model.scene, refs.views, evaluation, position_cameras, settings,
+                                     iteration=model.iteration, references_kind=refs.kind,
+                                     evaluation_kind=evaluation_kind, progress=progress)
+    atomic_write_bytes(output, encoded.data)
+    report.settings["input_ply_bytes"] = model.ply_path.stat().st_size
+    return encoded, report

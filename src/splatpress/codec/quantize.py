@@ -114,3 +114,25 @@ def dc_differences(dc: np.ndarray) -> np.ndarray:
 def dc_from_differences(diff: np.ndarray) -> np.ndarray:
     """Inverse of :func:`dc_differences`."""
     return np.cumsum(diff, axis=0, dtype=np.int64)
+
+
+def round_trip(scene: GaussianScene, params: CodecParams, classes: tuple[str, ...]) -> GaussianScene:
+    """A copy of ``scene`` with the attribute classes in ``classes`` (of ``ATTRIBUTES``) quantized and de-quantized
+    as the codec will (Eq. 8.2), in place and in the scene's order; positions are never touched here (the octree
+    quantizes them once, at serialization). Quantizing the result again gives the same integers."""
+    unknown = set(classes) - set(ATTRIBUTES)
+    if unknown:
+        raise ValueError(f"unknown attribute classes {sorted(unknown)}; expected some of {ATTRIBUTES}")
+    d = dequantize(scene.means, quantize(scene, params), params)
+    out = scene.copy()
+    if "scale" in classes:
+        out.log_scales = d.log_scales.astype(np.float32)
+    if "opacity" in classes:
+        out.opacity_logits = d.opacity_logits.astype(np.float32)
+    if "rotation" in classes:
+        out.quats = d.quats.astype(np.float32)
+    if "dc" in classes:
+        out.sh[:, 0] = d.sh[:, 0]
+    if "ac" in classes:
+        out.sh[:, 1:] = d.sh[:, 1:]
+    return out

@@ -1,0 +1,157 @@
+"""The encoder's order of steps (thesis 8.4, Fig. 8.1) and what each step costs and saves (Table 8.2's ablation).
+
+1. most of the culling iterations (chapter 6), which make every later step faster;
+2. quantize and de-quantize every attribute but the lighting coefficients (Eq. 8.2), so that compaction sees the
+   representation the decoder will return — scale, opacity and rotation; positions are quantized once, by the
+   octree at serialization, since re-quantizing octree leaf centres would move them again;
+3. SH energy compaction (chapter 7), against the cameras of the references;
+4. quantize and de-quantize the lighting coefficients;
+5. the remaining culling iterations, on this near-final scene;
+6. serialization and zstd (8.2, 8.3).
+
+After each step the scene is encoded (its file size) and rendered from the evaluation views (its PSNR), so the
+report says what each step saved in bytes and lost in dB. Culling's budget is spread over all the iterations
+(:func:`splatpress.cull.cull`'s ``budget_iterations``), so splitting them does not change the first part.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from tqdm import tqdm
+
+from splatpress.cameras import Camera
+from splatpress.codec import Encoded, encode_scene
+from splatpress.codec.files import class_sizes
+from splatpress.codec.params import CodecParams
+from splatpress.codec.quantize import round_trip
+from splatpress.compaction import DEFAULT_ALPHA, DEFAULT_LAMBDA, ac_zero_fraction, compact, observe
+from splatpress.cull import CullReport, cull
+from splatpress.metrics import psnr
+from splatpress.render import render
+from splatpress.scene import GaussianScene
+
+
+@dataclass(frozen=True)
+class EncoderSettings:
+    """What the encoder runs. ``iterations`` culling passes in all, ``final_iterations`` of them after compaction."""
+
+    cull: bool = True
+    compact: bool = True
+    iterations: int = 32
+    final_iterations: int = 4
+    dmse_max: float = 5e-10
+    objective: str = "views"
+    lam: float = DEFAULT_LAMBDA
+    alpha: float = DEFAULT_ALPHA
+    codec: CodecParams = field(default_factory=CodecParams)
+
+    def __post_init__(self) -> None:
+        if self.iterations < 0 or not 0 <= self.final_iterations <= self.iterations:
+            raise ValueError(f"need 0 <= final iterations ({self.final_iterations}) <= iterations "
+                             f"({self.iterations})")
+
+
+@dataclass
+class StepReport:
+    """One step: its wall time, the splats and file bytes after it, and the evaluation PSNR after it."""
+
+    name: str
+    seconds: float
+    splats: int
+    bytes: int
+    psnr: float
+
+
+@dataclass
+class EncodeReport:
+    references: str
+    evaluation: str
+    settings: dict
+    steps: list[StepReport] = field(default_factory=list)
+    culling: list[dict] = field(default_factory=list)
+    class_bytes: dict[str, int] = field(default_factory=dict)
+    ac_zero: dict[str, float] = field(default_factory=dict)
+    seconds: float = 0.0
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def _mean_psnr(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]]) -> float:
+    return float(np.mean([psnr(np.clip(render(scene, cam).rgb, 0.0, 1.0), img) for cam, img in views]))
+
+
+def compress_scene(scene: GaussianScene, references: Sequence[tuple[Camera, np.ndarray]],
+                   evaluation: Sequence[tuple[Camera, np.ndarray]], position_cameras: Sequence[Camera] | None,
+                   settings: EncoderSettings | None = None, iteration: int | None = None, references_kind: str = "",
+                   evaluation_kind: str = "", progress: bool = True) -> tuple[Encoded, EncodeReport]:
+    """Run the encoder of thesis 8.4 on ``scene``.
+
+    ``references``: the (camera, image) pairs culling scores against and whose cameras weight the compaction;
+    ``evaluation``: the views the report's PSNRs come from (held-out photos, or the references);
+    ``position_cameras``: the cameras of Eq. 8.1's l_j^min (None: the codec's extent rule).
+    """
+    settings = settings or EncoderSettings()
+    report = EncodeReport(references_kind, evaluation_kind, {k: v for k, v in asdict(settings).items()})
+    params = settings.codec
+    start_all = time.perf_counter()
+    steps = ["cull"] if settings.cull and settings.iterations > settings.final_iterations else []
+    steps += ["quantize", "compact", "quantize SH"] if settings.compact else []
+    steps += ["cull (final)"] if settings.cull and settings.final_iterations > 0 else []
+    bar = tqdm(total=len(steps) + 2, desc="compress", unit="step", disable=not progress)
+
+    def record(name: str, current: GaussianScene, seconds: float) -> None:
+        size = len(encode_scene(current, position_cameras, params).data)
+        report.steps.append(StepReport(name, seconds, current.num_splats, size, _mean_psnr(current, evaluation)))
+        bar.set_postfix(step=name, splats=current.num_splats)
+        bar.update()
+
+    def run_cull(current: GaussianScene, iterations: int, total: int) -> GaussianScene:
+        out, log = cull(current, references, iterations=iterations, dmse_max=settings.dmse_max,
+                        objective=settings.objective, budget_iterations=total, progress=progress)
+        report.culling.append(_cull_summary(log))
+        return out
+
+    current = scene
+    record("input (codec alone)", current, 0.0)
+    for name in steps:
+        t0 = time.perf_counter()
+        if name == "cull":
+            current = run_cull(current, settings.iterations - settings.final_iterations, settings.iterations)
+            label = f"cull ({settings.iterations - settings.final_iterations} iterations)"
+        elif name == "quantize":
+            current = round_trip(current, params, ("scale", "opacity", "rotation"))
+            label = "quantize scale, opacity, rotation"
+        elif name == "compact":
+            obs = observe(current, [cam for cam, _ in references], progress=progress)
+            current, _ = compact(current, obs, lam=settings.lam, alpha=settings.alpha, ac_pf=params.ac_pf)
+            label = f"SH compaction (λ {settings.lam:g}, α {settings.alpha:g})"
+        elif name == "quantize SH":
+            current = round_trip(current, params, ("dc", "ac"))
+            label = "quantize SH"
+        else:
+            current = run_cull(current, settings.final_iterations, settings.final_iterations)
+            label = f"cull ({settings.final_iterations} final iterations)"
+        record(label, current, time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    encoded = encode_scene(current, position_cameras, params, iteration=iteration)
+    seconds = time.perf_counter() - t0
+    report.steps.append(StepReport("serialize + zstd (positions quantized)", seconds, current.num_splats,
+                                   len(encoded.data), _mean_psnr(encoded.decoded, evaluation)))
+    bar.update()
+    bar.close()
+    report.class_bytes = {cls: int(sizes[1] if sizes[1] is not None else sizes[0])
+                          for cls, sizes in class_sizes(encoded.header).items()}
+    report.ac_zero = ac_zero_fraction(current.sh, params.ac_pf) if current.sh_degree > 0 else {}
+    report.seconds = time.perf_counter() - start_all
+    return encoded, report
+
+
+def _cull_summary(log: CullReport) -> dict:
+    data = log.to_json()
+    return {k: data[k] for k in ("initial_splats", "final_splats", "initial_psnr", "final_psnr", "rejected")} | {
+        "iterations": len(log.iterations)}
