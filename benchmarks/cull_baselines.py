@@ -36,7 +36,7 @@ from splatpress.cull import cull  # noqa: E402
 from splatpress.dataset import load_dataset  # noqa: E402
 from splatpress.evaluation import evaluate_scene  # noqa: E402
 from splatpress.model import load_model  # noqa: E402
-from splatpress.scene import GaussianScene  # noqa: E402
+from splatpress.scene import GaussianScene, read_ply  # noqa: E402
 from splatpress.score import SceneScore, score_views  # noqa: E402
 
 BETA = 0.1  # LightGaussian's volume power
@@ -63,7 +63,8 @@ def keep_top(scene: GaussianScene, importance: np.ndarray, count: int) -> Gaussi
     return scene.subset(np.sort(order))
 
 
-def run_fixture(name: str, checkpoints: list[int], iterations: int, dmse_max: float) -> list[dict]:
+def run_fixture(name: str, checkpoints: list[int], iterations: int, dmse_max: float,
+                culled_plys: list[Path] | None = None) -> list[dict]:
     model = load_model(fixture_dir(name))
     scene = model.scene
     ds = load_dataset(DATA / name, resolution=RESOLUTION, eval_split=True, load_images=True)
@@ -77,10 +78,16 @@ def run_fixture(name: str, checkpoints: list[int], iterations: int, dmse_max: fl
         if it + 1 in checkpoints:
             snapshots[it + 1] = current
 
-    start = time.perf_counter()
-    culled, report = cull(scene, views, iterations=iterations, dmse_max=dmse_max, on_iteration=keep)
-    cull_s = time.perf_counter() - start
-    snapshots[iterations] = culled
+    report = None
+    if culled_plys:  # scenes culled earlier (e.g. by `splatpress cull` at several settings): the matched points
+        for i, ply in enumerate(culled_plys):
+            snapshots[-(i + 1)] = read_ply(ply)
+        cull_s = 0.0
+    else:
+        start = time.perf_counter()
+        culled, report = cull(scene, views, iterations=iterations, dmse_max=dmse_max, on_iteration=keep)
+        cull_s = time.perf_counter() - start
+        snapshots[iterations] = culled
     scores = score_views(scene, views, desc="baseline scores")
     rankings = baseline_rankings(scene, scores)
 
@@ -88,7 +95,7 @@ def run_fixture(name: str, checkpoints: list[int], iterations: int, dmse_max: fl
     base = evaluate_scene(scene, ds.test, use_lpips=False, progress=False)
     rows.append({"fixture": name, "method": "original", "iterations": 0, "splats": scene.num_splats,
                  "psnr": base.mean("psnr"), "ssim": base.mean("ssim"), "render_ms": base.mean("render_ms")})
-    for it in sorted(snapshots):
+    for it in sorted(snapshots, key=lambda k: -snapshots[k].num_splats):
         kept = snapshots[it]
         candidates = {"culling (design 1)": kept}
         for method, importance in rankings.items():
@@ -97,10 +104,11 @@ def run_fixture(name: str, checkpoints: list[int], iterations: int, dmse_max: fl
             ev = evaluate_scene(s, ds.test, use_lpips=False, progress=False)
             rows.append({"fixture": name, "method": method, "iterations": it, "splats": s.num_splats,
                          "psnr": ev.mean("psnr"), "ssim": ev.mean("ssim"), "render_ms": ev.mean("render_ms")})
-        print(f"  after {it} iterations: {kept.num_splats:,} splats evaluated", flush=True)
-    print(f"  culling: {cull_s / 60:.1f} min, training-view PSNR {report.initial_psnr:.3f} -> "
-          f"{report.final_psnr:.3f}", flush=True)
-    rows.append({"fixture": name, "method": "cull log", "cull_minutes": cull_s / 60, "report": report.to_json()})
+        print(f"  {kept.num_splats:,} splats evaluated", flush=True)
+    if report is not None:
+        print(f"  culling: {cull_s / 60:.1f} min, training-view PSNR {report.initial_psnr:.3f} -> "
+              f"{report.final_psnr:.3f}", flush=True)
+        rows.append({"fixture": name, "method": "cull log", "cull_minutes": cull_s / 60, "report": report.to_json()})
     return rows
 
 
@@ -112,7 +120,8 @@ def table(rows: list[dict]) -> str:
         if "psnr" not in r:
             continue
         b = base[r["fixture"]]
-        lines.append(f"| {r['fixture']} | {r['iterations']} it | {r['method']} | {r['splats']:,} | "
+        after = f"{r['iterations']} it" if r["iterations"] >= 0 else f"given #{-r['iterations']}"
+        lines.append(f"| {r['fixture']} | {after} | {r['method']} | {r['splats']:,} | "
                      f"{1 - r['splats'] / b['splats']:.1%} | {r['psnr']:.3f} | {r['psnr'] - b['psnr']:+.3f} | "
                      f"{r['ssim']:.4f} | {r['render_ms']:.1f} |")
     return "\n".join(lines)
@@ -125,11 +134,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dmse-max", type=float, default=5e-10)
     parser.add_argument("--checkpoints", type=int, nargs="+", default=[4, 8, 16, 24],
                         help="culling iterations after which the scene is compared (the last one always is)")
+    parser.add_argument("--culled", nargs="+", type=Path,
+                        help="culled .ply files of one fixture (with a single --fixtures): compare at their counts "
+                             "instead of running the controller")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
     rows: list[dict] = []
+    if args.culled and len(args.fixtures) != 1:
+        parser.error("--culled needs exactly one fixture")
     for name in args.fixtures:
-        rows += run_fixture(name, sorted(set(args.checkpoints)), args.iterations, args.dmse_max)
+        rows += run_fixture(name, sorted(set(args.checkpoints)), args.iterations, args.dmse_max, args.culled)
     print("\n" + table(rows))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
