@@ -7,10 +7,10 @@ Rows per fixture (``benchmarks/make_fixtures.py``; the input is its ``point_clou
 - Niantic SPZ, PlayCanvas SOG and PlayCanvas ``.compressed.ply``, written and read back by PlayCanvas
   ``splat-transform`` (pinned, installed locally; see ``benchmarks/peers.py``, which also finds SOG a WebGPU
   adapter or falls back to the CPU with fewer k-means iterations); each row names the settings it ran with;
-- splatpress: :func:`splatpress_variants` (the codec alone today; the full ``compress`` at its default and two
-  other settings once it exists, in :data:`PIPELINE_SETTINGS`);
+- splatpress: :func:`splatpress_variants`, the codec alone and the full ``compress`` (against the training photos
+  at the fixture's resolution) at its defaults and two other settings, :data:`PIPELINE_SETTINGS`;
 - splatpress's culled-and-compacted scene written through SPZ and SOG (and through splatpress's codec alone):
-  :func:`preprocessed_ply`, for now the ``--preprocessed NAME=PLY`` given per fixture.
+  :func:`preprocessed_ply`, the decoded default output unless ``--preprocessed NAME=PLY`` names one.
 
 Size is the bytes of the compressed file (SOG: the ``.sog`` bundle), the factor is input ``.ply`` bytes / size,
 bits per splat are over the input's splat count (so culling shows as fewer bits). Quality: PSNR and SSIM on the
@@ -52,7 +52,11 @@ ITERATION = "iteration_4000"
 
 #: The full ``splatpress compress`` (cull → compaction → codec) at its default and two other settings: (label,
 #: extra ``compress`` arguments). Empty while ``compress`` needs ``--no-cull --no-compact``; fill in to switch on.
-PIPELINE_SETTINGS: list[tuple[str, list[str]]] = []
+PIPELINE_SETTINGS: list[tuple[str, list[str]]] = [
+    ("splatpress (defaults)", []),
+    ("splatpress ΔMSE_MAX 2e-9", ["--dmse-max", "2e-9"]),
+    ("splatpress fast (8 culling iterations)", ["--iterations", "8", "--final-iterations", "2"]),
+]
 #: The codec alone, on the scene as trained.
 CODEC_ONLY = ("splatpress codec only", ["--no-cull", "--no-compact"])
 
@@ -120,16 +124,21 @@ def splatpress_variants(model_dir: Path, source: Path, work: Path | None = None)
     work.mkdir(parents=True, exist_ok=True)
     out = []
     for i, (label, extra) in enumerate([CODEC_ONLY, *PIPELINE_SETTINGS]):
+        if i > 0:  # the full encoder culls against the training photos at the fixture's resolution
+            extra = [*extra, "-s", str(source), "-r", str(RESOLUTION)]
         file, decoded, enc, dec = _compress_decompress(model_dir, work, f"splatpress_{i}", extra)
         out.append(Variant(label, file, decoded, enc, dec, {"compress": " ".join(extra) or "(defaults)",
                                                             "source": str(source)}))
     return out
 
 
-def preprocessed_ply(model_dir: Path, source: Path, given: Path | None) -> Path | None:
-    """The culled-and-compacted scene to write through the peers: the one given on the command line, for now.
-    Switch on by producing it here with splatpress's culling and SH compaction."""
-    return given
+def preprocessed_ply(model_dir: Path, source: Path, given: Path | None, variants: list[Variant]) -> Path | None:
+    """The culled-and-compacted scene to write through the peers: the one given on the command line, else the
+    decoded output of splatpress at its defaults (culled, compacted and quantized)."""
+    if given is not None:
+        return given
+    default = next((v for v in variants if v.label == PIPELINE_SETTINGS[0][0]), None) if PIPELINE_SETTINGS else None
+    return default.decoded_ply if default is not None else None
 
 
 def _model_folder(ply: Path, like: Path, work: Path) -> Path:
@@ -248,8 +257,9 @@ def run_fixture(name: str, args: argparse.Namespace, exe: Path, gpu: peers.GpuSe
             row = Row(name, "splatpress", v.label, dict(v.settings), file=str(v.file), bytes=v.file.stat().st_size,
                       encode_s=v.encode_s, decode_s=v.decode_s)
             score(row, v.decoded_ply)
-
-    pre = preprocessed_ply(model, source, args.preprocessed.get(name))
+    else:
+        variants = []
+    pre = preprocessed_ply(model, source, args.preprocessed.get(name), variants)
     if pre is not None:
         for fmt in ("spz", "sog"):
             if fmt not in args.skip:
