@@ -333,7 +333,8 @@ def test_cli_compress_info_decompress(tmp_path: Path, scene: GaussianScene, caps
     write_cameras_json(example_cameras(8, 64, 48), model / "cameras.json")
     out = tmp_path / "scene.splatpress"
     assert main(["compress", "-m", str(model), "-o", str(out), "--no-cull", "--no-compact"]) == 0
-    assert main(["compress", "-m", str(model), "-o", str(tmp_path / "x")]) == 2
+    assert main(["compress", "-m", str(model), "-o", str(tmp_path / "x"), "--iterations", "-1"]) == 2
+    assert not (tmp_path / "x").exists()
     capsys.readouterr()
     assert main(["info", str(out)]) == 0
     text = capsys.readouterr().out
