@@ -11,7 +11,6 @@ Run: ``python benchmarks/cull_exactness.py`` (a few minutes on 2 cores).
 
 from __future__ import annotations
 
-import math
 import sys
 from pathlib import Path
 
@@ -20,9 +19,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from removal_twin import dense_delta_se  # noqa: E402
-from test_score import brute_force_delta_se, opaque_shell  # noqa: E402
+from test_score import brute_force_delta_se, score_cases  # noqa: E402
 
-from splatpress.cameras import look_at  # noqa: E402
 from splatpress.cull import cull  # noqa: E402
 from splatpress.example import example_cameras, example_scene  # noqa: E402
 from splatpress.metrics import psnr  # noqa: E402
@@ -38,15 +36,8 @@ def distribution(estimate: np.ndarray, truth: np.ndarray) -> str:
 
 
 def main() -> None:
-    cam_a = example_cameras(4, 64, 48)[1]
-    surface = example_scene(1200, seed=1)
-    gt_a = np.clip(render(example_scene(1200, seed=2), cam_a).rgb, 0, 1)
-    shell = opaque_shell(1500, seed=4)
-    cam_b = look_at(np.array([0.0, -3.2, 0.6]), np.zeros(3), np.array([0.0, 0.0, 1.0]), 56, 44, math.radians(50))
-    rng = np.random.default_rng(5)
-    gt_b = np.clip(render(shell, cam_b).rgb + rng.normal(0, 0.05, (44, 56, 3)), 0, 1).astype(np.float32)
     print("## ΔSE_j against references (splats with |ΔSE| > 1e-6 of the largest)\n")
-    for name, scene, cam, gt in (("surface", surface, cam_a, gt_a), ("opaque shell", shell, cam_b, gt_b)):
+    for name, scene, cam, gt in score_cases():
         dense = dense_delta_se(scene, cam, gt)
         brute = brute_force_delta_se(scene, cam, gt)
         for label, exact in (("exact ", True), ("thesis", False)):

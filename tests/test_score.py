@@ -53,8 +53,7 @@ def opaque_shell(n: int, seed: int) -> GaussianScene:
                          np.log(op / (1 - op)), sh)
 
 
-@pytest.fixture(scope="module")
-def cases():
+def score_cases() -> list:
     """Two scenes, each with a camera and a reference image that differs from the render (so ΔSE has both signs)."""
     cam_a = example_cameras(4, 64, 48)[1]
     surface = example_scene(1200, seed=1)
@@ -64,6 +63,11 @@ def cases():
     rng = np.random.default_rng(5)
     gt_b = np.clip(render(shell, cam_b).rgb + rng.normal(0, 0.05, (44, 56, 3)), 0, 1).astype(np.float32)
     return [("surface", surface, cam_a, gt_a), ("opaque shell", shell, cam_b, gt_b)]
+
+
+@pytest.fixture(scope="module")
+def cases():
+    return score_cases()
 
 
 @pytest.fixture(scope="module")
