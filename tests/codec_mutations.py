@@ -41,14 +41,23 @@ def seed_scene(n: int, degree: int, seed: int) -> GaussianScene:
                          rng.normal(0, 0.3, size=(n, m, 3)))
 
 
+def seed_cameras(count: int) -> list:
+    from splatpress.example import example_cameras
+
+    return example_cameras(count, 64, 48)
+
+
 def seed_files() -> list[bytes]:
-    """Valid files of every shape the format has: SH degrees 0–3, both framings, all layouts, 0 to 600 splats."""
+    """Valid files of every shape the format has: SH degrees 0–3, both framings, all layouts, 0 to 600 splats,
+    with and without cameras."""
     out = []
     shapes = [(0, 3), (1, 0), (2, 1), (40, 2), (300, 3), (600, 3), (150, 0)]
     for i, (n, degree) in enumerate(shapes):
         scene = seed_scene(n, degree, i)
         for frame_mode in (container.SINGLE_FRAME, container.PER_STREAM):
-            out.append(codec.encode_scene(scene, None, None, layout=i % 4, frame_mode=frame_mode).data)
+            carry = seed_cameras(1 + i) if (i + frame_mode) % 2 else None
+            out.append(codec.encode_scene(scene, None, None, layout=i % 4, frame_mode=frame_mode,
+                                          carry_cameras=carry).data)
     return out
 
 
@@ -214,10 +223,14 @@ def check(kind: str, data: bytes, measure_memory: bool = False) -> Outcome:
     accepted = False
     try:
         scene = codec.decode(data, "fuzz")
+        cameras = codec.decode_cameras(data, "fuzz")
         accepted = True
         for name in ("means", "log_scales", "quats", "opacity_logits", "sh"):
             if not np.isfinite(getattr(scene, name)).all():
                 failure = f"accepted a file with non-finite {name}"
+        for camera in cameras or []:
+            if not np.isfinite(np.concatenate([camera.R.ravel(), camera.t])).all():
+                failure = "accepted a file with non-finite cameras"
     except CorruptFileError as exc:
         message = str(exc)
         if not message or "\n" in message:

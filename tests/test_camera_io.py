@@ -411,6 +411,7 @@ def test_cameras_json_off_centre_and_awkward_values(tmp_path: Path) -> None:
 @pytest.mark.parametrize("text, words", [
     ("", "not valid JSON"),
     ('[{"id": 0, "img_name": "a"', "not valid JSON"),
+    ('[{"id": 0, "img_name": "a", "fx": 1e9999999999999999999999}]', "number out of range"),
     ('{"id": 0}', "list"),
     ("[1]", "camera 0"),
     ('[{"id": 0, "img_name": "a", "width": 4, "height": 3, "position": [0, 0, 0], "fx": 1, "fy": 1}]',

@@ -20,7 +20,7 @@ import pytest
 from splatpress import codec
 from splatpress.cameras import Camera
 from splatpress.cli import main
-from splatpress.codec import container, octree, quantize, streams
+from splatpress.codec import container, entropy, octree, quantize, streams
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.params import CodecParams
 from splatpress.errors import InputError
@@ -312,6 +312,49 @@ def test_forged_frame_lengths_and_pfs(scene: GaussianScene) -> None:
         codec.decode(refix_crc(bytes(forged)))
 
 
+def _same_cameras(a: list[Camera], b: list[Camera]) -> bool:
+    return len(a) == len(b) and all(
+        (x.name, x.uid, x.width, x.height, x.fx, x.fy, x.cx, x.cy) == (y.name, y.uid, y.width, y.height, y.fx, y.fy,
+                                                                      y.cx, y.cy)
+        and np.array_equal(x.R, y.R) and np.array_equal(x.t, y.t) for x, y in zip(a, b, strict=True))
+
+
+@pytest.mark.parametrize("frame_mode", [container.SINGLE_FRAME, container.PER_STREAM])
+def test_cameras_travel_in_the_file(scene: GaussianScene, cameras: list[Camera], frame_mode: int) -> None:
+    from splatpress.camera_io import cameras_json_bytes
+
+    plain = codec.encode_scene(scene, cameras, frame_mode=frame_mode)
+    carried = codec.encode_scene(scene, cameras, frame_mode=frame_mode, carry_cameras=cameras)
+    assert codec.decode_cameras(plain.data) is None
+    back = codec.decode_cameras(carried.data)
+    assert back is not None and _same_cameras(back, cameras)
+    assert bits_equal(codec.decode(carried.data), codec.decode(plain.data))
+    # the streams are untouched; the cameras add one frame of at most their JSON's size plus its length prefix
+    extra = len(carried.data) - len(plain.data)
+    assert 8 + 4 < extra <= 8 + 4 + len(cameras_json_bytes(cameras)) + 16
+    assert carried.data[carried.header.header_size:].startswith(plain.data[plain.header.header_size:])
+
+
+def test_forged_cameras_are_refused(scene: GaussianScene, cameras: list[Camera]) -> None:
+    data = codec.encode_scene(scene, cameras, carry_cameras=cameras).data
+    h = codec.read_header(data)
+    start = h.header_size + sum(h.frame_lengths[:-1])
+    huge = bytearray(data)
+    struct.pack_into("<I", huge, start, container.MAX_CAMERAS_JSON + 1)
+    short = bytearray(data)
+    struct.pack_into("<I", short, start, struct.unpack_from("<I", data, start)[0] - 1)
+    garbage = b"[{\"id\": 1}]"
+    not_cameras = bytearray(data[:start] + struct.pack("<I", len(garbage)) + entropy.compress(garbage))
+    table = container._FIXED.size + 2 * len(container.STREAMS)
+    struct.pack_into("<Q", not_cameras, table + 8 * (len(h.frame_lengths) - 1), len(not_cameras) - start)
+    cases = {"more than a file may carry": huge, "decodes to more than": short,
+             "its cameras.*lacks key": not_cameras}
+    for expected, bad in cases.items():
+        with pytest.raises(CorruptFileError, match=expected) as info:
+            codec.decode_cameras(refix_crc(bytes(bad)), "f.splatpress")
+        assert "\n" not in str(info.value) and str(info.value).startswith("f.splatpress")
+
+
 def test_zip_bomb_is_refused() -> None:
     """A small file may not describe a huge scene: one byte per splat beyond 65,536 splats."""
     n = 200_000
@@ -346,6 +389,11 @@ def test_cli_compress_info_decompress(tmp_path: Path, scene: GaussianScene, caps
     assert bits_equal(back, codec.decode(out.read_bytes()))
     assert main(["decompress", str(out), "-o", str(tmp_path / "folder")]) == 0
     assert (tmp_path / "folder" / "point_cloud" / "iteration_7000" / "point_cloud.ply").is_file()
+    assert (tmp_path / "folder" / "cameras.json").read_bytes() == (model / "cameras.json").read_bytes()
+    bare = tmp_path / "bare.splatpress"
+    assert main(["compress", "-m", str(model), "-o", str(bare), "--no-cull", "--no-compact", "--no-cameras"]) == 0
+    assert main(["decompress", str(bare), "-o", str(tmp_path / "bare")]) == 0
+    assert not (tmp_path / "bare" / "cameras.json").exists() and bare.stat().st_size < out.stat().st_size
     assert main(["info", str(tmp_path / "out.ply")]) == 0  # the ply path still works
     (tmp_path / "bad.splatpress").write_bytes(out.read_bytes()[:-3])
     capsys.readouterr()

@@ -232,21 +232,30 @@ def _exact(value: int | Decimal, approx: float) -> Fraction:
     return Fraction(value)
 
 
+def _parse_json(path: PathLike, data: bytes, exact: bool = False) -> Any:
+    """``data`` parsed as JSON (errors name ``path``); with ``exact`` non-integer numbers are Decimal."""
+    try:
+        return json.loads(data.decode("utf-8"), parse_float=Decimal if exact else float)
+    except UnicodeDecodeError:
+        raise _fail(path, "not valid JSON (not UTF-8 text)") from None
+    except (json.JSONDecodeError, RecursionError) as error:
+        raise _fail(path, f"not valid JSON ({error})") from None
+    except ArithmeticError:  # decimal.InvalidOperation: an exponent beyond Decimal's range, such as 1e99999999999
+        raise _fail(path, "not valid JSON (a number out of range)") from None
+
+
 def _load_json(path: PathLike, exact: bool = False) -> Any:
     """The parsed JSON file; with ``exact`` its non-integer numbers are :class:`~decimal.Decimal`."""
     try:
         with open(path, "rb") as handle:
-            return json.loads(handle.read().decode("utf-8"), parse_float=Decimal if exact else float)
+            data = handle.read()
     except FileNotFoundError:
         raise _fail(path, "file not found") from None
     except IsADirectoryError:
         raise _fail(path, "is a directory, expected a JSON file") from None
     except OSError as error:
         raise _fail(path, f"cannot read: {error.strerror or error}") from None
-    except UnicodeDecodeError:
-        raise _fail(path, "not valid JSON (not UTF-8 text)") from None
-    except (json.JSONDecodeError, RecursionError) as error:
-        raise _fail(path, f"not valid JSON ({error})") from None
+    return _parse_json(path, data, exact)
 
 
 def read_cameras_json(path: PathLike) -> list[Camera]:
@@ -255,7 +264,15 @@ def read_cameras_json(path: PathLike) -> list[Camera]:
     ``uid`` is the entry's ``id``, ``name`` its ``img_name``; ``image_path`` is ``None`` (the file does not
     say where the images are). The principal point is the image centre unless the entry has ``cx``/``cy``.
     """
-    data = _load_json(path, exact=True)
+    return _cameras_from_json(path, _load_json(path, exact=True))
+
+
+def parse_cameras_json(data: bytes, name: PathLike = "cameras.json") -> list[Camera]:
+    """:func:`read_cameras_json` of the bytes of a ``cameras.json`` (errors name ``name``)."""
+    return _cameras_from_json(name, _parse_json(name, data, exact=True))
+
+
+def _cameras_from_json(path: PathLike, data: Any) -> list[Camera]:
     if not isinstance(data, list):
         raise _fail(path, f"expected a JSON list of cameras, got {type(data).__name__}")
     cameras = []
@@ -301,6 +318,13 @@ def write_cameras_json(cameras: Sequence[Camera], path: PathLike) -> None:
     :func:`read_cameras_json` to give back the same ``t``. So write → read returns equal cameras, and
     read → write → read is exact.
     """
+    data = cameras_json_bytes(cameras)
+    with atomic_write(path) as handle:
+        handle.write(data)
+
+
+def cameras_json_bytes(cameras: Sequence[Camera]) -> bytes:
+    """The bytes :func:`write_cameras_json` writes for ``cameras``."""
     entries = []
     for camera in cameras:
         values = np.concatenate([camera.R.ravel(), camera.t, [camera.fx, camera.fy, camera.cx, camera.cy]])
@@ -319,8 +343,7 @@ def write_cameras_json(cameras: Sequence[Camera], path: PathLike) -> None:
         if camera.cx != camera.width / 2.0 or camera.cy != camera.height / 2.0:
             fields += [f'"cx": {float(camera.cx)!r}', f'"cy": {float(camera.cy)!r}']
         entries.append("{" + ", ".join(fields) + "}")
-    with atomic_write(path) as handle:
-        handle.write(("[" + ", ".join(entries) + "]").encode("utf-8"))
+    return ("[" + ", ".join(entries) + "]").encode("utf-8")
 
 
 # ----------------------------------------------------------------------------------------------------------

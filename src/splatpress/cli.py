@@ -170,7 +170,7 @@ def cmd_compress(args: argparse.Namespace) -> int:
     if args.no_cull and args.no_compact:
         from splatpress.codec.files import compress_model
 
-        encoded = compress_model(args.model, args.output)
+        encoded = compress_model(args.model, args.output, carry_cameras=not args.no_cameras)
         n = encoded.header.num_splats
         print(f"compressed {n:,} splats to {args.output}: {len(encoded.data):,} bytes "
               f"({len(encoded.data) / max(n, 1):.2f} bytes per splat)")
@@ -185,7 +185,7 @@ def cmd_compress(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise SplatpressError(str(exc)) from None
     encoded, report = compress_full(args.model, args.output, source=args.source, resolution=args.resolution,
-                                    settings=settings, progress=not args.quiet)
+                                    settings=settings, progress=not args.quiet, carry_cameras=not args.no_cameras)
     print(f"references: {report.references}; PSNR on {report.evaluation}")
     print(f"{'step':<42} {'time s':>8} {'splats':>10} {'file bytes':>12} {'saved':>11} {'PSNR':>8} {'dB lost':>8}")
     prev = None
@@ -338,6 +338,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dmse-max", type=float, default=5e-10, help="largest ΔMSE a removal may cost (default 5e-10)")
     p.add_argument("--lambda", dest="lam", type=float, default=1.0, help="compaction's ridge λ (default 1.0)")
     p.add_argument("--alpha", type=float, default=0.9, help="compaction's column-rule α (default 0.9)")
+    p.add_argument("--no-cameras", action="store_true",
+                   help="do not store the cameras (the model's cameras.json, else the source's) in the file")
     p.add_argument("--report", help="write the step report as JSON")
     p.set_defaults(func=cmd_compress)
 

@@ -88,12 +88,14 @@ def _mean_psnr(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]])
 def compress_scene(scene: GaussianScene, references: Sequence[tuple[Camera, np.ndarray]],
                    evaluation: Sequence[tuple[Camera, np.ndarray]], position_cameras: Sequence[Camera] | None,
                    settings: EncoderSettings | None = None, iteration: int | None = None, references_kind: str = "",
-                   evaluation_kind: str = "", progress: bool = True) -> tuple[Encoded, EncodeReport]:
+                   evaluation_kind: str = "", progress: bool = True,
+                   carry_cameras: Sequence[Camera] | None = None) -> tuple[Encoded, EncodeReport]:
     """Run the encoder of thesis 8.4 on ``scene``.
 
     ``references``: the (camera, image) pairs culling scores against and whose cameras weight the compaction;
     ``evaluation``: the views the report's PSNRs come from (held-out photos, or the references);
-    ``position_cameras``: the cameras of Eq. 8.1's l_j^min (None: the codec's extent rule).
+    ``position_cameras``: the cameras of Eq. 8.1's l_j^min (None: the codec's extent rule);
+    ``carry_cameras``: cameras the file carries (their bytes count in every step's size).
     """
     settings = settings or EncoderSettings()
     report = EncodeReport(references_kind, evaluation_kind, {k: v for k, v in asdict(settings).items()})
@@ -105,7 +107,7 @@ def compress_scene(scene: GaussianScene, references: Sequence[tuple[Camera, np.n
     bar = tqdm(total=len(steps) + 2, desc="compress", unit="step", disable=not progress)
 
     def record(name: str, current: GaussianScene, seconds: float) -> None:
-        size = len(encode_scene(current, position_cameras, params).data)
+        size = len(encode_scene(current, position_cameras, params, carry_cameras=carry_cameras).data)
         report.steps.append(StepReport(name, seconds, current.num_splats, size, _mean_psnr(current, evaluation)))
         bar.set_postfix(step=name, splats=current.num_splats)
         bar.update()
@@ -138,7 +140,7 @@ def compress_scene(scene: GaussianScene, references: Sequence[tuple[Camera, np.n
             label = f"cull ({settings.final_iterations} final iterations)"
         record(label, current, time.perf_counter() - t0)
     t0 = time.perf_counter()
-    encoded = encode_scene(current, position_cameras, params, iteration=iteration)
+    encoded = encode_scene(current, position_cameras, params, iteration=iteration, carry_cameras=carry_cameras)
     seconds = time.perf_counter() - t0
     report.steps.append(StepReport("serialize + zstd (positions quantized)", seconds, current.num_splats,
                                    len(encoded.data), _mean_psnr(encoded.decoded, evaluation)))

@@ -63,11 +63,14 @@ def cull_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str
 
 def compress_full(model_path: str | os.PathLike[str], output: str | os.PathLike[str],
                   source: str | os.PathLike[str] | None = None, resolution: int = -1,
-                  settings: EncoderSettings | None = None, progress: bool = True) -> tuple[Encoded, EncodeReport]:
+                  settings: EncoderSettings | None = None, progress: bool = True,
+                  carry_cameras: bool = True) -> tuple[Encoded, EncodeReport]:
     """The whole encoder (thesis 8.4) on a model, written atomically to ``output``.
 
     References: the source's training photos, else the model's own renders (self-referenced). The report's PSNRs
-    are on the source's held-out test views when it has them, else on the references."""
+    are on the source's held-out test views when it has them, else on the references. With ``carry_cameras`` the
+    file carries the model's ``cameras.json``, else the source's cameras (training and test, as 3DGS writes
+    them); a self-referenced scene without cameras carries none (its cameras are made up)."""
     model = load_model(model_path)
     settings = settings or EncoderSettings()
     refs = build_references(model, source, resolution, progress)
@@ -76,9 +79,13 @@ def compress_full(model_path: str | os.PathLike[str], output: str | os.PathLike[
     else:
         evaluation, evaluation_kind = refs.views, f"the {len(refs.views)} references ({refs.kind})"
     position_cameras = model.cameras or [cam for cam, _ in refs.views if refs.kind == "source photos"] or None
+    carried = None
+    if carry_cameras:
+        carried = model.cameras or ([cam for cam, _ in [*refs.views, *refs.test]]
+                                    if refs.kind == "source photos" else None)
     encoded, report = compress_scene(model.scene, refs.views, evaluation, position_cameras, settings,
                                      iteration=model.iteration, references_kind=refs.kind,
-                                     evaluation_kind=evaluation_kind, progress=progress)
+                                     evaluation_kind=evaluation_kind, progress=progress, carry_cameras=carried)
     atomic_write_bytes(output, encoded.data)
     report.settings["input_ply_bytes"] = model.ply_path.stat().st_size
     return encoded, report

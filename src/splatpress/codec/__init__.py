@@ -28,6 +28,7 @@ __all__ = [
     "Encoded",
     "Header",
     "decode",
+    "decode_cameras",
     "encode",
     "encode_scene",
     "position_tolerance",
@@ -82,8 +83,10 @@ def _attribute_arrays(q: quantize.QuantizedAttributes, params: CodecParams) -> l
 
 def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, params: CodecParams | None = None,
                  iteration: int | None = None, layout: int = DEFAULT_LAYOUT,
-                 frame_mode: int = DEFAULT_FRAME_MODE) -> Encoded:
+                 frame_mode: int = DEFAULT_FRAME_MODE, carry_cameras: Sequence[Camera] | None = None) -> Encoded:
     """Encode ``scene`` (positions per Eq. 8.1 with ``cameras`` or the extent rule, the rest per Eq. 8.2).
+
+    ``carry_cameras``: cameras stored in the file (as a ``cameras.json``) for the decoder to hand back.
 
     Deterministic: the same scene, cameras and parameters give the same bytes, whatever the thread count.
     """
@@ -118,8 +121,16 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
         opacity_boost=float(params.opacity_boost), rotation_pf=float(params.rotation_pf), dc_pf=float(params.dc_pf),
         ac_pf=float(params.ac_pf), iteration=iteration, widths=widths, layouts=layouts,
     )
+    cameras_json = None
+    if carry_cameras:
+        from splatpress.camera_io import cameras_json_bytes
+
+        try:
+            cameras_json = cameras_json_bytes(carry_cameras)
+        except ValueError as exc:
+            raise InputError(f"cannot store the cameras: {exc}") from None
     try:
-        data = container.write(header, raws)
+        data = container.write(header, raws, cameras_json)
     except ValueError as exc:
         raise InputError(f"cannot encode the scene: {exc}") from None
     decoded = quantize.dequantize(positions, q, params)
@@ -144,6 +155,20 @@ def params_of(header: Header) -> CodecParams:
                        scale_pf=header.scale_pf, opacity_pf=header.opacity_pf, opacity_boost=header.opacity_boost,
                        rotation_pf=header.rotation_pf, dc_pf=header.dc_pf, ac_pf=header.ac_pf,
                        colour_space=header.colour_space, dc_differential=header.dc_differential)
+
+
+def decode_cameras(data: bytes | memoryview, name: str = "input") -> list[Camera] | None:
+    """The cameras a compressed file carries, or None. Raises :class:`CorruptFileError` for a bad file."""
+    from splatpress.camera_io import parse_cameras_json
+
+    header = read_header(data, name)
+    raw = container.read_cameras_json(data, header, name)
+    if raw is None:
+        return None
+    try:
+        return parse_cameras_json(raw, f"{name} (its cameras)")
+    except InputError as exc:
+        raise CorruptFileError(str(exc)) from None
 
 
 def decode(data: bytes | memoryview, name: str = "input") -> GaussianScene:

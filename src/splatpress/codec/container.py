@@ -14,7 +14,7 @@ Layout, all little-endian (``python -m splatpress info FILE`` prints it for a fi
     29      1     colour space of the lighting coefficients (0 RGB, 1 YCoCg)
     30      1     colour channels (3)
     31      1     frame mode (0: one zstd frame for all streams, 1: one frame per stream)
-    32      1     flags (bit 0: DC coefficients differentially coded)
+    32      1     flags (bit 0: DC coefficients differentially coded; bit 1: the file carries cameras)
     33      1     position rule of Eq. 8.1 (0: nearest camera, 1: scene extent, no cameras)
     34      2     reserved (0)
     36      24    octree root corner (3 × f64)
@@ -24,11 +24,14 @@ Layout, all little-endian (``python -m splatpress info FILE`` prints it for a fi
     84      48    PF of scale, opacity, opacity boost b, PF of rotation, DC, AC (6 × f64; Eq. 8.2)
     132     4     training iteration of the source model (0xFFFFFFFF: unknown)
     136     1     number of streams S (7)
-    137     1     number of frames F (1 or S)
+    137     1     number of frames F (1 or S, plus 1 with cameras)
     138     2     reserved (0)
     140     2·S   per stream: value width in bytes (1, 2, 4), layout bits (1 component-major, 2 byte planes)
     …       8·F   per frame: compressed length
     H       …     the frames, back to back, to the end of the file
+
+With flag bit 1 the last frame is the cameras the scene was made from, as the bytes of an INRIA ``cameras.json``:
+a little-endian u32 length (at most :data:`MAX_CAMERAS_JSON`) and one zstd frame of that many bytes.
 
 Streams, in this order, each contiguous: octree occupancy bytes (u8, depth first), splats per leaf minus one,
 log-scales (N × 3), opacity (N), quaternion x, y, z (N × 3), DC (N × 3), AC (N × 3(M−1)). Attribute streams are
@@ -58,6 +61,9 @@ FREE_SPLATS = 1 << 16
 SINGLE_FRAME = 0
 PER_STREAM = 1
 FLAG_DC_DIFFERENTIAL = 1
+FLAG_CAMERAS = 2
+#: Largest ``cameras.json`` a file may carry (10,000 cameras take about 3 MiB).
+MAX_CAMERAS_JSON = 1 << 26
 RULE_CAMERAS = 0
 RULE_EXTENT = 1
 UNKNOWN_ITERATION = 0xFFFFFFFF
@@ -108,6 +114,12 @@ class Header:
     layouts: list[int]
     frame_lengths: list[int] = field(default_factory=list)
     file_size: int = 0
+    has_cameras: bool = False
+
+    @property
+    def stream_frames(self) -> int:
+        """Frames of the streams (the cameras' frame, when there is one, follows them)."""
+        return 1 if self.frame_mode == SINGLE_FRAME else len(STREAMS)
 
     @property
     def header_size(self) -> int:
@@ -123,14 +135,21 @@ class Header:
         return [streams.raw_length(c, k, w) for (c, k), w in zip(self.stream_shapes(), self.widths, strict=True)]
 
 
-def write(header: Header, raw_streams: list[bytes]) -> bytes:
-    """Compress ``raw_streams`` (in :data:`STREAMS` order) and assemble the file."""
+def write(header: Header, raw_streams: list[bytes], cameras_json: bytes | None = None) -> bytes:
+    """Compress ``raw_streams`` (in :data:`STREAMS` order), and the bytes of a ``cameras.json`` if given, and
+    assemble the file."""
     if header.frame_mode == SINGLE_FRAME:
         frames = [entropy.compress(b"".join(raw_streams))]
     else:
         frames = [entropy.compress(raw) for raw in raw_streams]
+    header.has_cameras = cameras_json is not None
+    if cameras_json is not None:
+        if len(cameras_json) > MAX_CAMERAS_JSON:
+            raise ValueError(f"the cameras take {len(cameras_json):,} bytes, more than a file may carry "
+                             f"({MAX_CAMERAS_JSON:,})")
+        frames.append(struct.pack("<I", len(cameras_json)) + entropy.compress(cameras_json))
     header.frame_lengths = [len(f) for f in frames]
-    flags = FLAG_DC_DIFFERENTIAL if header.dc_differential else 0
+    flags = (FLAG_DC_DIFFERENTIAL if header.dc_differential else 0) | (FLAG_CAMERAS if header.has_cameras else 0)
     iteration = UNKNOWN_ITERATION if header.iteration is None else header.iteration
     fixed = _FIXED.pack(
         MAGIC, VERSION, header.header_size, 0, header.num_splats, header.num_nodes, header.num_leaves,
@@ -203,13 +222,14 @@ def read_header(data: bytes | memoryview, name: str = "input") -> Header:
         raise _fail(name, f"{channels} colour channels (3 supported)")
     if frame_mode not in (SINGLE_FRAME, PER_STREAM):
         raise _fail(name, f"unknown frame mode {frame_mode}")
-    if flags & ~FLAG_DC_DIFFERENTIAL or reserved or reserved2:
+    if flags & ~(FLAG_DC_DIFFERENTIAL | FLAG_CAMERAS) or reserved or reserved2:
         raise _fail(name, "unknown flags or non-zero reserved fields")
     if rule not in (RULE_CAMERAS, RULE_EXTENT):
         raise _fail(name, f"unknown position rule {rule}")
     if num_streams != len(STREAMS):
         raise _fail(name, f"{num_streams} streams (expected {len(STREAMS)})")
-    expected_frames = 1 if frame_mode == SINGLE_FRAME else len(STREAMS)
+    has_cameras = bool(flags & FLAG_CAMERAS)
+    expected_frames = (1 if frame_mode == SINGLE_FRAME else len(STREAMS)) + has_cameras
     if num_frames != expected_frames:
         raise _fail(name, f"{num_frames} frames (frame mode {frame_mode} has {expected_frames})")
     origin = (ox, oy, oz)
@@ -234,6 +254,8 @@ def read_header(data: bytes | memoryview, name: str = "input") -> Header:
     if sum(frame_lengths) != size - header_size:
         raise _fail(name, f"the frames take {sum(frame_lengths):,} bytes, the file has {size - header_size:,} after "
                           "the header")
+    if has_cameras and frame_lengths[-1] < 4:
+        raise _fail(name, "truncated cameras frame")
     header = Header(
         num_splats=n, num_nodes=nodes, num_leaves=leaves, sh_degree=degree,
         colour_space=next(k for k, v in COLOUR_SPACE_IDS.items() if v == colour), frame_mode=frame_mode,
@@ -242,9 +264,24 @@ def read_header(data: bytes | memoryview, name: str = "input") -> Header:
         opacity_pf=_pf(name, "opacity", opacity_pf), opacity_boost=boost,
         rotation_pf=_pf(name, "rotation", rotation_pf), dc_pf=_pf(name, "DC", dc_pf), ac_pf=_pf(name, "AC", ac_pf),
         iteration=None if iteration == UNKNOWN_ITERATION else iteration, widths=widths, layouts=layouts,
-        frame_lengths=frame_lengths, file_size=size,
+        frame_lengths=frame_lengths, file_size=size, has_cameras=has_cameras,
     )
     return header
+
+
+def read_cameras_json(data: bytes | memoryview, header: Header, name: str = "input") -> bytes | None:
+    """The bytes of the ``cameras.json`` a file carries (None when it carries none), length-checked."""
+    if not header.has_cameras:
+        return None
+    view = memoryview(data)
+    start = header.header_size + sum(header.frame_lengths[:-1])
+    (length,) = struct.unpack_from("<I", view, start)
+    if length > MAX_CAMERAS_JSON:
+        raise _fail(name, f"the cameras claim {length:,} bytes, more than a file may carry ({MAX_CAMERAS_JSON:,})")
+    try:
+        return bytes(entropy.decompress(view[start + 4:start + header.frame_lengths[-1]], length))
+    except entropy.FrameError as exc:
+        raise _fail(name, f"the cameras frame {exc}") from None
 
 
 def read_streams(data: bytes | memoryview, header: Header, name: str = "input") -> list[memoryview]:
@@ -253,7 +290,7 @@ def read_streams(data: bytes | memoryview, header: Header, name: str = "input") 
     view = memoryview(data)
     raw_lengths = header.raw_lengths()
     offsets = [header.header_size]
-    for n in header.frame_lengths:
+    for n in header.frame_lengths[:header.stream_frames]:
         offsets.append(offsets[-1] + n)
     frames = [view[a:b] for a, b in zip(offsets[:-1], offsets[1:], strict=True)]
     try:

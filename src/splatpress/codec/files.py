@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from splatpress.codec import Encoded, container, decode, encode_scene, read_header
+from splatpress.codec import Encoded, container, decode, decode_cameras, encode_scene, read_header
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.params import CodecParams
 from splatpress.fileio import atomic_write_bytes
@@ -16,15 +16,17 @@ SUFFIX = ".splatpress"
 
 
 def compress_model(model: str | os.PathLike[str], output: str | os.PathLike[str],
-                   params: CodecParams | None = None) -> Encoded:
+                   params: CodecParams | None = None, carry_cameras: bool = True) -> Encoded:
     """Compress an INRIA model folder or ``.ply`` to ``output`` with the codec alone (no culling, no compaction).
 
-    Positions use the model's ``cameras.json`` for l_j^min of Eq. 8.1 when it has one, else the extent rule.
+    Positions use the model's ``cameras.json`` for l_j^min of Eq. 8.1 when it has one, else the extent rule; the
+    file carries those cameras unless ``carry_cameras`` is False.
     """
     from splatpress.model import load_model
 
     loaded = load_model(model)
-    encoded = encode_scene(loaded.scene, loaded.cameras, params, iteration=loaded.iteration)
+    encoded = encode_scene(loaded.scene, loaded.cameras, params, iteration=loaded.iteration,
+                           carry_cameras=loaded.cameras if carry_cameras else None)
     atomic_write_bytes(output, encoded.data)
     return encoded
 
@@ -43,11 +45,13 @@ def read_compressed(path: str | os.PathLike[str]) -> bytes:
 
 def decompress_file(path: str | os.PathLike[str], output: str | os.PathLike[str]) -> tuple[GaussianScene, Path]:
     """Decode ``path`` and write it as an INRIA ply (``output`` ending in ``.ply``) or an INRIA model folder
-    (``output/point_cloud/iteration_N/point_cloud.ply`` and ``cfg_args``). Returns the scene and the ply path."""
+    (``output/point_cloud/iteration_N/point_cloud.ply``, ``cfg_args`` and, when the file carries cameras,
+    ``cameras.json``). Everything is decoded before anything is written. Returns the scene and the ply path."""
     data = read_compressed(path)
     header = read_header(data, str(path))
     scene = decode(data, str(path))
-    return scene, write_model(scene, output, iteration=header.iteration)
+    cameras = decode_cameras(data, str(path))
+    return scene, write_model(scene, output, cameras=cameras, iteration=header.iteration)
 
 
 def class_sizes(header: container.Header) -> dict[str, tuple[int, int | None]]:
@@ -85,6 +89,7 @@ def describe(path: str | os.PathLike[str]) -> str:
         f"frames          {'one zstd frame' if h.frame_mode == container.SINGLE_FRAME else 'one zstd frame per stream'}"
         f" (level 22)",
         f"iteration       {'unknown' if h.iteration is None else h.iteration}",
+        f"cameras         {_cameras_line(data, h, str(path))}",
         f"file size       {h.file_size:,} bytes ({h.file_size / max(n, 1):.2f} bytes per splat, "
         f"header {h.header_size})",
         "",
@@ -108,6 +113,13 @@ def describe(path: str | os.PathLike[str]) -> str:
     lines.append(f"{'total':<16}{float_total:>14,}{sum(r for r, _ in sizes.values()):>13,}{h.file_size:>13,}"
                  f"{'100.0%':>11}{h.file_size / max(n, 1):>9.2f}{float_total / h.file_size:>7.1f}x")
     return "\n".join(lines)
+
+
+def _cameras_line(data: bytes, header: container.Header, name: str) -> str:
+    cameras = decode_cameras(data, name)
+    if cameras is None:
+        return "none"
+    return f"{len(cameras)} (a cameras.json of {header.frame_lengths[-1]:,} bytes in the file)"
 
 
 def is_compressed_file(path: str | os.PathLike[str]) -> bool:
