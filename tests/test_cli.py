@@ -14,6 +14,7 @@ from splatpress.cli import main
 from splatpress.dataset import load_dataset
 from splatpress.evaluation import evaluate_scene
 from splatpress.example import example_scene, make_example
+from splatpress.scene import read_ply
 
 
 @pytest.fixture(scope="module")
@@ -112,6 +113,14 @@ def test_cull_command(example: Path, tmp_path: Path, capsys: pytest.CaptureFixtu
     assert culled.scene.num_splats == data["final_splats"]
     assert culled.cameras is not None and len(culled.cameras) == 16
     assert "removed" in capsys.readouterr().out
+    # the written splats are the culled ones grown by the compensation's offset; without it they are not grown
+    fit = data["compensation"]
+    assert fit["error_after"] <= fit["error_before"]
+    assert main([*args[:-2], "--no-compensate", "-o", str(tmp_path / "plain.ply")]) == 0
+    plain = read_ply(tmp_path / "plain.ply")
+    np.testing.assert_array_equal(culled.scene.means, plain.means)
+    grown = (plain.log_scales.astype(np.float64) + fit["offset"]).astype(np.float32)
+    np.testing.assert_array_equal(culled.scene.log_scales, grown)
 
 
 def test_cull_self_referenced_bare_ply(example: Path, tmp_path: Path) -> None:

@@ -54,8 +54,13 @@ def test_encoder_steps_report_and_determinism(example: Path) -> None:
     settings = EncoderSettings(iterations=4, final_iterations=1, dmse_max=2e-8)
     enc, report = compress_scene(model.scene, refs, test, model.cameras, settings, progress=False)
     names = [s.name for s in report.steps]
-    assert names[0].startswith("input") and names[1].startswith("cull (3") and "SH compaction" in names[3]
-    assert names[-2].startswith("cull (1") and names[-1].startswith("serialize")
+    assert names[0].startswith("input") and names[1].startswith("cull (3") and "SH compaction" in names[4]
+    assert names[2].startswith("scale compensation") and names[-2].startswith("cull (1")
+    assert names[-1].startswith("serialize")
+    # the compensation's offset is the one the fit chose on the references, applied to the culled scene
+    fit = report.compensation
+    assert fit["error_after"] <= fit["error_before"] and f"{fit['offset']:+.4f}" in names[2]
+    assert report.steps[2].splats == report.steps[1].splats
     # the report's numbers are the real ones: the file, the decoded scene, its quality on the test views
     last = report.steps[-1]
     assert last.bytes == len(enc.data) and last.splats == enc.decoded.num_splats < model.scene.num_splats
@@ -84,6 +89,11 @@ def test_compress_decompress_evaluate_commands(example: Path, tmp_path: Path,
     assert data["steps"][-1]["bytes"] == out.stat().st_size
     assert main(["decompress", str(out), "-o", str(tmp_path / "back.ply")]) == 0
     assert read_ply(tmp_path / "back.ply").num_splats == data["steps"][-1]["splats"]
+    # the file carries the source's cameras (training and test): a folder output gets them as cameras.json
+    assert main(["decompress", str(out), "-o", str(tmp_path / "back")]) == 0
+    cams = json.loads((tmp_path / "back" / "cameras.json").read_text())
+    names = sorted(p.stem for p in (example / "data" / "images").iterdir())
+    assert sorted(c["img_name"] for c in cams) == names
     capsys.readouterr()
     assert main(["evaluate", "-q", "-m", str(example / "model"), "-s", str(example / "data"), "--no-lpips",
                  "--compressed", str(out), "--compress-report", str(report)]) == 0

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import asdict
 
 from splatpress import __version__
 from splatpress.errors import InputError, SplatpressError
@@ -179,7 +181,8 @@ def cmd_compress(args: argparse.Namespace) -> int:
     from splatpress.pipeline import compress_full
 
     try:
-        settings = EncoderSettings(cull=not args.no_cull, compact=not args.no_compact, iterations=args.iterations,
+        settings = EncoderSettings(cull=not args.no_cull, compensate=not args.no_compensate,
+                                   compact=not args.no_compact, iterations=args.iterations,
                                    final_iterations=min(args.final_iterations, args.iterations),
                                    dmse_max=args.dmse_max, lam=args.lam, alpha=args.alpha)
     except ValueError as exc:
@@ -227,21 +230,28 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_cull(args: argparse.Namespace) -> int:
     from splatpress.pipeline import cull_model
 
-    report, ply, kind = cull_model(args.model, args.output, source=args.source, resolution=args.resolution,
-                                   iterations=args.iterations, dmse_max=args.dmse_max, design=args.design,
-                                   exact=not args.thesis_formula, verify=not args.no_verify,
-                                   objective="pooled" if args.pooled else "views", progress=not args.quiet)
+    report, fit, ply, kind = cull_model(args.model, args.output, source=args.source, resolution=args.resolution,
+                                        iterations=args.iterations, dmse_max=args.dmse_max, design=args.design,
+                                        exact=not args.thesis_formula, verify=not args.no_verify,
+                                        objective="pooled" if args.pooled else "views",
+                                        compensate=not args.no_compensate, progress=not args.quiet)
     print(f"{'iter':>4} {'splats':>10} {'removed':>9} {'est. dMSE':>11} {'real dMSE':>11} {'PSNR':>8}")
     for it in report.iterations:
         real = f"{it.real_dmse:11.3e}" if it.real_dmse is not None else f"{'':>11}"
         print(f"{it.iteration:4d} {it.splats_left:10,d} {it.removed:9,d} {it.estimated_dmse:11.3e} {real} "
               f"{it.psnr:8.3f}")
     kept = report.final_splats / max(report.initial_splats, 1)
+    final_psnr = report.final_psnr
+    if fit is not None:
+        final_psnr += fit.gain_db
+        print(f"scale compensation: log-scales {fit.offset:+.4f} (splats {100 * (math.exp(fit.offset) - 1):+.1f} %), "
+              f"{fit.gain_db:+.3f} dB against {kind}")
     print(f"culled {report.initial_splats:,} -> {report.final_splats:,} splats ({100 * (1 - kept):.1f} % removed), "
-          f"PSNR against {kind}: {report.initial_psnr:.3f} -> {report.final_psnr:.3f} dB; wrote {ply}")
+          f"PSNR against {kind}: {report.initial_psnr:.3f} -> {final_psnr:.3f} dB; wrote {ply}")
     if args.json:
         data = report.to_json()
         data["references"] = kind
+        data["compensation"] = None if fit is None else asdict(fit) | {"gain_db": fit.gain_db}
         _write_json(data, args.json)
     return 0
 
@@ -338,6 +348,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dmse-max", type=float, default=5e-10, help="largest ΔMSE a removal may cost (default 5e-10)")
     p.add_argument("--lambda", dest="lam", type=float, default=1.0, help="compaction's ridge λ (default 1.0)")
     p.add_argument("--alpha", type=float, default=0.9, help="compaction's column-rule α (default 0.9)")
+    p.add_argument("--no-compensate", action="store_true",
+                   help="leave the splats' sizes as they are after culling (no scale compensation)")
     p.add_argument("--no-cameras", action="store_true",
                    help="do not store the cameras (the model's cameras.json, else the source's) in the file")
     p.add_argument("--report", help="write the step report as JSON")
@@ -376,6 +388,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "mean per-view PSNR")
     p.add_argument("--no-verify", action="store_true",
                    help="keep every batch, even one that cost more than |S|·ΔMSE_MAX (the thesis's controller)")
+    p.add_argument("--no-compensate", action="store_true",
+                   help="leave the splats' sizes as they are (no scale compensation after culling)")
     p.add_argument("--json", help="write the per-iteration report as JSON")
     p.set_defaults(func=cmd_cull)
 

@@ -1,6 +1,8 @@
 """The encoder's order of steps (thesis 8.4, Fig. 8.1) and what each step costs and saves (Table 8.2's ablation).
 
-1. most of the culling iterations (chapter 6), which make every later step faster;
+1. most of the culling iterations (chapter 6), which make every later step faster, then scale compensation
+   (:mod:`splatpress.compensate`, beyond the thesis: one log-scale offset for the splats left, fitted on the
+   references);
 2. quantize and de-quantize every attribute but the lighting coefficients (Eq. 8.2), so that compaction sees the
    representation the decoder will return — scale, opacity and rotation; positions are quantized once, by the
    octree at serialization, since re-quantizing octree leaf centres would move them again;
@@ -29,6 +31,7 @@ from splatpress.codec.files import class_sizes
 from splatpress.codec.params import CodecParams
 from splatpress.codec.quantize import round_trip
 from splatpress.compaction import DEFAULT_ALPHA, DEFAULT_LAMBDA, ac_zero_fraction, compact, observe
+from splatpress.compensate import fit_scale_offset, with_scale_offset
 from splatpress.cull import CullReport, cull
 from splatpress.metrics import psnr
 from splatpress.render import render
@@ -40,6 +43,7 @@ class EncoderSettings:
     """What the encoder runs. ``iterations`` culling passes in all, ``final_iterations`` of them after compaction."""
 
     cull: bool = True
+    compensate: bool = True
     compact: bool = True
     iterations: int = 32
     final_iterations: int = 4
@@ -75,6 +79,7 @@ class EncodeReport:
     culling: list[dict] = field(default_factory=list)
     class_bytes: dict[str, int] = field(default_factory=dict)
     ac_zero: dict[str, float] = field(default_factory=dict)
+    compensation: dict = field(default_factory=dict)
     seconds: float = 0.0
 
     def to_json(self) -> dict:
@@ -102,8 +107,11 @@ def compress_scene(scene: GaussianScene, references: Sequence[tuple[Camera, np.n
     params = settings.codec
     start_all = time.perf_counter()
     steps = ["cull"] if settings.cull and settings.iterations > settings.final_iterations else []
+    final = ["cull (final)"] if settings.cull and settings.final_iterations > 0 else []
+    if settings.compensate and settings.cull and settings.iterations > 0:
+        (steps if steps else final).append("compensate")
     steps += ["quantize", "compact", "quantize SH"] if settings.compact else []
-    steps += ["cull (final)"] if settings.cull and settings.final_iterations > 0 else []
+    steps += final
     bar = tqdm(total=len(steps) + 2, desc="compress", unit="step", disable=not progress)
 
     def record(name: str, current: GaussianScene, seconds: float) -> None:
@@ -125,6 +133,11 @@ def compress_scene(scene: GaussianScene, references: Sequence[tuple[Camera, np.n
         if name == "cull":
             current = run_cull(current, settings.iterations - settings.final_iterations, settings.iterations)
             label = f"cull ({settings.iterations - settings.final_iterations} iterations)"
+        elif name == "compensate":
+            fit = fit_scale_offset(current, references, settings.objective, progress=progress)
+            current = with_scale_offset(current, fit.offset)
+            report.compensation = asdict(fit) | {"gain_db": fit.gain_db}
+            label = f"scale compensation (log-scale {fit.offset:+.4f})"
         elif name == "quantize":
             current = round_trip(current, params, ("scale", "opacity", "rotation"))
             label = "quantize scale, opacity, rotation"

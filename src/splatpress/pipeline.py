@@ -10,6 +10,7 @@ import numpy as np
 
 from splatpress.cameras import Camera
 from splatpress.codec import Encoded
+from splatpress.compensate import Compensation, fit_scale_offset, with_scale_offset
 from splatpress.cull import CullReport, cull
 from splatpress.encoder import EncodeReport, EncoderSettings, compress_scene
 from splatpress.errors import InputError
@@ -50,15 +51,21 @@ def build_references(model: Model, source: str | os.PathLike[str] | None, resolu
 def cull_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str],
                source: str | os.PathLike[str] | None = None, resolution: int = -1, iterations: int = 32,
                dmse_max: float = 5e-10, design: int = 1, exact: bool = True, verify: bool = True,
-               objective: str = "views", progress: bool = True) -> tuple[CullReport, Path, str]:
-    """Cull a model and write the result (a ``.ply`` or a model folder). Returns the report, the ply written and
-    the kind of references used."""
+               objective: str = "views", compensate: bool = True,
+               progress: bool = True) -> tuple[CullReport, Compensation | None, Path, str]:
+    """Cull a model, then (with ``compensate``) fit the scale compensation of :mod:`splatpress.compensate` on the
+    same references, and write the result (a ``.ply`` or a model folder). Returns the culling report, the
+    compensation (None without), the ply written and the kind of references used."""
     model = load_model(model_path)
     refs = build_references(model, source, resolution, progress)
     culled, report = cull(model.scene, refs.views, iterations=iterations, dmse_max=dmse_max, design=design,
                           exact=exact, verify=verify, objective=objective, progress=progress)
+    fit = None
+    if compensate and iterations > 0:
+        fit = fit_scale_offset(culled, refs.views, objective, progress=progress)
+        culled = with_scale_offset(culled, fit.offset)
     ply = write_model(culled, output, cameras=model.cameras, iteration=model.iteration)
-    return report, ply, refs.kind
+    return report, fit, ply, refs.kind
 
 
 def compress_full(model_path: str | os.PathLike[str], output: str | os.PathLike[str],
