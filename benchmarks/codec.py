@@ -50,7 +50,7 @@ STREAM_OF_CLASS = {"position": [0, 1], "scale": [2], "opacity": [3], "rotation":
 
 #: PF candidates of the calibration sweep (coarse to fine).
 SWEEP = {
-    "position": ("position_pf", [1e-3, 3e-4, 1e-4, 3e-5, 1e-5]),
+    "position": ("position_pf", [1e-3, 4e-4, 2e-4, 1e-4, 3e-5]),
     "scale": ("scale_pf", [8, 12, 16, 24, 32, 48, 64]),
     "opacity": ("opacity_pf", [16, 24, 32, 48, 64, 96, 128]),
     "rotation": ("rotation_pf", [32, 48, 64, 96, 128, 192, 256]),

@@ -151,7 +151,7 @@ def reconstruct(scene: GaussianScene, cameras: Sequence[Camera] | None = None,
 
 def params_of(header: Header) -> CodecParams:
     """The quantizer parameters a header records."""
-    return CodecParams(position_pf=header.position_pf if header.position_pf > 0 else 3e-5,
+    return CodecParams(position_pf=header.position_pf,
                        scale_pf=header.scale_pf, opacity_pf=header.opacity_pf, opacity_boost=header.opacity_boost,
                        rotation_pf=header.rotation_pf, dc_pf=header.dc_pf, ac_pf=header.ac_pf,
                        colour_space=header.colour_space, dc_differential=header.dc_differential)

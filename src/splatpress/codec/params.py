@@ -2,7 +2,12 @@
 
 Defaults come from ``benchmarks/codec.py`` on the trained fixtures (test views against the photos) and the trained
 scene in ``../shared/data/trained_ply_unpaired`` (self-referenced): each attribute's quantization alone costs at
-most 0.05 dB. The position PF is the thesis's 3·10⁻⁵. The lighting coefficients are coded in YCoCg, the colour
+most 0.05 dB. The position PF is 2·10⁻⁴, coarser than the thesis's 3·10⁻⁵: a leaf centre is within γ_j = PF·l_j of
+the splat, which a camera of focal length f pixels sees as at most f·PF pixels — 0.13 px for the fixtures' cameras
+at ``-r 2`` (f ≈ 600–660), 0.33 px for a 1920-pixel-wide view with a 60° field of view — and the thesis's value
+spends 1.2 bytes per splat more for no measurable gain (fixtures, culled and not: ≤ 0.003 dB). Rotation PF 64 and
+scale PF 16 (the thesis does not give its values) likewise cost ≤ 0.015 dB on the fixtures for 0.4 and 0.45–0.6
+bytes per splat. The lighting coefficients are coded in YCoCg, the colour
 model of the energy compaction: on the fixtures YCoCg with an AC PF of 48 costs what RGB costs at 32 (0.03–0.05 dB)
 in 0.4–1.1 fewer bytes per splat, and the DC is smaller too. The opacity boost defaults to 0: the thesis's
 b = 0.33 was tuned after culling, and on an unculled scene it costs 10× more than it saves (same benchmark).
@@ -31,11 +36,11 @@ class CodecParams:
     - ``dc_differential``: DC coefficients coded as differences along the octree order (8.2.1).
     """
 
-    position_pf: float = 3e-5
-    scale_pf: float = 32.0
+    position_pf: float = 2e-4
+    scale_pf: float = 16.0
     opacity_pf: float = 128.0
     opacity_boost: float = 0.0
-    rotation_pf: float = 128.0
+    rotation_pf: float = 64.0
     dc_pf: float = 64.0
     ac_pf: float = 48.0
     colour_space: str = "ycocg"
