@@ -50,12 +50,12 @@ if not SPLATPRESS.exists():
     SPLATPRESS = Path(shutil.which("splatpress") or SPLATPRESS)
 ITERATION = "iteration_4000"
 
-#: The full ``splatpress compress`` (cull → compaction → codec) at its default and two other settings: (label,
-#: extra ``compress`` arguments). Empty while ``compress`` needs ``--no-cull --no-compact``; fill in to switch on.
+#: The full ``splatpress compress`` (cull → compensation → compaction → codec) at its default and two other
+#: settings, one at each end of the rate–distortion curve: (label, extra ``compress`` arguments).
 PIPELINE_SETTINGS: list[tuple[str, list[str]]] = [
     ("splatpress (defaults)", []),
-    ("splatpress ΔMSE_MAX 2e-9", ["--dmse-max", "2e-9"]),
-    ("splatpress fast (8 culling iterations)", ["--iterations", "8", "--final-iterations", "2"]),
+    ("splatpress no culling (compaction + codec)", ["--no-cull"]),
+    ("splatpress ΔMSE_MAX 1.6e-8", ["--dmse-max", "1.6e-8"]),
 ]
 #: The codec alone, on the scene as trained.
 CODEC_ONLY = ("splatpress codec only", ["--no-cull", "--no-compact"])
@@ -111,7 +111,8 @@ def _splatpress(args: list[str], timeout: float | None = None) -> float:
 def _compress_decompress(model: Path, work: Path, stem: str, extra: list[str]) -> tuple[Path, Path, float, float]:
     file = work / f"{stem}.splatpress"
     decoded = work / f"{stem}.decoded.ply"
-    encode_s = _splatpress(["compress", "-q", "-m", str(model), "-o", str(file), *extra])
+    # --no-cameras: the peers' files carry no cameras either (the fixtures' cameras.json add 11 kB and 7 kB)
+    encode_s = _splatpress(["compress", "-q", "-m", str(model), "-o", str(file), "--no-cameras", *extra])
     decode_s = _splatpress(["decompress", "-q", str(file), "-o", str(decoded)])
     return file, decoded, encode_s, decode_s
 

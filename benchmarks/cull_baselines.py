@@ -11,6 +11,10 @@ scene to the same splat count in one step:
   descending sort, β = 0.1 — without LightGaussian's fine-tuning afterwards, since everything here is post-training;
 - contribution: keep the splats with the largest I_k (Eq. 5.3).
 
+The culled scene is also scored after scale compensation (:mod:`splatpress.compensate`, what ``splatpress cull``
+writes), and so is the strongest baseline, LightGaussian, so that the gain of the selection and of the
+compensation show apart.
+
 Every scene is scored on the held-out test views (PSNR, SSIM) and timed (mean render ms per test view, all in
 this one process so that the ratios are comparable).
 
@@ -32,7 +36,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from make_fixtures import DATA, FIXTURES, RESOLUTION, fixture_dir  # noqa: E402
 
-from splatpress.cull import cull  # noqa: E402
+from splatpress.compensate import fit_scale_offset, with_scale_offset  # noqa: E402
+from splatpress.cull import DEFAULT_DMSE_MAX, cull  # noqa: E402
 from splatpress.dataset import load_dataset  # noqa: E402
 from splatpress.evaluation import evaluate_scene  # noqa: E402
 from splatpress.model import load_model  # noqa: E402
@@ -100,6 +105,10 @@ def run_fixture(name: str, checkpoints: list[int], iterations: int, dmse_max: fl
         candidates = {"culling (design 1)": kept}
         for method, importance in rankings.items():
             candidates[method] = keep_top(scene, importance, kept.num_splats)
+        for method in ("culling (design 1)", "LightGaussian"):
+            fit = fit_scale_offset(candidates[method], views, progress=False)
+            candidates[f"{method} + compensation ({fit.offset:+.3f})"] = with_scale_offset(candidates[method],
+                                                                                        fit.offset)
         for method, s in candidates.items():
             ev = evaluate_scene(s, ds.test, use_lpips=False, progress=False)
             rows.append({"fixture": name, "method": method, "iterations": it, "splats": s.num_splats,
@@ -131,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--fixtures", nargs="+", default=[f.name for f in FIXTURES])
     parser.add_argument("--iterations", type=int, default=32)
-    parser.add_argument("--dmse-max", type=float, default=5e-10)
+    parser.add_argument("--dmse-max", type=float, default=DEFAULT_DMSE_MAX)
     parser.add_argument("--checkpoints", type=int, nargs="+", default=[4, 8, 16, 24],
                         help="culling iterations after which the scene is compared (the last one always is)")
     parser.add_argument("--culled", nargs="+", type=Path,

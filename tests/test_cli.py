@@ -101,7 +101,7 @@ def test_cull_command(example: Path, tmp_path: Path, capsys: pytest.CaptureFixtu
     report = tmp_path / "cull.json"
     out = tmp_path / "culled"
     args = ["cull", "-q", "-m", str(example / "model"), "-s", str(example / "data"), "-r", "2", "-o", str(out),
-            "--iterations", "3", "--json", str(report)]
+            "--iterations", "3", "--dmse-max", "5e-10", "--json", str(report)]
     assert main(args) == 0
     data = json.loads(report.read_text())
     assert data["references"] == "source photos"
