@@ -479,7 +479,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sog-iterations", type=int, default=10,
                         help="SOG SH k-means iterations on a WebGPU adapter (default 10, splat-transform's own)")
     parser.add_argument("--sog-cpu-iterations", type=int, default=1,
-                        help="SOG SH k-means iterations with -g cpu, when no adapter is found (default 1)")
+                        help="SOG SH k-means iterations on a CPU adapter (lavapipe) or with -g cpu (default 1)")
     parser.add_argument("--sog-timeout", type=float, default=4 * 3600, help="seconds per SOG command")
     parser.add_argument("--timeout", type=float, default=1800, help="seconds per other peer command")
     parser.add_argument("--no-fetch-mesa", action="store_true",

@@ -262,9 +262,12 @@ def webgpu_setup(exe: Path, fetch: bool = True) -> GpuSetup:
 
 
 def sog_settings(gpu: GpuSetup, iterations: int, cpu_iterations: int) -> dict:
-    """SOG options: adapter 0 and ``iterations`` with an adapter, else ``-g cpu`` and ``cpu_iterations``."""
+    """SOG options: adapter 0 and ``iterations`` with a hardware adapter, ``cpu_iterations`` on a CPU one (Mesa's
+    llvmpipe: 15–18 min per k-means iteration for these scenes), else ``-g cpu`` and ``cpu_iterations``."""
     if gpu.adapter:
-        return {"gpu": "0", "adapter": gpu.adapter, "driver": gpu.driver, "sh_iterations": iterations}
+        on_cpu = "llvmpipe" in gpu.adapter.lower()
+        return {"gpu": "0", "adapter": gpu.adapter, "driver": gpu.driver,
+                "sh_iterations": cpu_iterations if on_cpu else iterations}
     return {"gpu": "cpu", "adapter": None, "driver": gpu.driver, "sh_iterations": cpu_iterations}
 
 
