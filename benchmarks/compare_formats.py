@@ -108,26 +108,59 @@ def _splatpress(args: list[str], timeout: float | None = None) -> float:
     return seconds
 
 
-def _compress_decompress(model: Path, work: Path, stem: str, extra: list[str]) -> tuple[Path, Path, float, float]:
+def _source_tree() -> str:
+    """The git tree of ``src/`` (with "+dirty" when it has uncommitted changes): what a reused run must match."""
+    try:
+        tree = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD:src"], capture_output=True, text=True,
+                              check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(ROOT), "diff", "--quiet", "HEAD", "--", "src"]).returncode != 0
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return tree + ("+dirty" if dirty else "")
+
+
+def run_key(model: Path, extra: list[str]) -> dict:
+    """What identifies a splatpress run: its arguments, the input file and the ``src/`` tree."""
+    ply = next((model / "point_cloud").rglob("point_cloud.ply"), None) if model.is_dir() else model
+    key = {"args": extra, "model": str(model.resolve()), "source_tree": _source_tree()}
+    return key | (peers._input_key(ply) if ply is not None else {})
+
+
+def _compress_decompress(model: Path, work: Path, stem: str, extra: list[str],
+                         reuse: bool = False) -> tuple[Path, Path, float, float]:
+    """Compress and decompress with the CLI, timing both; ``stem.run.json`` records the run. With ``reuse`` a
+    recorded run of the same arguments, input and ``src/`` tree is taken as is, timings included."""
     file = work / f"{stem}.splatpress"
     decoded = work / f"{stem}.decoded.ply"
+    side = work / f"{stem}.run.json"
+    key = run_key(model, extra)
+    if reuse and side.is_file() and file.is_file() and decoded.is_file() and "unknown" not in key["source_tree"] \
+            and "dirty" not in key["source_tree"]:
+        rec = json.loads(side.read_text())
+        if rec.get("key") == key:
+            return file, decoded, rec["encode_s"], rec["decode_s"]
     # --no-cameras: the peers' files carry no cameras either (the fixtures' cameras.json add 11 kB and 7 kB)
     encode_s = _splatpress(["compress", "-q", "-m", str(model), "-o", str(file), "--no-cameras", *extra])
     decode_s = _splatpress(["decompress", "-q", str(file), "-o", str(decoded)])
+    side.write_text(json.dumps({"key": key, "encode_s": encode_s, "decode_s": decode_s}, indent=1) + "\n")
     return file, decoded, encode_s, decode_s
 
 
-def splatpress_variants(model_dir: Path, source: Path, work: Path | None = None) -> list[Variant]:
+def splatpress_variants(model_dir: Path, source: Path, work: Path | None = None, reuse: bool = False,
+                        pipelines: list[int] | None = None) -> list[Variant]:
     """Every splatpress setting compared, each as a :class:`Variant`; ``source`` (the photos) is for settings whose
-    culling renders the training views. The codec alone always; the full pipeline for each :data:`PIPELINE_SETTINGS`.
+    culling renders the training views. The codec alone always; the full pipeline for each :data:`PIPELINE_SETTINGS`
+    (or those of the indices ``pipelines``).
     """
     work = work or cache_root().parent / "compare_formats" / model_dir.name
     work.mkdir(parents=True, exist_ok=True)
     out = []
     for i, (label, extra) in enumerate([CODEC_ONLY, *PIPELINE_SETTINGS]):
+        if i > 0 and pipelines is not None and i - 1 not in pipelines:
+            continue
         if i > 0:  # the full encoder culls against the training photos at the fixture's resolution
             extra = [*extra, "-s", str(source), "-r", str(RESOLUTION)]
-        file, decoded, enc, dec = _compress_decompress(model_dir, work, f"splatpress_{i}", extra)
+        file, decoded, enc, dec = _compress_decompress(model_dir, work, f"splatpress_{i}", extra, reuse)
         out.append(Variant(label, file, decoded, enc, dec, {"compress": " ".join(extra) or "(defaults)",
                                                             "source": str(source)}))
     return out
@@ -249,7 +282,7 @@ def run_fixture(name: str, args: argparse.Namespace, exe: Path, gpu: peers.GpuSe
 
     if "splatpress" not in args.skip:
         try:
-            variants = splatpress_variants(model, source, work)
+            variants = splatpress_variants(model, source, work, args.reuse, args.pipeline)
         except Exception as exc:
             rows.append(Row(name, "splatpress", "splatpress", {}, error=f"{type(exc).__name__}: {exc}"))
             say(f"   splatpress: FAILED: {exc}")
@@ -486,7 +519,10 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"do not fetch Mesa's lavapipe from {peers.MESA_SUITE} when no WebGPU adapter exists")
     parser.add_argument("--skip", action="append", default=[], choices=["spz", "sog", "compressed.ply", "splatpress"])
     parser.add_argument("--reuse", action="store_true",
-                        help="reuse peer encodes (and their recorded times) from an earlier run with the same input")
+                        help="reuse encodes (and their recorded times) from an earlier run with the same input and "
+                             "settings (splatpress: and the same committed src/)")
+    parser.add_argument("--pipeline", type=int, nargs="+", choices=range(len(PIPELINE_SETTINGS)),
+                        help="run only these of the full-pipeline settings (indices into PIPELINE_SETTINGS)")
     parser.add_argument("-q", "--quiet", action="store_true")
     args = parser.parse_args(argv)
     args.preprocessed = _parse_preprocessed(args.preprocessed)
