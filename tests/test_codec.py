@@ -347,12 +347,19 @@ def test_forged_cameras_are_refused(scene: GaussianScene, cameras: list[Camera])
     not_cameras = bytearray(data[:start] + struct.pack("<I", len(garbage)) + entropy.compress(garbage))
     table = container._FIXED.size + 2 * len(container.STREAMS)
     struct.pack_into("<Q", not_cameras, table + 8 * (len(h.frame_lengths) - 1), len(not_cameras) - start)
-    cases = {"more than a file may carry": huge, "decodes to more than": short,
+    bomb = bytearray(data)
+    struct.pack_into("<I", bomb, start, container.MAX_CAMERAS_JSON)
+    cases = {"more than a file may carry": huge, "decodes to more than": short, "from a frame of": bomb,
              "its cameras.*lacks key": not_cameras}
     for expected, bad in cases.items():
         with pytest.raises(CorruptFileError, match=expected) as info:
             codec.decode_cameras(refix_crc(bytes(bad)), "f.splatpress")
         assert "\n" not in str(info.value) and str(info.value).startswith("f.splatpress")
+
+
+def test_cameras_that_compress_too_well_are_refused(scene: GaussianScene, cameras: list[Camera]) -> None:
+    with pytest.raises(InputError, match="identical cameras"):
+        codec.encode_scene(scene, cameras, carry_cameras=cameras[:1] * 3000)
 
 
 def test_zip_bomb_is_refused() -> None:

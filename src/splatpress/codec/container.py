@@ -31,7 +31,8 @@ Layout, all little-endian (``python -m splatpress info FILE`` prints it for a fi
     H       …     the frames, back to back, to the end of the file
 
 With flag bit 1 the last frame is the cameras the scene was made from, as the bytes of an INRIA ``cameras.json``:
-a little-endian u32 length (at most :data:`MAX_CAMERAS_JSON`) and one zstd frame of that many bytes.
+a little-endian u32 length (at most :data:`MAX_CAMERAS_JSON`, and at most :data:`CAMERAS_MAX_RATIO` times the
+frame beyond :data:`CAMERAS_FREE_BYTES`) and one zstd frame of that many bytes.
 
 Streams, in this order, each contiguous: octree occupancy bytes (u8, depth first), splats per leaf minus one,
 log-scales (N × 3), opacity (N), quaternion x, y, z (N × 3), DC (N × 3), AC (N × 3(M−1)). Attribute streams are
@@ -62,8 +63,12 @@ SINGLE_FRAME = 0
 PER_STREAM = 1
 FLAG_DC_DIFFERENTIAL = 1
 FLAG_CAMERAS = 2
-#: Largest ``cameras.json`` a file may carry (10,000 cameras take about 3 MiB).
-MAX_CAMERAS_JSON = 1 << 26
+#: Largest ``cameras.json`` a file may carry (10,000 cameras take about 4 MiB). Beyond ``CAMERAS_FREE_BYTES`` it
+#: must also take at least 1/``CAMERAS_MAX_RATIO`` of its size in the file (JSON cameras compress about 3.6×), so
+#: that a small forged file cannot make the decoder parse megabytes of numbers into Python objects.
+MAX_CAMERAS_JSON = 1 << 22
+CAMERAS_FREE_BYTES = 1 << 16
+CAMERAS_MAX_RATIO = 64
 RULE_CAMERAS = 0
 RULE_EXTENT = 1
 UNKNOWN_ITERATION = 0xFFFFFFFF
@@ -147,7 +152,11 @@ def write(header: Header, raw_streams: list[bytes], cameras_json: bytes | None =
         if len(cameras_json) > MAX_CAMERAS_JSON:
             raise ValueError(f"the cameras take {len(cameras_json):,} bytes, more than a file may carry "
                              f"({MAX_CAMERAS_JSON:,})")
-        frames.append(struct.pack("<I", len(cameras_json)) + entropy.compress(cameras_json))
+        frame = struct.pack("<I", len(cameras_json)) + entropy.compress(cameras_json)
+        if len(cameras_json) > max(CAMERAS_FREE_BYTES, CAMERAS_MAX_RATIO * len(frame)):
+            raise ValueError(f"the cameras' {len(cameras_json):,} bytes compress to {len(frame):,}, beyond the "
+                             f"format's {CAMERAS_MAX_RATIO}:1 (thousands of identical cameras?)")
+        frames.append(frame)
     header.frame_lengths = [len(f) for f in frames]
     flags = (FLAG_DC_DIFFERENTIAL if header.dc_differential else 0) | (FLAG_CAMERAS if header.has_cameras else 0)
     iteration = UNKNOWN_ITERATION if header.iteration is None else header.iteration
@@ -278,6 +287,8 @@ def read_cameras_json(data: bytes | memoryview, header: Header, name: str = "inp
     (length,) = struct.unpack_from("<I", view, start)
     if length > MAX_CAMERAS_JSON:
         raise _fail(name, f"the cameras claim {length:,} bytes, more than a file may carry ({MAX_CAMERAS_JSON:,})")
+    if length > max(CAMERAS_FREE_BYTES, CAMERAS_MAX_RATIO * header.frame_lengths[-1]):
+        raise _fail(name, f"the cameras claim {length:,} bytes from a frame of {header.frame_lengths[-1]:,}")
     try:
         return bytes(entropy.decompress(view[start + 4:start + header.frame_lengths[-1]], length))
     except entropy.FrameError as exc:
