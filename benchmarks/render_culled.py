@@ -1,0 +1,56 @@
+"""Render time of culled scenes against the original, on a fixture's test cameras.
+
+Every scene renders every test camera in turn, five rounds, interleaved (original, culled 1, culled 2, …) so that a
+noisy neighbour slows them alike; each frame keeps its best time. Prints splats kept and ms per frame, both as a
+fraction of the original's. Run: ``python benchmarks/render_culled.py FIXTURE CULLED.ply [CULLED.ply …]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from make_fixtures import DATA, RESOLUTION, fixture_dir  # noqa: E402
+
+from splatpress.dataset import load_dataset  # noqa: E402
+from splatpress.model import load_model  # noqa: E402
+from splatpress.render import render  # noqa: E402
+from splatpress.scene import read_ply  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("fixture")
+    parser.add_argument("culled", nargs="+", type=Path)
+    parser.add_argument("--rounds", type=int, default=5)
+    args = parser.parse_args(argv)
+    cams = [v.camera for v in load_dataset(DATA / args.fixture, resolution=RESOLUTION, eval_split=True,
+                                           load_images=False).test]
+    scenes = {"original": load_model(fixture_dir(args.fixture)).scene}
+    scenes |= {str(p): read_ply(p) for p in args.culled}
+    best = {k: np.full(len(cams), np.inf) for k in scenes}
+    for s in scenes.values():
+        render(s, cams[0])  # compile and warm up
+    for _ in tqdm(range(args.rounds), desc="render rounds", unit="round"):
+        for i, cam in enumerate(cams):
+            for k, s in scenes.items():
+                start = time.perf_counter()
+                render(s, cam)
+                best[k][i] = min(best[k][i], time.perf_counter() - start)
+    base, n0 = best["original"].mean(), scenes["original"].num_splats
+    for k, s in scenes.items():
+        ms = best[k].mean()
+        print(f"{args.fixture} {k}: {s.num_splats:,} splats ({s.num_splats / n0:.1%}), {1000 * ms:.1f} ms/frame "
+              f"({ms / base:.1%} of the original)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
