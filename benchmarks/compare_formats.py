@@ -457,10 +457,17 @@ def rd_plot(rows: list[Row], path: Path, title: str) -> None:
             if plain is not None:
                 dashed(px(math.log10(plain.bytes), plain.psnr), px(math.log10(r.bytes), r.psnr), COLOURS[r.family])
     placed: list[tuple[float, float, float, float]] = []
-    for r in pts:
+    labelled: list[tuple[Row, tuple[float, float], list[str]]] = []
+    for r in pts:  # points of one family that land on the same spot share one label
         p = px(math.log10(r.bytes), r.psnr)
         marker(p, r.family, r.preprocessed)
-        text = _point_label(r)
+        same = next((g for g in labelled if g[0].family == r.family and math.dist(g[1], p) < 4), None)
+        if same is not None:
+            same[2].append(_point_label(r))
+        else:
+            labelled.append((r, p, [_point_label(r)]))
+    for r, p, names in labelled:
+        text = " = ".join(names)
         spots = [((p[0] + 10, p[1] - 9), "ls"), ((p[0] + 10, p[1] + 20), "ls"), ((p[0] - 10, p[1] - 9), "rs"),
                  ((p[0] - 10, p[1] + 20), "rs")]
         fits = [(xy, a) for xy, a in spots if left + 2 < d.textbbox(xy, text, font=f_small, anchor=a)[0]
