@@ -37,8 +37,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from make_fixtures import DATA, FIXTURES, RESOLUTION, fixture_dir  # noqa: E402
 
 from splatpress.compensate import fit_scale_offset, with_scale_offset  # noqa: E402
-from splatpress.cull import DEFAULT_DMSE_MAX, cull  # noqa: E402
+from splatpress.cull import cull  # noqa: E402
 from splatpress.dataset import load_dataset  # noqa: E402
+from splatpress.defaults import DMSE_MAX  # noqa: E402
 from splatpress.evaluation import evaluate_scene  # noqa: E402
 from splatpress.model import load_model  # noqa: E402
 from splatpress.scene import GaussianScene, read_ply  # noqa: E402
@@ -140,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--fixtures", nargs="+", default=[f.name for f in FIXTURES])
     parser.add_argument("--iterations", type=int, default=32)
-    parser.add_argument("--dmse-max", type=float, default=DEFAULT_DMSE_MAX)
+    parser.add_argument("--dmse-max", type=float, default=DMSE_MAX)
     parser.add_argument("--checkpoints", type=int, nargs="+", default=[4, 8, 16, 24],
                         help="culling iterations after which the scene is compared (the last one always is)")
     parser.add_argument("--culled", nargs="+", type=Path,

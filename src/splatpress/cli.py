@@ -15,7 +15,6 @@ from splatpress.defaults import DMSE_MAX
 from splatpress.errors import InputError, SplatpressError
 
 DEFAULT_TRAIN_ITERATIONS = 4000
-DEFAULT_DMSE_MAX = DMSE_MAX
 
 
 def _set_threads(threads: int | None) -> None:
@@ -347,8 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=int, default=32, help="culling iterations in all (default 32)")
     p.add_argument("--final-iterations", type=int, default=4,
                    help="of those, how many run after quantization and compaction (default 4)")
-    p.add_argument("--dmse-max", type=float, default=DEFAULT_DMSE_MAX,
-                   help=f"largest ΔMSE a removal may cost (default {DEFAULT_DMSE_MAX:g})")
+    p.add_argument("--dmse-max", type=float, default=DMSE_MAX,
+                   help=f"largest ΔMSE a removal may cost (default {DMSE_MAX:g})")
     p.add_argument("--lambda", dest="lam", type=float, default=1.0, help="compaction's ridge λ (default 1.0)")
     p.add_argument("--alpha", type=float, default=0.9, help="compaction's column-rule α (default 0.9)")
     p.add_argument("--no-compensate", action="store_true",
@@ -381,8 +380,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="OUT.ply, or a folder for an INRIA model layout")
     p.add_argument("-r", "--resolution", type=int, default=-1, help="3DGS resolution rule for the reference views")
     p.add_argument("--iterations", type=int, default=32, help="culling iterations (default 32)")
-    p.add_argument("--dmse-max", type=float, default=DEFAULT_DMSE_MAX,
-                   help=f"largest ΔMSE a removal may cost (default {DEFAULT_DMSE_MAX:g})")
+    p.add_argument("--dmse-max", type=float, default=DMSE_MAX,
+                   help=f"largest ΔMSE a removal may cost (default {DMSE_MAX:g})")
     p.add_argument("--design", type=int, choices=[1, 2], default=1,
                    help="1: contribution budget (default); 2: spatially dispersed k-d tree selection")
     p.add_argument("--thesis-formula", action="store_true",

@@ -31,7 +31,6 @@ from splatpress.score import OBJECTIVES, SceneScore, score_views
 
 DISABLED_LOGIT = np.float32(-1e4)  # sigmoid → 0: the splat never reaches α ≥ 1/255
 COMPACT_FRACTION = 0.05
-DEFAULT_DMSE_MAX = DMSE_MAX
 
 
 def mapping(x: np.ndarray, a: float = 0.3) -> np.ndarray:
@@ -140,7 +139,7 @@ REJECT_SHRINK = 0.25  # a rejected batch's budget is retried at this fraction; a
 
 
 def cull(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], iterations: int = 32,
-         dmse_max: float = DEFAULT_DMSE_MAX, a: float = 0.3, design: int = 1, exact: bool = True,
+         dmse_max: float = DMSE_MAX, a: float = 0.3, design: int = 1, exact: bool = True,
          strictness: float = 3.0, verify: bool = True, objective: str = "views",
          budget_iterations: int | None = None, progress: bool = True,
          on_iteration: Callable[[int, GaussianScene], None] | None = None) -> tuple[GaussianScene, CullReport]:

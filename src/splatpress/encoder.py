@@ -32,7 +32,8 @@ from splatpress.codec.params import CodecParams
 from splatpress.codec.quantize import round_trip
 from splatpress.compaction import DEFAULT_ALPHA, DEFAULT_LAMBDA, ac_zero_fraction, compact, observe
 from splatpress.compensate import fit_scale_offset, with_scale_offset
-from splatpress.cull import DEFAULT_DMSE_MAX, CullReport, cull
+from splatpress.cull import CullReport, cull
+from splatpress.defaults import DMSE_MAX
 from splatpress.metrics import psnr
 from splatpress.render import render
 from splatpress.scene import GaussianScene
@@ -47,7 +48,7 @@ class EncoderSettings:
     compact: bool = True
     iterations: int = 32
     final_iterations: int = 4
-    dmse_max: float = DEFAULT_DMSE_MAX
+    dmse_max: float = DMSE_MAX
     objective: str = "views"
     lam: float = DEFAULT_LAMBDA
     alpha: float = DEFAULT_ALPHA

@@ -11,7 +11,8 @@ import numpy as np
 from splatpress.cameras import Camera
 from splatpress.codec import Encoded
 from splatpress.compensate import Compensation, fit_scale_offset, with_scale_offset
-from splatpress.cull import DEFAULT_DMSE_MAX, CullReport, cull
+from splatpress.cull import CullReport, cull
+from splatpress.defaults import DMSE_MAX
 from splatpress.encoder import EncodeReport, EncoderSettings, compress_scene
 from splatpress.errors import InputError
 from splatpress.fileio import atomic_write_bytes
@@ -50,7 +51,7 @@ def build_references(model: Model, source: str | os.PathLike[str] | None, resolu
 
 def cull_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str],
                source: str | os.PathLike[str] | None = None, resolution: int = -1, iterations: int = 32,
-               dmse_max: float = DEFAULT_DMSE_MAX, design: int = 1, exact: bool = True, verify: bool = True,
+               dmse_max: float = DMSE_MAX, design: int = 1, exact: bool = True, verify: bool = True,
                objective: str = "views", compensate: bool = True,
                progress: bool = True) -> tuple[CullReport, Compensation | None, Path, str]:
     """Cull a model, then (with ``compensate``) fit the scale compensation of :mod:`splatpress.compensate` on the
