@@ -162,7 +162,7 @@ def decode_cameras(data: bytes | memoryview, name: str = "input") -> list[Camera
     from splatpress.camera_io import parse_cameras_json
 
     header = read_header(data, name)
-    raw = container.read_cameras_json(data, header, name)
+    raw = container.read_cameras_frame(data, header, name)
     if raw is None:
         return None
     try:

@@ -278,7 +278,7 @@ def read_header(data: bytes | memoryview, name: str = "input") -> Header:
     return header
 
 
-def read_cameras_json(data: bytes | memoryview, header: Header, name: str = "input") -> bytes | None:
+def read_cameras_frame(data: bytes | memoryview, header: Header, name: str = "input") -> bytes | None:
     """The bytes of the ``cameras.json`` a file carries (None when it carries none), length-checked."""
     if not header.has_cameras:
         return None
