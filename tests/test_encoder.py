@@ -54,13 +54,19 @@ def test_encoder_steps_report_and_determinism(example: Path) -> None:
     settings = EncoderSettings(iterations=4, final_iterations=1, dmse_max=2e-8)
     enc, report = compress_scene(model.scene, refs, test, model.cameras, settings, progress=False)
     names = [s.name for s in report.steps]
-    assert names[0].startswith("input") and names[1].startswith("cull (3") and "SH compaction" in names[4]
-    assert names[2].startswith("scale compensation") and names[-2].startswith("cull (1")
+    assert names[0].startswith("input") and names[1].startswith("cull (3") and "SH compaction" in names[5]
+    assert names[2].startswith("scale compensation") and names[3].startswith("colour compensation")
+    assert names[-2].startswith("cull (1")
     assert names[-1].startswith("serialize")
     # the compensation's offset is the one the fit chose on the references, applied to the culled scene
     fit = report.compensation
     assert fit["error_after"] <= fit["error_before"] and f"{fit['offset']:+.4f}" in names[2]
-    assert report.steps[2].splats == report.steps[1].splats
+    assert report.steps[2].splats == report.steps[1].splats == report.steps[3].splats
+    colour = report.colour_compensation
+    if colour["accepted"]:  # a kept colour fit lowered the references' error; the test views' PSNR is reported
+        assert colour["error_after"] < colour["error_before"]
+    else:
+        assert report.steps[3].psnr == report.steps[2].psnr
     # the report's numbers are the real ones: the file, the decoded scene, its quality on the test views
     last = report.steps[-1]
     assert last.bytes == len(enc.data) and last.splats == enc.decoded.num_splats < model.scene.num_splats

@@ -231,28 +231,32 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_cull(args: argparse.Namespace) -> int:
     from splatpress.pipeline import cull_model
 
-    report, fit, ply, kind = cull_model(args.model, args.output, source=args.source, resolution=args.resolution,
-                                        iterations=args.iterations, dmse_max=args.dmse_max, design=args.design,
-                                        exact=not args.thesis_formula, verify=not args.no_verify,
-                                        objective="pooled" if args.pooled else "views",
-                                        compensate=not args.no_compensate, progress=not args.quiet)
+    result = cull_model(args.model, args.output, source=args.source, resolution=args.resolution,
+                        iterations=args.iterations, dmse_max=args.dmse_max, design=args.design,
+                        exact=not args.thesis_formula, verify=not args.no_verify,
+                        objective="pooled" if args.pooled else "views", compensate=not args.no_compensate,
+                        progress=not args.quiet)
+    report, fit, colour, kind = result.report, result.scale, result.colour, result.references
     print(f"{'iter':>4} {'splats':>10} {'removed':>9} {'est. dMSE':>11} {'real dMSE':>11} {'PSNR':>8}")
     for it in report.iterations:
         real = f"{it.real_dmse:11.3e}" if it.real_dmse is not None else f"{'':>11}"
         print(f"{it.iteration:4d} {it.splats_left:10,d} {it.removed:9,d} {it.estimated_dmse:11.3e} {real} "
               f"{it.psnr:8.3f}")
     kept = report.final_splats / max(report.initial_splats, 1)
-    final_psnr = report.final_psnr
     if fit is not None:
-        final_psnr += fit.gain_db
         print(f"scale compensation: log-scales {fit.offset:+.4f} (splats {100 * (math.exp(fit.offset) - 1):+.1f} %), "
               f"{fit.gain_db:+.3f} dB against {kind}")
+    if colour is not None:
+        state = f"mean change {colour.mean_change:.4f}" if colour.accepted else "not kept (no gain)"
+        print(f"colour compensation: {colour.iterations} CG iterations, {state}, {colour.gain_db:+.3f} dB "
+              f"against {kind}")
     print(f"culled {report.initial_splats:,} -> {report.final_splats:,} splats ({100 * (1 - kept):.1f} % removed), "
-          f"PSNR against {kind}: {report.initial_psnr:.3f} -> {final_psnr:.3f} dB; wrote {ply}")
+          f"PSNR against {kind}: {report.initial_psnr:.3f} -> {result.final_psnr:.3f} dB; wrote {result.ply}")
     if args.json:
         data = report.to_json()
         data["references"] = kind
         data["compensation"] = None if fit is None else asdict(fit) | {"gain_db": fit.gain_db}
+        data["colour_compensation"] = None if colour is None else asdict(colour) | {"gain_db": colour.gain_db}
         _write_json(data, args.json)
     return 0
 
@@ -351,7 +355,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lambda", dest="lam", type=float, default=1.0, help="compaction's ridge λ (default 1.0)")
     p.add_argument("--alpha", type=float, default=0.9, help="compaction's column-rule α (default 0.9)")
     p.add_argument("--no-compensate", action="store_true",
-                   help="leave the splats' sizes as they are after culling (no scale compensation)")
+                   help="leave the splats' sizes and colours as they are after culling (no scale or colour "
+                        "compensation)")
     p.add_argument("--no-cameras", action="store_true",
                    help="do not store the cameras (the model's cameras.json, else the source's) in the file")
     p.add_argument("--report", help="write the step report as JSON")
@@ -392,7 +397,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-verify", action="store_true",
                    help="keep every batch, even one that cost more than |S|·ΔMSE_MAX (the thesis's controller)")
     p.add_argument("--no-compensate", action="store_true",
-                   help="leave the splats' sizes as they are (no scale compensation after culling)")
+                   help="leave the splats' sizes and colours as they are (no scale or colour compensation after "
+                        "culling)")
     p.add_argument("--json", help="write the per-iteration report as JSON")
     p.set_defaults(func=cmd_cull)
 

@@ -2,7 +2,8 @@
 
 1. most of the culling iterations (chapter 6), which make every later step faster, then scale compensation
    (:mod:`splatpress.compensate`, beyond the thesis: one log-scale offset for the splats left, fitted on the
-   references);
+   references) and colour compensation (:mod:`splatpress.colour_fit`: the least-squares base colours for the
+   geometry left);
 2. quantize and de-quantize every attribute but the lighting coefficients (Eq. 8.2), so that compaction sees the
    representation the decoder will return — scale, opacity and rotation; positions are quantized once, by the
    octree at serialization, since re-quantizing octree leaf centres would move them again;
@@ -30,6 +31,7 @@ from splatpress.codec import Encoded, encode_scene
 from splatpress.codec.files import class_sizes
 from splatpress.codec.params import CodecParams
 from splatpress.codec.quantize import round_trip
+from splatpress.colour_fit import fit_colours
 from splatpress.compaction import DEFAULT_ALPHA, DEFAULT_LAMBDA, ac_zero_fraction, compact, observe
 from splatpress.compensate import fit_scale_offset, with_scale_offset
 from splatpress.cull import CullReport, cull
@@ -81,6 +83,7 @@ class EncodeReport:
     class_bytes: dict[str, int] = field(default_factory=dict)
     ac_zero: dict[str, float] = field(default_factory=dict)
     compensation: dict = field(default_factory=dict)
+    colour_compensation: dict = field(default_factory=dict)
     seconds: float = 0.0
 
     def to_json(self) -> dict:
@@ -110,7 +113,7 @@ def compress_scene(scene: GaussianScene, references: Sequence[tuple[Camera, np.n
     steps = ["cull"] if settings.cull and settings.iterations > settings.final_iterations else []
     final = ["cull (final)"] if settings.cull and settings.final_iterations > 0 else []
     if settings.compensate and settings.cull and settings.iterations > 0:
-        (steps if steps else final).append("compensate")
+        (steps if steps else final).extend(["compensate", "colour"])
     steps += ["quantize", "compact", "quantize SH"] if settings.compact else []
     steps += final
     bar = tqdm(total=len(steps) + 2, desc="compress", unit="step", disable=not progress)
@@ -139,6 +142,11 @@ def compress_scene(scene: GaussianScene, references: Sequence[tuple[Camera, np.n
             current = with_scale_offset(current, fit.offset)
             report.compensation = asdict(fit) | {"gain_db": fit.gain_db}
             label = f"scale compensation (log-scale {fit.offset:+.4f})"
+        elif name == "colour":
+            current, colour = fit_colours(current, references, settings.objective, progress=progress)
+            report.colour_compensation = asdict(colour) | {"gain_db": colour.gain_db}
+            label = ("colour compensation" + (f" ({colour.iterations} CG iterations)" if colour.accepted
+                                              else " (not kept)"))
         elif name == "quantize":
             current = round_trip(current, params, ("scale", "opacity", "rotation"))
             label = "quantize scale, opacity, rotation"

@@ -10,7 +10,8 @@ import numpy as np
 
 from splatpress.cameras import Camera
 from splatpress.codec import Encoded
-from splatpress.compensate import Compensation, fit_scale_offset, with_scale_offset
+from splatpress.colour_fit import ColourFit, compensate_culled
+from splatpress.compensate import Compensation
 from splatpress.cull import CullReport, cull
 from splatpress.defaults import DMSE_MAX
 from splatpress.encoder import EncodeReport, EncoderSettings, compress_scene
@@ -49,24 +50,40 @@ def build_references(model: Model, source: str | os.PathLike[str] | None, resolu
                       "self: cameras around the scene")
 
 
+@dataclass
+class CullResult:
+    """What :func:`cull_model` did: the culling log, the two compensations (None without), the ply written and
+    the kind of references used."""
+
+    report: CullReport
+    scale: Compensation | None
+    colour: ColourFit | None
+    ply: Path
+    references: str
+
+    @property
+    def final_psnr(self) -> float:
+        """The objective's PSNR against the references after culling and both compensations."""
+        gain = (self.scale.gain_db if self.scale else 0.0) + (self.colour.gain_db if self.colour else 0.0)
+        return self.report.final_psnr + gain
+
+
 def cull_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str],
                source: str | os.PathLike[str] | None = None, resolution: int = -1, iterations: int = 32,
                dmse_max: float = DMSE_MAX, design: int = 1, exact: bool = True, verify: bool = True,
-               objective: str = "views", compensate: bool = True,
-               progress: bool = True) -> tuple[CullReport, Compensation | None, Path, str]:
-    """Cull a model, then (with ``compensate``) fit the scale compensation of :mod:`splatpress.compensate` on the
-    same references, and write the result (a ``.ply`` or a model folder). Returns the culling report, the
-    compensation (None without), the ply written and the kind of references used."""
+               objective: str = "views", compensate: bool = True, progress: bool = True) -> CullResult:
+    """Cull a model, then (with ``compensate``) fit the scale and colour compensations
+    (:func:`splatpress.colour_fit.compensate_culled`) on the same references, and write the result (a ``.ply`` or
+    a model folder)."""
     model = load_model(model_path)
     refs = build_references(model, source, resolution, progress)
     culled, report = cull(model.scene, refs.views, iterations=iterations, dmse_max=dmse_max, design=design,
                           exact=exact, verify=verify, objective=objective, progress=progress)
-    fit = None
+    scale = colour = None
     if compensate and iterations > 0:
-        fit = fit_scale_offset(culled, refs.views, objective, progress=progress)
-        culled = with_scale_offset(culled, fit.offset)
+        culled, scale, colour = compensate_culled(culled, refs.views, objective, progress=progress)
     ply = write_model(culled, output, cameras=model.cameras, iteration=model.iteration)
-    return report, fit, ply, refs.kind
+    return CullResult(report, scale, colour, ply, refs.kind)
 
 
 def compress_full(model_path: str | os.PathLike[str], output: str | os.PathLike[str],

@@ -32,7 +32,7 @@ projection backward is one independent row per splat. The result is the same for
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
@@ -289,11 +289,20 @@ def _scene_view(scene: GaussianScene, sh_degree: int | None) -> tuple[GaussianSc
 
 def forward(
     scene: GaussianScene, camera: Camera, background: np.ndarray | None = None, sh_degree: int | None = None,
+    colors: np.ndarray | None = None,
 ) -> ForwardState:
     """Render ``scene`` for training: the image of :func:`splatpress.render.render`, and per pixel T_N and the
-    list index of the last contributor. ``sh_degree`` limits the SH bands used (the reference's active degree)."""
+    list index of the last contributor. ``sh_degree`` limits the SH bands used (the reference's active degree).
+
+    ``colors`` (N, 3), when given, replaces the splats' SH colours (any sign, no clamp): the image is then
+    Σ_k T_k α_k colors_k + T_N·bg, linear in ``colors`` for the scene's geometry."""
     view, degree = _scene_view(scene, sh_degree)
     proj = project(view, camera)
+    if colors is not None:
+        colors = np.ascontiguousarray(colors, dtype=np.float32)
+        if colors.shape != (scene.num_splats, 3):
+            raise ValueError(f"colors has shape {colors.shape}, expected {(scene.num_splats, 3)}")
+        proj = replace(proj, colors=colors)
     bins = bin_tiles(proj)
     h, w = proj.height, proj.width
     bg = np.zeros(3, np.float32) if background is None else np.asarray(background, np.float32).reshape(3)
@@ -724,11 +733,8 @@ def _project_backward_kernel(
         g_quats[i, 3] = (gz - qz * dot) / qn
 
 
-def backward(state: ForwardState, scene: GaussianScene, grad_rgb: np.ndarray) -> Gradients:
-    """∂L/∂(raw parameters) of ``scene`` given ∂L/∂rgb (H, W, 3) for the image of ``state``.
-
-    SH coefficients above the pass's active degree get zero gradient.
-    """
+def _screen_gradient(state: ForwardState, grad_rgb: np.ndarray, n: int) -> np.ndarray:
+    """Per splat, ∂L/∂(μ'x, μ'y, a, b, c, o, r, g, b) summed over the image (float64, :data:`SCREEN_GRAD_COLUMNS`)."""
     proj, bins = state.proj, state.bins
     h, w = proj.height, proj.width
     grad_rgb = np.ascontiguousarray(grad_rgb, dtype=np.float32)
@@ -738,9 +744,25 @@ def backward(state: ForwardState, scene: GaussianScene, grad_rgb: np.ndarray) ->
     with numba.parallel_chunksize(1):
         _backward_tiles_kernel(state.tile_order, bins.offsets, state.records, w, h, bins.tiles_x, state.rgb,
                                state.n_contrib, grad_rgb, per_int)
-    n = scene.num_splats
     screen = np.zeros((n, SCREEN_GRAD_COLUMNS), np.float64)
     _reduce_kernel(bins.ids, per_int, screen)
+    return screen
+
+
+def colour_gradient(state: ForwardState, grad_rgb: np.ndarray) -> np.ndarray:
+    """∂L/∂colour (N, 3) float64 given ∂L/∂rgb: Σ_p T_k(p) α_k(p) ∂L/∂C(p) per splat k, the transpose of the
+    colours' linear map (:func:`forward` with ``colors``); splats not drawn get 0."""
+    return _screen_gradient(state, grad_rgb, state.proj.radii.shape[0])[:, 6:9].copy()
+
+
+def backward(state: ForwardState, scene: GaussianScene, grad_rgb: np.ndarray) -> Gradients:
+    """∂L/∂(raw parameters) of ``scene`` given ∂L/∂rgb (H, W, 3) for the image of ``state``.
+
+    SH coefficients above the pass's active degree get zero gradient.
+    """
+    proj = state.proj
+    n = scene.num_splats
+    screen = _screen_gradient(state, grad_rgb, n)
     m = (state.sh_degree + 1) ** 2
     g_means = np.zeros((n, 3), np.float32)
     g_log_scales = np.zeros((n, 3), np.float32)

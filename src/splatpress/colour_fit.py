@@ -1,0 +1,158 @@
+"""Colour compensation after culling: the least-squares base colours for the geometry left (beyond the thesis).
+
+With the geometry fixed, a render is linear in the splats' colours: pixel p of view v is
+C_v(p) = Σ_k w_vk(p)·c_vk + T_N·bg with the compositing weights w = T_k·α_k (thesis Eq. 3.4–3.6). Changing
+every splat's DC coefficient by δ_k / C0 changes its colour by δ_k in every view (Eq. 3.7–3.8, where the colour is
+not clamped at 0) and the image by W_v·δ. The fit solves the weighted ridge problem
+
+    min_δ  Σ_v ω_v ‖W_v δ − r_v‖² + λ Σ_k s_k ‖δ_k‖²,   r_v = ref_v − clip(C_v),   s_k = Σ_v ω_v Σ_p w_vk(p),
+
+whose normal equations (Σ_v ω_v W_vᵀW_v + λ·diag(s)) δ = Σ_v ω_v W_vᵀ r_v are solved by conjugate gradients
+preconditioned with diag(s): W_v·x is a render with the colours x (:func:`splatpress.render.backward.forward`'s
+``colors``), W_vᵀ·u the colour part of the renderer's backward (:func:`~splatpress.render.backward.colour_gradient`).
+The view weights follow culling's objective: ω_v = 1 for the pooled MSE; for the mean per-view ln MSE,
+ω_v = 1/SE_v, its second-order model (Δ ln SE_v ≈ ΔSE_v / SE_v). The ridge s_k holds back the splats the views
+barely see. No step size and no training loop: the quadratic is solved, and the result is kept only if it lowers
+the objective's real error (renders clamped to [0, 1]).
+
+Why: culling removes splats whose colours their neighbours' colours were trained beside; once they are gone the
+neighbours' colours are no longer the best ones for the references. Measured on the snowmiku fixture after
+culling 61.4 % (ΔMSE_MAX 6e-9) and scale compensation, test views: +0.06 dB.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+from tqdm import tqdm
+
+from splatpress.cameras import Camera
+from splatpress.compensate import FIT_MSE_FLOOR, Compensation, fit_scale_offset, reference_error, with_scale_offset
+from splatpress.render.backward import colour_gradient, forward
+from splatpress.scene import GaussianScene
+from splatpress.score import OBJECTIVES
+from splatpress.sh import C0
+
+#: λ of the ridge, relative to each splat's (weighted) contribution s_k.
+RIDGE = 0.1
+#: Conjugate-gradient iterations at most, and the relative residual ‖r‖/‖b‖ at which they stop.
+ITERATIONS = 6
+TOLERANCE = 0.02
+
+
+@dataclass
+class ColourFit:
+    """What the fit did: CG iterations run, final relative residual, the objective's error before and after
+    (pooled MSE or the views' geometric-mean MSE, as :func:`splatpress.compensate.reference_error`), whether the
+    new colours were kept, and the mean |δ| over splats and channels (colour units, 0–1)."""
+
+    iterations: int
+    residual: float
+    error_before: float
+    error_after: float
+    accepted: bool
+    mean_change: float
+
+    @property
+    def gain_db(self) -> float:
+        """10·log10(before/after) when the colours were kept, else 0."""
+        if not self.accepted or self.error_after <= 0.0 or self.error_before <= 0.0:
+            return 0.0
+        return 10.0 * math.log10(self.error_before / self.error_after)
+
+
+def with_colour_change(scene: GaussianScene, delta: np.ndarray) -> GaussianScene:
+    """``scene`` with δ (N, 3), in colour units, added to every splat's base colour (DC coefficient += δ / C0)."""
+    sh = scene.sh.copy()
+    sh[:, 0, :] = (sh[:, 0, :].astype(np.float64) + np.asarray(delta, np.float64) / C0).astype(np.float32)
+    return replace(scene, sh=sh)
+
+
+def _view_weight(se: float, objective: str) -> float:
+    """ω_v: 1 (pooled) or 1/SE_v (views; floored like :func:`reference_error` so that an exact view is finite)."""
+    return 1.0 if objective == "pooled" else 1.0 / max(se, 1e-300)
+
+
+def fit_colours(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], objective: str = "views",
+                ridge: float = RIDGE, iterations: int = ITERATIONS, tolerance: float = TOLERANCE,
+                progress: bool = True) -> tuple[GaussianScene, ColourFit]:
+    """Solve the module's ridge problem for the base-colour change δ and return the scene with it (or ``scene``
+    itself when it would not lower the objective's error) and what happened.
+
+    Deterministic for any thread count: the renderer's forward and colour backward are, and the solver is plain
+    float64 numpy in a fixed order.
+    """
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {OBJECTIVES}, not {objective!r}")
+    n = scene.num_splats
+    bar = tqdm(total=len(views) * (iterations + 1), desc="colour compensation", unit="view", disable=not progress)
+    weights = np.empty(len(views))
+    rhs = np.zeros((n, 3))
+    seen = np.zeros((n, 3))
+    squared, values, logs = 0.0, 0, []
+    for v, (camera, image) in enumerate(views):
+        state = forward(scene, camera)
+        rgb = np.clip(state.rgb, 0.0, 1.0).astype(np.float64)
+        residual = np.asarray(image, dtype=np.float64) - rgb
+        se = float((residual ** 2).sum())
+        squared += se
+        values += residual.size
+        logs.append(math.log(max(se / residual.size, FIT_MSE_FLOOR)))
+        weights[v] = _view_weight(se, objective)
+        rhs += weights[v] * colour_gradient(state, residual)
+        seen += weights[v] * colour_gradient(state, np.ones_like(state.rgb))
+        bar.update()
+    before = squared / max(values, 1) if objective == "pooled" else math.exp(float(np.mean(logs)))
+    reg = ridge * seen
+    inverse = np.where(seen > 0.0, 1.0 / np.where(seen > 0.0, seen, 1.0), 0.0)  # Jacobi on diag(s)
+
+    def normal_operator(x: np.ndarray) -> np.ndarray:
+        out = reg * x
+        for w, (camera, _) in zip(weights, views, strict=True):
+            state = forward(scene, camera, colors=x)
+            out += w * colour_gradient(state, state.rgb)
+            bar.update()
+        return out
+
+    delta = np.zeros((n, 3))
+    r = rhs.copy()
+    z = inverse * r
+    p = z.copy()
+    rz = float((r * z).sum())
+    norm_b = float(np.sqrt((rhs ** 2).sum()))
+    done, rel = 0, (0.0 if norm_b == 0.0 else 1.0)
+    while done < iterations and norm_b > 0.0 and rel > tolerance:
+        q = normal_operator(p)
+        curvature = float((p * q).sum())
+        if not curvature > 0.0:
+            break
+        step = rz / curvature
+        delta += step * p
+        r -= step * q
+        done += 1
+        rel = float(np.sqrt((r ** 2).sum())) / norm_b
+        z = inverse * r
+        rz_next = float((r * z).sum())
+        p = z + (rz_next / rz) * p
+        rz = rz_next
+    bar.close()
+    if done == 0:
+        return scene, ColourFit(0, rel, before, before, False, 0.0)
+    fitted = with_colour_change(scene, delta)
+    after = reference_error(fitted, views, objective)
+    accepted = after < before
+    fit = ColourFit(done, rel, before, after, accepted, float(np.abs(delta).mean()))
+    return (fitted if accepted else scene), fit
+
+
+def compensate_culled(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], objective: str = "views",
+                      progress: bool = True) -> tuple[GaussianScene, Compensation, ColourFit]:
+    """Both compensations after culling, on the same references: the scale offset of
+    :mod:`splatpress.compensate`, then the colours of this module for the grown splats."""
+    scale = fit_scale_offset(scene, views, objective, progress=progress)
+    scene = with_scale_offset(scene, scale.offset)
+    scene, colour = fit_colours(scene, views, objective, progress=progress)
+    return scene, scale, colour

@@ -1,0 +1,127 @@
+"""Colour compensation: the conjugate-gradient solve equals a dense least-squares solve built from the plain
+renderer one splat at a time, finds colours the references were rendered with, leaves an exact scene alone, and is
+deterministic for any thread count."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import replace
+
+import numba
+import numpy as np
+import pytest
+
+from splatpress.cameras import Camera
+from splatpress.colour_fit import fit_colours, with_colour_change
+from splatpress.compensate import reference_error
+from splatpress.render import render
+from splatpress.render.backward import colour_gradient, forward
+from splatpress.scene import GaussianScene
+from splatpress.sh import C0
+
+
+def _unclamped(scene: GaussianScene, seed: int) -> GaussianScene:
+    """Degree 0, base colours in [0.2, 0.7]: colours never reach the clamp at 0, images stay under 1."""
+    rng = np.random.default_rng(seed)
+    dc = ((rng.uniform(0.2, 0.7, size=(scene.num_splats, 3)) - 0.5) / C0)[:, None, :]
+    return replace(scene, sh=dc.astype(np.float32))
+
+
+@pytest.fixture(scope="module")
+def small(scene_factory: Callable[..., GaussianScene], camera_factory) -> tuple[GaussianScene, list[Camera]]:
+    scene = _unclamped(scene_factory(31, n=80, degree=0), 1)
+    return scene, list(camera_factory(20, 14, count=3).values())
+
+
+def _views(scene: GaussianScene, cameras: list[Camera]) -> list[tuple[Camera, np.ndarray]]:
+    return [(c, np.clip(render(scene, c).rgb, 0.0, 1.0)) for c in cameras]
+
+
+def _weight_matrix(scene: GaussianScene, camera: Camera) -> np.ndarray:
+    """W (pixels, splats): column k is the plain renderer's image of the scene with colour 1 on splat k only."""
+    columns = []
+    off = np.full((scene.num_splats, 1, 3), -0.5 / C0)
+    for k in range(scene.num_splats):
+        sh = off.copy()
+        sh[k] = 0.5 / C0
+        columns.append(render(replace(scene, sh=sh.astype(np.float32)), camera).rgb[..., 0].ravel())
+    return np.stack(columns, axis=1).astype(np.float64)
+
+
+def test_forward_colours_and_colour_gradient_are_the_weight_matrix_and_its_transpose(small) -> None:
+    scene, cameras = small
+    rng = np.random.default_rng(2)
+    cam = cameras[1]
+    w = _weight_matrix(scene, cam)
+    x = rng.normal(0.0, 0.3, size=(scene.num_splats, 3))
+    state = forward(scene, cam, colors=x)
+    np.testing.assert_allclose(state.rgb.reshape(-1, 3), w @ x, atol=2e-6)
+    u = rng.normal(size=state.rgb.shape)
+    np.testing.assert_allclose(colour_gradient(state, u), w.T @ u.reshape(-1, 3), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="colors"):
+        forward(scene, cam, colors=x[:-1])
+
+
+@pytest.mark.parametrize("objective", ["views", "pooled"])
+def test_the_solve_is_the_dense_ridge_solution(small, objective: str) -> None:
+    scene, cameras = small
+    rng = np.random.default_rng(3)
+    truth = with_colour_change(scene, rng.normal(0.0, 0.05, size=(scene.num_splats, 3)))
+    views = _views(truth, cameras)
+    ridge = 0.05
+    hessian = np.zeros((scene.num_splats, scene.num_splats))
+    rhs = np.zeros((scene.num_splats, 3))
+    seen = np.zeros(scene.num_splats)
+    for cam, ref in views:
+        w = _weight_matrix(scene, cam)
+        residual = (ref - np.clip(render(scene, cam).rgb, 0.0, 1.0)).reshape(-1, 3).astype(np.float64)
+        omega = 1.0 if objective == "pooled" else 1.0 / float((residual ** 2).sum())
+        hessian += omega * w.T @ w
+        rhs += omega * w.T @ residual
+        seen += omega * w.sum(axis=0)
+    drawn = seen > 0  # splats no view sees keep their colours
+    assert 20 < drawn.sum() < scene.num_splats
+    expected = np.zeros_like(rhs)
+    expected[drawn] = np.linalg.solve((hessian + ridge * np.diag(seen))[np.ix_(drawn, drawn)], rhs[drawn])
+    fitted, fit = fit_colours(scene, views, objective, ridge=ridge, iterations=400, tolerance=1e-9,
+                              progress=False)
+    assert fit.accepted and fit.residual <= 1e-9
+    delta = (fitted.sh[:, 0].astype(np.float64) - scene.sh[:, 0]) * C0
+    np.testing.assert_allclose(delta, expected, atol=2e-5)
+    assert fit.error_after == pytest.approx(reference_error(fitted, views, objective), rel=1e-12)
+    assert fit.error_before == pytest.approx(reference_error(scene, views, objective), rel=1e-9)
+    assert fit.gain_db > 0
+
+
+def test_finds_the_colours_the_references_were_rendered_with(scene_factory, camera_factory) -> None:
+    scene = _unclamped(scene_factory(32, n=600, degree=0), 4)
+    cameras = list(camera_factory(40, 30).values())
+    rng = np.random.default_rng(5)
+    views = _views(with_colour_change(scene, rng.normal(0.0, 0.05, size=(scene.num_splats, 3))), cameras)
+    _, fit = fit_colours(scene, views, ridge=1e-6, iterations=60, tolerance=1e-6, progress=False)
+    assert fit.accepted and fit.error_after < 1e-3 * fit.error_before
+    # with the default ridge and iterations, most of the error goes too
+    _, default = fit_colours(scene, views, progress=False)
+    assert default.accepted and default.error_after < 0.2 * default.error_before
+
+
+def test_an_exact_scene_is_left_alone(small) -> None:
+    scene, cameras = small
+    fitted, fit = fit_colours(scene, _views(scene, cameras), progress=False)
+    assert fitted is scene and not fit.accepted and fit.iterations == 0 and fit.gain_db == 0.0
+
+
+def test_deterministic_for_any_thread_count(scene_factory, camera_factory) -> None:
+    scene = scene_factory(33, n=1500, degree=1)
+    cameras = list(camera_factory(48, 36).values())
+    views = _views(with_colour_change(scene, np.full((scene.num_splats, 3), 0.03)), cameras)
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one, fit_one = fit_colours(scene, views, progress=False)
+        numba.set_num_threads(max(2, threads) if numba.config.NUMBA_NUM_THREADS >= 2 else 1)
+        two, fit_two = fit_colours(scene, views, progress=False)
+    finally:
+        numba.set_num_threads(threads)
+    assert fit_one == fit_two and fit_one.accepted
+    np.testing.assert_array_equal(one.sh, two.sh)
