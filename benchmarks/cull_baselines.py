@@ -11,9 +11,9 @@ scene to the same splat count in one step:
   descending sort, β = 0.1 — without LightGaussian's fine-tuning afterwards, since everything here is post-training;
 - contribution: keep the splats with the largest I_k (Eq. 5.3).
 
-The culled scene is also scored after scale compensation (:mod:`splatpress.compensate`, what ``splatpress cull``
-writes), and so is the strongest baseline, LightGaussian, so that the gain of the selection and of the
-compensation show apart.
+The culled scene is also scored after scale and colour compensation (:mod:`splatpress.compensate`,
+:mod:`splatpress.colour_fit`: what ``splatpress cull`` writes), and so is the strongest baseline, LightGaussian, so
+that the gain of the selection and of the compensation show apart.
 
 Every scene is scored on the held-out test views (PSNR, SSIM) and timed (mean render ms per test view, all in
 this one process so that the ratios are comparable).
@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from make_fixtures import DATA, FIXTURES, RESOLUTION, fixture_dir  # noqa: E402
 
-from splatpress.compensate import fit_scale_offset, with_scale_offset  # noqa: E402
+from splatpress.colour_fit import compensate_culled  # noqa: E402
 from splatpress.cull import cull  # noqa: E402
 from splatpress.dataset import load_dataset  # noqa: E402
 from splatpress.defaults import DMSE_MAX  # noqa: E402
@@ -107,9 +107,9 @@ def run_fixture(name: str, checkpoints: list[int], iterations: int, dmse_max: fl
         for method, importance in rankings.items():
             candidates[method] = keep_top(scene, importance, kept.num_splats)
         for method in ("culling (design 1)", "LightGaussian"):
-            fit = fit_scale_offset(candidates[method], views, progress=False)
-            candidates[f"{method} + compensation ({fit.offset:+.3f})"] = with_scale_offset(candidates[method],
-                                                                                        fit.offset)
+            fitted, scale, colour = compensate_culled(candidates[method], views, progress=False)
+            label = f"scale {scale.offset:+.3f}" + (", colour" if colour.accepted else "")
+            candidates[f"{method} + compensation ({label})"] = fitted
         for method, s in candidates.items():
             ev = evaluate_scene(s, ds.test, use_lpips=False, progress=False)
             rows.append({"fixture": name, "method": method, "iterations": it, "splats": s.num_splats,

@@ -125,3 +125,11 @@ def test_deterministic_for_any_thread_count(scene_factory, camera_factory) -> No
         numba.set_num_threads(threads)
     assert fit_one == fit_two and fit_one.accepted
     np.testing.assert_array_equal(one.sh, two.sh)
+
+
+def test_a_view_that_already_matches_gets_a_finite_weight(small) -> None:
+    scene, cameras = small
+    truth = with_colour_change(scene, np.full((scene.num_splats, 3), 0.04))
+    views = _views(truth, cameras[:-1]) + _views(scene, cameras[-1:])  # the last view: error exactly 0
+    fitted, fit = fit_colours(scene, views, progress=False)
+    assert np.isfinite(fitted.sh).all() and np.isfinite(fit.error_after) and fit.iterations > 0

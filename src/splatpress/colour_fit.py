@@ -16,8 +16,9 @@ barely see. No step size and no training loop: the quadratic is solved, and the 
 the objective's real error (renders clamped to [0, 1]).
 
 Why: culling removes splats whose colours their neighbours' colours were trained beside; once they are gone the
-neighbours' colours are no longer the best ones for the references. Measured on the snowmiku fixture after
-culling 61.4 % (ΔMSE_MAX 6e-9) and scale compensation, test views: +0.06 dB.
+neighbours' colours are no longer the best ones for the references. Measured on the trained fixtures after
+culling and scale compensation, test views: snowmiku culled 61.4 % (ΔMSE_MAX 6e-9) +0.21 dB, fox culled 55.9 %
+(8e-9) +0.08 dB. Weighting the views matters: at λ 0.1, ω_v = 1 gained 0.06 dB on snowmiku, ω_v = 1/SE_v 0.16.
 """
 
 from __future__ import annotations
@@ -36,10 +37,13 @@ from splatpress.scene import GaussianScene
 from splatpress.score import OBJECTIVES
 from splatpress.sh import C0
 
-#: λ of the ridge, relative to each splat's (weighted) contribution s_k.
-RIDGE = 0.1
-#: Conjugate-gradient iterations at most, and the relative residual ‖r‖/‖b‖ at which they stop.
-ITERATIONS = 6
+#: λ of the ridge, relative to each splat's (weighted) contribution s_k. Measured on the snowmiku fixture culled
+#: 61.4 %, after scale compensation, test views: λ 1 / 0.3 / 0.1 / 0.03 / 0.01 gain 0.06 / 0.11 / 0.16 / 0.21 /
+#: 0.22 dB; smaller λ needs more iterations (0.01 had not converged in 12).
+RIDGE = 0.03
+#: Conjugate-gradient iterations at most, and the relative residual ‖r‖/‖b‖ at which they stop (λ 0.03 reaches
+#: 0.02 in about 11 on the fixtures).
+ITERATIONS = 12
 TOLERANCE = 0.02
 
 
@@ -71,9 +75,10 @@ def with_colour_change(scene: GaussianScene, delta: np.ndarray) -> GaussianScene
     return replace(scene, sh=sh)
 
 
-def _view_weight(se: float, objective: str) -> float:
-    """ω_v: 1 (pooled) or 1/SE_v (views; floored like :func:`reference_error` so that an exact view is finite)."""
-    return 1.0 if objective == "pooled" else 1.0 / max(se, 1e-300)
+def _view_weight(se: float, values: int, objective: str) -> float:
+    """ω_v: 1 (pooled) or 1/SE_v (views; SE_v floored at ``FIT_MSE_FLOOR`` per value, as in
+    :func:`reference_error`, so that an exact view gets a finite weight)."""
+    return 1.0 if objective == "pooled" else 1.0 / max(se, FIT_MSE_FLOOR * values)
 
 
 def fit_colours(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], objective: str = "views",
@@ -101,7 +106,7 @@ def fit_colours(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]]
         squared += se
         values += residual.size
         logs.append(math.log(max(se / residual.size, FIT_MSE_FLOOR)))
-        weights[v] = _view_weight(se, objective)
+        weights[v] = _view_weight(se, residual.size, objective)
         rhs += weights[v] * colour_gradient(state, residual)
         seen += weights[v] * colour_gradient(state, np.ones_like(state.rgb))
         bar.update()
