@@ -134,7 +134,8 @@ def test_cull_command(example: Path, tmp_path: Path, capsys: pytest.CaptureFixtu
 def test_cull_self_referenced_bare_ply(example: Path, tmp_path: Path) -> None:
     ply = next((example / "model" / "point_cloud").rglob("point_cloud.ply"))
     out = tmp_path / "self.ply"
-    proc = _run("cull", "-q", "-m", str(ply), "-o", str(out), "--iterations", "2")
+    # compensation is tested with photos above; here only the self-referenced references matter
+    proc = _run("cull", "-q", "-m", str(ply), "-o", str(out), "--iterations", "2", "--no-compensate")
     assert proc.returncode == 0, proc.stderr
     assert "cameras around the scene" in proc.stdout
     assert out.is_file()
