@@ -31,7 +31,14 @@ import numpy as np
 from tqdm import tqdm
 
 from splatpress.cameras import Camera
-from splatpress.compensate import FIT_MSE_FLOOR, Compensation, fit_scale_offset, reference_error, with_scale_offset
+from splatpress.compensate import (
+    FIT_MSE_FLOOR,
+    Compensation,
+    fit_scale_offset,
+    objective_error,
+    reference_error,
+    with_scale_offset,
+)
 from splatpress.render.backward import colour_gradient, forward
 from splatpress.scene import GaussianScene
 from splatpress.score import OBJECTIVES
@@ -97,20 +104,18 @@ def fit_colours(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]]
     weights = np.empty(len(views))
     rhs = np.zeros((n, 3))
     seen = np.zeros((n, 3))
-    squared, values, logs = 0.0, 0, []
+    errors = []
     for v, (camera, image) in enumerate(views):
         state = forward(scene, camera)
         rgb = np.clip(state.rgb, 0.0, 1.0).astype(np.float64)
         residual = np.asarray(image, dtype=np.float64) - rgb
         se = float((residual ** 2).sum())
-        squared += se
-        values += residual.size
-        logs.append(math.log(max(se / residual.size, FIT_MSE_FLOOR)))
+        errors.append((se, residual.size))
         weights[v] = _view_weight(se, residual.size, objective)
         rhs += weights[v] * colour_gradient(state, residual)
         seen += weights[v] * colour_gradient(state, np.ones_like(state.rgb))
         bar.update()
-    before = squared / max(values, 1) if objective == "pooled" else math.exp(float(np.mean(logs)))
+    before = objective_error(errors, objective)
     reg = ridge * seen
     inverse = np.where(seen > 0.0, 1.0 / np.where(seen > 0.0, seen, 1.0), 0.0)  # Jacobi on diag(s)
 

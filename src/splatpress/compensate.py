@@ -66,15 +66,19 @@ def reference_error(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarr
     the mean per-view PSNR). Renders are clamped to [0, 1], as the score pass clamps them."""
     if objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {OBJECTIVES}, not {objective!r}")
-    squared, values, logs = 0.0, 0, []
+    errors = []
     for camera, image in views:
         rgb = np.clip(render(scene, camera).rgb, 0.0, 1.0).astype(np.float64)
-        se = float(((rgb - np.asarray(image, dtype=np.float64)) ** 2).sum())
-        squared += se
-        values += rgb.size
-        logs.append(math.log(max(se / rgb.size, FIT_MSE_FLOOR)))
+        errors.append((float(((rgb - np.asarray(image, dtype=np.float64)) ** 2).sum()), rgb.size))
+    return objective_error(errors, objective)
+
+
+def objective_error(errors: Sequence[tuple[float, int]], objective: str) -> float:
+    """The objective's error from each view's (squared error, values): the pooled MSE, or the geometric mean of
+    the per-view MSEs, each floored at ``FIT_MSE_FLOOR`` (what :func:`reference_error` returns)."""
     if objective == "pooled":
-        return squared / max(values, 1)
+        return sum(se for se, _ in errors) / max(sum(size for _, size in errors), 1)
+    logs = [math.log(max(se / size, FIT_MSE_FLOOR)) for se, size in errors]
     return math.exp(float(np.mean(logs))) if logs else 0.0
 
 
