@@ -13,7 +13,8 @@ Scenes, whichever exist:
 - the generated example (``splatpress.example``): a noisy copy of a procedural scene, scored on its photos.
 
 Entropy coding compared on the same quantized streams: one zstd-22 frame against one frame per attribute, each with
-splat-major or component-major values and little-endian or byte-plane bytes, and an ANS coder (``constriction``):
+splat-major or component-major values, little-endian or byte-plane bytes, dense or sparse (non-zero mask, then the
+non-zero values), the default's choice of the smallest layout per stream, and an ANS coder (``constriction``):
 static per-stream histograms (table cost included) and a block-adaptive model (counts of the previous blocks, no
 table). Decode speeds are measured side by side in this process and are noisy on a shared machine: read the ratios.
 
@@ -274,20 +275,22 @@ def decode_seconds(data: bytes, repeats: int = 3) -> float:
 def entropy_table(scene: GaussianScene, cameras: list[Camera] | None, params: CodecParams) -> dict:
     n = scene.num_splats
     rows = {}
-    base = None
     for frame_mode, fname in ((container.SINGLE_FRAME, "one frame"), (container.PER_STREAM, "per-attribute")):
         for layout, lname in ((0, "splat-major LE"), (streams.BYTE_PLANES, "splat-major planes"),
                               (streams.COMPONENT_MAJOR, "component-major LE"),
-                              (streams.COMPONENT_MAJOR | streams.BYTE_PLANES, "component-major planes")):
+                              (streams.COMPONENT_MAJOR | streams.BYTE_PLANES, "component-major planes"),
+                              (streams.SPARSE | streams.COMPONENT_MAJOR | streams.BYTE_PLANES,
+                               "sparse component-major planes")):
             enc = codec.encode_scene(scene, cameras, params, layout=layout, frame_mode=frame_mode)
             rows[f"zstd-22 {fname}, {lname}"] = {
                 "bytes_per_splat": len(enc.data) / n,
                 "per_stream": [x / n for x in enc.header.frame_lengths] if frame_mode == container.PER_STREAM
                 else None,
                 "decode_splats_per_s": n / decode_seconds(enc.data)}
-            if frame_mode == container.PER_STREAM and layout == codec.DEFAULT_LAYOUT:
-                base = enc
-    assert base is not None
+    base = codec.encode_scene(scene, cameras, params)  # the default: per-attribute frames, layout per stream
+    rows["zstd-22 per-attribute, layout per stream (default)"] = {
+        "bytes_per_splat": len(base.data) / n, "per_stream": [x / n for x in base.header.frame_lengths],
+        "layouts": base.header.layouts, "decode_splats_per_s": n / decode_seconds(base.data)}
     values = stream_values(base)
     zstd_dec = decode_seconds(base.data)
     try:

@@ -37,8 +37,10 @@ def seed_scene(n: int, degree: int, seed: int) -> GaussianScene:
     means = rng.normal(size=(n, 3))
     if n > 4:
         means[: n // 8] = means[0]  # some coincident splats
-    return GaussianScene(means, rng.normal(-3, 1, size=(n, 3)), rng.normal(size=(n, 4)), rng.normal(0, 2, size=n),
-                         rng.normal(0, 0.3, size=(n, m, 3)))
+    sh = rng.normal(0, 0.3, size=(n, m, 3))
+    if seed % 2:
+        sh[:, 1:] *= rng.random((n, m - 1, 3)) < 0.1  # mostly zero AC, as after compaction (sparse streams)
+    return GaussianScene(means, rng.normal(-3, 1, size=(n, 3)), rng.normal(size=(n, 4)), rng.normal(0, 2, size=n), sh)
 
 
 def seed_cameras(count: int) -> list:
@@ -48,16 +50,17 @@ def seed_cameras(count: int) -> list:
 
 
 def seed_files() -> list[bytes]:
-    """Valid files of every shape the format has: SH degrees 0–3, both framings, all layouts, 0 to 600 splats,
-    with and without cameras."""
+    """Valid files of every shape the format has: SH degrees 0–3, both framings, all layouts (and the encoder's
+    choice per stream), 0 to 600 splats, with and without cameras."""
     out = []
     shapes = [(0, 3), (1, 0), (2, 1), (40, 2), (300, 3), (600, 3), (150, 0)]
     for i, (n, degree) in enumerate(shapes):
         scene = seed_scene(n, degree, i)
         for frame_mode in (container.SINGLE_FRAME, container.PER_STREAM):
             carry = seed_cameras(1 + i) if (i + frame_mode) % 2 else None
-            out.append(codec.encode_scene(scene, None, None, layout=i % 4, frame_mode=frame_mode,
+            out.append(codec.encode_scene(scene, None, None, layout=(2 * i + frame_mode) % 8, frame_mode=frame_mode,
                                           carry_cameras=carry).data)
+        out.append(codec.encode_scene(scene, None, None, carry_cameras=seed_cameras(2) if i % 2 else None).data)
     return out
 
 

@@ -134,18 +134,52 @@ def test_dc_differences_invert() -> None:
     assert np.array_equal(quantize.dc_from_differences(quantize.dc_differences(q)), q)
 
 
-@pytest.mark.parametrize("layout", [0, 1, 2, 3])
+@pytest.mark.parametrize("layout", range(8))
 def test_stream_layouts_round_trip(layout: int) -> None:
     rng = np.random.default_rng(layout)
     for hi in (100, 30000, 2**30):
-        v = rng.integers(-hi, hi, size=(37, 5))
-        raw, width = streams.pack(v, layout, signed=True)
-        assert np.array_equal(streams.unpack(raw, 37, 5, width, layout, signed=True), v)
+        for zeros in (0.0, 0.9, 1.0):
+            v = rng.integers(-hi, hi, size=(37, 5)) * (rng.random((37, 5)) >= zeros)
+            raw, width = streams.pack(v, layout, signed=True)
+            assert len(raw) == streams.raw_length(37, 5, width, layout)
+            assert np.array_equal(streams.unpack(raw, 37, 5, width, layout, signed=True), v)
     assert streams.width_for(streams.zigzag(np.array([-128, 127]))) == 1
 
 
+def test_sparse_layout_by_hand() -> None:
+    v = np.array([[0, 3], [0, 0], [-1, 0]])  # zigzag: 0 6 / 0 0 / 1 0
+    raw, width = streams.pack(v, streams.SPARSE, signed=True)
+    assert width == 1 and raw == bytes([0b01001000, 6, 1, 0, 0, 0, 0])  # mask 010010, values, zero tail
+    raw, _ = streams.pack(v, streams.SPARSE | streams.COMPONENT_MAJOR, signed=True)
+    assert raw == bytes([0b00110000, 1, 6, 0, 0, 0, 0])  # component-major: 0 0 1 | 6 0 0
+
+
+@pytest.mark.parametrize("forged, problem", [
+    (bytes([0b01001001, 6, 1, 0, 0, 0, 0]), "past its end"),
+    (bytes([0b01001000, 6, 1, 0, 0, 0, 9]), "after its values"),
+    (bytes([0b01001000, 6, 0, 0, 0, 0, 0]), "zero value"),
+])
+def test_forged_sparse_streams_are_refused(forged: bytes, problem: str) -> None:
+    with pytest.raises(ValueError, match=problem):
+        streams.unpack(forged, 3, 2, 1, streams.SPARSE, signed=True)
+
+
+def test_layout_per_stream_is_the_smallest(scene: GaussianScene) -> None:
+    compacted = scene.copy()
+    # as after compaction: most splats without AC, the others with only a few low-band coefficients
+    rng = np.random.default_rng(5)
+    keep = (rng.random((scene.num_splats, 1, 1)) < 0.2) & (rng.random(compacted.sh[:, 1:].shape) < 0.3)
+    compacted.sh[:, 1:] *= keep
+    auto = codec.encode_scene(compacted)
+    for layout in range(8):
+        fixed = codec.encode_scene(compacted, layout=layout)
+        assert len(auto.data) <= len(fixed.data)
+        assert bits_equal(codec.decode(fixed.data), auto.decoded)
+    assert bits_equal(codec.decode(auto.data), auto.decoded)
+
+
 @pytest.mark.parametrize("frame_mode", [container.SINGLE_FRAME, container.PER_STREAM])
-@pytest.mark.parametrize("layout", [0, streams.COMPONENT_MAJOR | streams.BYTE_PLANES])
+@pytest.mark.parametrize("layout", [0, streams.COMPONENT_MAJOR | streams.BYTE_PLANES, streams.SPARSE, None])
 def test_every_framing_decodes(scene: GaussianScene, frame_mode: int, layout: int) -> None:
     enc = codec.encode_scene(scene, None, None, layout=layout, frame_mode=frame_mode)
     assert bits_equal(codec.decode(enc.data), enc.decoded)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from splatpress.cameras import Camera
-from splatpress.codec import container, octree, quantize, streams
+from splatpress.codec import container, entropy, octree, quantize, streams
 from splatpress.codec.container import Header, read_header
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.params import EXTENT_PERCENTILE, CodecParams
@@ -36,8 +36,8 @@ __all__ = [
     "reconstruct",
 ]
 
-#: Default stream layout: splat by splat, bytes split into planes (the smallest in benchmarks/codec.py).
-DEFAULT_LAYOUT = streams.BYTE_PLANES
+#: Default stream layout: chosen per stream, the candidate whose zstd frame is smallest (see benchmarks/codec.py).
+AUTO_LAYOUT = None
 #: Default framing: one zstd frame per stream (exact per-attribute sizes; see benchmarks/codec.py).
 DEFAULT_FRAME_MODE = container.PER_STREAM
 
@@ -82,11 +82,13 @@ def _attribute_arrays(q: quantize.QuantizedAttributes, params: CodecParams) -> l
 
 
 def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, params: CodecParams | None = None,
-                 iteration: int | None = None, layout: int = DEFAULT_LAYOUT,
+                 iteration: int | None = None, layout: int | None = AUTO_LAYOUT,
                  frame_mode: int = DEFAULT_FRAME_MODE, carry_cameras: Sequence[Camera] | None = None) -> Encoded:
     """Encode ``scene`` (positions per Eq. 8.1 with ``cameras`` or the extent rule, the rest per Eq. 8.2).
 
     ``carry_cameras``: cameras stored in the file (as a ``cameras.json``) for the decoder to hand back.
+    ``layout``: the layout bits of every attribute stream, or :data:`AUTO_LAYOUT`: per stream, the candidate of
+    :func:`.streams.candidate_layouts` whose zstd frame is smallest (the first of equals).
 
     Deterministic: the same scene, cameras and parameters give the same bytes, whatever the thread count.
     """
@@ -102,16 +104,28 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
         raise AssertionError("octree position outside its tolerance")
     q = quantize.quantize(scene, params, order)
     arrays = [tree.occupancy.reshape(-1, 1), (tree.leaf_counts - 1).reshape(-1, 1), *_attribute_arrays(q, params)]
-    raws, widths, layouts = [], [], []
+    raws, widths, layouts, frames = [], [], [], []
     for (name, _, signed), values in zip(container.STREAMS, arrays, strict=True):
-        lay = 0 if name == "octree" else layout
         try:
-            raw, width = streams.pack(values, lay, signed)
+            raw, width = streams.pack(values, 0, signed)
         except ValueError as exc:
             raise InputError(f"cannot encode the {name} attribute: {exc}") from None
-        raws.append(raw)
+        if name == "octree":
+            choices = [0]
+        elif layout is AUTO_LAYOUT:
+            choices = streams.candidate_layouts(name, width)
+        else:
+            choices = [layout]
+        best = None
+        for lay in choices:
+            candidate = raw if lay == 0 else streams.pack(values, lay, signed)[0]
+            frame = entropy.compress(candidate) if frame_mode == container.PER_STREAM or len(choices) > 1 else b""
+            if best is None or len(frame) < len(best[2]):
+                best = (lay, candidate, frame)
+        raws.append(best[1])
         widths.append(width)
-        layouts.append(lay)
+        layouts.append(best[0])
+        frames.append(best[2])
     header = Header(
         num_splats=scene.num_splats, num_nodes=int(tree.occupancy.shape[0]), num_leaves=tree.num_leaves,
         sh_degree=scene.sh_degree, colour_space=params.colour_space, frame_mode=frame_mode,
@@ -130,7 +144,8 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
         except ValueError as exc:
             raise InputError(f"cannot store the cameras: {exc}") from None
     try:
-        data = container.write(header, raws, cameras_json)
+        data = container.write(header, raws, cameras_json,
+                               stream_frames=frames if frame_mode == container.PER_STREAM else None)
     except ValueError as exc:
         raise InputError(f"cannot encode the scene: {exc}") from None
     decoded = quantize.dequantize(positions, q, params)
@@ -177,9 +192,13 @@ def decode(data: bytes | memoryview, name: str = "input") -> GaussianScene:
     raws = container.read_streams(data, header, name)
     n = header.num_splats
     shapes = header.stream_shapes()
-    values = [streams.unpack(raw, count, comps, w, lay, signed)
-              for raw, (count, comps), w, lay, (_, _, signed) in
-              zip(raws, shapes, header.widths, header.layouts, container.STREAMS, strict=True)]
+    values = []
+    for raw, (count, comps), w, lay, (stream, _, signed) in zip(raws, shapes, header.widths, header.layouts,
+                                                                container.STREAMS, strict=True):
+        try:
+            values.append(streams.unpack(raw, count, comps, w, lay, signed))
+        except ValueError as exc:
+            raise CorruptFileError(f"{name}: the {stream} stream: {exc}") from None
     occupancy = values[0].reshape(-1).astype(np.uint8)
     extra = values[1].reshape(-1)
     if int(extra.sum()) + header.num_leaves != n:  # values < 2^32 and leaves < 2^30: no int64 overflow

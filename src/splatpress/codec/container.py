@@ -26,7 +26,8 @@ Layout, all little-endian (``python -m splatpress info FILE`` prints it for a fi
     136     1     number of streams S (7)
     137     1     number of frames F (1 or S, plus 1 with cameras)
     138     2     reserved (0)
-    140     2·S   per stream: value width in bytes (1, 2, 4), layout bits (1 component-major, 2 byte planes)
+    140     2·S   per stream: value width in bytes (1, 2, 4), layout bits (1 component-major, 2 byte planes,
+                  4 sparse: see :mod:`.streams`)
     …       8·F   per frame: compressed length
     H       …     the frames, back to back, to the end of the file
 
@@ -137,16 +138,19 @@ class Header:
         return [(self.num_nodes, 1), (self.num_leaves, 1), (n, 3), (n, 1), (n, 3), (n, 3), (n, 3 * (m - 1))]
 
     def raw_lengths(self) -> list[int]:
-        return [streams.raw_length(c, k, w) for (c, k), w in zip(self.stream_shapes(), self.widths, strict=True)]
+        return [streams.raw_length(c, k, w, lay)
+                for (c, k), w, lay in zip(self.stream_shapes(), self.widths, self.layouts, strict=True)]
 
 
-def write(header: Header, raw_streams: list[bytes], cameras_json: bytes | None = None) -> bytes:
+def write(header: Header, raw_streams: list[bytes], cameras_json: bytes | None = None,
+          stream_frames: list[bytes] | None = None) -> bytes:
     """Compress ``raw_streams`` (in :data:`STREAMS` order), and the bytes of a ``cameras.json`` if given, and
-    assemble the file."""
+    assemble the file. ``stream_frames``: the per-stream frames of ``raw_streams`` when the caller has them already
+    (frame mode :data:`PER_STREAM`)."""
     if header.frame_mode == SINGLE_FRAME:
         frames = [entropy.compress(b"".join(raw_streams))]
     else:
-        frames = [entropy.compress(raw) for raw in raw_streams]
+        frames = list(stream_frames) if stream_frames is not None else [entropy.compress(raw) for raw in raw_streams]
     header.has_cameras = cameras_json is not None
     if cameras_json is not None:
         if len(cameras_json) > MAX_CAMERAS_JSON:

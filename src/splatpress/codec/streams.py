@@ -2,10 +2,16 @@
 
 A stream holds an (n, C) integer array in the octree order. Signed attributes are zigzag-mapped to unsigned
 (0, −1, 1, −2, … → 0, 1, 2, 3, …) so that small magnitudes have small high bytes, then stored with the narrowest
-width of 1, 2 or 4 bytes. Two layout switches, both measured in ``benchmarks/codec.py``:
+width of 1, 2 or 4 bytes. Three layout switches, measured in ``benchmarks/codec.py``:
 
 - :data:`COMPONENT_MAJOR`: component 0 of every splat, then component 1, … (else splat by splat);
-- :data:`BYTE_PLANES`: the lowest byte of every value, then the next byte, … (else little-endian values).
+- :data:`BYTE_PLANES`: the lowest byte of every value, then the next byte, … (else little-endian values);
+- :data:`SPARSE`: a bit mask of the non-zero values (in the order above, most significant bit first, padded with
+  zero bits to a byte), then only the non-zero values, then zero bytes up to :func:`raw_length`. Energy compaction
+  leaves most lighting coefficients at zero: zstd codes the mask and the values apart better than the mixed bytes,
+  and the zero tail costs it a few bytes. The raw length stays a function of the counts alone.
+
+The encoder picks, per stream, the layout whose zstd frame is smallest (:func:`candidate_layouts`).
 """
 
 from __future__ import annotations
@@ -14,7 +20,8 @@ import numpy as np
 
 COMPONENT_MAJOR = 1
 BYTE_PLANES = 2
-LAYOUT_BITS = COMPONENT_MAJOR | BYTE_PLANES
+SPARSE = 4
+LAYOUT_BITS = COMPONENT_MAJOR | BYTE_PLANES | SPARSE
 WIDTHS = (1, 2, 4)
 _DTYPES = {1: np.dtype("<u1"), 2: np.dtype("<u2"), 4: np.dtype("<u4")}
 
@@ -40,6 +47,13 @@ def width_for(values: np.ndarray) -> int:
     raise ValueError(f"a quantized value ({top}) needs more than 32 bits; lower the precision factor")
 
 
+def _values_bytes(values: np.ndarray, width: int, layout: int) -> bytes:
+    data = values.astype(_DTYPES[width])
+    if layout & BYTE_PLANES and width > 1:
+        data = np.ascontiguousarray(data.view(np.uint8).reshape(-1, width).T)
+    return data.tobytes()
+
+
 def pack(values: np.ndarray, layout: int, signed: bool) -> tuple[bytes, int]:
     """Serialize an (n, C) integer array; returns the bytes and the width used."""
     v = np.asarray(values)
@@ -48,23 +62,57 @@ def pack(values: np.ndarray, layout: int, signed: bool) -> tuple[bytes, int]:
     width = width_for(u)
     if layout & COMPONENT_MAJOR:
         u = u.T
-    data = np.ascontiguousarray(u.reshape(-1)).astype(_DTYPES[width])
-    if layout & BYTE_PLANES and width > 1:
-        data = np.ascontiguousarray(data.view(np.uint8).reshape(-1, width).T)
-    return data.tobytes(), width
+    flat = np.ascontiguousarray(u).reshape(-1)
+    if not layout & SPARSE:
+        return _values_bytes(flat, width, layout), width
+    mask = flat != 0
+    head = np.packbits(mask).tobytes() + _values_bytes(flat[mask], width, layout)
+    return head + bytes(raw_length(v.shape[0], v.shape[1], width, layout) - len(head)), width
 
 
-def raw_length(count: int, components: int, width: int) -> int:
-    return count * components * width
+def raw_length(count: int, components: int, width: int, layout: int = 0) -> int:
+    """Bytes of a stream's serialized values: a function of the counts and the layout alone."""
+    values = count * components
+    return values * width + ((values + 7) // 8 if layout & SPARSE else 0)
+
+
+def candidate_layouts(stream: str, width: int) -> list[int]:
+    """The layouts the encoder tries for a stream (the octree's bytes are always plain; the byte-plane switch only
+    matters for values wider than a byte)."""
+    if stream == "octree":
+        return [0]
+    planes = BYTE_PLANES if width > 1 else 0
+    return [planes | major | sparse for sparse in (0, SPARSE) for major in (0, COMPONENT_MAJOR)]
 
 
 def unpack(raw: bytes | memoryview, count: int, components: int, width: int, layout: int,
            signed: bool) -> np.ndarray:
     """Inverse of :func:`pack`: an (count, components) integer array (int32 or int64). ``raw`` must have exactly
-    :func:`raw_length` bytes (the caller checks)."""
+    :func:`raw_length` bytes (the caller checks). ValueError for a sparse stream that is not as :func:`pack`
+    writes it (bits set past the mask's end, a zero value marked non-zero, non-zero bytes after the values)."""
     buf = np.frombuffer(raw, dtype=np.uint8)
-    if layout & BYTE_PLANES and width > 1:
-        buf = np.ascontiguousarray(buf.reshape(width, -1).T)
-    u = buf.view(_DTYPES[width])
+    values = count * components
+    if layout & SPARSE:
+        mask_bytes = (values + 7) // 8
+        bits = np.unpackbits(buf[:mask_bytes])
+        if bits[values:].any():
+            raise ValueError("sparse mask has bits set past its end")
+        mask = bits[:values].astype(bool)
+        k = int(np.count_nonzero(mask))  # k <= values, so the k values lie within the stream's raw length
+        body = buf[mask_bytes:mask_bytes + k * width]
+        if buf[mask_bytes + k * width:].any():
+            raise ValueError("sparse stream has non-zero bytes after its values")
+        if layout & BYTE_PLANES and width > 1:
+            body = np.ascontiguousarray(body.reshape(width, -1).T)
+        nonzero = body.view(_DTYPES[width]).reshape(-1)
+        if not nonzero.all():
+            raise ValueError("sparse stream marks a zero value as non-zero")
+        flat = np.zeros(values, _DTYPES[width])
+        flat[mask] = nonzero
+        u = flat
+    else:
+        if layout & BYTE_PLANES and width > 1:
+            buf = np.ascontiguousarray(buf.reshape(width, -1).T)
+        u = buf.view(_DTYPES[width])
     u = u.reshape(components, count).T if layout & COMPONENT_MAJOR else u.reshape(count, components)
     return unzigzag(u) if signed else u.astype(np.int64)
