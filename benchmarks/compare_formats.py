@@ -55,7 +55,7 @@ ITERATION = "iteration_4000"
 PIPELINE_SETTINGS: list[tuple[str, list[str]]] = [
     ("splatpress (defaults)", []),
     ("splatpress no culling (compaction + codec)", ["--no-cull"]),
-    ("splatpress ΔMSE_MAX 2.4e-8", ["--dmse-max", "2.4e-8"]),
+    ("splatpress ΔMSE_MAX 4e-9", ["--dmse-max", "4e-9"]),
 ]
 #: The codec alone, on the scene as trained.
 CODEC_ONLY = ("splatpress codec only", ["--no-cull", "--no-compact"])

@@ -56,8 +56,13 @@ def test_encoder_steps_report_and_determinism(example: Path) -> None:
     names = [s.name for s in report.steps]
     assert names[0].startswith("input") and names[1].startswith("cull (3") and "SH compaction" in names[5]
     assert names[2].startswith("scale compensation") and names[3].startswith("colour compensation")
-    assert names[-2].startswith("cull (1")
+    assert names[-3].startswith("cull (1") and names[-2].startswith("final colour compensation")
     assert names[-1].startswith("serialize")
+    final = report.final_colour_compensation
+    if final["accepted"]:  # refitted after the last culling, the compaction and the quantization, DC quantized
+        assert final["error_after"] < final["error_before"]
+    else:
+        assert report.steps[-2].psnr == report.steps[-3].psnr
     # the compensation's offset is the one the fit chose on the references, applied to the culled scene
     fit = report.compensation
     assert fit["error_after"] <= fit["error_before"] and f"{fit['offset']:+.4f}" in names[2]

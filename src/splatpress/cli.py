@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from dataclasses import asdict
 
 from splatpress import __version__
-from splatpress.defaults import DMSE_MAX
+from splatpress.defaults import COMPRESS_DMSE_MAX, DMSE_MAX
 from splatpress.errors import InputError, SplatpressError
 
 DEFAULT_TRAIN_ITERATIONS = 4000
@@ -350,8 +350,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=int, default=32, help="culling iterations in all (default 32)")
     p.add_argument("--final-iterations", type=int, default=4,
                    help="of those, how many run after quantization and compaction (default 4)")
-    p.add_argument("--dmse-max", type=float, default=DMSE_MAX,
-                   help=f"largest ΔMSE a removal may cost (default {DMSE_MAX:g})")
+    p.add_argument("--dmse-max", type=float, default=COMPRESS_DMSE_MAX,
+                   help=f"largest ΔMSE a removal may cost (default {COMPRESS_DMSE_MAX:g})")
     p.add_argument("--lambda", dest="lam", type=float, default=1.0, help="compaction's ridge λ (default 1.0)")
     p.add_argument("--alpha", type=float, default=0.9, help="compaction's column-rule α (default 0.9)")
     p.add_argument("--no-compensate", action="store_true",

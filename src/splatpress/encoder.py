@@ -10,7 +10,10 @@
 3. SH energy compaction (chapter 7), against the cameras of the references;
 4. quantize and de-quantize the lighting coefficients;
 5. the remaining culling iterations, on this near-final scene;
-6. serialization and zstd (8.2, 8.3).
+6. colour compensation again (beyond the thesis), on the scene as the decoder will see it: the base colours that
+   best fit the references after the last culling iterations, the compaction and the quantization, quantized
+   again;
+7. serialization and zstd (8.2, 8.3).
 
 After each step the scene is encoded (its file size) and rendered from the evaluation views (its PSNR), so the
 report says what each step saved in bytes and lost in dB. Culling's budget is spread over all the iterations
@@ -35,7 +38,7 @@ from splatpress.colour_fit import fit_colours
 from splatpress.compaction import DEFAULT_ALPHA, DEFAULT_LAMBDA, ac_zero_fraction, compact, observe
 from splatpress.compensate import fit_scale_offset, with_scale_offset
 from splatpress.cull import CullReport, cull
-from splatpress.defaults import DMSE_MAX
+from splatpress.defaults import COMPRESS_DMSE_MAX
 from splatpress.metrics import psnr
 from splatpress.render import render
 from splatpress.scene import GaussianScene
@@ -50,7 +53,7 @@ class EncoderSettings:
     compact: bool = True
     iterations: int = 32
     final_iterations: int = 4
-    dmse_max: float = DMSE_MAX
+    dmse_max: float = COMPRESS_DMSE_MAX
     objective: str = "views"
     lam: float = DEFAULT_LAMBDA
     alpha: float = DEFAULT_ALPHA
@@ -84,6 +87,7 @@ class EncodeReport:
     ac_zero: dict[str, float] = field(default_factory=dict)
     compensation: dict = field(default_factory=dict)
     colour_compensation: dict = field(default_factory=dict)
+    final_colour_compensation: dict = field(default_factory=dict)
     seconds: float = 0.0
 
     def to_json(self) -> dict:
@@ -116,6 +120,8 @@ def compress_scene(scene: GaussianScene, references: Sequence[tuple[Camera, np.n
         (steps if steps else final).extend(["compensate", "colour"])
     steps += ["quantize", "compact", "quantize SH"] if settings.compact else []
     steps += final
+    if settings.compensate and ((settings.cull and settings.iterations > 0) or settings.compact):
+        steps.append("colour (final)")
     bar = tqdm(total=len(steps) + 2, desc="compress", unit="step", disable=not progress)
 
     def record(name: str, current: GaussianScene, seconds: float) -> None:
@@ -147,6 +153,12 @@ def compress_scene(scene: GaussianScene, references: Sequence[tuple[Camera, np.n
             report.colour_compensation = asdict(colour) | {"gain_db": colour.gain_db}
             label = ("colour compensation" + (f" ({colour.iterations} CG iterations)" if colour.accepted
                                               else " (not kept)"))
+        elif name == "colour (final)":
+            current, colour = fit_colours(current, references, settings.objective, progress=progress)
+            current = round_trip(current, params, ("dc",))
+            report.final_colour_compensation = asdict(colour) | {"gain_db": colour.gain_db}
+            label = ("final colour compensation, DC quantized" + (f" ({colour.iterations} CG iterations)"
+                                                                  if colour.accepted else " (not kept)"))
         elif name == "quantize":
             current = round_trip(current, params, ("scale", "opacity", "rotation"))
             label = "quantize scale, opacity, rotation"
