@@ -58,7 +58,7 @@ def seed_files() -> list[bytes]:
         scene = seed_scene(n, degree, i)
         for frame_mode in (container.SINGLE_FRAME, container.PER_STREAM):
             carry = seed_cameras(1 + i) if (i + frame_mode) % 2 else None
-            out.append(codec.encode_scene(scene, None, None, layout=(2 * i + frame_mode) % 8, frame_mode=frame_mode,
+            out.append(codec.encode_scene(scene, None, None, layout=(2 * i + frame_mode) % 16, frame_mode=frame_mode,
                                           carry_cameras=carry).data)
         out.append(codec.encode_scene(scene, None, None, carry_cameras=seed_cameras(2) if i % 2 else None).data)
     return out

@@ -10,6 +10,7 @@ import struct
 import subprocess
 import sys
 import zlib
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 
@@ -285,6 +286,49 @@ def test_all_splats_identical_at_the_origin() -> None:
     assert tree.leaf_counts.tolist() == [50]
     pos = octree.decode_positions(tree.occupancy, tree.leaf_counts, tree.origin, tree.side)
     assert np.abs(pos).max() < 1e-36
+
+
+def _level_order_twin(dfs: list[int]) -> list[int]:
+    """Level order by the book: parse the depth-first bytes into a tree, then walk it breadth first."""
+    pos = 0
+
+    def parse() -> tuple[int, list]:
+        nonlocal pos
+        byte = dfs[pos]
+        pos += 1
+        return byte, [parse() for _ in range(bin(byte).count("1"))]
+
+    queue, out = deque([parse()]), []
+    while queue:
+        byte, children = queue.popleft()
+        out.append(byte)
+        queue.extend(children)
+    return out
+
+
+def test_level_order_by_hand_and_against_a_twin() -> None:
+    # root with octants 0 and 1, each holding one leaf in octant 0: depths 0 1 2 1 2
+    dfs = np.array([0b11, 0b1, 0, 0b1, 0], dtype=np.uint8)
+    assert octree.to_level_order(dfs).tolist() == [0b11, 0b1, 0b1, 0, 0]
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 7, 400, 3000):
+        means = rng.normal(size=(n, 3)).astype(np.float32)
+        means[: n // 3] = means[0] + 1e-3 * rng.normal(size=(n // 3, 3)).astype(np.float32)
+        tree = octree.build_octree(means, rng.uniform(1e-4, 1e-2, size=n))
+        level = octree.to_level_order(tree.occupancy)
+        assert level.tolist() == _level_order_twin(tree.occupancy.tolist())
+        status, back = octree.from_level_order(level)
+        assert status == octree.OK and np.array_equal(back, tree.occupancy)
+
+
+def test_level_order_decoder_refuses_malformed_levels() -> None:
+    def status(values: list[int]) -> int:
+        return octree.from_level_order(np.array(values, dtype=np.uint8))[0]
+
+    assert status([3, 0]) == octree.ERR_TRUNCATED  # level 1 needs two nodes
+    assert status([3, 0, 0, 0]) == octree.ERR_TRAILING
+    assert status([1] * 40 + [0]) == octree.ERR_TOO_DEEP
+    assert status([255] + [0] * 8) == octree.OK and status([]) == octree.OK
 
 
 def test_octree_decoder_refuses_malformed_trees() -> None:

@@ -38,6 +38,10 @@ __all__ = [
 
 #: Default stream layout: chosen per stream, the candidate whose zstd frame is smallest (see benchmarks/codec.py).
 AUTO_LAYOUT = None
+#: zstd level at which the candidate layouts are ranked; only the winner is compressed at level 22. On the fixtures'
+#: streams level 9 picks level 22's winner or one within 0.4 % of it, at a twentieth of the time (the dense AC
+#: stream of an unculled 143k-splat scene takes 18 s at level 22).
+CHOICE_LEVEL = 9
 #: Default framing: one zstd frame per stream (exact per-attribute sizes; see benchmarks/codec.py).
 DEFAULT_FRAME_MODE = container.PER_STREAM
 
@@ -87,8 +91,9 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
     """Encode ``scene`` (positions per Eq. 8.1 with ``cameras`` or the extent rule, the rest per Eq. 8.2).
 
     ``carry_cameras``: cameras stored in the file (as a ``cameras.json``) for the decoder to hand back.
-    ``layout``: the layout bits of every attribute stream, or :data:`AUTO_LAYOUT`: per stream, the candidate of
-    :func:`.streams.candidate_layouts` whose zstd frame is smallest (the first of equals).
+    ``layout``: the layout bits of every stream (those a stream has: :data:`.streams.LEVEL_ORDER` for the octree,
+    the others for the attributes), or :data:`AUTO_LAYOUT`: per stream, the candidate of
+    :func:`.streams.candidate_layouts` whose zstd frame at :data:`CHOICE_LEVEL` is smallest (the first of equals).
 
     Deterministic: the same scene, cameras and parameters give the same bytes, whatever the thread count.
     """
@@ -104,28 +109,31 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
         raise AssertionError("octree position outside its tolerance")
     q = quantize.quantize(scene, params, order)
     arrays = [tree.occupancy.reshape(-1, 1), (tree.leaf_counts - 1).reshape(-1, 1), *_attribute_arrays(q, params)]
-    raws, widths, layouts, frames = [], [], [], []
+    raws, widths, layouts = [], [], []
     for (name, _, signed), values in zip(container.STREAMS, arrays, strict=True):
         try:
             raw, width = streams.pack(values, 0, signed)
         except ValueError as exc:
             raise InputError(f"cannot encode the {name} attribute: {exc}") from None
-        if name == "octree":
-            choices = [0]
-        elif layout is AUTO_LAYOUT:
+        if layout is AUTO_LAYOUT:
             choices = streams.candidate_layouts(name, width)
+        elif name == "octree":
+            choices = [layout & streams.OCTREE_LAYOUT_BITS]
         else:
-            choices = [layout]
-        best = None
+            choices = [layout & streams.LAYOUT_BITS]
+        best: tuple[int, bytes, int] | None = None
         for lay in choices:
-            candidate = raw if lay == 0 else streams.pack(values, lay, signed)[0]
-            frame = entropy.compress(candidate) if frame_mode == container.PER_STREAM or len(choices) > 1 else b""
-            if best is None or len(frame) < len(best[2]):
-                best = (lay, candidate, frame)
+            if name == "octree":
+                candidate = octree.to_level_order(tree.occupancy).tobytes() if lay & streams.LEVEL_ORDER else raw
+            else:
+                candidate = raw if lay == 0 else streams.pack(values, lay, signed)[0]
+            size = len(entropy.compress(candidate, CHOICE_LEVEL)) if len(choices) > 1 else 0
+            if best is None or size < best[2]:
+                best = (lay, candidate, size)
+        assert best is not None
         raws.append(best[1])
         widths.append(width)
         layouts.append(best[0])
-        frames.append(best[2])
     header = Header(
         num_splats=scene.num_splats, num_nodes=int(tree.occupancy.shape[0]), num_leaves=tree.num_leaves,
         sh_degree=scene.sh_degree, colour_space=params.colour_space, frame_mode=frame_mode,
@@ -144,8 +152,7 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
         except ValueError as exc:
             raise InputError(f"cannot store the cameras: {exc}") from None
     try:
-        data = container.write(header, raws, cameras_json,
-                               stream_frames=frames if frame_mode == container.PER_STREAM else None)
+        data = container.write(header, raws, cameras_json)
     except ValueError as exc:
         raise InputError(f"cannot encode the scene: {exc}") from None
     decoded = quantize.dequantize(positions, q, params)
@@ -200,6 +207,10 @@ def decode(data: bytes | memoryview, name: str = "input") -> GaussianScene:
         except ValueError as exc:
             raise CorruptFileError(f"{name}: the {stream} stream: {exc}") from None
     occupancy = values[0].reshape(-1).astype(np.uint8)
+    if header.layouts[0] & streams.LEVEL_ORDER:
+        status, occupancy = octree.from_level_order(occupancy)
+        if status != octree.OK:
+            raise CorruptFileError(f"{name}: {octree.DECODE_ERRORS[status]}")
     extra = values[1].reshape(-1)
     if int(extra.sum()) + header.num_leaves != n:  # values < 2^32 and leaves < 2^30: no int64 overflow
         raise CorruptFileError(f"{name}: the octree leaves hold {int(extra.sum()) + header.num_leaves:,} splats, "

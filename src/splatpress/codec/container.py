@@ -27,7 +27,7 @@ Layout, all little-endian (``python -m splatpress info FILE`` prints it for a fi
     137     1     number of frames F (1 or S, plus 1 with cameras)
     138     2     reserved (0)
     140     2·S   per stream: value width in bytes (1, 2, 4), layout bits (1 component-major, 2 byte planes,
-                  4 sparse: see :mod:`.streams`)
+                  4 sparse; the octree's: 8 level order; see :mod:`.streams`)
     …       8·F   per frame: compressed length
     H       …     the frames, back to back, to the end of the file
 
@@ -35,7 +35,8 @@ With flag bit 1 the last frame is the cameras the scene was made from, as the by
 a little-endian u32 length (at most :data:`MAX_CAMERAS_JSON`, and at most :data:`CAMERAS_MAX_RATIO` times the
 frame beyond :data:`CAMERAS_FREE_BYTES`) and one zstd frame of that many bytes.
 
-Streams, in this order, each contiguous: octree occupancy bytes (u8, depth first), splats per leaf minus one,
+Streams, in this order, each contiguous: octree occupancy bytes (u8, depth first or level by level), splats per
+leaf minus one,
 log-scales (N × 3), opacity (N), quaternion x, y, z (N × 3), DC (N × 3), AC (N × 3(M−1)). Attribute streams are
 zigzag-coded signed integers. Element counts are never read from the file: they follow from N, the node and leaf
 counts and the SH degree, and every length is checked against the real bytes before anything is allocated. Beyond
@@ -142,15 +143,13 @@ class Header:
                 for (c, k), w, lay in zip(self.stream_shapes(), self.widths, self.layouts, strict=True)]
 
 
-def write(header: Header, raw_streams: list[bytes], cameras_json: bytes | None = None,
-          stream_frames: list[bytes] | None = None) -> bytes:
+def write(header: Header, raw_streams: list[bytes], cameras_json: bytes | None = None) -> bytes:
     """Compress ``raw_streams`` (in :data:`STREAMS` order), and the bytes of a ``cameras.json`` if given, and
-    assemble the file. ``stream_frames``: the per-stream frames of ``raw_streams`` when the caller has them already
-    (frame mode :data:`PER_STREAM`)."""
+    assemble the file."""
     if header.frame_mode == SINGLE_FRAME:
         frames = [entropy.compress(b"".join(raw_streams))]
     else:
-        frames = list(stream_frames) if stream_frames is not None else [entropy.compress(raw) for raw in raw_streams]
+        frames = [entropy.compress(raw) for raw in raw_streams]
     header.has_cameras = cameras_json is not None
     if cameras_json is not None:
         if len(cameras_json) > MAX_CAMERAS_JSON:
@@ -259,7 +258,8 @@ def read_header(data: bytes | memoryview, name: str = "input") -> Header:
     widths, layouts = [], []
     for i, (stream, _, _) in enumerate(STREAMS):
         w, lay = struct.unpack_from("<BB", view, _FIXED.size + 2 * i)
-        if w not in streams.WIDTHS or lay & ~streams.LAYOUT_BITS or (stream == "octree" and w != 1):
+        allowed = streams.OCTREE_LAYOUT_BITS if stream == "octree" else streams.LAYOUT_BITS
+        if w not in streams.WIDTHS or lay & ~allowed or (stream == "octree" and w != 1):
             raise _fail(name, f"invalid width {w} or layout {lay} of the {stream} stream")
         widths.append(w)
         layouts.append(lay)

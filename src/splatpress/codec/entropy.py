@@ -24,12 +24,13 @@ class FrameError(ValueError):
     """A zstd frame is corrupt, ends early, is followed by other bytes, or decodes to the wrong length."""
 
 
-def compress(raw: bytes) -> bytes:
-    """One zstd frame of ``raw`` at level 22 (window at most 2^20), without checksum (the container has one)."""
+def compress(raw: bytes, level: int = LEVEL) -> bytes:
+    """One zstd frame of ``raw`` at ``level`` (22 unless asked; window at most 2^20), without checksum (the
+    container has one)."""
     fixed = {"write_checksum": 0, "write_content_size": 1, "threads": 0}
-    params = zstandard.ZstdCompressionParameters.from_level(LEVEL, source_size=len(raw), **fixed)
+    params = zstandard.ZstdCompressionParameters.from_level(level, source_size=len(raw), **fixed)
     if params.window_log > WINDOW_LOG:
-        params = zstandard.ZstdCompressionParameters.from_level(LEVEL, source_size=len(raw), window_log=WINDOW_LOG,
+        params = zstandard.ZstdCompressionParameters.from_level(level, source_size=len(raw), window_log=WINDOW_LOG,
                                                                  **fixed)
     return zstandard.ZstdCompressor(compression_params=params).compress(raw)
 

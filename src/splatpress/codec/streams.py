@@ -11,6 +11,9 @@ width of 1, 2 or 4 bytes. Three layout switches, measured in ``benchmarks/codec.
   leaves most lighting coefficients at zero: zstd codes the mask and the values apart better than the mixed bytes,
   and the zero tail costs it a few bytes. The raw length stays a function of the counts alone.
 
+The octree's bytes have one switch of their own, :data:`LEVEL_ORDER`: the nodes level by level instead of depth
+first (:func:`splatpress.codec.octree.to_level_order`); the splat order stays the depth-first leaf order.
+
 The encoder picks, per stream, the layout whose zstd frame is smallest (:func:`candidate_layouts`).
 """
 
@@ -22,6 +25,8 @@ COMPONENT_MAJOR = 1
 BYTE_PLANES = 2
 SPARSE = 4
 LAYOUT_BITS = COMPONENT_MAJOR | BYTE_PLANES | SPARSE
+LEVEL_ORDER = 8
+OCTREE_LAYOUT_BITS = LEVEL_ORDER
 WIDTHS = (1, 2, 4)
 _DTYPES = {1: np.dtype("<u1"), 2: np.dtype("<u2"), 4: np.dtype("<u4")}
 
@@ -77,10 +82,10 @@ def raw_length(count: int, components: int, width: int, layout: int = 0) -> int:
 
 
 def candidate_layouts(stream: str, width: int) -> list[int]:
-    """The layouts the encoder tries for a stream (the octree's bytes are always plain; the byte-plane switch only
-    matters for values wider than a byte)."""
+    """The layouts the encoder tries for a stream (the octree's bytes depth first or level by level; the byte-plane
+    switch only matters for values wider than a byte)."""
     if stream == "octree":
-        return [0]
+        return [0, LEVEL_ORDER]
     planes = BYTE_PLANES if width > 1 else 0
     return [planes | major | sparse for sparse in (0, SPARSE) for major in (0, COMPONENT_MAJOR)]
 
