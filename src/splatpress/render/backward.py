@@ -39,7 +39,7 @@ import numpy as np
 from numba import prange
 
 from splatpress.cameras import Camera
-from splatpress.render.binning import TileBins, bin_tiles
+from splatpress.render.binning import TileBins, alpha_gate, bin_tiles
 from splatpress.render.project import COV2D_DILATION, TILE, Projection, project
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0, C1, C2, C3
@@ -51,7 +51,6 @@ _ZERO = F32(0.0)
 _ALPHA_MAX = F32(0.99)
 _ALPHA_MIN = F32(1.0 / 255.0)
 _T_STOP = F32(1e-4)
-_GATE_MARGIN = 1e-3
 TILE_PIXELS = TILE * TILE
 
 #: Columns of the per-intersection and per-splat screen-space gradient: ∂L/∂μ'x, ∂L/∂μ'y, ∂L/∂(conic a, b, c),
@@ -94,14 +93,6 @@ class Gradients:
 # ----------------------------------------------------------------------------------------------------------
 # Forward compositing that records T_N and the last contributor
 # ----------------------------------------------------------------------------------------------------------
-
-@numba.njit(cache=True, inline="always")
-def alpha_gate(opacity):
-    """An exponent below which o·exp(power) < 1/255 for certain (the renderer's conservative pre-test)."""
-    if opacity <= 0.0:
-        return F32(np.inf)
-    return F32(math.log((1.0 / 255.0) / opacity) - _GATE_MARGIN)
-
 
 @numba.njit(cache=True, inline="always")
 def tile_pixel_grid(tile, tiles_x, width, height, pxs, pys, inside):

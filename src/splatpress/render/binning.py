@@ -1,20 +1,31 @@
 """Tile binning and depth ordering (DESIGN §3).
 
-Every drawn splat is listed in each 16×16 tile of its rectangle; within a tile the list is in ascending view-space
-depth, ties broken by splat index — the order the reference rasterizer's stable radix sort on (tile, depth) keys
-produces. The lists are built by a parallel counting sort over depth-sorted chunks, so the result does not depend
-on the number of threads.
+Every drawn splat is listed in each 16×16 tile of its rectangle that it can reach; within a tile the list is in
+ascending view-space depth, ties broken by splat index — the order the reference rasterizer's stable radix sort on
+(tile, depth) keys produces. The lists are built by a parallel counting sort over depth-sorted chunks, so the
+result does not depend on the number of threads.
+
+"Can reach": the reference lists a splat in every tile of the square of side 2·ceil(3σ_max) around its mean, but
+composites it only where α = o·exp(power) ≥ 1/255. On the trained fixtures about half of those tiles hold no such
+pixel (the square's corners, the sides of elongated splats, faint splats whose 1/255 ellipse is smaller than 3σ).
+:func:`tile_range` first cuts the rectangle to the bounding box of the ellipse where α can reach 1/255; on boxes of
+at least 2×2 tiles, :func:`reaches_tile` then drops a tile when the exponent's maximum over the tile's pixel
+rectangle (a concave quadratic, so the maximum is at the mean or on an edge) is below the compositor's α ≥ 1/255
+gate by more than float32 rounding can move a pixel's exponent. Such a splat is skipped at every pixel of the tile
+by the reference as well, so images, transmittances, stop indices, contributions and gradients are unchanged; only
+the work goes down.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 from numba import prange
 
-from splatpress.render.project import Projection
+from splatpress.render.project import TILE, Projection
 
 
 @dataclass
@@ -37,8 +48,106 @@ class TileBins:
         return int(self.ids.shape[0])
 
 
+_GATE_MARGIN = 1e-3  # exponent slack of the α ≥ 1/255 pre-test; far above float32 rounding, so it is exact
+
+
+@numba.njit(cache=True)
+def alpha_gate(opacity: float) -> np.float32:
+    """An exponent below which o·exp(power) < 1/255 for certain (conservative by ``_GATE_MARGIN``): the
+    compositors' pre-test and :func:`reaches_tile`'s threshold."""
+    if opacity <= 0.0:
+        return np.float32(np.inf)
+    return np.float32(math.log((1.0 / 255.0) / opacity) - _GATE_MARGIN)
+
+
 @numba.njit(parallel=True, cache=True)
-def _bin_kernel(order, rects, tiles_x, n_tiles, n_chunks, lanes):
+def alpha_gates(opacities: np.ndarray) -> np.ndarray:
+    out = np.empty(opacities.shape[0], np.float32)
+    for i in prange(opacities.shape[0]):
+        out[i] = alpha_gate(opacities[i])
+    return out
+
+
+#: Relative slack for float32 rounding of a pixel's exponent: the compositor's −½(a·dx² + c·dy²) − b·dx·dy takes
+#: about six float32 roundings (≤ 4·10⁻⁷ of a·dx² + c·dy², which bounds every term), so 10⁻⁶ of that bound is ample.
+_ROUNDING_SLACK = 1e-6
+
+
+@numba.njit(cache=True, inline="always")
+def _edge_max(fixed, lo, hi, p, q, r):
+    """max over t in [lo, hi] of −½(p·fixed² + r·t²) − q·fixed·t (r > 0): at the clamped stationary point."""
+    t = min(max(-q * fixed / r, lo), hi)
+    return -0.5 * (p * fixed * fixed + r * t * t) - q * fixed * t
+
+
+@numba.njit(cache=True, inline="always")
+def reaches_tile(mx, my, ca, cb, cc, gate, x0, y0, x1, y1):
+    """Whether some pixel (px, py) with x0 ≤ px ≤ x1, y0 ≤ py ≤ y1 can have an exponent ≥ ``gate``
+    (conservative: False only when none can, after float32 rounding)."""
+    a = float(ca)
+    b = float(cb)
+    c = float(cc)
+    if not (a > 0.0 and c > 0.0 and a * c > b * b):
+        return True  # not a proper ellipse (never from a projection): keep, the compositor decides
+    dxl = float(mx) - x1  # dx = mx − px ranges over [dxl, dxh]
+    dxh = float(mx) - x0
+    dyl = float(my) - y1
+    dyh = float(my) - y0
+    if dxl <= 0.0 <= dxh and dyl <= 0.0 <= dyh:
+        return True  # the mean is inside: the maximum is 0
+    best = max(_edge_max(dxl, dyl, dyh, a, b, c), _edge_max(dxh, dyl, dyh, a, b, c),
+               _edge_max(dyl, dxl, dxh, c, b, a), _edge_max(dyh, dxl, dxh, c, b, a))
+    dx = max(-dxl, dxh)
+    dy = max(-dyl, dyh)
+    return best >= float(gate) - _ROUNDING_SLACK * (a * dx * dx + c * dy * dy)
+
+
+@numba.njit(cache=True, inline="always")
+def tile_range(mx, my, ca, cb, cc, gate, rx0, ry0, rx1, ry1):
+    """The reference's tile rectangle [rx0, rx1) × [ry0, ry1) cut to the bounding box of the ellipse where the
+    exponent can reach ``gate`` (after float32 rounding): half-widths sqrt(−2·g·Σ_xx), sqrt(−2·g·Σ_yy), Σ the
+    2D covariance (the conic's inverse), g the gate lowered by the rounding slack of :func:`reaches_tile`."""
+    a = float(ca)
+    b = float(cb)
+    c = float(cc)
+    det = a * c - b * b
+    g = float(gate)
+    if not (a > 0.0 and c > 0.0 and det > 0.0) or not g < 0.0:
+        if g >= 0.0 and a > 0.0 and c > 0.0 and det > 0.0:
+            return rx0, ry0, rx0, ry0  # exponent ≤ 0 < gate everywhere: the splat is never composited
+        return rx0, ry0, rx1, ry1
+    sxx = c / det
+    syy = a / det
+    hx2 = -2.0 * g * sxx
+    hy2 = -2.0 * g * syy
+    g -= 2.0 * _ROUNDING_SLACK * (a * hx2 + c * hy2)  # the slack at the box's edge, with room to spare
+    hx = math.sqrt(-2.0 * g * sxx) + 1e-3
+    hy = math.sqrt(-2.0 * g * syy) + 1e-3
+    tx0 = max(rx0, int(math.floor(max(float(mx) - hx, rx0 * TILE) / TILE)))
+    tx1 = min(rx1, int(math.floor(min(float(mx) + hx, rx1 * TILE) / TILE)) + 1)
+    ty0 = max(ry0, int(math.floor(max(float(my) - hy, ry0 * TILE) / TILE)))
+    ty1 = min(ry1, int(math.floor(min(float(my) + hy, ry1 * TILE) / TILE)) + 1)
+    return tx0, ty0, max(tx0, tx1), max(ty0, ty1)
+
+
+@numba.njit(cache=True, inline="always")
+def _reaches(i, tx, ty, means2d, conics, gates, width, height):
+    x0 = tx * TILE
+    y0 = ty * TILE
+    return reaches_tile(means2d[i, 0], means2d[i, 1], conics[i, 0], conics[i, 1], conics[i, 2], gates[i],
+                        float(x0), float(y0), float(min(x0 + TILE, width) - 1), float(min(y0 + TILE, height) - 1))
+
+
+@numba.njit(cache=True, inline="always")
+def _splat_tiles(i, rects, means2d, conics, gates, prune):
+    if not prune:
+        return rects[i, 0], rects[i, 1], rects[i, 2], rects[i, 3]
+    return tile_range(means2d[i, 0], means2d[i, 1], conics[i, 0], conics[i, 1], conics[i, 2], gates[i],
+                      rects[i, 0], rects[i, 1], rects[i, 2], rects[i, 3])
+
+
+@numba.njit(parallel=True, cache=True)
+def _bin_kernel(order, rects, means2d, conics, gates, width, height, tiles_x, n_tiles, n_chunks, lanes, prune):
     # chunks are dealt round-robin to the lanes (one per thread): near splats, first in depth order, cover
     # more tiles, so contiguous blocks of chunks would load the first thread most
     n = order.shape[0]
@@ -48,9 +157,12 @@ def _bin_kernel(order, rects, tiles_x, n_tiles, n_chunks, lanes):
         for ci in range(lane, n_chunks, lanes):
             for k in range(ci * chunk, min(n, (ci + 1) * chunk)):
                 i = order[k]
-                for ty in range(rects[i, 1], rects[i, 3]):
-                    for tx in range(rects[i, 0], rects[i, 2]):
-                        counts[ci, ty * tiles_x + tx] += 1
+                tx0, ty0, tx1, ty1 = _splat_tiles(i, rects, means2d, conics, gates, prune)
+                test = prune and tx1 - tx0 > 1 and ty1 - ty0 > 1
+                for ty in range(ty0, ty1):
+                    for tx in range(tx0, tx1):
+                        if not test or _reaches(i, tx, ty, means2d, conics, gates, width, height):
+                            counts[ci, ty * tiles_x + tx] += 1
     offsets = np.empty(n_tiles + 1, np.int64)
     starts = np.empty((n_chunks, n_tiles), np.int64)
     running = 0
@@ -67,8 +179,12 @@ def _bin_kernel(order, rects, tiles_x, n_tiles, n_chunks, lanes):
             pos = starts[ci]
             for k in range(ci * chunk, min(n, (ci + 1) * chunk)):
                 i = order[k]
-                for ty in range(rects[i, 1], rects[i, 3]):
-                    for tx in range(rects[i, 0], rects[i, 2]):
+                tx0, ty0, tx1, ty1 = _splat_tiles(i, rects, means2d, conics, gates, prune)
+                test = prune and tx1 - tx0 > 1 and ty1 - ty0 > 1
+                for ty in range(ty0, ty1):
+                    for tx in range(tx0, tx1):
+                        if test and not _reaches(i, tx, ty, means2d, conics, gates, width, height):
+                            continue
                         tile = ty * tiles_x + tx
                         ids[pos[tile]] = i
                         ranks[pos[tile]] = k
@@ -88,10 +204,12 @@ def depth_order(proj: Projection) -> np.ndarray:
     return (keys & np.uint64(0xFFFFFFFF)).astype(np.int32)
 
 
-def bin_tiles(proj: Projection, n_chunks: int = 32) -> TileBins:
-    """Build the depth-ordered splat list of every tile (the same lists for any thread count)."""
+def bin_tiles(proj: Projection, n_chunks: int = 32, prune: bool = True) -> TileBins:
+    """Build the depth-ordered splat list of every tile (the same lists for any thread count). ``prune=False``
+    keeps the tiles a splat cannot reach (the reference's lists; for comparison)."""
     order = depth_order(proj)
     tiles_x, tiles_y = proj.tiles_x, proj.tiles_y
-    offsets, ids, ranks = _bin_kernel(order, proj.rects, tiles_x, tiles_x * tiles_y, max(1, n_chunks),
-                                      numba.get_num_threads())
+    gates = alpha_gates(proj.opacities)
+    offsets, ids, ranks = _bin_kernel(order, proj.rects, proj.means2d, proj.conics, gates, proj.width, proj.height,
+                                      tiles_x, tiles_x * tiles_y, max(1, n_chunks), numba.get_num_threads(), prune)
     return TileBins(offsets, ids, ranks, order, tiles_x, tiles_y)

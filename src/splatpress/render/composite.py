@@ -18,7 +18,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from splatpress.render.binning import TileBins
+from splatpress.render.binning import TileBins, alpha_gate
 from splatpress.render.project import TILE, Projection
 
 F32 = np.float32
@@ -28,17 +28,6 @@ _ZERO = F32(0.0)
 _ALPHA_MAX = F32(0.99)
 _ALPHA_MIN = F32(1.0 / 255.0)
 _T_STOP = F32(1e-4)
-_GATE_MARGIN = 1e-3  # exponent slack of the α ≥ 1/255 pre-test; far above float32 rounding, so it is exact
-
-
-@numba.njit(cache=True)
-def alpha_gate(opacity: float) -> np.float32:
-    """An exponent below which o·exp(power) < 1/255 for certain (conservative by ``_GATE_MARGIN``)."""
-    if opacity <= 0.0:
-        return F32(np.inf)
-    return F32(math.log((1.0 / 255.0) / opacity) - _GATE_MARGIN)
-
-
 # columns of the packed, depth-ordered splat table the compositor reads
 P_MX, P_MY, P_CA, P_CB, P_CC, P_OP, P_GATE, P_R, P_G, P_B, P_Z = range(11)
 PACK_COLUMNS = 16  # a 64-byte row
