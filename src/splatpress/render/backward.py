@@ -39,7 +39,7 @@ import numpy as np
 from numba import prange
 
 from splatpress.cameras import Camera
-from splatpress.render.binning import TileBins, alpha_gate, bin_tiles
+from splatpress.render.binning import TileBins, alpha_gate, balanced_tile_order, bin_tiles
 from splatpress.render.project import COV2D_DILATION, TILE, Projection, project
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0, C1, C2, C3
@@ -105,11 +105,6 @@ def tile_pixel_grid(tile, tiles_x, width, height, pxs, pys, inside):
         pxs[p] = F32(x0 + lx)
         pys[p] = F32(y0 + ly)
         inside[p] = (x0 + lx < width) and (y0 + ly < height)
-
-
-def balanced_tile_order(bins: TileBins) -> np.ndarray:
-    """Tiles in descending list length (stable), so dynamic scheduling starts with the heaviest work."""
-    return np.argsort(-np.diff(bins.offsets), kind="stable").astype(np.int64)
 
 
 _RHO_SLACK = 1e-3  # added to the ellipse's level: float32 rounding of power is < 1e-5 here, so no pixel is missed

@@ -192,6 +192,12 @@ def _bin_kernel(order, rects, means2d, conics, gates, width, height, tiles_x, n_
     return offsets, ids, ranks
 
 
+def balanced_tile_order(bins: TileBins) -> np.ndarray:
+    """Tiles in descending list length (stable): dealt round-robin to the threads, or scheduled dynamically, the
+    heaviest work starts first and the threads finish together."""
+    return np.argsort(-np.diff(bins.offsets), kind="stable").astype(np.int64)
+
+
 def depth_order(proj: Projection) -> np.ndarray:
     """Indices of the drawn splats in ascending depth, ties by index (the order of a stable sort).
 

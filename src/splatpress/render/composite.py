@@ -18,7 +18,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from splatpress.render.binning import TileBins, alpha_gate
+from splatpress.render.binning import TileBins, alpha_gate, balanced_tile_order
 from splatpress.render.project import TILE, Projection
 
 F32 = np.float32
@@ -173,12 +173,6 @@ def _composite_kernel(
                 tile, offsets, ranks, pack, width, height, tiles_x, background, want_depth, out_rgb, out_alpha,
                 out_depth,
             )
-
-
-def balanced_tile_order(bins: TileBins) -> np.ndarray:
-    """Tiles in descending list length (stable): dealt round-robin to the threads, this balances their work."""
-    lengths = np.diff(bins.offsets)
-    return np.argsort(-lengths, kind="stable").astype(np.int64)
 
 
 def composite(
