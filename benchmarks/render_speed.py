@@ -5,7 +5,9 @@ Two scenes, measured in the same run:
 - a generated 500,000-splat scene (the example's geometry, denser) at 1280×720.
 
 Thread counts are interleaved frame by frame (1, 2, 1, 2, …) and each frame's best time over the repeats is
-kept, so a noisy neighbour hurts both counts alike. Run: ``python benchmarks/render_speed.py [--repeats 5]``.
+kept, so a noisy neighbour hurts both counts alike. The last column renders the same frames from the reference's
+unpruned tile lists (2 threads): the same images, with every splat in every tile of its rectangle evaluated.
+Run: ``python benchmarks/render_speed.py [--repeats 5]``.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from tqdm import tqdm
 
 from splatpress.cameras import orbit_cameras
 from splatpress.example import example_cameras, example_scene
-from splatpress.render import render
+from splatpress.render import bin_tiles, composite, project, render
 from splatpress.scene import GaussianScene, read_ply
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,17 +61,31 @@ def orbit_for(scene: GaussianScene, count: int, width: int, height: int):
     return orbit_cameras(centre, 2.0 * extent, count, width, height, math.radians(60), math.radians(20))
 
 
+def render_full_lists(scene: GaussianScene, camera) -> int:
+    """A frame from the reference's tile lists (every tile of each splat's rectangle, no pruning): the same image;
+    returns the splat-pixel evaluations."""
+    proj = project(scene, camera)
+    return composite(proj, bin_tiles(proj, prune=False))[3]
+
+
 def measure(scene: GaussianScene, cameras, repeats: int, label: str) -> dict:
-    """Per frame, the best time over ``repeats`` interleaved rounds at 1 and at 2 threads; then the means."""
+    """Per frame, the best time over ``repeats`` interleaved rounds at 1 and at 2 threads (and, at 2 threads, from
+    the reference's unpruned tile lists); then the means."""
     render(scene, cameras[0])  # compile / warm up
-    times = {1: np.full(len(cameras), math.inf), 2: np.full(len(cameras), math.inf)}
+    render_full_lists(scene, cameras[0])
+    times = {1: np.full(len(cameras), math.inf), 2: np.full(len(cameras), math.inf),
+             "full": np.full(len(cameras), math.inf)}
     evals = np.zeros(len(cameras))
+    evals_full = np.zeros(len(cameras))
     for _ in tqdm(range(repeats), desc=label, unit="round"):
         for c, cam in enumerate(cameras):
-            for threads in (1, 2):
-                numba.set_num_threads(threads)
+            for threads in (1, 2, "full"):
+                numba.set_num_threads(2 if threads == "full" else threads)
                 start = time.perf_counter()
-                evals[c] = render(scene, cam).evaluations
+                if threads == "full":
+                    evals_full[c] = render_full_lists(scene, cam)
+                else:
+                    evals[c] = render(scene, cam).evaluations
                 times[threads][c] = min(times[threads][c], time.perf_counter() - start)
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     best = {k: float(v.mean()) for k, v in times.items()}
@@ -78,6 +94,8 @@ def measure(scene: GaussianScene, cameras, repeats: int, label: str) -> dict:
     return {
         "scene": label,
         "splats": scene.num_splats,
+        "ms_full_lists_2t": best["full"] * 1000,
+        "evals_full_lists": float(evals_full.mean()),
         "pixels": pixels,
         "ms_1t": best[1] * 1000,
         "ms_2t": best[2] * 1000,
@@ -105,12 +123,12 @@ def main() -> None:
     print()
     print(f"machine ceiling: a trivially parallel loop runs {ceiling:.2f}x faster on 2 threads than on 1")
     print("| scene | splats | pixels | ms/frame 1T | ms/frame 2T | evals/frame | M evals/s 1T | M evals/s/core 2T "
-          "| speedup 2T/1T |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "| speedup 2T/1T | unpruned lists: ms/frame 2T, evals/frame |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(f"| {r['scene']} | {r['splats']:,} | {r['pixels']:,} | {r['ms_1t']:.1f} | {r['ms_2t']:.1f} | "
               f"{r['evals_per_frame'] / 1e6:.1f} M | {r['meval_per_s_1t']:.0f} | {r['meval_per_s_2t'] / 2:.0f} | "
-              f"{r['speedup']:.2f}x |")
+              f"{r['speedup']:.2f}x | {r['ms_full_lists_2t']:.1f}, {r['evals_full_lists'] / 1e6:.1f} M |")
 
 
 if __name__ == "__main__":
