@@ -146,23 +146,40 @@ def _splat_tiles(i, rects, means2d, conics, gates, prune):
                       rects[i, 0], rects[i, 1], rects[i, 2], rects[i, 3])
 
 
+_MASK_TILES = 64  # boxes of up to this many tiles keep their reached tiles as a bit mask between the two passes
+
+
 @numba.njit(parallel=True, cache=True)
 def _bin_kernel(order, rects, means2d, conics, gates, width, height, tiles_x, n_tiles, n_chunks, lanes, prune):
     # chunks are dealt round-robin to the lanes (one per thread): near splats, first in depth order, cover
-    # more tiles, so contiguous blocks of chunks would load the first thread most
+    # more tiles, so contiguous blocks of chunks would load the first thread most. The counting pass keeps each
+    # splat's tile box and, for boxes of up to 64 tiles, the mask of the tiles it reaches, so the filling pass
+    # tests no tile twice.
     n = order.shape[0]
     chunk = (n + n_chunks - 1) // n_chunks
     counts = np.zeros((n_chunks, n_tiles), np.int64)
+    box = np.empty((n, 4), np.int32)
+    masks = np.empty(n, np.uint64)
     for lane in prange(lanes):
         for ci in range(lane, n_chunks, lanes):
             for k in range(ci * chunk, min(n, (ci + 1) * chunk)):
                 i = order[k]
                 tx0, ty0, tx1, ty1 = _splat_tiles(i, rects, means2d, conics, gates, prune)
+                box[k, 0] = tx0
+                box[k, 1] = ty0
+                box[k, 2] = tx1
+                box[k, 3] = ty1
                 test = prune and tx1 - tx0 > 1 and ty1 - ty0 > 1
+                w = tx1 - tx0
+                mask = np.uint64(0)
                 for ty in range(ty0, ty1):
                     for tx in range(tx0, tx1):
                         if not test or _reaches(i, tx, ty, means2d, conics, gates, width, height):
                             counts[ci, ty * tiles_x + tx] += 1
+                            b = (ty - ty0) * w + (tx - tx0)
+                            if b < _MASK_TILES:
+                                mask |= np.uint64(1) << np.uint64(b)
+                masks[k] = mask
     offsets = np.empty(n_tiles + 1, np.int64)
     starts = np.empty((n_chunks, n_tiles), np.int64)
     running = 0
@@ -179,11 +196,20 @@ def _bin_kernel(order, rects, means2d, conics, gates, width, height, tiles_x, n_
             pos = starts[ci]
             for k in range(ci * chunk, min(n, (ci + 1) * chunk)):
                 i = order[k]
-                tx0, ty0, tx1, ty1 = _splat_tiles(i, rects, means2d, conics, gates, prune)
+                tx0 = box[k, 0]
+                ty0 = box[k, 1]
+                tx1 = box[k, 2]
+                ty1 = box[k, 3]
+                w = tx1 - tx0
+                small = w * (ty1 - ty0) <= _MASK_TILES
                 test = prune and tx1 - tx0 > 1 and ty1 - ty0 > 1
+                mask = masks[k]
                 for ty in range(ty0, ty1):
                     for tx in range(tx0, tx1):
-                        if test and not _reaches(i, tx, ty, means2d, conics, gates, width, height):
+                        if small:
+                            if not (mask >> np.uint64((ty - ty0) * w + (tx - tx0))) & np.uint64(1):
+                                continue
+                        elif test and not _reaches(i, tx, ty, means2d, conics, gates, width, height):
                             continue
                         tile = ty * tiles_x + tx
                         ids[pos[tile]] = i
