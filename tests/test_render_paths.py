@@ -42,3 +42,21 @@ def test_any_lane_count_is_identical(scene_and_camera) -> None:
         numba.set_num_threads(before)
     assert images[0].tobytes() == images[1].tobytes()
     assert np.isfinite(images[0]).all() and images[0].max() > 0.1
+
+
+def test_reused_tile_table_is_identical(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The per-thread table that large frames pack into is reused from frame to frame: a frame rendered after a
+    larger and after a smaller one, or into fresh memory, is the same."""
+    monkeypatch.setattr(composite_module, "GATHER_MIN_BYTES", 0)  # every frame takes the tile-list table
+    scene = example_scene(6000, seed=3)
+    small, big = example_cameras(4, 64, 48)[2], example_cameras(4, 160, 120)[1]
+    first = render(scene, small)
+    render(scene, big)
+    after_big = render(scene, small)
+    monkeypatch.setattr(composite_module, "SCRATCH_MAX_BYTES", 0)  # no reuse: fresh memory every frame
+    fresh = render(scene, small)
+    big_fresh = render(scene, big)
+    monkeypatch.setattr(composite_module, "SCRATCH_MAX_BYTES", 1 << 29)
+    big_after_small = render(scene, big)
+    assert first.rgb.tobytes() == after_big.rgb.tobytes() == fresh.rgb.tobytes()
+    assert big_fresh.rgb.tobytes() == big_after_small.rgb.tobytes()

@@ -13,6 +13,7 @@ same operation order. Tiles are independent, so any thread count gives the same 
 from __future__ import annotations
 
 import math
+import threading
 
 import numba
 import numpy as np
@@ -37,8 +38,15 @@ PACK_COLUMNS = 16  # a 64-byte row
 def pack_splats(order, means2d, conics, opacities, colors, depths):
     """One row of screen-space data per entry of ``order``: the drawn splats in depth order, or every tile-list
     entry (then each tile reads one contiguous block)."""
+    pack = np.zeros((order.shape[0], PACK_COLUMNS), np.float32)
+    pack_into(pack, order, means2d, conics, opacities, colors, depths)
+    return pack
+
+
+@numba.njit(parallel=True, cache=True)
+def pack_into(pack, order, means2d, conics, opacities, colors, depths):
+    """:func:`pack_splats` into the first ``len(order)`` rows of ``pack`` (columns past ``P_Z`` untouched)."""
     n = order.shape[0]
-    pack = np.zeros((n, PACK_COLUMNS), np.float32)
     for k in prange(n):
         i = order[k]
         pack[k, P_MX] = means2d[i, 0]
@@ -52,7 +60,25 @@ def pack_splats(order, means2d, conics, opacities, colors, depths):
         pack[k, P_G] = colors[i, 1]
         pack[k, P_B] = colors[i, 2]
         pack[k, P_Z] = depths[i]
-    return pack
+
+
+#: Tile-list tables up to this size are kept per thread between frames (:func:`_scratch_table`).
+SCRATCH_MAX_BYTES = 1 << 29
+_scratch = threading.local()
+
+
+def _scratch_table(rows: int) -> np.ndarray:
+    """A (rows, PACK_COLUMNS) float32 table reused by the calling thread from frame to frame. A fresh allocation
+    this large is mapped anew and zero-filled page by page on first touch, every frame: on a 500k-splat frame at
+    1280×720 (65 MB of table) packing took 55–73 ms into fresh memory and 19 ms into a reused table on 2 threads.
+    Tables past :data:`SCRATCH_MAX_BYTES` are not kept."""
+    if rows * PACK_COLUMNS * 4 > SCRATCH_MAX_BYTES:
+        return np.empty((rows, PACK_COLUMNS), np.float32)
+    table = getattr(_scratch, "table", None)
+    if table is None or table.shape[0] < rows:
+        table = np.empty((min(rows + rows // 4, SCRATCH_MAX_BYTES // (PACK_COLUMNS * 4)), PACK_COLUMNS), np.float32)
+        _scratch.table = table
+    return table[:rows]
 
 
 # Above this size the depth-ordered splat table no longer stays in a core's cache, and copying it into tile-list
@@ -190,7 +216,8 @@ def composite(
     rows = bins.ranks
     if bins.order.shape[0] * PACK_COLUMNS * 4 > GATHER_MIN_BYTES:
         # one row per tile-list entry, packed straight from the projection in one pass
-        pack = pack_splats(bins.ids, proj.means2d, proj.conics, proj.opacities, proj.colors, proj.depths)
+        pack = _scratch_table(bins.num_intersections)
+        pack_into(pack, bins.ids, proj.means2d, proj.conics, proj.opacities, proj.colors, proj.depths)
         rows = np.arange(bins.num_intersections, dtype=np.int32)
     else:
         pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, proj.colors, proj.depths)
