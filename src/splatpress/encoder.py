@@ -157,8 +157,8 @@ def compress_scene(scene: GaussianScene, references: Sequence[tuple[Camera, np.n
             current, colour = fit_colours(current, references, settings.objective, progress=progress)
             current = round_trip(current, params, ("dc",))
             report.final_colour_compensation = asdict(colour) | {"gain_db": colour.gain_db}
-            label = ("final colour compensation, DC quantized" + (f" ({colour.iterations} CG iterations)"
-                                                                  if colour.accepted else " (not kept)"))
+            label = "final colour compensation" + (f" ({colour.iterations} CG it.)" if colour.accepted
+                                                    else " (not kept)")
         elif name == "quantize":
             current = round_trip(current, params, ("scale", "opacity", "rotation"))
             label = "quantize scale, opacity, rotation"
