@@ -17,7 +17,8 @@ bits per splat are over the input's splat count (so culling shows as fewer bits)
 held-out test views (every 8th image, ``resolution=2``) of the decoded scene, rendered by splatpress. Encode and
 decode times are wall seconds of the whole command (process start and file I/O included), on a shared machine.
 
-Writes ``DIR/table.md``, ``DIR/results.json`` and ``DIR/rd_<fixture>.png`` (x: file size, log scale; y: test PSNR).
+Writes ``DIR/table.md``, ``DIR/results.json`` and ``DIR/rd_<fixture>.png`` (x: file size, log scale; y: test PSNR;
+splatpress's curve is the best PSNR of its points at each size or less).
 Run: ``python benchmarks/compare_formats.py [--only fox] [--out DIR] [--preprocessed fox=/path/culled.ply]``.
 
 SOG's SH k-means (a 64K palette for these 110K–143K splat scenes) on Mesa's lavapipe took 15–18 min per iteration
@@ -447,10 +448,19 @@ def rd_plot(rows: list[Row], path: Path, title: str) -> None:
                     else [(p[0], p[1] - q), (p[0] + q, p[1] + r), (p[0] - q, p[1] + r)])
             d.polygon(poly, fill=fill if fill else "white", outline=c, width=2)
 
-    spl = sorted((r for r in pts if r.family == "splatpress" and not r.preprocessed), key=lambda r: r.bytes)
-    for a, b in zip(spl, spl[1:], strict=False):
-        d.line([*px(math.log10(a.bytes), a.psnr), *px(math.log10(b.bytes), b.psnr)], fill=COLOURS["splatpress"],
-               width=3)
+    # splatpress's rate-distortion curve: the best PSNR of its points at each file size or less (a staircase
+    # through the points no other splatpress point beats in both size and PSNR), drawn to the plot's right edge
+    frontier: list[Row] = []
+    for r in sorted((r for r in pts if r.family == "splatpress"), key=lambda r: (r.bytes, -r.psnr)):
+        if not frontier or r.psnr > frontier[-1].psnr:
+            frontier.append(r)
+    for i, a in enumerate(frontier):
+        xa, ya = px(math.log10(a.bytes), a.psnr)
+        xb = px(math.log10(frontier[i + 1].bytes), a.psnr)[0] if i + 1 < len(frontier) else w - right
+        d.line([xa, ya, xb, ya], fill=COLOURS["splatpress"], width=3)
+        if i + 1 < len(frontier):
+            d.line([xb, ya, *px(math.log10(frontier[i + 1].bytes), frontier[i + 1].psnr)],
+                   fill=COLOURS["splatpress"], width=3)
     for r in pts:
         if r.preprocessed:
             plain = next((q for q in pts if q.family == r.family and not q.preprocessed), None)
@@ -488,6 +498,11 @@ def rd_plot(rows: list[Row], path: Path, title: str) -> None:
         marker((w - right + 24, ly + 8), "splatpress", True)
         d.text((w - right + 38, ly + 8), "hollow: after splatpress", fill=(0, 0, 0), font=f_small, anchor="lm")
         d.text((w - right + 38, ly + 24), "cull + compaction", fill=(0, 0, 0), font=f_small, anchor="lm")
+        ly += 48
+    if frontier:
+        d.line([w - right + 14, ly + 8, w - right + 34, ly + 8], fill=COLOURS["splatpress"], width=3)
+        d.text((w - right + 38, ly + 8), "splatpress: best PSNR", fill=(0, 0, 0), font=f_small, anchor="lm")
+        d.text((w - right + 38, ly + 24), "at this size or less", fill=(0, 0, 0), font=f_small, anchor="lm")
     path.parent.mkdir(parents=True, exist_ok=True)
     img.save(path)
 
