@@ -8,7 +8,15 @@ import pytest
 from conftest import make_cameras, make_scene
 
 from splatpress.example import example_cameras, example_scene
-from splatpress.render.binning import TileBins, alpha_gate, bin_tiles, depth_order, reaches_tile, tile_range
+from splatpress.render.binning import (
+    TileBins,
+    alpha_gate,
+    alpha_gates,
+    bin_tiles,
+    depth_order,
+    reaches_tile,
+    tile_range,
+)
 from splatpress.render.composite import composite
 from splatpress.render.project import TILE, project
 
@@ -50,7 +58,7 @@ def bins_from_lists(lists: dict[int, list[int]], proj) -> TileBins:
     ids = [i for t in range(n_tiles) for i in lists.get(t, [])]
     offsets = np.cumsum([0] + [len(lists.get(t, [])) for t in range(n_tiles)]).astype(np.int64)
     return TileBins(offsets, np.array(ids, np.int32), np.array([rank[i] for i in ids], np.int32), order,
-                    proj.tiles_x, proj.tiles_y)
+                    proj.tiles_x, proj.tiles_y, alpha_gates(proj.opacities))
 
 
 CASES = [("random", name) for name in ("orbit_000", "offcentre", "closeup")] + [("example", "1")]

@@ -171,7 +171,8 @@ def camera_contribution(scene: GaussianScene, camera: Camera) -> np.ndarray:
     reduction order), without its reference image and its removal bookkeeping."""
     proj = project(scene, camera)
     bins = bin_tiles(proj)
-    pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, proj.colors, proj.depths)
+    pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors,
+                       proj.depths)
     contrib_int = np.zeros(bins.num_intersections, np.float64)
     _contribution_kernel(balanced_tile_order(bins), bins.offsets, bins.ranks, pack, camera.width, camera.height,
                          bins.tiles_x, contrib_int, numba.get_num_threads())

@@ -357,7 +357,7 @@ def score_camera(scene: GaussianScene, camera: Camera, image: np.ndarray, exact:
     bg = np.zeros(3) if background is None else np.asarray(background, np.float64).reshape(3)
     proj = project(scene, camera)
     bins = bin_tiles(proj)
-    pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, proj.colors, proj.depths)
+    pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors, proj.depths)
     n_int = bins.num_intersections
     contrib_int = np.zeros(n_int, np.float64)
     dse_int = np.zeros(n_int, np.float64)

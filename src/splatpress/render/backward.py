@@ -39,7 +39,7 @@ import numpy as np
 from numba import prange
 
 from splatpress.cameras import Camera
-from splatpress.render.binning import TileBins, alpha_gate, balanced_tile_order, bin_tiles
+from splatpress.render.binning import TileBins, balanced_tile_order, bin_tiles
 from splatpress.render.project import COV2D_DILATION, TILE, Projection, project
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0, C1, C2, C3
@@ -166,7 +166,7 @@ RECORD_COLUMNS = 10
 
 
 @numba.njit(parallel=True, cache=True)
-def _gather_kernel(offsets, ids, means2d, conics, opacities, colors, out):
+def _gather_kernel(offsets, ids, means2d, conics, opacities, gates, colors, out):
     """out[j] = the splat record of intersection j: the compositing loops then read memory in order instead
     of jumping between splats (the lists are in depth order, the splats in storage order)."""
     for tile in prange(offsets.shape[0] - 1):
@@ -181,7 +181,7 @@ def _gather_kernel(offsets, ids, means2d, conics, opacities, colors, out):
             out[j, 6] = colors[i, 0]
             out[j, 7] = colors[i, 1]
             out[j, 8] = colors[i, 2]
-            out[j, 9] = alpha_gate(opacities[i])
+            out[j, 9] = gates[i]
 
 
 @numba.njit(parallel=True, cache=True)
@@ -297,7 +297,8 @@ def forward(
     n_contrib = np.empty((h, w), np.int32)
     order = balanced_tile_order(bins)
     records = np.empty((bins.num_intersections, RECORD_COLUMNS), np.float32)
-    _gather_kernel(bins.offsets, bins.ids, proj.means2d, proj.conics, proj.opacities, proj.colors, records)
+    _gather_kernel(bins.offsets, bins.ids, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors,
+                   records)
     with numba.parallel_chunksize(1):
         _forward_kernel(order, bins.offsets, records, w, h, bins.tiles_x, bg, rgb, final_t, n_contrib)
     return ForwardState(proj, bins, order, records, rgb, final_t, n_contrib, bg, camera, degree)

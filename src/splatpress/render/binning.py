@@ -33,7 +33,8 @@ class TileBins:
     """Per-tile splat lists: tile ``t`` draws ``ids[offsets[t]:offsets[t + 1]]`` front to back.
 
     ``order`` holds the drawn splats in depth order and ``ranks`` the same lists as positions in ``order``
-    (``ids == order[ranks]``): kernels that gather splat data into depth order read it with ``ranks``.
+    (``ids == order[ranks]``): kernels that gather splat data into depth order read it with ``ranks``. ``gates``
+    is every splat's :func:`alpha_gate`, computed once per frame for the binning and the compositors.
     """
 
     offsets: np.ndarray  # (tiles + 1,) int64
@@ -42,6 +43,7 @@ class TileBins:
     order: np.ndarray  # (drawn,) int32 splat indices in depth order
     tiles_x: int
     tiles_y: int
+    gates: np.ndarray  # (N,) float32 alpha_gate of every splat
 
     @property
     def num_intersections(self) -> int:
@@ -113,9 +115,9 @@ def tile_range(mx, my, ca, cb, cc, gate, rx0, ry0, rx1, ry1):
     det = a * c - b * b
     g = float(gate)
     if not (a > 0.0 and c > 0.0 and det > 0.0) or not g < 0.0:
-        if g >= 0.0 and a > 0.0 and c > 0.0 and det > 0.0:
-            return rx0, ry0, rx0, ry0  # exponent ≤ 0 < gate everywhere: the splat is never composited
-        return rx0, ry0, rx1, ry1
+        if g >= 0.0 and det > 0.0 and a > 0.0 and c > 0.0:
+            return rx0, ry0, rx0, ry0  # exponent ≤ 0 ≤ gate everywhere: the splat is never composited
+        return rx0, ry0, rx1, ry1  # not a proper ellipse or no gate: keep the rectangle, the compositor decides
     sxx = c / det
     syy = a / det
     hx2 = -2.0 * g * sxx
@@ -244,4 +246,4 @@ def bin_tiles(proj: Projection, n_chunks: int = 32, prune: bool = True) -> TileB
     gates = alpha_gates(proj.opacities)
     offsets, ids, ranks = _bin_kernel(order, proj.rects, proj.means2d, proj.conics, gates, proj.width, proj.height,
                                       tiles_x, tiles_x * tiles_y, max(1, n_chunks), numba.get_num_threads(), prune)
-    return TileBins(offsets, ids, ranks, order, tiles_x, tiles_y)
+    return TileBins(offsets, ids, ranks, order, tiles_x, tiles_y, gates)

@@ -19,7 +19,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from splatpress.render.binning import TileBins, alpha_gate, balanced_tile_order
+from splatpress.render.binning import TileBins, balanced_tile_order
 from splatpress.render.project import TILE, Projection
 
 F32 = np.float32
@@ -35,16 +35,16 @@ PACK_COLUMNS = 16  # a 64-byte row
 
 
 @numba.njit(parallel=True, cache=True)
-def pack_splats(order, means2d, conics, opacities, colors, depths):
+def pack_splats(order, means2d, conics, opacities, gates, colors, depths):
     """One row of screen-space data per entry of ``order``: the drawn splats in depth order, or every tile-list
-    entry (then each tile reads one contiguous block)."""
+    entry (then each tile reads one contiguous block). ``gates``: :attr:`TileBins.gates`."""
     pack = np.zeros((order.shape[0], PACK_COLUMNS), np.float32)
-    pack_into(pack, order, means2d, conics, opacities, colors, depths)
+    pack_into(pack, order, means2d, conics, opacities, gates, colors, depths)
     return pack
 
 
 @numba.njit(parallel=True, cache=True)
-def pack_into(pack, order, means2d, conics, opacities, colors, depths):
+def pack_into(pack, order, means2d, conics, opacities, gates, colors, depths):
     """:func:`pack_splats` into the first ``len(order)`` rows of ``pack`` (columns past ``P_Z`` untouched)."""
     n = order.shape[0]
     for k in prange(n):
@@ -55,7 +55,7 @@ def pack_into(pack, order, means2d, conics, opacities, colors, depths):
         pack[k, P_CB] = conics[i, 1]
         pack[k, P_CC] = conics[i, 2]
         pack[k, P_OP] = opacities[i]
-        pack[k, P_GATE] = alpha_gate(opacities[i])
+        pack[k, P_GATE] = gates[i]
         pack[k, P_R] = colors[i, 0]
         pack[k, P_G] = colors[i, 1]
         pack[k, P_B] = colors[i, 2]
@@ -217,10 +217,11 @@ def composite(
     if bins.order.shape[0] * PACK_COLUMNS * 4 > GATHER_MIN_BYTES:
         # one row per tile-list entry, packed straight from the projection in one pass
         pack = _scratch_table(bins.num_intersections)
-        pack_into(pack, bins.ids, proj.means2d, proj.conics, proj.opacities, proj.colors, proj.depths)
+        pack_into(pack, bins.ids, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors, proj.depths)
         rows = np.arange(bins.num_intersections, dtype=np.int32)
     else:
-        pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, proj.colors, proj.depths)
+        pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors,
+                           proj.depths)
     _composite_kernel(
         balanced_tile_order(bins), bins.offsets, rows, pack, w, h, bins.tiles_x, bg, want_depth, rgb, alpha,
         depth, evals, numba.get_num_threads(),
