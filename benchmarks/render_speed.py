@@ -24,6 +24,7 @@ from tqdm import tqdm
 from splatpress.cameras import orbit_cameras
 from splatpress.example import example_cameras, example_scene
 from splatpress.render import bin_tiles, composite, project, render
+from splatpress.render.schedule import claim
 from splatpress.scene import GaussianScene, read_ply
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,24 +32,30 @@ TRAINED = ROOT.parent / "shared" / "data" / "trained_ply_unpaired" / "point_clou
 
 
 @numba.njit(parallel=True)
-def _ceiling_loop(out, n):
-    for k in numba.prange(out.shape[0]):
-        s = 0.0
-        for i in range(n):
-            s += math.exp(-i * 1e-9)
-        out[k] = s
+def _ceiling_loop(out, n, lanes):
+    next_item = np.zeros(1, np.int64)
+    for _lane in numba.prange(lanes):  # items claimed one at a time, as the renderer's kernels do
+        while True:
+            k = claim(next_item)
+            if k >= out.shape[0]:
+                break
+            s = 0.0
+            for i in range(n):
+                s += math.exp(-i * 1e-9)
+            out[k] = s
 
 
 def machine_ceiling(repeats: int) -> float:
-    """The 1- to 2-thread speedup of a trivially parallel compute loop: what this machine allows at best."""
+    """The 1- to 2-thread speedup of a trivially parallel compute loop (scheduled as the renderer's kernels are):
+    what this machine allows at best."""
     out = np.zeros(64)
-    _ceiling_loop(out, 10)
+    _ceiling_loop(out, 10, 2)
     best = {1: math.inf, 2: math.inf}
     for _ in range(repeats):
         for threads in (1, 2):
             numba.set_num_threads(threads)
             start = time.perf_counter()
-            _ceiling_loop(out, 400_000)
+            _ceiling_loop(out, 400_000, threads)
             best[threads] = min(best[threads], time.perf_counter() - start)
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     return best[1] / best[2]

@@ -85,6 +85,7 @@ from splatpress.render.composite import (
     row_hits,
 )
 from splatpress.render.project import TILE, project
+from splatpress.render.schedule import claim
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0, C1, C2, C3, rgb_to_ycocg
 
@@ -159,8 +160,12 @@ def _contribution_tile(tile, offsets, ranks, pack, width, height, tiles_x, contr
 
 @numba.njit(parallel=True, cache=True)
 def _contribution_kernel(tile_order, offsets, ranks, pack, width, height, tiles_x, contrib, lanes):
-    for lane in prange(lanes):
-        for k in range(lane, tile_order.shape[0], lanes):
+    next_item = np.zeros(1, np.int64)
+    for _lane in prange(lanes):
+        while True:
+            k = claim(next_item)
+            if k >= tile_order.shape[0]:
+                break
             _contribution_tile(tile_order[k], offsets, ranks, pack, width, height, tiles_x, contrib)
 
 
@@ -379,18 +384,27 @@ def _fit(A, b, m, reg, alpha, pf, x, keep, keep_c, L, idx) -> int:
     return removed
 
 
+_GRAM_BLOCK = 64  # splats per claimed block
+
+
 @numba.njit(parallel=True, cache=True)
 def _gram_kernel(gram, rhs, reg, alpha, pf, out, removed, lanes):
     n, m = gram.shape[0], gram.shape[1]
-    for lane in prange(lanes):
+    n_blocks = (n + _GRAM_BLOCK - 1) // _GRAM_BLOCK
+    next_item = np.zeros(1, np.int64)
+    for _lane in prange(lanes):
         keep = np.empty(m, np.bool_)
         keep_c = np.empty(m, np.bool_)
         L = np.empty((m, m), np.float64)
         idx = np.empty(m, np.int64)
         x = np.empty((m, 3), np.float64)
-        for k in range(lane, n, lanes):
-            removed[k] = _fit(gram[k], rhs[k], m, reg, alpha, pf, x, keep, keep_c, L, idx)
-            out[k] = x
+        while True:
+            blk = claim(next_item)
+            if blk >= n_blocks:
+                break
+            for k in range(blk * _GRAM_BLOCK, min(n, (blk + 1) * _GRAM_BLOCK)):
+                removed[k] = _fit(gram[k], rhs[k], m, reg, alpha, pf, x, keep, keep_c, L, idx)
+                out[k] = x
 
 
 @numba.njit(cache=True, fastmath={"contract"})
@@ -464,63 +478,68 @@ def _normal_equations(Y, Yw, T, rows, m, A, b) -> None:
 
 
 @numba.njit(parallel=True, cache=True)
-def _scene_kernel(means, sh, centres, ptr, index, weight, m_out, reg, alpha, pf, out, total, removed):
+def _scene_kernel(means, sh, centres, ptr, index, weight, m_out, reg, alpha, pf, out, total, removed, lanes):
     """Per splat: gather the cameras that see it, build A = Σ_i w_i y_i y_iᵀ and b = Σ_i w_i y_i c_iᵀ (the weighted
     Eq. 7.8 system, never stored for more than one splat), then :func:`_fit` in YCoCg; ``out`` gets RGB."""
     n = means.shape[0]
     m_in = sh.shape[1]
     n_cam = centres.shape[0]
     n_chunks = (n + _CHUNK - 1) // _CHUNK
-    for ci in prange(n_chunks):  # dealt dynamically, a chunk at a time (see fit_sh)
-        cursor = np.empty(n_cam, np.int64)
-        dx = np.empty(n_cam, np.float64)
-        dy = np.empty(n_cam, np.float64)
-        dz = np.empty(n_cam, np.float64)
-        w = np.empty(n_cam, np.float64)
-        Y = np.empty((16, n_cam), np.float64)
-        Yw = np.empty((16, n_cam), np.float64)
-        T = np.empty((3, n_cam), np.float64)
-        A = np.empty((m_out, m_out), np.float64)
-        b = np.empty((m_out, 3), np.float64)
-        keep = np.empty(m_out, np.bool_)
-        keep_c = np.empty(m_out, np.bool_)
-        L = np.empty((m_out, m_out), np.float64)
-        idx = np.empty(m_out, np.int64)
-        x = np.empty((m_out, 3), np.float64)
-        k0 = ci * _CHUNK
-        k1 = min(n, k0 + _CHUNK)
-        for c in range(n_cam):
-            cursor[c] = ptr[c] + np.searchsorted(index[ptr[c]:ptr[c + 1]], k0)
-        for k in range(k0, k1):
-            mx, my, mz = float(means[k, 0]), float(means[k, 1]), float(means[k, 2])
-            rows = 0
-            wsum = 0.0
+    next_item = np.zeros(1, np.int64)
+    for _lane in prange(lanes):
+        while True:
+            ci = claim(next_item)
+            if ci >= n_chunks:
+                break
+            cursor = np.empty(n_cam, np.int64)
+            dx = np.empty(n_cam, np.float64)
+            dy = np.empty(n_cam, np.float64)
+            dz = np.empty(n_cam, np.float64)
+            w = np.empty(n_cam, np.float64)
+            Y = np.empty((16, n_cam), np.float64)
+            Yw = np.empty((16, n_cam), np.float64)
+            T = np.empty((3, n_cam), np.float64)
+            A = np.empty((m_out, m_out), np.float64)
+            b = np.empty((m_out, 3), np.float64)
+            keep = np.empty(m_out, np.bool_)
+            keep_c = np.empty(m_out, np.bool_)
+            L = np.empty((m_out, m_out), np.float64)
+            idx = np.empty(m_out, np.int64)
+            x = np.empty((m_out, 3), np.float64)
+            k0 = ci * _CHUNK
+            k1 = min(n, k0 + _CHUNK)
             for c in range(n_cam):
-                p = cursor[c]
-                if p >= ptr[c + 1] or index[p] != k:
+                cursor[c] = ptr[c] + np.searchsorted(index[ptr[c]:ptr[c + 1]], k0)
+            for k in range(k0, k1):
+                mx, my, mz = float(means[k, 0]), float(means[k, 1]), float(means[k, 2])
+                rows = 0
+                wsum = 0.0
+                for c in range(n_cam):
+                    p = cursor[c]
+                    if p >= ptr[c + 1] or index[p] != k:
+                        continue
+                    cursor[c] = p + 1
+                    dx[rows] = mx - centres[c, 0]
+                    dy[rows] = my - centres[c, 1]
+                    dz[rows] = mz - centres[c, 2]
+                    w[rows] = float(weight[p])
+                    wsum += w[rows]
+                    rows += 1
+                total[k] = wsum
+                if wsum <= 0.0:  # no data: the DC stays, the regulariser zeroes the AC
+                    for i in range(m_out):
+                        for c in range(3):
+                            out[k, i, c] = sh[k, 0, c] if i == 0 else 0.0
+                    removed[k] = m_out - 1
                     continue
-                cursor[c] = p + 1
-                dx[rows] = mx - centres[c, 0]
-                dy[rows] = my - centres[c, 1]
-                dz[rows] = mz - centres[c, 2]
-                w[rows] = float(weight[p])
-                wsum += w[rows]
-                rows += 1
-            total[k] = wsum
-            if wsum <= 0.0:  # no data: the DC stays, the regulariser zeroes the AC
-                for i in range(m_out):
-                    for c in range(3):
-                        out[k, i, c] = sh[k, 0, c] if i == 0 else 0.0
-                removed[k] = m_out - 1
-                continue
-            _rows(dx, dy, dz, w, rows, m_in, m_out, sh, k, Y, Yw, T)
-            _normal_equations(Y, Yw, T, rows, m_out, A, b)
-            removed[k] = _fit(A, b, m_out, reg, alpha, pf, x, keep, keep_c, L, idx)
-            for i in range(m_out):  # YCoCg -> RGB (splatpress.sh.ycocg_to_rgb)
-                tmp = x[i, 0] - x[i, 2]
-                out[k, i, 0] = tmp + x[i, 1]
-                out[k, i, 1] = x[i, 0] + x[i, 2]
-                out[k, i, 2] = tmp - x[i, 1]
+                _rows(dx, dy, dz, w, rows, m_in, m_out, sh, k, Y, Yw, T)
+                _normal_equations(Y, Yw, T, rows, m_out, A, b)
+                removed[k] = _fit(A, b, m_out, reg, alpha, pf, x, keep, keep_c, L, idx)
+                for i in range(m_out):  # YCoCg -> RGB (splatpress.sh.ycocg_to_rgb)
+                    tmp = x[i, 0] - x[i, 2]
+                    out[k, i, 0] = tmp + x[i, 1]
+                    out[k, i, 1] = x[i, 0] + x[i, 2]
+                    out[k, i, 2] = tmp - x[i, 1]
 
 
 def tikhonov_diagonal(m: int, lam: float) -> np.ndarray:
@@ -586,12 +605,12 @@ def fit_sh(scene: GaussianScene, observations: Observations, degree: int | None 
     total = np.zeros(n, np.float64)
     removed = np.zeros(n, np.int32)
     start = time.perf_counter()
-    # chunks of splats are handed to the threads one at a time, so a core shared with another process does not
-    # hold the others up; every splat is solved alone, so the result is the same for any schedule
-    with numba.parallel_chunksize(1):
-        _scene_kernel(scene.means, scene.sh, observations.centres, observations.ptr, observations.index,
-                      observations.weight, m_out, tikhonov_diagonal(m_out, lam), float(alpha),
-                      0.0 if pf is None else float(pf), out, total, removed)
+    # chunks of splats are claimed by the threads one at a time (splatpress.render.schedule), so a core shared
+    # with another process does not hold the others up; every splat is solved alone, so the result is the same
+    # for any schedule
+    _scene_kernel(scene.means, scene.sh, observations.centres, observations.ptr, observations.index,
+                  observations.weight, m_out, tikhonov_diagonal(m_out, lam), float(alpha),
+                  0.0 if pf is None else float(pf), out, total, removed, numba.get_num_threads())
     seconds = time.perf_counter() - start
     return FitResult(out, total > 0.0, removed, seconds)
 

@@ -61,6 +61,7 @@ from splatpress.render.composite import (
     row_hits,
 )
 from splatpress.render.project import TILE, project
+from splatpress.render.schedule import claim
 from splatpress.scene import GaussianScene
 
 F32 = np.float32
@@ -322,8 +323,12 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
 @numba.njit(parallel=True, cache=True)
 def _score_kernel(tile_order, offsets, ranks, pack, width, height, tiles_x, gt, background, exact, contrib, dse,
                   hits, tile_se, lanes):
-    for lane in prange(lanes):
-        for k in range(lane, tile_order.shape[0], lanes):
+    next_item = np.zeros(1, np.int64)
+    for _lane in prange(lanes):
+        while True:
+            k = claim(next_item)
+            if k >= tile_order.shape[0]:
+                break
             tile = tile_order[k]
             tile_se[tile] = score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background, exact,
                                        contrib, dse, hits)

@@ -41,6 +41,7 @@ from numba import prange
 from splatpress.cameras import Camera
 from splatpress.render.binning import TileBins, balanced_tile_order, bin_tiles
 from splatpress.render.project import COV2D_DILATION, TILE, Projection, project
+from splatpress.render.schedule import claim
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0, C1, C2, C3
 
@@ -163,104 +164,116 @@ def ellipse_spans(mx, my, ca, cb, cc, gate, x0, y0, width, height, xlo, xhi):
 
 #: Columns of a packed intersection record: μ'x, μ'y, conic a, b, c, opacity, r, g, b, α-gate exponent.
 RECORD_COLUMNS = 10
+_SPLAT_BLOCK = 1024  # splats per claimed block of the per-splat kernels
 
 
 @numba.njit(parallel=True, cache=True)
-def _gather_kernel(offsets, ids, means2d, conics, opacities, gates, colors, out):
+def _gather_kernel(offsets, ids, means2d, conics, opacities, gates, colors, out, lanes):
     """out[j] = the splat record of intersection j: the compositing loops then read memory in order instead
     of jumping between splats (the lists are in depth order, the splats in storage order)."""
-    for tile in prange(offsets.shape[0] - 1):
-        for j in range(offsets[tile], offsets[tile + 1]):
-            i = ids[j]
-            out[j, 0] = means2d[i, 0]
-            out[j, 1] = means2d[i, 1]
-            out[j, 2] = conics[i, 0]
-            out[j, 3] = conics[i, 1]
-            out[j, 4] = conics[i, 2]
-            out[j, 5] = opacities[i]
-            out[j, 6] = colors[i, 0]
-            out[j, 7] = colors[i, 1]
-            out[j, 8] = colors[i, 2]
-            out[j, 9] = gates[i]
+    next_item = np.zeros(1, np.int64)
+    for _lane in prange(lanes):
+        while True:
+            tile = claim(next_item)
+            if tile >= offsets.shape[0] - 1:
+                break
+            for j in range(offsets[tile], offsets[tile + 1]):
+                i = ids[j]
+                out[j, 0] = means2d[i, 0]
+                out[j, 1] = means2d[i, 1]
+                out[j, 2] = conics[i, 0]
+                out[j, 3] = conics[i, 1]
+                out[j, 4] = conics[i, 2]
+                out[j, 5] = opacities[i]
+                out[j, 6] = colors[i, 0]
+                out[j, 7] = colors[i, 1]
+                out[j, 8] = colors[i, 2]
+                out[j, 9] = gates[i]
 
 
 @numba.njit(parallel=True, cache=True)
-def _forward_kernel(tile_order, offsets, rec, width, height, tiles_x, background, out_rgb, out_t, out_last):
+def _forward_kernel(tile_order, offsets, rec, width, height, tiles_x, background, out_rgb, out_t, out_last,
+                    lanes):
     """The compositor of :mod:`splatpress.render.composite` (same float32 operations in the same order, same
     decisions), plus T_N and the index of the last contributor of every pixel. Only the pixels inside a
     splat's α ≥ 1/255 ellipse (:func:`ellipse_spans`) are visited."""
-    for k in prange(tile_order.shape[0]):
-        tile = tile_order[k]
-        pxs = np.empty(TILE_PIXELS, np.float32)
-        pys = np.empty(TILE_PIXELS, np.float32)
-        inside = np.empty(TILE_PIXELS, np.bool_)
-        trans = np.ones(TILE_PIXELS, np.float32)
-        acc = np.zeros((TILE_PIXELS, 3), np.float32)
-        last = np.full(TILE_PIXELS, -1, np.int32)
-        xlo = np.empty(TILE, np.int64)
-        xhi = np.empty(TILE, np.int64)
-        tile_pixel_grid(tile, tiles_x, width, height, pxs, pys, inside)
-        active = inside.copy()
-        n_active = 0
-        for p in range(TILE_PIXELS):
-            n_active += inside[p]
-        x0 = (tile % tiles_x) * TILE
-        y0 = (tile // tiles_x) * TILE
-        start = offsets[tile]
-        for j in range(start, offsets[tile + 1]):
-            if n_active == 0:
+    next_item = np.zeros(1, np.int64)
+    for _lane in prange(lanes):
+        while True:
+            k = claim(next_item)
+            if k >= tile_order.shape[0]:
                 break
-            mx = rec[j, 0]
-            my = rec[j, 1]
-            ca = rec[j, 2]
-            cb = rec[j, 3]
-            cc = rec[j, 4]
-            op = rec[j, 5]
-            gate = rec[j, 9]
-            row_lo, row_hi = ellipse_spans(mx, my, ca, cb, cc, gate, x0, y0, width, height, xlo, xhi)
-            if row_lo >= row_hi:
-                continue
-            cr = rec[j, 6]
-            cg = rec[j, 7]
-            cbl = rec[j, 8]
-            local = np.int32(j - start)
-            for ly in range(row_lo, row_hi):
-                if xlo[ly] > xhi[ly]:
+            tile = tile_order[k]
+            pxs = np.empty(TILE_PIXELS, np.float32)
+            pys = np.empty(TILE_PIXELS, np.float32)
+            inside = np.empty(TILE_PIXELS, np.bool_)
+            trans = np.ones(TILE_PIXELS, np.float32)
+            acc = np.zeros((TILE_PIXELS, 3), np.float32)
+            last = np.full(TILE_PIXELS, -1, np.int32)
+            xlo = np.empty(TILE, np.int64)
+            xhi = np.empty(TILE, np.int64)
+            tile_pixel_grid(tile, tiles_x, width, height, pxs, pys, inside)
+            active = inside.copy()
+            n_active = 0
+            for p in range(TILE_PIXELS):
+                n_active += inside[p]
+            x0 = (tile % tiles_x) * TILE
+            y0 = (tile // tiles_x) * TILE
+            start = offsets[tile]
+            for j in range(start, offsets[tile + 1]):
+                if n_active == 0:
+                    break
+                mx = rec[j, 0]
+                my = rec[j, 1]
+                ca = rec[j, 2]
+                cb = rec[j, 3]
+                cc = rec[j, 4]
+                op = rec[j, 5]
+                gate = rec[j, 9]
+                row_lo, row_hi = ellipse_spans(mx, my, ca, cb, cc, gate, x0, y0, width, height, xlo, xhi)
+                if row_lo >= row_hi:
                     continue
-                dy = my - pys[ly * TILE]
-                for p in range(ly * TILE + xlo[ly], ly * TILE + xhi[ly] + 1):
-                    if not active[p]:
+                cr = rec[j, 6]
+                cg = rec[j, 7]
+                cbl = rec[j, 8]
+                local = np.int32(j - start)
+                for ly in range(row_lo, row_hi):
+                    if xlo[ly] > xhi[ly]:
                         continue
-                    dx = mx - pxs[p]
-                    pw = -_HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
-                    if pw < gate or pw > _ZERO:
-                        continue
-                    alpha = min(_ALPHA_MAX, op * np.float32(math.exp(pw)))
-                    if alpha < _ALPHA_MIN:
-                        continue
-                    t = trans[p]
-                    test_t = t * (_ONE - alpha)
-                    if test_t < _T_STOP:
-                        active[p] = False
-                        n_active -= 1
-                        continue
-                    w = alpha * t
-                    acc[p, 0] += cr * w
-                    acc[p, 1] += cg * w
-                    acc[p, 2] += cbl * w
-                    trans[p] = test_t
-                    last[p] = local
-        for p in range(TILE_PIXELS):
-            if not inside[p]:
-                continue
-            x = x0 + p % TILE
-            y = y0 + p // TILE
-            t = trans[p]
-            out_rgb[y, x, 0] = acc[p, 0] + t * background[0]
-            out_rgb[y, x, 1] = acc[p, 1] + t * background[1]
-            out_rgb[y, x, 2] = acc[p, 2] + t * background[2]
-            out_t[y, x] = t
-            out_last[y, x] = last[p]
+                    dy = my - pys[ly * TILE]
+                    for p in range(ly * TILE + xlo[ly], ly * TILE + xhi[ly] + 1):
+                        if not active[p]:
+                            continue
+                        dx = mx - pxs[p]
+                        pw = -_HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+                        if pw < gate or pw > _ZERO:
+                            continue
+                        alpha = min(_ALPHA_MAX, op * np.float32(math.exp(pw)))
+                        if alpha < _ALPHA_MIN:
+                            continue
+                        t = trans[p]
+                        test_t = t * (_ONE - alpha)
+                        if test_t < _T_STOP:
+                            active[p] = False
+                            n_active -= 1
+                            continue
+                        w = alpha * t
+                        acc[p, 0] += cr * w
+                        acc[p, 1] += cg * w
+                        acc[p, 2] += cbl * w
+                        trans[p] = test_t
+                        last[p] = local
+            for p in range(TILE_PIXELS):
+                if not inside[p]:
+                    continue
+                x = x0 + p % TILE
+                y = y0 + p // TILE
+                t = trans[p]
+                out_rgb[y, x, 0] = acc[p, 0] + t * background[0]
+                out_rgb[y, x, 1] = acc[p, 1] + t * background[1]
+                out_rgb[y, x, 2] = acc[p, 2] + t * background[2]
+                out_t[y, x] = t
+                out_last[y, x] = last[p]
 
 
 def _scene_view(scene: GaussianScene, sh_degree: int | None) -> tuple[GaussianScene, int]:
@@ -297,10 +310,10 @@ def forward(
     n_contrib = np.empty((h, w), np.int32)
     order = balanced_tile_order(bins)
     records = np.empty((bins.num_intersections, RECORD_COLUMNS), np.float32)
+    lanes = numba.get_num_threads()
     _gather_kernel(bins.offsets, bins.ids, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors,
-                   records)
-    with numba.parallel_chunksize(1):
-        _forward_kernel(order, bins.offsets, records, w, h, bins.tiles_x, bg, rgb, final_t, n_contrib)
+                   records, lanes)
+    _forward_kernel(order, bins.offsets, records, w, h, bins.tiles_x, bg, rgb, final_t, n_contrib, lanes)
     return ForwardState(proj, bins, order, records, rgb, final_t, n_contrib, bg, camera, degree)
 
 
@@ -310,7 +323,8 @@ def forward(
 
 
 @numba.njit(parallel=True, cache=True)
-def _backward_tiles_kernel(tile_order, offsets, rec, width, height, tiles_x, rgb, n_contrib, grad_rgb, out):
+def _backward_tiles_kernel(tile_order, offsets, rec, width, height, tiles_x, rgb, n_contrib, grad_rgb, out,
+                           lanes):
     """Per (tile, splat) intersection j, ∂L/∂(μ'x, μ'y, a, b, c, o, r, g, b) summed over the tile's pixels,
     written to ``out[j]`` (each row by its own tile only).
 
@@ -318,111 +332,116 @@ def _backward_tiles_kernel(tile_order, offsets, rec, width, height, tiles_x, rgb
     are the forward's. With g = ∂L/∂C of the pixel, the colour sums are folded into two scalars per pixel:
     g·C (fixed) and g·Σ_{i≤k} T_i α_i c_i (running), so g·∂C/∂α_k = T_k (g·c_k) − (g·C − g·Σ_{i≤k})/(1 − α_k).
     """
-    for k in prange(tile_order.shape[0]):
-        tile = tile_order[k]
-        pxs = np.empty(TILE_PIXELS, np.float32)
-        pys = np.empty(TILE_PIXELS, np.float32)
-        inside = np.empty(TILE_PIXELS, np.bool_)
-        trans = np.ones(TILE_PIXELS, np.float32)
-        g_acc = np.zeros(TILE_PIXELS, np.float32)  # g·Σ_{i≤k} T_i α_i c_i
-        g_final = np.zeros(TILE_PIXELS, np.float32)  # g·C
-        g0s = np.zeros(TILE_PIXELS, np.float32)
-        g1s = np.zeros(TILE_PIXELS, np.float32)
-        g2s = np.zeros(TILE_PIXELS, np.float32)
-        last = np.full(TILE_PIXELS, -1, np.int32)
-        xlo = np.empty(TILE, np.int64)
-        xhi = np.empty(TILE, np.int64)
-        tile_pixel_grid(tile, tiles_x, width, height, pxs, pys, inside)
-        x0 = (tile % tiles_x) * TILE
-        y0 = (tile // tiles_x) * TILE
-        jmax = -1
-        for p in range(TILE_PIXELS):
-            if not inside[p]:
-                continue
-            x = x0 + p % TILE
-            y = y0 + p // TILE
-            last[p] = n_contrib[y, x]
-            jmax = max(jmax, last[p])
-            g0 = grad_rgb[y, x, 0]
-            g1 = grad_rgb[y, x, 1]
-            g2 = grad_rgb[y, x, 2]
-            g0s[p] = g0
-            g1s[p] = g1
-            g2s[p] = g2
-            g_final[p] = g0 * rgb[y, x, 0] + g1 * rgb[y, x, 1] + g2 * rgb[y, x, 2]
-        start = offsets[tile]
-        for jj in range(jmax + 1):
-            j = start + jj
-            mx = rec[j, 0]
-            my = rec[j, 1]
-            ca = rec[j, 2]
-            cb = rec[j, 3]
-            cc = rec[j, 4]
-            op = rec[j, 5]
-            gate = rec[j, 9]
-            row_lo, row_hi = ellipse_spans(mx, my, ca, cb, cc, gate, x0, y0, width, height, xlo, xhi)
-            if row_lo >= row_hi:
-                continue
-            cr = rec[j, 6]
-            cg = rec[j, 7]
-            cbl = rec[j, 8]
-            g_mx = _ZERO
-            g_my = _ZERO
-            g_ca = _ZERO
-            g_cb = _ZERO
-            g_cc = _ZERO
-            g_op = _ZERO
-            g_r = _ZERO
-            g_g = _ZERO
-            g_b = _ZERO
-            for ly in range(row_lo, row_hi):
-                if xlo[ly] > xhi[ly]:
+    next_item = np.zeros(1, np.int64)
+    for _lane in prange(lanes):
+        while True:
+            k = claim(next_item)
+            if k >= tile_order.shape[0]:
+                break
+            tile = tile_order[k]
+            pxs = np.empty(TILE_PIXELS, np.float32)
+            pys = np.empty(TILE_PIXELS, np.float32)
+            inside = np.empty(TILE_PIXELS, np.bool_)
+            trans = np.ones(TILE_PIXELS, np.float32)
+            g_acc = np.zeros(TILE_PIXELS, np.float32)  # g·Σ_{i≤k} T_i α_i c_i
+            g_final = np.zeros(TILE_PIXELS, np.float32)  # g·C
+            g0s = np.zeros(TILE_PIXELS, np.float32)
+            g1s = np.zeros(TILE_PIXELS, np.float32)
+            g2s = np.zeros(TILE_PIXELS, np.float32)
+            last = np.full(TILE_PIXELS, -1, np.int32)
+            xlo = np.empty(TILE, np.int64)
+            xhi = np.empty(TILE, np.int64)
+            tile_pixel_grid(tile, tiles_x, width, height, pxs, pys, inside)
+            x0 = (tile % tiles_x) * TILE
+            y0 = (tile // tiles_x) * TILE
+            jmax = -1
+            for p in range(TILE_PIXELS):
+                if not inside[p]:
                     continue
-                dy = my - pys[ly * TILE]
-                for p in range(ly * TILE + xlo[ly], ly * TILE + xhi[ly] + 1):
-                    if jj > last[p]:
+                x = x0 + p % TILE
+                y = y0 + p // TILE
+                last[p] = n_contrib[y, x]
+                jmax = max(jmax, last[p])
+                g0 = grad_rgb[y, x, 0]
+                g1 = grad_rgb[y, x, 1]
+                g2 = grad_rgb[y, x, 2]
+                g0s[p] = g0
+                g1s[p] = g1
+                g2s[p] = g2
+                g_final[p] = g0 * rgb[y, x, 0] + g1 * rgb[y, x, 1] + g2 * rgb[y, x, 2]
+            start = offsets[tile]
+            for jj in range(jmax + 1):
+                j = start + jj
+                mx = rec[j, 0]
+                my = rec[j, 1]
+                ca = rec[j, 2]
+                cb = rec[j, 3]
+                cc = rec[j, 4]
+                op = rec[j, 5]
+                gate = rec[j, 9]
+                row_lo, row_hi = ellipse_spans(mx, my, ca, cb, cc, gate, x0, y0, width, height, xlo, xhi)
+                if row_lo >= row_hi:
+                    continue
+                cr = rec[j, 6]
+                cg = rec[j, 7]
+                cbl = rec[j, 8]
+                g_mx = _ZERO
+                g_my = _ZERO
+                g_ca = _ZERO
+                g_cb = _ZERO
+                g_cc = _ZERO
+                g_op = _ZERO
+                g_r = _ZERO
+                g_g = _ZERO
+                g_b = _ZERO
+                for ly in range(row_lo, row_hi):
+                    if xlo[ly] > xhi[ly]:
                         continue
-                    dx = mx - pxs[p]
-                    pw = -_HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
-                    if pw < gate or pw > _ZERO:
-                        continue
-                    gauss = np.float32(math.exp(pw))
-                    raw = op * gauss
-                    alpha = min(_ALPHA_MAX, raw)
-                    if alpha < _ALPHA_MIN:
-                        continue
-                    t = trans[p]
-                    w = alpha * t
-                    d0 = g0s[p]
-                    d1 = g1s[p]
-                    d2 = g2s[p]
-                    dc = d0 * cr + d1 * cg + d2 * cbl
-                    acc = g_acc[p] + w * dc
-                    g_acc[p] = acc
-                    trans[p] = t * (_ONE - alpha)
-                    # ∂C/∂c_k = T_k α_k
-                    g_r += w * d0
-                    g_g += w * d1
-                    g_b += w * d2
-                    if raw >= _ALPHA_MAX:
-                        continue  # α clamped at 0.99: no gradient to o or to the Gaussian
-                    dl_da = t * dc - (g_final[p] - acc) / (_ONE - alpha)
-                    g_op += gauss * dl_da
-                    dl_dp = raw * dl_da  # ∂α/∂power = o·G
-                    g_ca -= _HALF * dx * dx * dl_dp
-                    g_cb -= dx * dy * dl_dp
-                    g_cc -= _HALF * dy * dy * dl_dp
-                    g_mx -= (ca * dx + cb * dy) * dl_dp
-                    g_my -= (cc * dy + cb * dx) * dl_dp
-            out[j, 0] = g_mx
-            out[j, 1] = g_my
-            out[j, 2] = g_ca
-            out[j, 3] = g_cb
-            out[j, 4] = g_cc
-            out[j, 5] = g_op
-            out[j, 6] = g_r
-            out[j, 7] = g_g
-            out[j, 8] = g_b
+                    dy = my - pys[ly * TILE]
+                    for p in range(ly * TILE + xlo[ly], ly * TILE + xhi[ly] + 1):
+                        if jj > last[p]:
+                            continue
+                        dx = mx - pxs[p]
+                        pw = -_HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+                        if pw < gate or pw > _ZERO:
+                            continue
+                        gauss = np.float32(math.exp(pw))
+                        raw = op * gauss
+                        alpha = min(_ALPHA_MAX, raw)
+                        if alpha < _ALPHA_MIN:
+                            continue
+                        t = trans[p]
+                        w = alpha * t
+                        d0 = g0s[p]
+                        d1 = g1s[p]
+                        d2 = g2s[p]
+                        dc = d0 * cr + d1 * cg + d2 * cbl
+                        acc = g_acc[p] + w * dc
+                        g_acc[p] = acc
+                        trans[p] = t * (_ONE - alpha)
+                        # ∂C/∂c_k = T_k α_k
+                        g_r += w * d0
+                        g_g += w * d1
+                        g_b += w * d2
+                        if raw >= _ALPHA_MAX:
+                            continue  # α clamped at 0.99: no gradient to o or to the Gaussian
+                        dl_da = t * dc - (g_final[p] - acc) / (_ONE - alpha)
+                        g_op += gauss * dl_da
+                        dl_dp = raw * dl_da  # ∂α/∂power = o·G
+                        g_ca -= _HALF * dx * dx * dl_dp
+                        g_cb -= dx * dy * dl_dp
+                        g_cc -= _HALF * dy * dy * dl_dp
+                        g_mx -= (ca * dx + cb * dy) * dl_dp
+                        g_my -= (cc * dy + cb * dx) * dl_dp
+                out[j, 0] = g_mx
+                out[j, 1] = g_my
+                out[j, 2] = g_ca
+                out[j, 3] = g_cb
+                out[j, 4] = g_cc
+                out[j, 5] = g_op
+                out[j, 6] = g_r
+                out[j, 7] = g_g
+                out[j, 8] = g_b
 
 
 @numba.njit(cache=True)
@@ -513,7 +532,7 @@ def _sh_backward(sh, i, m, x, y, z, g_r, g_g, g_b, g_sh):
 @numba.njit(parallel=True, cache=True)
 def _project_backward_kernel(
     means, log_scales, quats, opacity_logits, sh, R, t, campos, fx, fy, cx, cy, width, height, radii, screen,
-    g_means, g_log_scales, g_quats, g_opacity, g_sh,
+    g_means, g_log_scales, g_quats, g_opacity, g_sh, lanes,
 ):
     """Chain ∂L/∂(μ', conic, opacity, colour) of every drawn splat back to its raw parameters, in float64.
 
@@ -527,197 +546,204 @@ def _project_backward_kernel(
     lim_x_neg = cx / fx + 0.3 * tan_fovx
     lim_y_pos = (height - cy) / fy + 0.3 * tan_fovy
     lim_y_neg = cy / fy + 0.3 * tan_fovy
-    for i in prange(n):
-        if radii[i] <= 0:
-            continue
-        g_u = screen[i, 0]
-        g_v = screen[i, 1]
-        g_ca = screen[i, 2]
-        g_cb = screen[i, 3]
-        g_cc = screen[i, 4]
-        g_o = screen[i, 5]
-        mx, my, mz = float(means[i, 0]), float(means[i, 1]), float(means[i, 2])
-        px = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz + t[0]
-        py = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz + t[1]
-        pz = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz + t[2]
-        # --- opacity = sigmoid(o)
-        op = 1.0 / (1.0 + math.exp(-float(opacity_logits[i])))
-        g_opacity[i] = g_o * op * (1.0 - op)
-        # --- colour: SH(d)·L + 0.5 clamped at 0
-        dx, dy, dz = mx - campos[0], my - campos[1], mz - campos[2]
-        dn = math.sqrt(dx * dx + dy * dy + dz * dz)
-        ux, uy, uz = dx, dy, dz
-        if dn > 0.0:
-            ux, uy, uz = dx / dn, dy / dn, dz / dn
-        xx, yy, zz = ux * ux, uy * uy, uz * uz
-        xy, yz, xz = ux * uy, uy * uz, ux * uz
-        g_rgb0 = 0.0
-        g_rgb1 = 0.0
-        g_rgb2 = 0.0
-        for c in range(3):
-            v = C0 * sh[i, 0, c]
-            if m > 1:
-                v += -C1 * uy * sh[i, 1, c] + C1 * uz * sh[i, 2, c] - C1 * ux * sh[i, 3, c]
-            if m > 4:
-                v += (C2[0] * xy * sh[i, 4, c] + C2[1] * yz * sh[i, 5, c]
-                      + C2[2] * (2.0 * zz - xx - yy) * sh[i, 6, c] + C2[3] * xz * sh[i, 7, c]
-                      + C2[4] * (xx - yy) * sh[i, 8, c])
-            if m > 9:
-                v += (C3[0] * uy * (3.0 * xx - yy) * sh[i, 9, c] + C3[1] * xy * uz * sh[i, 10, c]
-                      + C3[2] * uy * (4.0 * zz - xx - yy) * sh[i, 11, c]
-                      + C3[3] * uz * (2.0 * zz - 3.0 * xx - 3.0 * yy) * sh[i, 12, c]
-                      + C3[4] * ux * (4.0 * zz - xx - yy) * sh[i, 13, c]
-                      + C3[5] * uz * (xx - yy) * sh[i, 14, c] + C3[6] * ux * (xx - 3.0 * yy) * sh[i, 15, c])
-            if v + 0.5 > 0.0:  # the clamp at 0 passes no gradient
-                if c == 0:
-                    g_rgb0 = screen[i, 6]
-                elif c == 1:
-                    g_rgb1 = screen[i, 7]
-                else:
-                    g_rgb2 = screen[i, 8]
-        gdx, gdy, gdz = _sh_backward(sh, i, m, ux, uy, uz, g_rgb0, g_rgb1, g_rgb2, g_sh)
-        gmx = 0.0
-        gmy = 0.0
-        gmz = 0.0
-        if dn > 0.0:  # d = v/|v|: ∂d/∂v = (I − d dᵀ)/|v|
-            dot = gdx * ux + gdy * uy + gdz * uz
-            gmx += (gdx - ux * dot) / dn
-            gmy += (gdy - uy * dot) / dn
-            gmz += (gdz - uz * dot) / dn
-        # --- 2D mean μ' = f·p/z + c − 0.5
-        g_px = g_u * fx / pz
-        g_py = g_v * fy / pz
-        g_pz = -(g_u * fx * px + g_v * fy * py) / (pz * pz)
-        # --- 3D covariance Σ = M Mᵀ, M = R S (Eq. 4.1)
-        qw, qx, qy, qz = float(quats[i, 0]), float(quats[i, 1]), float(quats[i, 2]), float(quats[i, 3])
-        qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        qw, qx, qy, qz = qw / qn, qx / qn, qy / qn, qz / qn
-        r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-        r01 = 2.0 * (qx * qy - qw * qz)
-        r02 = 2.0 * (qx * qz + qw * qy)
-        r10 = 2.0 * (qx * qy + qw * qz)
-        r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-        r12 = 2.0 * (qy * qz - qw * qx)
-        r20 = 2.0 * (qx * qz - qw * qy)
-        r21 = 2.0 * (qy * qz + qw * qx)
-        r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        s0 = math.exp(float(log_scales[i, 0]))
-        s1 = math.exp(float(log_scales[i, 1]))
-        s2 = math.exp(float(log_scales[i, 2]))
-        m00, m01, m02 = r00 * s0, r01 * s1, r02 * s2
-        m10, m11, m12 = r10 * s0, r11 * s1, r12 * s2
-        m20, m21, m22 = r20 * s0, r21 * s1, r22 * s2
-        c00 = m00 * m00 + m01 * m01 + m02 * m02
-        c01 = m00 * m10 + m01 * m11 + m02 * m12
-        c02 = m00 * m20 + m01 * m21 + m02 * m22
-        c11 = m10 * m10 + m11 * m11 + m12 * m12
-        c12 = m10 * m20 + m11 * m21 + m12 * m22
-        c22 = m20 * m20 + m21 * m21 + m22 * m22
-        # --- EWA (Eq. 3.2), J at the clamped point
-        rx = px / pz
-        ry = py / pz
-        txz = min(lim_x_pos, max(-lim_x_neg, rx))
-        tyz = min(lim_y_pos, max(-lim_y_neg, ry))
-        j00 = fx / pz
-        j02 = -fx * txz / pz
-        j11 = fy / pz
-        j12 = -fy * tyz / pz
-        t00 = j00 * R[0, 0] + j02 * R[2, 0]
-        t01 = j00 * R[0, 1] + j02 * R[2, 1]
-        t02 = j00 * R[0, 2] + j02 * R[2, 2]
-        t10 = j11 * R[1, 0] + j12 * R[2, 0]
-        t11 = j11 * R[1, 1] + j12 * R[2, 1]
-        t12 = j11 * R[1, 2] + j12 * R[2, 2]
-        u0 = t00 * c00 + t01 * c01 + t02 * c02
-        u1 = t00 * c01 + t01 * c11 + t02 * c12
-        u2 = t00 * c02 + t01 * c12 + t02 * c22
-        v0 = t10 * c00 + t11 * c01 + t12 * c02
-        v1 = t10 * c01 + t11 * c11 + t12 * c12
-        v2 = t10 * c02 + t11 * c12 + t12 * c22
-        a = u0 * t00 + u1 * t01 + u2 * t02 + COV2D_DILATION
-        b = u0 * t10 + u1 * t11 + u2 * t12
-        c = v0 * t10 + v1 * t11 + v2 * t12 + COV2D_DILATION
-        det = a * c - b * b
-        # --- conic (c, −b, a)/det → Σ' = [[a, b], [b, c]]
-        id2 = 1.0 / (det * det)
-        g_a = (-c * c * g_ca + b * c * g_cb - b * b * g_cc) * id2
-        g_b = (2.0 * b * c * g_ca - (a * c + b * b) * g_cb + 2.0 * a * b * g_cc) * id2
-        g_c = (-b * b * g_ca + a * b * g_cb - a * a * g_cc) * id2
-        # symmetric G = ∂L/∂Σ' with the off-diagonal shared: G = [[g_a, g_b/2], [g_b/2, g_c]]
-        h01 = 0.5 * g_b
-        # ∂L/∂T = 2 G T Σ ;  (T Σ) rows are (u0, u1, u2) and (v0, v1, v2)
-        dt00 = 2.0 * (g_a * u0 + h01 * v0)
-        dt01 = 2.0 * (g_a * u1 + h01 * v1)
-        dt02 = 2.0 * (g_a * u2 + h01 * v2)
-        dt10 = 2.0 * (h01 * u0 + g_c * v0)
-        dt11 = 2.0 * (h01 * u1 + g_c * v1)
-        dt12 = 2.0 * (h01 * u2 + g_c * v2)
-        # ∂L/∂Σ = Tᵀ G T (symmetric 3×3); first K = G T (2×3)
-        k00 = g_a * t00 + h01 * t10
-        k01 = g_a * t01 + h01 * t11
-        k02 = g_a * t02 + h01 * t12
-        k10 = h01 * t00 + g_c * t10
-        k11 = h01 * t01 + g_c * t11
-        k12 = h01 * t02 + g_c * t12
-        s00 = t00 * k00 + t10 * k10
-        s01 = t00 * k01 + t10 * k11
-        s02 = t00 * k02 + t10 * k12
-        s11 = t01 * k01 + t11 * k11
-        s12 = t01 * k02 + t11 * k12
-        s22 = t02 * k02 + t12 * k12
-        # T = J W: ∂L/∂J
-        g_j00 = dt00 * R[0, 0] + dt01 * R[0, 1] + dt02 * R[0, 2]
-        g_j02 = dt00 * R[2, 0] + dt01 * R[2, 1] + dt02 * R[2, 2]
-        g_j11 = dt10 * R[1, 0] + dt11 * R[1, 1] + dt12 * R[1, 2]
-        g_j12 = dt10 * R[2, 0] + dt11 * R[2, 1] + dt12 * R[2, 2]
-        iz2 = 1.0 / (pz * pz)
-        g_pz += -fx * g_j00 * iz2 + fx * txz * g_j02 * iz2 - fy * g_j11 * iz2 + fy * tyz * g_j12 * iz2
-        g_txz = -fx * g_j02 / pz
-        g_tyz = -fy * g_j12 / pz
-        if -lim_x_neg < rx < lim_x_pos:
-            g_px += g_txz / pz
-            g_pz += -g_txz * px * iz2
-        if -lim_y_neg < ry < lim_y_pos:
-            g_py += g_tyz / pz
-            g_pz += -g_tyz * py * iz2
-        # p = R μ + t
-        gmx += R[0, 0] * g_px + R[1, 0] * g_py + R[2, 0] * g_pz
-        gmy += R[0, 1] * g_px + R[1, 1] * g_py + R[2, 1] * g_pz
-        gmz += R[0, 2] * g_px + R[1, 2] * g_py + R[2, 2] * g_pz
-        g_means[i, 0] = gmx
-        g_means[i, 1] = gmy
-        g_means[i, 2] = gmz
-        # Σ = M Mᵀ: ∂L/∂M = 2 (∂L/∂Σ) M
-        gm00 = 2.0 * (s00 * m00 + s01 * m10 + s02 * m20)
-        gm01 = 2.0 * (s00 * m01 + s01 * m11 + s02 * m21)
-        gm02 = 2.0 * (s00 * m02 + s01 * m12 + s02 * m22)
-        gm10 = 2.0 * (s01 * m00 + s11 * m10 + s12 * m20)
-        gm11 = 2.0 * (s01 * m01 + s11 * m11 + s12 * m21)
-        gm12 = 2.0 * (s01 * m02 + s11 * m12 + s12 * m22)
-        gm20 = 2.0 * (s02 * m00 + s12 * m10 + s22 * m20)
-        gm21 = 2.0 * (s02 * m01 + s12 * m11 + s22 * m21)
-        gm22 = 2.0 * (s02 * m02 + s12 * m12 + s22 * m22)
-        # M = R S: ∂L/∂s_b = Σ_a ∂L/∂M_ab R_ab, and ∂/∂log s = s ∂/∂s
-        g_log_scales[i, 0] = s0 * (gm00 * r00 + gm10 * r10 + gm20 * r20)
-        g_log_scales[i, 1] = s1 * (gm01 * r01 + gm11 * r11 + gm21 * r21)
-        g_log_scales[i, 2] = s2 * (gm02 * r02 + gm12 * r12 + gm22 * r22)
-        g00, g01, g02 = gm00 * s0, gm01 * s1, gm02 * s2
-        g10, g11, g12 = gm10 * s0, gm11 * s1, gm12 * s2
-        g20, g21, g22 = gm20 * s0, gm21 * s1, gm22 * s2
-        # R(q̂) for q̂ = (w, x, y, z)
-        gw = 2.0 * (-qz * g01 + qy * g02 + qz * g10 - qx * g12 - qy * g20 + qx * g21)
-        gx = 2.0 * (qy * g01 + qz * g02 + qy * g10 - 2.0 * qx * g11 - qw * g12 + qz * g20 + qw * g21
-                    - 2.0 * qx * g22)
-        gy = 2.0 * (-2.0 * qy * g00 + qx * g01 + qw * g02 + qx * g10 + qz * g12 - qw * g20 + qz * g21
-                    - 2.0 * qy * g22)
-        gz = 2.0 * (-2.0 * qz * g00 - qw * g01 + qx * g02 + qw * g10 - 2.0 * qz * g11 + qy * g12 + qx * g20
-                    + qy * g21)
-        # q̂ = q/|q|: ∂L/∂q = (∂L/∂q̂ − q̂ (q̂·∂L/∂q̂))/|q|
-        dot = gw * qw + gx * qx + gy * qy + gz * qz
-        g_quats[i, 0] = (gw - qw * dot) / qn
-        g_quats[i, 1] = (gx - qx * dot) / qn
-        g_quats[i, 2] = (gy - qy * dot) / qn
-        g_quats[i, 3] = (gz - qz * dot) / qn
+    n_blocks = (n + _SPLAT_BLOCK - 1) // _SPLAT_BLOCK
+    next_item = np.zeros(1, np.int64)
+    for _lane in prange(lanes):
+        while True:
+            blk = claim(next_item)
+            if blk >= n_blocks:
+                break
+            for i in range(blk * _SPLAT_BLOCK, min(n, (blk + 1) * _SPLAT_BLOCK)):
+                if radii[i] <= 0:
+                    continue
+                g_u = screen[i, 0]
+                g_v = screen[i, 1]
+                g_ca = screen[i, 2]
+                g_cb = screen[i, 3]
+                g_cc = screen[i, 4]
+                g_o = screen[i, 5]
+                mx, my, mz = float(means[i, 0]), float(means[i, 1]), float(means[i, 2])
+                px = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz + t[0]
+                py = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz + t[1]
+                pz = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz + t[2]
+                # --- opacity = sigmoid(o)
+                op = 1.0 / (1.0 + math.exp(-float(opacity_logits[i])))
+                g_opacity[i] = g_o * op * (1.0 - op)
+                # --- colour: SH(d)·L + 0.5 clamped at 0
+                dx, dy, dz = mx - campos[0], my - campos[1], mz - campos[2]
+                dn = math.sqrt(dx * dx + dy * dy + dz * dz)
+                ux, uy, uz = dx, dy, dz
+                if dn > 0.0:
+                    ux, uy, uz = dx / dn, dy / dn, dz / dn
+                xx, yy, zz = ux * ux, uy * uy, uz * uz
+                xy, yz, xz = ux * uy, uy * uz, ux * uz
+                g_rgb0 = 0.0
+                g_rgb1 = 0.0
+                g_rgb2 = 0.0
+                for c in range(3):
+                    v = C0 * sh[i, 0, c]
+                    if m > 1:
+                        v += -C1 * uy * sh[i, 1, c] + C1 * uz * sh[i, 2, c] - C1 * ux * sh[i, 3, c]
+                    if m > 4:
+                        v += (C2[0] * xy * sh[i, 4, c] + C2[1] * yz * sh[i, 5, c]
+                              + C2[2] * (2.0 * zz - xx - yy) * sh[i, 6, c] + C2[3] * xz * sh[i, 7, c]
+                              + C2[4] * (xx - yy) * sh[i, 8, c])
+                    if m > 9:
+                        v += (C3[0] * uy * (3.0 * xx - yy) * sh[i, 9, c] + C3[1] * xy * uz * sh[i, 10, c]
+                              + C3[2] * uy * (4.0 * zz - xx - yy) * sh[i, 11, c]
+                              + C3[3] * uz * (2.0 * zz - 3.0 * xx - 3.0 * yy) * sh[i, 12, c]
+                              + C3[4] * ux * (4.0 * zz - xx - yy) * sh[i, 13, c]
+                              + C3[5] * uz * (xx - yy) * sh[i, 14, c] + C3[6] * ux * (xx - 3.0 * yy) * sh[i, 15, c])
+                    if v + 0.5 > 0.0:  # the clamp at 0 passes no gradient
+                        if c == 0:
+                            g_rgb0 = screen[i, 6]
+                        elif c == 1:
+                            g_rgb1 = screen[i, 7]
+                        else:
+                            g_rgb2 = screen[i, 8]
+                gdx, gdy, gdz = _sh_backward(sh, i, m, ux, uy, uz, g_rgb0, g_rgb1, g_rgb2, g_sh)
+                gmx = 0.0
+                gmy = 0.0
+                gmz = 0.0
+                if dn > 0.0:  # d = v/|v|: ∂d/∂v = (I − d dᵀ)/|v|
+                    dot = gdx * ux + gdy * uy + gdz * uz
+                    gmx += (gdx - ux * dot) / dn
+                    gmy += (gdy - uy * dot) / dn
+                    gmz += (gdz - uz * dot) / dn
+                # --- 2D mean μ' = f·p/z + c − 0.5
+                g_px = g_u * fx / pz
+                g_py = g_v * fy / pz
+                g_pz = -(g_u * fx * px + g_v * fy * py) / (pz * pz)
+                # --- 3D covariance Σ = M Mᵀ, M = R S (Eq. 4.1)
+                qw, qx, qy, qz = float(quats[i, 0]), float(quats[i, 1]), float(quats[i, 2]), float(quats[i, 3])
+                qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+                qw, qx, qy, qz = qw / qn, qx / qn, qy / qn, qz / qn
+                r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+                r01 = 2.0 * (qx * qy - qw * qz)
+                r02 = 2.0 * (qx * qz + qw * qy)
+                r10 = 2.0 * (qx * qy + qw * qz)
+                r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+                r12 = 2.0 * (qy * qz - qw * qx)
+                r20 = 2.0 * (qx * qz - qw * qy)
+                r21 = 2.0 * (qy * qz + qw * qx)
+                r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+                s0 = math.exp(float(log_scales[i, 0]))
+                s1 = math.exp(float(log_scales[i, 1]))
+                s2 = math.exp(float(log_scales[i, 2]))
+                m00, m01, m02 = r00 * s0, r01 * s1, r02 * s2
+                m10, m11, m12 = r10 * s0, r11 * s1, r12 * s2
+                m20, m21, m22 = r20 * s0, r21 * s1, r22 * s2
+                c00 = m00 * m00 + m01 * m01 + m02 * m02
+                c01 = m00 * m10 + m01 * m11 + m02 * m12
+                c02 = m00 * m20 + m01 * m21 + m02 * m22
+                c11 = m10 * m10 + m11 * m11 + m12 * m12
+                c12 = m10 * m20 + m11 * m21 + m12 * m22
+                c22 = m20 * m20 + m21 * m21 + m22 * m22
+                # --- EWA (Eq. 3.2), J at the clamped point
+                rx = px / pz
+                ry = py / pz
+                txz = min(lim_x_pos, max(-lim_x_neg, rx))
+                tyz = min(lim_y_pos, max(-lim_y_neg, ry))
+                j00 = fx / pz
+                j02 = -fx * txz / pz
+                j11 = fy / pz
+                j12 = -fy * tyz / pz
+                t00 = j00 * R[0, 0] + j02 * R[2, 0]
+                t01 = j00 * R[0, 1] + j02 * R[2, 1]
+                t02 = j00 * R[0, 2] + j02 * R[2, 2]
+                t10 = j11 * R[1, 0] + j12 * R[2, 0]
+                t11 = j11 * R[1, 1] + j12 * R[2, 1]
+                t12 = j11 * R[1, 2] + j12 * R[2, 2]
+                u0 = t00 * c00 + t01 * c01 + t02 * c02
+                u1 = t00 * c01 + t01 * c11 + t02 * c12
+                u2 = t00 * c02 + t01 * c12 + t02 * c22
+                v0 = t10 * c00 + t11 * c01 + t12 * c02
+                v1 = t10 * c01 + t11 * c11 + t12 * c12
+                v2 = t10 * c02 + t11 * c12 + t12 * c22
+                a = u0 * t00 + u1 * t01 + u2 * t02 + COV2D_DILATION
+                b = u0 * t10 + u1 * t11 + u2 * t12
+                c = v0 * t10 + v1 * t11 + v2 * t12 + COV2D_DILATION
+                det = a * c - b * b
+                # --- conic (c, −b, a)/det → Σ' = [[a, b], [b, c]]
+                id2 = 1.0 / (det * det)
+                g_a = (-c * c * g_ca + b * c * g_cb - b * b * g_cc) * id2
+                g_b = (2.0 * b * c * g_ca - (a * c + b * b) * g_cb + 2.0 * a * b * g_cc) * id2
+                g_c = (-b * b * g_ca + a * b * g_cb - a * a * g_cc) * id2
+                # symmetric G = ∂L/∂Σ' with the off-diagonal shared: G = [[g_a, g_b/2], [g_b/2, g_c]]
+                h01 = 0.5 * g_b
+                # ∂L/∂T = 2 G T Σ ;  (T Σ) rows are (u0, u1, u2) and (v0, v1, v2)
+                dt00 = 2.0 * (g_a * u0 + h01 * v0)
+                dt01 = 2.0 * (g_a * u1 + h01 * v1)
+                dt02 = 2.0 * (g_a * u2 + h01 * v2)
+                dt10 = 2.0 * (h01 * u0 + g_c * v0)
+                dt11 = 2.0 * (h01 * u1 + g_c * v1)
+                dt12 = 2.0 * (h01 * u2 + g_c * v2)
+                # ∂L/∂Σ = Tᵀ G T (symmetric 3×3); first K = G T (2×3)
+                k00 = g_a * t00 + h01 * t10
+                k01 = g_a * t01 + h01 * t11
+                k02 = g_a * t02 + h01 * t12
+                k10 = h01 * t00 + g_c * t10
+                k11 = h01 * t01 + g_c * t11
+                k12 = h01 * t02 + g_c * t12
+                s00 = t00 * k00 + t10 * k10
+                s01 = t00 * k01 + t10 * k11
+                s02 = t00 * k02 + t10 * k12
+                s11 = t01 * k01 + t11 * k11
+                s12 = t01 * k02 + t11 * k12
+                s22 = t02 * k02 + t12 * k12
+                # T = J W: ∂L/∂J
+                g_j00 = dt00 * R[0, 0] + dt01 * R[0, 1] + dt02 * R[0, 2]
+                g_j02 = dt00 * R[2, 0] + dt01 * R[2, 1] + dt02 * R[2, 2]
+                g_j11 = dt10 * R[1, 0] + dt11 * R[1, 1] + dt12 * R[1, 2]
+                g_j12 = dt10 * R[2, 0] + dt11 * R[2, 1] + dt12 * R[2, 2]
+                iz2 = 1.0 / (pz * pz)
+                g_pz += -fx * g_j00 * iz2 + fx * txz * g_j02 * iz2 - fy * g_j11 * iz2 + fy * tyz * g_j12 * iz2
+                g_txz = -fx * g_j02 / pz
+                g_tyz = -fy * g_j12 / pz
+                if -lim_x_neg < rx < lim_x_pos:
+                    g_px += g_txz / pz
+                    g_pz += -g_txz * px * iz2
+                if -lim_y_neg < ry < lim_y_pos:
+                    g_py += g_tyz / pz
+                    g_pz += -g_tyz * py * iz2
+                # p = R μ + t
+                gmx += R[0, 0] * g_px + R[1, 0] * g_py + R[2, 0] * g_pz
+                gmy += R[0, 1] * g_px + R[1, 1] * g_py + R[2, 1] * g_pz
+                gmz += R[0, 2] * g_px + R[1, 2] * g_py + R[2, 2] * g_pz
+                g_means[i, 0] = gmx
+                g_means[i, 1] = gmy
+                g_means[i, 2] = gmz
+                # Σ = M Mᵀ: ∂L/∂M = 2 (∂L/∂Σ) M
+                gm00 = 2.0 * (s00 * m00 + s01 * m10 + s02 * m20)
+                gm01 = 2.0 * (s00 * m01 + s01 * m11 + s02 * m21)
+                gm02 = 2.0 * (s00 * m02 + s01 * m12 + s02 * m22)
+                gm10 = 2.0 * (s01 * m00 + s11 * m10 + s12 * m20)
+                gm11 = 2.0 * (s01 * m01 + s11 * m11 + s12 * m21)
+                gm12 = 2.0 * (s01 * m02 + s11 * m12 + s12 * m22)
+                gm20 = 2.0 * (s02 * m00 + s12 * m10 + s22 * m20)
+                gm21 = 2.0 * (s02 * m01 + s12 * m11 + s22 * m21)
+                gm22 = 2.0 * (s02 * m02 + s12 * m12 + s22 * m22)
+                # M = R S: ∂L/∂s_b = Σ_a ∂L/∂M_ab R_ab, and ∂/∂log s = s ∂/∂s
+                g_log_scales[i, 0] = s0 * (gm00 * r00 + gm10 * r10 + gm20 * r20)
+                g_log_scales[i, 1] = s1 * (gm01 * r01 + gm11 * r11 + gm21 * r21)
+                g_log_scales[i, 2] = s2 * (gm02 * r02 + gm12 * r12 + gm22 * r22)
+                g00, g01, g02 = gm00 * s0, gm01 * s1, gm02 * s2
+                g10, g11, g12 = gm10 * s0, gm11 * s1, gm12 * s2
+                g20, g21, g22 = gm20 * s0, gm21 * s1, gm22 * s2
+                # R(q̂) for q̂ = (w, x, y, z)
+                gw = 2.0 * (-qz * g01 + qy * g02 + qz * g10 - qx * g12 - qy * g20 + qx * g21)
+                gx = 2.0 * (qy * g01 + qz * g02 + qy * g10 - 2.0 * qx * g11 - qw * g12 + qz * g20 + qw * g21
+                            - 2.0 * qx * g22)
+                gy = 2.0 * (-2.0 * qy * g00 + qx * g01 + qw * g02 + qx * g10 + qz * g12 - qw * g20 + qz * g21
+                            - 2.0 * qy * g22)
+                gz = 2.0 * (-2.0 * qz * g00 - qw * g01 + qx * g02 + qw * g10 - 2.0 * qz * g11 + qy * g12 + qx * g20
+                            + qy * g21)
+                # q̂ = q/|q|: ∂L/∂q = (∂L/∂q̂ − q̂ (q̂·∂L/∂q̂))/|q|
+                dot = gw * qw + gx * qx + gy * qy + gz * qz
+                g_quats[i, 0] = (gw - qw * dot) / qn
+                g_quats[i, 1] = (gx - qx * dot) / qn
+                g_quats[i, 2] = (gy - qy * dot) / qn
+                g_quats[i, 3] = (gz - qz * dot) / qn
 
 
 def _screen_gradient(state: ForwardState, grad_rgb: np.ndarray, n: int) -> np.ndarray:
@@ -728,9 +754,8 @@ def _screen_gradient(state: ForwardState, grad_rgb: np.ndarray, n: int) -> np.nd
     if grad_rgb.shape != (h, w, 3):
         raise ValueError(f"grad_rgb has shape {grad_rgb.shape}, expected {(h, w, 3)}")
     per_int = np.zeros((bins.num_intersections, SCREEN_GRAD_COLUMNS), np.float32)
-    with numba.parallel_chunksize(1):
-        _backward_tiles_kernel(state.tile_order, bins.offsets, state.records, w, h, bins.tiles_x, state.rgb,
-                               state.n_contrib, grad_rgb, per_int)
+    _backward_tiles_kernel(state.tile_order, bins.offsets, state.records, w, h, bins.tiles_x, state.rgb,
+                           state.n_contrib, grad_rgb, per_int, numba.get_num_threads())
     screen = np.zeros((n, SCREEN_GRAD_COLUMNS), np.float64)
     _reduce_kernel(bins.ids, per_int, screen)
     return screen
@@ -762,6 +787,7 @@ def backward(state: ForwardState, scene: GaussianScene, grad_rgb: np.ndarray) ->
         np.ascontiguousarray(cam.R, np.float64), np.ascontiguousarray(cam.t, np.float64),
         np.ascontiguousarray(cam.center, np.float64), float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy),
         int(cam.width), int(cam.height), proj.radii, screen, g_means, g_log_scales, g_quats, g_opacity, g_sh,
+        numba.get_num_threads(),
     )
     return Gradients(g_means, g_log_scales, g_quats, g_opacity, g_sh, screen[:, :2].astype(np.float32),
                      proj.radii > 0)

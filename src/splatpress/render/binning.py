@@ -26,6 +26,7 @@ import numpy as np
 from numba import prange
 
 from splatpress.render.project import TILE, Projection
+from splatpress.render.schedule import claim
 
 
 @dataclass
@@ -149,23 +150,39 @@ def _splat_tiles(i, rects, means2d, conics, gates, prune):
 
 
 _MASK_TILES = 64  # boxes of up to this many tiles keep their reached tiles as a bit mask between the two passes
+_COUNT_BLOCK = 4096  # splats per claimed block of the counting pass
 
 
 @numba.njit(parallel=True, cache=True)
 def _bin_kernel(order, rects, means2d, conics, gates, width, height, tiles_x, n_tiles, n_chunks, lanes, prune):
-    # chunks are dealt round-robin to the lanes (one per thread): near splats, first in depth order, cover
-    # more tiles, so contiguous blocks of chunks would load the first thread most. The counting pass keeps each
-    # splat's tile box and, for boxes of up to 64 tiles, the mask of the tiles it reaches, so the filling pass
-    # tests no tile twice.
+    # The counting pass walks the splats in index order, so the projection's arrays are read front to back
+    # rather than at random (depth order scatters them: on a 500k-splat frame that pass was latency-bound and
+    # scaled 1.5x on 2 threads). Each splat's tile box and, for boxes of up to 64 tiles, the mask of the tiles it
+    # reaches are stored at its depth position, so the filling pass reads them in order and tests no tile twice;
+    # its tile counts go to its depth chunk in the lane's own table (integer sums: the same totals whichever
+    # lane counts which splat). Both passes hand out their work dynamically (:mod:`.schedule`).
     n = order.shape[0]
+    n_splats = rects.shape[0]
     chunk = (n + n_chunks - 1) // n_chunks
-    counts = np.zeros((n_chunks, n_tiles), np.int64)
+    depth_pos = np.full(n_splats, -1, np.int64)
+    for k in prange(n):
+        depth_pos[order[k]] = k
+    lane_counts = np.zeros((lanes, n_chunks, n_tiles), np.int64)
     box = np.empty((n, 4), np.int32)
     masks = np.empty(n, np.uint64)
+    n_blocks = (n_splats + _COUNT_BLOCK - 1) // _COUNT_BLOCK
+    next_item = np.zeros(1, np.int64)
     for lane in prange(lanes):
-        for ci in range(lane, n_chunks, lanes):
-            for k in range(ci * chunk, min(n, (ci + 1) * chunk)):
-                i = order[k]
+        counts = lane_counts[lane]
+        while True:
+            blk = claim(next_item)
+            if blk >= n_blocks:
+                break
+            for i in range(blk * _COUNT_BLOCK, min(n_splats, (blk + 1) * _COUNT_BLOCK)):
+                k = depth_pos[i]
+                if k < 0:
+                    continue
+                ci = k // chunk
                 tx0, ty0, tx1, ty1 = _splat_tiles(i, rects, means2d, conics, gates, prune)
                 box[k, 0] = tx0
                 box[k, 1] = ty0
@@ -182,6 +199,9 @@ def _bin_kernel(order, rects, means2d, conics, gates, width, height, tiles_x, n_
                             if b < _MASK_TILES:
                                 mask |= np.uint64(1) << np.uint64(b)
                 masks[k] = mask
+    counts = lane_counts[0]
+    for lane in range(1, lanes):
+        counts += lane_counts[lane]
     offsets = np.empty(n_tiles + 1, np.int64)
     starts = np.empty((n_chunks, n_tiles), np.int64)
     running = 0
@@ -193,8 +213,12 @@ def _bin_kernel(order, rects, means2d, conics, gates, width, height, tiles_x, n_
     offsets[n_tiles] = running
     ids = np.empty(running, np.int32)
     ranks = np.empty(running, np.int32)
-    for lane in prange(lanes):
-        for ci in range(lane, n_chunks, lanes):
+    next_chunk = np.zeros(1, np.int64)
+    for _lane in prange(lanes):
+        while True:
+            ci = claim(next_chunk)
+            if ci >= n_chunks:
+                break
             pos = starts[ci]
             for k in range(ci * chunk, min(n, (ci + 1) * chunk)):
                 i = order[k]
@@ -226,16 +250,37 @@ def balanced_tile_order(bins: TileBins) -> np.ndarray:
     return np.argsort(-np.diff(bins.offsets), kind="stable").astype(np.int64)
 
 
+@numba.njit(parallel=True, cache=True)
+def _depth_keys(depth_bits, radii):
+    """Per splat, (depth bits << 32) | index; splats not drawn get the largest depth word, so they sort last."""
+    n = depth_bits.shape[0]
+    keys = np.empty(n, np.uint64)
+    for i in prange(n):
+        word = np.uint64(0xFFFFFFFF)
+        if radii[i] > 0:
+            word = np.uint64(depth_bits[i])
+        keys[i] = (word << np.uint64(32)) | np.uint64(i)
+    return keys
+
+
+@numba.njit(parallel=True, cache=True)
+def _low_words(keys, count):
+    out = np.empty(count, np.int32)
+    for k in prange(count):
+        out[k] = np.int32(keys[k] & np.uint64(0xFFFFFFFF))
+    return out
+
+
 def depth_order(proj: Projection) -> np.ndarray:
     """Indices of the drawn splats in ascending depth, ties by index (the order of a stable sort).
 
     Drawn splats have depth > 0.2, and the bit patterns of positive float32 values order as the values do, so
     sorting the unique 64-bit keys (depth bits, index) gives the stable order with numpy's fast integer sort.
+    The keys are built in parallel; the sort itself is numpy's (serial, about 3 ms for 500k keys).
     """
-    drawn = np.flatnonzero(proj.radii > 0).astype(np.uint64)
-    keys = (proj.depths[drawn.astype(np.int64)].view(np.uint32).astype(np.uint64) << np.uint64(32)) | drawn
+    keys = _depth_keys(proj.depths.view(np.uint32), proj.radii)
     keys.sort()
-    return (keys & np.uint64(0xFFFFFFFF)).astype(np.int32)
+    return _low_words(keys, int(np.count_nonzero(proj.radii > 0)))
 
 
 def bin_tiles(proj: Projection, n_chunks: int = 32, prune: bool = True) -> TileBins:

@@ -21,6 +21,7 @@ from numba import prange
 
 from splatpress.render.binning import TileBins, balanced_tile_order
 from splatpress.render.project import TILE, Projection
+from splatpress.render.schedule import claim
 
 F32 = np.float32
 _HALF = F32(0.5)
@@ -32,34 +33,42 @@ _T_STOP = F32(1e-4)
 # columns of the packed, depth-ordered splat table the compositor reads
 P_MX, P_MY, P_CA, P_CB, P_CC, P_OP, P_GATE, P_R, P_G, P_B, P_Z = range(11)
 PACK_COLUMNS = 16  # a 64-byte row
+_PACK_BLOCK = 4096  # rows per claimed block
 
 
-@numba.njit(parallel=True, cache=True)
-def pack_splats(order, means2d, conics, opacities, gates, colors, depths):
+def pack_splats(order, means2d, conics, opacities, gates, colors, depths) -> np.ndarray:
     """One row of screen-space data per entry of ``order``: the drawn splats in depth order, or every tile-list
     entry (then each tile reads one contiguous block). ``gates``: :attr:`TileBins.gates`."""
     pack = np.zeros((order.shape[0], PACK_COLUMNS), np.float32)
-    pack_into(pack, order, means2d, conics, opacities, gates, colors, depths)
+    pack_into(pack, order, means2d, conics, opacities, gates, colors, depths, numba.get_num_threads())
     return pack
 
 
 @numba.njit(parallel=True, cache=True)
-def pack_into(pack, order, means2d, conics, opacities, gates, colors, depths):
-    """:func:`pack_splats` into the first ``len(order)`` rows of ``pack`` (columns past ``P_Z`` untouched)."""
+def pack_into(pack, order, means2d, conics, opacities, gates, colors, depths, lanes):
+    """:func:`pack_splats` into the first ``len(order)`` rows of ``pack`` (columns past ``P_Z`` untouched), on
+    ``lanes`` threads."""
     n = order.shape[0]
-    for k in prange(n):
-        i = order[k]
-        pack[k, P_MX] = means2d[i, 0]
-        pack[k, P_MY] = means2d[i, 1]
-        pack[k, P_CA] = conics[i, 0]
-        pack[k, P_CB] = conics[i, 1]
-        pack[k, P_CC] = conics[i, 2]
-        pack[k, P_OP] = opacities[i]
-        pack[k, P_GATE] = gates[i]
-        pack[k, P_R] = colors[i, 0]
-        pack[k, P_G] = colors[i, 1]
-        pack[k, P_B] = colors[i, 2]
-        pack[k, P_Z] = depths[i]
+    n_blocks = (n + _PACK_BLOCK - 1) // _PACK_BLOCK
+    next_block = np.zeros(1, np.int64)
+    for _lane in prange(lanes):
+        while True:
+            b = claim(next_block)
+            if b >= n_blocks:
+                break
+            for k in range(b * _PACK_BLOCK, min(n, (b + 1) * _PACK_BLOCK)):
+                i = order[k]
+                pack[k, P_MX] = means2d[i, 0]
+                pack[k, P_MY] = means2d[i, 1]
+                pack[k, P_CA] = conics[i, 0]
+                pack[k, P_CB] = conics[i, 1]
+                pack[k, P_CC] = conics[i, 2]
+                pack[k, P_OP] = opacities[i]
+                pack[k, P_GATE] = gates[i]
+                pack[k, P_R] = colors[i, 0]
+                pack[k, P_G] = colors[i, 1]
+                pack[k, P_B] = colors[i, 2]
+                pack[k, P_Z] = depths[i]
 
 
 #: Tile-list tables up to this size are kept per thread between frames (:func:`_scratch_table`).
@@ -190,10 +199,14 @@ def _composite_kernel(
     tile_order, offsets, ranks, pack, width, height, tiles_x, background, want_depth, out_rgb, out_alpha, out_depth,
     evals_per_tile, lanes,
 ):
-    # One lane per thread; lane l takes tiles l, l + lanes, ... of the heaviest-first order, which balances the
-    # threads (prange alone hands each thread one contiguous block: all heavy tiles to the first).
-    for lane in prange(lanes):
-        for k in range(lane, tile_order.shape[0], lanes):
+    # One lane per thread; each claims the next tile of the heaviest-first order when done with its last, so the
+    # threads finish together (prange alone hands each thread one contiguous block: all heavy tiles to the first).
+    counter = np.zeros(1, np.int64)
+    for _lane in prange(lanes):
+        while True:
+            k = claim(counter)
+            if k >= tile_order.shape[0]:
+                break
             tile = tile_order[k]
             evals_per_tile[tile] = composite_tile(
                 tile, offsets, ranks, pack, width, height, tiles_x, background, want_depth, out_rgb, out_alpha,
@@ -217,7 +230,8 @@ def composite(
     if bins.order.shape[0] * PACK_COLUMNS * 4 > GATHER_MIN_BYTES:
         # one row per tile-list entry, packed straight from the projection in one pass
         pack = _scratch_table(bins.num_intersections)
-        pack_into(pack, bins.ids, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors, proj.depths)
+        pack_into(pack, bins.ids, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors, proj.depths,
+                  numba.get_num_threads())
         rows = np.arange(bins.num_intersections, dtype=np.int32)
     else:
         pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors,

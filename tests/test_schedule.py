@@ -1,0 +1,50 @@
+"""The shared work counter of the parallel kernels: every item is claimed once, by some thread."""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import pytest
+from numba import prange
+
+from splatpress.render.schedule import claim
+
+
+@numba.njit(parallel=True)
+def _claim_all(n_items, lanes, taken_by):
+    counter = np.zeros(1, np.int64)
+    claims = np.zeros(lanes, np.int64)
+    for lane in prange(lanes):
+        while True:
+            k = claim(counter)
+            if k >= n_items:
+                break
+            taken_by[k] += lane + 1  # a duplicate claim would add twice
+            claims[lane] += 1
+    return counter, claims
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_every_item_claimed_exactly_once(threads: int) -> None:
+    before = numba.get_num_threads()
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        lanes = numba.get_num_threads()
+        n = 2_000_000
+        taken_by = np.zeros(n, np.int64)
+        final, claims = _claim_all(n, lanes, taken_by)
+    finally:
+        numba.set_num_threads(before)
+    assert np.all((taken_by >= 1) & (taken_by <= lanes))  # each item once, by one lane
+    assert claims.sum() == n
+    # each lane's last claim overshoots by one: the counter ends at n plus one per lane
+    assert final[0] == n + lanes
+
+
+def test_claim_rejects_other_arrays() -> None:
+    @numba.njit
+    def bad(a):
+        return claim(a)
+
+    with pytest.raises(numba.core.errors.TypingError):
+        bad(np.zeros(1, np.int32))
