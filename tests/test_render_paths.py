@@ -60,3 +60,38 @@ def test_reused_tile_table_is_identical(monkeypatch: pytest.MonkeyPatch) -> None
     big_after_small = render(scene, big)
     assert first.rgb.tobytes() == after_big.rgb.tobytes() == fresh.rgb.tobytes()
     assert big_fresh.rgb.tobytes() == big_after_small.rgb.tobytes()
+
+
+def test_lowest_bit_and_row_masks_against_brute_force() -> None:
+    """The compositor's pre-pass masks hold exactly the pixels whose float32 exponent reaches the gate, and
+    lowest_bit walks them in pixel order."""
+    from splatpress.render.composite import gaussian_power, lowest_bit, row_masks
+
+    @numba.njit
+    def bits_of(m):
+        out = []
+        while m != 0:
+            out.append(lowest_bit(m))
+            m &= m - np.uint32(1)
+        return out
+
+    rng = np.random.default_rng(3)
+    for m in [1, 2, 0x8000, 0xFFFF, *rng.integers(1, 1 << 16, 200).tolist()]:
+        assert list(bits_of(np.uint32(m))) == [b for b in range(16) if m >> b & 1]
+    f32 = np.float32
+    rows = np.zeros(16, np.uint32)
+    for _ in range(200):
+        mx, my = f32(rng.uniform(-8, 40)), f32(rng.uniform(-8, 40))
+        a, c = rng.uniform(0.005, 2.0, 2)
+        b = rng.uniform(-0.9, 0.9) * np.sqrt(a * c)
+        gate = f32(rng.uniform(-6, -0.01))
+        any_hit = row_masks(mx, my, f32(a), f32(b), f32(c), gate, 16, 0, rows)
+        expect_any = 0
+        for ly in range(16):
+            expect = 0
+            for lx in range(16):
+                pw = gaussian_power(mx, my, f32(a), f32(b), f32(c), f32(16 + lx), f32(ly))
+                expect |= int(pw >= gate) << lx
+            assert rows[ly] == expect
+            expect_any |= expect
+        assert any_hit == expect_any

@@ -81,8 +81,9 @@ from splatpress.render.composite import (
     P_OP,
     balanced_tile_order,
     gaussian_power,
+    lowest_bit,
     pack_splats,
-    row_hits,
+    row_masks,
 )
 from splatpress.render.project import TILE, project
 from splatpress.render.schedule import claim
@@ -122,7 +123,8 @@ def _contribution_tile(tile, offsets, ranks, pack, width, height, tiles_x, contr
     trans = np.ones((TILE, TILE), np.float32)
     active = np.zeros((TILE, TILE), np.bool_)
     active[:th, :tw] = True
-    rows = np.zeros(TILE, np.int32)
+    rows = np.zeros(TILE, np.uint32)
+    row_mask = np.uint32((1 << tw) - 1)  # the pixels inside the image
     n_active = tw * th
     for j in range(offsets[tile], offsets[tile + 1]):
         if n_active == 0:
@@ -131,14 +133,17 @@ def _contribution_tile(tile, offsets, ranks, pack, width, height, tiles_x, contr
         mx, my = pack[k, P_MX], pack[k, P_MY]
         ca, cb, cc = pack[k, P_CA], pack[k, P_CB], pack[k, P_CC]
         op, gate = pack[k, P_OP], pack[k, P_GATE]
-        if row_hits(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
+        if row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
             continue
         acc = 0.0
         for ly in range(th):
-            if rows[ly] == 0:
+            m = rows[ly] & row_mask
+            if m == 0:
                 continue
             py = F32(y0 + ly)
-            for lx in range(tw):
+            while m != 0:  # the pixels of the row the splat can reach, lowest first
+                lx = lowest_bit(m)
+                m &= m - np.uint32(1)
                 if not active[ly, lx]:
                     continue
                 pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)

@@ -57,8 +57,9 @@ from splatpress.render.composite import (
     P_R,
     balanced_tile_order,
     gaussian_power,
+    lowest_bit,
     pack_splats,
-    row_hits,
+    row_masks,
 )
 from splatpress.render.project import TILE, project
 from splatpress.render.schedule import claim
@@ -85,7 +86,8 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
     th = min(TILE, height - y0)
     start = offsets[tile]
     end = offsets[tile + 1]
-    rows = np.zeros(TILE, np.int32)
+    rows = np.zeros(TILE, np.uint32)
+    row_mask = np.uint32((1 << tw) - 1)  # the pixels inside the image
 
     # pass 1: composite (and, for the exact treatment, go on past the stop recording the tail)
     trans = np.ones(TILE_PIXELS, np.float32)
@@ -113,14 +115,17 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
         mx, my = pack[k, P_MX], pack[k, P_MY]
         ca, cb, cc = pack[k, P_CA], pack[k, P_CB], pack[k, P_CC]
         op, gate = pack[k, P_OP], pack[k, P_GATE]
-        if row_hits(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
+        if row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
             continue
         cr, cg, cbl = pack[k, P_R], pack[k, P_G], pack[k, P_B]
         for ly in range(th):
-            if rows[ly] == 0:
+            m = rows[ly] & row_mask
+            if m == 0:
                 continue
             py = F32(y0 + ly)
-            for lx in range(tw):
+            while m != 0:  # the pixels of the row the splat can reach, lowest first
+                lx = lowest_bit(m)
+                m &= m - np.uint32(1)
                 p = ly * TILE + lx
                 if state[p] == 2 and shadow[p] != 1:
                     continue
@@ -249,7 +254,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
         mx, my = pack[k, P_MX], pack[k, P_MY]
         ca, cb, cc = pack[k, P_CA], pack[k, P_CB], pack[k, P_CC]
         op, gate = pack[k, P_OP], pack[k, P_GATE]
-        if row_hits(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
+        if row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
             continue
         cr, cg, cbl = pack[k, P_R], pack[k, P_G], pack[k, P_B]
         c_splat = (cr, cg, cbl)
@@ -257,10 +262,13 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
         acc_d = 0.0
         acc_n = 0
         for ly in range(th):
-            if rows[ly] == 0:
+            m = rows[ly] & row_mask
+            if m == 0:
                 continue
             py = F32(y0 + ly)
-            for lx in range(tw):
+            while m != 0:  # the pixels of the row the splat can reach, lowest first
+                lx = lowest_bit(m)
+                m &= m - np.uint32(1)
                 p = ly * TILE + lx
                 if j >= stop_pos[p]:
                     continue

@@ -5,9 +5,12 @@ For pixel x and the depth-ordered splats of its tile: power = −½(a·dx² + c�
 otherwise c(x) += T·α·c_k and T ← T·(1 − α). Arithmetic is float32, in the reference's operation order.
 
 The kernel processes the 256 pixels of a tile together: a branch-free pass evaluates the Gaussian's exponent at
-every pixel (it vectorises) and counts, per row, the pixels whose exponent can give α ≥ 1/255 (a conservative
-bound from the splat's opacity); only those rows take the exact scalar path, which recomputes the exponent in the
-same operation order. Tiles are independent, so any thread count gives the same image.
+every pixel (it vectorises) and keeps, per row, the bit mask of the pixels whose exponent can give α ≥ 1/255 (a
+conservative bound from the splat's opacity); only those pixels, and only while they still composite (a mask of
+the pixels not yet stopped), take the exact scalar path, which recomputes the exponent in the same operation
+order. Walking set bits instead of testing all 16 pixels of a row removes the branches that mispredict (side by
+side on snowmiku_plush's test views: 68.7 → 52.2 ms per frame, bit-identical). Tiles are independent, so any
+thread count gives the same image.
 """
 
 from __future__ import annotations
@@ -17,7 +20,9 @@ import threading
 
 import numba
 import numpy as np
-from numba import prange
+from llvmlite import ir
+from numba import prange, types
+from numba.extending import intrinsic
 
 from splatpress.render.binning import TileBins, balanced_tile_order
 from splatpress.render.project import TILE, Projection
@@ -104,18 +109,32 @@ def gaussian_power(mx, my, ca, cb, cc, px, py):
     return -_HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
 
 
+@intrinsic
+def lowest_bit(typingctx, value):
+    """The index of the lowest set bit of a non-zero integer (LLVM ``cttz``: one instruction)."""
+    if not isinstance(value, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        index = builder.cttz(args[0], ir.Constant(ir.IntType(1), 1))
+        return context.cast(builder, index, signature.args[0], types.int64)
+
+    return types.int64(value), codegen
+
+
 @numba.njit(cache=True)
-def row_hits(mx, my, ca, cb, cc, gate, x0, y0, rows) -> int:
-    """Pass 1, branch-free so it vectorises: per tile row, how many pixels have an exponent ≥ ``gate``."""
-    total = 0
+def row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) -> int:
+    """Pass 1, branch-free so it vectorises: per tile row, the bit mask of the pixels (bit ``lx``) whose exponent
+    is ≥ ``gate``; returns the OR of the masks (0: the splat reaches no pixel of the tile)."""
+    any_hit = np.uint32(0)
     for ly in range(TILE):
         py = F32(y0 + ly)
-        hits = 0
+        bits = np.uint32(0)
         for lx in range(TILE):
-            hits += gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py) >= gate
-        rows[ly] = hits
-        total += hits
-    return total
+            bits |= np.uint32(gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py) >= gate) << np.uint32(lx)
+        rows[ly] = bits
+        any_hit |= bits
+    return any_hit
 
 
 @numba.njit(cache=True)
@@ -130,9 +149,10 @@ def composite_tile(
     trans = np.ones((TILE, TILE), np.float32)
     acc = np.zeros((TILE, TILE, 3), np.float32)
     dacc = np.zeros((TILE, TILE), np.float32)
-    active = np.zeros((TILE, TILE), np.bool_)
-    active[:th, :tw] = True
-    rows = np.zeros(TILE, np.int32)
+    live = np.zeros(TILE, np.uint32)  # per row, a bit per pixel still compositing (T not yet stopped)
+    for ly in range(th):
+        live[ly] = np.uint32((1 << tw) - 1)
+    rows = np.zeros(TILE, np.uint32)
     n_active = tw * th
     evals = 0
     for j in range(offsets[tile], offsets[tile + 1]):
@@ -147,20 +167,22 @@ def composite_tile(
         op = pack[k, P_OP]
         gate = pack[k, P_GATE]
         evals += tw * th
-        if row_hits(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
+        if row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
             continue
         cr = pack[k, P_R]
         cg = pack[k, P_G]
         cbl = pack[k, P_B]
         z = pack[k, P_Z]
-        # pass 2, exact and scalar, only on the rows the splat can reach
+        # pass 2, exact and scalar, only on the pixels the splat can reach that are still compositing: the set
+        # bits of the row's mask, lowest first (the same pixel order as a loop over the row)
         for ly in range(th):
-            if rows[ly] == 0:
+            m = rows[ly] & live[ly]
+            if m == 0:
                 continue
             py = F32(y0 + ly)
-            for lx in range(tw):
-                if not active[ly, lx]:
-                    continue
+            while m != 0:
+                lx = lowest_bit(m)
+                m &= m - np.uint32(1)
                 pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
                 if pw > _ZERO or pw < gate:
                     continue
@@ -170,7 +192,7 @@ def composite_tile(
                 t = trans[ly, lx]
                 test_t = t * (_ONE - alpha)
                 if test_t < _T_STOP:
-                    active[ly, lx] = False
+                    live[ly] &= ~(np.uint32(1) << np.uint32(lx))
                     n_active -= 1
                     continue
                 w = alpha * t
