@@ -95,3 +95,34 @@ def test_lowest_bit_and_row_masks_against_brute_force() -> None:
             assert rows[ly] == expect
             expect_any |= expect
         assert any_hit == expect_any
+
+
+@pytest.mark.parametrize("name", ["generated", "trained"])
+def test_vector_rows_equal_scalar_rows(scene_and_camera, name: str) -> None:
+    """The 16-pixel branch-free row path and the scalar bit walk give the same bytes (images, alpha, depth), and
+    both paths are taken."""
+    from pathlib import Path
+
+    from splatpress.cameras import orbit_cameras
+    from splatpress.render import bin_tiles, composite, project
+    from splatpress.scene import read_ply
+
+    if name == "generated":
+        scene, cam = scene_and_camera
+    else:
+        ply = Path(__file__).resolve().parents[2] / "shared" / "data" / "trained_ply_unpaired" / "point_cloud.ply"
+        if not ply.is_file():
+            pytest.skip(f"{ply} not found")
+        scene = read_ply(ply)
+        centre = np.median(scene.means, axis=0)
+        cam = orbit_cameras(centre, 2.0 * float(np.percentile(np.linalg.norm(scene.means - centre, axis=1), 90)),
+                            3, 160, 120, np.radians(60), np.radians(20))[1]
+    proj = project(scene, cam)
+    bins = bin_tiles(proj)
+    outs = [composite(proj, bins, np.array([0.2, 0.5, 0.9]), True, dense_row=d) for d in (1, 6, 17)]
+    for rgb, alpha, depth, evals in outs[1:]:
+        assert rgb.tobytes() == outs[0][0].tobytes()
+        assert alpha.tobytes() == outs[0][1].tobytes()
+        assert depth.tobytes() == outs[0][2].tobytes()
+        assert evals == outs[0][3]
+    assert 0.05 < float(outs[0][1].mean()) < 1.0  # a real picture, with both covered and open pixels

@@ -81,12 +81,12 @@ from splatpress.render.composite import (
     P_OP,
     balanced_tile_order,
     gaussian_power,
-    lowest_bit,
     pack_splats,
     row_masks,
 )
 from splatpress.render.project import TILE, project
 from splatpress.render.schedule import claim
+from splatpress.render.simd import exp32_call, lowest_bit
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0, C1, C2, C3, rgb_to_ycocg
 
@@ -149,7 +149,7 @@ def _contribution_tile(tile, offsets, ranks, pack, width, height, tiles_x, contr
                 pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
                 if pw > _ZERO or pw < gate:
                     continue
-                alpha = min(_ALPHA_MAX, op * np.float32(math.exp(pw)))
+                alpha = min(_ALPHA_MAX, op * exp32_call(pw))
                 if alpha < _ALPHA_MIN:
                     continue
                 t = trans[ly, lx]

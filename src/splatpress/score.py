@@ -57,12 +57,12 @@ from splatpress.render.composite import (
     P_R,
     balanced_tile_order,
     gaussian_power,
-    lowest_bit,
     pack_splats,
     row_masks,
 )
 from splatpress.render.project import TILE, project
 from splatpress.render.schedule import claim
+from splatpress.render.simd import exp32_call, lowest_bit
 from splatpress.scene import GaussianScene
 
 F32 = np.float32
@@ -132,7 +132,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
                 if pw > _ZERO or pw < gate:
                     continue
-                alpha = min(_ALPHA_MAX, op * np.float32(math.exp(pw)))
+                alpha = min(_ALPHA_MAX, op * exp32_call(pw))
                 if alpha < _ALPHA_MIN:
                     continue
                 if shadow[p] == 1:
@@ -275,7 +275,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
                 if pw > _ZERO or pw < gate:
                     continue
-                alpha = min(_ALPHA_MAX, op * np.float32(math.exp(pw)))
+                alpha = min(_ALPHA_MAX, op * exp32_call(pw))
                 if alpha < _ALPHA_MIN:
                     continue
                 t = trans2[p]

@@ -42,6 +42,7 @@ from splatpress.cameras import Camera
 from splatpress.render.binning import TileBins, balanced_tile_order, bin_tiles
 from splatpress.render.project import COV2D_DILATION, TILE, Projection, project
 from splatpress.render.schedule import claim
+from splatpress.render.simd import exp32_call
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0, C1, C2, C3
 
@@ -248,7 +249,7 @@ def _forward_kernel(tile_order, offsets, rec, width, height, tiles_x, background
                         pw = -_HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
                         if pw < gate or pw > _ZERO:
                             continue
-                        alpha = min(_ALPHA_MAX, op * np.float32(math.exp(pw)))
+                        alpha = min(_ALPHA_MAX, op * exp32_call(pw))
                         if alpha < _ALPHA_MIN:
                             continue
                         t = trans[p]
@@ -405,7 +406,7 @@ def _backward_tiles_kernel(tile_order, offsets, rec, width, height, tiles_x, rgb
                         pw = -_HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
                         if pw < gate or pw > _ZERO:
                             continue
-                        gauss = np.float32(math.exp(pw))
+                        gauss = exp32_call(pw)
                         raw = op * gauss
                         alpha = min(_ALPHA_MAX, raw)
                         if alpha < _ALPHA_MIN:

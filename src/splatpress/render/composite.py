@@ -15,18 +15,16 @@ thread count gives the same image.
 
 from __future__ import annotations
 
-import math
 import threading
 
 import numba
 import numpy as np
-from llvmlite import ir
-from numba import prange, types
-from numba.extending import intrinsic
+from numba import prange
 
 from splatpress.render.binning import TileBins, balanced_tile_order
 from splatpress.render.project import TILE, Projection
 from splatpress.render.schedule import claim
+from splatpress.render.simd import exp32, exp32_call, lowest_bit, popcount
 
 F32 = np.float32
 _HALF = F32(0.5)
@@ -109,19 +107,6 @@ def gaussian_power(mx, my, ca, cb, cc, px, py):
     return -_HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
 
 
-@intrinsic
-def lowest_bit(typingctx, value):
-    """The index of the lowest set bit of a non-zero integer (LLVM ``cttz``: one instruction)."""
-    if not isinstance(value, types.Integer):
-        return None
-
-    def codegen(context, builder, signature, args):
-        index = builder.cttz(args[0], ir.Constant(ir.IntType(1), 1))
-        return context.cast(builder, index, signature.args[0], types.int64)
-
-    return types.int64(value), codegen
-
-
 @numba.njit(cache=True)
 def row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) -> int:
     """Pass 1, branch-free so it vectorises: per tile row, the bit mask of the pixels (bit ``lx``) whose exponent
@@ -137,17 +122,49 @@ def row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) -> int:
     return any_hit
 
 
+#: Rows with at least this many pixels to composite take :func:`_dense_row` (measured on snowmiku_plush's test
+#: views and the trained scene: 6 beat 1, 12 and the scalar path alone).
+DENSE_ROW = 6
+
+
+@numba.njit(cache=True, inline="always")
+def _dense_row(mx, my, ca, cb, cc, op, cr, cg, cbl, z, x0, py, mask, trans, acc_r, acc_g, acc_b, dacc):
+    """One splat over the 16 pixels of a tile row, without branches: the pixels of ``mask`` (reached and still
+    compositing) are updated exactly as by the scalar path (the same float32 operations, :func:`exp32`'s α, the
+    same skip and stop decisions); the others are left as they are. Returns the mask of the pixels that stop."""
+    stops = np.uint32(0)
+    for lx in range(TILE):
+        pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
+        alpha = min(_ALPHA_MAX, op * exp32(pw))
+        t = trans[lx]
+        test_t = t * (_ONE - alpha)
+        ok = (((mask >> np.uint32(lx)) & np.uint32(1)) != 0) & (pw <= _ZERO) & (alpha >= _ALPHA_MIN)
+        stops |= np.uint32(ok & (test_t < _T_STOP)) << np.uint32(lx)
+        update = ok & (test_t >= _T_STOP)
+        w = alpha * t
+        acc_r[lx] = acc_r[lx] + cr * w if update else acc_r[lx]
+        acc_g[lx] = acc_g[lx] + cg * w if update else acc_g[lx]
+        acc_b[lx] = acc_b[lx] + cbl * w if update else acc_b[lx]
+        dacc[lx] = dacc[lx] + z * w if update else dacc[lx]  # kept whether or not depth is asked for: no branch
+        trans[lx] = test_t if update else t
+    return stops
+
+
 @numba.njit(cache=True)
 def composite_tile(
     tile, offsets, ranks, pack, width, height, tiles_x, background, want_depth, out_rgb, out_alpha, out_depth,
+    dense_row,
 ) -> int:
-    """Composite one tile into the output images; returns the splat-pixel evaluations made."""
+    """Composite one tile into the output images; returns the splat-pixel evaluations made. Rows with at least
+    ``dense_row`` pixels to composite take :func:`_dense_row`."""
     x0 = (tile % tiles_x) * TILE
     y0 = (tile // tiles_x) * TILE
     tw = min(TILE, width - x0)
     th = min(TILE, height - y0)
     trans = np.ones((TILE, TILE), np.float32)
-    acc = np.zeros((TILE, TILE, 3), np.float32)
+    acc_r = np.zeros((TILE, TILE), np.float32)
+    acc_g = np.zeros((TILE, TILE), np.float32)
+    acc_b = np.zeros((TILE, TILE), np.float32)
     dacc = np.zeros((TILE, TILE), np.float32)
     live = np.zeros(TILE, np.uint32)  # per row, a bit per pixel still compositing (T not yet stopped)
     for ly in range(th):
@@ -180,13 +197,20 @@ def composite_tile(
             if m == 0:
                 continue
             py = F32(y0 + ly)
+            if popcount(m) >= dense_row:
+                # many pixels: all 16 at once, branch-free (it vectorises), the same operations and decisions
+                stops = _dense_row(mx, my, ca, cb, cc, op, cr, cg, cbl, z, x0, py, m, trans[ly], acc_r[ly],
+                                   acc_g[ly], acc_b[ly], dacc[ly])
+                live[ly] &= ~stops
+                n_active -= popcount(stops)
+                continue
             while m != 0:
                 lx = lowest_bit(m)
                 m &= m - np.uint32(1)
                 pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
                 if pw > _ZERO or pw < gate:
                     continue
-                alpha = min(_ALPHA_MAX, op * np.float32(math.exp(pw)))
+                alpha = min(_ALPHA_MAX, op * exp32_call(pw))
                 if alpha < _ALPHA_MIN:
                     continue
                 t = trans[ly, lx]
@@ -196,9 +220,9 @@ def composite_tile(
                     n_active -= 1
                     continue
                 w = alpha * t
-                acc[ly, lx, 0] += cr * w
-                acc[ly, lx, 1] += cg * w
-                acc[ly, lx, 2] += cbl * w
+                acc_r[ly, lx] += cr * w
+                acc_g[ly, lx] += cg * w
+                acc_b[ly, lx] += cbl * w
                 if want_depth:
                     dacc[ly, lx] += z * w
                 trans[ly, lx] = test_t
@@ -207,9 +231,9 @@ def composite_tile(
             t = trans[ly, lx]
             y = y0 + ly
             x = x0 + lx
-            out_rgb[y, x, 0] = acc[ly, lx, 0] + t * background[0]
-            out_rgb[y, x, 1] = acc[ly, lx, 1] + t * background[1]
-            out_rgb[y, x, 2] = acc[ly, lx, 2] + t * background[2]
+            out_rgb[y, x, 0] = acc_r[ly, lx] + t * background[0]
+            out_rgb[y, x, 1] = acc_g[ly, lx] + t * background[1]
+            out_rgb[y, x, 2] = acc_b[ly, lx] + t * background[2]
             out_alpha[y, x] = _ONE - t
             if want_depth:
                 out_depth[y, x] = dacc[ly, lx]
@@ -219,7 +243,7 @@ def composite_tile(
 @numba.njit(parallel=True, cache=True)
 def _composite_kernel(
     tile_order, offsets, ranks, pack, width, height, tiles_x, background, want_depth, out_rgb, out_alpha, out_depth,
-    evals_per_tile, lanes,
+    evals_per_tile, lanes, dense_row,
 ):
     # One lane per thread; each claims the next tile of the heaviest-first order when done with its last, so the
     # threads finish together (prange alone hands each thread one contiguous block: all heavy tiles to the first).
@@ -232,15 +256,17 @@ def _composite_kernel(
             tile = tile_order[k]
             evals_per_tile[tile] = composite_tile(
                 tile, offsets, ranks, pack, width, height, tiles_x, background, want_depth, out_rgb, out_alpha,
-                out_depth,
+                out_depth, dense_row,
             )
 
 
 def composite(
     proj: Projection, bins: TileBins, background: np.ndarray | None = None, want_depth: bool = False,
+    *, dense_row: int = DENSE_ROW,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, int]:
     """Composite all tiles. Returns rgb (H, W, 3), alpha (H, W), depth or None, and the number of
-    splat-pixel evaluations made (every Gaussian evaluated at a pixel, composited or skipped)."""
+    splat-pixel evaluations made (every Gaussian evaluated at a pixel, composited or skipped). Rows with at
+    least ``dense_row`` pixels to composite take the vector path (17: never; 1: always); the image is the same."""
     h, w = proj.height, proj.width
     bg = np.zeros(3, np.float32) if background is None else np.asarray(background, np.float32).reshape(3)
     rgb = np.empty((h, w, 3), np.float32)
@@ -260,6 +286,6 @@ def composite(
                            proj.depths)
     _composite_kernel(
         balanced_tile_order(bins), bins.offsets, rows, pack, w, h, bins.tiles_x, bg, want_depth, rgb, alpha,
-        depth, evals, numba.get_num_threads(),
+        depth, evals, numba.get_num_threads(), int(dense_row),
     )
     return rgb, alpha, (depth if want_depth else None), int(evals.sum())
