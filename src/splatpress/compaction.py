@@ -86,7 +86,7 @@ from splatpress.render.composite import (
 )
 from splatpress.render.project import TILE, project
 from splatpress.render.schedule import claim
-from splatpress.render.simd import exp32_call, lowest_bit
+from splatpress.render.simd import exp32_call
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0, C1, C2, C3, rgb_to_ycocg
 
@@ -141,9 +141,9 @@ def _contribution_tile(tile, offsets, ranks, pack, width, height, tiles_x, contr
             if m == 0:
                 continue
             py = F32(y0 + ly)
-            while m != 0:  # the pixels of the row the splat can reach, lowest first
-                lx = lowest_bit(m)
-                m &= m - np.uint32(1)
+            for lx in range(tw):
+                if not (m >> np.uint32(lx)) & np.uint32(1):
+                    continue
                 if not active[ly, lx]:
                     continue
                 pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)

@@ -62,7 +62,7 @@ from splatpress.render.composite import (
 )
 from splatpress.render.project import TILE, project
 from splatpress.render.schedule import claim
-from splatpress.render.simd import exp32_call, lowest_bit
+from splatpress.render.simd import exp32_call
 from splatpress.scene import GaussianScene
 
 F32 = np.float32
@@ -123,9 +123,9 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
             if m == 0:
                 continue
             py = F32(y0 + ly)
-            while m != 0:  # the pixels of the row the splat can reach, lowest first
-                lx = lowest_bit(m)
-                m &= m - np.uint32(1)
+            for lx in range(tw):
+                if not (m >> np.uint32(lx)) & np.uint32(1):
+                    continue
                 p = ly * TILE + lx
                 if state[p] == 2 and shadow[p] != 1:
                     continue
@@ -266,9 +266,9 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
             if m == 0:
                 continue
             py = F32(y0 + ly)
-            while m != 0:  # the pixels of the row the splat can reach, lowest first
-                lx = lowest_bit(m)
-                m &= m - np.uint32(1)
+            for lx in range(tw):
+                if not (m >> np.uint32(lx)) & np.uint32(1):
+                    continue
                 p = ly * TILE + lx
                 if j >= stop_pos[p]:
                     continue
