@@ -1,0 +1,67 @@
+"""The score pass's cost against a plain render of the same frames.
+
+Per scene, the same cameras rendered plainly, scored with the exact stop treatment (the default) and with the
+thesis's formula; each variant's best total over the rounds, run interleaved in one process so that a noisy
+neighbour slows them alike. Scenes: the real trained scene from a 4-view orbit at 800×600 and, when the fixtures
+exist, snowmiku_plush's first 4 training views at the fixtures' resolution, each against its own plain render.
+Run: ``python benchmarks/score_speed.py [--rounds 3]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from make_fixtures import DATA, RESOLUTION, fixture_dir  # noqa: E402
+from render_speed import TRAINED, orbit_for  # noqa: E402
+
+from splatpress.dataset import load_dataset  # noqa: E402
+from splatpress.model import load_model  # noqa: E402
+from splatpress.render import render  # noqa: E402
+from splatpress.scene import read_ply  # noqa: E402
+from splatpress.score import score_camera  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=3)
+    args = parser.parse_args(argv)
+    cases = []
+    if TRAINED.is_file():
+        trained = read_ply(TRAINED)
+        cases.append(("trained 800x600", trained, orbit_for(trained, 4, 800, 600)))
+    if fixture_dir("snowmiku_plush").is_dir():
+        views = load_dataset(DATA / "snowmiku_plush", resolution=RESOLUTION, eval_split=True,
+                             load_images=False).train[:4]
+        cases.append(("snowmiku_plush train views", load_model(fixture_dir("snowmiku_plush")).scene,
+                      [v.camera for v in views]))
+    for label, scene, cams in cases:
+        refs = [np.clip(render(scene, c).rgb, 0.0, 1.0) for c in cams]  # also compiles
+        score_camera(scene, cams[0], refs[0])
+        score_camera(scene, cams[0], refs[0], exact=False)
+        runs = ("render", "score (exact stop)", "score (thesis formula)")
+        best = dict.fromkeys(runs, np.inf)
+        for _ in tqdm(range(args.rounds), desc=label, unit="round"):
+            for key in runs:
+                start = time.perf_counter()
+                for cam, ref in zip(cams, refs, strict=True):
+                    if key == "render":
+                        render(scene, cam)
+                    else:
+                        score_camera(scene, cam, ref, exact=key == "score (exact stop)")
+                best[key] = min(best[key], time.perf_counter() - start)
+        base = best["render"]
+        print(f"{label} ({scene.num_splats:,} splats, {len(cams)} cameras): " + ", ".join(
+            f"{k} {1000 * v / len(cams):.1f} ms/frame ({v / base:.2f}x)" for k, v in best.items()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
