@@ -492,25 +492,26 @@ def _scene_kernel(means, sh, centres, ptr, index, weight, m_out, reg, alpha, pf,
     n_chunks = (n + _CHUNK - 1) // _CHUNK
     next_item = np.zeros(1, np.int64)
     for _lane in prange(lanes):
+        # scratch for one splat's system, allocated once per lane and overwritten for every splat
+        cursor = np.empty(n_cam, np.int64)
+        dx = np.empty(n_cam, np.float64)
+        dy = np.empty(n_cam, np.float64)
+        dz = np.empty(n_cam, np.float64)
+        w = np.empty(n_cam, np.float64)
+        Y = np.empty((16, n_cam), np.float64)
+        Yw = np.empty((16, n_cam), np.float64)
+        T = np.empty((3, n_cam), np.float64)
+        A = np.empty((m_out, m_out), np.float64)
+        b = np.empty((m_out, 3), np.float64)
+        keep = np.empty(m_out, np.bool_)
+        keep_c = np.empty(m_out, np.bool_)
+        L = np.empty((m_out, m_out), np.float64)
+        idx = np.empty(m_out, np.int64)
+        x = np.empty((m_out, 3), np.float64)
         while True:
             ci = claim(next_item)
             if ci >= n_chunks:
                 break
-            cursor = np.empty(n_cam, np.int64)
-            dx = np.empty(n_cam, np.float64)
-            dy = np.empty(n_cam, np.float64)
-            dz = np.empty(n_cam, np.float64)
-            w = np.empty(n_cam, np.float64)
-            Y = np.empty((16, n_cam), np.float64)
-            Yw = np.empty((16, n_cam), np.float64)
-            T = np.empty((3, n_cam), np.float64)
-            A = np.empty((m_out, m_out), np.float64)
-            b = np.empty((m_out, 3), np.float64)
-            keep = np.empty(m_out, np.bool_)
-            keep_c = np.empty(m_out, np.bool_)
-            L = np.empty((m_out, m_out), np.float64)
-            idx = np.empty(m_out, np.int64)
-            x = np.empty((m_out, 3), np.float64)
             k0 = ci * _CHUNK
             k1 = min(n, k0 + _CHUNK)
             for c in range(n_cam):
