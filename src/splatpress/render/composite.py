@@ -7,10 +7,11 @@ otherwise c(x) += T·α·c_k and T ← T·(1 − α). Arithmetic is float32, in 
 The kernel processes the 256 pixels of a tile together: a branch-free pass evaluates the Gaussian's exponent at
 every pixel (it vectorises) and keeps, per row, the bit mask of the pixels whose exponent can give α ≥ 1/255 (a
 conservative bound from the splat's opacity); only those pixels, and only while they still composite (a mask of
-the pixels not yet stopped), take the exact scalar path, which recomputes the exponent in the same operation
-order. Walking set bits instead of testing all 16 pixels of a row removes the branches that mispredict (side by
-side on snowmiku_plush's test views: 68.7 → 52.2 ms per frame, bit-identical). Tiles are independent, so any
-thread count gives the same image.
+the pixels not yet stopped), are composited, with the exponent recomputed in the same operation order. A row with
+at least :data:`DENSE_ROW` such pixels is done 16 pixels at a time without branches (:func:`_dense_row`, it
+vectorises); sparser rows walk the set bits of the mask, which avoids the branches that mispredict. Both paths make
+the same float32 operations and decisions, so the image does not depend on which one a row takes. Tiles are
+independent, so any thread count gives the same image.
 """
 
 from __future__ import annotations
@@ -122,16 +123,17 @@ def row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) -> int:
     return any_hit
 
 
-#: Rows with at least this many pixels to composite take :func:`_dense_row` (measured on snowmiku_plush's test
-#: views and the trained scene: 6 beat 1, 12 and the scalar path alone).
+#: Rows with at least this many pixels to composite take :func:`_dense_row` (swept on the generated 500k-splat
+#: frame and the trained scene: 6 beat 1, 4, 9, 12 and the scalar path alone on both).
 DENSE_ROW = 6
 
 
 @numba.njit(cache=True, inline="always")
 def _dense_row(mx, my, ca, cb, cc, op, cr, cg, cbl, z, x0, py, mask, trans, acc_r, acc_g, acc_b, dacc):
-    """One splat over the 16 pixels of a tile row, without branches: the pixels of ``mask`` (reached and still
-    compositing) are updated exactly as by the scalar path (the same float32 operations, :func:`exp32`'s α, the
-    same skip and stop decisions); the others are left as they are. Returns the mask of the pixels that stop."""
+    """One splat over the 16 pixels of a tile row, without branches: the pixels of ``mask`` (exponent ≥ the gate,
+    from the pre-pass, and still compositing) are updated exactly as by the scalar path (the same float32
+    operations, :func:`exp32`'s α, the same skip and stop decisions); the others are left as they are. Returns the
+    mask of the pixels that stop."""
     stops = np.uint32(0)
     for lx in range(TILE):
         pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)

@@ -10,7 +10,7 @@ forward + colour backward per view on snowmiku_plush 270 ms with it, 297 ms with
 polynomial of the Cephes library's ``expf`` (S. L. Moshier, *Methods and Programs for Mathematical Functions*),
 in float32 without branches. libm's ``expf`` is a call LLVM cannot vectorise: a row of 16 pixels cost 16 calls.
 Scalar loops call :func:`exp32_call`, vector loops inline :func:`exp32`.
-Measured over 2·10⁷ points of [−6, 0] (the compositors only need [ln(1/255) − 10⁻³, 0]): at most 0.98 ulp from
+Measured over 2·10⁷ points of [−6, 0] (the compositors only need [ln(1/255) − 10⁻³, 0]): at most 1.005 ulp from
 the exact value (libm: 0.50; CUDA's fast-math ``__expf`` is specified to 2 + ⌊1.16·|x|⌋ ulp).
 """
 
@@ -70,7 +70,7 @@ def _bits_of_float32(typingctx, value):
 
 @numba.njit(cache=True, inline="always")
 def exp32(x):
-    """exp(x) in float32 for x ≤ 0 (arguments above 0 give 1, below −87 give exp(−87)); ≤ 1 ulp on [−6, 0].
+    """exp(x) in float32 for x ≤ 0 (arguments above 0 give 1, below −87 give exp(−87)); ≤ 1.005 ulp on [−6, 0].
 
     n = round(x·log2 e) by adding 1.5·2²³ (the sum's last bit is then the integer), so no float↔int conversion."""
     x = min(max(x, _LOWEST), _ZERO)
