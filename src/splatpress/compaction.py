@@ -81,7 +81,7 @@ from splatpress.render.composite import (
     P_OP,
     balanced_tile_order,
     gaussian_power,
-    pack_splats,
+    tile_table,
     row_masks,
 )
 from splatpress.render.project import TILE, project
@@ -181,10 +181,9 @@ def camera_contribution(scene: GaussianScene, camera: Camera) -> np.ndarray:
     reduction order), without its reference image and its removal bookkeeping."""
     proj = project(scene, camera)
     bins = bin_tiles(proj)
-    pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors,
-                       proj.depths)
+    pack, rows = tile_table(proj, bins)
     contrib_int = np.zeros(bins.num_intersections, np.float64)
-    _contribution_kernel(balanced_tile_order(bins), bins.offsets, bins.ranks, pack, camera.width, camera.height,
+    _contribution_kernel(balanced_tile_order(bins), bins.offsets, rows, pack, camera.width, camera.height,
                          bins.tiles_x, contrib_int, numba.get_num_threads())
     # intersection order is a fixed order, so the float64 sum is fixed (bincount adds sequentially)
     return np.bincount(bins.ids, weights=contrib_int, minlength=scene.num_splats)

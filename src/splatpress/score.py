@@ -57,29 +57,104 @@ from splatpress.render.composite import (
     P_R,
     balanced_tile_order,
     gaussian_power,
-    pack_splats,
     row_masks,
+    tile_table,
 )
 from splatpress.render.project import TILE, project
 from splatpress.render.schedule import claim
-from splatpress.render.simd import exp32_call
+from splatpress.render.simd import exp32, exp32_call, lowest_bit, popcount
 from splatpress.scene import GaussianScene
 
 F32 = np.float32
-_T_TAIL = F32(1e-6)  # compositing continues past the stop down to this transmittance
 TILE_PIXELS = TILE * TILE
+#: Rows with at least this many pixels to visit take the score pass's 16-lane loops.
+DENSE_ROW = 6
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _clip01(v: float) -> float:
     return min(1.0, max(0.0, v))
 
 
+@numba.njit(cache=True, inline="always")
+def _composite_step(ok, alpha, cr, cg, cbl, t, col_r, col_g, col_b, amax):
+    """Pass 1 at a pixel before its stop, without branches: the renderer's step (float32 T and decisions) with the
+    partial colour in float64 and the largest α composited so far. ``ok``: the splat counts at this pixel (exponent
+    ≤ 0, α ≥ 1/255). Returns whether the pixel stops here (then it is left as it was) and its new state. Scalars
+    in and out: array arguments would cost reference counting per call."""
+    test_t = t * (_ONE - alpha)
+    update = ok & (test_t >= _T_STOP)
+    w = float(alpha * t)
+    return (ok & (test_t < _T_STOP),
+            test_t if update else t,
+            col_r + float(cr) * w if update else col_r,
+            col_g + float(cg) * w if update else col_g,
+            col_b + float(cbl) * w if update else col_b,
+            max(amax, alpha) if update else amax)
+
+
+@numba.njit(cache=True, inline="always")
+def _removal_step(ok, alpha, cr, cg, cbl, bg_r, bg_g, bg_b, t, col_r, col_g, col_b, end_r, end_g, end_b, end_t, gt_r, gt_g,
+                  gt_b, err_r, err_g, err_b):
+    """Pass 2 at a pixel before its stop, without branches: the splat's weight T·α and the change in squared error
+    if it were removed (Eq. 6.5), from the partial colour before it, the colour ``end`` and transmittance ``end_t``
+    at the pixel's stop after the removal, the reference ``gt`` and the shown image's error ``err``; then the
+    pixel composites it. Returns (weight, ΔSE, new partial colour, new T); where not ``ok``, 0, 0 and the pixel as
+    it was."""
+    w = float(alpha * t)
+    keep = 1.0 / (1.0 - float(alpha))
+    t_keep = end_t * keep
+    after_r = col_r + float(cr) * w
+    after_g = col_g + float(cg) * w
+    after_b = col_b + float(cbl) * w
+    d = 0.0
+    r = _clip01(col_r + (end_r - after_r) * keep + t_keep * bg_r) - gt_r
+    d += r * r - err_r * err_r
+    r = _clip01(col_g + (end_g - after_g) * keep + t_keep * bg_g) - gt_g
+    d += r * r - err_g * err_g
+    r = _clip01(col_b + (end_b - after_b) * keep + t_keep * bg_b) - gt_b
+    d += r * r - err_b * err_b
+    return (w if ok else 0.0,
+            d if ok else 0.0,
+            after_r if ok else col_r,
+            after_g if ok else col_g,
+            after_b if ok else col_b,
+            t * (_ONE - alpha) if ok else t)
+
+
+# The per-pixel state the 16-lane loops touch lives in one float64 row per tile row, field f of pixel lx at
+# f·16 + lx: separate arrays would need runtime alias checks between every pair, which LLVM gives up on, and the
+# loops would not vectorise. float32 values (T, α) are stored exactly as float64.
+_T, _CR, _CG, _CB, _AMAX = (f * TILE for f in range(5))  # pass 1: T, partial colour, largest α composited
+(_T2, _C2R, _C2G, _C2B, _ER, _EG, _EB, _ET, _GR, _GG, _GB, _XR, _XG, _XB, _FT, _AL, _W, _D) = (
+    f * TILE for f in range(18))
+# pass 2: T, partial colour, E and T at the stop after the removal, the reference, the shown image's error, the
+# T of the first tail entry (0: no tail), and each lane's α, weight T·α and ΔSE for the current splat
+_PASS1_FIELDS = 5
+_PASS2_FIELDS = 18
+
+
 @numba.njit(cache=True)
-def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background, exact, contrib, dse, hits) -> float:
+def _tail_search(tails, lo, hi, threshold) -> int:
+    """The last entry of a pixel's tail (rows ``lo:hi`` of ``tails``, T decreasing) at or above ``threshold``, for
+    a threshold at or below the first entry's T: the splats up to it are composited once the stop moves."""
+    first = lo
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if tails[mid, 0] < threshold:
+            hi = mid
+        else:
+            lo = mid + 1
+    return max(lo - 1, first)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background, exact, contrib, dse, hits,
+               dense_row) -> float:
     """Score one tile: fills ``contrib``, ``dse`` and ``hits`` (the pixels a splat is composited in) at this tile's
-    intersections (list positions); returns the
-    tile's squared error of the rendered (clamped) image against ``gt``."""
+    intersections (list positions); returns the tile's squared error of the rendered (clamped) image against
+    ``gt``. Rows with at least ``dense_row`` pixels to visit take the 16-lane loops (numpy's error model: a
+    division that could raise would stop them vectorising; none here divides by zero)."""
     x0 = (tile % tiles_x) * TILE
     y0 = (tile // tiles_x) * TILE
     tw = min(TILE, width - x0)
@@ -88,22 +163,24 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
     end = offsets[tile + 1]
     rows = np.zeros(TILE, np.uint32)
     row_mask = np.uint32((1 << tw) - 1)  # the pixels inside the image
+    one = np.uint32(1)
 
-    # pass 1: composite (and, for the exact treatment, go on past the stop recording the tail)
-    trans = np.ones(TILE_PIXELS, np.float32)
-    col = np.zeros((TILE_PIXELS, 3), np.float64)  # partial colours in float64: removals divide their differences
-    state = np.full(TILE_PIXELS, 2, np.uint8)  # 0 compositing, 1 in the tail past the stop, 2 done
-    stop_pos = np.full(TILE_PIXELS, end, np.int64)  # list position of the splat the stop came before
-    final_col = np.zeros((TILE_PIXELS, 3), np.float64)
-    final_t = np.ones(TILE_PIXELS, np.float32)
+    # pass 1: composite; for the exact treatment, go on past the stop recording the tail, and composite the stop
+    # splat's removal (its "shadow") from (E_K, T_K) until its own stop
+    comp = np.zeros(TILE, np.uint32)  # per row, the pixels before their stop
+    tail = np.zeros(TILE, np.uint32)  # past the stop, until T falls below the pixel's tail bound
+    shad = np.zeros(TILE, np.uint32)  # the stop splat's removal still compositing
     for ly in range(th):
-        for lx in range(tw):
-            state[ly * TILE + lx] = 0
-    # the stop splat's own removal: compositing resumes after it from (E_K, T_K) until its own stop ("shadow")
-    shadow = np.zeros(TILE_PIXELS, np.uint8)  # 0 not started, 1 running, 2 finished
-    shadow_t = np.ones(TILE_PIXELS, np.float32)
-    shadow_col = np.zeros((TILE_PIXELS, 3), np.float64)
+        comp[ly] = row_mask
     n_live = tw * th
+    s1 = np.zeros((TILE, _PASS1_FIELDS * TILE), np.float64)  # partial colours in float64: removals divide them
+    s1[:, _T:_T + TILE] = 1.0
+    bound = np.zeros((TILE, TILE), np.float32)  # the tail's end: no removal lifts T back above it
+    stop_pos = np.full((TILE, TILE), end, np.int64)  # list position of the splat the stop came before
+    final = np.zeros((TILE, TILE, 3), np.float64)
+    final_t = np.ones((TILE, TILE), np.float32)
+    shadow = np.zeros((TILE, TILE, 3), np.float64)
+    shadow_t = np.ones((TILE, TILE), np.float32)
     cap = 4 * TILE_PIXELS
     tail_pix = np.empty(cap, np.int32)
     tail_val = np.empty((cap, 4), np.float64)  # T after the splat, then E after it
@@ -119,67 +196,94 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
             continue
         cr, cg, cbl = pack[k, P_R], pack[k, P_G], pack[k, P_B]
         for ly in range(th):
-            m = rows[ly] & row_mask
+            live = comp[ly] | tail[ly] | shad[ly]
+            m = rows[ly] & live
             if m == 0:
                 continue
             py = F32(y0 + ly)
-            for lx in range(tw):
-                if not (m >> np.uint32(lx)) & np.uint32(1):
-                    continue
-                p = ly * TILE + lx
-                if state[p] == 2 and shadow[p] != 1:
-                    continue
+            v = s1[ly]
+            mc = m & comp[ly]
+            stops = np.uint32(0)
+            if popcount(mc) >= dense_row:
+                for lx in range(TILE):
+                    pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
+                    on = ((mc >> np.uint32(lx)) & one) != 0
+                    alpha = min(_ALPHA_MAX, op * exp32(pw if on else _ZERO))  # no subnormal α off the mask
+                    ok = on & (pw <= _ZERO) & (alpha >= _ALPHA_MIN)
+                    stop, t, r, g, b, am = _composite_step(ok, alpha, cr, cg, cbl, F32(v[_T + lx]), v[_CR + lx],
+                                                           v[_CG + lx], v[_CB + lx], F32(v[_AMAX + lx]))
+                    v[_T + lx] = t
+                    v[_CR + lx] = r
+                    v[_CG + lx] = g
+                    v[_CB + lx] = b
+                    v[_AMAX + lx] = am
+                    stops |= np.uint32(stop) << np.uint32(lx)
+            else:
+                bits = mc
+                while bits != 0:
+                    lx = lowest_bit(bits)
+                    bits &= bits - one
+                    pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
+                    alpha = min(_ALPHA_MAX, op * exp32_call(pw))
+                    ok = (pw <= _ZERO) & (alpha >= _ALPHA_MIN)
+                    stop, t, r, g, b, am = _composite_step(ok, alpha, cr, cg, cbl, F32(v[_T + lx]), v[_CR + lx],
+                                                           v[_CG + lx], v[_CB + lx], F32(v[_AMAX + lx]))
+                    v[_T + lx] = t
+                    v[_CR + lx] = r
+                    v[_CG + lx] = g
+                    v[_CB + lx] = b
+                    v[_AMAX + lx] = am
+                    stops |= np.uint32(stop) << np.uint32(lx)
+            # the pixels that stop at this splat and those past their stop, one at a time
+            rest = stops | (m & (tail[ly] | shad[ly]))
+            while rest != 0:
+                lx = lowest_bit(rest)
+                rest &= rest - one
+                bit = one << np.uint32(lx)
                 pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
-                if pw > _ZERO or pw < gate:
+                if pw > _ZERO:
                     continue
                 alpha = min(_ALPHA_MAX, op * exp32_call(pw))
                 if alpha < _ALPHA_MIN:
                     continue
-                if shadow[p] == 1:
-                    st = shadow_t[p]
+                if shad[ly] & bit:
+                    st = shadow_t[ly, lx]
                     st_next = st * (_ONE - alpha)
                     if st_next < _T_STOP:
-                        shadow[p] = 2
-                        if state[p] == 2:
-                            n_live -= 1
+                        shad[ly] &= ~bit
                     else:
                         sw = float(alpha * st)
-                        shadow_col[p, 0] += float(cr) * sw
-                        shadow_col[p, 1] += float(cg) * sw
-                        shadow_col[p, 2] += float(cbl) * sw
-                        shadow_t[p] = st_next
-                if state[p] == 2:
-                    continue
-                t = trans[p]
-                test_t = t * (_ONE - alpha)
-                if state[p] == 0:
-                    if test_t >= _T_STOP:
-                        w = float(alpha * t)
-                        col[p, 0] += float(cr) * w
-                        col[p, 1] += float(cg) * w
-                        col[p, 2] += float(cbl) * w
-                        trans[p] = test_t
-                        continue
-                    stop_pos[p] = j
-                    final_col[p, 0] = col[p, 0]
-                    final_col[p, 1] = col[p, 1]
-                    final_col[p, 2] = col[p, 2]
-                    final_t[p] = t
+                        shadow[ly, lx, 0] += float(cr) * sw
+                        shadow[ly, lx, 1] += float(cg) * sw
+                        shadow[ly, lx, 2] += float(cbl) * sw
+                        shadow_t[ly, lx] = st_next
+                t = F32(v[_T + lx])
+                if stops & bit:
+                    stop_pos[ly, lx] = j
+                    final[ly, lx, 0] = v[_CR + lx]
+                    final[ly, lx, 1] = v[_CG + lx]
+                    final[ly, lx, 2] = v[_CB + lx]
+                    final_t[ly, lx] = t
+                    comp[ly] &= ~bit
                     if not exact:
-                        state[p] = 2
-                        n_live -= 1
                         continue
-                    state[p] = 1
-                    shadow[p] = 1
-                    shadow_t[p] = t
-                    shadow_col[p, 0] = col[p, 0]
-                    shadow_col[p, 1] = col[p, 1]
-                    shadow_col[p, 2] = col[p, 2]
+                    shad[ly] |= bit
+                    shadow_t[ly, lx] = t
+                    shadow[ly, lx, 0] = v[_CR + lx]
+                    shadow[ly, lx, 1] = v[_CG + lx]
+                    shadow[ly, lx, 2] = v[_CB + lx]
+                    # removing splat i lifts every later T by 1/(1 − α_i) ≤ 1/(1 − the largest α): below this
+                    # bound no removal reveals the tail
+                    bound[ly, lx] = _T_STOP * (_ONE - F32(v[_AMAX + lx]))
+                    tail[ly] |= bit
+                elif not (tail[ly] & bit):
+                    continue
+                test_t = t * (_ONE - alpha)
                 w = float(alpha * t)
-                col[p, 0] += float(cr) * w
-                col[p, 1] += float(cg) * w
-                col[p, 2] += float(cbl) * w
-                trans[p] = test_t
+                v[_CR + lx] += float(cr) * w
+                v[_CG + lx] += float(cg) * w
+                v[_CB + lx] += float(cbl) * w
+                v[_T + lx] = test_t
                 if n_tail == cap:
                     cap *= 2
                     grown_pix = np.empty(cap, np.int32)
@@ -187,22 +291,22 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     grown_pix[:n_tail] = tail_pix[:n_tail]
                     grown_val[:n_tail] = tail_val[:n_tail]
                     tail_pix, tail_val = grown_pix, grown_val
-                tail_pix[n_tail] = p
+                tail_pix[n_tail] = ly * TILE + lx
                 tail_val[n_tail, 0] = test_t
-                tail_val[n_tail, 1] = col[p, 0]
-                tail_val[n_tail, 2] = col[p, 1]
-                tail_val[n_tail, 3] = col[p, 2]
+                tail_val[n_tail, 1] = v[_CR + lx]
+                tail_val[n_tail, 2] = v[_CG + lx]
+                tail_val[n_tail, 3] = v[_CB + lx]
                 n_tail += 1
-                if test_t < _T_TAIL:
-                    state[p] = 2
-                    if shadow[p] != 1:
-                        n_live -= 1
-    for p in range(TILE_PIXELS):
-        if stop_pos[p] == end:  # never stopped: the final colour is what was composited
-            final_col[p, 0] = col[p, 0]
-            final_col[p, 1] = col[p, 1]
-            final_col[p, 2] = col[p, 2]
-            final_t[p] = trans[p]
+                if test_t < bound[ly, lx]:
+                    tail[ly] &= ~bit
+            n_live -= popcount(live) - popcount(comp[ly] | tail[ly] | shad[ly])
+    for ly in range(TILE):
+        for lx in range(TILE):
+            if stop_pos[ly, lx] == end:  # never stopped: the final colour is what was composited
+                final[ly, lx, 0] = s1[ly, _CR + lx]
+                final[ly, lx, 1] = s1[ly, _CG + lx]
+                final[ly, lx, 2] = s1[ly, _CB + lx]
+                final_t[ly, lx] = F32(s1[ly, _T + lx])
     # each pixel's tail entries, contiguous and in compositing order (a stable counting sort by pixel)
     tail_start = np.zeros(TILE_PIXELS + 1, np.int64)
     for e in range(n_tail):
@@ -216,40 +320,64 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
         tails[fill[p]] = tail_val[e]
         fill[p] += 1
 
-    # per pixel: the rendered (clamped) colour and its squared error
-    shown = np.zeros((TILE_PIXELS, 3), np.float64)
+    # pass 2's state; per pixel the reference and the rendered (clamped) image's error; the tile's squared error
+    s2 = np.zeros((TILE, _PASS2_FIELDS * TILE), np.float64)
+    s2[:, _T2:_T2 + TILE] = 1.0
     tile_se = 0.0
     for ly in range(th):
+        v = s2[ly]
         for lx in range(tw):
-            p = ly * TILE + lx
-            for ch in range(3):
-                shown[p, ch] = _clip01(float(final_col[p, ch]) + float(final_t[p]) * background[ch])
-                e = shown[p, ch] - float(gt[y0 + ly, x0 + lx, ch])
-                tile_se += e * e
+            ft = float(final_t[ly, lx])
+            # E and T at the stop after a removal: the final ones, unless the pixel has a tail (searched per splat)
+            v[_ER + lx] = final[ly, lx, 0]
+            v[_EG + lx] = final[ly, lx, 1]
+            v[_EB + lx] = final[ly, lx, 2]
+            v[_ET + lx] = ft
+            v[_GR + lx] = float(gt[y0 + ly, x0 + lx, 0])
+            v[_GG + lx] = float(gt[y0 + ly, x0 + lx, 1])
+            v[_GB + lx] = float(gt[y0 + ly, x0 + lx, 2])
+            v[_XR + lx] = _clip01(final[ly, lx, 0] + ft * background[0]) - v[_GR + lx]
+            v[_XG + lx] = _clip01(final[ly, lx, 1] + ft * background[1]) - v[_GG + lx]
+            v[_XB + lx] = _clip01(final[ly, lx, 2] + ft * background[2]) - v[_GB + lx]
+            tile_se += v[_XR + lx] * v[_XR + lx]
+            tile_se += v[_XG + lx] * v[_XG + lx]
+            tile_se += v[_XB + lx] * v[_XB + lx]
 
     # the stop splat: it is not composited, but removing it lets the pixel go on (the shadow colour)
     if exact:
         for ly in range(th):
+            v = s2[ly]
             for lx in range(tw):
-                p = ly * TILE + lx
-                if stop_pos[p] == end:
+                if stop_pos[ly, lx] == end:
                     continue
-                d = 0.0
-                for ch in range(3):
-                    g = float(gt[y0 + ly, x0 + lx, ch])
-                    r = _clip01(shadow_col[p, ch] + float(shadow_t[p]) * background[ch]) - g
-                    q = shown[p, ch] - g
-                    d += r * r - q * q
-                dse[stop_pos[p]] += d
+                st = float(shadow_t[ly, lx])
+                r = _clip01(shadow[ly, lx, 0] + st * background[0]) - v[_GR + lx]
+                d = r * r - v[_XR + lx] * v[_XR + lx]
+                r = _clip01(shadow[ly, lx, 1] + st * background[1]) - v[_GG + lx]
+                d += r * r - v[_XG + lx] * v[_XG + lx]
+                r = _clip01(shadow[ly, lx, 2] + st * background[2]) - v[_GB + lx]
+                d += r * r - v[_XB + lx] * v[_XB + lx]
+                dse[stop_pos[ly, lx]] += d
 
     # pass 2: composite again; for every composited splat, its contribution and the removal's ΔSE
-    trans2 = np.ones(TILE_PIXELS, np.float32)
-    col2 = np.zeros((TILE_PIXELS, 3), np.float64)
+    live2 = np.zeros(TILE, np.uint32)  # the pixels before their stop
     last = start
     for ly in range(th):
+        live2[ly] = row_mask
         for lx in range(tw):
-            last = max(last, stop_pos[ly * TILE + lx])
+            last = max(last, stop_pos[ly, lx])
+            p = ly * TILE + lx
+            if tail_start[p + 1] > tail_start[p]:
+                s2[ly, _FT + lx] = tails[tail_start[p], 0]
+    stop_flat = stop_pos.ravel()
+    by_stop = np.argsort(stop_flat, kind="mergesort")
+    next_stop = 0
+    bg_r, bg_g, bg_b = background[0], background[1], background[2]
     for j in range(start, last):
+        while next_stop < TILE_PIXELS and stop_flat[by_stop[next_stop]] <= j:
+            p = by_stop[next_stop]
+            live2[p // TILE] &= ~(one << np.uint32(p % TILE))
+            next_stop += 1
         k = ranks[j]
         mx, my = pack[k, P_MX], pack[k, P_MY]
         ca, cb, cc = pack[k, P_CA], pack[k, P_CB], pack[k, P_CC]
@@ -257,71 +385,91 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
         if row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
             continue
         cr, cg, cbl = pack[k, P_R], pack[k, P_G], pack[k, P_B]
-        c_splat = (cr, cg, cbl)
         acc_i = 0.0
         acc_d = 0.0
         acc_n = 0
         for ly in range(th):
-            m = rows[ly] & row_mask
+            m = rows[ly] & live2[ly]
             if m == 0:
                 continue
             py = F32(y0 + ly)
-            for lx in range(tw):
-                if not (m >> np.uint32(lx)) & np.uint32(1):
-                    continue
-                p = ly * TILE + lx
-                if j >= stop_pos[p]:
-                    continue
-                pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
-                if pw > _ZERO or pw < gate:
-                    continue
-                alpha = min(_ALPHA_MAX, op * exp32_call(pw))
-                if alpha < _ALPHA_MIN:
-                    continue
-                t = trans2[p]
-                w = float(alpha * t)
-                acc_i += w
-                acc_n += 1
-                # E_{K'} and T_{K'} after the removal
-                keep = 1.0 / (1.0 - float(alpha))
-                e_r = float(final_col[p, 0])
-                e_g = float(final_col[p, 1])
-                e_b = float(final_col[p, 2])
-                t_end = float(final_t[p])
-                if exact:
-                    # the tail's T decreases: binary-search the first entry below the moved stop; the entries
-                    # before it are composited once splat j is gone
+            v = s2[ly]
+            if popcount(m) >= dense_row:
+                # α everywhere at once; the pixels whose tail this removal reaches: 1e-4·(1 − α) at or below the
+                # T after the stop splat
+                hit = np.uint32(0)
+                reach = np.uint32(0)
+                for lx in range(TILE):
+                    pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
+                    on = ((m >> np.uint32(lx)) & one) != 0
+                    alpha = min(_ALPHA_MAX, op * exp32(pw if on else _ZERO))
+                    ok = on & (pw <= _ZERO) & (alpha >= _ALPHA_MIN)
+                    hit |= np.uint32(ok) << np.uint32(lx)
+                    reach |= np.uint32(ok & (float(_T_STOP * (_ONE - alpha)) <= v[_FT + lx])) << np.uint32(lx)
+                    v[_AL + lx] = alpha
+                # there, E and T at the moved stop, from the tail
+                bits = reach
+                while bits != 0:
+                    lx = lowest_bit(bits)
+                    bits &= bits - one
+                    p = ly * TILE + lx
+                    e = _tail_search(tails, tail_start[p], tail_start[p + 1], float(_T_STOP * (_ONE - F32(v[_AL + lx]))))
+                    v[_ET + lx] = tails[e, 0]
+                    v[_ER + lx] = tails[e, 1]
+                    v[_EG + lx] = tails[e, 2]
+                    v[_EB + lx] = tails[e, 3]
+                for lx in range(TILE):
+                    ok = ((hit >> np.uint32(lx)) & one) != 0
+                    w, d, r, g, b, t = _removal_step(
+                        ok, F32(v[_AL + lx]), cr, cg, cbl, bg_r, bg_g, bg_b, F32(v[_T2 + lx]), v[_C2R + lx],
+                        v[_C2G + lx], v[_C2B + lx], v[_ER + lx], v[_EG + lx], v[_EB + lx], v[_ET + lx], v[_GR + lx],
+                        v[_GG + lx], v[_GB + lx], v[_XR + lx], v[_XG + lx], v[_XB + lx])
+                    v[_W + lx] = w
+                    v[_D + lx] = d
+                    v[_C2R + lx] = r
+                    v[_C2G + lx] = g
+                    v[_C2B + lx] = b
+                    v[_T2 + lx] = t
+                acc_n += popcount(hit)
+                for lx in range(TILE):  # in pixel order, as the scalar path adds them
+                    acc_i += v[_W + lx]
+                    acc_d += v[_D + lx]
+                bits = reach  # back to the final E and T
+                while bits != 0:
+                    lx = lowest_bit(bits)
+                    bits &= bits - one
+                    v[_ET + lx] = float(final_t[ly, lx])
+                    v[_ER + lx] = final[ly, lx, 0]
+                    v[_EG + lx] = final[ly, lx, 1]
+                    v[_EB + lx] = final[ly, lx, 2]
+            else:
+                bits = m
+                while bits != 0:
+                    lx = lowest_bit(bits)
+                    bits &= bits - one
+                    pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
+                    if pw > _ZERO:
+                        continue
+                    alpha = min(_ALPHA_MAX, op * exp32_call(pw))
+                    if alpha < _ALPHA_MIN:
+                        continue
                     threshold = float(_T_STOP * (_ONE - alpha))
-                    lo = tail_start[p]
-                    hi = tail_start[p + 1]
-                    while lo < hi:
-                        mid = (lo + hi) // 2
-                        if tails[mid, 0] < threshold:
-                            hi = mid
-                        else:
-                            lo = mid + 1
-                    if lo > tail_start[p]:
-                        t_end = tails[lo - 1, 0]
-                        e_r = tails[lo - 1, 1]
-                        e_g = tails[lo - 1, 2]
-                        e_b = tails[lo - 1, 3]
-                d = 0.0
-                gy = y0 + ly
-                gx = x0 + lx
-                e_end = (e_r, e_g, e_b)
-                for ch in range(3):
-                    before = float(col2[p, ch])
-                    after = before + float(c_splat[ch]) * w
-                    removed = before + (e_end[ch] - after) * keep + t_end * keep * background[ch]
-                    g = float(gt[gy, gx, ch])
-                    r = _clip01(removed) - g
-                    s = shown[p, ch] - g
-                    d += r * r - s * s
-                acc_d += d
-                col2[p, 0] += float(cr) * w
-                col2[p, 1] += float(cg) * w
-                col2[p, 2] += float(cbl) * w
-                trans2[p] = t * (_ONE - alpha)
+                    e_r, e_g, e_b, e_t = v[_ER + lx], v[_EG + lx], v[_EB + lx], v[_ET + lx]
+                    if threshold <= v[_FT + lx]:
+                        p = ly * TILE + lx
+                        e = _tail_search(tails, tail_start[p], tail_start[p + 1], threshold)
+                        e_t, e_r, e_g, e_b = tails[e, 0], tails[e, 1], tails[e, 2], tails[e, 3]
+                    w, d, r, g, b, t = _removal_step(
+                        True, alpha, cr, cg, cbl, bg_r, bg_g, bg_b, F32(v[_T2 + lx]), v[_C2R + lx], v[_C2G + lx],
+                        v[_C2B + lx], e_r, e_g, e_b, e_t, v[_GR + lx], v[_GG + lx], v[_GB + lx], v[_XR + lx],
+                        v[_XG + lx], v[_XB + lx])
+                    v[_C2R + lx] = r
+                    v[_C2G + lx] = g
+                    v[_C2B + lx] = b
+                    v[_T2 + lx] = t
+                    acc_n += 1
+                    acc_i += w
+                    acc_d += d
         contrib[j] += acc_i
         dse[j] += acc_d
         hits[j] += acc_n
@@ -330,7 +478,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
 
 @numba.njit(parallel=True, cache=True)
 def _score_kernel(tile_order, offsets, ranks, pack, width, height, tiles_x, gt, background, exact, contrib, dse,
-                  hits, tile_se, lanes):
+                  hits, tile_se, lanes, dense_row):
     next_item = np.zeros(1, np.int64)
     for _lane in prange(lanes):
         while True:
@@ -339,7 +487,7 @@ def _score_kernel(tile_order, offsets, ranks, pack, width, height, tiles_x, gt, 
                 break
             tile = tile_order[k]
             tile_se[tile] = score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background, exact,
-                                       contrib, dse, hits)
+                                       contrib, dse, hits, dense_row)
 
 
 @numba.njit(cache=True)
@@ -361,7 +509,7 @@ class CameraScore:
 
 
 def score_camera(scene: GaussianScene, camera: Camera, image: np.ndarray, exact: bool = True,
-                 background: np.ndarray | None = None) -> CameraScore:
+                 background: np.ndarray | None = None, *, dense_row: int = DENSE_ROW) -> CameraScore:
     """The modified render pass for one camera against its reference ``image`` (H, W, 3) in [0, 1]."""
     gt = np.ascontiguousarray(image, dtype=np.float32)
     if gt.shape != (camera.height, camera.width, 3):
@@ -370,14 +518,15 @@ def score_camera(scene: GaussianScene, camera: Camera, image: np.ndarray, exact:
     bg = np.zeros(3) if background is None else np.asarray(background, np.float64).reshape(3)
     proj = project(scene, camera)
     bins = bin_tiles(proj)
-    pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors, proj.depths)
+    pack, rows = tile_table(proj, bins)
     n_int = bins.num_intersections
     contrib_int = np.zeros(n_int, np.float64)
     dse_int = np.zeros(n_int, np.float64)
     hits_int = np.zeros(n_int, np.int64)
     tile_se = np.zeros(bins.tiles_x * bins.tiles_y, np.float64)
-    _score_kernel(balanced_tile_order(bins), bins.offsets, bins.ranks, pack, camera.width, camera.height,
-                  bins.tiles_x, gt, bg, exact, contrib_int, dse_int, hits_int, tile_se, numba.get_num_threads())
+    _score_kernel(balanced_tile_order(bins), bins.offsets, rows, pack, camera.width, camera.height,
+                  bins.tiles_x, gt, bg, exact, contrib_int, dse_int, hits_int, tile_se, numba.get_num_threads(),
+                  int(dense_row))
     contribution = np.zeros(scene.num_splats, np.float64)
     delta_se = np.zeros(scene.num_splats, np.float64)
     _reduce_by_splat(bins.ids, contrib_int, contribution)

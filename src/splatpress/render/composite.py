@@ -100,6 +100,20 @@ def _scratch_table(rows: int) -> np.ndarray:
 GATHER_MIN_BYTES = 1 << 21
 
 
+def tile_table(proj: Projection, bins: TileBins) -> tuple[np.ndarray, np.ndarray]:
+    """The packed splat table a compositor reads, and the row of it for each tile-list entry: the drawn splats in
+    depth order (rows ``bins.ranks``), or, past :data:`GATHER_MIN_BYTES`, one row per tile-list entry packed
+    straight from the projection (rows 0, 1, 2, …; then each tile streams one contiguous block). The second
+    form lives in the calling thread's scratch table: use it before the thread composites the next frame."""
+    if bins.order.shape[0] * PACK_COLUMNS * 4 > GATHER_MIN_BYTES:
+        pack = _scratch_table(bins.num_intersections)
+        pack_into(pack, bins.ids, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors, proj.depths,
+                  numba.get_num_threads())
+        return pack, np.arange(bins.num_intersections, dtype=np.int32)
+    pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors, proj.depths)
+    return pack, bins.ranks
+
+
 @numba.njit(cache=True, inline="always")
 def gaussian_power(mx, my, ca, cb, cc, px, py):
     """The exponent −½(a·dx² + c·dy²) − b·dx·dy at pixel (px, py), in the reference's float32 operation order."""
@@ -276,16 +290,7 @@ def composite(
     depth = np.empty((h, w), np.float32) if want_depth else np.empty((1, 1), np.float32)
     n_tiles = bins.tiles_x * bins.tiles_y
     evals = np.zeros(n_tiles, np.int64)
-    rows = bins.ranks
-    if bins.order.shape[0] * PACK_COLUMNS * 4 > GATHER_MIN_BYTES:
-        # one row per tile-list entry, packed straight from the projection in one pass
-        pack = _scratch_table(bins.num_intersections)
-        pack_into(pack, bins.ids, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors, proj.depths,
-                  numba.get_num_threads())
-        rows = np.arange(bins.num_intersections, dtype=np.int32)
-    else:
-        pack = pack_splats(bins.order, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors,
-                           proj.depths)
+    pack, rows = tile_table(proj, bins)
     _composite_kernel(
         balanced_tile_order(bins), bins.offsets, rows, pack, w, h, bins.tiles_x, bg, want_depth, rgb, alpha,
         depth, evals, numba.get_num_threads(), int(dense_row),
