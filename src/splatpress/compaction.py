@@ -81,8 +81,8 @@ from splatpress.render.composite import (
     P_OP,
     balanced_tile_order,
     gaussian_power,
-    tile_table,
     row_masks,
+    tile_table,
 )
 from splatpress.render.project import TILE, project
 from splatpress.render.schedule import claim

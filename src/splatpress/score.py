@@ -94,8 +94,8 @@ def _composite_step(ok, alpha, cr, cg, cbl, t, col_r, col_g, col_b, amax):
 
 
 @numba.njit(cache=True, inline="always")
-def _removal_step(ok, alpha, cr, cg, cbl, bg_r, bg_g, bg_b, t, col_r, col_g, col_b, end_r, end_g, end_b, end_t, gt_r, gt_g,
-                  gt_b, err_r, err_g, err_b):
+def _removal_step(ok, alpha, cr, cg, cbl, bg_r, bg_g, bg_b, t, col_r, col_g, col_b, end_r, end_g, end_b, end_t,
+                  gt_r, gt_g, gt_b, err_r, err_g, err_b):
     """Pass 2 at a pixel before its stop, without branches: the splat's weight T·α and the change in squared error
     if it were removed (Eq. 6.5), from the partial colour before it, the colour ``end`` and transmittance ``end_t``
     at the pixel's stop after the removal, the reference ``gt`` and the shown image's error ``err``; then the
@@ -413,7 +413,8 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     lx = lowest_bit(bits)
                     bits &= bits - one
                     p = ly * TILE + lx
-                    e = _tail_search(tails, tail_start[p], tail_start[p + 1], float(_T_STOP * (_ONE - F32(v[_AL + lx]))))
+                    threshold = float(_T_STOP * (_ONE - F32(v[_AL + lx])))
+                    e = _tail_search(tails, tail_start[p], tail_start[p + 1], threshold)
                     v[_ET + lx] = tails[e, 0]
                     v[_ER + lx] = tails[e, 1]
                     v[_EG + lx] = tails[e, 2]
