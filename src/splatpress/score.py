@@ -134,18 +134,18 @@ _PASS1_FIELDS = 5
 _PASS2_FIELDS = 18
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _tail_search(tails, lo, hi, threshold) -> int:
     """The last entry of a pixel's tail (rows ``lo:hi`` of ``tails``, T decreasing) at or above ``threshold``, for
-    a threshold at or below the first entry's T: the splats up to it are composited once the stop moves."""
-    first = lo
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if tails[mid, 0] < threshold:
-            hi = mid
-        else:
-            lo = mid + 1
-    return max(lo - 1, first)
+    a threshold at or below the first entry's T: the splats up to it are composited once the stop moves. A binary
+    search without branches on the data (they mispredict): each step keeps the upper half when it starts at or
+    above the threshold."""
+    n = hi - lo
+    while n > 1:
+        half = n >> 1
+        lo = lo + half if tails[lo + half, 0] >= threshold else lo
+        n -= half
+    return lo
 
 
 @numba.njit(cache=True, error_model="numpy")
