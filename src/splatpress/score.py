@@ -126,12 +126,12 @@ def _removal_step(ok, alpha, cr, cg, cbl, bg_r, bg_g, bg_b, t, col_r, col_g, col
 # f·16 + lx: separate arrays would need runtime alias checks between every pair, which LLVM gives up on, and the
 # loops would not vectorise. float32 values (T, α) are stored exactly as float64.
 _T, _CR, _CG, _CB, _AMAX = (f * TILE for f in range(5))  # pass 1: T, partial colour, largest α composited
-(_T2, _C2R, _C2G, _C2B, _ER, _EG, _EB, _ET, _GR, _GG, _GB, _XR, _XG, _XB, _FT, _AL, _W, _D) = (
-    f * TILE for f in range(18))
+(_T2, _C2R, _C2G, _C2B, _ER, _EG, _EB, _ET, _GR, _GG, _GB, _XR, _XG, _XB, _FT, _FT1, _FT2, _FT3, _AL, _W, _D) = (
+    f * TILE for f in range(21))
 # pass 2: T, partial colour, E and T at the stop after the removal, the reference, the shown image's error, the
-# T of the first tail entry (0: no tail), and each lane's α, weight T·α and ΔSE for the current splat
+# T of the first four tail entries (0: none), and each lane's α, weight T·α and ΔSE for the current splat
 _PASS1_FIELDS = 5
-_PASS2_FIELDS = 18
+_PASS2_FIELDS = 21
 
 
 @numba.njit(cache=True, inline="always")
@@ -146,6 +146,14 @@ def _tail_search(tails, lo, hi, threshold) -> int:
         lo = lo + half if tails[lo + half, 0] >= threshold else lo
         n -= half
     return lo
+
+
+@numba.njit(cache=True, inline="always")
+def _tail_entry(tails, lo, hi, threshold, t1, t2, t3) -> int:
+    """:func:`_tail_search` with the T of the tail's entries 1–3 at hand (0 where the tail is shorter): most
+    removals stop within them, found by three comparisons."""
+    e = lo + (t1 >= threshold) + (t2 >= threshold) + (t3 >= threshold)
+    return _tail_search(tails, e, hi, threshold) if e == lo + 3 else e
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -367,8 +375,10 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
         for lx in range(tw):
             last = max(last, stop_pos[ly, lx])
             p = ly * TILE + lx
-            if tail_start[p + 1] > tail_start[p]:
-                s2[ly, _FT + lx] = tails[tail_start[p], 0]
+            n = tail_start[p + 1] - tail_start[p]
+            for e, field in enumerate((_FT, _FT1, _FT2, _FT3)):
+                if n > e:
+                    s2[ly, field + lx] = tails[tail_start[p] + e, 0]
     stop_flat = stop_pos.ravel()
     by_stop = np.argsort(stop_flat, kind="mergesort")
     next_stop = 0
@@ -413,8 +423,8 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     lx = lowest_bit(bits)
                     bits &= bits - one
                     p = ly * TILE + lx
-                    threshold = float(_T_STOP * (_ONE - F32(v[_AL + lx])))
-                    e = _tail_search(tails, tail_start[p], tail_start[p + 1], threshold)
+                    e = _tail_entry(tails, tail_start[p], tail_start[p + 1], float(_T_STOP * (_ONE - F32(v[_AL + lx]))),
+                                    v[_FT1 + lx], v[_FT2 + lx], v[_FT3 + lx])
                     v[_ET + lx] = tails[e, 0]
                     v[_ER + lx] = tails[e, 1]
                     v[_EG + lx] = tails[e, 2]
@@ -458,7 +468,8 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     e_r, e_g, e_b, e_t = v[_ER + lx], v[_EG + lx], v[_EB + lx], v[_ET + lx]
                     if threshold <= v[_FT + lx]:
                         p = ly * TILE + lx
-                        e = _tail_search(tails, tail_start[p], tail_start[p + 1], threshold)
+                        e = _tail_entry(tails, tail_start[p], tail_start[p + 1], threshold, v[_FT1 + lx], v[_FT2 + lx],
+                                        v[_FT3 + lx])
                         e_t, e_r, e_g, e_b = tails[e, 0], tails[e, 1], tails[e, 2], tails[e, 3]
                     w, d, r, g, b, t = _removal_step(
                         True, alpha, cr, cg, cbl, bg_r, bg_g, bg_b, F32(v[_T2 + lx]), v[_C2R + lx], v[_C2G + lx],
