@@ -156,3 +156,44 @@ def test_squared_error_matches_the_render(cases) -> None:
     for _, scene, cam, gt in cases:
         se = float(((np.clip(render(scene, cam).rgb.astype(np.float64), 0, 1) - gt.astype(np.float64)) ** 2).sum())
         assert score_camera(scene, cam, gt).squared_error == pytest.approx(se, rel=1e-6)
+
+
+def trained_view():
+    """The real trained scene seen from an orbit camera at 160×120, or None where the shared data is missing."""
+    from pathlib import Path
+
+    from splatpress.cameras import orbit_cameras
+    from splatpress.scene import read_ply
+
+    ply = Path(__file__).resolve().parents[2] / "shared" / "data" / "trained_ply_unpaired" / "point_cloud.ply"
+    if not ply.is_file():
+        return None
+    scene = read_ply(ply)
+    centre = np.median(scene.means, axis=0)
+    cam = orbit_cameras(centre, 2.0 * float(np.percentile(np.linalg.norm(scene.means - centre, axis=1), 90)),
+                        3, 160, 120, np.radians(60), np.radians(20))[1]
+    return scene, cam
+
+
+@pytest.mark.parametrize("name", ["surface", "opaque shell", "trained"])
+@pytest.mark.parametrize("exact", [True, False])
+def test_vector_rows_equal_scalar_rows(cases, name: str, exact: bool) -> None:
+    """The score pass's 16-lane row loops and its per-pixel walk give the same bytes: rows take the vector loops
+    always (1), from 6 pixels on (the default) and never (17)."""
+    if name == "trained":
+        view = trained_view()
+        if view is None:
+            pytest.skip("the trained scene is not in the shared data")
+        scene, cam = view
+        rng = np.random.default_rng(7)
+        gt = np.clip(render(scene, cam).rgb + rng.normal(0, 0.05, (cam.height, cam.width, 3)), 0, 1)
+    else:
+        _, scene, cam, gt = next(c for c in cases if c[0] == name)
+    background = np.array([0.2, 0.5, 0.9])
+    runs = [score_camera(scene, cam, gt, exact, background, dense_row=d) for d in (1, 6, 17)]
+    for other in runs[1:]:
+        assert other.contribution.tobytes() == runs[0].contribution.tobytes()
+        assert other.delta_se.tobytes() == runs[0].delta_se.tobytes()
+        assert other.hits.tobytes() == runs[0].hits.tobytes()
+        assert other.squared_error == runs[0].squared_error
+    assert runs[0].hits.sum() > 10 * cam.width * cam.height // 16 and np.abs(runs[0].delta_se).max() > 0
