@@ -17,13 +17,19 @@ later splat's weight grows by 1/(1 − α_j):
 The thesis takes K' = K, the pixel's stop index before the removal (6.2.2). That is exact only while the stop
 does not move, and on opaque surfaces it does: dividing the later transmittances by (1 − α_j) can lift them back
 above the 1e-4 stop and reveal splats behind it. The exact treatment (the default) keeps compositing past the stop
-until T < 1e-6 (a removal raises T by at most 1/(1 − 0.99) = 100×) and takes K' as the first k ≥ K with
-T_{k+1} < 1e-4·(1 − α_j). It also scores the splat the stop came before: it is never composited, yet removing
-it lets the pixel go on compositing the splats behind it, from (E_K, T_K) until their own stop.
+while T ≥ 1e-4·(1 − α_max), α_max the largest α composited before the stop (removing splat j raises the later T
+by 1/(1 − α_j) ≤ 1/(1 − α_max), at most 100×), and takes K' as the first k ≥ K with T_{k+1} < 1e-4·(1 − α_j).
+It also scores the splat the stop came before: it is never composited, yet removing it lets the pixel go on
+compositing the splats behind it, from (E_K, T_K) until their own stop.
 ``exact=False`` gives the thesis's formula.
 
 Each (tile, splat) intersection is written by one tile only, and the per-splat reduction runs in a fixed order in
 float64, so the result is identical for every thread count.
+
+Like the renderer, the kernel does rows with many pixels to visit 16 pixels at a time without branches (same
+operations, same bytes as its per-pixel walk): pass 1 composites the pixels before their stop that way and the
+stops, tails and shadows one at a time; pass 2 computes the 16 α, then the moved stops of the pixels whose tail
+the removal reaches (1e-4·(1 − α_j) at or below the T after the stop splat), then the removal formula.
 """
 
 from __future__ import annotations
