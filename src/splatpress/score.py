@@ -73,7 +73,8 @@ from splatpress.scene import GaussianScene
 
 F32 = np.float32
 TILE_PIXELS = TILE * TILE
-#: Rows with at least this many pixels to visit take the score pass's 16-lane loops.
+#: Rows with at least this many pixels to visit take the score pass's 16-lane loops (swept on the trained scene and
+#: snowmiku_plush: 6 in both passes beat 4, 9 and 12 in either).
 DENSE_ROW = 6
 
 
@@ -528,7 +529,8 @@ class CameraScore:
 
 def score_camera(scene: GaussianScene, camera: Camera, image: np.ndarray, exact: bool = True,
                  background: np.ndarray | None = None, *, dense_row: int = DENSE_ROW) -> CameraScore:
-    """The modified render pass for one camera against its reference ``image`` (H, W, 3) in [0, 1]."""
+    """The modified render pass for one camera against its reference ``image`` (H, W, 3) in [0, 1]. Rows with at
+    least ``dense_row`` pixels to visit take the 16-lane loops (1: every row, 17: none); the result is the same."""
     gt = np.ascontiguousarray(image, dtype=np.float32)
     if gt.shape != (camera.height, camera.width, 3):
         raise ValueError(f"reference image has shape {gt.shape}, camera {camera.name} is "
