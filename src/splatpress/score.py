@@ -223,7 +223,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 for lx in range(TILE):
                     pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
                     on = ((mc >> np.uint32(lx)) & one) != 0
-                    alpha = min(_ALPHA_MAX, op * exp32(pw if on else _ZERO))  # no subnormal α off the mask
+                    alpha = min(_ALPHA_MAX, op * exp32(pw))
                     ok = on & (pw <= _ZERO) & (alpha >= _ALPHA_MIN)
                     stop, t, r, g, b, am = _composite_step(ok, alpha, cr, cg, cbl, F32(v[_T + lx]), v[_CR + lx],
                                                            v[_CG + lx], v[_CB + lx], F32(v[_AMAX + lx]))
@@ -419,7 +419,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 for lx in range(TILE):
                     pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
                     on = ((m >> np.uint32(lx)) & one) != 0
-                    alpha = min(_ALPHA_MAX, op * exp32(pw if on else _ZERO))
+                    alpha = min(_ALPHA_MAX, op * exp32(pw))
                     ok = on & (pw <= _ZERO) & (alpha >= _ALPHA_MIN)
                     hit |= np.uint32(ok) << np.uint32(lx)
                     reach |= np.uint32(ok & (float(_T_STOP * (_ONE - alpha)) <= v[_FT + lx])) << np.uint32(lx)
