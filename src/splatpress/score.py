@@ -256,23 +256,10 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 rest &= rest - one
                 bit = one << np.uint32(lx)
                 pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
-                if pw > _ZERO:
-                    continue
                 alpha = min(_ALPHA_MAX, op * exp32_call(pw))
-                if alpha < _ALPHA_MIN:
-                    continue
-                if shad[ly] & bit:
-                    st = shadow_t[ly, lx]
-                    st_next = st * (_ONE - alpha)
-                    if st_next < _T_STOP:
-                        shad[ly] &= ~bit
-                    else:
-                        sw = float(alpha * st)
-                        shadow[ly, lx, 0] += float(cr) * sw
-                        shadow[ly, lx, 1] += float(cg) * sw
-                        shadow[ly, lx, 2] += float(cbl) * sw
-                        shadow_t[ly, lx] = st_next
+                ok = (pw <= _ZERO) & (alpha >= _ALPHA_MIN)
                 t = F32(v[_T + lx])
+                test_t = t * (_ONE - alpha)
                 if stops & bit:
                     stop_pos[ly, lx] = j
                     final[ly, lx, 0] = v[_CR + lx]
@@ -291,9 +278,22 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     # bound no removal reveals the tail
                     bound[ly, lx] = _T_STOP * (_ONE - F32(v[_AMAX + lx]))
                     tail[ly] |= bit
-                elif not (tail[ly] & bit):
+                    composite = True
+                else:
+                    # past the stop, with few data-dependent branches: the shadow, then the tail
+                    on_s = ok & ((shad[ly] & bit) != 0)
+                    st = shadow_t[ly, lx]
+                    st_next = st * (_ONE - alpha)
+                    shadow_on = on_s & (st_next >= _T_STOP)
+                    sw = float(alpha * st)
+                    shadow[ly, lx, 0] = shadow[ly, lx, 0] + float(cr) * sw if shadow_on else shadow[ly, lx, 0]
+                    shadow[ly, lx, 1] = shadow[ly, lx, 1] + float(cg) * sw if shadow_on else shadow[ly, lx, 1]
+                    shadow[ly, lx, 2] = shadow[ly, lx, 2] + float(cbl) * sw if shadow_on else shadow[ly, lx, 2]
+                    shadow_t[ly, lx] = st_next if shadow_on else st
+                    shad[ly] &= ~(np.uint32(on_s & (st_next < _T_STOP)) << np.uint32(lx))
+                    composite = ok & ((tail[ly] & bit) != 0)
+                if not composite:
                     continue
-                test_t = t * (_ONE - alpha)
                 w = float(alpha * t)
                 v[_CR + lx] += float(cr) * w
                 v[_CG + lx] += float(cg) * w
