@@ -197,3 +197,23 @@ def test_vector_rows_equal_scalar_rows(cases, name: str, exact: bool) -> None:
         assert other.hits.tobytes() == runs[0].hits.tobytes()
         assert other.squared_error == runs[0].squared_error
     assert runs[0].hits.sum() > 10 * cam.width * cam.height // 16 and np.abs(runs[0].delta_se).max() > 0
+
+
+def test_gathered_tile_table_is_identical(cases, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Past GATHER_MIN_BYTES the score and contribution passes read a table packed in tile-list order (as the
+    renderer does); they give the same bytes as from the depth-ordered table."""
+    import sys
+
+    from splatpress.compaction import camera_contribution
+
+    composite_module = sys.modules["splatpress.render.composite"]
+    _, scene, cam, gt = next(c for c in cases if c[0] == "opaque shell")
+    direct = score_camera(scene, cam, gt)
+    direct_contribution = camera_contribution(scene, cam)
+    monkeypatch.setattr(composite_module, "GATHER_MIN_BYTES", 0)
+    gathered = score_camera(scene, cam, gt)
+    assert gathered.delta_se.tobytes() == direct.delta_se.tobytes()
+    assert gathered.contribution.tobytes() == direct.contribution.tobytes()
+    assert gathered.hits.tobytes() == direct.hits.tobytes()
+    assert camera_contribution(scene, cam).tobytes() == direct_contribution.tobytes()
+    assert direct.hits.sum() > 0
