@@ -6,11 +6,8 @@ For one camera and its reference image, a single pass yields per splat j (thesis
 - ΔSE_j = Σ_x Σ_channels (c̃_j(x) − c_gt(x))² − (c(x) − c_gt(x))² (Eq. 6.2–6.3), the change in squared error
   of the rendered image (clamped to [0, 1], as it is displayed and scored) when splat j is removed.
 
-The colour after removing j comes from the partial colours (Eq. 6.4–6.5), accumulated in float64 because a
-removal divides their differences by (1 − α_j), up to 100×; transmittances stay float32, so every skip and stop
-decision is the renderer's. With E_m the colour of the first m
-composited splats of a pixel and T_m the transmittance after them, the pixel keeps its first j splats, and every
-later splat's weight grows by 1/(1 − α_j):
+With E_m the colour of the first m composited splats of a pixel, T_m the transmittance after them and K its stop,
+removing splat j keeps the first j splats and lifts every later splat's weight by 1/(1 − α_j) (Eq. 6.4–6.5):
 
     c̃_j = E_j + (E_K' − E_{j+1}) / (1 − α_j) + T_K'·c_bg / (1 − α_j).
 
@@ -23,13 +20,27 @@ It also scores the splat the stop came before: it is never composited, yet remov
 compositing the splats behind it, from (E_K, T_K) until their own stop.
 ``exact=False`` gives the thesis's formula.
 
+The kernel evaluates the same formula in a form that needs no partial colour E_j. With the pixel's shown colour
+c = E_K + T_K·c_bg, R_{j+1} = c − E_{j+1} the closed colour of what it composites after j (the background
+included) and M_j = (E_K' + T_K'·c_bg) − c the change at the moved stop (0 while it does not move):
+
+    c̃_j − c = (α_j·R_{j+1} + M_j) / (1 − α_j) − T_j·α_j·c_j,
+    ΔSE_j(x) = Σ_channels (clip(c̃_j) − clip(c))·(clip(c̃_j) + clip(c) − 2·c_gt).
+
+Pass 1 composites front to back in float32 exactly as the renderer does (every skip and stop decision, and c, are
+the renderer's) and logs α_j and T_j·α_j of every composited splat and pixel; pass 2 walks the log back to front,
+so that R grows by T_j·α_j·c_j per splat in float64: the difference the removal divides by (1 − α_j), up to 100×,
+is summed directly instead of left as the difference of two sums, and c's float32 rounding enters ΔSE only
+multiplied by c̃_j − c. The tails past the stop and the stop splat's removal are kept relative to the stop, in
+float64.
+
 Each (tile, splat) intersection is written by one tile only, and the per-splat reduction runs in a fixed order in
 float64, so the result is identical for every thread count.
 
 Like the renderer, the kernel does rows with many pixels to visit 16 pixels at a time without branches (same
 operations, same bytes as its per-pixel walk): pass 1 composites the pixels before their stop that way and the
-stops, tails and shadows one at a time; pass 2 computes the 16 α, then the moved stops of the pixels whose tail
-the removal reaches (1e-4·(1 − α_j) at or below the T after the stop splat), then the removal formula.
+stops, tails and shadows one at a time; pass 2 checks the 16 pixels for a moved stop (1e-4·(1 − α_j) at or below
+the T after the stop splat), searches the tail where it moved, then evaluates the removal 16 at a time.
 """
 
 from __future__ import annotations
@@ -84,64 +95,6 @@ def _clip01(v: float) -> float:
 
 
 @numba.njit(cache=True, inline="always")
-def _composite_step(ok, alpha, cr, cg, cbl, t, col_r, col_g, col_b, amax):
-    """Pass 1 at a pixel before its stop, without branches: the renderer's step (float32 T and decisions) with the
-    partial colour in float64 and the largest α composited so far. ``ok``: the splat counts at this pixel (exponent
-    ≤ 0, α ≥ 1/255). Returns whether the pixel stops here (then it is left as it was) and its new state. Scalars
-    in and out: array arguments would cost reference counting per call."""
-    test_t = t * (_ONE - alpha)
-    update = ok & (test_t >= _T_STOP)
-    w = float(alpha * t)
-    return (ok & (test_t < _T_STOP),
-            test_t if update else t,
-            col_r + float(cr) * w if update else col_r,
-            col_g + float(cg) * w if update else col_g,
-            col_b + float(cbl) * w if update else col_b,
-            max(amax, alpha) if update else amax)
-
-
-@numba.njit(cache=True, inline="always")
-def _removal_step(ok, alpha, cr, cg, cbl, bg_r, bg_g, bg_b, t, col_r, col_g, col_b, end_r, end_g, end_b, end_t,
-                  gt_r, gt_g, gt_b, err_r, err_g, err_b):
-    """Pass 2 at a pixel before its stop, without branches: the splat's weight T·α and the change in squared error
-    if it were removed (Eq. 6.5), from the partial colour before it, the colour ``end`` and transmittance ``end_t``
-    at the pixel's stop after the removal, the reference ``gt`` and the shown image's error ``err``; then the
-    pixel composites it. Returns (weight, ΔSE, new partial colour, new T); where not ``ok``, 0, 0 and the pixel as
-    it was."""
-    w = float(alpha * t)
-    keep = 1.0 / (1.0 - float(alpha))
-    t_keep = end_t * keep
-    after_r = col_r + float(cr) * w
-    after_g = col_g + float(cg) * w
-    after_b = col_b + float(cbl) * w
-    d = 0.0
-    r = _clip01(col_r + (end_r - after_r) * keep + t_keep * bg_r) - gt_r
-    d += r * r - err_r * err_r
-    r = _clip01(col_g + (end_g - after_g) * keep + t_keep * bg_g) - gt_g
-    d += r * r - err_g * err_g
-    r = _clip01(col_b + (end_b - after_b) * keep + t_keep * bg_b) - gt_b
-    d += r * r - err_b * err_b
-    return (w if ok else 0.0,
-            d if ok else 0.0,
-            after_r if ok else col_r,
-            after_g if ok else col_g,
-            after_b if ok else col_b,
-            t * (_ONE - alpha) if ok else t)
-
-
-# The per-pixel state the 16-lane loops touch lives in one float64 row per tile row, field f of pixel lx at
-# f·16 + lx: separate arrays would need runtime alias checks between every pair, which LLVM gives up on, and the
-# loops would not vectorise. float32 values (T, α) are stored exactly as float64.
-_T, _CR, _CG, _CB, _AMAX = (f * TILE for f in range(5))  # pass 1: T, partial colour, largest α composited
-(_T2, _C2R, _C2G, _C2B, _ER, _EG, _EB, _ET, _GR, _GG, _GB, _XR, _XG, _XB, _FT, _FT1, _FT2, _FT3, _AL, _W, _D) = (
-    f * TILE for f in range(21))
-# pass 2: T, partial colour, E and T at the stop after the removal, the reference, the shown image's error, the
-# T of the first four tail entries (0: none), and each lane's α, weight T·α and ΔSE for the current splat
-_PASS1_FIELDS = 5
-_PASS2_FIELDS = 21
-
-
-@numba.njit(cache=True, inline="always")
 def _tail_search(tails, lo, hi, threshold) -> int:
     """The last entry of a pixel's tail (rows ``lo:hi`` of ``tails``, T decreasing) at or above ``threshold``, for
     a threshold at or below the first entry's T: the splats up to it are composited once the stop moves. A binary
@@ -163,13 +116,48 @@ def _tail_entry(tails, lo, hi, threshold, t1, t2, t3) -> int:
     return _tail_search(tails, e, hi, threshold) if e == lo + 3 else e
 
 
+# The per-pixel state the 16-lane loops touch lives in one row array per tile row, field f of pixel lx at
+# f·16 + lx: with separate arrays LLVM would need runtime alias checks between every pair, which it gives up on, and
+# the loops would not vectorise (for the same reason pass 1 stages the log's α and weights in its row and copies
+# them out after the loop).
+_P1 = 7  # pass 1, float32: T, colour, the largest α composited, and the row's α and weights T·α for the log
+_T, _CR, _CG, _CB, _AMAX, _LA, _LW = (f * TILE for f in range(_P1))
+_P2 = 19  # pass 2, float64: R, the shown colour, the reference, the T of the first four tail entries (0: none),
+# the change M of the shown colour at the moved stop, and the current splat's α, weight and ΔSE per lane
+(_RR, _RG, _RB, _SR, _SG, _SB, _GR, _GG, _GB, _FT, _FT1, _FT2, _FT3, _MR, _MG, _MB, _AL, _WT, _D) = (
+    f * TILE for f in range(_P2))
+
+
+@numba.njit(cache=True, inline="always")
+def _channel_dse(shown, change, gt) -> float:
+    """(clip(c + Δc) − gt)² − (clip(c) − gt)² as a product of the difference and the sum: exact to the rounding of
+    Δc however small it is."""
+    u = _clip01(shown + change)
+    s = _clip01(shown)
+    return (u - s) * (u + s - 2.0 * gt)
+
+
+@numba.njit(cache=True, inline="always")
+def _removal_dse(alpha, w, cr, cg, cbl, r_r, r_g, r_b, m_r, m_g, m_b, s_r, s_g, s_b, gt_r, gt_g, gt_b) -> float:
+    """ΔSE of removing a splat (Eq. 6.5, rearranged): with R the closed colour of what the pixel composites after
+    it (down to its stop, the background through T_K included) and M the change of that colour when the stop moves
+    (the tail, 0 if it does not), the shown colour changes by Δc = (α·R + M)/(1 − α) − T·α·c."""
+    keep = 1.0 / (1.0 - alpha)
+    ak = alpha * keep
+    d = _channel_dse(s_r, ak * r_r + keep * m_r - w * cr, gt_r)
+    d += _channel_dse(s_g, ak * r_g + keep * m_g - w * cg, gt_g)
+    d += _channel_dse(s_b, ak * r_b + keep * m_b - w * cbl, gt_b)
+    return d
+
+
 @numba.njit(cache=True, error_model="numpy")
 def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background, exact, contrib, dse, hits,
-               dense_row) -> float:
+               dense_row, log, vis):
     """Score one tile: fills ``contrib``, ``dse`` and ``hits`` (the pixels a splat is composited in) at this tile's
-    intersections (list positions); returns the tile's squared error of the rendered (clamped) image against
-    ``gt``. Rows with at least ``dense_row`` pixels to visit take the 16-lane loops (numpy's error model: a
-    division that could raise would stop them vectorising; none here divides by zero)."""
+    intersections (list positions). ``log`` and ``vis`` are the caller's scratch for pass 1's log, grown here when
+    the tile needs more. Returns the tile's squared error of the rendered (clamped) image against ``gt`` and the
+    scratch arrays. Rows with at least ``dense_row`` pixels to visit take the 16-lane loops (numpy's error model:
+    a division that could raise would stop them vectorising; none here divides by zero)."""
     x0 = (tile % tiles_x) * TILE
     y0 = (tile // tiles_x) * TILE
     tw = min(TILE, width - x0)
@@ -180,26 +168,37 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
     row_mask = np.uint32((1 << tw) - 1)  # the pixels inside the image
     one = np.uint32(1)
 
-    # pass 1: composite; for the exact treatment, go on past the stop recording the tail, and composite the stop
-    # splat's removal (its "shadow") from (E_K, T_K) until its own stop
+    # pass 1: composite as the renderer does, logging each composited splat's α and weight; for the exact
+    # treatment, go on past the stop recording the tail, and composite the stop splat's removal (its "shadow")
+    # from T_K until its own stop, both relative to the stop
     comp = np.zeros(TILE, np.uint32)  # per row, the pixels before their stop
     tail = np.zeros(TILE, np.uint32)  # past the stop, until T falls below the pixel's tail bound
     shad = np.zeros(TILE, np.uint32)  # the stop splat's removal still compositing
     for ly in range(th):
         comp[ly] = row_mask
     n_live = tw * th
-    s1 = np.zeros((TILE, _PASS1_FIELDS * TILE), np.float64)  # partial colours in float64: removals divide them
+    s1 = np.zeros((TILE, _P1 * TILE), np.float32)
     s1[:, _T:_T + TILE] = 1.0
     bound = np.zeros((TILE, TILE), np.float32)  # the tail's end: no removal lifts T back above it
     stop_pos = np.full((TILE, TILE), end, np.int64)  # list position of the splat the stop came before
-    final = np.zeros((TILE, TILE, 3), np.float64)
+    final = np.zeros((TILE, TILE, 3), np.float32)
     final_t = np.ones((TILE, TILE), np.float32)
-    shadow = np.zeros((TILE, TILE, 3), np.float64)
+    shadow = np.zeros((TILE, TILE, 3), np.float64)  # relative to the stop
     shadow_t = np.ones((TILE, TILE), np.float32)
+    tail_u = np.zeros((TILE, TILE, 3), np.float64)  # the tail's colour, relative to the stop
+    tail_t = np.ones((TILE, TILE), np.float32)
     cap = 4 * TILE_PIXELS
     tail_pix = np.empty(cap, np.int32)
-    tail_val = np.empty((cap, 4), np.float64)  # T after the splat, then E after it
+    tail_val = np.empty((cap, 4), np.float64)  # T after the splat, then the tail's colour after it
     n_tail = 0
+    # pass 1's log for pass 2: per (splat, row) where pixels composite, the list position, the row's mask (bits
+    # 0–15), row (16–19) and layout (bit 20: 16 α then 16 weights, else an (α, weight) pair per pixel in lane
+    # order), and where its values start in ``log``
+    if vis.shape[0] < th * (end - start):  # at most one entry per row and splat
+        vis = np.empty((2 * th * (end - start), 3), np.int64)
+    n_vis = 0
+    l_cap = log.shape[0]
+    n_l = 0
     for j in range(start, end):
         if n_live == 0:
             break
@@ -219,20 +218,38 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
             v = s1[ly]
             mc = m & comp[ly]
             stops = np.uint32(0)
-            if popcount(mc) >= dense_row:
+            hit = np.uint32(0)
+            if n_l + 2 * TILE > l_cap:
+                l_cap *= 2
+                grown = np.empty(l_cap, np.float32)
+                grown[:n_l] = log[:n_l]
+                log = grown
+            dense = popcount(mc) >= dense_row
+            n_put = 0
+            if dense:
                 for lx in range(TILE):
                     pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
                     on = ((mc >> np.uint32(lx)) & one) != 0
                     alpha = min(_ALPHA_MAX, op * exp32(pw))
                     ok = on & (pw <= _ZERO) & (alpha >= _ALPHA_MIN)
-                    stop, t, r, g, b, am = _composite_step(ok, alpha, cr, cg, cbl, F32(v[_T + lx]), v[_CR + lx],
-                                                           v[_CG + lx], v[_CB + lx], F32(v[_AMAX + lx]))
-                    v[_T + lx] = t
-                    v[_CR + lx] = r
-                    v[_CG + lx] = g
-                    v[_CB + lx] = b
-                    v[_AMAX + lx] = am
-                    stops |= np.uint32(stop) << np.uint32(lx)
+                    t = v[_T + lx]
+                    test_t = t * (_ONE - alpha)
+                    update = ok & (test_t >= _T_STOP)
+                    w = alpha * t
+                    v[_CR + lx] = v[_CR + lx] + cr * w if update else v[_CR + lx]
+                    v[_CG + lx] = v[_CG + lx] + cg * w if update else v[_CG + lx]
+                    v[_CB + lx] = v[_CB + lx] + cbl * w if update else v[_CB + lx]
+                    v[_T + lx] = test_t if update else t
+                    v[_AMAX + lx] = max(v[_AMAX + lx], alpha) if update else v[_AMAX + lx]
+                    v[_LA + lx] = alpha if update else _ZERO
+                    v[_LW + lx] = w if update else _ZERO
+                    stops |= np.uint32(ok & (test_t < _T_STOP)) << np.uint32(lx)
+                    hit |= np.uint32(update) << np.uint32(lx)
+                if hit != 0:
+                    for lx in range(TILE):
+                        log[n_l + lx] = v[_LA + lx]
+                        log[n_l + TILE + lx] = v[_LW + lx]
+                    n_put = 2 * TILE
             else:
                 bits = mc
                 while bits != 0:
@@ -240,16 +257,29 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     bits &= bits - one
                     pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
                     alpha = min(_ALPHA_MAX, op * exp32_call(pw))
-                    ok = (pw <= _ZERO) & (alpha >= _ALPHA_MIN)
-                    stop, t, r, g, b, am = _composite_step(ok, alpha, cr, cg, cbl, F32(v[_T + lx]), v[_CR + lx],
-                                                           v[_CG + lx], v[_CB + lx], F32(v[_AMAX + lx]))
-                    v[_T + lx] = t
-                    v[_CR + lx] = r
-                    v[_CG + lx] = g
-                    v[_CB + lx] = b
-                    v[_AMAX + lx] = am
-                    stops |= np.uint32(stop) << np.uint32(lx)
-            # the pixels that stop at this splat and those past their stop, one at a time
+                    if not ((pw <= _ZERO) & (alpha >= _ALPHA_MIN)):
+                        continue
+                    t = v[_T + lx]
+                    test_t = t * (_ONE - alpha)
+                    if test_t < _T_STOP:
+                        stops |= one << np.uint32(lx)
+                        continue
+                    w = alpha * t
+                    v[_CR + lx] = v[_CR + lx] + cr * w
+                    v[_CG + lx] = v[_CG + lx] + cg * w
+                    v[_CB + lx] = v[_CB + lx] + cbl * w
+                    v[_T + lx] = test_t
+                    v[_AMAX + lx] = max(v[_AMAX + lx], alpha)
+                    log[n_l + n_put] = alpha
+                    log[n_l + n_put + 1] = w
+                    n_put += 2
+                    hit |= one << np.uint32(lx)
+            if hit != 0:
+                vis[n_vis, 0] = j
+                vis[n_vis, 1] = hit | (np.uint32(ly) << np.uint32(16)) | (np.uint32(dense) << np.uint32(20))
+                vis[n_vis, 2] = n_l
+                n_vis += 1
+                n_l += n_put
             rest = stops | (m & (tail[ly] | shad[ly]))
             while rest != 0:
                 lx = lowest_bit(rest)
@@ -258,29 +288,22 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
                 alpha = min(_ALPHA_MAX, op * exp32_call(pw))
                 ok = (pw <= _ZERO) & (alpha >= _ALPHA_MIN)
-                t = F32(v[_T + lx])
-                test_t = t * (_ONE - alpha)
                 if stops & bit:
                     stop_pos[ly, lx] = j
                     final[ly, lx, 0] = v[_CR + lx]
                     final[ly, lx, 1] = v[_CG + lx]
                     final[ly, lx, 2] = v[_CB + lx]
-                    final_t[ly, lx] = t
+                    final_t[ly, lx] = v[_T + lx]
                     comp[ly] &= ~bit
                     if not exact:
                         continue
                     shad[ly] |= bit
-                    shadow_t[ly, lx] = t
-                    shadow[ly, lx, 0] = v[_CR + lx]
-                    shadow[ly, lx, 1] = v[_CG + lx]
-                    shadow[ly, lx, 2] = v[_CB + lx]
-                    # removing splat i lifts every later T by 1/(1 − α_i) ≤ 1/(1 − the largest α): below this
-                    # bound no removal reveals the tail
-                    bound[ly, lx] = _T_STOP * (_ONE - F32(v[_AMAX + lx]))
+                    shadow_t[ly, lx] = v[_T + lx]
+                    tail_t[ly, lx] = v[_T + lx]
+                    bound[ly, lx] = _T_STOP * (_ONE - v[_AMAX + lx])
                     tail[ly] |= bit
                     composite = True
                 else:
-                    # past the stop, with few data-dependent branches: the shadow, then the tail
                     on_s = ok & ((shad[ly] & bit) != 0)
                     st = shadow_t[ly, lx]
                     st_next = st * (_ONE - alpha)
@@ -294,11 +317,13 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     composite = ok & ((tail[ly] & bit) != 0)
                 if not composite:
                     continue
+                t = tail_t[ly, lx]
+                test_t = t * (_ONE - alpha)
                 w = float(alpha * t)
-                v[_CR + lx] += float(cr) * w
-                v[_CG + lx] += float(cg) * w
-                v[_CB + lx] += float(cbl) * w
-                v[_T + lx] = test_t
+                tail_u[ly, lx, 0] += float(cr) * w
+                tail_u[ly, lx, 1] += float(cg) * w
+                tail_u[ly, lx, 2] += float(cbl) * w
+                tail_t[ly, lx] = test_t
                 if n_tail == cap:
                     cap *= 2
                     grown_pix = np.empty(cap, np.int32)
@@ -308,21 +333,20 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     tail_pix, tail_val = grown_pix, grown_val
                 tail_pix[n_tail] = ly * TILE + lx
                 tail_val[n_tail, 0] = test_t
-                tail_val[n_tail, 1] = v[_CR + lx]
-                tail_val[n_tail, 2] = v[_CG + lx]
-                tail_val[n_tail, 3] = v[_CB + lx]
+                tail_val[n_tail, 1] = tail_u[ly, lx, 0]
+                tail_val[n_tail, 2] = tail_u[ly, lx, 1]
+                tail_val[n_tail, 3] = tail_u[ly, lx, 2]
                 n_tail += 1
                 if test_t < bound[ly, lx]:
                     tail[ly] &= ~bit
             n_live -= popcount(live) - popcount(comp[ly] | tail[ly] | shad[ly])
     for ly in range(TILE):
         for lx in range(TILE):
-            if stop_pos[ly, lx] == end:  # never stopped: the final colour is what was composited
+            if stop_pos[ly, lx] == end:
                 final[ly, lx, 0] = s1[ly, _CR + lx]
                 final[ly, lx, 1] = s1[ly, _CG + lx]
                 final[ly, lx, 2] = s1[ly, _CB + lx]
-                final_t[ly, lx] = F32(s1[ly, _T + lx])
-    # each pixel's tail entries, contiguous and in compositing order (a stable counting sort by pixel)
+                final_t[ly, lx] = s1[ly, _T + lx]
     tail_start = np.zeros(TILE_PIXELS + 1, np.int64)
     for e in range(n_tail):
         tail_start[tail_pix[e] + 1] += 1
@@ -335,96 +359,66 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
         tails[fill[p]] = tail_val[e]
         fill[p] += 1
 
-    # pass 2's state; per pixel the reference and the rendered (clamped) image's error; the tile's squared error
-    s2 = np.zeros((TILE, _PASS2_FIELDS * TILE), np.float64)
-    s2[:, _T2:_T2 + TILE] = 1.0
+    # pass 2's state per pixel: R = T_K·c_bg (no splat after the last one), the shown colour c, the reference and
+    # the T of the first four tail entries; the stop splat's ΔSE, from its shadow
+    bg_r, bg_g, bg_b = background[0], background[1], background[2]
+    s2 = np.zeros((TILE, _P2 * TILE), np.float64)
     tile_se = 0.0
     for ly in range(th):
         v = s2[ly]
         for lx in range(tw):
             ft = float(final_t[ly, lx])
-            # E and T at the stop after a removal: the final ones, unless the pixel has a tail (searched per splat)
-            v[_ER + lx] = final[ly, lx, 0]
-            v[_EG + lx] = final[ly, lx, 1]
-            v[_EB + lx] = final[ly, lx, 2]
-            v[_ET + lx] = ft
+            v[_RR + lx] = ft * bg_r
+            v[_RG + lx] = ft * bg_g
+            v[_RB + lx] = ft * bg_b
+            v[_SR + lx] = float(final[ly, lx, 0]) + ft * bg_r
+            v[_SG + lx] = float(final[ly, lx, 1]) + ft * bg_g
+            v[_SB + lx] = float(final[ly, lx, 2]) + ft * bg_b
             v[_GR + lx] = float(gt[y0 + ly, x0 + lx, 0])
             v[_GG + lx] = float(gt[y0 + ly, x0 + lx, 1])
             v[_GB + lx] = float(gt[y0 + ly, x0 + lx, 2])
-            v[_XR + lx] = _clip01(final[ly, lx, 0] + ft * background[0]) - v[_GR + lx]
-            v[_XG + lx] = _clip01(final[ly, lx, 1] + ft * background[1]) - v[_GG + lx]
-            v[_XB + lx] = _clip01(final[ly, lx, 2] + ft * background[2]) - v[_GB + lx]
-            tile_se += v[_XR + lx] * v[_XR + lx]
-            tile_se += v[_XG + lx] * v[_XG + lx]
-            tile_se += v[_XB + lx] * v[_XB + lx]
-
-    # the stop splat: it is not composited, but removing it lets the pixel go on (the shadow colour)
-    if exact:
-        for ly in range(th):
-            v = s2[ly]
-            for lx in range(tw):
-                if stop_pos[ly, lx] == end:
-                    continue
-                st = float(shadow_t[ly, lx])
-                r = _clip01(shadow[ly, lx, 0] + st * background[0]) - v[_GR + lx]
-                d = r * r - v[_XR + lx] * v[_XR + lx]
-                r = _clip01(shadow[ly, lx, 1] + st * background[1]) - v[_GG + lx]
-                d += r * r - v[_XG + lx] * v[_XG + lx]
-                r = _clip01(shadow[ly, lx, 2] + st * background[2]) - v[_GB + lx]
-                d += r * r - v[_XB + lx] * v[_XB + lx]
-                dse[stop_pos[ly, lx]] += d
-
-    # pass 2: composite again; for every composited splat, its contribution and the removal's ΔSE
-    live2 = np.zeros(TILE, np.uint32)  # the pixels before their stop
-    last = start
-    for ly in range(th):
-        live2[ly] = row_mask
-        for lx in range(tw):
-            last = max(last, stop_pos[ly, lx])
+            for f, g in ((_SR, _GR), (_SG, _GG), (_SB, _GB)):
+                err = _clip01(v[f + lx]) - v[g + lx]
+                tile_se += err * err
             p = ly * TILE + lx
             n = tail_start[p + 1] - tail_start[p]
             for e, field in enumerate((_FT, _FT1, _FT2, _FT3)):
                 if n > e:
-                    s2[ly, field + lx] = tails[tail_start[p] + e, 0]
-    stop_flat = stop_pos.ravel()
-    by_stop = np.argsort(stop_flat, kind="mergesort")
-    next_stop = 0
-    bg_r, bg_g, bg_b = background[0], background[1], background[2]
-    for j in range(start, last):
-        while next_stop < TILE_PIXELS and stop_flat[by_stop[next_stop]] <= j:
-            p = by_stop[next_stop]
-            live2[p // TILE] &= ~(one << np.uint32(p % TILE))
-            next_stop += 1
+                    v[field + lx] = tails[tail_start[p] + e, 0]
+            if exact and stop_pos[ly, lx] != end:
+                dt = float(shadow_t[ly, lx]) - ft
+                d = _channel_dse(v[_SR + lx], shadow[ly, lx, 0] + dt * bg_r, v[_GR + lx])
+                d += _channel_dse(v[_SG + lx], shadow[ly, lx, 1] + dt * bg_g, v[_GG + lx])
+                d += _channel_dse(v[_SB + lx], shadow[ly, lx, 2] + dt * bg_b, v[_GB + lx])
+                dse[stop_pos[ly, lx]] += d
+
+    # pass 2, back to front over pass 1's log: R, the closed colour of what each pixel composites after the
+    # current splat, grows by T·α·c per splat. Its names differ from pass 1's float32 ones: reusing them made
+    # numba evaluate T·α·c in float32 in the per-pixel walk, so that it no longer matched the 16-lane loop.
+    pos = n_vis - 1
+    while pos >= 0:
+        j = vis[pos, 0]
         k = ranks[j]
-        mx, my = pack[k, P_MX], pack[k, P_MY]
-        ca, cb, cc = pack[k, P_CA], pack[k, P_CB], pack[k, P_CC]
-        op, gate = pack[k, P_OP], pack[k, P_GATE]
-        if row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
-            continue
-        cr, cg, cbl = pack[k, P_R], pack[k, P_G], pack[k, P_B]
+        c_r, c_g, c_b = np.float64(pack[k, P_R]), np.float64(pack[k, P_G]), np.float64(pack[k, P_B])
         acc_i = 0.0
         acc_d = 0.0
         acc_n = 0
-        for ly in range(th):
-            m = rows[ly] & live2[ly]
-            if m == 0:
-                continue
-            py = F32(y0 + ly)
+        while pos >= 0 and vis[pos, 0] == j:
+            word = np.uint32(vis[pos, 1])
+            a0 = vis[pos, 2]
+            pos -= 1
+            hit = word & np.uint32(0xFFFF)
+            ly = (word >> np.uint32(16)) & np.uint32(0xF)
             v = s2[ly]
-            if popcount(m) >= dense_row:
-                # α everywhere at once; the pixels whose tail this removal reaches: 1e-4·(1 − α) at or below the
-                # T after the stop splat
-                hit = np.uint32(0)
+            if (word >> np.uint32(20)) != 0:
+                for lx in range(TILE):  # into the row, so that the loops below touch one array
+                    v[_AL + lx] = log[a0 + lx]
+                    v[_WT + lx] = log[a0 + TILE + lx]
                 reach = np.uint32(0)
                 for lx in range(TILE):
-                    pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
-                    on = ((m >> np.uint32(lx)) & one) != 0
-                    alpha = min(_ALPHA_MAX, op * exp32(pw))
-                    ok = on & (pw <= _ZERO) & (alpha >= _ALPHA_MIN)
-                    hit |= np.uint32(ok) << np.uint32(lx)
-                    reach |= np.uint32(ok & (float(_T_STOP * (_ONE - alpha)) <= v[_FT + lx])) << np.uint32(lx)
-                    v[_AL + lx] = alpha
-                # there, E and T at the moved stop, from the tail
+                    ok = ((hit >> np.uint32(lx)) & one) != 0
+                    moves = float(_T_STOP * (_ONE - F32(v[_AL + lx]))) <= v[_FT + lx]
+                    reach |= np.uint32(ok & moves) << np.uint32(lx)
                 bits = reach
                 while bits != 0:
                     lx = lowest_bit(bits)
@@ -432,67 +426,57 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     p = ly * TILE + lx
                     e = _tail_entry(tails, tail_start[p], tail_start[p + 1], float(_T_STOP * (_ONE - F32(v[_AL + lx]))),
                                     v[_FT1 + lx], v[_FT2 + lx], v[_FT3 + lx])
-                    v[_ET + lx] = tails[e, 0]
-                    v[_ER + lx] = tails[e, 1]
-                    v[_EG + lx] = tails[e, 2]
-                    v[_EB + lx] = tails[e, 3]
+                    dt = tails[e, 0] - float(final_t[ly, lx])
+                    v[_MR + lx] = tails[e, 1] + dt * bg_r
+                    v[_MG + lx] = tails[e, 2] + dt * bg_g
+                    v[_MB + lx] = tails[e, 3] + dt * bg_b
                 for lx in range(TILE):
                     ok = ((hit >> np.uint32(lx)) & one) != 0
-                    w, d, r, g, b, t = _removal_step(
-                        ok, F32(v[_AL + lx]), cr, cg, cbl, bg_r, bg_g, bg_b, F32(v[_T2 + lx]), v[_C2R + lx],
-                        v[_C2G + lx], v[_C2B + lx], v[_ER + lx], v[_EG + lx], v[_EB + lx], v[_ET + lx], v[_GR + lx],
-                        v[_GG + lx], v[_GB + lx], v[_XR + lx], v[_XG + lx], v[_XB + lx])
-                    v[_W + lx] = w
-                    v[_D + lx] = d
-                    v[_C2R + lx] = r
-                    v[_C2G + lx] = g
-                    v[_C2B + lx] = b
-                    v[_T2 + lx] = t
+                    moved = ((reach >> np.uint32(lx)) & one) != 0
+                    a_j = v[_AL + lx]
+                    w_j = v[_WT + lx]
+                    m_r, m_g, m_b = v[_MR + lx], v[_MG + lx], v[_MB + lx]
+                    d = _removal_dse(a_j, w_j, c_r, c_g, c_b, v[_RR + lx], v[_RG + lx], v[_RB + lx],
+                                     m_r if moved else 0.0, m_g if moved else 0.0, m_b if moved else 0.0,
+                                     v[_SR + lx], v[_SG + lx], v[_SB + lx], v[_GR + lx], v[_GG + lx], v[_GB + lx])
+                    v[_D + lx] = d if ok else 0.0
+                    v[_RR + lx] = v[_RR + lx] + w_j * c_r if ok else v[_RR + lx]
+                    v[_RG + lx] = v[_RG + lx] + w_j * c_g if ok else v[_RG + lx]
+                    v[_RB + lx] = v[_RB + lx] + w_j * c_b if ok else v[_RB + lx]
                 acc_n += popcount(hit)
-                for lx in range(TILE):  # in pixel order, as the scalar path adds them
-                    acc_i += v[_W + lx]
+                for lx in range(TILE):
+                    acc_i += v[_WT + lx]
                     acc_d += v[_D + lx]
-                bits = reach  # back to the final E and T
-                while bits != 0:
-                    lx = lowest_bit(bits)
-                    bits &= bits - one
-                    v[_ET + lx] = float(final_t[ly, lx])
-                    v[_ER + lx] = final[ly, lx, 0]
-                    v[_EG + lx] = final[ly, lx, 1]
-                    v[_EB + lx] = final[ly, lx, 2]
             else:
-                bits = m
+                a = a0
+                bits = hit
                 while bits != 0:
                     lx = lowest_bit(bits)
                     bits &= bits - one
-                    pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
-                    if pw > _ZERO:
-                        continue
-                    alpha = min(_ALPHA_MAX, op * exp32_call(pw))
-                    if alpha < _ALPHA_MIN:
-                        continue
-                    threshold = float(_T_STOP * (_ONE - alpha))
-                    e_r, e_g, e_b, e_t = v[_ER + lx], v[_EG + lx], v[_EB + lx], v[_ET + lx]
+                    a_j = np.float64(log[a])
+                    w_j = np.float64(log[a + 1])
+                    a += 2
+                    m_r, m_g, m_b = 0.0, 0.0, 0.0
+                    threshold = float(_T_STOP * (_ONE - F32(a_j)))
                     if threshold <= v[_FT + lx]:
                         p = ly * TILE + lx
                         e = _tail_entry(tails, tail_start[p], tail_start[p + 1], threshold, v[_FT1 + lx], v[_FT2 + lx],
                                         v[_FT3 + lx])
-                        e_t, e_r, e_g, e_b = tails[e, 0], tails[e, 1], tails[e, 2], tails[e, 3]
-                    w, d, r, g, b, t = _removal_step(
-                        True, alpha, cr, cg, cbl, bg_r, bg_g, bg_b, F32(v[_T2 + lx]), v[_C2R + lx], v[_C2G + lx],
-                        v[_C2B + lx], e_r, e_g, e_b, e_t, v[_GR + lx], v[_GG + lx], v[_GB + lx], v[_XR + lx],
-                        v[_XG + lx], v[_XB + lx])
-                    v[_C2R + lx] = r
-                    v[_C2G + lx] = g
-                    v[_C2B + lx] = b
-                    v[_T2 + lx] = t
+                        dt = tails[e, 0] - float(final_t[ly, lx])
+                        m_r = tails[e, 1] + dt * bg_r
+                        m_g = tails[e, 2] + dt * bg_g
+                        m_b = tails[e, 3] + dt * bg_b
+                    acc_d += _removal_dse(a_j, w_j, c_r, c_g, c_b, v[_RR + lx], v[_RG + lx], v[_RB + lx], m_r, m_g, m_b,
+                                          v[_SR + lx], v[_SG + lx], v[_SB + lx], v[_GR + lx], v[_GG + lx], v[_GB + lx])
+                    acc_i += w_j
                     acc_n += 1
-                    acc_i += w
-                    acc_d += d
+                    v[_RR + lx] = v[_RR + lx] + w_j * c_r
+                    v[_RG + lx] = v[_RG + lx] + w_j * c_g
+                    v[_RB + lx] = v[_RB + lx] + w_j * c_b
         contrib[j] += acc_i
         dse[j] += acc_d
         hits[j] += acc_n
-    return tile_se
+    return tile_se, log, vis
 
 
 @numba.njit(parallel=True, cache=True)
@@ -500,13 +484,15 @@ def _score_kernel(tile_order, offsets, ranks, pack, width, height, tiles_x, gt, 
                   hits, tile_se, lanes, dense_row):
     next_item = np.zeros(1, np.int64)
     for _lane in prange(lanes):
+        log = np.empty(1 << 18, np.float32)  # kept across the lane's tiles: a fresh one per tile costs page faults
+        vis = np.empty((1 << 14, 3), np.int64)
         while True:
             k = claim(next_item)
             if k >= tile_order.shape[0]:
                 break
             tile = tile_order[k]
-            tile_se[tile] = score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background, exact,
-                                       contrib, dse, hits, dense_row)
+            tile_se[tile], log, vis = score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background,
+                                                 exact, contrib, dse, hits, dense_row, log, vis)
 
 
 @numba.njit(cache=True)
