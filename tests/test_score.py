@@ -16,12 +16,12 @@ from splatpress.scene import GaussianScene
 from splatpress.score import score_camera, score_views
 
 
-def brute_force_delta_se(scene: GaussianScene, camera, gt: np.ndarray) -> np.ndarray:
+def brute_force_delta_se(scene: GaussianScene, camera, gt: np.ndarray, background=None) -> np.ndarray:
     """ΔSE_j by definition: the squared error (clamped render, float64) without splat j minus with it."""
     gt64 = gt.astype(np.float64)
 
     def se(s: GaussianScene) -> float:
-        return float(((np.clip(render(s, camera).rgb.astype(np.float64), 0, 1) - gt64) ** 2).sum())
+        return float(((np.clip(render(s, camera, background).rgb.astype(np.float64), 0, 1) - gt64) ** 2).sum())
 
     base = se(scene)
     out = np.zeros(scene.num_splats)
@@ -83,6 +83,22 @@ def test_exact_delta_se_matches_brute_force_rendering(cases) -> None:
     assert count > 300
     assert within1 >= 0.99, within1
     assert within5 == 1.0, within5
+
+
+def test_delta_se_with_a_background_matches_brute_force_rendering(cases) -> None:
+    """A coloured background enters the removal through T at the stop, the moved stop and the stop splat's
+    shadow; re-rendering with the same background is the reference (both scenes; the thesis's formula too on the
+    surface, where the stop moves less)."""
+    background = np.array([0.2, 0.5, 0.9])
+    for name, scene, cam, gt in cases:
+        brute = brute_force_delta_se(scene, cam, gt, background)
+        within1, within5, count = agreement(score_camera(scene, cam, gt, background=background).delta_se, brute)
+        assert count > 300, name
+        # 98.8 % on the shell: the float32 re-render's own rounding, as without a background
+        assert within1 >= 0.98 and within5 == 1.0, (name, within1, within5)
+        if name == "surface":
+            thesis = agreement(score_camera(scene, cam, gt, exact=False, background=background).delta_se, brute)
+            assert thesis[0] >= 0.6, thesis
 
 
 def test_exact_delta_se_matches_dense_removal(cases, dense) -> None:
