@@ -347,21 +347,28 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 final[ly, lx, 1] = s1[ly, _CG + lx]
                 final[ly, lx, 2] = s1[ly, _CB + lx]
                 final_t[ly, lx] = s1[ly, _T + lx]
+    # each pixel's tail entries, contiguous and in compositing order (a stable counting sort by pixel), each with
+    # the change M of the shown colour if a removal moves the stop there (E_e + T_e·c_bg − c)
     tail_start = np.zeros(TILE_PIXELS + 1, np.int64)
     for e in range(n_tail):
         tail_start[tail_pix[e] + 1] += 1
     for p in range(TILE_PIXELS):
         tail_start[p + 1] += tail_start[p]
+    bg_r, bg_g, bg_b = background[0], background[1], background[2]
     fill = tail_start[:TILE_PIXELS].copy()
-    tails = np.empty((max(n_tail, 1), 4), np.float64)
+    tails = np.empty((max(n_tail, 1), 4), np.float64)  # T after the splat, then M
     for e in range(n_tail):
         p = tail_pix[e]
-        tails[fill[p]] = tail_val[e]
+        q = fill[p]
+        dt = tail_val[e, 0] - float(final_t[p // TILE, p % TILE])
+        tails[q, 0] = tail_val[e, 0]
+        tails[q, 1] = tail_val[e, 1] + dt * bg_r
+        tails[q, 2] = tail_val[e, 2] + dt * bg_g
+        tails[q, 3] = tail_val[e, 3] + dt * bg_b
         fill[p] += 1
 
     # pass 2's state per pixel: R = T_K·c_bg (no splat after the last one), the shown colour c, the reference and
     # the T of the first four tail entries; the stop splat's ΔSE, from its shadow
-    bg_r, bg_g, bg_b = background[0], background[1], background[2]
     s2 = np.zeros((TILE, _P2 * TILE), np.float64)
     tile_se = 0.0
     for ly in range(th):
@@ -426,10 +433,9 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     p = ly * TILE + lx
                     e = _tail_entry(tails, tail_start[p], tail_start[p + 1], float(_T_STOP * (_ONE - F32(v[_AL + lx]))),
                                     v[_FT1 + lx], v[_FT2 + lx], v[_FT3 + lx])
-                    dt = tails[e, 0] - float(final_t[ly, lx])
-                    v[_MR + lx] = tails[e, 1] + dt * bg_r
-                    v[_MG + lx] = tails[e, 2] + dt * bg_g
-                    v[_MB + lx] = tails[e, 3] + dt * bg_b
+                    v[_MR + lx] = tails[e, 1]
+                    v[_MG + lx] = tails[e, 2]
+                    v[_MB + lx] = tails[e, 3]
                 for lx in range(TILE):
                     ok = ((hit >> np.uint32(lx)) & one) != 0
                     moved = ((reach >> np.uint32(lx)) & one) != 0
@@ -462,10 +468,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                         p = ly * TILE + lx
                         e = _tail_entry(tails, tail_start[p], tail_start[p + 1], threshold, v[_FT1 + lx], v[_FT2 + lx],
                                         v[_FT3 + lx])
-                        dt = tails[e, 0] - float(final_t[ly, lx])
-                        m_r = tails[e, 1] + dt * bg_r
-                        m_g = tails[e, 2] + dt * bg_g
-                        m_b = tails[e, 3] + dt * bg_b
+                        m_r, m_g, m_b = tails[e, 1], tails[e, 2], tails[e, 3]
                     acc_d += _removal_dse(a_j, w_j, c_r, c_g, c_b, v[_RR + lx], v[_RG + lx], v[_RB + lx], m_r, m_g, m_b,
                                           v[_SR + lx], v[_SG + lx], v[_SB + lx], v[_GR + lx], v[_GG + lx], v[_GB + lx])
                     acc_i += w_j
