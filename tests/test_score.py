@@ -215,6 +215,21 @@ def test_vector_rows_equal_scalar_rows(cases, name: str, exact: bool) -> None:
     assert runs[0].hits.sum() > 10 * cam.width * cam.height // 16 and np.abs(runs[0].delta_se).max() > 0
 
 
+@pytest.mark.parametrize("scratch", [(32, 1), (1 << 10, 3)])
+def test_scratch_too_small_gives_the_same_scores(cases, scratch: tuple[int, int]) -> None:
+    """A tile whose log or tail outgrows the thread's scratch is scored again with a larger one: starting from a
+    log of 32 floats or a tail of one entry gives the same bytes as the default sizes."""
+    _, scene, cam, gt = next(c for c in cases if c[0] == "opaque shell")
+    background = np.array([0.2, 0.5, 0.9])
+    default = score_camera(scene, cam, gt, True, background)
+    small = score_camera(scene, cam, gt, True, background, scratch=scratch)
+    assert small.delta_se.tobytes() == default.delta_se.tobytes()
+    assert small.contribution.tobytes() == default.contribution.tobytes()
+    assert small.hits.tobytes() == default.hits.tobytes()
+    assert small.squared_error == default.squared_error
+    assert np.abs(default.delta_se).max() > 0
+
+
 def test_gathered_tile_table_is_identical(cases, monkeypatch: pytest.MonkeyPatch) -> None:
     """Past GATHER_MIN_BYTES the score and contribution passes read a table packed in tile-list order (as the
     renderer does); they give the same bytes as from the depth-ordered table."""

@@ -87,6 +87,8 @@ TILE_PIXELS = TILE * TILE
 #: Rows with at least this many pixels to visit take the score pass's 16-lane loops (swept on the trained scene and
 #: snowmiku_plush: 6 in both passes beat 4, 9 and 12 in either).
 DENSE_ROW = 6
+#: The first size of each thread's pass-1 log (floats) and tail (entries): most tiles of a 1080p frame fit.
+SCRATCH = (1 << 18, 4 * TILE_PIXELS)
 
 
 @numba.njit(cache=True, inline="always")
@@ -116,10 +118,11 @@ def _tail_entry(tails, lo, hi, threshold, t1, t2, t3) -> int:
     return _tail_search(tails, e, hi, threshold) if e == lo + 3 else e
 
 
-# The per-pixel state the 16-lane loops touch lives in one row array per tile row, field f of pixel lx at
-# f·16 + lx: with separate arrays LLVM would need runtime alias checks between every pair, which it gives up on, and
-# the loops would not vectorise (for the same reason pass 1 stages the log's α and weights in its row and copies
-# them out after the loop).
+# The per-pixel state the 16-lane loops touch lives in one array per pass, field f of pixel (lx, ly) at
+# [ly, f·16 + lx]: with separate arrays LLVM would need runtime alias checks between every pair, which it gives up on,
+# and the loops would not vectorise (for the same reason pass 1 stages the log's α and weights in its row and copies
+# them out after the loop). The loops index it in place: a row view per iteration takes and drops a reference
+# (atomic operations), which made the score pass some 10 % slower.
 _P1 = 7  # pass 1, float32: T, colour, the largest α composited, and the row's α and weights T·α for the log
 _T, _CR, _CG, _CB, _AMAX, _LA, _LW = (f * TILE for f in range(_P1))
 _P2 = 19  # pass 2, float64: R, the shown colour, the reference, the T of the first four tail entries (0: none),
@@ -152,12 +155,16 @@ def _removal_dse(alpha, w, cr, cg, cbl, r_r, r_g, r_b, m_r, m_g, m_b, s_r, s_g, 
 
 @numba.njit(cache=True, error_model="numpy")
 def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background, exact, contrib, dse, hits,
-               dense_row, log, vis):
+               dense_row, log, vis, tail_pix, tail_val):
     """Score one tile: fills ``contrib``, ``dse`` and ``hits`` (the pixels a splat is composited in) at this tile's
-    intersections (list positions). ``log`` and ``vis`` are the caller's scratch for pass 1's log, grown here when
-    the tile needs more. Returns the tile's squared error of the rendered (clamped) image against ``gt`` and the
-    scratch arrays. Rows with at least ``dense_row`` pixels to visit take the 16-lane loops (numpy's error model:
-    a division that could raise would stop them vectorising; none here divides by zero)."""
+    intersections (list positions). Rows with at least ``dense_row`` pixels to visit take the 16-lane loops (numpy's
+    error model: a division that could raise would stop them vectorising; none here divides by zero).
+
+    ``log``, ``vis`` (one row per row and splat of the tile at least), ``tail_pix`` and ``tail_val`` are the
+    caller's scratch for pass 1. Returns the tile's squared error of the rendered (clamped) image against ``gt``
+    and 0, or, before writing anything, 1 when ``log`` or 2 when the tail arrays are too short: the caller grows
+    that one and scores the tile again. Growing them here instead (arrays reassigned inside the loops) made both
+    passes some 15–25 % slower, the thesis's formula too."""
     x0 = (tile % tiles_x) * TILE
     y0 = (tile // tiles_x) * TILE
     tw = min(TILE, width - x0)
@@ -187,15 +194,11 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
     shadow_t = np.ones((TILE, TILE), np.float32)
     tail_u = np.zeros((TILE, TILE, 3), np.float64)  # the tail's colour, relative to the stop
     tail_t = np.ones((TILE, TILE), np.float32)
-    cap = 4 * TILE_PIXELS
-    tail_pix = np.empty(cap, np.int32)
-    tail_val = np.empty((cap, 4), np.float64)  # T after the splat, then the tail's colour after it
+    cap = tail_pix.shape[0]  # tail entries: the pixel, and in ``tail_val`` T after the splat and the tail's colour
     n_tail = 0
     # pass 1's log for pass 2: per (splat, row) where pixels composite, the list position, the row's mask (bits
     # 0–15), row (16–19) and layout (bit 20: 16 α then 16 weights, else an (α, weight) pair per pixel in lane
     # order), and where its values start in ``log``
-    if vis.shape[0] < th * (end - start):  # at most one entry per row and splat
-        vis = np.empty((2 * th * (end - start), 3), np.int64)
     n_vis = 0
     l_cap = log.shape[0]
     n_l = 0
@@ -215,15 +218,11 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
             if m == 0:
                 continue
             py = F32(y0 + ly)
-            v = s1[ly]
             mc = m & comp[ly]
             stops = np.uint32(0)
             hit = np.uint32(0)
             if n_l + 2 * TILE > l_cap:
-                l_cap *= 2
-                grown = np.empty(l_cap, np.float32)
-                grown[:n_l] = log[:n_l]
-                log = grown
+                return 0.0, 1
             dense = popcount(mc) >= dense_row
             n_put = 0
             if dense:
@@ -232,23 +231,23 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     on = ((mc >> np.uint32(lx)) & one) != 0
                     alpha = min(_ALPHA_MAX, op * exp32(pw))
                     ok = on & (pw <= _ZERO) & (alpha >= _ALPHA_MIN)
-                    t = v[_T + lx]
+                    t = s1[ly, _T + lx]
                     test_t = t * (_ONE - alpha)
                     update = ok & (test_t >= _T_STOP)
                     w = alpha * t
-                    v[_CR + lx] = v[_CR + lx] + cr * w if update else v[_CR + lx]
-                    v[_CG + lx] = v[_CG + lx] + cg * w if update else v[_CG + lx]
-                    v[_CB + lx] = v[_CB + lx] + cbl * w if update else v[_CB + lx]
-                    v[_T + lx] = test_t if update else t
-                    v[_AMAX + lx] = max(v[_AMAX + lx], alpha) if update else v[_AMAX + lx]
-                    v[_LA + lx] = alpha if update else _ZERO
-                    v[_LW + lx] = w if update else _ZERO
+                    s1[ly, _CR + lx] = s1[ly, _CR + lx] + cr * w if update else s1[ly, _CR + lx]
+                    s1[ly, _CG + lx] = s1[ly, _CG + lx] + cg * w if update else s1[ly, _CG + lx]
+                    s1[ly, _CB + lx] = s1[ly, _CB + lx] + cbl * w if update else s1[ly, _CB + lx]
+                    s1[ly, _T + lx] = test_t if update else t
+                    s1[ly, _AMAX + lx] = max(s1[ly, _AMAX + lx], alpha) if update else s1[ly, _AMAX + lx]
+                    s1[ly, _LA + lx] = alpha if update else _ZERO
+                    s1[ly, _LW + lx] = w if update else _ZERO
                     stops |= np.uint32(ok & (test_t < _T_STOP)) << np.uint32(lx)
                     hit |= np.uint32(update) << np.uint32(lx)
                 if hit != 0:
                     for lx in range(TILE):
-                        log[n_l + lx] = v[_LA + lx]
-                        log[n_l + TILE + lx] = v[_LW + lx]
+                        log[n_l + lx] = s1[ly, _LA + lx]
+                        log[n_l + TILE + lx] = s1[ly, _LW + lx]
                     n_put = 2 * TILE
             else:
                 bits = mc
@@ -259,17 +258,17 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     alpha = min(_ALPHA_MAX, op * exp32_call(pw))
                     if not ((pw <= _ZERO) & (alpha >= _ALPHA_MIN)):
                         continue
-                    t = v[_T + lx]
+                    t = s1[ly, _T + lx]
                     test_t = t * (_ONE - alpha)
                     if test_t < _T_STOP:
                         stops |= one << np.uint32(lx)
                         continue
                     w = alpha * t
-                    v[_CR + lx] = v[_CR + lx] + cr * w
-                    v[_CG + lx] = v[_CG + lx] + cg * w
-                    v[_CB + lx] = v[_CB + lx] + cbl * w
-                    v[_T + lx] = test_t
-                    v[_AMAX + lx] = max(v[_AMAX + lx], alpha)
+                    s1[ly, _CR + lx] = s1[ly, _CR + lx] + cr * w
+                    s1[ly, _CG + lx] = s1[ly, _CG + lx] + cg * w
+                    s1[ly, _CB + lx] = s1[ly, _CB + lx] + cbl * w
+                    s1[ly, _T + lx] = test_t
+                    s1[ly, _AMAX + lx] = max(s1[ly, _AMAX + lx], alpha)
                     log[n_l + n_put] = alpha
                     log[n_l + n_put + 1] = w
                     n_put += 2
@@ -290,17 +289,17 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 ok = (pw <= _ZERO) & (alpha >= _ALPHA_MIN)
                 if stops & bit:
                     stop_pos[ly, lx] = j
-                    final[ly, lx, 0] = v[_CR + lx]
-                    final[ly, lx, 1] = v[_CG + lx]
-                    final[ly, lx, 2] = v[_CB + lx]
-                    final_t[ly, lx] = v[_T + lx]
+                    final[ly, lx, 0] = s1[ly, _CR + lx]
+                    final[ly, lx, 1] = s1[ly, _CG + lx]
+                    final[ly, lx, 2] = s1[ly, _CB + lx]
+                    final_t[ly, lx] = s1[ly, _T + lx]
                     comp[ly] &= ~bit
                     if not exact:
                         continue
                     shad[ly] |= bit
-                    shadow_t[ly, lx] = v[_T + lx]
-                    tail_t[ly, lx] = v[_T + lx]
-                    bound[ly, lx] = _T_STOP * (_ONE - v[_AMAX + lx])
+                    shadow_t[ly, lx] = s1[ly, _T + lx]
+                    tail_t[ly, lx] = s1[ly, _T + lx]
+                    bound[ly, lx] = _T_STOP * (_ONE - s1[ly, _AMAX + lx])
                     tail[ly] |= bit
                     composite = True
                 else:
@@ -325,12 +324,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 tail_u[ly, lx, 2] += float(cbl) * w
                 tail_t[ly, lx] = test_t
                 if n_tail == cap:
-                    cap *= 2
-                    grown_pix = np.empty(cap, np.int32)
-                    grown_val = np.empty((cap, 4), np.float64)
-                    grown_pix[:n_tail] = tail_pix[:n_tail]
-                    grown_val[:n_tail] = tail_val[:n_tail]
-                    tail_pix, tail_val = grown_pix, grown_val
+                    return 0.0, 2
                 tail_pix[n_tail] = ly * TILE + lx
                 tail_val[n_tail, 0] = test_t
                 tail_val[n_tail, 1] = tail_u[ly, lx, 0]
@@ -416,43 +410,44 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
             pos -= 1
             hit = word & np.uint32(0xFFFF)
             ly = (word >> np.uint32(16)) & np.uint32(0xF)
-            v = s2[ly]
             if (word >> np.uint32(20)) != 0:
-                for lx in range(TILE):  # into the row, so that the loops below touch one array
-                    v[_AL + lx] = log[a0 + lx]
-                    v[_WT + lx] = log[a0 + TILE + lx]
+                for lx in range(TILE):  # into the state, so that the loops below touch one array
+                    s2[ly, _AL + lx] = log[a0 + lx]
+                    s2[ly, _WT + lx] = log[a0 + TILE + lx]
                 reach = np.uint32(0)
                 for lx in range(TILE):
                     ok = ((hit >> np.uint32(lx)) & one) != 0
-                    moves = float(_T_STOP * (_ONE - F32(v[_AL + lx]))) <= v[_FT + lx]
+                    moves = float(_T_STOP * (_ONE - F32(s2[ly, _AL + lx]))) <= s2[ly, _FT + lx]
                     reach |= np.uint32(ok & moves) << np.uint32(lx)
                 bits = reach
                 while bits != 0:
                     lx = lowest_bit(bits)
                     bits &= bits - one
                     p = ly * TILE + lx
-                    e = _tail_entry(tails, tail_start[p], tail_start[p + 1], float(_T_STOP * (_ONE - F32(v[_AL + lx]))),
-                                    v[_FT1 + lx], v[_FT2 + lx], v[_FT3 + lx])
-                    v[_MR + lx] = tails[e, 1]
-                    v[_MG + lx] = tails[e, 2]
-                    v[_MB + lx] = tails[e, 3]
+                    threshold = float(_T_STOP * (_ONE - F32(s2[ly, _AL + lx])))
+                    e = _tail_entry(tails, tail_start[p], tail_start[p + 1], threshold, s2[ly, _FT1 + lx],
+                                    s2[ly, _FT2 + lx], s2[ly, _FT3 + lx])
+                    s2[ly, _MR + lx] = tails[e, 1]
+                    s2[ly, _MG + lx] = tails[e, 2]
+                    s2[ly, _MB + lx] = tails[e, 3]
                 for lx in range(TILE):
                     ok = ((hit >> np.uint32(lx)) & one) != 0
                     moved = ((reach >> np.uint32(lx)) & one) != 0
-                    a_j = v[_AL + lx]
-                    w_j = v[_WT + lx]
-                    m_r, m_g, m_b = v[_MR + lx], v[_MG + lx], v[_MB + lx]
-                    d = _removal_dse(a_j, w_j, c_r, c_g, c_b, v[_RR + lx], v[_RG + lx], v[_RB + lx],
+                    a_j = s2[ly, _AL + lx]
+                    w_j = s2[ly, _WT + lx]
+                    m_r, m_g, m_b = s2[ly, _MR + lx], s2[ly, _MG + lx], s2[ly, _MB + lx]
+                    d = _removal_dse(a_j, w_j, c_r, c_g, c_b, s2[ly, _RR + lx], s2[ly, _RG + lx], s2[ly, _RB + lx],
                                      m_r if moved else 0.0, m_g if moved else 0.0, m_b if moved else 0.0,
-                                     v[_SR + lx], v[_SG + lx], v[_SB + lx], v[_GR + lx], v[_GG + lx], v[_GB + lx])
-                    v[_D + lx] = d if ok else 0.0
-                    v[_RR + lx] = v[_RR + lx] + w_j * c_r if ok else v[_RR + lx]
-                    v[_RG + lx] = v[_RG + lx] + w_j * c_g if ok else v[_RG + lx]
-                    v[_RB + lx] = v[_RB + lx] + w_j * c_b if ok else v[_RB + lx]
+                                     s2[ly, _SR + lx], s2[ly, _SG + lx], s2[ly, _SB + lx],
+                                     s2[ly, _GR + lx], s2[ly, _GG + lx], s2[ly, _GB + lx])
+                    s2[ly, _D + lx] = d if ok else 0.0
+                    s2[ly, _RR + lx] = s2[ly, _RR + lx] + w_j * c_r if ok else s2[ly, _RR + lx]
+                    s2[ly, _RG + lx] = s2[ly, _RG + lx] + w_j * c_g if ok else s2[ly, _RG + lx]
+                    s2[ly, _RB + lx] = s2[ly, _RB + lx] + w_j * c_b if ok else s2[ly, _RB + lx]
                 acc_n += popcount(hit)
                 for lx in range(TILE):
-                    acc_i += v[_WT + lx]
-                    acc_d += v[_D + lx]
+                    acc_i += s2[ly, _WT + lx]
+                    acc_d += s2[ly, _D + lx]
             else:
                 a = a0
                 bits = hit
@@ -464,38 +459,55 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     a += 2
                     m_r, m_g, m_b = 0.0, 0.0, 0.0
                     threshold = float(_T_STOP * (_ONE - F32(a_j)))
-                    if threshold <= v[_FT + lx]:
+                    if threshold <= s2[ly, _FT + lx]:
                         p = ly * TILE + lx
-                        e = _tail_entry(tails, tail_start[p], tail_start[p + 1], threshold, v[_FT1 + lx], v[_FT2 + lx],
-                                        v[_FT3 + lx])
+                        e = _tail_entry(tails, tail_start[p], tail_start[p + 1], threshold, s2[ly, _FT1 + lx],
+                                        s2[ly, _FT2 + lx], s2[ly, _FT3 + lx])
                         m_r, m_g, m_b = tails[e, 1], tails[e, 2], tails[e, 3]
-                    acc_d += _removal_dse(a_j, w_j, c_r, c_g, c_b, v[_RR + lx], v[_RG + lx], v[_RB + lx], m_r, m_g, m_b,
-                                          v[_SR + lx], v[_SG + lx], v[_SB + lx], v[_GR + lx], v[_GG + lx], v[_GB + lx])
+                    acc_d += _removal_dse(a_j, w_j, c_r, c_g, c_b, s2[ly, _RR + lx], s2[ly, _RG + lx], s2[ly, _RB + lx],
+                                          m_r, m_g, m_b, s2[ly, _SR + lx], s2[ly, _SG + lx], s2[ly, _SB + lx],
+                                          s2[ly, _GR + lx], s2[ly, _GG + lx], s2[ly, _GB + lx])
                     acc_i += w_j
                     acc_n += 1
-                    v[_RR + lx] = v[_RR + lx] + w_j * c_r
-                    v[_RG + lx] = v[_RG + lx] + w_j * c_g
-                    v[_RB + lx] = v[_RB + lx] + w_j * c_b
+                    s2[ly, _RR + lx] = s2[ly, _RR + lx] + w_j * c_r
+                    s2[ly, _RG + lx] = s2[ly, _RG + lx] + w_j * c_g
+                    s2[ly, _RB + lx] = s2[ly, _RB + lx] + w_j * c_b
         contrib[j] += acc_i
         dse[j] += acc_d
         hits[j] += acc_n
-    return tile_se, log, vis
+    return tile_se, 0
 
 
 @numba.njit(parallel=True, cache=True)
 def _score_kernel(tile_order, offsets, ranks, pack, width, height, tiles_x, gt, background, exact, contrib, dse,
-                  hits, tile_se, lanes, dense_row):
+                  hits, tile_se, lanes, dense_row, log_size, tail_size):
     next_item = np.zeros(1, np.int64)
     for _lane in prange(lanes):
-        log = np.empty(1 << 18, np.float32)  # kept across the lane's tiles: a fresh one per tile costs page faults
+        # pass 1's scratch, kept across the lane's tiles (a fresh log per tile costs page faults) and grown when a
+        # tile needs more
+        log = np.empty(log_size, np.float32)
         vis = np.empty((1 << 14, 3), np.int64)
+        tail_pix = np.empty(tail_size, np.int32)
+        tail_val = np.empty((tail_size, 4), np.float64)
         while True:
             k = claim(next_item)
             if k >= tile_order.shape[0]:
                 break
             tile = tile_order[k]
-            tile_se[tile], log, vis = score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background,
-                                                 exact, contrib, dse, hits, dense_row, log, vis)
+            rows_splats = TILE * (offsets[tile + 1] - offsets[tile])  # the most log entries the tile can make
+            if vis.shape[0] < rows_splats:
+                vis = np.empty((2 * rows_splats, 3), np.int64)
+            while True:
+                se, short = score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background, exact,
+                                       contrib, dse, hits, dense_row, log, vis, tail_pix, tail_val)
+                if short == 0:
+                    break
+                if short == 1:
+                    log = np.empty(2 * log.shape[0], np.float32)
+                else:
+                    tail_pix = np.empty(2 * tail_pix.shape[0], np.int32)
+                    tail_val = np.empty((2 * tail_val.shape[0], 4), np.float64)
+            tile_se[tile] = se
 
 
 @numba.njit(cache=True)
@@ -517,9 +529,11 @@ class CameraScore:
 
 
 def score_camera(scene: GaussianScene, camera: Camera, image: np.ndarray, exact: bool = True,
-                 background: np.ndarray | None = None, *, dense_row: int = DENSE_ROW) -> CameraScore:
+                 background: np.ndarray | None = None, *, dense_row: int = DENSE_ROW,
+                 scratch: tuple[int, int] = SCRATCH) -> CameraScore:
     """The modified render pass for one camera against its reference ``image`` (H, W, 3) in [0, 1]. Rows with at
-    least ``dense_row`` pixels to visit take the 16-lane loops (1: every row, 17: none); the result is the same."""
+    least ``dense_row`` pixels to visit take the 16-lane loops (1: every row, 17: none); ``scratch`` is the first
+    size of each thread's log (floats) and tail (entries), grown as tiles need. The result is the same for all."""
     gt = np.ascontiguousarray(image, dtype=np.float32)
     if gt.shape != (camera.height, camera.width, 3):
         raise ValueError(f"reference image has shape {gt.shape}, camera {camera.name} is "
@@ -535,7 +549,7 @@ def score_camera(scene: GaussianScene, camera: Camera, image: np.ndarray, exact:
     tile_se = np.zeros(bins.tiles_x * bins.tiles_y, np.float64)
     _score_kernel(balanced_tile_order(bins), bins.offsets, rows, pack, camera.width, camera.height,
                   bins.tiles_x, gt, bg, exact, contrib_int, dse_int, hits_int, tile_se, numba.get_num_threads(),
-                  int(dense_row))
+                  int(dense_row), max(int(scratch[0]), 2 * TILE), max(int(scratch[1]), 1))
     contribution = np.zeros(scene.num_splats, np.float64)
     delta_se = np.zeros(scene.num_splats, np.float64)
     _reduce_by_splat(bins.ids, contrib_int, contribution)
