@@ -120,14 +120,15 @@ def _tail_entry(tails, lo, hi, threshold, t1, t2, t3) -> int:
 
 # The per-pixel state the 16-lane loops touch lives in one array per pass, field f of pixel (lx, ly) at
 # [ly, f·16 + lx]: with separate arrays LLVM would need runtime alias checks between every pair, which it gives up on,
-# and the loops would not vectorise (for the same reason pass 1 stages the log's α and weights in its row and copies
-# them out after the loop). The loops index it in place: a row view per iteration takes and drops a reference
-# (atomic operations), which made the score pass some 10 % slower.
-_P1 = 7  # pass 1, float32: T, colour, the largest α composited, and the row's α and weights T·α for the log
-_T, _CR, _CG, _CB, _AMAX, _LA, _LW = (f * TILE for f in range(_P1))
-_P2 = 19  # pass 2, float64: R, the shown colour, the reference, the T of the first four tail entries (0: none),
-# the change M of the shown colour at the moved stop, and the current splat's α, weight and ΔSE per lane
-(_RR, _RG, _RB, _SR, _SG, _SB, _GR, _GG, _GB, _FT, _FT1, _FT2, _FT3, _MR, _MG, _MB, _AL, _WT, _D) = (
+# and the loops would not vectorise. The loops index it in place: a row view per iteration takes and drops a
+# reference (atomic operations), which made the score pass some 10 % slower. They read and write the log directly,
+# from a position LLVM can see is ≥ 0: numba wraps negative indices, and the per-lane wraparound kept the log's
+# loops scalar.
+_P1 = 5  # pass 1, float32: T, colour, the largest α composited
+_T, _CR, _CG, _CB, _AMAX = (f * TILE for f in range(_P1))
+_P2 = 17  # pass 2, float64: R, the shown colour, the reference, the T of the first four tail entries (0: none),
+# the change M of the shown colour at the moved stop, and the current splat's ΔSE per lane
+(_RR, _RG, _RB, _SR, _SG, _SB, _GR, _GG, _GB, _FT, _FT1, _FT2, _FT3, _MR, _MG, _MB, _D) = (
     f * TILE for f in range(_P2))
 
 
@@ -155,16 +156,16 @@ def _removal_dse(alpha, w, cr, cg, cbl, r_r, r_g, r_b, m_r, m_g, m_b, s_r, s_g, 
 
 @numba.njit(cache=True, error_model="numpy")
 def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background, exact, contrib, dse, hits,
-               dense_row, log, vis, tail_pix, tail_val):
+               dense_row, log, vis, tail_pix, tail_val, tails):
     """Score one tile: fills ``contrib``, ``dse`` and ``hits`` (the pixels a splat is composited in) at this tile's
     intersections (list positions). Rows with at least ``dense_row`` pixels to visit take the 16-lane loops (numpy's
     error model: a division that could raise would stop them vectorising; none here divides by zero).
 
-    ``log``, ``vis`` (one row per row and splat of the tile at least), ``tail_pix`` and ``tail_val`` are the
-    caller's scratch for pass 1. Returns the tile's squared error of the rendered (clamped) image against ``gt``
-    and 0, or, before writing anything, 1 when ``log`` or 2 when the tail arrays are too short: the caller grows
-    that one and scores the tile again. Growing them here instead (arrays reassigned inside the loops) made both
-    passes some 15–25 % slower, the thesis's formula too."""
+    ``log``, ``vis`` (one row per row and splat of the tile at least), ``tail_pix``, ``tail_val`` and ``tails``
+    (as long as ``tail_pix``) are the caller's scratch. Returns the tile's squared error of the rendered (clamped)
+    image against ``gt`` and 0, or, before writing anything, 1 when ``log`` or 2 when the tail arrays are too
+    short: the caller grows that one and scores the tile again. Growing them here instead (arrays reassigned inside
+    the loops) made both passes some 15–25 % slower, the thesis's formula too."""
     x0 = (tile % tiles_x) * TILE
     y0 = (tile // tiles_x) * TILE
     tw = min(TILE, width - x0)
@@ -226,6 +227,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
             dense = popcount(mc) >= dense_row
             n_put = 0
             if dense:
+                at = max(n_l, 0)  # the log's position, ≥ 0 as LLVM can see
                 for lx in range(TILE):
                     pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
                     on = ((mc >> np.uint32(lx)) & one) != 0
@@ -240,14 +242,11 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     s1[ly, _CB + lx] = s1[ly, _CB + lx] + cbl * w if update else s1[ly, _CB + lx]
                     s1[ly, _T + lx] = test_t if update else t
                     s1[ly, _AMAX + lx] = max(s1[ly, _AMAX + lx], alpha) if update else s1[ly, _AMAX + lx]
-                    s1[ly, _LA + lx] = alpha if update else _ZERO
-                    s1[ly, _LW + lx] = w if update else _ZERO
+                    log[at + lx] = alpha if update else _ZERO
+                    log[at + TILE + lx] = w if update else _ZERO
                     stops |= np.uint32(ok & (test_t < _T_STOP)) << np.uint32(lx)
                     hit |= np.uint32(update) << np.uint32(lx)
                 if hit != 0:
-                    for lx in range(TILE):
-                        log[n_l + lx] = s1[ly, _LA + lx]
-                        log[n_l + TILE + lx] = s1[ly, _LW + lx]
                     n_put = 2 * TILE
             else:
                 bits = mc
@@ -341,8 +340,9 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 final[ly, lx, 1] = s1[ly, _CG + lx]
                 final[ly, lx, 2] = s1[ly, _CB + lx]
                 final_t[ly, lx] = s1[ly, _T + lx]
-    # each pixel's tail entries, contiguous and in compositing order (a stable counting sort by pixel), each with
-    # the change M of the shown colour if a removal moves the stop there (E_e + T_e·c_bg − c)
+    # each pixel's tail entries, contiguous and in compositing order (a stable counting sort by pixel, into
+    # ``tails``: T after the splat, then the change M of the shown colour if a removal moves the stop there,
+    # E_e + T_e·c_bg − c)
     tail_start = np.zeros(TILE_PIXELS + 1, np.int64)
     for e in range(n_tail):
         tail_start[tail_pix[e] + 1] += 1
@@ -350,7 +350,6 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
         tail_start[p + 1] += tail_start[p]
     bg_r, bg_g, bg_b = background[0], background[1], background[2]
     fill = tail_start[:TILE_PIXELS].copy()
-    tails = np.empty((max(n_tail, 1), 4), np.float64)  # T after the splat, then M
     for e in range(n_tail):
         p = tail_pix[e]
         q = fill[p]
@@ -406,25 +405,22 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
         acc_n = 0
         while pos >= 0 and vis[pos, 0] == j:
             word = np.uint32(vis[pos, 1])
-            a0 = vis[pos, 2]
+            a0 = max(vis[pos, 2], 0)  # the log's position, ≥ 0 as LLVM can see
             pos -= 1
             hit = word & np.uint32(0xFFFF)
             ly = (word >> np.uint32(16)) & np.uint32(0xF)
             if (word >> np.uint32(20)) != 0:
-                for lx in range(TILE):  # into the state, so that the loops below touch one array
-                    s2[ly, _AL + lx] = log[a0 + lx]
-                    s2[ly, _WT + lx] = log[a0 + TILE + lx]
                 reach = np.uint32(0)
                 for lx in range(TILE):
                     ok = ((hit >> np.uint32(lx)) & one) != 0
-                    moves = float(_T_STOP * (_ONE - F32(s2[ly, _AL + lx]))) <= s2[ly, _FT + lx]
+                    moves = float(_T_STOP * (_ONE - log[a0 + lx])) <= s2[ly, _FT + lx]
                     reach |= np.uint32(ok & moves) << np.uint32(lx)
                 bits = reach
                 while bits != 0:
                     lx = lowest_bit(bits)
                     bits &= bits - one
                     p = ly * TILE + lx
-                    threshold = float(_T_STOP * (_ONE - F32(s2[ly, _AL + lx])))
+                    threshold = float(_T_STOP * (_ONE - log[a0 + lx]))
                     e = _tail_entry(tails, tail_start[p], tail_start[p + 1], threshold, s2[ly, _FT1 + lx],
                                     s2[ly, _FT2 + lx], s2[ly, _FT3 + lx])
                     s2[ly, _MR + lx] = tails[e, 1]
@@ -433,8 +429,8 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 for lx in range(TILE):
                     ok = ((hit >> np.uint32(lx)) & one) != 0
                     moved = ((reach >> np.uint32(lx)) & one) != 0
-                    a_j = s2[ly, _AL + lx]
-                    w_j = s2[ly, _WT + lx]
+                    a_j = np.float64(log[a0 + lx])
+                    w_j = np.float64(log[a0 + TILE + lx])
                     m_r, m_g, m_b = s2[ly, _MR + lx], s2[ly, _MG + lx], s2[ly, _MB + lx]
                     d = _removal_dse(a_j, w_j, c_r, c_g, c_b, s2[ly, _RR + lx], s2[ly, _RG + lx], s2[ly, _RB + lx],
                                      m_r if moved else 0.0, m_g if moved else 0.0, m_b if moved else 0.0,
@@ -446,7 +442,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     s2[ly, _RB + lx] = s2[ly, _RB + lx] + w_j * c_b if ok else s2[ly, _RB + lx]
                 acc_n += popcount(hit)
                 for lx in range(TILE):
-                    acc_i += s2[ly, _WT + lx]
+                    acc_i += np.float64(log[a0 + TILE + lx])
                     acc_d += s2[ly, _D + lx]
             else:
                 a = a0
@@ -489,6 +485,7 @@ def _score_kernel(tile_order, offsets, ranks, pack, width, height, tiles_x, gt, 
         vis = np.empty((1 << 14, 3), np.int64)
         tail_pix = np.empty(tail_size, np.int32)
         tail_val = np.empty((tail_size, 4), np.float64)
+        tails = np.empty((tail_size, 4), np.float64)
         while True:
             k = claim(next_item)
             if k >= tile_order.shape[0]:
@@ -499,7 +496,7 @@ def _score_kernel(tile_order, offsets, ranks, pack, width, height, tiles_x, gt, 
                 vis = np.empty((2 * rows_splats, 3), np.int64)
             while True:
                 se, short = score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, background, exact,
-                                       contrib, dse, hits, dense_row, log, vis, tail_pix, tail_val)
+                                       contrib, dse, hits, dense_row, log, vis, tail_pix, tail_val, tails)
                 if short == 0:
                     break
                 if short == 1:
@@ -507,6 +504,7 @@ def _score_kernel(tile_order, offsets, ranks, pack, width, height, tiles_x, gt, 
                 else:
                     tail_pix = np.empty(2 * tail_pix.shape[0], np.int32)
                     tail_val = np.empty((2 * tail_val.shape[0], 4), np.float64)
+                    tails = np.empty((2 * tails.shape[0], 4), np.float64)
             tile_se[tile] = se
 
 
