@@ -363,6 +363,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
     # pass 2's state per pixel: R = T_K·c_bg (no splat after the last one), the shown colour c, the reference and
     # the T of the first four tail entries; the stop splat's ΔSE, from its shadow
     s2 = np.zeros((TILE, _P2 * TILE), np.float64)
+    tailed = np.zeros(TILE, np.uint32)  # per row, the pixels with a tail (none without the exact treatment)
     tile_se = 0.0
     for ly in range(th):
         v = s2[ly]
@@ -385,6 +386,8 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
             for e, field in enumerate((_FT, _FT1, _FT2, _FT3)):
                 if n > e:
                     v[field + lx] = tails[tail_start[p] + e, 0]
+            if n > 0:
+                tailed[ly] |= one << np.uint32(lx)
             if exact and stop_pos[ly, lx] != end:
                 dt = float(shadow_t[ly, lx]) - ft
                 d = _channel_dse(v[_SR + lx], shadow[ly, lx, 0] + dt * bg_r, v[_GR + lx])
@@ -411,7 +414,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
             ly = (word >> np.uint32(16)) & np.uint32(0xF)
             if (word >> np.uint32(20)) != 0:
                 reach = np.uint32(0)
-                for lx in range(TILE):
+                for lx in range(TILE if (hit & tailed[ly]) != 0 else 0):
                     ok = ((hit >> np.uint32(lx)) & one) != 0
                     moves = float(_T_STOP * (_ONE - log[a0 + lx])) <= s2[ly, _FT + lx]
                     reach |= np.uint32(ok & moves) << np.uint32(lx)
