@@ -3,7 +3,7 @@
 1. Error distributions of ΔSE_j (exact treatment and the thesis's fixed-stop formula) against two references:
    a dense per-pixel removal reference (float32 decisions, float64 colours) and brute-force re-rendering, on a
    surface scene and on an opaque shell (opacities 0.88–0.99), over the splats whose |ΔSE| exceeds 1e-6 of the
-   largest.
+   largest; and the float32 re-render against the dense reference, the floor that its own rounding sets.
 2. Culling with each formula from the same views, then PSNR on held-out views at the splat count each reached.
 
 Run: ``python benchmarks/cull_exactness.py`` (a few minutes on 2 cores).
@@ -40,6 +40,7 @@ def main() -> None:
     for name, scene, cam, gt in score_cases():
         dense = dense_delta_se(scene, cam, gt)
         brute = brute_force_delta_se(scene, cam, gt)
+        print(f"{name:12s} float32 re-render vs dense removal: {distribution(brute, dense)}")
         for label, exact in (("exact ", True), ("thesis", False)):
             est = score_camera(scene, cam, gt, exact=exact).delta_se
             print(f"{name:12s} {label} vs dense removal : {distribution(est, dense)}")
