@@ -494,7 +494,7 @@ def _score_kernel(tile_order, offsets, ranks, pack, width, height, tiles_x, gt, 
             if k >= tile_order.shape[0]:
                 break
             tile = tile_order[k]
-            rows_splats = TILE * (offsets[tile + 1] - offsets[tile])  # the most log entries the tile can make
+            rows_splats = TILE * (offsets[tile + 1] - offsets[tile])  # the most ``vis`` entries: a row and splat each
             if vis.shape[0] < rows_splats:
                 vis = np.empty((2 * rows_splats, 3), np.int64)
             while True:
