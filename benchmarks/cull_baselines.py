@@ -18,14 +18,17 @@ that the gain of the selection and of the compensation show apart.
 Every scene is scored on the held-out test views (PSNR, SSIM) and timed (mean render ms per test view, all in
 this one process so that the ratios are comparable).
 
-Run: ``python benchmarks/cull_baselines.py [--fixtures snowmiku_plush fox] [--json OUT]`` — a default culling run
-at ``-r 2`` takes 20–30 minutes per fixture on 2 cores.
+Run: ``python benchmarks/cull_baselines.py [--fixtures snowmiku_plush fox] [--json OUT] [--save-scenes DIR]`` — a
+default culling run at ``-r 2`` takes 20–30 minutes per fixture on 2 cores. The render times here are one pass over
+the test views each; for a careful comparison save the scenes and time them with ``benchmarks/render_culled.py``
+(best of five interleaved rounds).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -42,7 +45,7 @@ from splatpress.dataset import load_dataset  # noqa: E402
 from splatpress.defaults import DMSE_MAX  # noqa: E402
 from splatpress.evaluation import evaluate_scene  # noqa: E402
 from splatpress.model import load_model  # noqa: E402
-from splatpress.scene import GaussianScene, read_ply  # noqa: E402
+from splatpress.scene import GaussianScene, read_ply, write_ply  # noqa: E402
 from splatpress.score import SceneScore, score_views  # noqa: E402
 
 BETA = 0.1  # LightGaussian's volume power
@@ -69,8 +72,14 @@ def keep_top(scene: GaussianScene, importance: np.ndarray, count: int) -> Gaussi
     return scene.subset(np.sort(order))
 
 
+def scene_file_name(name: str, splats: int, method: str) -> str:
+    """``FIXTURE_SPLATS_METHOD.ply``: the method's label without its parentheses, made a file name."""
+    label = re.sub(r"\s*\([^)]*\)", "", method).replace(" + ", "+").replace(" ", "_")
+    return f"{name}_{splats}_{label}.ply"
+
+
 def run_fixture(name: str, checkpoints: list[int], iterations: int, dmse_max: float,
-                culled_plys: list[Path] | None = None) -> list[dict]:
+                culled_plys: list[Path] | None = None, save_dir: Path | None = None) -> list[dict]:
     model = load_model(fixture_dir(name))
     scene = model.scene
     ds = load_dataset(DATA / name, resolution=RESOLUTION, eval_split=True, load_images=True)
@@ -111,6 +120,8 @@ def run_fixture(name: str, checkpoints: list[int], iterations: int, dmse_max: fl
             label = f"scale {scale.offset:+.3f}" + (", colour" if colour.accepted else "")
             candidates[f"{method} + compensation ({label})"] = fitted
         for method, s in candidates.items():
+            if save_dir is not None:
+                write_ply(s, save_dir / scene_file_name(name, s.num_splats, method))
             ev = evaluate_scene(s, ds.test, use_lpips=False, progress=False)
             rows.append({"fixture": name, "method": method, "iterations": it, "splats": s.num_splats,
                          "psnr": ev.mean("psnr"), "ssim": ev.mean("ssim"), "render_ms": ev.mean("render_ms")})
@@ -148,12 +159,18 @@ def main(argv: list[str] | None = None) -> int:
                         help="culled .ply files of one fixture (with a single --fixtures): compare at their counts "
                              "instead of running the controller")
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--save-scenes", type=Path, metavar="DIR",
+                        help="write every compared scene to DIR as FIXTURE_SPLATS_METHOD.ply, for "
+                             "benchmarks/render_culled.py's careful render timing")
     args = parser.parse_args(argv)
     rows: list[dict] = []
     if args.culled and len(args.fixtures) != 1:
         parser.error("--culled needs exactly one fixture")
+    if args.save_scenes is not None:
+        args.save_scenes.mkdir(parents=True, exist_ok=True)
     for name in args.fixtures:
-        rows += run_fixture(name, sorted(set(args.checkpoints)), args.iterations, args.dmse_max, args.culled)
+        rows += run_fixture(name, sorted(set(args.checkpoints)), args.iterations, args.dmse_max, args.culled,
+                            args.save_scenes)
     print("\n" + table(rows))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
