@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numba
 import numpy as np
+from results_io import relative, write_results
 from tqdm import tqdm
 
 from splatpress.cameras import orbit_cameras
@@ -113,6 +114,22 @@ def measure(scene: GaussianScene, cameras, repeats: int, label: str) -> dict:
     }
 
 
+def markdown(results: dict) -> str:
+    """The results table (the README quotes it verbatim; ``tests/test_docs.py`` regenerates it from the JSON)."""
+    lines = [
+        "| scene | splats | ms/frame, 1 thread | ms/frame, 2 threads | speedup | M evals/s per core, 2 threads "
+        "| unpruned tile lists: ms/frame, 2 threads |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in results["scenes"]:
+        lines.append(f"| {r['scene']} | {r['splats']:,} | {r['ms_1t']:.1f} | {r['ms_2t']:.1f} | {r['speedup']:.2f}× | "
+                     f"{r['meval_per_s_2t'] / 2:.0f} | {r['ms_full_lists_2t']:.1f} |")
+    lines.append("")
+    lines.append(f"Machine ceiling: a trivially parallel loop ran {results['ceiling']:.2f}× faster on 2 threads "
+                 f"than on 1 (best of {results['repeats']} interleaved rounds).")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=5)
@@ -127,16 +144,10 @@ def main() -> None:
     cams = [c.resized(1280, 720) for c in example_cameras(8, 320, 180)]
     rows.append(measure(big, cams, args.repeats, "generated 1280x720"))
     ceiling = machine_ceiling(args.repeats)
+    results = {"repeats": args.repeats, "ceiling": ceiling, "scenes": rows}
     print()
-    print(f"machine ceiling: a trivially parallel loop runs {ceiling:.2f}x faster on 2 threads than on 1")
-    print("| scene | splats | pixels | ms/frame 1T | ms/frame 2T | evals/frame | M evals/s 1T | M evals/s/core 2T "
-          "| speedup 2T/1T | unpruned lists: ms/frame 2T, evals/frame |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    for r in rows:
-        print(f"| {r['scene']} | {r['splats']:,} | {r['pixels']:,} | {r['ms_1t']:.1f} | {r['ms_2t']:.1f} | "
-              f"{r['evals_per_frame'] / 1e6:.1f} M | {r['meval_per_s_1t']:.0f} | {r['meval_per_s_2t'] / 2:.0f} | "
-              f"{r['speedup']:.2f}x | {r['ms_full_lists_2t']:.1f}, {r['evals_full_lists'] / 1e6:.1f} M |")
-
+    print(markdown(results))
+    print(f"wrote {relative(write_results('render_speed', results, markdown(results)))}")
 
 if __name__ == "__main__":
     main()

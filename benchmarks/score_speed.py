@@ -21,12 +21,25 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from make_fixtures import DATA, RESOLUTION, fixture_dir  # noqa: E402
 from render_speed import TRAINED, orbit_for  # noqa: E402
+from results_io import relative, write_results  # noqa: E402
 
 from splatpress.dataset import load_dataset  # noqa: E402
 from splatpress.model import load_model  # noqa: E402
 from splatpress.render import render  # noqa: E402
 from splatpress.scene import read_ply  # noqa: E402
 from splatpress.score import score_camera  # noqa: E402
+
+
+def markdown(results: dict) -> str:
+    """The results table: ms per frame and the ratio to a plain render of the same frames."""
+    lines = ["| scene | splats | cameras | render, ms/frame | score, exact stop | score, thesis formula |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for r in results["scenes"]:
+        ms = r["ms_per_frame"]
+        base = ms["render"]
+        cells = [f"{ms[k]:.1f} ms ({ms[k] / base:.2f}×)" for k in ("score (exact stop)", "score (thesis formula)")]
+        lines.append(f"| {r['scene']} | {r['splats']:,} | {r['cameras']} | {base:.1f} | {' | '.join(cells)} |")
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,11 +50,12 @@ def main(argv: list[str] | None = None) -> int:
     if TRAINED.is_file():
         trained = read_ply(TRAINED)
         cases.append(("trained 800x600", trained, orbit_for(trained, 4, 800, 600)))
-    if fixture_dir("snowmiku_plush").is_dir():
+    if (fixture_dir("snowmiku_plush", require=False) / "fixture.json").is_file():
         views = load_dataset(DATA / "snowmiku_plush", resolution=RESOLUTION, eval_split=True,
                              load_images=False).train[:4]
         cases.append(("snowmiku_plush train views", load_model(fixture_dir("snowmiku_plush")).scene,
                       [v.camera for v in views]))
+    rows = []
     for label, scene, cams in cases:
         refs = [np.clip(render(scene, c).rgb, 0.0, 1.0) for c in cams]  # also compiles
         score_camera(scene, cams[0], refs[0])
@@ -60,6 +74,10 @@ def main(argv: list[str] | None = None) -> int:
         base = best["render"]
         print(f"{label} ({scene.num_splats:,} splats, {len(cams)} cameras): " + ", ".join(
             f"{k} {1000 * v / len(cams):.1f} ms/frame ({v / base:.2f}x)" for k, v in best.items()))
+        rows.append({"scene": label, "splats": scene.num_splats, "cameras": len(cams),
+                     "ms_per_frame": {k: 1000 * v / len(cams) for k, v in best.items()}})
+    results = {"rounds": args.rounds, "scenes": rows}
+    print(f"wrote {relative(write_results('score_speed', results, markdown(results)))}")
     return 0
 
 
