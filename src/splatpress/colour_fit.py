@@ -16,9 +16,9 @@ barely see. No step size and no training loop: the quadratic is solved, and the 
 the objective's real error (renders clamped to [0, 1]).
 
 Why: culling removes splats whose colours their neighbours' colours were trained beside; once they are gone the
-neighbours' colours are no longer the best ones for the references. Measured on the trained fixtures after
-culling and scale compensation, test views: snowmiku culled 61.4 % (ΔMSE_MAX 6e-9) +0.21 dB, fox culled 55.9 %
-(8e-9) +0.08 dB. Weighting the views matters: at λ 0.1, ω_v = 1 gained 0.06 dB on snowmiku, ω_v = 1/SE_v 0.16.
+neighbours' colours are no longer the best ones for the references. Weighting the views by
+ω_v = 1/SE_v rather than 1 follows culling's per-view objective; ``benchmarks/cull_baselines.py`` measures the
+fit's gain after culling (docs/results.md).
 """
 
 from __future__ import annotations
@@ -44,12 +44,10 @@ from splatpress.scene import GaussianScene
 from splatpress.score import OBJECTIVES
 from splatpress.sh import C0
 
-#: λ of the ridge, relative to each splat's (weighted) contribution s_k. Measured on the snowmiku fixture culled
-#: 61.4 %, after scale compensation, test views: λ 1 / 0.3 / 0.1 / 0.03 / 0.01 gain 0.06 / 0.11 / 0.16 / 0.21 /
-#: 0.22 dB; smaller λ needs more iterations (0.01 had not converged in 12).
+#: λ of the ridge, relative to each splat's (weighted) contribution s_k: a smaller λ fits the references more
+#: closely and needs more conjugate-gradient iterations.
 RIDGE = 0.03
-#: Conjugate-gradient iterations at most, and the relative residual ‖r‖/‖b‖ at which they stop (λ 0.03 reaches
-#: 0.02 in about 11 on the fixtures).
+#: Conjugate-gradient iterations at most, and the relative residual ‖r‖/‖b‖ at which they stop.
 ITERATIONS = 12
 TOLERANCE = 0.02
 

@@ -37,13 +37,13 @@ of a reference image of P_ref = :data:`REFERENCE_PIXELS` pixels. Σ_i w_i·δ_i�
 share of the mean (over cameras) per-pixel squared error that a colour error δ would cause — the quantity PSNR
 averages — and λ = 1 trades one unit of squared AC coefficient against 1/P_ref of mean per-pixel squared error,
 at any resolution and camera count. P_ref was calibrated on the trained fixtures (``benchmarks/sh_compaction.py
---sweep``) so that the defaults λ = 1.0, α = 0.9 cost about 0.1–0.15 dB of test-view PSNR while ≥ 90 % of the AC
-coefficients quantize to zero.
+--sweep``) so that the defaults λ = 1.0, α = 0.9 cost little test-view PSNR while most of the AC coefficients
+quantize to zero (docs/compaction.md).
 
-The target colours C are the original scene's colours as drawn: SH(d)·L + 0.5 clamped at 0 (DESIGN §3), minus the
-0.5 offset, converted to YCoCg. A splat no camera sees keeps its DC coefficients and loses its AC ones (the
-regulariser alone decides). Degree change uses the same solver with the lower degree's basis fitted to the
-original degree's colours (:func:`change_degree`); raising the degree pads with zeros.
+The target colours C are the original scene's colours as drawn: SH(d)·L + 0.5 clamped at 0 (the renderer's colour
+rule, docs/rendering.md), minus the 0.5 offset, converted to YCoCg. A splat no camera sees keeps its DC coefficients
+and loses its AC ones (the regulariser alone decides). Degree change uses the same solver with the lower degree's
+basis fitted to the original degree's colours (:func:`change_degree`); raising the degree pads with zeros.
 
 Everything per splat runs in float64 inside one numba kernel (the thesis notes float32 instabilities when the
 model is barely regularised, 7.4.1); splats are independent and each is computed in a fixed order, so the result
@@ -94,13 +94,12 @@ F32 = np.float32
 
 #: P_ref of the weight normalisation (module docstring): the image size, in pixels, in whose units a splat's mean
 #: per-camera image fraction is expressed — a 4096×3072 (12.6-megapixel) photo. Calibrated with
-#: ``benchmarks/sh_compaction.py --sweep`` on the trained fixtures: at λ = 1, α = 0.9 the compaction costs
-#: 0.09 dB (snowmiku_plush) and 0.145 dB (fox) of test-view PSNR with 96 % and 95 % of the AC coefficients zero.
+#: ``benchmarks/sh_compaction.py --sweep`` on the trained fixtures (the figures: docs/results.md).
 REFERENCE_PIXELS = 4096 * 3072
 DEFAULT_LAMBDA = 1.0
 DEFAULT_ALPHA = 0.9
 #: λ of the degree change's fit (no column rule): a light ridge that keeps few-view splats from overfitting their
-#: extra coefficients (unregularised, 3 → 2 lost 1 dB on snowmiku_plush; see ``benchmarks/sh_compaction.py``).
+#: extra coefficients, which an unregularised fit does (``benchmarks/sh_compaction.py`` compares).
 DEGREE_LAMBDA = 0.01
 #: A column whose weighted squared norm is below this fraction of the largest one is treated as zero (no data).
 _ZERO_COLUMN = 1e-12

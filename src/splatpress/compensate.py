@@ -7,9 +7,9 @@ correction is measured instead of fixed: a single offset δ added to every log-s
 chosen by a line search that renders the references and minimises culling's own objective (the mean per-view
 ln MSE, or the pooled MSE). No gradients are taken: each trial is a full render of the references.
 
-Measured on the trained fixtures after deep culling (test views, benchmarks in the README): δ ≈ 0.02–0.03 gains
-0.05–0.1 dB; on a scene that has not been culled the search keeps δ = 0, since it only accepts an offset that
-lowers the error.
+After deep culling the search picks a small positive δ (``benchmarks/cull_baselines.py`` prints it with the
+PSNR it gains; docs/results.md); on a scene that has not been culled it keeps δ = 0, since it only accepts an
+offset that lowers the error.
 """
 
 from __future__ import annotations

@@ -1,13 +1,12 @@
 """Defaults shared by the library and the command line, in a module light enough for the CLI to import."""
 
 #: ΔMSE_MAX of culling. The thesis's 5·10⁻¹⁰ is for its pooled objective, unverified, on fully trained scenes;
-#: with the per-view objective and verification it stops early on the fixtures (39 % removed on snowmiku_plush at
-#: −0.10 dB test PSNR). This value is measured on both fixtures, with scale and colour compensation after (see the
-#: README): 67.6 % removed on snowmiku_plush at −0.20 dB, 63.1 % on fox at +0.33 dB (test views).
+#: with the per-view objective and verification it stops early on the trained fixtures. This value was chosen on
+#: both fixtures with scale and colour compensation after (``benchmarks/cull_baselines.py``; docs/results.md).
 DMSE_MAX = 1.2e-8
 
 #: ΔMSE_MAX of the encoder (``splatpress compress``). Deeper than :data:`DMSE_MAX`: the encoder fits the base
 #: colours once more on the scene as the decoder returns it (after the last culling iterations, the compaction and
-#: the quantization), which bought back 0.16 dB on snowmiku_plush and 0.13 dB on fox (test views) on the encoder's
-#: output at 1.2·10⁻⁸. Measured at this value in ``benchmarks/compare_formats.py`` (see the README).
+#: the quantization), which buys back what the deeper culling costs (``benchmarks/compare_formats.py``;
+#: docs/results.md).
 COMPRESS_DMSE_MAX = 1.5e-8

@@ -84,8 +84,8 @@ from splatpress.scene import GaussianScene
 
 F32 = np.float32
 TILE_PIXELS = TILE * TILE
-#: Rows with at least this many pixels to visit take the score pass's 16-lane loops (swept on the trained scene and
-#: snowmiku_plush: 6 in both passes beat 4, 9 and 12 in either).
+#: Rows with at least this many pixels to visit take the score pass's 16-lane loops (swept with
+#: ``benchmarks/score_speed.py`` on the trained scene and snowmiku_plush against 4, 9 and 12).
 DENSE_ROW = 6
 #: The first size of each thread's pass-1 log (floats) and tail (entries): most tiles of a 1080p frame fit.
 SCRATCH = (1 << 18, 4 * TILE_PIXELS)
@@ -121,7 +121,7 @@ def _tail_entry(tails, lo, hi, threshold, t1, t2, t3) -> int:
 # The per-pixel state the 16-lane loops touch lives in one array per pass, field f of pixel (lx, ly) at
 # [ly, f·16 + lx]: with separate arrays LLVM would need runtime alias checks between every pair, which it gives up on,
 # and the loops would not vectorise. The loops index it in place: a row view per iteration takes and drops a
-# reference (atomic operations), which made the score pass some 10 % slower. They read and write the log directly,
+# reference (atomic operations), which slowed the score pass. They read and write the log directly,
 # from a position LLVM can see is ≥ 0: numba wraps negative indices, and the per-lane wraparound kept the log's
 # loops scalar.
 _P1 = 5  # pass 1, float32: T, colour, the largest α composited
@@ -165,7 +165,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
     (as long as ``tail_pix``) are the caller's scratch. Returns the tile's squared error of the rendered (clamped)
     image against ``gt`` and 0, or, before writing anything, 1 when ``log`` or 2 when the tail arrays are too
     short: the caller grows that one and scores the tile again. Growing them here instead (arrays reassigned inside
-    the loops) made both passes some 15–25 % slower, the thesis's formula too."""
+    the loops) slowed both passes, the thesis's formula too."""
     x0 = (tile % tiles_x) * TILE
     y0 = (tile // tiles_x) * TILE
     tw = min(TILE, width - x0)

@@ -38,9 +38,8 @@ __all__ = [
 
 #: Default stream layout: chosen per stream, the candidate whose zstd frame is smallest (see benchmarks/codec.py).
 AUTO_LAYOUT = None
-#: zstd level at which the candidate layouts are ranked; only the winner is compressed at level 22. On the fixtures'
-#: streams level 9 picks level 22's winner or one within 0.4 % of it, at a twentieth of the time (the dense AC
-#: stream of an unculled 143k-splat scene takes 18 s at level 22).
+#: zstd level at which the candidate layouts are ranked; only the winner is compressed at level 22. Level 9 picks level
+#: 22's winner or one close to it, in a fraction of the time (``benchmarks/codec.py`` compares the two).
 CHOICE_LEVEL = 9
 #: Default framing: one zstd frame per stream (exact per-attribute sizes; see benchmarks/codec.py).
 DEFAULT_FRAME_MODE = container.PER_STREAM

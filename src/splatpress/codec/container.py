@@ -66,7 +66,7 @@ PER_STREAM = 1
 FLAG_DC_DIFFERENTIAL = 1
 FLAG_CAMERAS = 2
 #: Largest ``cameras.json`` a file may carry (10,000 cameras take about 4 MiB). Beyond ``CAMERAS_FREE_BYTES`` it
-#: must also take at least 1/``CAMERAS_MAX_RATIO`` of its size in the file (JSON cameras compress about 3.6×), so
+#: must also take at least 1/``CAMERAS_MAX_RATIO`` of its size in the file (JSON cameras compress well), so
 #: that a small forged file cannot make the decoder parse megabytes of numbers into Python objects.
 MAX_CAMERAS_JSON = 1 << 22
 CAMERAS_FREE_BYTES = 1 << 16

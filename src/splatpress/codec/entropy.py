@@ -2,7 +2,7 @@
 
 Compression is single-threaded with fixed parameters, so equal input gives equal bytes. The window is capped at
 2^20 bytes (1 MiB; level 22 alone would ask for up to 128 MiB): measured in ``benchmarks/codec.py``, a larger window
-gains under 0.05 % on our streams and makes level 22 up to 6× slower on multi-megabyte streams, and the decoder
+gains little on these streams and makes level 22 much slower on multi-megabyte streams, and the decoder
 refuses larger windows, which bounds what a forged frame header can make it allocate. Decompression is streamed in
 pieces of at most 1 MiB and stops as soon as the output passes the length the header's counts imply, so memory
 follows the real data, never a claimed size.

@@ -4,7 +4,7 @@ Every splat j gets a tolerance γ_j = PF·l_j^min (Eq. 8.1). The root is the axi
 around the centres; a node is split while some splat inside it lies at γ_j or farther from the node's centre (as
 decoded, in float32), so each splat ends in a leaf whose centre is within γ_j of it. The tree is serialized depth
 first, one byte per node: the node's child occupancy (bit i set: a child in octant i, i = x + 2y + 4z), or 0 for a
-leaf; or the same bytes level by level (:func:`to_level_order`), which zstd codes 10–12 % smaller on the fixtures.
+leaf; or the same bytes level by level (:func:`to_level_order`), which zstd usually codes smaller on trained scenes.
 The depth-first leaf order is the splat order of every other stream either way.
 
 Coincident and near-coincident splats, by rule:

@@ -1,16 +1,14 @@
 """The codec's hyperparameters: one precision factor PF per attribute (thesis 8.1, Eq. 8.1 and 8.2).
 
-Defaults come from ``benchmarks/codec.py`` on the trained fixtures (test views against the photos) and the trained
-scene in ``../shared/data/trained_ply_unpaired`` (self-referenced): each attribute's quantization alone costs at
-most 0.05 dB. The position PF is 2·10⁻⁴, coarser than the thesis's 3·10⁻⁵: a leaf centre is within γ_j = PF·l_j of
-the splat, which a camera of focal length f pixels sees as at most f·PF pixels — 0.13 px for the fixtures' cameras
-at ``-r 2`` (f ≈ 600–660), 0.33 px for a 1920-pixel-wide view with a 60° field of view — and the thesis's value
-spends 1.2 bytes per splat more for no measurable gain (fixtures, culled and not: ≤ 0.003 dB). Rotation PF 64 and
-scale PF 16 (the thesis does not give its values) likewise cost ≤ 0.015 dB on the fixtures for 0.4 and 0.45–0.6
-bytes per splat. The lighting coefficients are coded in YCoCg, the colour
-model of the energy compaction: on the fixtures YCoCg with an AC PF of 48 costs what RGB costs at 32 (0.03–0.05 dB)
-in 0.4–1.1 fewer bytes per splat, and the DC is smaller too. The opacity boost defaults to 0: the thesis's
-b = 0.33 was tuned after culling, and on an unculled scene it costs 10× more than it saves (same benchmark).
+Defaults are chosen with ``benchmarks/codec.py`` on the trained fixtures (test views against the photos) and the
+trained scene in ``../shared/data/trained_ply_unpaired`` (self-referenced), so that each attribute's quantization
+alone costs little against the others (docs/codec.md). The position PF is 2·10⁻⁴, coarser than the thesis's
+3·10⁻⁵: a leaf centre is within γ_j = PF·l_j of the splat, which a camera of focal length f pixels sees as at most
+f·PF pixels (0.33 px for a 1920-pixel-wide view with a 60° field of view), and the thesis's value spends more bytes
+per splat on an error the cameras do not resolve. Rotation PF 64 and scale PF 16 (the thesis does not give its
+values) are chosen the same way. The lighting coefficients are coded in YCoCg, the colour model of the energy
+compaction, in which more AC coefficients quantize to zero at a matched error. The opacity boost defaults to 0: the
+thesis's b = 0.33 was tuned after culling, and on an unculled scene it costs more than it saves (same benchmark).
 """
 
 from __future__ import annotations

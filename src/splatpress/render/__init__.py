@@ -1,4 +1,7 @@
-"""The CPU rasterizer: projection, tile binning and compositing with the reference 3DGS semantics (DESIGN §3)."""
+"""The CPU rasterizer: projection, tile binning and compositing with the reference 3DGS semantics.
+
+Thesis Eq. 3.2–3.6; the conventions are in docs/rendering.md.
+"""
 
 from __future__ import annotations
 

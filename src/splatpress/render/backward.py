@@ -1,6 +1,6 @@
 """The differentiable renderer: a training forward pass and its exact backward (Kerbl et al. 2023, §5 and App. A).
 
-The forward pass is the renderer of DESIGN §3 (:func:`splatpress.render.project`, tile binning, then a compositor
+The forward pass is the renderer (docs/rendering.md; :func:`splatpress.render.project`, tile binning, then a compositor
 with the arithmetic of :mod:`splatpress.render.composite`, operation for operation), and it keeps what the backward
 needs, as the reference rasterizer does: per pixel the final transmittance T_N and the list index of the last
 splat that contributed (``n_contrib``).

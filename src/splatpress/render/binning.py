@@ -1,4 +1,4 @@
-"""Tile binning and depth ordering (DESIGN §3).
+"""Tile binning and depth ordering, as the reference rasterizer orders tile lists (docs/rendering.md).
 
 Every drawn splat is listed in each 16×16 tile of its rectangle that it can reach; within a tile the list is in
 ascending view-space depth, ties broken by splat index — the order the reference rasterizer's stable radix sort on
@@ -156,8 +156,8 @@ _COUNT_BLOCK = 4096  # splats per claimed block of the counting pass
 @numba.njit(parallel=True, cache=True)
 def _bin_kernel(order, rects, means2d, conics, gates, width, height, tiles_x, n_tiles, n_chunks, lanes, prune):
     # The counting pass walks the splats in index order, so the projection's arrays are read front to back
-    # rather than at random (depth order scatters them: on a 500k-splat frame that pass was latency-bound and
-    # scaled 1.5x on 2 threads). Each splat's tile box and, for boxes of up to 64 tiles, the mask of the tiles it
+    # rather than at random (depth order scatters them, and on a large frame that pass was latency-bound and
+    # scaled poorly with threads). Each splat's tile box and, for boxes of up to 64 tiles, the mask of the tiles it
     # reaches are stored at its depth position, so the filling pass reads them in order and tests no tile twice;
     # its tile counts go to its depth chunk in the lane's own table (integer sums: the same totals whichever
     # lane counts which splat). Both passes hand out their work dynamically (:mod:`.schedule`).
@@ -276,7 +276,7 @@ def depth_order(proj: Projection) -> np.ndarray:
 
     Drawn splats have depth > 0.2, and the bit patterns of positive float32 values order as the values do, so
     sorting the unique 64-bit keys (depth bits, index) gives the stable order with numpy's fast integer sort.
-    The keys are built in parallel; the sort itself is numpy's (serial, about 3 ms for 500k keys).
+    The keys are built in parallel; the sort itself is numpy's (serial).
     """
     keys = _depth_keys(proj.depths.view(np.uint32), proj.radii)
     keys.sort()

@@ -1,4 +1,4 @@
-"""Front-to-back alpha compositing per tile (thesis Eq. 3.4–3.6; DESIGN §3).
+"""Front-to-back alpha compositing per tile (thesis Eq. 3.4–3.6; conventions in docs/rendering.md).
 
 For pixel x and the depth-ordered splats of its tile: power = −½(a·dx² + c·dy²) − b·dx·dy, skip if power > 0;
 α = min(0.99, o·exp(power)), skip if α < 1/255; stop before a splat that would bring T·(1 − α) below 1e-4;
@@ -82,9 +82,8 @@ _scratch = threading.local()
 
 def _scratch_table(rows: int) -> np.ndarray:
     """A (rows, PACK_COLUMNS) float32 table reused by the calling thread from frame to frame. A fresh allocation
-    this large is mapped anew and zero-filled page by page on first touch, every frame: on a 500k-splat frame at
-    1280×720 (65 MB of table) packing took 55–73 ms into fresh memory and 19 ms into a reused table on 2 threads.
-    Tables past :data:`SCRATCH_MAX_BYTES` are not kept."""
+    this large is mapped anew and zero-filled page by page on first touch, every frame, a cost that grows with the
+    table and that a reused table does not pay. Tables past :data:`SCRATCH_MAX_BYTES` are not kept."""
     if rows * PACK_COLUMNS * 4 > SCRATCH_MAX_BYTES:
         return np.empty((rows, PACK_COLUMNS), np.float32)
     table = getattr(_scratch, "table", None)
@@ -95,8 +94,8 @@ def _scratch_table(rows: int) -> np.ndarray:
 
 
 # Above this size the depth-ordered splat table no longer stays in a core's cache, and copying it into tile-list
-# order (a streaming read per tile) beats gathering scattered rows tile by tile: measured 1.5x -> 1.8x from 1 to
-# 2 threads on a 500k-splat frame, while a 9k-splat frame with many large splats is faster without the copy.
+# order (a streaming read per tile) beats gathering scattered rows tile by tile (it scales better from 1 to 2 threads on
+# large frames), while a small scene with many large splats does better without the copy.
 GATHER_MIN_BYTES = 1 << 21
 
 

@@ -1,4 +1,4 @@
-"""Projection of 3D Gaussians to screen space (thesis Eq. 3.2–3.4; DESIGN §3).
+"""Projection of 3D Gaussians to screen space (thesis Eq. 3.2–3.4; conventions in docs/rendering.md).
 
 Per splat: activations (Eq. 4.1), EWA splatting Σ' = J W Σ Wᵀ Jᵀ with the Jacobian taken at the point clamped
 to 1.3·tan(fov/2), +0.3 on the 2D diagonal, the conic (inverse 2D covariance), the screen radius
@@ -205,7 +205,7 @@ def _project_kernel(
 
 
 def project(scene: GaussianScene, camera: Camera) -> Projection:
-    """Project every splat of ``scene`` into ``camera`` (DESIGN §3)."""
+    """Project every splat of ``scene`` into ``camera`` (thesis Eq. 3.2–3.4)."""
     n = scene.num_splats
     out = Projection(
         means2d=np.empty((n, 2), np.float32),

@@ -2,10 +2,9 @@
 
 ``prange`` splits its range into one fixed block per thread. When one core runs slower for a while (another
 tenant on the host, a frequency change), its block finishes late and the other thread waits at the end of the
-loop: on a 2-core virtual machine a trivially parallel loop measured anywhere from 1.3× to 2.0× from 1 to
-2 threads with fixed blocks. With a shared counter, each thread takes the next item when it is done with the last,
-so the threads finish within one item of each other whatever their speeds (side by side on the 500k-splat frame's
-compositing: 1.75× → 1.99× summed over 24 frames).
+loop, so on a shared machine a fixed split scales erratically from 1 to 2 threads. With a shared counter,
+each thread takes the next item when it is done with the last, so the threads finish within one item of each
+other whatever their speeds (``benchmarks/render_speed.py`` measures the speedup beside this machine's ceiling).
 
 The results do not depend on which thread takes an item as long as each item writes only its own outputs (a tile's
 pixels, a chunk's counts, a block of splats), which every caller here keeps to.

@@ -3,8 +3,8 @@
 Every compositor (the renderer, the score pass, the contribution pass, the training forward and backward) takes
 α = min(0.99, o·exp(power)) from :func:`exp32`, so they all make the same decisions bit for bit, in their scalar
 loops and in the renderer's 16-pixel vector loop alike: ΔSE and contributions are exact for the renderer's image,
-and the colour fits fit the renderer's image. (In the training kernels' scalar loops libm's ``expf`` was faster:
-forward + colour backward per view on snowmiku_plush 270 ms with it, 297 ms with :func:`exp32`.)
+and the colour fits fit the renderer's image. (In the training kernels' scalar loops libm's ``expf`` would be
+somewhat faster; they take :func:`exp32` all the same, for the same decisions.)
 
 :func:`exp32` is the classic Cody–Waite reduction exp(x) = 2ⁿ·exp(r), |r| ≤ ln2/2, with the degree-6 minimax
 polynomial of the Cephes library's ``expf`` (S. L. Moshier, *Methods and Programs for Mathematical Functions*),
@@ -88,8 +88,8 @@ def exp32(x):
 @numba.njit(cache=True)
 def exp32_call(x):
     """:func:`exp32` as a function call, for branchy scalar loops: inlined there, its arithmetic is scheduled
-    ahead of the loop's branches (the renderer's scalar path on a 500k-splat frame: 420 ms per frame inlined,
-    314 ms as a call). The same operations, so the same values."""
+    ahead of the loop's branches, which made the renderer's scalar path slower than with a call. The same
+    operations, so the same values."""
     return exp32(x)
 
 
