@@ -1,11 +1,12 @@
 """The published figures cannot drift from the runs that measured them.
 
-Each results table in the README and ``docs/`` sits right below a marker naming its results file,
-``<!-- results: benchmarks/results/NAME.json -->``. The file records the command that wrote it; the test imports
-that benchmark script, regenerates the table from the file's ``results`` with the script's own ``markdown``
-function, and requires the page's table, the regenerated one and the ``NAME.md`` the script wrote to be the same
-text. It also requires every results file to say which command, commit and date produced it, and no committed page
-or results file to carry an absolute path of the machine that wrote it.
+Each results table in the README and ``docs/`` sits right below a marker naming its results file, ``<!-- results:
+benchmarks/results/NAME.json -->``. The file records the command that wrote it; the test imports that benchmark
+script, regenerates the table from the file's ``results`` with the script's own ``markdown(results)`` function
+(which a benchmark whose table a page quotes defines and passes to ``write_results``), and requires the page's
+table, the regenerated one and the ``NAME.md`` the script wrote to be the same text. It also requires every results
+file to say which command, commit and date produced it, and no committed page or results file to carry an absolute
+path of the machine that wrote it.
 """
 
 from __future__ import annotations
@@ -115,11 +116,16 @@ def test_results_table_names_its_run(path):
 
 
 def test_every_results_file_is_json_or_its_table():
-    """Only what :func:`results_io.write_results` writes lives in ``benchmarks/results`` (no hand-merged files)."""
+    """Only what :func:`results_io.write_results` writes lives in ``benchmarks/results`` (no hand-merged files),
+    and plots beside the results file of the run that drew them."""
     for path in results_files():
-        assert path.suffix in (".json", ".md"), f"{path.relative_to(ROOT)} is not a results file"
+        where = path.relative_to(ROOT)
+        if path.suffix in (".png", ".svg"):
+            assert any(path.parent.glob("*.json")), f"{where}: a plot with no results file beside it"
+            continue
+        assert path.suffix in (".json", ".md"), f"{where} is not a results file"
         if path.suffix == ".md":
-            assert path.with_suffix(".json").is_file(), f"{path.relative_to(ROOT)} has no results JSON"
+            assert path.with_suffix(".json").is_file(), f"{where} has no results JSON"
 
 
 def published_files() -> list[Path]:
