@@ -125,8 +125,8 @@ def markdown(results: dict) -> str:
         lines.append(f"| {r['scene']} | {r['splats']:,} | {r['ms_1t']:.1f} | {r['ms_2t']:.1f} | {r['speedup']:.2f}× | "
                      f"{r['meval_per_s_2t'] / 2:.0f} | {r['ms_full_lists_2t']:.1f} |")
     lines.append("")
-    lines.append(f"Machine ceiling: a trivially parallel loop ran {results['ceiling']:.2f}× faster on 2 threads "
-                 f"than on 1 (best of {results['repeats']} interleaved rounds).")
+    lines.append(f"Machine ceiling: a trivially parallel loop ran {results['ceiling']:.2f}× as fast on 2 threads "
+                 f"as on 1 (best of {results['repeats']} interleaved rounds).")
     return "\n".join(lines)
 
 
