@@ -63,13 +63,14 @@ def script_markdown(results_file: Path) -> str:
     data = json.loads(results_file.read_text(encoding="utf-8"))
     script = ROOT / data["command"].split()[1]
     assert script.is_file(), f"{results_file.name}: its command names {script.name}, which is not in benchmarks/"
-    sys.path.insert(0, str(script.parent))
+    saved = list(sys.path)
+    sys.path.insert(0, str(script.parent))  # as when the script runs: its folder first (for results_io)
     try:
         spec = importlib.util.spec_from_file_location(f"_bench_{script.stem}", script)
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
     finally:
-        sys.path.remove(str(script.parent))
+        sys.path[:] = saved
     return module.markdown(data["results"])
 
 
