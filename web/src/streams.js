@@ -1,0 +1,100 @@
+// Integer streams: the byte layouts of splatpress/codec/streams.py, read back.
+//
+// A stream holds an (count, components) integer array. Signed attributes are zigzag-coded (0, -1, 1, -2, ... ->
+// 0, 1, 2, 3, ...), values are 1, 2 or 4 bytes wide, and three layout bits say how they were laid out:
+// COMPONENT_MAJOR (component 0 of every splat first), BYTE_PLANES (lowest byte of every value first), SPARSE (a
+// most-significant-bit-first mask of the non-zero values, then those values, then zero bytes).
+
+export const COMPONENT_MAJOR = 1;
+export const BYTE_PLANES = 2;
+export const SPARSE = 4;
+export const LAYOUT_BITS = COMPONENT_MAJOR | BYTE_PLANES | SPARSE;
+export const LEVEL_ORDER = 8;
+export const OCTREE_LAYOUT_BITS = LEVEL_ORDER;
+export const WIDTHS = [1, 2, 4];
+
+/** Bytes of a stream's serialized values: a function of the counts and the layout alone. */
+export function rawLength(count, components, width, layout) {
+  const values = count * components;
+  return values * width + (layout & SPARSE ? Math.floor((values + 7) / 8) : 0);
+}
+
+/** The unsigned value number i of `values` stored at `width` bytes, little-endian or in byte planes. */
+function readValues(buf, offset, values, width, planes) {
+  const u = width === 4 ? new Uint32Array(values) : width === 2 ? new Uint16Array(values) : new Uint8Array(values);
+  if (width === 1) {
+    u.set(buf.subarray(offset, offset + values));
+  } else if (width === 2) {
+    if (planes) {
+      const p1 = offset + values;
+      for (let i = 0; i < values; i++) u[i] = buf[offset + i] | (buf[p1 + i] << 8);
+    } else {
+      for (let i = 0, p = offset; i < values; i++, p += 2) u[i] = buf[p] | (buf[p + 1] << 8);
+    }
+  } else if (planes) {
+    const p1 = offset + values;
+    const p2 = p1 + values;
+    const p3 = p2 + values;
+    for (let i = 0; i < values; i++) {
+      u[i] = (buf[offset + i] | (buf[p1 + i] << 8) | (buf[p2 + i] << 16) | (buf[p3 + i] << 24)) >>> 0;
+    }
+  } else {
+    for (let i = 0, p = offset; i < values; i++, p += 4) {
+      u[i] = (buf[p] | (buf[p + 1] << 8) | (buf[p + 2] << 16) | (buf[p + 3] << 24)) >>> 0;
+    }
+  }
+  return u;
+}
+
+/**
+ * Inverse of the encoder's pack: the values in splat-major order (value of splat j, component c at
+ * j*components + c), as an Int32Array when `signed` (zigzag undone), else a Uint32Array. `raw` has exactly
+ * rawLength bytes (the caller checks). Throws Error for a sparse stream that is not as the encoder writes it.
+ */
+export function unpack(raw, count, components, width, layout, signed) {
+  const values = count * components;
+  const planes = (layout & BYTE_PLANES) !== 0 && width > 1;
+  let u;
+  if (layout & SPARSE) {
+    const maskBytes = Math.floor((values + 7) / 8);
+    const pad = 8 * maskBytes - values;
+    if (pad && raw[maskBytes - 1] & ((1 << pad) - 1)) throw new Error('sparse mask has bits set past its end');
+    let k = 0;
+    for (let i = 0; i < maskBytes; i++) {
+      let b = raw[i];
+      while (b) {
+        b &= b - 1;
+        k++;
+      }
+    }
+    const end = maskBytes + k * width;
+    for (let i = end; i < raw.length; i++) {
+      if (raw[i]) throw new Error('sparse stream has non-zero bytes after its values');
+    }
+    const nonzero = readValues(raw, maskBytes, k, width, planes);
+    for (let i = 0; i < k; i++) {
+      if (nonzero[i] === 0) throw new Error('sparse stream marks a zero value as non-zero');
+    }
+    u = width === 4 ? new Uint32Array(values) : width === 2 ? new Uint16Array(values) : new Uint8Array(values);
+    let next = 0;
+    for (let i = 0; i < maskBytes; i++) {
+      const b = raw[i];
+      if (!b) continue;
+      for (let bit = 0; bit < 8; bit++) {
+        if (b & (0x80 >> bit)) u[8 * i + bit] = nonzero[next++];
+      }
+    }
+  } else {
+    u = readValues(raw, 0, values, width, planes);
+  }
+  const out = signed ? new Int32Array(values) : new Uint32Array(values);
+  const major = (layout & COMPONENT_MAJOR) !== 0 && components > 1;
+  for (let c = 0; c < components; c++) {
+    for (let j = 0; j < count; j++) {
+      const v = u[major ? c * count + j : j * components + c];
+      // zigzag: v >>> 1, negated and less one when v is odd
+      out[j * components + c] = signed ? (v & 1 ? -((v - 1) / 2) - 1 : v / 2) : v;
+    }
+  }
+  return out;
+}
