@@ -1,12 +1,14 @@
 // Bounded zstd decompression of one stream: the JavaScript twin of splatpress/codec/entropy.py.
 //
-// The input may hold several zstd frames back to back (and skippable frames); together they must decode to exactly
-// `expected` bytes. Every frame header is read here before the decoder (fzstd) sees it, so a frame that asks for a
-// window beyond 2^20 bytes is refused before anything is allocated, and output is gathered block by block
-// (fzstd's streaming decoder hands over at most one block, 128 KiB, at a time) into a buffer that grows with the
-// real output and is refused as soon as it passes `expected`: a forged frame can never make us allocate for a
-// claimed size.
-import { Decompress } from 'fzstd';
+// The decoder is libzstd's own (compiled to WebAssembly, from the zstddec package), driven through
+// ZSTD_decompressStream as the Python reader drives it, so that the two accept and refuse the same frames. The
+// input may hold several frames back to back (and skippable frames); together they must decode to exactly
+// `expected` bytes. Each frame's header is read here before libzstd starts on it, and a frame asking for a window
+// beyond 2^20 bytes is refused (the Python reader's max_window_size), which bounds libzstd's allocation; output is
+// taken at most 128 KiB at a time into a buffer that grows with the real output and is refused as soon as it
+// passes `expected`, so a forged frame can never make us allocate for a claimed size. Input that ends inside a
+// frame ends the data, as in the Python reader (the length check then refuses it).
+import { ZSTD_WASM_BASE64 } from './zstd-wasm.js';
 
 export const WINDOW_LOG = 20;
 const MAX_WINDOW = 2 ** WINDOW_LOG;
@@ -15,80 +17,58 @@ const ZSTD_MAGIC = 0xfd2fb528;
 /** A frame is not valid zstd, asks for too much memory, or decodes to the wrong length. */
 export class FrameError extends Error {}
 
+let wasm = null;
+
+function base64Bytes(text) {
+  if (typeof Buffer !== 'undefined') return new Uint8Array(Buffer.from(text, 'base64'));
+  const binary = atob(text);
+  const out = new Uint8Array(binary.length);
+  for (let i = 0; i < binary.length; i++) out[i] = binary.charCodeAt(i);
+  return out;
+}
+
+function instance() {
+  if (wasm) return wasm;
+  const state = {};
+  const imports = { env: { emscripten_notify_memory_growth: () => { state.heap = null; } } };
+  const module = new WebAssembly.Module(base64Bytes(ZSTD_WASM_BASE64));
+  state.exports = new WebAssembly.Instance(module, imports).exports;
+  state.heapU8 = () => {
+    if (!state.heap || state.heap.buffer !== state.exports.memory.buffer) {
+      state.heap = new Uint8Array(state.exports.memory.buffer);
+    }
+    return state.heap;
+  };
+  state.view = () => new DataView(state.exports.memory.buffer);
+  state.outSize = state.exports.ZSTD_DStreamOutSize() >>> 0;
+  wasm = state;
+  return wasm;
+}
+
 function u32(b, p) {
   return (b[p] | (b[p + 1] << 8) | (b[p + 2] << 16) | (b[p + 3] << 24)) >>> 0;
 }
 
-/**
- * The header of the zstd frame at `pos`: {kind: 'skip', end} for a skippable frame, or {kind: 'zstd'} with the
- * window and content size; null when the input ends inside the header.
- */
-function frameHeader(buf, pos) {
-  if (pos + 4 > buf.length) return null;
-  const magic = u32(buf, pos);
-  if ((magic & 0xfffffff0) >>> 0 === 0x184d2a50) {
-    if (pos + 8 > buf.length) return null;
-    return { kind: 'skip', end: pos + 8 + u32(buf, pos + 4) };
-  }
-  if (magic !== ZSTD_MAGIC) throw new FrameError('is not valid zstd data (unknown frame descriptor)');
-  if (pos + 5 > buf.length) return null;
+/** The window a zstd frame starting at `pos` asks for (0 for a skippable or unreadable header). */
+function frameWindow(buf, pos) {
+  if (pos + 6 > buf.length || u32(buf, pos) !== ZSTD_MAGIC) return 0;
   const fhd = buf[pos + 4];
   const fcsFlag = fhd >> 6;
   const single = (fhd >> 5) & 1;
-  const reserved = (fhd >> 3) & 1;
-  const checksum = (fhd >> 2) & 1;
-  const dictFlag = fhd & 3;
-  if (reserved) throw new FrameError('is not valid zstd data (reserved frame header bit set)');
-  let p = pos + 5;
-  let window = 0;
   if (!single) {
-    if (p + 1 > buf.length) return null;
-    const wd = buf[p++];
-    const exponent = wd >> 3;
-    const base = 2 ** (10 + exponent);
-    window = base + (base / 8) * (wd & 7);
+    const wd = buf[pos + 5];
+    const base = 2 ** (10 + (wd >> 3));
+    return base + (base / 8) * (wd & 7);
   }
-  const dictBytes = [0, 1, 2, 4][dictFlag];
-  if (p + dictBytes > buf.length) return null;
-  let dictId = 0;
-  for (let i = 0; i < dictBytes; i++) dictId += buf[p + i] * 2 ** (8 * i);
-  p += dictBytes;
-  const fcsBytes = fcsFlag === 0 ? single : 1 << fcsFlag;
-  if (p + fcsBytes > buf.length) return null;
-  let contentSize = -1;
-  if (fcsBytes) {
-    contentSize = 0;
-    for (let i = 0; i < fcsBytes; i++) contentSize += buf[p + i] * 2 ** (8 * i);
-    if (fcsBytes === 2) contentSize += 256;
-  }
-  p += fcsBytes;
-  if (single) window = contentSize;
-  if (dictId !== 0) throw new FrameError('is not valid zstd data (the frame needs a dictionary)');
-  if (window > MAX_WINDOW) {
-    throw new FrameError('is not valid zstd data (the frame needs a window larger than 2^20 bytes)');
-  }
-  return { kind: 'zstd', start: pos, blocks: p, checksum, contentSize };
+  const p = pos + 5 + [0, 1, 2, 4][fhd & 3];
+  const fcsBytes = fcsFlag === 0 ? 1 : 1 << fcsFlag;
+  if (p + fcsBytes > buf.length) return 0;
+  let size = 0;
+  for (let i = 0; i < fcsBytes; i++) size += buf[p + i] * 2 ** (8 * i);
+  return fcsBytes === 2 ? size + 256 : size;
 }
 
-/**
- * Where the zstd frame whose blocks start at `p` ends (after its checksum), or -1 when the input ends inside it.
- */
-function frameEnd(buf, p, checksum) {
-  for (;;) {
-    if (p + 3 > buf.length) return -1;
-    const b0 = buf[p] | (buf[p + 1] << 8) | (buf[p + 2] << 16);
-    const last = b0 & 1;
-    const type = (b0 >> 1) & 3;
-    const size = b0 >>> 3;
-    if (type === 3) throw new FrameError('is not valid zstd data (reserved block type)');
-    p += 3 + (type === 1 ? 1 : size);
-    if (p > buf.length) return -1;
-    if (last) {
-      p += 4 * checksum;
-      return p > buf.length ? -1 : p;
-    }
-  }
-}
+const isError = (ret) => (ret >>> 0) > 0xffffff00;
 
 /**
  * Decode the zstd frames of `frame` (a Uint8Array), which must produce exactly `expected` bytes.
@@ -97,55 +77,60 @@ function frameEnd(buf, p, checksum) {
 export function decompress(frame, expected) {
   let out = new Uint8Array(Math.min(expected, 1 << 16));
   let length = 0;
-  const append = (chunk) => {
-    if (length + chunk.length > expected) {
-      throw new FrameError(`decodes to more than the ${expected.toLocaleString('en-US')} bytes the header implies`);
-    }
-    if (length + chunk.length > out.length) {
-      let size = out.length;
-      while (size < length + chunk.length) size *= 2;
-      const grown = new Uint8Array(Math.min(expected, size));
-      grown.set(out.subarray(0, length));
-      out = grown;
-    }
-    out.set(chunk, length);
-    length += chunk.length;
-  };
-  let pos = 0;
-  while (pos < frame.length) {
-    const header = frameHeader(frame, pos);
-    if (header === null) break; // the input ends inside a frame header: nothing more decodes
-    if (header.kind === 'skip') {
-      if (header.end > frame.length) break;
-      pos = header.end;
-      continue;
-    }
-    const end = frameEnd(frame, header.blocks, header.checksum);
-    const stop = end < 0 ? frame.length : end;
-    const before = length;
-    const stream = new Decompress((chunk) => {
-      if (chunk.length) append(chunk);
-    });
+  const big = (n) => n.toLocaleString('en-US');
+  if (frame.length) {
+    const z = instance();
+    const x = z.exports;
+    const input = x.malloc(frame.length);
+    const buffers = x.malloc(24); // ZSTD_inBuffer {src, size, pos}, ZSTD_outBuffer {dst, size, pos}
+    const dst = x.malloc(z.outSize);
+    const dctx = x.ZSTD_createDCtx();
     try {
-      stream.push(frame.subarray(pos, stop), true);
-    } catch (exc) {
-      if (exc instanceof FrameError) throw exc;
-      // fzstd code 5: the input ends inside the frame, which the reference decoder reads as the end of the data
-      if (!(end < 0 && exc && exc.code === 5)) {
-        throw new FrameError(`is not valid zstd data (${exc && exc.message ? exc.message : 'invalid data'})`);
+      if (!input || !buffers || !dst || !dctx) throw new FrameError('cannot be decoded (out of memory)');
+      z.heapU8().set(frame, input);
+      let pos = 0;
+      let atFrameStart = true;
+      while (pos < frame.length) {
+        if (atFrameStart && frameWindow(frame, pos) > MAX_WINDOW) {
+          throw new FrameError('is not valid zstd data (Frame requires too much memory for decoding)');
+        }
+        let view = z.view();
+        view.setUint32(buffers, input, true);
+        view.setUint32(buffers + 4, frame.length, true);
+        view.setUint32(buffers + 8, pos, true);
+        view.setUint32(buffers + 12, dst, true);
+        view.setUint32(buffers + 16, z.outSize, true);
+        view.setUint32(buffers + 20, 0, true);
+        const ret = x.ZSTD_decompressStream(dctx, buffers + 12, buffers);
+        if (isError(ret)) throw new FrameError(`is not valid zstd data (libzstd error ${-(ret | 0)})`);
+        view = z.view();
+        const newPos = view.getUint32(buffers + 8, true);
+        const produced = view.getUint32(buffers + 20, true);
+        if (length + produced > expected) {
+          throw new FrameError(`decodes to more than the ${big(expected)} bytes the header implies`);
+        }
+        if (length + produced > out.length) {
+          let size = out.length;
+          while (size < length + produced) size *= 2;
+          const grown = new Uint8Array(Math.min(expected, size));
+          grown.set(out.subarray(0, length));
+          out = grown;
+        }
+        out.set(z.heapU8().subarray(dst, dst + produced), length);
+        length += produced;
+        atFrameStart = ret === 0;
+        if (newPos === pos && produced === 0) break; // no progress: the input ends inside a frame
+        pos = newPos;
       }
+    } finally {
+      if (dctx) x.ZSTD_freeDCtx(dctx);
+      x.free(dst);
+      x.free(buffers);
+      x.free(input);
     }
-    if (end < 0) break;
-    if (header.checksum) throw new FrameError('is not valid zstd data (frame checksums are not supported)');
-    if (header.contentSize >= 0 && length - before !== header.contentSize) {
-      throw new FrameError('is not valid zstd data (the frame decodes to another size than its header says)');
-    }
-    pos = end;
   }
   if (length !== expected) {
-    const got = length.toLocaleString('en-US');
-    throw new FrameError(`decodes to ${got} bytes, the header implies ${expected.toLocaleString('en-US')} ` +
-      '(truncated or corrupt)');
+    throw new FrameError(`decodes to ${big(length)} bytes, the header implies ${big(expected)} (truncated or corrupt)`);
   }
   return out.length === length ? out : out.subarray(0, length);
 }
