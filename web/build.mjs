@@ -26,7 +26,7 @@ function wasmModule() {
 
 async function bundle(outdir) {
   mkdirSync(outdir, { recursive: true });
-  const common = { bundle: true, format: 'esm', minify: true, legalComments: 'linked', target: 'es2022',
+  const common = { bundle: true, format: 'esm', minify: true, legalComments: 'eof', target: 'es2022',
     logLevel: 'warning', charset: 'utf8' };
   await build({ ...common, entryPoints: { viewer: join(here, 'viewer', 'viewer.js') }, outdir });
   await build({ ...common, entryPoints: { worker: join(here, 'viewer', 'worker.js') }, outdir });
@@ -41,11 +41,9 @@ if (check) {
     for (const [path, text] of outputs) if (!existsSync(path) || readFileSync(path, 'utf8') !== text) stale.push(path);
     writeFileSync(join(here, 'src', 'zstd-wasm.js'), outputs[0][1]);
     await bundle(tmp);
-    for (const file of ['viewer.js', 'worker.js', 'index.html', 'style.css', 'viewer.js.LEGAL.txt',
-      'worker.js.LEGAL.txt']) {
+    for (const file of ['viewer.js', 'worker.js', 'index.html', 'style.css']) {
       const fresh = join(tmp, file);
       const committed = join(viewerOut, file);
-      if (!existsSync(fresh) && !existsSync(committed)) continue;
       if (!existsSync(fresh) || !existsSync(committed)
           || Buffer.compare(readFileSync(fresh), readFileSync(committed)) !== 0) stale.push(committed);
     }

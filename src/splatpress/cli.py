@@ -216,6 +216,16 @@ def cmd_decompress(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    from splatpress import view
+
+    if args.export:
+        print(f"wrote the viewer and {args.file} to {view.export(args.file, args.export)}")
+        return 0
+    view.serve(args.file, args.port)
+    return 0
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from splatpress.train import train
 
@@ -366,6 +376,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="a .splatpress file")
     p.add_argument("-o", "--output", required=True, help="OUT.ply, or a folder for an INRIA model layout")
     p.set_defaults(func=cmd_decompress)
+
+    p = sub.add_parser("view", parents=[common], help="show a .splatpress file in the browser (Spark viewer page)")
+    p.add_argument("file", help="a .splatpress file")
+    p.add_argument("--port", type=int, default=8000, help="port on localhost (default 8000; 0: any free port)")
+    p.add_argument("--export", metavar="DIR", help="write a self-contained folder for a static host instead")
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("train", parents=[common], help="train a 3DGS scene from posed photos (CPU)")
     p.add_argument("-s", "--source", required=True, help="training data: COLMAP folder or transforms.json folder")

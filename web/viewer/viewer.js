@@ -1,0 +1,149 @@
+// The viewer page: fetches a .splatpress file (?file=NAME, default scene.splatpress beside the page), decodes it in
+// a Web Worker, hands the packed splats to Spark (PackedSplats in a SplatMesh) and starts at the first camera the
+// file carries (a framing camera when it carries none); [ and ] or the buttons step through the cameras.
+// ?camera=I starts at camera I, ?bare=1 hides the overlay (for screenshots).
+//
+// Cameras: cameras.json gives the centre C and the camera-to-world rotation R in OpenCV axes (x right, y down,
+// z forward); three.js cameras look down -z with y up, so the camera's world rotation is R·diag(1, -1, -1).
+import * as THREE from 'three';
+import { PackedSplats, SparkControls, SparkRenderer, SplatMesh } from '@sparkjsdev/spark';
+
+const params = new URLSearchParams(location.search);
+const meta = document.querySelector('meta[name="splatpress-file"]');
+const fileName = params.get('file') || (meta && meta.content) || 'scene.splatpress';
+const state = { cameras: [], index: 0, ready: false };
+const $ = (id) => document.getElementById(id);
+if (params.get('bare')) document.body.classList.add('bare');
+
+const t0 = performance.now();
+// the download and the decoder worker start before the WebGL set-up, which takes a while with software GL
+const worker = new Worker('worker.js', { type: 'module' });
+const download = fetchWithProgress(fileName);
+download.catch(() => {});
+
+const renderer = new THREE.WebGLRenderer({ antialias: false, preserveDrawingBuffer: true });
+renderer.setPixelRatio(1);
+document.body.appendChild(renderer.domElement);
+const scene = new THREE.Scene();
+const camera = new THREE.PerspectiveCamera(50, 1, 0.01, 1000);
+const spark = new SparkRenderer({ renderer });
+scene.add(spark);
+const controls = new SparkControls({ canvas: renderer.domElement });
+
+function fmtBytes(n) {
+  return n >= 1 << 20 ? `${(n / (1 << 20)).toFixed(2)} MiB` : `${(n / 1024).toFixed(1)} KiB`;
+}
+
+function resize() {
+  const view = state.cameras[state.index];
+  const w = params.get('width') ? Number(params.get('width')) : window.innerWidth;
+  const h = params.get('height') ? Number(params.get('height')) : window.innerHeight;
+  renderer.setSize(w, h);
+  // the vertical field of view of the carried camera (its fy and height); the canvas's aspect sets the rest
+  if (view) camera.fov = (2 * Math.atan(view.height / (2 * view.fy)) * 180) / Math.PI;
+  camera.aspect = w / h;
+  camera.updateProjectionMatrix();
+}
+
+function useCamera(i) {
+  if (!state.cameras.length) return;
+  state.index = ((i % state.cameras.length) + state.cameras.length) % state.cameras.length;
+  const c = state.cameras[state.index];
+  const r = c.rotation; // camera to world, OpenCV axes
+  const m = new THREE.Matrix4().set(
+    r[0][0], -r[0][1], -r[0][2], c.position[0],
+    r[1][0], -r[1][1], -r[1][2], c.position[1],
+    r[2][0], -r[2][1], -r[2][2], c.position[2],
+    0, 0, 0, 1);
+  m.decompose(camera.position, camera.quaternion, new THREE.Vector3());
+  camera.up.set(-r[0][1], -r[1][1], -r[2][1]);
+  $('camera-name').textContent = `camera ${state.index + 1}/${state.cameras.length}: ${c.name}`;
+  resize();
+}
+
+function framingCamera(bounds) {
+  // no cameras in the file: look at the median centre from 2.5 radii away along -z, y down as in the data
+  const [x, y, z] = bounds.centre;
+  const d = 2.5 * bounds.radius;
+  return { name: 'framing', width: 1280, height: 960, fx: 1000, fy: 1000, position: [x, y, z - d],
+    rotation: [[1, 0, 0], [0, 1, 0], [0, 0, 1]] };
+}
+
+window.addEventListener('resize', resize);
+window.addEventListener('keydown', (e) => {
+  if (e.key === ']') useCamera(state.index + 1);
+  if (e.key === '[') useCamera(state.index - 1);
+});
+$('next').onclick = () => useCamera(state.index + 1);
+$('prev').onclick = () => useCamera(state.index - 1);
+
+async function fetchWithProgress(url) {
+  await Promise.resolve(); // the page's elements exist once the module runs
+  const response = await fetch(url);
+  if (!response.ok) throw new Error(`${url}: HTTP ${response.status}`);
+  const total = Number(response.headers.get('Content-Length')) || 0;
+  const reader = response.body.getReader();
+  const chunks = [];
+  let received = 0;
+  for (;;) {
+    const { done, value } = await reader.read();
+    if (done) break;
+    chunks.push(value);
+    received += value.length;
+    if (total) $('progress').value = 0.3 * (received / total);
+  }
+  const bytes = new Uint8Array(received);
+  let p = 0;
+  for (const c of chunks) {
+    bytes.set(c, p);
+    p += c.length;
+  }
+  return bytes;
+}
+
+async function main() {
+  $('status').textContent = `loading ${fileName}…`;
+  const bytes = await download;
+  const fileSize = bytes.length;
+  $('status').textContent = `decoding ${fileName}…`;
+  const result = await new Promise((resolve, reject) => {
+    worker.onmessage = ({ data }) => {
+      if (data.type === 'progress') $('progress').value = 0.3 + 0.7 * data.fraction;
+      else if (data.type === 'error') reject(new Error(data.message));
+      else resolve(data);
+    };
+    worker.onerror = (e) => reject(new Error(e.message || 'the decoder worker failed'));
+    worker.postMessage({ bytes: bytes.buffer, name: fileName }, [bytes.buffer]);
+  });
+  worker.terminate();
+  const packed = new PackedSplats({ packedArray: result.packedArray, numSplats: result.numSplats,
+    extra: result.extra, splatEncoding: result.encoding });
+  const mesh = new SplatMesh({ packedSplats: packed });
+  scene.add(mesh);
+  state.cameras = result.cameras && result.cameras.length ? result.cameras : [framingCamera(result.bounds)];
+  useCamera(Number(params.get('camera') || 0));
+  $('cameras').hidden = false;
+  $('info').textContent = `${fmtBytes(fileSize)} · ${result.numSplats.toLocaleString('en-US')} splats · `
+    + `SH degree ${result.shDegree} · decoded in ${result.decodeMs.toFixed(0)} ms`;
+  $('status').textContent = fileName;
+  await mesh.initialized;
+  renderer.setAnimationLoop(() => {
+    controls.update(camera);
+    renderer.render(scene, camera);
+    if (!state.ready) {
+      state.ready = true;
+      window.splatpressViewer.interactiveMs = performance.now() - t0;
+      window.splatpressViewer.sinceNavigationMs = performance.now();
+      document.body.dataset.state = 'ready';
+    }
+  });
+  Object.assign(window.splatpressViewer, { fileSize, numSplats: result.numSplats,
+    decodeMs: result.decodeMs, packMs: result.packMs, cameras: state.cameras.length });
+}
+
+window.splatpressViewer = { useCamera: (i) => useCamera(i) };
+main().catch((exc) => {
+  $('status').textContent = `error: ${exc.message}`;
+  document.body.dataset.state = 'error';
+  window.splatpressViewer.error = exc.message;
+});
