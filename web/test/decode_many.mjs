@@ -1,12 +1,12 @@
 // node test/decode_many.mjs DIR: decode every *.splatpress in DIR, print one JSON line per file:
 // {"file", "accepted", "sha256" (of the ply bytes) or "error" (the message)}. Used by tests/test_web.py to
 // compare the JavaScript decoder with the Python one on many (mutated) files in one process. "streams" is the
-// sha256 of the decompressed streams when the zstd layer accepted them, so that a disagreement of the two zstd
+// sha256 of the decompressed streams and cameras when the zstd layer accepted them, so that a disagreement of the two zstd
 // builds on a corrupted frame can be told from one of the decoders behind them.
 import { createHash } from 'node:crypto';
 import { readdirSync, readFileSync } from 'node:fs';
 import { join } from 'node:path';
-import { readHeader, readStreams } from '../src/container.js';
+import { readCamerasFrame, readHeader, readStreams } from '../src/container.js';
 import { CorruptFileError, decode } from '../src/decode.js';
 import { plyBytes } from '../src/ply.js';
 
@@ -30,6 +30,7 @@ for (const file of readdirSync(dir).filter((f) => f.endsWith('.splatpress')).sor
     const h = readHeader(bytes, file);
     const hash = createHash('sha256');
     for (const raw of readStreams(bytes, h, file)) hash.update(raw);
+    hash.update(readCamerasFrame(bytes, h, file) || new Uint8Array(0));
     line.streams = hash.digest('hex');
   } catch {
     line.streams = null;
