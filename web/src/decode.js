@@ -41,6 +41,106 @@ function dcFromDifferences(diff, n) {
   return out;
 }
 
+/** Leaf centres origin + (2 cell + 1)·side·2^-(depth+1) in float64, rounded once to float32, one per splat
+ * (octree.leaf_centres, repeated by the leaf's splat count). */
+function leafCentres(tree, extra, h, n) {
+  const means = new Float32Array(3 * n);
+  const [ox, oy, oz] = h.origin;
+  const side = h.side;
+  const { depths, cells } = tree;
+  let j = 0;
+  for (let leaf = 0; leaf < depths.length; leaf++) {
+    const half = side * 2 ** -(depths[leaf] + 1);
+    const x = Math.fround(ox + (2 * cells[3 * leaf] + 1) * half);
+    const y = Math.fround(oy + (2 * cells[3 * leaf + 1] + 1) * half);
+    const z = Math.fround(oz + (2 * cells[3 * leaf + 2] + 1) * half);
+    for (let k = extra[leaf]; k >= 0; k--, j++) {
+      means[3 * j] = x;
+      means[3 * j + 1] = y;
+      means[3 * j + 2] = z;
+    }
+  }
+  return means;
+}
+
+/** Log-scales q / PF in float64 (Eq. 8.2), rounded to float32. */
+function dequantizeScales(q, pf) {
+  const out = new Float32Array(q.length);
+  for (let i = 0; i < q.length; i++) out[i] = q[i] / pf;
+  return out;
+}
+
+/** Opacity α = (q + b) / PF clipped inside (0, 1), written back as the logit log α − log1p(−α), in float64
+ * (8.2.3). */
+function dequantizeOpacity(q, pf, boost) {
+  const out = new Float32Array(q.length);
+  for (let i = 0; i < q.length; i++) {
+    let a = (q[i] + boost) / pf;
+    a = Math.min(Math.max(a, ALPHA_EPS), 1 - ALPHA_EPS);
+    out[i] = Math.log(a) - Math.log1p(-a);
+  }
+  return out;
+}
+
+/** Quaternions (w, x, y, z): x, y, z = q / PF (renormalised past unit length), w = √(1 − x² − y² − z²) ≥ 0, in
+ * float64 (8.2.2). */
+function dequantizeRotation(q, pf, n) {
+  const quats = new Float32Array(4 * n);
+  for (let i = 0; i < n; i++) {
+    let x = q[3 * i] / pf;
+    let y = q[3 * i + 1] / pf;
+    let z = q[3 * i + 2] / pf;
+    const n2 = x * x + y * y + z * z;
+    if (n2 > 1) {
+      const r = Math.sqrt(n2);
+      x /= r;
+      y /= r;
+      z /= r;
+    }
+    quats[4 * i] = Math.sqrt(Math.max(0, 1 - (x * x + y * y + z * z)));
+    quats[4 * i + 1] = x;
+    quats[4 * i + 2] = y;
+    quats[4 * i + 3] = z;
+  }
+  return quats;
+}
+
+/** Lighting: DC = q / PF in float64 rounded to float32, AC = float32(q) / float32(PF) in float32, then YCoCg to
+ * RGB in float32 when the header says so. */
+function dequantizeLighting(dc, qAc, h, n, m) {
+  const sh = new Float32Array(3 * m * n);
+  const dcPf = h.dcPf;
+  const acPf = Math.fround(h.acPf);
+  const ac = 3 * (m - 1);
+  for (let i = 0; i < n; i++) {
+    const base = 3 * m * i;
+    sh[base] = dc[3 * i] / dcPf;
+    sh[base + 1] = dc[3 * i + 1] / dcPf;
+    sh[base + 2] = dc[3 * i + 2] / dcPf;
+    const acBase = ac * i;
+    for (let k = 0; k < ac; k++) sh[base + 3 + k] = Math.fround(qAc[acBase + k]) / acPf;
+  }
+  if (h.colourSpace === 'ycocg') {
+    for (let p = 0; p < sh.length; p += 3) {
+      const y = sh[p];
+      const co = sh[p + 1];
+      const cg = sh[p + 2];
+      const tmp = Math.fround(y - cg);
+      sh[p] = tmp + co;
+      sh[p + 1] = y + cg;
+      sh[p + 2] = tmp - co;
+    }
+  }
+  return sh;
+}
+
+function allFinite(arr) {
+  for (let i = 0; i < arr.length; i++) {
+    if (arr[i] - arr[i] !== 0) return false; // NaN or ±Infinity
+  }
+  return true;
+}
+
 /**
  * Decode `bytes` (a Uint8Array holding a whole .splatpress file). Returns
  * {header, numSplats, shDegree, means (N*3), logScales (N*3), quats (N*4, w x y z), opacityLogits (N),
@@ -83,78 +183,16 @@ export function decode(bytes, name = 'input', onProgress = () => {}) {
   const tree = decodeLeaves(occupancy, h.numLeaves);
   if (tree.status) throw fail(DECODE_ERRORS[tree.status]);
 
-  // positions: origin + (2 cell + 1) side 2^-(depth+1) in float64, rounded once to float32 (octree.leaf_centres)
-  const means = new Float32Array(3 * n);
-  const [ox, oy, oz] = h.origin;
-  let j = 0;
-  for (let leaf = 0; leaf < h.numLeaves; leaf++) {
-    const half = h.side * 2 ** -(tree.depths[leaf] + 1);
-    const x = Math.fround(ox + (2 * tree.cells[3 * leaf] + 1) * half);
-    const y = Math.fround(oy + (2 * tree.cells[3 * leaf + 1] + 1) * half);
-    const z = Math.fround(oz + (2 * tree.cells[3 * leaf + 2] + 1) * half);
-    for (let k = extra[leaf]; k >= 0; k--, j++) {
-      means[3 * j] = x;
-      means[3 * j + 1] = y;
-      means[3 * j + 2] = z;
-    }
-  }
+  const means = leafCentres(tree, extra, h, n);
   const [qScale, qOpacity, qRotation, qDc, qAc] = values.slice(2);
-  // log-scales: q / PF in float64 (Eq. 8.2)
-  const logScales = new Float32Array(3 * n);
-  for (let i = 0; i < 3 * n; i++) logScales[i] = qScale[i] / h.scalePf;
-  // opacity: alpha = (q + b) / PF clipped inside (0, 1), written back as a logit, float64 (8.2.3)
-  const opacityLogits = new Float32Array(n);
-  for (let i = 0; i < n; i++) {
-    let a = (qOpacity[i] + h.opacityBoost) / h.opacityPf;
-    a = Math.min(Math.max(a, ALPHA_EPS), 1 - ALPHA_EPS);
-    opacityLogits[i] = Math.log(a) - Math.log1p(-a);
-  }
-  // rotation: x, y, z = q / PF (renormalised past unit length), w = sqrt(1 - x^2 - y^2 - z^2) >= 0 (8.2.2)
-  const quats = new Float32Array(4 * n);
-  for (let i = 0; i < n; i++) {
-    let x = qRotation[3 * i] / h.rotationPf;
-    let y = qRotation[3 * i + 1] / h.rotationPf;
-    let z = qRotation[3 * i + 2] / h.rotationPf;
-    const n2 = x * x + y * y + z * z;
-    if (n2 > 1) {
-      const r = Math.sqrt(n2);
-      x /= r;
-      y /= r;
-      z /= r;
-    }
-    quats[4 * i] = Math.sqrt(Math.max(0, 1 - (x * x + y * y + z * z)));
-    quats[4 * i + 1] = x;
-    quats[4 * i + 2] = y;
-    quats[4 * i + 3] = z;
-  }
-  // lighting: DC = q / PF in float64 rounded to float32, AC = float32(q) / float32(PF) in float32, then the
-  // colour-space transform in float32
-  const sh = new Float32Array(3 * m * n);
-  const dc = h.dcDifferential ? dcFromDifferences(qDc, n) : qDc;
-  const acPf = Math.fround(h.acPf);
-  for (let i = 0; i < n; i++) {
-    const base = 3 * m * i;
-    for (let c = 0; c < 3; c++) sh[base + c] = dc[3 * i + c] / h.dcPf;
-    const acBase = 3 * (m - 1) * i;
-    for (let k = 0; k < 3 * (m - 1); k++) sh[base + 3 + k] = Math.fround(qAc[acBase + k]) / acPf;
-  }
-  if (h.colourSpace === 'ycocg') {
-    const f = Math.fround;
-    for (let p = 0; p < sh.length; p += 3) {
-      const y = sh[p];
-      const co = sh[p + 1];
-      const cg = sh[p + 2];
-      const tmp = f(y - cg);
-      sh[p] = tmp + co;
-      sh[p + 1] = y + cg;
-      sh[p + 2] = tmp - co;
-    }
-  }
+  const logScales = dequantizeScales(qScale, h.scalePf);
+  const opacityLogits = dequantizeOpacity(qOpacity, h.opacityPf, h.opacityBoost);
+  const quats = dequantizeRotation(qRotation, h.rotationPf, n);
+  const dc = h.dcDifferential ? dcFromDifferences(qDc, n) : Float64Array.from(qDc);
+  const sh = dequantizeLighting(dc, qAc, h, n, m);
   for (const [label, arr] of [['means', means], ['log scales', logScales], ['quats', quats],
     ['opacity logits', opacityLogits], ['sh', sh]]) {
-    for (let i = 0; i < arr.length; i++) {
-      if (!Number.isFinite(arr[i])) throw fail(`decoded ${label} are not finite`);
-    }
+    if (!allFinite(arr)) throw fail(`decoded ${label} are not finite`);
   }
   onProgress(1);
   return { header: h, numSplats: n, shDegree: h.shDegree, means, logScales, quats, opacityLogits, sh, cameras };

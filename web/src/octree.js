@@ -14,20 +14,14 @@ export const DECODE_ERRORS = {
   5: 'the octree has fewer leaves than the header says',
 };
 
-function popcount(b) {
+const POPCOUNT = new Uint8Array(256).map((_, b) => {
   let c = 0;
-  while (b) {
-    b &= b - 1;
-    c++;
-  }
+  for (let x = b; x; x &= x - 1) c++;
   return c;
-}
-
-function lowestBit(b) {
-  let k = 0;
-  while (!((b >> k) & 1)) k++;
-  return k;
-}
+});
+const popcount = (b) => POPCOUNT[b];
+/** The index of the lowest set bit of a non-zero byte. */
+const lowestBit = (b) => 31 - Math.clz32(b & -b);
 
 /** Depth-first bytes from level-order bytes: {status, occupancy} (status 0 when valid). */
 export function fromLevelOrder(lev) {

@@ -19,11 +19,11 @@ export function rawLength(count, components, width, layout) {
   return values * width + (layout & SPARSE ? Math.floor((values + 7) / 8) : 0);
 }
 
-/** The unsigned value number i of `values` stored at `width` bytes, little-endian or in byte planes. */
+/** `values` unsigned values of `width` bytes at `offset`, little-endian or in byte planes, as a Uint32Array. */
 function readValues(buf, offset, values, width, planes) {
-  const u = width === 4 ? new Uint32Array(values) : width === 2 ? new Uint16Array(values) : new Uint8Array(values);
+  const u = new Uint32Array(values);
   if (width === 1) {
-    u.set(buf.subarray(offset, offset + values));
+    for (let i = 0; i < values; i++) u[i] = buf[offset + i];
   } else if (width === 2) {
     if (planes) {
       const p1 = offset + values;
@@ -46,6 +46,40 @@ function readValues(buf, offset, values, width, planes) {
   return u;
 }
 
+const POPCOUNT = new Uint8Array(256).map((_, b) => {
+  let c = 0;
+  for (let x = b; x; x &= x - 1) c++;
+  return c;
+});
+
+/** Zigzag-decoded (v >>> 1, negated less one for odd v) values of `u`, transposed when component-major. */
+function signedValues(u, count, components, major) {
+  const out = new Int32Array(u.length);
+  if (major) {
+    for (let c = 0; c < components; c++) {
+      for (let j = 0, k = c * count; j < count; j++, k++) {
+        const v = u[k];
+        out[j * components + c] = (v >>> 1) ^ -(v & 1);
+      }
+    }
+  } else {
+    for (let i = 0; i < u.length; i++) {
+      const v = u[i];
+      out[i] = (v >>> 1) ^ -(v & 1);
+    }
+  }
+  return out;
+}
+
+function unsignedValues(u, count, components, major) {
+  if (!major) return u;
+  const out = new Uint32Array(u.length);
+  for (let c = 0; c < components; c++) {
+    for (let j = 0, k = c * count; j < count; j++, k++) out[j * components + c] = u[k];
+  }
+  return out;
+}
+
 /**
  * Inverse of the encoder's pack: the values in splat-major order (value of splat j, component c at
  * j*components + c), as an Int32Array when `signed` (zigzag undone), else a Uint32Array. `raw` has exactly
@@ -60,13 +94,7 @@ export function unpack(raw, count, components, width, layout, signed) {
     const pad = 8 * maskBytes - values;
     if (pad && raw[maskBytes - 1] & ((1 << pad) - 1)) throw new Error('sparse mask has bits set past its end');
     let k = 0;
-    for (let i = 0; i < maskBytes; i++) {
-      let b = raw[i];
-      while (b) {
-        b &= b - 1;
-        k++;
-      }
-    }
+    for (let i = 0; i < maskBytes; i++) k += POPCOUNT[raw[i]];
     const end = maskBytes + k * width;
     for (let i = end; i < raw.length; i++) {
       if (raw[i]) throw new Error('sparse stream has non-zero bytes after its values');
@@ -75,7 +103,7 @@ export function unpack(raw, count, components, width, layout, signed) {
     for (let i = 0; i < k; i++) {
       if (nonzero[i] === 0) throw new Error('sparse stream marks a zero value as non-zero');
     }
-    u = width === 4 ? new Uint32Array(values) : width === 2 ? new Uint16Array(values) : new Uint8Array(values);
+    u = new Uint32Array(values);
     let next = 0;
     for (let i = 0; i < maskBytes; i++) {
       const b = raw[i];
@@ -87,14 +115,6 @@ export function unpack(raw, count, components, width, layout, signed) {
   } else {
     u = readValues(raw, 0, values, width, planes);
   }
-  const out = signed ? new Int32Array(values) : new Uint32Array(values);
   const major = (layout & COMPONENT_MAJOR) !== 0 && components > 1;
-  for (let c = 0; c < components; c++) {
-    for (let j = 0; j < count; j++) {
-      const v = u[major ? c * count + j : j * components + c];
-      // zigzag: v >>> 1, negated and less one when v is odd
-      out[j * components + c] = signed ? (v & 1 ? -((v - 1) / 2) - 1 : v / 2) : v;
-    }
-  }
-  return out;
+  return signed ? signedValues(u, count, components, major) : unsignedValues(u, count, components, major);
 }

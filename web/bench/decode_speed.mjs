@@ -1,0 +1,15 @@
+// node bench/decode_speed.mjs FILE REPEATS: time the JavaScript decoder (one thread) on FILE, REPEATS times after
+// one warm-up, and print one JSON line {numSplats, bytes, seconds: [...]}.
+import { readFileSync } from 'node:fs';
+import { decode } from '../src/decode.js';
+
+const [file, repeats] = process.argv.slice(2);
+const bytes = new Uint8Array(readFileSync(file));
+const scene = decode(bytes, file);
+const seconds = [];
+for (let i = 0; i < Number(repeats); i++) {
+  const start = process.hrtime.bigint();
+  decode(bytes, file);
+  seconds.push(Number(process.hrtime.bigint() - start) / 1e9);
+}
+process.stdout.write(JSON.stringify({ numSplats: scene.numSplats, bytes: bytes.length, seconds }) + '\n');
