@@ -15,24 +15,17 @@ function pack(scene) {
   const capacity = Math.max(TEX_WIDTH, Math.ceil(n / TEX_WIDTH) * TEX_WIDTH);
   const packedArray = new Uint32Array(4 * capacity);
   const { means, logScales, quats, opacityLogits, sh } = scene;
-  // the largest AC magnitude of each band sets Spark's SH range (its default, 1, would clip)
-  const bandMax = [0, 0, 0];
-  const bands = [[1, 4], [4, 9], [9, 16]];
-  for (let j = 0; j < n; j++) {
-    const s = 3 * m * j;
-    for (let b = 0; b < 3; b++) {
-      const [lo, hi] = bands[b];
-      for (let k = 3 * lo; k < 3 * Math.min(hi, m); k++) bandMax[b] = Math.max(bandMax[b], Math.abs(sh[s + k]));
-    }
-  }
-  const encoding = { sh1Max: bandMax[0] || 1, sh2Max: bandMax[1] || 1, sh3Max: bandMax[2] || 1 };
+  // Spark's default encoding: base colour 8 bits in [0, 1], SH coefficients clipped to [-1, 1] (7, 8 and 6 bits for
+  // degrees 1, 2, 3). Ranges fitted to the data and given to PackedSplats were not applied when rendering (Spark
+  // 2.4.0, as used here): the browser test's PSNR against our renderer fell from 32 dB to 20-28 dB with them.
+  const encoding = {};
   for (let j = 0; j < n; j++) {
     const s = 3 * m * j;
     setPackedSplat(packedArray, j, means[3 * j], means[3 * j + 1], means[3 * j + 2],
       Math.exp(logScales[3 * j]), Math.exp(logScales[3 * j + 1]), Math.exp(logScales[3 * j + 2]),
       quats[4 * j + 1], quats[4 * j + 2], quats[4 * j + 3], quats[4 * j],
       1 / (1 + Math.exp(-opacityLogits[j])),
-      0.5 + C0 * sh[s], 0.5 + C0 * sh[s + 1], 0.5 + C0 * sh[s + 2]);
+      0.5 + C0 * sh[s], 0.5 + C0 * sh[s + 1], 0.5 + C0 * sh[s + 2], encoding);
   }
   const extra = {};
   const encoders = [[1, 'sh1', 2, utils.encodeSh1Rgb, 9], [2, 'sh2', 4, utils.encodeSh2Rgb, 15],
