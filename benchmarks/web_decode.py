@@ -56,12 +56,33 @@ def time_node(path: Path, repeats: int) -> tuple[int, float]:
     return r["numSplats"], statistics.median(r["seconds"])
 
 
+def time_page(path: Path, tmp: Path) -> float:
+    """Milliseconds from navigation to the page's first frame of the scene (``web/test/screenshot.mjs``), the page
+    and file served by ``splatpress view``'s server on localhost."""
+    import threading
+
+    from splatpress.view import make_server
+
+    server = make_server(path, port=0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        out = subprocess.run(["node", str(ROOT / "web" / "test" / "screenshot.mjs"),
+                              f"http://127.0.0.1:{server.server_address[1]}/", str(tmp / "page.png"), "800", "600"],
+                             capture_output=True, text=True, check=True).stdout
+    finally:
+        server.shutdown()
+        server.server_close()
+    return float(json.loads(out.strip().splitlines()[-1])["navigationToReadyMs"])
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--files", nargs="*", default=[], help=".splatpress files to time (default: a generated one)")
     parser.add_argument("--splats", type=int, default=200_000, help="splats of the generated scene")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--smoke", action="store_true", help="a tiny generated scene, one repeat (seconds)")
+    parser.add_argument("--page", action="store_true",
+                        help="also time the viewer page in headless Chromium (navigation to first frame)")
     args = parser.parse_args()
     if args.smoke:
         args.files, args.splats, args.repeats = [], 2_000, 1
@@ -77,14 +98,19 @@ def main() -> int:
             py = time_python(data, args.repeats)
             n, js = time_node(path, args.repeats)
             name = path.name if path.parent == Path(tmp) else relative(path)
-            rows.append({"file": name, "splats": n, "bytes": len(data), "python_s": py, "node_s": js,
-                         "node_splats_per_s": n / js, "python_splats_per_s": n / py, "node_over_python": py / js})
+            row = {"file": name, "splats": n, "bytes": len(data), "python_s": py, "node_s": js,
+                   "node_splats_per_s": n / js, "python_splats_per_s": n / py, "node_over_python": py / js}
+            if args.page:
+                row["page_interactive_ms"] = time_page(path, Path(tmp))
+                print(f"{name}: page interactive {row['page_interactive_ms']:.0f} ms after navigation")
+            rows.append(row)
             print(f"{name}: {n:,} splats, {len(data):,} bytes: node {js * 1e3:.1f} ms ({n / js / 1e6:.2f} M splats/s), "
                   f"python {py * 1e3:.1f} ms ({n / py / 1e6:.2f} M splats/s), node {py / js:.2f}x python")
-    lines = ["| file | splats | bytes | node (M splats/s) | python (M splats/s) | node / python |",
-             "| --- | ---: | ---: | ---: | ---: | ---: |"]
+    lines = ["| file | splats | bytes | node (M splats/s) | python (M splats/s) | node / python | page (ms) |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
     lines += [f"| {r['file']} | {r['splats']:,} | {r['bytes']:,} | {r['node_splats_per_s'] / 1e6:.2f} | "
-              f"{r['python_splats_per_s'] / 1e6:.2f} | {r['node_over_python']:.2f} |" for r in rows]
+              f"{r['python_splats_per_s'] / 1e6:.2f} | {r['node_over_python']:.2f} | "
+              f"{r.get('page_interactive_ms', float('nan')):.0f} |" for r in rows]
     path = write_results("web_decode", {"repeats": args.repeats, "rows": rows}, "\n".join(lines) + "\n",
                          smoke=args.smoke)
     print(f"results: {relative(path)}")

@@ -228,6 +228,8 @@ def test_page_renders_the_example_like_our_renderer(node: str, chromium: Path, e
         server.shutdown()
         server.server_close()
     assert info["numSplats"] == codec.read_header(data).num_splats and info["fileSize"] == len(data)
+    assert info["cameras"] == len(cameras) and info["cameraName"].startswith(f"camera 1/{len(cameras)}: {cam.name}")
+    assert info["cameraNameAfterNext"].startswith(f"camera 2/{len(cameras)}: {cameras[1].name}")
     page = np.asarray(Image.open(shot).convert("RGB"), dtype=np.float64) / 255.0
     ours = np.clip(render(codec.decode(data), cam).rgb, 0.0, 1.0)
     assert page.shape == ours.shape
@@ -259,3 +261,24 @@ def test_exported_folder_shows_the_scene(node: str, chromium: Path, example: Pat
         server.shutdown()
         server.server_close()
     assert info["state"] == "ready" and info["numSplats"] == codec.read_header(example.read_bytes()).num_splats
+
+
+@pytest.mark.parametrize("splats", [0, 300])
+def test_page_frames_a_file_without_cameras(node: str, chromium: Path, tmp_path: Path, splats: int) -> None:
+    """A file that carries no cameras (and one with no splats at all) opens at a framing camera."""
+    from conftest import make_scene
+
+    from splatpress.view import make_server
+
+    path = tmp_path / "plain.splatpress"
+    path.write_bytes(codec.encode(make_scene(3, n=splats, degree=1)))
+    server = make_server(path, port=0)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        info = _screenshot(node, f"http://127.0.0.1:{server.server_address[1]}/", tmp_path / "plain.png", 320, 240)
+    finally:
+        server.shutdown()
+        server.server_close()
+    assert info["state"] == "ready" and info["numSplats"] == splats and info["cameras"] == 1
+    assert info["cameraName"] == "camera 1/1: framing"

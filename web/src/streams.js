@@ -106,11 +106,8 @@ export function unpack(raw, count, components, width, layout, signed) {
     u = new Uint32Array(values);
     let next = 0;
     for (let i = 0; i < maskBytes; i++) {
-      const b = raw[i];
-      if (!b) continue;
-      for (let bit = 0; bit < 8; bit++) {
-        if (b & (0x80 >> bit)) u[8 * i + bit] = nonzero[next++];
-      }
+      // set bits from the most significant (value 8i) down
+      for (let b = raw[i]; b; b &= ~(0x80 >>> (Math.clz32(b) - 24))) u[8 * i + Math.clz32(b) - 24] = nonzero[next++];
     }
   } else {
     u = readValues(raw, 0, values, width, planes);

@@ -34,6 +34,10 @@ try {
   const canvas = await page.$('canvas');
   await canvas.screenshot({ path: out });
   delete info.useCamera;
+  // step to the next carried camera with the keyboard, as a person would
+  info.cameraName = await page.$eval('#camera-name', (e) => e.textContent);
+  await page.keyboard.press(']');
+  info.cameraNameAfterNext = await page.$eval('#camera-name', (e) => e.textContent);
   process.stdout.write(JSON.stringify({ ...info, wallMs, messages }) + '\n');
 } finally {
   await browser.close();
