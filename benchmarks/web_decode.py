@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -39,21 +40,24 @@ def generated_scene(n: int, seed: int = 0) -> GaussianScene:
                          rng.normal(0, 2, size=n), sh)
 
 
-def time_python(data: bytes, repeats: int) -> float:
+def time_python(data: bytes, repeats: int) -> tuple[float, float]:
+    """Median wall and CPU seconds of the Python decoder."""
     codec.decode(data)
-    runs = []
+    runs, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         codec.decode(data)
         runs.append(time.perf_counter() - start)
-    return statistics.median(runs)
+        cpu.append(time.process_time() - start_cpu)
+    return statistics.median(runs), statistics.median(cpu)
 
 
-def time_node(path: Path, repeats: int) -> tuple[int, float]:
+def time_node(path: Path, repeats: int) -> tuple[int, float, float]:
+    """Splats, median wall and CPU seconds of the JavaScript decoder in Node."""
     out = subprocess.run(["node", str(ROOT / "web" / "bench" / "decode_speed.mjs"), str(path), str(repeats)],
                          capture_output=True, text=True, check=True).stdout
     r = json.loads(out.strip().splitlines()[-1])
-    return r["numSplats"], statistics.median(r["seconds"])
+    return r["numSplats"], statistics.median(r["seconds"]), statistics.median(r["cpuSeconds"])
 
 
 def time_page(path: Path, tmp: Path) -> float:
@@ -88,29 +92,36 @@ def main() -> int:
         args.files, args.splats, args.repeats = [], 2_000, 1
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        files = [Path(f) for f in args.files]
+        files = [Path(f).expanduser() for f in args.files]
         if not files:
             path = Path(tmp) / f"generated_{args.splats}.splatpress"
             path.write_bytes(codec.encode(generated_scene(args.splats)))
             files = [path]
         for path in files:
             data = path.read_bytes()
-            py = time_python(data, args.repeats)
-            n, js = time_node(path, args.repeats)
+            py, py_cpu = time_python(data, args.repeats)
+            n, js, js_cpu = time_node(path, args.repeats)
             name = path.name if path.parent == Path(tmp) else relative(path)
             row = {"file": name, "splats": n, "bytes": len(data), "python_s": py, "node_s": js,
-                   "node_splats_per_s": n / js, "python_splats_per_s": n / py, "node_over_python": py / js}
+                   "node_splats_per_s": n / js, "python_splats_per_s": n / py, "node_over_python": py / js,
+                   "python_cpu_s": py_cpu, "node_cpu_s": js_cpu, "node_cpu_splats_per_s": n / js_cpu,
+                   "load_average": os.getloadavg()[0]}
             if args.page:
                 row["page_interactive_ms"] = time_page(path, Path(tmp))
                 print(f"{name}: page interactive {row['page_interactive_ms']:.0f} ms after navigation")
             rows.append(row)
-            print(f"{name}: {n:,} splats, {len(data):,} bytes: node {js * 1e3:.1f} ms ({n / js / 1e6:.2f} M splats/s), "
-                  f"python {py * 1e3:.1f} ms ({n / py / 1e6:.2f} M splats/s), node {py / js:.2f}x python")
-    lines = ["| file | splats | bytes | node (M splats/s) | python (M splats/s) | node / python | page (ms) |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+            print(f"{name}: {n:,} splats, {len(data):,} bytes: node {js * 1e3:.1f} ms ({n / js / 1e6:.2f} M splats/s),"
+                  f" python {py * 1e3:.1f} ms ({n / py / 1e6:.2f} M splats/s), node {py / js:.2f}x python; CPU time: "
+                  f"node "
+                  f"{js_cpu * 1e3:.1f} ms ({n / js_cpu / 1e6:.2f} M splats/s), python {py_cpu * 1e3:.1f} ms; load "
+                  f"average {os.getloadavg()[0]:.1f}")
+    lines = ["| file | splats | bytes | node (M splats/s) | node, CPU time (M splats/s) | python (M splats/s) | "
+             "node / python | page (ms) | load average |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     lines += [f"| {r['file']} | {r['splats']:,} | {r['bytes']:,} | {r['node_splats_per_s'] / 1e6:.2f} | "
+              f"{r['node_cpu_splats_per_s'] / 1e6:.2f} | "
               f"{r['python_splats_per_s'] / 1e6:.2f} | {r['node_over_python']:.2f} | "
-              f"{r.get('page_interactive_ms', float('nan')):.0f} |" for r in rows]
+              f"{r.get('page_interactive_ms', float('nan')):.0f} | {r['load_average']:.1f} |" for r in rows]
     path = write_results("web_decode", {"repeats": args.repeats, "rows": rows}, "\n".join(lines) + "\n",
                          smoke=args.smoke)
     print(f"results: {relative(path)}")
