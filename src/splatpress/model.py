@@ -4,24 +4,28 @@ from __future__ import annotations
 
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from splatpress.cameras import Camera
 from splatpress.errors import InputError
-from splatpress.scene import GaussianScene, read_ply
+from splatpress.scene import GaussianScene, read_ply_contents
 
 _ITERATION = re.compile(r"^iteration_(\d+)$")
 
 
 @dataclass
 class Model:
-    """A loaded scene, the ply it came from, and the cameras of ``cameras.json`` when the folder has one."""
+    """A loaded scene, the ply it came from, and the cameras of ``cameras.json`` when the folder has one.
+
+    ``notes`` are one-line remarks on what the reader left out (dropped splats, ignored properties), for the user.
+    """
 
     scene: GaussianScene
     ply_path: Path
     cameras: list[Camera] | None
     iteration: int | None
+    notes: list[str] = field(default_factory=list)
 
 
 def find_ply(model: str | os.PathLike[str]) -> tuple[Path, int | None]:
@@ -46,17 +50,23 @@ def find_ply(model: str | os.PathLike[str]) -> tuple[Path, int | None]:
     raise InputError(f"{path}: no point_cloud/iteration_*/point_cloud.ply or point_cloud.ply in the model folder")
 
 
-def load_model(model: str | os.PathLike[str]) -> Model:
-    """Load a model folder (scene of the highest iteration plus ``cameras.json`` if present) or a bare ply."""
+def load_model(model: str | os.PathLike[str] | Model, drop_invalid: bool = False) -> Model:
+    """Load a model folder (scene of the highest iteration plus ``cameras.json`` if present) or a bare ply.
+
+    A :class:`Model` already loaded is returned as it is. ``drop_invalid``: see
+    :func:`splatpress.scene.read_ply_contents`.
+    """
     from splatpress.camera_io import read_cameras_json
 
+    if isinstance(model, Model):
+        return model
     ply, iteration = find_ply(model)
-    scene = read_ply(ply)
+    contents = read_ply_contents(ply, drop_invalid=drop_invalid)
     cameras = None
     folder = Path(model) if Path(model).is_dir() else None
     if folder is not None and (folder / "cameras.json").is_file():
         cameras = read_cameras_json(folder / "cameras.json")
-    return Model(scene, ply, cameras, iteration)
+    return Model(contents.scene, ply, cameras, iteration, contents.notes(ply))
 
 
 DEFAULT_ITERATION = 30000
@@ -66,19 +76,20 @@ def write_model(scene: GaussianScene, output: str | os.PathLike[str], cameras: l
                 iteration: int | None = None) -> Path:
     """Write ``scene`` as a ``.ply`` (``output`` ending in ``.ply``) or as an INRIA model folder
     (``point_cloud/iteration_N/point_cloud.ply``, ``cfg_args`` and, given cameras, ``cameras.json``).
-    Returns the ply's path."""
+    A folder is written whole or not at all (:func:`splatpress.fileio.atomic_folder`). Returns the ply's path."""
     from splatpress.camera_io import write_cameras_json
-    from splatpress.fileio import atomic_write
+    from splatpress.fileio import atomic_folder, atomic_write
     from splatpress.scene import write_ply
 
     out = Path(output)
     if out.suffix.lower() == ".ply":
         write_ply(scene, out)
         return out
-    ply = out / "point_cloud" / f"iteration_{DEFAULT_ITERATION if iteration is None else iteration}" / "point_cloud.ply"
-    write_ply(scene, ply)
-    if cameras:
-        write_cameras_json(cameras, out / "cameras.json")
-    with atomic_write(out / "cfg_args") as handle:
-        handle.write(f"Namespace(sh_degree={scene.sh_degree}, white_background=False)".encode())
-    return ply
+    relative = Path("point_cloud") / f"iteration_{DEFAULT_ITERATION if iteration is None else iteration}"
+    with atomic_folder(out) as stage:
+        write_ply(scene, stage / relative / "point_cloud.ply")
+        if cameras:
+            write_cameras_json(cameras, stage / "cameras.json")
+        with atomic_write(stage / "cfg_args") as handle:
+            handle.write(f"Namespace(sh_degree={scene.sh_degree}, white_background=False)".encode())
+    return out / relative / "point_cloud.ply"
