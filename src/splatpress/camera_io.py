@@ -16,8 +16,9 @@ Formats
     :func:`write_cameras_json` adds ``"cx"``/``"cy"`` keys only for a camera whose principal point is
     off-centre (readers that look keys up by name ignore them), so such cameras survive a round trip too.
 COLMAP (``cameras.bin``/``images.bin``/``points3D.bin`` or the ``.txt`` twins)
-    The layout of COLMAP's ``read_write_model.py``, little-endian. Only ``PINHOLE`` and ``SIMPLE_PINHOLE``
-    cameras are accepted; distorted models must be undistorted first (``colmap image_undistorter``).
+    The layout of COLMAP's ``read_write_model.py``, little-endian. ``PINHOLE`` and ``SIMPLE_PINHOLE`` cameras
+    are accepted, and ``SIMPLE_RADIAL``/``RADIAL``/``OPENCV``/``FULL_OPENCV`` with all distortion coefficients
+    zero; distorted models must be undistorted first (``colmap image_undistorter``).
     ``qvec`` = (w, x, y, z) and ``tvec`` are world → camera.
 NeRF / instant-ngp / nerfstudio ``transforms*.json``
     ``transform_matrix`` is camera → world in OpenGL camera axes (y up, z backward); the y and z camera axes
@@ -436,22 +437,41 @@ def _model_file(sparse_dir: PathLike, stem: str) -> Path:
     raise _fail(directory, f"no COLMAP {stem}.bin or {stem}.txt")
 
 
+# Pinhole-family COLMAP models: the index of the first distortion parameter (those after it must be zero, which
+# makes the model an undistorted pinhole). Fisheye models are not pinholes even with zero coefficients.
+_PINHOLE_FAMILY = {"SIMPLE_PINHOLE": 3, "PINHOLE": 4, "SIMPLE_RADIAL": 3, "RADIAL": 3, "OPENCV": 4,
+                   "FULL_OPENCV": 4}
+_UNDISTORT = ("undistort the images first (`colmap image_undistorter --image_path IMAGES --input_path SPARSE "
+              "--output_path OUT --output_type COLMAP`) and pass its output folder as the source")
+
+
 def _intrinsics(path: Path, camera_id: int, model: str, width: int, height: int,
                 params: Sequence[float]) -> tuple[int, int, float, float, float, float]:
-    """(width, height, fx, fy, cx, cy) of a COLMAP camera; distorted models are rejected."""
-    if model not in ("PINHOLE", "SIMPLE_PINHOLE"):
-        raise _fail(path, f"camera {camera_id} uses the distorted {model} model; only PINHOLE and "
-                          "SIMPLE_PINHOLE are supported: undistort the images first (e.g. with "
-                          "`colmap image_undistorter`)")
+    """(width, height, fx, fy, cx, cy) of a COLMAP camera.
+
+    PINHOLE and SIMPLE_PINHOLE are read as they are; SIMPLE_RADIAL, RADIAL, OPENCV and FULL_OPENCV only when all
+    their distortion coefficients are zero (they are then the same pinhole, as a ``transforms.json`` with
+    ``camera_model`` OPENCV and zero coefficients is). Anything else is refused naming the model: the renderer is a
+    pinhole camera, and distorted photos must be undistorted first.
+    """
+    if model not in _PINHOLE_FAMILY:
+        raise _fail(path, f"camera {camera_id} uses the {model} camera model, which is not a pinhole camera; "
+                          f"only PINHOLE and SIMPLE_PINHOLE (or a model with zero distortion) are supported: "
+                          f"{_UNDISTORT}")
     if not all(math.isfinite(p) for p in params):
         raise _fail(path, f"camera {camera_id} has non-finite parameters")
+    distortion = list(params[_PINHOLE_FAMILY[model]:])
+    if any(distortion):
+        raise _fail(path, f"camera {camera_id} uses the {model} camera model with distortion "
+                          f"({', '.join(f'{v:g}' for v in distortion)}); only PINHOLE and SIMPLE_PINHOLE are "
+                          f"supported: {_UNDISTORT}")
     if width <= 0 or height <= 0:
         raise _fail(path, f"camera {camera_id} has an invalid size {width}×{height}")
-    if model == "SIMPLE_PINHOLE":
-        f, cx, cy = params
+    if _PINHOLE_FAMILY[model] == 3:
+        f, cx, cy = params[:3]
         fx = fy = f
     else:
-        fx, fy, cx, cy = params
+        fx, fy, cx, cy = params[:4]
     if fx <= 0 or fy <= 0:
         raise _fail(path, f"camera {camera_id} has non-positive focal lengths fx={fx}, fy={fy}")
     return width, height, fx, fy, cx, cy

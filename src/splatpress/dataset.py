@@ -189,7 +189,10 @@ def _load_view(camera: Camera, resolution: int, load_images: bool) -> View:
         with Image.open(path) as handle:
             width, height = handle.size
             _check_aspect(path, camera, width, height)
-            size = target_size(width, height, resolution)
+            try:
+                size = target_size(width, height, resolution)
+            except SplatpressError as error:
+                raise InputError(f"{path}: {error}") from None
             if not load_images:
                 return View(camera.resized(*size), None)
             rgb = _composite_rgb(handle)
@@ -201,6 +204,25 @@ def _load_view(camera: Camera, resolution: int, load_images: bool) -> View:
     except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as error:
         raise InputError(f"{path}: cannot read image ({' '.join(str(error).split())})") from None
     return View(camera.resized(*size), pixels)
+
+
+def _listing_file(source: Source, index: int) -> Path:
+    """The file that lists the images of ``source`` (COLMAP's images.bin/txt, or the index-th json)."""
+    if source.kind == "colmap":
+        sparse = source.files[0]
+        return next((sparse / f"images{s}" for s in (".bin", ".txt") if (sparse / f"images{s}").is_file()),
+                    sparse / "images.bin")
+    return source.files[min(index, len(source.files) - 1)]
+
+
+def _check_images_exist(source: Source, listed: Sequence[Sequence[Camera]]) -> None:
+    """Refuse, before decoding any image, a source that names images it does not have, saying how many."""
+    for index, cameras in enumerate(listed):
+        missing = [c.image_path for c in cameras if c.image_path is not None and not c.image_path.is_file()]
+        if missing:
+            shown = ", ".join(p.name for p in missing[:3]) + (", …" if len(missing) > 3 else "")
+            raise InputError(f"{missing[0]}: image not found (listed in {_listing_file(source, index)}; "
+                             f"{len(missing)} of its {len(cameras)} images are missing: {shown})")
 
 
 def _load_views(cameras: Sequence[Camera], resolution: int, load_images: bool, workers: int) -> list[View]:
@@ -229,24 +251,30 @@ def load_dataset(
     image folder works), then to the loaded resolution. Images are resized with Pillow's
     ``Image.Resampling.BICUBIC`` (the default filter of the reference's ``image.resize``). With
     ``load_images`` false no pixels are decoded: ``View.image`` is ``None``, sizes come from the image
-    headers, or from the camera files where an image is absent. A missing or unreadable image is an
-    ``InputError`` naming it when ``load_images`` is true.
+    headers, or from the camera files where an image is absent. When ``load_images`` is true, images the
+    source lists but lacks are an ``InputError`` naming the first, the listing file, how many are missing and
+    the first few, before any image is decoded; an unreadable image is one naming it.
     """
     _check_resolution(resolution)
     src = source if isinstance(source, Source) else detect_source(source, images)
     if src.kind == "colmap":
         assert src.images_dir is not None
         cameras = read_colmap(src.files[0], src.images_dir)
+        listed = [cameras]
         train_cams, test_cams = llff_split(cameras) if eval_split else (cameras, [])
     elif src.kind == "transforms":
         cameras = read_transforms_json(src.files[0])
         cameras.sort(key=lambda camera: (camera.name, str(camera.image_path)))
+        listed = [cameras]
         train_cams, test_cams = llff_split(cameras) if eval_split else (cameras, [])
     else:
         train_cams = read_transforms_json(src.files[0])
         test_cams = read_transforms_json(src.files[1])
+        listed = [train_cams, test_cams]
         if not eval_split:
             train_cams, test_cams = train_cams + test_cams, []
+    if load_images:
+        _check_images_exist(src, listed)
     if workers is None:
         workers = min(8, os.cpu_count() or 1)
     views = _load_views(train_cams + test_cams, resolution, load_images, workers)

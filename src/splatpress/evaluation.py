@@ -92,11 +92,27 @@ def image_stem(name: str) -> str:
 
 def render_to_dir(scene: GaussianScene, cameras: list[Camera], out_dir: str | os.PathLike[str],
                   progress: bool = True) -> list[Path]:
-    """Render every camera to ``out_dir/<name without extension>.png``."""
+    """Render every camera to ``out_dir/<name without extension>.png``, all or none
+    (:func:`splatpress.fileio.atomic_folder`).
+
+    A camera name that is not a plain file name (a path separator, ``..``) or that two cameras share is refused
+    before anything is rendered: it would write outside ``out_dir`` or overwrite another view.
+    """
+    from splatpress.errors import InputError
+    from splatpress.fileio import atomic_folder
+
     out = Path(out_dir)
-    paths = []
-    for cam in tqdm(cameras, desc="render", unit="view", disable=not progress):
-        path = out / f"{image_stem(cam.name)}.png"
-        save_png(render(scene, cam).rgb, path)
-        paths.append(path)
-    return paths
+    names: dict[str, str] = {}
+    for cam in cameras:
+        stem = image_stem(cam.name)
+        if not stem or stem in (".", "..") or "/" in stem or "\\" in stem or os.sep in stem:
+            raise InputError(f"{out}: camera name {cam.name!r} is not a plain file name; cannot render it to "
+                             f"{out}")
+        if stem in names:
+            raise InputError(f"{out}: cameras {names[stem]!r} and {cam.name!r} would both be rendered to "
+                             f"{stem}.png")
+        names[stem] = cam.name
+    with atomic_folder(out) as stage:
+        for cam in tqdm(cameras, desc="render", unit="view", disable=not progress):
+            save_png(render(scene, cam).rgb, stage / f"{image_stem(cam.name)}.png")
+    return [out / f"{image_stem(cam.name)}.png" for cam in cameras]
