@@ -30,24 +30,40 @@ def _write_json(data: dict, path: str) -> None:
     atomic_write_bytes(path, (json.dumps(data, indent=2) + "\n").encode())
 
 
+def _load_model(args: argparse.Namespace):
+    """The model of ``-m``, with ``--drop-invalid``; what the reader left out is noted on stderr."""
+    from splatpress.model import load_model
+
+    model = load_model(args.model, drop_invalid=args.drop_invalid)
+    for note in model.notes:
+        print(f"splatpress: note: {note}", file=sys.stderr)
+    return model
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     from splatpress.codec.files import describe, is_compressed_file
     from splatpress.model import find_ply
-    from splatpress.scene import read_ply
+    from splatpress.scene import read_ply_contents
 
     if is_compressed_file(args.file):
         print(describe(args.file))
         return 0
     ply, _ = find_ply(args.file)
-    scene = read_ply(ply)
+    contents = read_ply_contents(ply, drop_invalid=True)  # describe a file with invalid splats, do not refuse it
+    scene = contents.scene
     lo, hi = scene.bounds()
     size = ply.stat().st_size
     print(f"file            {ply}")
-    print(f"splats          {scene.num_splats:,}")
+    print(f"splats          {contents.total:,}")
+    if contents.invalid:
+        print(f"invalid splats  {contents.invalid:,} ({contents.invalid_text()}); left out below; other "
+              "commands refuse the file unless --drop-invalid")
+    if contents.ignored_properties:
+        print(f"ignored         {', '.join(contents.ignored_properties)} (not used, not carried to outputs)")
     print(f"sh degree       {scene.sh_degree}")
     print(f"bounding box    min ({lo[0]:.4g}, {lo[1]:.4g}, {lo[2]:.4g})  max ({hi[0]:.4g}, {hi[1]:.4g}, {hi[2]:.4g})")
     print(f"file size       {size:,} bytes")
-    print(f"bytes per splat {size / scene.num_splats:.1f}")
+    print(f"bytes per splat {size / contents.total:.1f}")
     return 0
 
 
@@ -79,9 +95,8 @@ def _cameras_for(args: argparse.Namespace, model, need_images: bool):
 
 def cmd_render(args: argparse.Namespace) -> int:
     from splatpress.evaluation import render_to_dir
-    from splatpress.model import load_model
 
-    model = load_model(args.model)
+    model = _load_model(args)
     views = _cameras_for(args, model, need_images=False)
     start = time.perf_counter()
     paths = render_to_dir(model.scene, [v.camera for v in views], args.output, progress=not args.quiet)
@@ -92,9 +107,8 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from splatpress.evaluation import evaluate_scene
-    from splatpress.model import load_model
 
-    model = load_model(args.model)
+    model = _load_model(args)
     views = _cameras_for(args, model, need_images=True)
     if args.compressed:
         return _evaluate_compressed(args, model, views)
@@ -173,7 +187,7 @@ def cmd_compress(args: argparse.Namespace) -> int:
     if args.no_cull and args.no_compact:
         from splatpress.codec.files import compress_model
 
-        encoded = compress_model(args.model, args.output, carry_cameras=not args.no_cameras)
+        encoded = compress_model(_load_model(args), args.output, carry_cameras=not args.no_cameras)
         n = encoded.header.num_splats
         print(f"compressed {n:,} splats to {args.output}: {len(encoded.data):,} bytes "
               f"({len(encoded.data) / max(n, 1):.2f} bytes per splat)")
@@ -188,7 +202,7 @@ def cmd_compress(args: argparse.Namespace) -> int:
                                    dmse_max=args.dmse_max, lam=args.lam, alpha=args.alpha)
     except ValueError as exc:
         raise SplatpressError(str(exc)) from None
-    encoded, report = compress_full(args.model, args.output, source=args.source, resolution=args.resolution,
+    encoded, report = compress_full(_load_model(args), args.output, source=args.source, resolution=args.resolution,
                                     settings=settings, progress=not args.quiet, carry_cameras=not args.no_cameras)
     print(f"references: {report.references}; PSNR on {report.evaluation}")
     print(f"{'step':<42} {'time s':>8} {'splats':>10} {'file bytes':>12} {'saved':>11} {'PSNR':>8} {'dB lost':>8}")
@@ -231,7 +245,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_cull(args: argparse.Namespace) -> int:
     from splatpress.pipeline import cull_model
 
-    result = cull_model(args.model, args.output, source=args.source, resolution=args.resolution,
+    result = cull_model(_load_model(args), args.output, source=args.source, resolution=args.resolution,
                         iterations=args.iterations, dmse_max=args.dmse_max, design=args.design,
                         exact=not args.thesis_formula, verify=not args.no_verify,
                         objective="pooled" if args.pooled else "views", compensate=not args.no_compensate,
@@ -277,7 +291,7 @@ def _print_sh_report(report, ply) -> None:
 def cmd_compact(args: argparse.Namespace) -> int:
     from splatpress.sh_pipeline import compact_model
 
-    report, ply = compact_model(args.model, args.output, source=args.source, resolution=args.resolution,
+    report, ply = compact_model(_load_model(args), args.output, source=args.source, resolution=args.resolution,
                                 lam=args.lam, alpha=args.alpha, progress=not args.quiet)
     _print_sh_report(report, ply)
     if args.json:
@@ -288,7 +302,7 @@ def cmd_compact(args: argparse.Namespace) -> int:
 def cmd_sh(args: argparse.Namespace) -> int:
     from splatpress.sh_pipeline import change_degree_model
 
-    report, ply = change_degree_model(args.model, args.output, args.degree, source=args.source,
+    report, ply = change_degree_model(_load_model(args), args.output, args.degree, source=args.source,
                                       resolution=args.resolution, lam=args.lam, alpha=args.alpha,
                                       truncate=args.truncate, progress=not args.quiet)
     _print_sh_report(report, ply)
@@ -313,6 +327,11 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     sub = parser.add_subparsers(dest="command", required=True)
 
+    scene_input = argparse.ArgumentParser(add_help=False)
+    scene_input.add_argument("--drop-invalid", action="store_true",
+                             help="leave out splats with NaN or Inf values or a zero-length rotation (and say how "
+                                  "many) instead of refusing the ply")
+
     p = sub.add_parser("info", parents=[common], help="describe a scene")
     p.add_argument("file", help="a point_cloud.ply, an INRIA model folder or a .splatpress file")
     p.set_defaults(func=cmd_info)
@@ -325,12 +344,12 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--split", choices=["train", "test", "all"], default=default_split,
                        help="which views of the source (every 8th image is a test view)")
 
-    p = sub.add_parser("render", parents=[common], help="render a model's views to PNG")
+    p = sub.add_parser("render", parents=[common, scene_input], help="render a model's views to PNG")
     views_args(p, "all")
     p.add_argument("-o", "--output", required=True, help="output folder")
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("evaluate", parents=[common], help="PSNR / SSIM / LPIPS against the source images")
+    p = sub.add_parser("evaluate", parents=[common, scene_input], help="PSNR / SSIM / LPIPS against the source images")
     views_args(p, "test")
     p.add_argument("--json", help="write the report as JSON")
     p.add_argument("--no-lpips", action="store_true", help="skip LPIPS")
@@ -340,7 +359,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compress-report", help="the compress --report JSON, for the runtime column")
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("compress", parents=[common], help="compress a model to a .splatpress file")
+    p = sub.add_parser("compress", parents=[common, scene_input], help="compress a model to a .splatpress file")
     p.add_argument("-m", "--model", required=True, help="INRIA model folder or a .ply")
     p.add_argument("-o", "--output", required=True, help="output file (.splatpress)")
     p.add_argument("-s", "--source", help="training data; without it the model's own renders are the reference")
@@ -379,7 +398,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="random seed (initialisation, view order, splits)")
     p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("cull", parents=[common], help="remove the splats that matter least (thesis chapter 6)")
+    p = sub.add_parser("cull", parents=[common, scene_input],
+                       help="remove the splats that matter least (thesis chapter 6)")
     p.add_argument("-m", "--model", required=True, help="INRIA model folder or a .ply")
     p.add_argument("-s", "--source", help="training data; without it the model's own renders are the reference")
     p.add_argument("-o", "--output", required=True, help="OUT.ply, or a folder for an INRIA model layout")
@@ -410,7 +430,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("-r", "--resolution", type=int, default=-1, help="3DGS resolution rule for the cameras")
         p.add_argument("--json", help="write the report as JSON")
 
-    p = sub.add_parser("compact", parents=[common], help="SH energy compaction (thesis chapter 7)")
+    p = sub.add_parser("compact", parents=[common, scene_input], help="SH energy compaction (thesis chapter 7)")
     sh_source_args(p)
     p.add_argument("--lambda", dest="lam", type=float, default=1.0,
                    help="regularisation strength λ of the AC coefficients (default 1.0)")
@@ -419,7 +439,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "1 turns it off)")
     p.set_defaults(func=cmd_compact)
 
-    p = sub.add_parser("sh", parents=[common], help="change the SH degree (lower: fitted to the original colours)")
+    p = sub.add_parser("sh", parents=[common, scene_input],
+                       help="change the SH degree (lower: fitted to the original colours)")
     sh_source_args(p)
     p.add_argument("--degree", type=int, required=True, choices=[0, 1, 2, 3], help="the new SH degree")
     p.add_argument("--truncate", action="store_true", help="lower the degree by dropping coefficients, no fit")
@@ -434,11 +455,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# The outputs of each command, checked before any work: "file", "folder", or "model" (a .ply or a model folder).
+_OUTPUTS = {
+    "render": {"output": "folder"}, "evaluate": {"json": "file"}, "compress": {"output": "file", "report": "file"},
+    "decompress": {"output": "model"}, "train": {"model": "folder"}, "cull": {"output": "model", "json": "file"},
+    "compact": {"output": "model", "json": "file"}, "sh": {"output": "model", "json": "file"},
+    "example": {"output": "folder"},
+}
+
+
+def _check_outputs(args: argparse.Namespace) -> None:
+    from splatpress.fileio import check_output
+
+    for name, kind in _OUTPUTS.get(args.command, {}).items():
+        if getattr(args, name, None):
+            check_output(getattr(args, name), kind)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         _set_threads(args.threads)
+        _check_outputs(args)
         return int(args.func(args) or 0)
     except SplatpressError as exc:
         print(f"splatpress: error: {exc}", file=sys.stderr)

@@ -68,7 +68,7 @@ class CullResult:
         return self.report.final_psnr + gain
 
 
-def cull_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str],
+def cull_model(model_path: str | os.PathLike[str] | Model, output: str | os.PathLike[str],
                source: str | os.PathLike[str] | None = None, resolution: int = -1, iterations: int = 32,
                dmse_max: float = DMSE_MAX, design: int = 1, exact: bool = True, verify: bool = True,
                objective: str = "views", compensate: bool = True, progress: bool = True) -> CullResult:
@@ -86,7 +86,7 @@ def cull_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str
     return CullResult(report, scale, colour, ply, refs.kind)
 
 
-def compress_full(model_path: str | os.PathLike[str], output: str | os.PathLike[str],
+def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.PathLike[str],
                   source: str | os.PathLike[str] | None = None, resolution: int = -1,
                   settings: EncoderSettings | None = None, progress: bool = True,
                   carry_cameras: bool = True) -> tuple[Encoded, EncodeReport]:

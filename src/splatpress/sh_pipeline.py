@@ -77,7 +77,7 @@ class ShReport:
         return asdict(self)
 
 
-def compact_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str],
+def compact_model(model_path: str | os.PathLike[str] | Model, output: str | os.PathLike[str],
                   source: str | os.PathLike[str] | None = None, resolution: int = -1, lam: float = DEFAULT_LAMBDA,
                   alpha: float = DEFAULT_ALPHA, progress: bool = True) -> tuple[ShReport, Path]:
     """SH energy compaction of a model (thesis 7.4), written as a ``.ply`` or a model folder."""
@@ -106,7 +106,7 @@ def _validate(lam: float, alpha: float) -> None:
         raise InputError(str(exc)) from None
 
 
-def change_degree_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str], degree: int,
+def change_degree_model(model_path: str | os.PathLike[str] | Model, output: str | os.PathLike[str], degree: int,
                         source: str | os.PathLike[str] | None = None, resolution: int = -1,
                         lam: float = DEGREE_LAMBDA, alpha: float = 1.0, truncate: bool = False,
                         progress: bool = True) -> tuple[ShReport, Path]:

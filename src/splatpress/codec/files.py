@@ -9,13 +9,13 @@ from splatpress.codec import Encoded, container, decode, decode_cameras, encode_
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.params import CodecParams
 from splatpress.fileio import atomic_write_bytes
-from splatpress.model import write_model
+from splatpress.model import Model, write_model
 from splatpress.scene import GaussianScene
 
 SUFFIX = ".splatpress"
 
 
-def compress_model(model: str | os.PathLike[str], output: str | os.PathLike[str],
+def compress_model(model: str | os.PathLike[str] | Model, output: str | os.PathLike[str],
                    params: CodecParams | None = None, carry_cameras: bool = True) -> Encoded:
     """Compress an INRIA model folder or ``.ply`` to ``output`` with the codec alone (no culling, no compaction).
 
