@@ -95,8 +95,8 @@ def render_to_dir(scene: GaussianScene, cameras: list[Camera], out_dir: str | os
     """Render every camera to ``out_dir/<name without extension>.png``, all or none
     (:func:`splatpress.fileio.atomic_folder`).
 
-    A camera name that is not a plain file name (a path separator, ``..``) or that two cameras share is refused
-    before anything is rendered: it would write outside ``out_dir`` or overwrite another view.
+    Two cameras whose names give the same file name (``cam0/0001.png`` and ``cam1/0001.png``, or a name with a
+    folder) are refused before anything is rendered: one view would silently overwrite the other.
     """
     from splatpress.errors import InputError
     from splatpress.fileio import atomic_folder
@@ -105,9 +105,6 @@ def render_to_dir(scene: GaussianScene, cameras: list[Camera], out_dir: str | os
     names: dict[str, str] = {}
     for cam in cameras:
         stem = image_stem(cam.name)
-        if not stem or stem in (".", "..") or "/" in stem or "\\" in stem or os.sep in stem:
-            raise InputError(f"{out}: camera name {cam.name!r} is not a plain file name; cannot render it to "
-                             f"{out}")
         if stem in names:
             raise InputError(f"{out}: cameras {names[stem]!r} and {cam.name!r} would both be rendered to "
                              f"{stem}.png")
