@@ -149,7 +149,7 @@ def transforms_source(root: Path, frames: dict[str, tuple[int, int] | None]) -> 
     for index, (name, size) in enumerate(frames.items()):
         c2w = np.eye(4)
         c2w[:3, 3] = [0.3 * index, 0.0, 3.0]  # OpenGL axes: looking down -z at the origin
-        entries.append({"file_path": f"./{Path(name).stem}", "transform_matrix": c2w.tolist()})
+        entries.append({"file_path": f"./{name}", "transform_matrix": c2w.tolist()})
         if size is not None:
             Image.new("RGB", size, (40, 80, 120)).save(root / name)
     (root / "transforms.json").write_text(json.dumps({"camera_angle_x": 1.0, "w": W, "h": H, "frames": entries}))
@@ -376,6 +376,31 @@ def test_resolution_rule_that_shrinks_an_image_to_nothing_names_it(tmp_path: Pat
     fails_cleanly(["evaluate", "-q", "--no-lpips", "-r", "8", "-m", scene_ply, "-s", src, "--split", "all",
                    "--json", out / "r.json"], [src, scene_ply], [out], src / "f1.png", "resolution 8",
                   "4×3 image into 0×0")
+
+
+def test_sixteen_bit_grayscale_is_scaled_and_float_images_are_refused(tmp_path: Path, scene_ply: Path) -> None:
+    """Pillow's own RGB conversion clips 16-bit grayscale at 255 (a white photo): evaluate must score the 16-bit
+    image exactly as the same photo stored in 8-bit RGB, rounded v / 257 here; a float image is refused."""
+    rng = np.random.default_rng(2)
+    gray16 = rng.integers(0, 65536, (H, W), dtype=np.uint16)
+    rgb8 = np.repeat(np.round(gray16 / 257.0).astype(np.uint8)[..., None], 3, axis=2)
+    sixteen = transforms_source(tmp_path / "s16", {"f0.png": None})
+    Image.fromarray(gray16).save(sixteen / "f0.png")
+    assert Image.open(sixteen / "f0.png").mode.startswith("I;16")
+    eight = transforms_source(tmp_path / "s8", {"f0.png": None})
+    Image.fromarray(rgb8).save(eight / "f0.png")
+    reports = []
+    for src in (sixteen, eight):
+        proc = run("evaluate", "-q", "--no-lpips", "-m", scene_ply, "-s", src, "--split", "all", "--json",
+                   src / "r.json")
+        assert proc.returncode == 0, proc.stderr
+        reports.append(json.loads((src / "r.json").read_text())["per_view"])
+    assert [(v["psnr"], v["ssim"]) for v in reports[0]] == [(v["psnr"], v["ssim"]) for v in reports[1]]
+    floats = transforms_source(tmp_path / "sf", {"f0.tiff": None})
+    Image.fromarray(rng.random((H, W), dtype=np.float32)).save(floats / "f0.tiff")
+    fails_cleanly(["evaluate", "-q", "--no-lpips", "-m", scene_ply, "-s", floats, "--split", "all"],
+                  [floats, scene_ply], [tmp_path / "in"], floats / "f0.tiff", "floating-point pixels",
+                  "convert the image to 8-bit RGB")
 
 
 # --------------------------------------------------------------------------------------------------------------

@@ -159,8 +159,23 @@ def llff_split(cameras: Sequence[Camera], hold: int = LLFF_HOLD) -> tuple[list[C
     return train, test
 
 
+# Pillow's 16-bit grayscale modes; its convert("RGB") clips them at 255 instead of scaling.
+_GRAY16_MODES = ("I;16", "I;16L", "I;16B", "I;16N")
+
+
 def _composite_rgb(image: Image.Image) -> Image.Image:
-    """An RGB image: alpha (if any) composited over black, ``(rgb·α + 127) // 255`` in 8 bits."""
+    """An RGB image: alpha (if any) composited over black, ``(rgb·α + 127) // 255`` in 8 bits.
+
+    16-bit grayscale is scaled to 8 bits, ``(v·255 + 32767) // 65535`` (Pillow's own conversion clips it, which
+    turns almost every pixel white); 32-bit integer and float images have no fixed range and are refused.
+    """
+    if image.mode in _GRAY16_MODES:
+        gray = np.asarray(image, dtype=np.uint32)
+        gray8 = ((gray * 255 + 32767) // 65535).astype(np.uint8)
+        return Image.fromarray(np.repeat(gray8[..., None], 3, axis=2), "RGB")
+    if image.mode in ("I", "F"):
+        raise ValueError(f"{'32-bit integer' if image.mode == 'I' else 'floating-point'} pixels (Pillow mode "
+                         f"{image.mode}) have no fixed range; convert the image to 8-bit RGB")
     has_alpha = image.mode in ("RGBA", "LA", "PA", "RGBa", "La") or (
         image.mode == "P" and "transparency" in image.info)
     if not has_alpha:
