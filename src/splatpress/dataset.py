@@ -159,8 +159,23 @@ def llff_split(cameras: Sequence[Camera], hold: int = LLFF_HOLD) -> tuple[list[C
     return train, test
 
 
+# Pillow's 16-bit grayscale modes; its convert("RGB") clips them at 255 instead of scaling.
+_GRAY16_MODES = ("I;16", "I;16L", "I;16B", "I;16N")
+
+
 def _composite_rgb(image: Image.Image) -> Image.Image:
-    """An RGB image: alpha (if any) composited over black, ``(rgb·α + 127) // 255`` in 8 bits."""
+    """An RGB image: alpha (if any) composited over black, ``(rgb·α + 127) // 255`` in 8 bits.
+
+    16-bit grayscale is scaled to 8 bits, ``(v·255 + 32767) // 65535`` (Pillow's own conversion clips it, which
+    turns almost every pixel white); 32-bit integer and float images have no fixed range and are refused.
+    """
+    if image.mode in _GRAY16_MODES:
+        gray = np.asarray(image, dtype=np.uint32)
+        gray8 = ((gray * 255 + 32767) // 65535).astype(np.uint8)
+        return Image.fromarray(np.repeat(gray8[..., None], 3, axis=2), "RGB")
+    if image.mode in ("I", "F"):
+        raise ValueError(f"{'32-bit integer' if image.mode == 'I' else 'floating-point'} pixels (Pillow mode "
+                         f"{image.mode}) have no fixed range; convert the image to 8-bit RGB")
     has_alpha = image.mode in ("RGBA", "LA", "PA", "RGBa", "La") or (
         image.mode == "P" and "transparency" in image.info)
     if not has_alpha:
@@ -189,7 +204,10 @@ def _load_view(camera: Camera, resolution: int, load_images: bool) -> View:
         with Image.open(path) as handle:
             width, height = handle.size
             _check_aspect(path, camera, width, height)
-            size = target_size(width, height, resolution)
+            try:
+                size = target_size(width, height, resolution)
+            except SplatpressError as error:
+                raise InputError(f"{path}: {error}") from None
             if not load_images:
                 return View(camera.resized(*size), None)
             rgb = _composite_rgb(handle)
@@ -201,6 +219,25 @@ def _load_view(camera: Camera, resolution: int, load_images: bool) -> View:
     except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as error:
         raise InputError(f"{path}: cannot read image ({' '.join(str(error).split())})") from None
     return View(camera.resized(*size), pixels)
+
+
+def _listing_file(source: Source, index: int) -> Path:
+    """The file that lists the images of ``source`` (COLMAP's images.bin/txt, or the index-th json)."""
+    if source.kind == "colmap":
+        sparse = source.files[0]
+        return next((sparse / f"images{s}" for s in (".bin", ".txt") if (sparse / f"images{s}").is_file()),
+                    sparse / "images.bin")
+    return source.files[min(index, len(source.files) - 1)]
+
+
+def _check_images_exist(source: Source, listed: Sequence[Sequence[Camera]]) -> None:
+    """Refuse, before decoding any image, a source that names images it does not have, saying how many."""
+    for index, cameras in enumerate(listed):
+        missing = [c.image_path for c in cameras if c.image_path is not None and not c.image_path.is_file()]
+        if missing:
+            shown = ", ".join(p.name for p in missing[:3]) + (", …" if len(missing) > 3 else "")
+            raise InputError(f"{missing[0]}: image not found (listed in {_listing_file(source, index)}; "
+                             f"{len(missing)} of its {len(cameras)} images are missing: {shown})")
 
 
 def _load_views(cameras: Sequence[Camera], resolution: int, load_images: bool, workers: int) -> list[View]:
@@ -229,24 +266,30 @@ def load_dataset(
     image folder works), then to the loaded resolution. Images are resized with Pillow's
     ``Image.Resampling.BICUBIC`` (the default filter of the reference's ``image.resize``). With
     ``load_images`` false no pixels are decoded: ``View.image`` is ``None``, sizes come from the image
-    headers, or from the camera files where an image is absent. A missing or unreadable image is an
-    ``InputError`` naming it when ``load_images`` is true.
+    headers, or from the camera files where an image is absent. When ``load_images`` is true, images the
+    source lists but lacks are an ``InputError`` naming the first, the listing file, how many are missing and
+    the first few, before any image is decoded; an unreadable image is one naming it.
     """
     _check_resolution(resolution)
     src = source if isinstance(source, Source) else detect_source(source, images)
     if src.kind == "colmap":
         assert src.images_dir is not None
         cameras = read_colmap(src.files[0], src.images_dir)
+        listed = [cameras]
         train_cams, test_cams = llff_split(cameras) if eval_split else (cameras, [])
     elif src.kind == "transforms":
         cameras = read_transforms_json(src.files[0])
         cameras.sort(key=lambda camera: (camera.name, str(camera.image_path)))
+        listed = [cameras]
         train_cams, test_cams = llff_split(cameras) if eval_split else (cameras, [])
     else:
         train_cams = read_transforms_json(src.files[0])
         test_cams = read_transforms_json(src.files[1])
+        listed = [train_cams, test_cams]
         if not eval_split:
             train_cams, test_cams = train_cams + test_cams, []
+    if load_images:
+        _check_images_exist(src, listed)
     if workers is None:
         workers = min(8, os.cpu_count() or 1)
     views = _load_views(train_cams + test_cams, resolution, load_images, workers)

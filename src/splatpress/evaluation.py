@@ -92,11 +92,24 @@ def image_stem(name: str) -> str:
 
 def render_to_dir(scene: GaussianScene, cameras: list[Camera], out_dir: str | os.PathLike[str],
                   progress: bool = True) -> list[Path]:
-    """Render every camera to ``out_dir/<name without extension>.png``."""
+    """Render every camera to ``out_dir/<name without extension>.png``, all or none
+    (:func:`splatpress.fileio.atomic_folder`).
+
+    Two cameras whose names give the same file name (``cam0/0001.png`` and ``cam1/0001.png``, or a name with a
+    folder) are refused before anything is rendered: one view would silently overwrite the other.
+    """
+    from splatpress.errors import InputError
+    from splatpress.fileio import atomic_folder
+
     out = Path(out_dir)
-    paths = []
-    for cam in tqdm(cameras, desc="render", unit="view", disable=not progress):
-        path = out / f"{image_stem(cam.name)}.png"
-        save_png(render(scene, cam).rgb, path)
-        paths.append(path)
-    return paths
+    names: dict[str, str] = {}
+    for cam in cameras:
+        stem = image_stem(cam.name)
+        if stem in names:
+            raise InputError(f"{out}: cameras {names[stem]!r} and {cam.name!r} would both be rendered to "
+                             f"{stem}.png")
+        names[stem] = cam.name
+    with atomic_folder(out) as stage:
+        for cam in tqdm(cameras, desc="render", unit="view", disable=not progress):
+            save_png(render(scene, cam).rgb, stage / f"{image_stem(cam.name)}.png")
+    return [out / f"{image_stem(cam.name)}.png" for cam in cameras]
