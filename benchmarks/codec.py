@@ -10,7 +10,7 @@ Scenes, whichever exist:
   self-referenced, the original's renders from cameras around and inside the scene are the reference. Its PSNR is
   finite only for the decoded scene; the cost is quoted as the loss it would be on a scene whose test views
   score ``--baseline`` dB (30): 10·log10(1 + 10^((baseline − PSNR_self)/10)), i.e. independent errors adding;
-- the generated example (``splatpress.example``): a noisy copy of a procedural scene, scored on its photos.
+- the generated example (``splatpress.app.example``): a noisy copy of a procedural scene, scored on its photos.
 
 Entropy coding compared on the same quantized streams: one zstd-22 frame against one frame per attribute, each with
 splat-major or component-major values, little-endian or byte-plane bytes, dense or sparse (non-zero mask, then the
@@ -19,7 +19,7 @@ static per-stream histograms (table cost included) and a block-adaptive model (c
 table). Decode speeds are measured side by side in this process and are noisy on a shared machine: read the ratios.
 
 Also measured: the alternatives to the default choices (opacity boost, DC differences, YCoCg). Run:
-``python benchmarks/codec.py [--calibrate] [--speed-splats 200000] [--json out.json]``.
+``python -m benchmarks.codec [--calibrate] [--speed-splats 200000] [--json out.json]``.
 """
 
 from __future__ import annotations
@@ -91,8 +91,8 @@ def self_views(scene: GaussianScene, width: int = 400, height: int = 300) -> lis
 
 
 def load_benches(with_example: bool) -> list[Bench]:
-    from splatpress.dataset import load_dataset
-    from splatpress.model import load_model
+    from splatpress.io.dataset import load_dataset
+    from splatpress.io.model_folder import load_model
 
     benches = []
     if FIXTURES.is_dir():
@@ -111,8 +111,8 @@ def load_benches(with_example: bool) -> list[Bench]:
     if with_example:
         import tempfile
 
-        from splatpress.dataset import load_dataset
-        from splatpress.example import make_example
+        from splatpress.app.example import make_example
+        from splatpress.io.dataset import load_dataset
 
         out = Path(tempfile.mkdtemp(prefix="splatpress-bench-"))
         make_example(out, num_splats=24000, num_views=24, width=320, height=240, show_progress=False)
@@ -342,7 +342,7 @@ def variants(bench: Bench, params: CodecParams, baseline: float) -> dict:
 
 def speed_scene(num: int) -> tuple[float, float, int]:
     """Decode speed on a generated scene of ``num`` splats: (splats per second, encode seconds, bytes)."""
-    from splatpress.example import example_scene
+    from splatpress.app.example import example_scene
 
     scene = example_scene(num, seed=1)
     start = time.perf_counter()
@@ -412,7 +412,7 @@ def main() -> int:
         print(f"\ndecode speed: {rate:,.0f} splats/s on a generated {args.speed_splats:,}-splat scene "
               f"(encode {enc_s:.1f} s, {size / args.speed_splats:.2f} B/splat)")
     if args.json:
-        from splatpress.fileio import atomic_write_bytes
+        from splatpress.io.atomic import atomic_write_bytes
 
         atomic_write_bytes(args.json, (json.dumps(report, indent=2, default=float) + "\n").encode())
     return 0

@@ -19,7 +19,7 @@ decode times are wall seconds of the whole command (process start and file I/O i
 
 Writes ``DIR/table.md``, ``DIR/results.json`` and ``DIR/rd_<fixture>.png`` (x: file size, log scale; y: test PSNR;
 splatpress's curve is the best PSNR of its points at each size or less).
-Run: ``python benchmarks/compare_formats.py [--only fox] [--out DIR] [--preprocessed fox=/path/culled.ply]``.
+Run: ``python -m benchmarks.compare_formats [--only fox] [--out DIR] [--preprocessed fox=/path/culled.ply]``.
 
 SOG's SH k-means (a 64K palette for these 110K–143K splat scenes) on Mesa's lavapipe took 15–18 min per iteration
 on a shared 2-core machine, hence ``--sog-iterations 1`` there (splat-transform's default is 10; the count is in the
@@ -40,10 +40,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import peers  # noqa: E402
-from make_fixtures import DATA, FIXTURES, RESOLUTION, cache_root, fixture_dir  # noqa: E402
+from benchmarks import peers
+from benchmarks.make_fixtures import DATA, FIXTURES, RESOLUTION, cache_root, fixture_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 SPLATPRESS = Path(sys.executable).with_name("splatpress")
@@ -195,7 +193,7 @@ def _model_folder(ply: Path, like: Path, work: Path) -> Path:
 
 
 def _score(row: Row, decoded: Path, views, input_bytes: int, input_splats: int, base_psnr: float | None) -> None:
-    from splatpress.evaluation import evaluate_scene
+    from splatpress.evaluate.views import evaluate_scene
     from splatpress.scene import read_ply
 
     scene = read_ply(decoded)
@@ -219,7 +217,7 @@ def _fmt_settings(settings: dict) -> str:
 
 
 def run_fixture(name: str, args: argparse.Namespace, exe: Path, gpu: peers.GpuSetup) -> list[Row]:
-    from splatpress.dataset import load_dataset
+    from splatpress.io.dataset import load_dataset
 
     fx = next(f for f in FIXTURES if f.name == name)
     model = fixture_dir(name)

@@ -11,14 +11,15 @@ scene to the same splat count in one step:
   descending sort, β = 0.1 — without LightGaussian's fine-tuning afterwards, since everything here is post-training;
 - contribution: keep the splats with the largest I_k (Eq. 5.3).
 
-The culled scene is also scored after scale and colour compensation (:mod:`splatpress.compensate`,
-:mod:`splatpress.colour_fit`: what ``splatpress cull`` writes), and so is the strongest baseline, LightGaussian, so
+The culled scene is also scored after scale and colour compensation (:mod:`splatpress.stages.scale_fit`,
+:mod:`splatpress.stages.colour_fit`: what ``splatpress cull`` writes), and so is the strongest baseline,
+LightGaussian, so
 that the gain of the selection and of the compensation show apart.
 
 Every scene is scored on the held-out test views (PSNR, SSIM) and timed (mean render ms per test view, all in
 this one process so that the ratios are comparable).
 
-Run: ``python benchmarks/cull_baselines.py [--fixtures snowmiku_plush fox] [--json OUT] [--save-scenes DIR]`` — a
+Run: ``python -m benchmarks.cull_baselines [--fixtures snowmiku_plush fox] [--json OUT] [--save-scenes DIR]`` — a
 default culling run at ``-r 2`` takes 20–30 minutes per fixture on 2 cores. The render times here are one pass over
 the test views each; for a careful comparison save the scenes and time them with ``benchmarks/render_culled.py``
 (best of five interleaved rounds).
@@ -29,24 +30,20 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from make_fixtures import DATA, FIXTURES, RESOLUTION, fixture_dir  # noqa: E402
-
-from splatpress.colour_fit import compensate_culled  # noqa: E402
-from splatpress.cull import cull  # noqa: E402
-from splatpress.dataset import load_dataset  # noqa: E402
-from splatpress.defaults import DMSE_MAX  # noqa: E402
-from splatpress.evaluation import evaluate_scene  # noqa: E402
-from splatpress.model import load_model  # noqa: E402
-from splatpress.scene import GaussianScene, read_ply, write_ply  # noqa: E402
-from splatpress.score import SceneScore, score_views  # noqa: E402
+from benchmarks.make_fixtures import DATA, FIXTURES, RESOLUTION, fixture_dir
+from splatpress.defaults import DMSE_MAX
+from splatpress.evaluate.views import evaluate_scene
+from splatpress.io.dataset import load_dataset
+from splatpress.io.model_folder import load_model
+from splatpress.render.removal import SceneScore, score_views
+from splatpress.scene import GaussianScene, read_ply, write_ply
+from splatpress.stages.colour_fit import compensate_culled
+from splatpress.stages.cull import cull
 
 BETA = 0.1  # LightGaussian's volume power
 

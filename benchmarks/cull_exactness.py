@@ -6,26 +6,20 @@
    largest; and the float32 re-render against the dense reference, the floor that its own rounding sets.
 2. Culling with each formula from the same views, then PSNR on held-out views at the splat count each reached.
 
-Run: ``python benchmarks/cull_exactness.py`` (a few minutes on 2 cores).
+Run: ``python -m benchmarks.cull_exactness`` (a few minutes on 2 cores).
 """
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-
-from removal_twin import dense_delta_se  # noqa: E402
-from test_score import brute_force_delta_se, score_cases  # noqa: E402
-
-from splatpress.cull import cull  # noqa: E402
-from splatpress.example import example_cameras, example_scene  # noqa: E402
-from splatpress.metrics import psnr  # noqa: E402
-from splatpress.render import render  # noqa: E402
-from splatpress.score import score_camera  # noqa: E402
+from splatpress.app.example import example_cameras, example_scene
+from splatpress.evaluate.metrics import psnr
+from splatpress.render import render
+from splatpress.render.removal import score_camera
+from splatpress.stages.cull import cull
+from tests.test_score import brute_force_delta_se, score_cases
+from tests.twins.removal import dense_delta_se
 
 
 def distribution(estimate: np.ndarray, truth: np.ndarray) -> str:

@@ -3,7 +3,7 @@
 Memory does not grow with the iteration count (scores stream over the cameras into per-splat sums), so one
 iteration shows the peak. Run under ``/usr/bin/time -v`` and read "Maximum resident set size":
 
-    /usr/bin/time -v python benchmarks/cull_memory.py [--splats 1000000] [--cameras 100] [--iterations 1]
+    /usr/bin/time -v python -m benchmarks.cull_memory [--splats 1000000] [--cameras 100] [--iterations 1]
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ import argparse
 import resource
 import time
 
-from splatpress.cull import cull
-from splatpress.example import example_scene
-from splatpress.reference import cameras_around, self_reference
+from splatpress.app.example import example_scene
+from splatpress.app.references import cameras_around, self_reference
+from splatpress.stages.cull import cull
 
 
 def main() -> None:

@@ -4,7 +4,7 @@ CRC recomputed). Every case must end in a decoded finite scene or a one-line ``C
 
 Prints the number of cases per mutation kind, how many decoded, the slowest case and the peak traced memory
 (tracemalloc: numpy and Python allocations) against the mutated file's size; the process's peak RSS at the end.
-Run: ``python benchmarks/fuzz_codec.py [--cases 100000]`` (about 10 minutes on one busy core).
+Run: ``python -m benchmarks.fuzz_codec [--cases 100000]`` (about 10 minutes on one busy core).
 """
 
 from __future__ import annotations
@@ -14,15 +14,13 @@ import collections
 import resource
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from codec_mutations import check, mutate, seed_files  # noqa: E402
+from tests.twins.codec_mutations import check, mutate, seed_files
 
 
 def main() -> int:

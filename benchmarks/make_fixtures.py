@@ -11,7 +11,7 @@ Both at ``-r 2`` with ``--eval`` (every 8th image held out) and a fixed seed. Ea
 ``fixture.json``, the settings and results. A cached fixture whose settings match is reused, not retrained.
 
 Benchmarks locate a fixture with :func:`fixture_dir` (``from make_fixtures import fixture_dir`` from another
-script in this folder). Run: ``python benchmarks/make_fixtures.py [--only fox] [--force]``.
+script in this folder). Run: ``python -m benchmarks.make_fixtures [--only fox] [--force]``.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ def fixture_dir(name: str, require: bool = True) -> Path:
     """The model folder of fixture ``name``; with ``require``, a clear error if it has not been trained yet."""
     path = cache_root() / name
     if require and not (path / "fixture.json").is_file():
-        raise FileNotFoundError(f"fixture {name!r} not found in {path}: run python benchmarks/make_fixtures.py")
+        raise FileNotFoundError(f"fixture {name!r} not found in {path}: run python -m benchmarks.make_fixtures")
     return path
 
 

@@ -4,29 +4,25 @@ Every scene renders every test camera in turn, five rounds, interleaved (origina
 noisy neighbour slows them alike; each frame keeps its best time. Prints splats kept and ms per frame, both as a
 fraction of the original's, the splat-pixel evaluations per frame (the compositor's vectorised pre-pass) and the
 composited splat-pixel pairs (α ≥ 1/255 before the pixel saturates: one exp and one blend each, most of a frame's
-time), counted by the score pass (:func:`splatpress.score.score_camera`'s hits).
-Run: ``python benchmarks/render_culled.py FIXTURE CULLED.ply [CULLED.ply …]``.
+time), counted by the score pass (:func:`splatpress.render.removal.score_camera`'s hits).
+Run: ``python -m benchmarks.render_culled FIXTURE CULLED.ply [CULLED.ply …]``.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from make_fixtures import DATA, RESOLUTION, fixture_dir  # noqa: E402
-
-from splatpress.dataset import load_dataset  # noqa: E402
-from splatpress.model import load_model  # noqa: E402
-from splatpress.render import render  # noqa: E402
-from splatpress.scene import read_ply  # noqa: E402
-from splatpress.score import score_camera  # noqa: E402
+from benchmarks.make_fixtures import DATA, RESOLUTION, fixture_dir
+from splatpress.io.dataset import load_dataset
+from splatpress.io.model_folder import load_model
+from splatpress.render import render
+from splatpress.render.removal import score_camera
+from splatpress.scene import read_ply
 
 
 def main(argv: list[str] | None = None) -> int:

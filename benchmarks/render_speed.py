@@ -7,7 +7,7 @@ Two scenes, measured in the same run:
 Thread counts are interleaved frame by frame (1, 2, 1, 2, …) and each frame's best time over the repeats is
 kept, so a noisy neighbour hurts both counts alike. The last column renders the same frames from the reference's
 unpruned tile lists (2 threads): the same images, with every splat in every tile of its rectangle evaluated.
-Run: ``python benchmarks/render_speed.py [--repeats 5]``.
+Run: ``python -m benchmarks.render_speed [--repeats 5]``.
 """
 
 from __future__ import annotations
@@ -21,10 +21,10 @@ import numba
 import numpy as np
 from tqdm import tqdm
 
+from splatpress.app.example import example_cameras, example_scene
 from splatpress.cameras import orbit_cameras
-from splatpress.example import example_cameras, example_scene
+from splatpress.kernels.schedule import claim
 from splatpress.render import bin_tiles, composite, project, render
-from splatpress.render.schedule import claim
 from splatpress.scene import GaussianScene, read_ply
 
 ROOT = Path(__file__).resolve().parents[1]

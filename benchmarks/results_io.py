@@ -46,7 +46,11 @@ def _git(*args: str) -> str:
 
 def provenance() -> dict[str, Any]:
     """The command line (script path relative to the root), commit, dirty flag, UTC date and machine of this run."""
-    argv = [relative(sys.argv[0]) if sys.argv and sys.argv[0] else "python", *sys.argv[1:]]
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    if spec is not None and spec.name:  # run as ``python -m benchmarks.NAME``
+        argv = ["-m", spec.name, *sys.argv[1:]]
+    else:
+        argv = [relative(sys.argv[0]) if sys.argv and sys.argv[0] else "python", *sys.argv[1:]]
     return {
         "command": "python " + " ".join(argv),
         "commit": _git("rev-parse", "HEAD") or "unknown",

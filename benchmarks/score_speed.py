@@ -4,29 +4,24 @@ Per scene, the same cameras rendered plainly, scored with the exact stop treatme
 thesis's formula; each variant's best total over the rounds, run interleaved in one process so that a noisy
 neighbour slows them alike. Scenes: the real trained scene from a 4-view orbit at 800×600 and, when the fixtures
 exist, snowmiku_plush's first 4 training views at the fixtures' resolution, each against its own plain render.
-Run: ``python benchmarks/score_speed.py [--rounds 3]``.
+Run: ``python -m benchmarks.score_speed [--rounds 3]``.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from make_fixtures import DATA, RESOLUTION, fixture_dir  # noqa: E402
-from render_speed import TRAINED, orbit_for  # noqa: E402
-
-from splatpress.dataset import load_dataset  # noqa: E402
-from splatpress.model import load_model  # noqa: E402
-from splatpress.render import render  # noqa: E402
-from splatpress.scene import read_ply  # noqa: E402
-from splatpress.score import score_camera  # noqa: E402
+from benchmarks.make_fixtures import DATA, RESOLUTION, fixture_dir
+from benchmarks.render_speed import TRAINED, orbit_for
+from splatpress.io.dataset import load_dataset
+from splatpress.io.model_folder import load_model
+from splatpress.render import render
+from splatpress.render.removal import score_camera
+from splatpress.scene import read_ply
 
 
 def main(argv: list[str] | None = None) -> int:

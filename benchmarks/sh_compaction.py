@@ -13,7 +13,7 @@ weighted by the contributions to the training cameras and judged on the held-out
 - degree change: test PSNR of plain truncation against the solver's fit for 3 → 0, 1, 2;
 - solver speed at degree 3 with 100 cameras that all see every splat (the densest case), 1 and 2 threads.
 
-Run: ``nice python benchmarks/sh_compaction.py [--only fox] [--sweep] [--json out.json]``.
+Run: ``nice python -m benchmarks.sh_compaction [--only fox] [--sweep] [--json out.json]``.
 """
 
 from __future__ import annotations
@@ -28,12 +28,12 @@ from pathlib import Path
 import numba
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from make_fixtures import DATA, FIXTURES, RESOLUTION, fixture_dir  # noqa: E402
-
-from splatpress.codec.params import CodecParams  # noqa: E402
-from splatpress.compaction import (  # noqa: E402
+from benchmarks.make_fixtures import DATA, FIXTURES, RESOLUTION, fixture_dir
+from splatpress.codec.params import CodecParams
+from splatpress.evaluate.views import evaluate_scene
+from splatpress.scene import GaussianScene
+from splatpress.sh import rgb_to_ycocg, ycocg_to_rgb
+from splatpress.stages.sh_fit import (
     DEFAULT_ALPHA,
     DEFAULT_LAMBDA,
     DEGREE_LAMBDA,
@@ -47,9 +47,6 @@ from splatpress.compaction import (  # noqa: E402
     observe,
     truncate_degree,
 )
-from splatpress.evaluation import evaluate_scene  # noqa: E402
-from splatpress.scene import GaussianScene  # noqa: E402
-from splatpress.sh import rgb_to_ycocg, ycocg_to_rgb  # noqa: E402
 
 LAMBDAS = (0.1, 0.3, 0.6, 1.0, 1.5, 3.0, 10.0)
 ALPHAS = (0.8, 0.85, 0.9, 0.95, 1.0)
@@ -80,8 +77,8 @@ def test_psnr(scene: GaussianScene, views: list) -> float:
 
 
 def load_case(name: str, progress: bool) -> Case:
-    from splatpress.dataset import load_dataset
-    from splatpress.model import load_model
+    from splatpress.io.dataset import load_dataset
+    from splatpress.io.model_folder import load_model
 
     model = load_model(fixture_dir(name))
     source = next(DATA / fx.source for fx in FIXTURES if fx.name == name)
@@ -126,7 +123,7 @@ def measure_degrees(case: Case) -> list[dict]:
 
 def dense_observations(scene: GaussianScene, cameras: int, seed: int = 0) -> Observations:
     """Every camera sees every splat (random weights, camera centres on a sphere): the solver's densest case."""
-    from splatpress.reference import cameras_around
+    from splatpress.app.references import cameras_around
 
     rng = np.random.default_rng(seed)
     cams = cameras_around(scene, count=cameras)
@@ -164,8 +161,8 @@ def measure_memory(splats: int, cameras: int = 100, visible: float = 0.5, seed: 
     each see a random ``visible`` fraction of ``splats`` splats, and of solving them at degree 3."""
     import tracemalloc
 
-    from splatpress.compaction import ObservationBuilder
-    from splatpress.reference import cameras_around
+    from splatpress.app.references import cameras_around
+    from splatpress.stages.sh_fit import ObservationBuilder
 
     rng = np.random.default_rng(seed)
     scene = GaussianScene(rng.normal(size=(splats, 3)), np.full((splats, 3), -3.0),
@@ -216,7 +213,7 @@ def main() -> int:
     names = [fx.name for fx in FIXTURES if args.only in (None, fx.name)]
     for name in names:
         if not (fixture_dir(name, require=False) / "fixture.json").is_file():
-            print(f"fixture {name} missing: run python benchmarks/make_fixtures.py", file=sys.stderr)
+            print(f"fixture {name} missing: run python -m benchmarks.make_fixtures", file=sys.stderr)
             continue
         case = load_case(name, progress=not args.quiet)
         fit_sh(case.scene.subset(np.arange(256)), _head(case.observations, 256), pf=1.0)  # compile outside the timing
@@ -262,7 +259,7 @@ def main() -> int:
                 print(f"| {name} | {r['degree']} | {e['base_psnr']:.3f} | " + " | ".join(cells) + " |")
 
     if not args.no_speed and results["fixtures"]:
-        from splatpress.model import load_model
+        from splatpress.io.model_folder import load_model
 
         scene = load_model(fixture_dir(names[0])).scene
         speed = measure_speed(scene)

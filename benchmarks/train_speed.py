@@ -5,7 +5,7 @@ forward pass (projection, binning, compositing), the loss with its gradient, the
 control and the Adam step, plus the process CPU time. Wall time on a shared machine also counts other users'
 load; the CPU-time column and the phase ratios are what to compare between runs.
 
-Run: ``python benchmarks/train_speed.py [MODEL_DIR ...]`` (default: the cached fixtures of ``make_fixtures.py``).
+Run: ``python -m benchmarks.train_speed [MODEL_DIR ...]`` (default: the cached fixtures of ``make_fixtures.py``).
 """
 
 from __future__ import annotations
@@ -15,8 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from make_fixtures import FIXTURES, fixture_dir  # noqa: E402
+from benchmarks.make_fixtures import FIXTURES, fixture_dir
 
 PHASES = ("forward", "loss", "backward", "densify", "adam")
 

@@ -22,13 +22,13 @@ import numba
 import numpy as np
 import pytest
 import torch
-import torch_twin
-from conftest import make_cameras, make_scene
-from twins import twin_composite, twin_project
 
+import tests.twins.torch_render as torch_twin
 from splatpress.render import render
 from splatpress.render.backward import backward, forward
 from splatpress.scene import GaussianScene
+from tests.conftest import make_cameras, make_scene
+from tests.twins.numpy_render import twin_composite, twin_project
 
 GROUPS = ("means", "log_scales", "quats", "opacity_logits", "sh")
 REL_TOL = 1e-3

@@ -5,9 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import make_cameras, make_scene
 
-from splatpress.example import example_cameras, example_scene
+from splatpress.app.example import example_cameras, example_scene
 from splatpress.render.binning import (
     TileBins,
     alpha_gate,
@@ -19,6 +18,7 @@ from splatpress.render.binning import (
 )
 from splatpress.render.composite import composite
 from splatpress.render.project import TILE, project
+from tests.conftest import make_cameras, make_scene
 
 F32 = np.float32
 

@@ -20,15 +20,15 @@ import pytest
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
-from splatpress.camera_io import (
+from splatpress.cameras import Camera
+from splatpress.errors import InputError
+from splatpress.io.colmap import (
     read_cameras_json,
     read_colmap,
     read_colmap_points,
     read_transforms_json,
     write_cameras_json,
 )
-from splatpress.cameras import Camera
-from splatpress.errors import InputError
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SNOW = DATA / "snowmiku_plush"

@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from splatpress.cli import main
-from splatpress.dataset import load_dataset
-from splatpress.evaluation import evaluate_scene
-from splatpress.example import example_scene, make_example
+from splatpress.app.commands import main
+from splatpress.app.example import example_scene, make_example
+from splatpress.evaluate.views import evaluate_scene
+from splatpress.io.dataset import load_dataset
 from splatpress.scene import read_ply
 
 
@@ -72,7 +72,7 @@ def test_evaluate_json(example: Path, tmp_path: Path, capsys: pytest.CaptureFixt
 
 
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "splatpress.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "splatpress.app.commands", *args], capture_output=True, text=True,
                           timeout=300)
 
 
@@ -107,7 +107,7 @@ def test_cull_command(example: Path, tmp_path: Path, capsys: pytest.CaptureFixtu
     assert data["references"] == "source photos"
     assert len(data["iterations"]) == 3
     assert data["final_splats"] < data["initial_splats"] == 4000
-    from splatpress.model import load_model
+    from splatpress.io.model_folder import load_model
 
     culled = load_model(out)
     assert culled.scene.num_splats == data["final_splats"]

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from splatpress import codec
+from splatpress.app.commands import main
 from splatpress.cameras import Camera
-from splatpress.cli import main
 from splatpress.codec import container, entropy, octree, quantize, streams
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.params import CodecParams
@@ -399,7 +399,7 @@ def _same_cameras(a: list[Camera], b: list[Camera]) -> bool:
 
 @pytest.mark.parametrize("frame_mode", [container.SINGLE_FRAME, container.PER_STREAM])
 def test_cameras_travel_in_the_file(scene: GaussianScene, cameras: list[Camera], frame_mode: int) -> None:
-    from splatpress.camera_io import cameras_json_bytes
+    from splatpress.io.colmap import cameras_json_bytes
 
     plain = codec.encode_scene(scene, cameras, frame_mode=frame_mode)
     carried = codec.encode_scene(scene, cameras, frame_mode=frame_mode, carry_cameras=cameras)
@@ -453,8 +453,8 @@ def test_zip_bomb_is_refused() -> None:
 
 
 def test_cli_compress_info_decompress(tmp_path: Path, scene: GaussianScene, capsys) -> None:
-    from splatpress.camera_io import write_cameras_json
-    from splatpress.example import example_cameras
+    from splatpress.app.example import example_cameras
+    from splatpress.io.colmap import write_cameras_json
 
     model = tmp_path / "model"
     write_ply(scene, model / "point_cloud" / "iteration_7000" / "point_cloud.ply")

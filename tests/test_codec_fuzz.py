@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from codec_mutations import check, mutate, seed_files
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
+from tests.twins.codec_mutations import check, mutate, seed_files
 
 SEEDS = seed_files()
 CASES = 15000

@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 
 from splatpress.cameras import Camera
-from splatpress.colour_fit import fit_colours, with_colour_change
-from splatpress.compensate import reference_error
 from splatpress.render import render
 from splatpress.render.backward import colour_gradient, forward
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0
+from splatpress.stages.colour_fit import fit_colours, with_colour_change
+from splatpress.stages.scale_fit import reference_error
 
 
 def _unclamped(scene: GaussianScene, seed: int) -> GaussianScene:

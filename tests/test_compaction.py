@@ -21,7 +21,10 @@ import scipy.linalg
 
 from splatpress.cameras import Camera
 from splatpress.codec.quantize import quantize_values
-from splatpress.compaction import (
+from splatpress.render.removal import score_camera
+from splatpress.scene import GaussianScene
+from splatpress.sh import rgb_to_ycocg, sh_basis, ycocg_to_rgb
+from splatpress.stages.sh_fit import (
     ObservationBuilder,
     Observations,
     ac_zero_fraction,
@@ -34,9 +37,6 @@ from splatpress.compaction import (
     solve_normal_equations,
     truncate_degree,
 )
-from splatpress.scene import GaussianScene
-from splatpress.score import score_camera
-from splatpress.sh import rgb_to_ycocg, sh_basis, ycocg_to_rgb
 
 PF = 32.0
 
@@ -261,7 +261,7 @@ def build(cams: list[Camera], contributions: np.ndarray, columns: np.ndarray | N
 def twin_system(scene: GaussianScene, cams: list[Camera], contributions: np.ndarray, k: int, degree: int):
     """Splat k's weighted system in numpy: rows = cameras that see it, Y from sh_basis, C the drawn colour − 0.5
     in YCoCg, w = contribution / pixels / cameras · P_ref."""
-    from splatpress.compaction import REFERENCE_PIXELS
+    from splatpress.stages.sh_fit import REFERENCE_PIXELS
 
     seen = [i for i in range(len(cams)) if contributions[i, k] > 0]
     mu = scene.means[k].astype(np.float64)
@@ -451,15 +451,15 @@ def test_round_trip_through_rgb_keeps_the_zeros(small_case) -> None:
 
 @pytest.fixture(scope="module")
 def example(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from splatpress.example import make_example
+    from splatpress.app.example import make_example
 
     out = tmp_path_factory.mktemp("shexample")
     return make_example(out, num_splats=3000, num_views=16, width=128, height=96, show_progress=False)
 
 
 def test_compact_command_with_source(example: Path, tmp_path: Path) -> None:
-    from splatpress.cli import main
-    from splatpress.model import load_model
+    from splatpress.app.commands import main
+    from splatpress.io.model_folder import load_model
 
     report = tmp_path / "compact.json"
     out = tmp_path / "compacted"
@@ -475,7 +475,7 @@ def test_compact_command_with_source(example: Path, tmp_path: Path) -> None:
 
 
 def test_compact_command_self_referenced(example: Path, tmp_path: Path, capsys) -> None:
-    from splatpress.cli import main
+    from splatpress.app.commands import main
 
     ply = next((example / "model" / "point_cloud").rglob("point_cloud.ply"))
     assert main(["compact", "-q", "-m", str(ply), "-o", str(tmp_path / "c.ply"), "--lambda", "3"]) == 0
@@ -485,7 +485,7 @@ def test_compact_command_self_referenced(example: Path, tmp_path: Path, capsys) 
 
 
 def test_sh_command(example: Path, tmp_path: Path, capsys) -> None:
-    from splatpress.cli import main
+    from splatpress.app.commands import main
     from splatpress.scene import read_ply
 
     assert main(["sh", "-q", "-m", str(example / "model"), "--degree", "1", "-o", str(tmp_path / "d1.ply")]) == 0

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from splatpress.cameras import Camera
-from splatpress.compensate import STEP, fit_scale_offset, reference_error, with_scale_offset
-from splatpress.metrics import psnr
+from splatpress.evaluate.metrics import psnr
 from splatpress.render import render
 from splatpress.scene import GaussianScene
+from splatpress.stages.scale_fit import STEP, fit_scale_offset, reference_error, with_scale_offset
 
 
 @pytest.fixture(scope="module")

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from splatpress.cull import cull, cull_budget, mapping, select_design1, select_design2
-from splatpress.example import example_cameras, example_scene
-from splatpress.reference import cameras_around, self_reference
+from splatpress.app.example import example_cameras, example_scene
+from splatpress.app.references import cameras_around, self_reference
 from splatpress.render import render
 from splatpress.scene import GaussianScene
+from splatpress.stages.cull import cull, cull_budget, mapping, select_design1, select_design2
 
 
 def test_mapping_eq_6_13() -> None:
@@ -118,7 +118,7 @@ def _two_white_splats() -> tuple[GaussianScene, list]:
 
 def test_verification_puts_back_a_batch_the_approximation_got_wrong() -> None:
     scene, views = _two_white_splats()
-    from splatpress.score import score_views
+    from splatpress.render.removal import score_views
 
     assert (score_views(scene, views, progress=False).delta_se < 0).all()
     blind, blind_report = cull(scene, views, iterations=1, dmse_max=1e-6, verify=False, objective="pooled",
@@ -155,7 +155,7 @@ def test_verified_culling_keeps_its_promise() -> None:
 def test_view_objective_predicts_the_mean_per_view_psnr() -> None:
     """objective_dmse("views") is, to first order, M·Δ(mean_v ln MSE_v): checked by removing single splats and
     re-rendering, on views matched very differently well (so that the pooled ΔMSE would rank them otherwise)."""
-    from splatpress.score import score_views
+    from splatpress.render.removal import score_views
 
     scene = example_scene(1500, seed=21)
     cams = example_cameras(4, 48, 36)

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from splatpress.camera_io import read_colmap_points
 from splatpress.cameras import Camera
-from splatpress.dataset import Dataset, detect_source, llff_split, load_dataset, target_size
 from splatpress.errors import InputError, SplatpressError
+from splatpress.io.colmap import read_colmap_points
+from splatpress.io.dataset import Dataset, detect_source, llff_split, load_dataset, target_size
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SNOW = DATA / "snowmiku_plush"

@@ -8,15 +8,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from splatpress.cli import main
+from splatpress.app.commands import main
+from splatpress.app.example import example_scene, make_example
 from splatpress.codec import decode, encode_scene
 from splatpress.codec.params import CodecParams
 from splatpress.codec.quantize import dequantize, quantize, round_trip
-from splatpress.dataset import load_dataset
 from splatpress.encoder import EncoderSettings, compress_scene
-from splatpress.evaluation import evaluate_scene
-from splatpress.example import example_scene, make_example
-from splatpress.model import load_model
+from splatpress.evaluate.views import evaluate_scene
+from splatpress.io.dataset import load_dataset
+from splatpress.io.model_folder import load_model
 from splatpress.scene import read_ply
 
 

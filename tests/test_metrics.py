@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from splatpress.errors import SplatpressError
-from splatpress.metrics import (
+from splatpress.evaluate.metrics import (
     default_lpips_backbone_path,
     default_lpips_linear_paths,
     evaluate_images,
@@ -290,7 +290,7 @@ def _images(seed: int, h: int = 64, w: int = 48) -> tuple[np.ndarray, np.ndarray
 
 def test_lpips_vgg_taps_match_independent_sequential(random_weights: dict[str, Any]) -> None:
     torch = _torch()
-    from splatpress.lpips_vgg import TAP_NAMES, load_lpips_vgg
+    from splatpress.evaluate.lpips_vgg import TAP_NAMES, load_lpips_vgg
 
     model = load_lpips_vgg(random_weights["backbone_path"], random_weights["linear_path"])
     ref_vgg = _reference_vgg(random_weights["backbone"])
@@ -445,7 +445,7 @@ def test_lpips_unavailable_without_torch(monkeypatch: pytest.MonkeyPatch, tmp_pa
 def test_evaluate_images_without_lpips(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
-    monkeypatch.setattr("splatpress.metrics.default_lpips_linear_paths", lambda: [tmp_path / "none.pth"])
+    monkeypatch.setattr("splatpress.evaluate.metrics.default_lpips_linear_paths", lambda: [tmp_path / "none.pth"])
     rng = np.random.default_rng(6)
     ref = rng.uniform(0.0, 0.9, size=(24, 20, 3))
     img = ref + 0.1

@@ -8,7 +8,7 @@ import numba
 import numpy as np
 import pytest
 
-from splatpress.example import example_cameras, example_scene
+from splatpress.app.example import example_cameras, example_scene
 from splatpress.render import render
 
 composite_module = sys.modules["splatpress.render.composite"]

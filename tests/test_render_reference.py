@@ -23,7 +23,10 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from twins import (
+
+from splatpress.cameras import Camera
+from splatpress.scene import GaussianScene
+from tests.twins.numpy_render import (
     ALPHA_MIN,
     F32_EPS,
     TILE,
@@ -37,9 +40,6 @@ from twins import (
     twin_composite,
     twin_project,
 )
-
-from splatpress.cameras import Camera
-from splatpress.scene import GaussianScene
 
 PIXEL_TOL = 1e-4
 """Max |Δ| between the renderer and the twin on rgb and alpha (DESIGN §3)."""

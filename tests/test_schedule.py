@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numba import prange
 
-from splatpress.render.schedule import claim
+from splatpress.kernels.schedule import claim
 
 
 @numba.njit(parallel=True)

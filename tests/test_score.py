@@ -7,13 +7,13 @@ import math
 import numba
 import numpy as np
 import pytest
-from removal_twin import dense_delta_se, dense_hits
 
+from splatpress.app.example import example_cameras, example_scene
 from splatpress.cameras import look_at
-from splatpress.example import example_cameras, example_scene
 from splatpress.render import render
+from splatpress.render.removal import score_camera, score_views
 from splatpress.scene import GaussianScene
-from splatpress.score import score_camera, score_views
+from tests.twins.removal import dense_delta_se, dense_hits
 
 
 def brute_force_delta_se(scene: GaussianScene, camera, gt: np.ndarray, background=None) -> np.ndarray:
@@ -235,7 +235,7 @@ def test_gathered_tile_table_is_identical(cases, monkeypatch: pytest.MonkeyPatch
     renderer does); they give the same bytes as from the depth-ordered table."""
     import sys
 
-    from splatpress.compaction import camera_contribution
+    from splatpress.stages.sh_fit import camera_contribution
 
     composite_module = sys.modules["splatpress.render.composite"]
     _, scene, cam, gt = next(c for c in cases if c[0] == "opaque shell")

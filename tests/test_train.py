@@ -2,7 +2,7 @@
 
 - the training loss 0.8·L1 + 0.2·(1 − SSIM) (Kerbl et al. 2023, Eq. 7) and its gradient against PyTorch autograd
   through the reference ``utils/loss_utils.py`` SSIM (conv2d, 11×11 Gaussian, zero padding), and its SSIM
-  against :func:`splatpress.metrics.ssim`;
+  against :func:`splatpress.evaluate.metrics.ssim`;
 - Adam against ``torch.optim.Adam`` (ε = 1e-15, as the reference sets it);
 - clone / split / prune / opacity reset by the rules of the reference ``densify_and_prune``;
 - a few hundred iterations on 8 views of the real snowmiku capture at 1/8 resolution, and a random-init run on
@@ -22,8 +22,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from splatpress.cli import main
-from splatpress.model import load_model
+from splatpress.app.commands import main
+from splatpress.io.model_folder import load_model
 from splatpress.train import Schedule, train
 from splatpress.train.densify import DensifyStats, densify_and_prune, inverse_sigmoid, reset_opacity
 from splatpress.train.loss import ssim_with_grad, training_loss
@@ -52,7 +52,7 @@ def _torch_ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
 
 
 def test_loss_and_gradient_match_autograd() -> None:
-    from splatpress import metrics
+    from splatpress.evaluate import metrics
 
     rng = np.random.default_rng(0)
     ref = rng.random((37, 53, 3)).astype(np.float32)
@@ -191,7 +191,7 @@ def test_random_initialisation_without_points(tmp_path: Path) -> None:
 
 
 def test_cli_train_arguments() -> None:
-    from splatpress.cli import build_parser
+    from splatpress.app.commands import build_parser
 
     args = build_parser().parse_args(["train", "-s", "S", "-m", "M", "-r", "2", "--iterations", "50", "--eval",
                                       "--seed", "4"])

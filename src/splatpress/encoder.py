@@ -1,8 +1,8 @@
 """The encoder's order of steps (thesis 8.4, Fig. 8.1) and what each step costs and saves (Table 8.2's ablation).
 
 1. most of the culling iterations (chapter 6), which make every later step faster, then scale compensation
-   (:mod:`splatpress.compensate`, beyond the thesis: one log-scale offset for the splats left, fitted on the
-   references) and colour compensation (:mod:`splatpress.colour_fit`: the least-squares base colours for the
+   (:mod:`splatpress.stages.scale_fit`, beyond the thesis: one log-scale offset for the splats left, fitted on the
+   references) and colour compensation (:mod:`splatpress.stages.colour_fit`: the least-squares base colours for the
    geometry left);
 2. quantize and de-quantize every attribute but the lighting coefficients (Eq. 8.2), so that compaction sees the
    representation the decoder will return — scale, opacity and rotation; positions are quantized once, by the
@@ -17,7 +17,7 @@
 
 After each step the scene is encoded (its file size) and rendered from the evaluation views (its PSNR), so the
 report says what each step saved in bytes and lost in dB. Culling's budget is spread over all the iterations
-(:func:`splatpress.cull.cull`'s ``budget_iterations``), so splitting them does not change the first part.
+(:func:`splatpress.stages.cull.cull`'s ``budget_iterations``), so splitting them does not change the first part.
 """
 
 from __future__ import annotations
@@ -34,14 +34,14 @@ from splatpress.codec import Encoded, encode_scene
 from splatpress.codec.files import class_sizes
 from splatpress.codec.params import CodecParams
 from splatpress.codec.quantize import round_trip
-from splatpress.colour_fit import fit_colours
-from splatpress.compaction import DEFAULT_ALPHA, DEFAULT_LAMBDA, ac_zero_fraction, compact, observe
-from splatpress.compensate import fit_scale_offset, with_scale_offset
-from splatpress.cull import CullReport, cull
 from splatpress.defaults import COMPRESS_DMSE_MAX
-from splatpress.metrics import psnr
+from splatpress.evaluate.metrics import psnr
 from splatpress.render import render
 from splatpress.scene import GaussianScene
+from splatpress.stages.colour_fit import fit_colours
+from splatpress.stages.cull import CullReport, cull
+from splatpress.stages.scale_fit import fit_scale_offset, with_scale_offset
+from splatpress.stages.sh_fit import DEFAULT_ALPHA, DEFAULT_LAMBDA, ac_zero_fraction, compact, observe
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ import numpy as np
 from plyfile import PlyData, PlyElement
 
 from splatpress.errors import InputError
-from splatpress.fileio import atomic_write
+from splatpress.io.atomic import atomic_write
 
 _REQUIRED = (
     ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity"]

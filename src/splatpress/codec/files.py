@@ -8,8 +8,8 @@ from pathlib import Path
 from splatpress.codec import Encoded, container, decode, decode_cameras, encode_scene, read_header
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.params import CodecParams
-from splatpress.fileio import atomic_write_bytes
-from splatpress.model import write_model
+from splatpress.io.atomic import atomic_write_bytes
+from splatpress.io.model_folder import write_model
 from splatpress.scene import GaussianScene
 
 SUFFIX = ".splatpress"
@@ -22,7 +22,7 @@ def compress_model(model: str | os.PathLike[str], output: str | os.PathLike[str]
     Positions use the model's ``cameras.json`` for l_j^min of Eq. 8.1 when it has one, else the extent rule; the
     file carries those cameras unless ``carry_cameras`` is False.
     """
-    from splatpress.model import load_model
+    from splatpress.io.model_folder import load_model
 
     loaded = load_model(model)
     encoded = encode_scene(loaded.scene, loaded.cameras, params, iteration=loaded.iteration,

@@ -39,10 +39,10 @@ import numpy as np
 from numba import prange
 
 from splatpress.cameras import Camera
+from splatpress.kernels.schedule import claim
+from splatpress.kernels.simd import exp32_call
 from splatpress.render.binning import TileBins, balanced_tile_order, bin_tiles
 from splatpress.render.project import COV2D_DILATION, TILE, Projection, project
-from splatpress.render.schedule import claim
-from splatpress.render.simd import exp32_call
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0, C1, C2, C3
 

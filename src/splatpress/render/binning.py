@@ -25,8 +25,8 @@ import numba
 import numpy as np
 from numba import prange
 
+from splatpress.kernels.schedule import claim
 from splatpress.render.project import TILE, Projection
-from splatpress.render.schedule import claim
 
 
 @dataclass

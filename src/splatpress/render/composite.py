@@ -22,10 +22,10 @@ import numba
 import numpy as np
 from numba import prange
 
+from splatpress.kernels.schedule import claim
+from splatpress.kernels.simd import exp32, exp32_call, lowest_bit, popcount
 from splatpress.render.binning import TileBins, balanced_tile_order
 from splatpress.render.project import TILE, Projection
-from splatpress.render.schedule import claim
-from splatpress.render.simd import exp32, exp32_call, lowest_bit, popcount
 
 F32 = np.float32
 _HALF = F32(0.5)

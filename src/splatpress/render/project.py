@@ -16,7 +16,7 @@ import numpy as np
 from numba import prange
 
 from splatpress.cameras import Camera
-from splatpress.render.schedule import claim
+from splatpress.kernels.schedule import claim
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0, C1, C2, C3
 

@@ -1,8 +1,8 @@
 """The training loss of 3DGS and its gradient: L = (1 − λ)·L1 + λ·(1 − SSIM), λ = 0.2 (Kerbl et al. 2023, Eq. 7).
 
 - L1 = mean |x − y| over all pixels and channels; ∂L1/∂x = sign(x − y)/n.
-- SSIM as the reference ``utils/loss_utils.py::ssim`` (and :func:`splatpress.metrics.ssim`): per channel an 11×11
-  Gaussian window (σ = 1.5) as a zero-padded "same" filter G, μx = G∗x, σx² = G∗x² − μx², σxy = G∗(xy) − μx·μy,
+- SSIM as the reference ``utils/loss_utils.py::ssim`` (as :func:`splatpress.evaluate.metrics.ssim`): per channel an
+  11×11 Gaussian window (σ = 1.5) as a zero-padded "same" filter G, μx = G∗x, σx² = G∗x² − μx², σxy = G∗(xy) − μx·μy,
 
       S = (2μxμy + C1)(2σxy + C2) / ((μx² + μy² + C1)(σx² + σy² + C2)),   SSIM = mean S,  C1 = 0.01², C2 = 0.03².
 

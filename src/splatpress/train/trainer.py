@@ -45,11 +45,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from splatpress.camera_io import read_colmap_points, write_cameras_json
 from splatpress.cameras import Camera
-from splatpress.dataset import Dataset, View, load_dataset
 from splatpress.errors import InputError
-from splatpress.fileio import atomic_write_bytes
+from splatpress.io.atomic import atomic_write_bytes
+from splatpress.io.colmap import read_colmap_points, write_cameras_json
+from splatpress.io.dataset import Dataset, View, load_dataset
 from splatpress.render.backward import backward, forward
 from splatpress.scene import GaussianScene, write_ply
 from splatpress.train.densify import (
@@ -154,7 +154,7 @@ def _scene(params: dict[str, np.ndarray]) -> GaussianScene:
 
 def evaluate_views(scene: GaussianScene, views: list[View], progress: bool = False) -> tuple[float, float]:
     """Mean PSNR and SSIM of ``scene`` over ``views`` (renders clamped to [0, 1], as the reference evaluates)."""
-    from splatpress import metrics
+    from splatpress.evaluate import metrics
     from splatpress.render import render
 
     ps, ss = [], []

@@ -65,6 +65,8 @@ from tqdm import tqdm
 
 from splatpress.cameras import Camera
 from splatpress.codec.params import CodecParams
+from splatpress.kernels.schedule import claim
+from splatpress.kernels.simd import exp32_call
 from splatpress.render.binning import bin_tiles
 from splatpress.render.composite import (
     _ALPHA_MAX,
@@ -85,8 +87,6 @@ from splatpress.render.composite import (
     tile_table,
 )
 from splatpress.render.project import TILE, project
-from splatpress.render.schedule import claim
-from splatpress.render.simd import exp32_call
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0, C1, C2, C3, rgb_to_ycocg
 
@@ -177,7 +177,7 @@ def _contribution_kernel(tile_order, offsets, ranks, pack, width, height, tiles_
 def camera_contribution(scene: GaussianScene, camera: Camera) -> np.ndarray:
     """Every splat's contribution Σ_x T·α to ``camera`` in pixels (Eq. 5.2 × W·H), (N,) float64.
 
-    The same values as :func:`splatpress.score.score_camera`'s ``contribution`` (same compositing, same float64
+    The same values as :func:`splatpress.render.removal.score_camera`'s ``contribution`` (same compositing, same float64
     reduction order), without its reference image and its removal bookkeeping."""
     proj = project(scene, camera)
     bins = bin_tiles(proj)
@@ -610,7 +610,7 @@ def fit_sh(scene: GaussianScene, observations: Observations, degree: int | None 
     total = np.zeros(n, np.float64)
     removed = np.zeros(n, np.int32)
     start = time.perf_counter()
-    # chunks of splats are claimed by the threads one at a time (splatpress.render.schedule), so a core shared
+    # chunks of splats are claimed by the threads one at a time (splatpress.kernels.schedule), so a core shared
     # with another process does not hold the others up; every splat is solved alone, so the result is the same
     # for any schedule
     _scene_kernel(scene.means, scene.sh, observations.centres, observations.ptr, observations.index,

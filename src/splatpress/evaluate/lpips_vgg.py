@@ -14,7 +14,7 @@ the ``lpips`` package, ``lpips.LPIPS(net='vgg')``) compares two images x, y thro
 torchvision does not import here, so the backbone is rebuilt layer by layer with the same module indices:
 torchvision's ``vgg16-397923af.pth`` (keys ``features.0.weight`` … ``features.28.bias``, the classifier
 keys are ignored) loads directly, and so do the lpips package's ``weights/v0.1/vgg.pth`` linear heads (keys
-``lin0.model.1.weight`` … ``lin4.model.1.weight``). This module imports torch; :mod:`splatpress.metrics`
+``lin0.model.1.weight`` … ``lin4.model.1.weight``). This module imports torch; :mod:`splatpress.evaluate.metrics`
 imports it only when LPIPS is asked for.
 """
 

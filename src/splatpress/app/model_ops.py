@@ -8,17 +8,17 @@ from pathlib import Path
 
 import numpy as np
 
+from splatpress.app.references import cameras_around, self_reference
 from splatpress.cameras import Camera
 from splatpress.codec import Encoded
-from splatpress.colour_fit import ColourFit, compensate_culled
-from splatpress.compensate import Compensation
-from splatpress.cull import CullReport, cull
 from splatpress.defaults import DMSE_MAX
 from splatpress.encoder import EncodeReport, EncoderSettings, compress_scene
 from splatpress.errors import InputError
-from splatpress.fileio import atomic_write_bytes
-from splatpress.model import Model, load_model, write_model
-from splatpress.reference import cameras_around, self_reference
+from splatpress.io.atomic import atomic_write_bytes
+from splatpress.io.model_folder import Model, load_model, write_model
+from splatpress.stages.colour_fit import ColourFit, compensate_culled
+from splatpress.stages.cull import CullReport, cull
+from splatpress.stages.scale_fit import Compensation
 
 
 @dataclass
@@ -34,7 +34,7 @@ def build_references(model: Model, source: str | os.PathLike[str] | None, resolu
                      progress: bool = True) -> References:
     """The training photos of ``source`` (its train split), or the model's own renders (self-referenced)."""
     if source is not None:
-        from splatpress.dataset import load_dataset
+        from splatpress.io.dataset import load_dataset
 
         ds = load_dataset(source, resolution=resolution, eval_split=True, load_images=True)
         if not ds.train:
@@ -42,7 +42,7 @@ def build_references(model: Model, source: str | os.PathLike[str] | None, resolu
         return References([(v.camera, v.image) for v in ds.train], "source photos",
                           [(v.camera, v.image) for v in ds.test])
     if model.cameras:
-        from splatpress.dataset import target_size
+        from splatpress.io.dataset import target_size
 
         cams = [c.resized(*target_size(c.width, c.height, resolution)) for c in model.cameras]
         return References(self_reference(model.scene, cams, progress), "self: cameras.json")
@@ -73,7 +73,7 @@ def cull_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str
                dmse_max: float = DMSE_MAX, design: int = 1, exact: bool = True, verify: bool = True,
                objective: str = "views", compensate: bool = True, progress: bool = True) -> CullResult:
     """Cull a model, then (with ``compensate``) fit the scale and colour compensations
-    (:func:`splatpress.colour_fit.compensate_culled`) on the same references, and write the result (a ``.ply`` or
+    (:func:`splatpress.stages.colour_fit.compensate_culled`) on the same references, and write the result (a ``.ply`` or
     a model folder)."""
     model = load_model(model_path)
     refs = build_references(model, source, resolution, progress)

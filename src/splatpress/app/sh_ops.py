@@ -2,7 +2,7 @@
 
 Both need only cameras and each splat's contribution to them, never the images: with a source, its training
 cameras (the test split is held out); without one, the model's ``cameras.json``, or else the cameras that
-:func:`splatpress.reference.cameras_around` places around the scene (the same cameras the self-referenced culling
+:func:`splatpress.app.references.cameras_around` places around the scene (the same cameras the self-referenced culling
 uses).
 """
 
@@ -15,7 +15,9 @@ from pathlib import Path
 
 from splatpress.cameras import Camera
 from splatpress.codec.params import CodecParams
-from splatpress.compaction import (
+from splatpress.errors import InputError
+from splatpress.io.model_folder import Model, load_model, write_model
+from splatpress.stages.sh_fit import (
     DEFAULT_ALPHA,
     DEFAULT_LAMBDA,
     DEGREE_LAMBDA,
@@ -29,16 +31,14 @@ from splatpress.compaction import (
     pad_degree,
     truncate_degree,
 )
-from splatpress.errors import InputError
-from splatpress.model import Model, load_model, write_model
 
 
 def observation_cameras(model: Model, source: str | os.PathLike[str] | None,
                         resolution: int = -1) -> tuple[list[Camera], str]:
     """The cameras the solver weights by: the source's training cameras, else the model's, else cameras around
     the scene. Returns them and where they came from."""
-    from splatpress.dataset import load_dataset, target_size
-    from splatpress.reference import cameras_around
+    from splatpress.app.references import cameras_around
+    from splatpress.io.dataset import load_dataset, target_size
 
     if source is not None:
         ds = load_dataset(source, resolution=resolution, eval_split=True, load_images=False)

@@ -44,7 +44,7 @@ def seed_scene(n: int, degree: int, seed: int) -> GaussianScene:
 
 
 def seed_cameras(count: int) -> list:
-    from splatpress.example import example_cameras
+    from splatpress.app.example import example_cameras
 
     return example_cameras(count, 64, 48)
 

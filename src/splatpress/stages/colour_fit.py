@@ -31,7 +31,11 @@ import numpy as np
 from tqdm import tqdm
 
 from splatpress.cameras import Camera
-from splatpress.compensate import (
+from splatpress.render.backward import colour_gradient, forward
+from splatpress.render.removal import OBJECTIVES
+from splatpress.scene import GaussianScene
+from splatpress.sh import C0
+from splatpress.stages.scale_fit import (
     FIT_MSE_FLOOR,
     Compensation,
     fit_scale_offset,
@@ -39,10 +43,6 @@ from splatpress.compensate import (
     reference_error,
     with_scale_offset,
 )
-from splatpress.render.backward import colour_gradient, forward
-from splatpress.scene import GaussianScene
-from splatpress.score import OBJECTIVES
-from splatpress.sh import C0
 
 #: λ of the ridge, relative to each splat's (weighted) contribution s_k. Measured on the snowmiku fixture culled
 #: 61.4 %, after scale compensation, test views: λ 1 / 0.3 / 0.1 / 0.03 / 0.01 gain 0.06 / 0.11 / 0.16 / 0.21 /
@@ -57,7 +57,7 @@ TOLERANCE = 0.02
 @dataclass
 class ColourFit:
     """What the fit did: CG iterations run, final relative residual, the objective's error before and after
-    (pooled MSE or the views' geometric-mean MSE, as :func:`splatpress.compensate.reference_error`), whether the
+    (pooled MSE or the views' geometric-mean MSE, as :func:`splatpress.stages.scale_fit.reference_error`), whether the
     new colours were kept, and the mean |δ| over splats and channels (colour units, 0–1)."""
 
     iterations: int
@@ -161,7 +161,7 @@ def fit_colours(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]]
 def compensate_culled(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], objective: str = "views",
                       progress: bool = True) -> tuple[GaussianScene, Compensation, ColourFit]:
     """Both compensations after culling, on the same references: the scale offset of
-    :mod:`splatpress.compensate`, then the colours of this module for the grown splats."""
+    :mod:`splatpress.stages.scale_fit`, then the colours of this module for the grown splats."""
     scale = fit_scale_offset(scene, views, objective, progress=progress)
     scene = with_scale_offset(scene, scale.offset)
     scene, colour = fit_colours(scene, views, objective, progress=progress)

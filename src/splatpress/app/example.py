@@ -21,7 +21,7 @@ from PIL import Image
 from scipy.spatial.transform import Rotation
 
 from splatpress.cameras import Camera, orbit_cameras
-from splatpress.fileio import atomic_write
+from splatpress.io.atomic import atomic_write
 from splatpress.scene import GaussianScene, write_ply
 from splatpress.sh import C0
 
@@ -132,7 +132,7 @@ def make_example(out_dir: str | os.PathLike[str], num_splats: int = 24000, num_v
     """Write the example dataset and model under ``out_dir`` (see the module docstring); returns ``out_dir``."""
     from tqdm import tqdm
 
-    from splatpress.camera_io import write_cameras_json
+    from splatpress.io.colmap import write_cameras_json
     from splatpress.render import render
 
     out = Path(out_dir)

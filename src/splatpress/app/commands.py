@@ -25,14 +25,14 @@ def _set_threads(threads: int | None) -> None:
 
 
 def _write_json(data: dict, path: str) -> None:
-    from splatpress.fileio import atomic_write_bytes
+    from splatpress.io.atomic import atomic_write_bytes
 
     atomic_write_bytes(path, (json.dumps(data, indent=2) + "\n").encode())
 
 
 def cmd_info(args: argparse.Namespace) -> int:
     from splatpress.codec.files import describe, is_compressed_file
-    from splatpress.model import find_ply
+    from splatpress.io.model_folder import find_ply
     from splatpress.scene import read_ply
 
     if is_compressed_file(args.file):
@@ -53,7 +53,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 def _cameras_for(args: argparse.Namespace, model, need_images: bool):
     """Views for a command: the source's split with ``-s``, else the model's cameras.json (no images)."""
-    from splatpress.dataset import View, load_dataset
+    from splatpress.io.dataset import View, load_dataset
 
     if args.source:
         ds = load_dataset(args.source, resolution=args.resolution, eval_split=args.split != "all",
@@ -71,15 +71,15 @@ def _cameras_for(args: argparse.Namespace, model, need_images: bool):
         raise InputError(f"{args.model}: no cameras.json in the model; pass -s SOURCE for cameras")
     cams = model.cameras
     if args.resolution not in (None, 1, -1):
-        from splatpress.dataset import target_size
+        from splatpress.io.dataset import target_size
 
         cams = [c.resized(*target_size(c.width, c.height, args.resolution)) for c in cams]
     return [View(c, None) for c in cams]
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from splatpress.evaluation import render_to_dir
-    from splatpress.model import load_model
+    from splatpress.evaluate.views import render_to_dir
+    from splatpress.io.model_folder import load_model
 
     model = load_model(args.model)
     views = _cameras_for(args, model, need_images=False)
@@ -91,8 +91,8 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from splatpress.evaluation import evaluate_scene
-    from splatpress.model import load_model
+    from splatpress.evaluate.views import evaluate_scene
+    from splatpress.io.model_folder import load_model
 
     model = load_model(args.model)
     views = _cameras_for(args, model, need_images=True)
@@ -124,7 +124,7 @@ def _evaluate_compressed(args: argparse.Namespace, model, views) -> int:
 
     from splatpress.codec import decode
     from splatpress.codec.files import read_compressed
-    from splatpress.evaluation import evaluate_scene
+    from splatpress.evaluate.views import evaluate_scene
 
     data = read_compressed(args.compressed)
     decoded = decode(data, str(args.compressed))
@@ -178,8 +178,8 @@ def cmd_compress(args: argparse.Namespace) -> int:
         print(f"compressed {n:,} splats to {args.output}: {len(encoded.data):,} bytes "
               f"({len(encoded.data) / max(n, 1):.2f} bytes per splat)")
         return 0
+    from splatpress.app.model_ops import compress_full
     from splatpress.encoder import EncoderSettings
-    from splatpress.pipeline import compress_full
 
     try:
         settings = EncoderSettings(cull=not args.no_cull, compensate=not args.no_compensate,
@@ -229,7 +229,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_cull(args: argparse.Namespace) -> int:
-    from splatpress.pipeline import cull_model
+    from splatpress.app.model_ops import cull_model
 
     result = cull_model(args.model, args.output, source=args.source, resolution=args.resolution,
                         iterations=args.iterations, dmse_max=args.dmse_max, design=args.design,
@@ -275,7 +275,7 @@ def _print_sh_report(report, ply) -> None:
 
 
 def cmd_compact(args: argparse.Namespace) -> int:
-    from splatpress.sh_pipeline import compact_model
+    from splatpress.app.sh_ops import compact_model
 
     report, ply = compact_model(args.model, args.output, source=args.source, resolution=args.resolution,
                                 lam=args.lam, alpha=args.alpha, progress=not args.quiet)
@@ -286,7 +286,7 @@ def cmd_compact(args: argparse.Namespace) -> int:
 
 
 def cmd_sh(args: argparse.Namespace) -> int:
-    from splatpress.sh_pipeline import change_degree_model
+    from splatpress.app.sh_ops import change_degree_model
 
     report, ply = change_degree_model(args.model, args.output, args.degree, source=args.source,
                                       resolution=args.resolution, lam=args.lam, alpha=args.alpha,
@@ -298,7 +298,7 @@ def cmd_sh(args: argparse.Namespace) -> int:
 
 
 def cmd_example(args: argparse.Namespace) -> int:
-    from splatpress.example import make_example
+    from splatpress.app.example import make_example
 
     out = make_example(args.output, show_progress=not args.quiet)
     print(f"example written: model {out / 'model'}, source {out / 'data'}")

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from splatpress.app.example import save_png
 from splatpress.cameras import Camera
-from splatpress.dataset import View
-from splatpress.example import save_png
+from splatpress.io.dataset import View
 from splatpress.render import render
 from splatpress.scene import GaussianScene
 
@@ -56,7 +56,7 @@ class EvaluationReport:
 def evaluate_scene(scene: GaussianScene, views: list[View], use_lpips: bool = True, progress: bool = True,
                    lpips_backbone: str | None = None, lpips_linear: str | None = None) -> EvaluationReport:
     """Render ``scene`` from every view and score it against the view's image."""
-    from splatpress import metrics
+    from splatpress.evaluate import metrics
 
     report = EvaluationReport()
     lp_ok = False

@@ -55,6 +55,8 @@ from numba import prange
 from tqdm import tqdm
 
 from splatpress.cameras import Camera
+from splatpress.kernels.schedule import claim
+from splatpress.kernels.simd import exp32, exp32_call, lowest_bit, popcount
 from splatpress.render.binning import bin_tiles
 from splatpress.render.composite import (
     _ALPHA_MAX,
@@ -78,8 +80,6 @@ from splatpress.render.composite import (
     tile_table,
 )
 from splatpress.render.project import TILE, project
-from splatpress.render.schedule import claim
-from splatpress.render.simd import exp32, exp32_call, lowest_bit, popcount
 from splatpress.scene import GaussianScene
 
 F32 = np.float32

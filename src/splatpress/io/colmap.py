@@ -41,7 +41,7 @@ import numpy as np
 
 from splatpress.cameras import Camera
 from splatpress.errors import InputError
-from splatpress.fileio import atomic_write
+from splatpress.io.atomic import atomic_write
 
 __all__ = [
     "COLMAP_CAMERA_MODELS",

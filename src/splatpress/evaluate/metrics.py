@@ -7,7 +7,7 @@ computes them (Kerbl et al. 2023), so values are comparable with published table
 - :func:`ssim`: ``utils/loss_utils.py::ssim``, an 11×11 Gaussian window (σ = 1.5) applied per channel as a
   zero-padded "same" convolution, so the borders see zeros, C1 = 0.01², C2 = 0.03², the mean of the map;
 - :func:`lpips`: LPIPS with the VGG16 backbone (Zhang et al. 2018, "The Unreasonable Effectiveness of Deep
-  Features as a Perceptual Metric"), see :mod:`splatpress.lpips_vgg`.
+  Features as a Perceptual Metric"), see :mod:`splatpress.evaluate.lpips_vgg`.
 
 Images are float arrays in [0, 1] of shape (H, W, 3) (SSIM and PSNR also take (H, W) or any channel count).
 Nothing is clipped: the metric sees exactly the values it is given.
@@ -31,7 +31,7 @@ import numpy as np
 from splatpress.errors import SplatpressError
 
 if TYPE_CHECKING:
-    from splatpress.lpips_vgg import LpipsVGG
+    from splatpress.evaluate.lpips_vgg import LpipsVGG
 
 __all__ = [
     "LpipsConvention",
@@ -358,7 +358,7 @@ def load_lpips_model(
     key = (*key_parts, str(device))
     model = _MODEL_CACHE.get(key)
     if model is None:
-        from splatpress.lpips_vgg import load_lpips_vgg
+        from splatpress.evaluate.lpips_vgg import load_lpips_vgg
 
         model = load_lpips_vgg(backbone, linear, device=device)
         _MODEL_CACHE[key] = model
@@ -401,7 +401,7 @@ def lpips(
 ) -> float:
     """LPIPS-VGG distance (Zhang et al. 2018) between two (H, W, 3) images in [0, 1]; 0 for identical images.
 
-    The network is :class:`splatpress.lpips_vgg.LpipsVGG`: the lpips v0.1 scaling layer, VGG16 features up to
+    The network is :class:`splatpress.evaluate.lpips_vgg.LpipsVGG`: the lpips v0.1 scaling layer, VGG16 features up to
     relu5_3, unit-normalised features at relu1_2, relu2_2, relu3_3, relu4_3 and relu5_3, squared differences
     weighted by the learned 1×1 linear heads, spatial means summed over the five layers. It runs in float32.
 

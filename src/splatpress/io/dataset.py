@@ -29,9 +29,9 @@ from typing import Literal
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from splatpress.camera_io import read_colmap, read_transforms_json
 from splatpress.cameras import Camera
 from splatpress.errors import InputError, SplatpressError
+from splatpress.io.colmap import read_colmap, read_transforms_json
 
 __all__ = [
     "LLFF_HOLD",

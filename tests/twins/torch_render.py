@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from twins import (
+
+from splatpress.cameras import Camera
+from tests.twins.numpy_render import (
     ALPHA_MAX,
     ALPHA_MIN,
     LOW_PASS,
@@ -25,8 +27,6 @@ from twins import (
     TwinProjection,
     depth_order,
 )
-
-from splatpress.cameras import Camera
 
 
 def sh_color(sh: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
