@@ -22,13 +22,9 @@ from scipy.spatial.transform import Rotation
 
 from splatpress.cameras import Camera
 from splatpress.errors import InputError
-from splatpress.io.colmap import (
-    read_cameras_json,
-    read_colmap,
-    read_colmap_points,
-    read_transforms_json,
-    write_cameras_json,
-)
+from splatpress.io.cameras_json import read_cameras_json, write_cameras_json
+from splatpress.io.colmap import read_colmap, read_colmap_points
+from splatpress.io.transforms_json import read_transforms_json
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SNOW = DATA / "snowmiku_plush"

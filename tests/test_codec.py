@@ -399,7 +399,7 @@ def _same_cameras(a: list[Camera], b: list[Camera]) -> bool:
 
 @pytest.mark.parametrize("frame_mode", [container.SINGLE_FRAME, container.PER_STREAM])
 def test_cameras_travel_in_the_file(scene: GaussianScene, cameras: list[Camera], frame_mode: int) -> None:
-    from splatpress.io.colmap import cameras_json_bytes
+    from splatpress.io.cameras_json import cameras_json_bytes
 
     plain = codec.encode_scene(scene, cameras, frame_mode=frame_mode)
     carried = codec.encode_scene(scene, cameras, frame_mode=frame_mode, carry_cameras=cameras)
@@ -454,7 +454,7 @@ def test_zip_bomb_is_refused() -> None:
 
 def test_cli_compress_info_decompress(tmp_path: Path, scene: GaussianScene, capsys) -> None:
     from splatpress.app.example import example_cameras
-    from splatpress.io.colmap import write_cameras_json
+    from splatpress.io.cameras_json import write_cameras_json
 
     model = tmp_path / "model"
     write_ply(scene, model / "point_cloud" / "iteration_7000" / "point_cloud.ply")

@@ -3,7 +3,7 @@
 Conventions (as COLMAP and the reference 3DGS): world → camera is x_c = R·x_w + t, camera axes x right, y down,
 z forward. ``cx, cy`` is the principal point in pixels, measured from the top-left corner of the image (COLMAP's
 convention), so a centred principal point is (W/2, H/2); the renderer maps it to its pixel-centre-at-integer frame.
-File readers live in :mod:`splatpress.io.colmap`.
+File readers live in :mod:`splatpress.io` (``cameras_json``, ``colmap``, ``transforms_json``).
 """
 
 from __future__ import annotations

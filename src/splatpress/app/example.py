@@ -132,7 +132,7 @@ def make_example(out_dir: str | os.PathLike[str], num_splats: int = 24000, num_v
     """Write the example dataset and model under ``out_dir`` (see the module docstring); returns ``out_dir``."""
     from tqdm import tqdm
 
-    from splatpress.io.colmap import write_cameras_json
+    from splatpress.io.cameras_json import write_cameras_json
     from splatpress.render import render
 
     out = Path(out_dir)

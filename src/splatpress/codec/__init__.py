@@ -145,7 +145,7 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
     )
     cameras_json = None
     if carry_cameras:
-        from splatpress.io.colmap import cameras_json_bytes
+        from splatpress.io.cameras_json import cameras_json_bytes
 
         try:
             cameras_json = cameras_json_bytes(carry_cameras)
@@ -181,7 +181,7 @@ def params_of(header: Header) -> CodecParams:
 
 def decode_cameras(data: bytes | memoryview, name: str = "input") -> list[Camera] | None:
     """The cameras a compressed file carries, or None. Raises :class:`CorruptFileError` for a bad file."""
-    from splatpress.io.colmap import parse_cameras_json
+    from splatpress.io.cameras_json import parse_cameras_json
 
     header = read_header(data, name)
     raw = container.read_cameras_frame(data, header, name)

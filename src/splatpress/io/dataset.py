@@ -31,7 +31,8 @@ from PIL import Image, UnidentifiedImageError
 
 from splatpress.cameras import Camera
 from splatpress.errors import InputError, SplatpressError
-from splatpress.io.colmap import read_colmap, read_transforms_json
+from splatpress.io.colmap import read_colmap
+from splatpress.io.transforms_json import read_transforms_json
 
 __all__ = [
     "LLFF_HOLD",

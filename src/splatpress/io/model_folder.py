@@ -48,7 +48,7 @@ def find_ply(model: str | os.PathLike[str]) -> tuple[Path, int | None]:
 
 def load_model(model: str | os.PathLike[str]) -> Model:
     """Load a model folder (scene of the highest iteration plus ``cameras.json`` if present) or a bare ply."""
-    from splatpress.io.colmap import read_cameras_json
+    from splatpress.io.cameras_json import read_cameras_json
 
     ply, iteration = find_ply(model)
     scene = read_ply(ply)
@@ -68,7 +68,7 @@ def write_model(scene: GaussianScene, output: str | os.PathLike[str], cameras: l
     (``point_cloud/iteration_N/point_cloud.ply``, ``cfg_args`` and, given cameras, ``cameras.json``).
     Returns the ply's path."""
     from splatpress.io.atomic import atomic_write
-    from splatpress.io.colmap import write_cameras_json
+    from splatpress.io.cameras_json import write_cameras_json
     from splatpress.scene import write_ply
 
     out = Path(output)

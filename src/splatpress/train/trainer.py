@@ -48,7 +48,8 @@ from tqdm import tqdm
 from splatpress.cameras import Camera
 from splatpress.errors import InputError
 from splatpress.io.atomic import atomic_write_bytes
-from splatpress.io.colmap import read_colmap_points, write_cameras_json
+from splatpress.io.cameras_json import write_cameras_json
+from splatpress.io.colmap import read_colmap_points
 from splatpress.io.dataset import Dataset, View, load_dataset
 from splatpress.render.backward import backward, forward
 from splatpress.scene import GaussianScene, write_ply
