@@ -39,8 +39,9 @@ from splatpress import codec
 from splatpress.cameras import Camera, look_at, orbit_cameras
 from splatpress.codec import container, streams
 from splatpress.codec.params import CodecParams
+from splatpress.io.ply import read_ply
 from splatpress.render import render
-from splatpress.scene import GaussianScene, read_ply
+from splatpress.scene import GaussianScene
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"

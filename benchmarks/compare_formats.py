@@ -194,7 +194,7 @@ def _model_folder(ply: Path, like: Path, work: Path) -> Path:
 
 def _score(row: Row, decoded: Path, views, input_bytes: int, input_splats: int, base_psnr: float | None) -> None:
     from splatpress.evaluate.views import evaluate_scene
-    from splatpress.scene import read_ply
+    from splatpress.io.ply import read_ply
 
     scene = read_ply(decoded)
     row.splats, row.sh_degree = scene.num_splats, scene.sh_degree

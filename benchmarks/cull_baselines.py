@@ -40,8 +40,9 @@ from splatpress.defaults import DMSE_MAX
 from splatpress.evaluate.views import evaluate_scene
 from splatpress.io.dataset import load_dataset
 from splatpress.io.model_folder import load_model
+from splatpress.io.ply import read_ply, write_ply
 from splatpress.render.removal import SceneScore, score_views
-from splatpress.scene import GaussianScene, read_ply, write_ply
+from splatpress.scene import GaussianScene
 from splatpress.stages.colour_fit import compensate_culled
 from splatpress.stages.cull import cull
 

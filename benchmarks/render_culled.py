@@ -20,9 +20,9 @@ from tqdm import tqdm
 from benchmarks.make_fixtures import DATA, RESOLUTION, fixture_dir
 from splatpress.io.dataset import load_dataset
 from splatpress.io.model_folder import load_model
+from splatpress.io.ply import read_ply
 from splatpress.render import render
 from splatpress.render.removal import score_camera
-from splatpress.scene import read_ply
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,9 +23,10 @@ from tqdm import tqdm
 
 from splatpress.app.example import example_cameras, example_scene
 from splatpress.cameras import orbit_cameras
+from splatpress.io.ply import read_ply
 from splatpress.kernels.schedule import claim
 from splatpress.render import bin_tiles, composite, project, render
-from splatpress.scene import GaussianScene, read_ply
+from splatpress.scene import GaussianScene
 
 ROOT = Path(__file__).resolve().parents[1]
 TRAINED = ROOT.parent / "shared" / "data" / "trained_ply_unpaired" / "point_cloud.ply"

@@ -19,9 +19,9 @@ from benchmarks.make_fixtures import DATA, RESOLUTION, fixture_dir
 from benchmarks.render_speed import TRAINED, orbit_for
 from splatpress.io.dataset import load_dataset
 from splatpress.io.model_folder import load_model
+from splatpress.io.ply import read_ply
 from splatpress.render import render
 from splatpress.render.removal import score_camera
-from splatpress.scene import read_ply
 
 
 def main(argv: list[str] | None = None) -> int:

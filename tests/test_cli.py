@@ -14,7 +14,7 @@ from splatpress.app.commands import main
 from splatpress.app.example import example_scene, make_example
 from splatpress.evaluate.views import evaluate_scene
 from splatpress.io.dataset import load_dataset
-from splatpress.scene import read_ply
+from splatpress.io.ply import read_ply
 
 
 @pytest.fixture(scope="module")

@@ -25,7 +25,8 @@ from splatpress.codec import container, entropy, octree, quantize, streams
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.params import CodecParams
 from splatpress.errors import InputError
-from splatpress.scene import GaussianScene, read_ply, write_ply
+from splatpress.io.ply import read_ply, write_ply
+from splatpress.scene import GaussianScene
 
 FIELDS = ("means", "log_scales", "quats", "opacity_logits", "sh")
 
@@ -222,7 +223,7 @@ def test_identical_bytes_in_a_fresh_process(tmp_path: Path, scene: GaussianScene
     ply = tmp_path / "s.ply"
     write_ply(scene, ply)
     here = hashlib.sha256(codec.encode(read_ply(ply))).hexdigest()
-    code = ("import hashlib, sys; from splatpress import codec; from splatpress.scene import read_ply; "
+    code = ("import hashlib, sys; from splatpress import codec; from splatpress.io.ply import read_ply; "
             "print(hashlib.sha256(codec.encode(read_ply(sys.argv[1]))).hexdigest())")
     env = dict(os.environ, NUMBA_NUM_THREADS="1")
     out = subprocess.run([sys.executable, "-c", code, str(ply)], capture_output=True, text=True, env=env,

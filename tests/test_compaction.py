@@ -486,7 +486,7 @@ def test_compact_command_self_referenced(example: Path, tmp_path: Path, capsys) 
 
 def test_sh_command(example: Path, tmp_path: Path, capsys) -> None:
     from splatpress.app.commands import main
-    from splatpress.scene import read_ply
+    from splatpress.io.ply import read_ply
 
     assert main(["sh", "-q", "-m", str(example / "model"), "--degree", "1", "-o", str(tmp_path / "d1.ply")]) == 0
     assert read_ply(tmp_path / "d1.ply").sh_degree == 1

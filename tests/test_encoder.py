@@ -17,7 +17,7 @@ from splatpress.encoder import EncoderSettings, compress_scene
 from splatpress.evaluate.views import evaluate_scene
 from splatpress.io.dataset import load_dataset
 from splatpress.io.model_folder import load_model
-from splatpress.scene import read_ply
+from splatpress.io.ply import read_ply
 
 
 @pytest.fixture(scope="module")

@@ -104,8 +104,8 @@ def test_vector_rows_equal_scalar_rows(scene_and_camera, name: str) -> None:
     from pathlib import Path
 
     from splatpress.cameras import orbit_cameras
+    from splatpress.io.ply import read_ply
     from splatpress.render import bin_tiles, composite, project
-    from splatpress.scene import read_ply
 
     if name == "generated":
         scene, cam = scene_and_camera

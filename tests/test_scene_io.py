@@ -10,7 +10,8 @@ from numpy.lib.recfunctions import repack_fields
 from plyfile import PlyData, PlyElement
 
 from splatpress.errors import InputError
-from splatpress.scene import GaussianScene, ply_property_names, read_ply, write_ply
+from splatpress.io.ply import ply_property_names, read_ply, write_ply
+from splatpress.scene import GaussianScene
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 TRAINED = SHARED / "trained_ply_unpaired" / "point_cloud.ply"

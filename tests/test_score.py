@@ -179,7 +179,7 @@ def trained_view():
     from pathlib import Path
 
     from splatpress.cameras import orbit_cameras
-    from splatpress.scene import read_ply
+    from splatpress.io.ply import read_ply
 
     ply = Path(__file__).resolve().parents[2] / "shared" / "data" / "trained_ply_unpaired" / "point_cloud.ply"
     if not ply.is_file():

@@ -2,7 +2,8 @@
 
 from splatpress.cameras import Camera, look_at, orbit_cameras
 from splatpress.errors import InputError, SplatpressError
-from splatpress.scene import GaussianScene, read_ply, write_ply
+from splatpress.io.ply import read_ply, write_ply
+from splatpress.scene import GaussianScene
 
 __version__ = "0.1.0"
 

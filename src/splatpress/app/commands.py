@@ -33,7 +33,7 @@ def _write_json(data: dict, path: str) -> None:
 def cmd_info(args: argparse.Namespace) -> int:
     from splatpress.codec.files import describe, is_compressed_file
     from splatpress.io.model_folder import find_ply
-    from splatpress.scene import read_ply
+    from splatpress.io.ply import read_ply
 
     if is_compressed_file(args.file):
         print(describe(args.file))

@@ -22,7 +22,8 @@ from scipy.spatial.transform import Rotation
 
 from splatpress.cameras import Camera, orbit_cameras
 from splatpress.io.atomic import atomic_write
-from splatpress.scene import GaussianScene, write_ply
+from splatpress.io.ply import write_ply
+from splatpress.scene import GaussianScene
 from splatpress.sh import C0
 
 

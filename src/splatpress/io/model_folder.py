@@ -9,7 +9,8 @@ from pathlib import Path
 
 from splatpress.cameras import Camera
 from splatpress.errors import InputError
-from splatpress.scene import GaussianScene, read_ply
+from splatpress.io.ply import read_ply
+from splatpress.scene import GaussianScene
 
 _ITERATION = re.compile(r"^iteration_(\d+)$")
 
@@ -69,7 +70,7 @@ def write_model(scene: GaussianScene, output: str | os.PathLike[str], cameras: l
     Returns the ply's path."""
     from splatpress.io.atomic import atomic_write
     from splatpress.io.cameras_json import write_cameras_json
-    from splatpress.scene import write_ply
+    from splatpress.io.ply import write_ply
 
     out = Path(output)
     if out.suffix.lower() == ".ply":

@@ -51,8 +51,9 @@ from splatpress.io.atomic import atomic_write_bytes
 from splatpress.io.cameras_json import write_cameras_json
 from splatpress.io.colmap import read_colmap_points
 from splatpress.io.dataset import Dataset, View, load_dataset
+from splatpress.io.ply import write_ply
 from splatpress.render.backward import backward, forward
-from splatpress.scene import GaussianScene, write_ply
+from splatpress.scene import GaussianScene
 from splatpress.train.densify import (
     DensifyStats,
     densify_and_prune,
