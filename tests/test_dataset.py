@@ -60,6 +60,17 @@ def test_target_size(size: tuple[int, int], resolution: int, expected: tuple[int
     assert target_size(*size, resolution) == expected
 
 
+@pytest.mark.parametrize(("size", "expected"), [
+    ((1200, 2000), (960, 1600)),   # portrait, taller than 1600: the longest side (the height) becomes 1600
+    ((1000, 1600), (1000, 1600)),  # the longest side is exactly 1600: kept
+    ((2000, 2000), (1600, 1600)),
+    ((900, 4000), (360, 1600)),    # scale 2.5: 900 / 2.5 = 360
+])
+def test_target_size_auto_uses_the_longest_side(size: tuple[int, int], expected: tuple[int, int]) -> None:
+    """``-r -1`` bounds the longest side, as the command-line help says, not only the width."""
+    assert target_size(*size, -1) == expected
+
+
 @pytest.mark.parametrize("resolution", [0, -2, -8, 2.5, True, "2"])
 def test_bad_resolution(resolution: object) -> None:
     with pytest.raises(SplatpressError, match="resolution"):

@@ -17,11 +17,12 @@ import os
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 from scipy.spatial.transform import Rotation
 
 from splatpress.cameras import Camera, orbit_cameras
 from splatpress.io.atomic import atomic_write
+from splatpress.io.colmap import write_colmap_text
+from splatpress.io.images import save_png
 from splatpress.io.ply import write_ply
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0
@@ -94,38 +95,6 @@ def example_cameras(count: int = 24, width: int = 320, height: int = 240) -> lis
         cams.append(Camera(f"view_{i:03d}", cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, cam.R, cam.t,
                            uid=i))
     return cams
-
-
-def write_colmap_text(cameras: list[Camera], points: np.ndarray, colors: np.ndarray, sparse_dir: Path,
-                      image_ext: str = ".png") -> None:
-    """Write a COLMAP text model with one shared PINHOLE camera (all ``cameras`` share its intrinsics)."""
-    sparse_dir.mkdir(parents=True, exist_ok=True)
-    c0 = cameras[0]
-    with atomic_write(sparse_dir / "cameras.txt") as f:
-        f.write(b"# Camera list with one line of data per camera:\n")
-        fx, fy, cx, cy = (float(v) for v in (c0.fx, c0.fy, c0.cx, c0.cy))
-        f.write(f"1 PINHOLE {c0.width} {c0.height} {fx!r} {fy!r} {cx!r} {cy!r}\n".encode())
-    lines = ["# Image list with two lines of data per image:"]
-    for i, cam in enumerate(cameras):
-        x, y, z, w = (float(v) for v in Rotation.from_matrix(cam.R).as_quat())
-        tx, ty, tz = (float(v) for v in cam.t)
-        lines.append(f"{i + 1} {w!r} {x!r} {y!r} {z!r} {tx!r} {ty!r} {tz!r} 1 {cam.name}{image_ext}")
-        lines.append("")
-    with atomic_write(sparse_dir / "images.txt") as f:
-        f.write(("\n".join(lines) + "\n").encode())
-    rows = ["# 3D point list with one line of data per point:"]
-    for i, (p, c) in enumerate(zip(points, colors, strict=True)):
-        x, y, z = (float(v) for v in p)
-        rows.append(f"{i + 1} {x!r} {y!r} {z!r} {int(c[0])} {int(c[1])} {int(c[2])} 0.0")
-    with atomic_write(sparse_dir / "points3D.txt") as f:
-        f.write(("\n".join(rows) + "\n").encode())
-
-
-def save_png(rgb: np.ndarray, path: str | os.PathLike[str]) -> None:
-    """Save a float image in [0, 1] as 8-bit PNG, rounding as the reference's ``save_image`` (x·255 + 0.5)."""
-    data = np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    with atomic_write(path) as f:
-        Image.fromarray(data).save(f, format="PNG")
 
 
 def make_example(out_dir: str | os.PathLike[str], num_splats: int = 24000, num_views: int = 24,

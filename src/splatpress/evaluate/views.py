@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from splatpress.app.example import save_png
 from splatpress.cameras import Camera
 from splatpress.io.dataset import View
+from splatpress.io.images import save_png
 from splatpress.render import render
 from splatpress.scene import GaussianScene
 

@@ -1,4 +1,4 @@
-"""COLMAP sparse models: ``cameras``/``images``/``points3D`` in ``.bin`` or ``.txt``, read.
+"""COLMAP sparse models: ``cameras``/``images``/``points3D`` in ``.bin`` or ``.txt``, read; text, written.
 
 Every reader returns ``list[Camera]`` in the conventions of :mod:`splatpress.cameras` (world → camera
 ``x_c = R·x_w + t``, OpenCV axes: x right, y down, z forward; principal point measured from the image's
@@ -22,9 +22,10 @@ from typing import Any
 import numpy as np
 
 from splatpress.cameras import Camera
+from splatpress.io.atomic import atomic_write
 from splatpress.io.camera_parsing import PathLike, fail, name_without_extension, quat_to_rotation
 
-__all__ = ["COLMAP_CAMERA_MODELS", "read_colmap", "read_colmap_points"]
+__all__ = ["COLMAP_CAMERA_MODELS", "read_colmap", "read_colmap_points", "write_colmap_text"]
 
 #: COLMAP camera models: model id → (name, number of parameters), as in COLMAP's ``read_write_model.py``.
 COLMAP_CAMERA_MODELS: dict[int, tuple[str, int]] = {
@@ -332,3 +333,30 @@ def read_colmap_points(sparse_dir: PathLike) -> tuple[np.ndarray, np.ndarray]:
     """
     path = _model_file(sparse_dir, "points3D")
     return _read_colmap_points_bin(path) if path.suffix == ".bin" else _read_colmap_points_txt(path)
+
+
+def write_colmap_text(cameras: list[Camera], points: np.ndarray, colors: np.ndarray, sparse_dir: Path,
+                      image_ext: str = ".png") -> None:
+    """Write a COLMAP text model with one shared PINHOLE camera (all ``cameras`` share its intrinsics)."""
+    from scipy.spatial.transform import Rotation
+
+    sparse_dir.mkdir(parents=True, exist_ok=True)
+    c0 = cameras[0]
+    with atomic_write(sparse_dir / "cameras.txt") as f:
+        f.write(b"# Camera list with one line of data per camera:\n")
+        fx, fy, cx, cy = (float(v) for v in (c0.fx, c0.fy, c0.cx, c0.cy))
+        f.write(f"1 PINHOLE {c0.width} {c0.height} {fx!r} {fy!r} {cx!r} {cy!r}\n".encode())
+    lines = ["# Image list with two lines of data per image:"]
+    for i, cam in enumerate(cameras):
+        x, y, z, w = (float(v) for v in Rotation.from_matrix(cam.R).as_quat())
+        tx, ty, tz = (float(v) for v in cam.t)
+        lines.append(f"{i + 1} {w!r} {x!r} {y!r} {z!r} {tx!r} {ty!r} {tz!r} 1 {cam.name}{image_ext}")
+        lines.append("")
+    with atomic_write(sparse_dir / "images.txt") as f:
+        f.write(("\n".join(lines) + "\n").encode())
+    rows = ["# 3D point list with one line of data per point:"]
+    for i, (p, c) in enumerate(zip(points, colors, strict=True)):
+        x, y, z = (float(v) for v in p)
+        rows.append(f"{i + 1} {x!r} {y!r} {z!r} {int(c[0])} {int(c[1])} {int(c[2])} 0.0")
+    with atomic_write(sparse_dir / "points3D.txt") as f:
+        f.write(("\n".join(rows) + "\n").encode())

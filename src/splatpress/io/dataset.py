@@ -36,7 +36,7 @@ from splatpress.io.transforms_json import read_transforms_json
 
 __all__ = [
     "LLFF_HOLD",
-    "MAX_AUTO_WIDTH",
+    "MAX_AUTO_SIDE",
     "Dataset",
     "Source",
     "View",
@@ -51,8 +51,8 @@ SourceKind = Literal["colmap", "transforms", "transforms_split"]
 
 #: Every ``LLFF_HOLD``-th camera (index 0, 8, 16, … after sorting by name) is a test view.
 LLFF_HOLD = 8
-#: With ``resolution=-1``, images wider than this are downscaled to this width.
-MAX_AUTO_WIDTH = 1600
+#: With ``resolution=-1``, an image whose longest side exceeds this is downscaled so that side is this long.
+MAX_AUTO_SIDE = 1600
 # Largest tolerated relative difference between an image's aspect ratio and its camera's.
 _ASPECT_TOLERANCE = 0.01
 
@@ -126,7 +126,8 @@ def target_size(width: int, height: int, resolution: int = -1) -> tuple[int, int
     """The loaded image size for an original ``width``×``height`` image, by the reference 3DGS rule.
 
     - ``resolution`` in 1, 2, 4, 8: divide by it, ``(round(W/r), round(H/r))`` (Python's round-half-even);
-    - ``-1``: if ``W > 1600``, scale = W/1600, else 1; then ``(int(W/scale), int(H/scale))``;
+    - ``-1``: with L = max(W, H) the longest side, if ``L > 1600``, scale = L/1600, else 1; then
+      ``(int(W/scale), int(H/scale))`` (the reference tests the width alone; the two agree on landscape images);
     - any other positive value is a target width: scale = W/resolution, then ``(int(W/scale), int(H/scale))``.
 
     As in the reference, the last two truncate: e.g. W = 1601 gives 1601/(1601/1600) = 1599.99… → 1599.
@@ -136,7 +137,8 @@ def target_size(width: int, height: int, resolution: int = -1) -> tuple[int, int
         new_width, new_height = round(width / resolution), round(height / resolution)
     else:
         if resolution == -1:
-            scale = width / MAX_AUTO_WIDTH if width > MAX_AUTO_WIDTH else 1.0
+            longest = max(width, height)
+            scale = longest / MAX_AUTO_SIDE if longest > MAX_AUTO_SIDE else 1.0
         else:
             scale = width / resolution
         new_width, new_height = int(width / float(scale)), int(height / float(scale))

@@ -64,10 +64,12 @@ DEFAULT_ITERATION = 30000
 
 
 def write_model(scene: GaussianScene, output: str | os.PathLike[str], cameras: list[Camera] | None = None,
-                iteration: int | None = None) -> Path:
+                iteration: int | None = None, cfg_args: str | None = None) -> Path:
     """Write ``scene`` as a ``.ply`` (``output`` ending in ``.ply``) or as an INRIA model folder
     (``point_cloud/iteration_N/point_cloud.ply``, ``cfg_args`` and, given cameras, ``cameras.json``).
-    Returns the ply's path."""
+
+    ``cfg_args`` is the text of the folder's ``cfg_args`` (the trainer's ``Namespace(...)`` of its options); by
+    default the two options a viewer reads, the SH degree and the background. Returns the ply's path."""
     from splatpress.io.atomic import atomic_write
     from splatpress.io.cameras_json import write_cameras_json
     from splatpress.io.ply import write_ply
@@ -81,5 +83,6 @@ def write_model(scene: GaussianScene, output: str | os.PathLike[str], cameras: l
     if cameras:
         write_cameras_json(cameras, out / "cameras.json")
     with atomic_write(out / "cfg_args") as handle:
-        handle.write(f"Namespace(sh_degree={scene.sh_degree}, white_background=False)".encode())
+        text = f"Namespace(sh_degree={scene.sh_degree}, white_background=False)" if cfg_args is None else cfg_args
+        handle.write(text.encode())
     return ply

@@ -24,21 +24,11 @@ import numba
 import numpy as np
 from numba import prange
 
-SSIM_WINDOW = 11
-SSIM_SIGMA = 1.5
-SSIM_C1 = 0.01**2
-SSIM_C2 = 0.03**2
+from splatpress.evaluate.metrics import SSIM_C1, SSIM_C2, gaussian_window_1d
+
 LAMBDA_DSSIM = 0.2
 
-
-def gaussian_window(size: int = SSIM_WINDOW, sigma: float = SSIM_SIGMA) -> np.ndarray:
-    """The normalised 1D window g[i] ∝ exp(−(i − size//2)²/(2σ²)) of the reference ``create_window``."""
-    x = np.arange(size, dtype=np.float64) - size // 2
-    g = np.exp(-(x**2) / (2.0 * sigma**2))
-    return g / g.sum()
-
-
-_G = gaussian_window().astype(np.float32)
+_G = gaussian_window_1d().astype(np.float32)
 _F0 = np.float32(0.0)
 _F1 = np.float32(1.0)
 _F2 = np.float32(2.0)
@@ -216,9 +206,3 @@ def training_loss(img: np.ndarray, ref: np.ndarray, lambda_dssim: float = LAMBDA
                    grad)
     loss = (1.0 - lambda_dssim) * l1 + lambda_dssim * (1.0 - ssim)
     return LossResult(loss, l1, ssim, grad)
-
-
-def psnr(img: np.ndarray, ref: np.ndarray) -> float:
-    """10·log10(1/MSE) over all pixels and channels (images in [0, 1])."""
-    mse = float(np.mean(np.square(np.asarray(img, np.float64) - np.asarray(ref, np.float64))))
-    return float("inf") if mse == 0.0 else 10.0 * float(np.log10(1.0 / mse))

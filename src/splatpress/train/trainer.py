@@ -47,11 +47,11 @@ from tqdm import tqdm
 
 from splatpress.cameras import Camera
 from splatpress.errors import InputError
+from splatpress.evaluate.metrics import psnr
 from splatpress.io.atomic import atomic_write_bytes
-from splatpress.io.cameras_json import write_cameras_json
 from splatpress.io.colmap import read_colmap_points
 from splatpress.io.dataset import Dataset, View, load_dataset
-from splatpress.io.ply import write_ply
+from splatpress.io.model_folder import write_model
 from splatpress.render.backward import backward, forward
 from splatpress.scene import GaussianScene
 from splatpress.train.densify import (
@@ -61,7 +61,7 @@ from splatpress.train.densify import (
     reset_opacity,
 )
 from splatpress.train.init import random_points, scene_extent, splats_from_points
-from splatpress.train.loss import LAMBDA_DSSIM, psnr, training_loss
+from splatpress.train.loss import LAMBDA_DSSIM, training_loss
 from splatpress.train.optim import Adam
 
 
@@ -167,17 +167,17 @@ def evaluate_views(scene: GaussianScene, views: list[View], progress: bool = Fal
     return float(np.mean(ps)), float(np.mean(ss))
 
 
-def write_model(model_dir: str | os.PathLike[str], scene: GaussianScene, iteration: int, source: str | Path,
-                resolution: int, eval_split: bool, cameras: list[Camera], extra: dict | None = None) -> Path:
-    """The INRIA layout: ``point_cloud/iteration_N/point_cloud.ply``, ``cameras.json`` (test then train cameras,
-    at the source images' full size, as the reference's ``camera_to_JSON``) and ``cfg_args``."""
+def write_trained_model(model_dir: str | os.PathLike[str], scene: GaussianScene, iteration: int,
+                        source: str | Path, resolution: int, eval_split: bool, cameras: list[Camera],
+                        extra: dict | None = None) -> Path:
+    """The INRIA layout through :func:`splatpress.io.model_folder.write_model`: ``cameras.json`` holds the test
+    then train cameras at the source images' full size, as the reference's ``camera_to_JSON``, and ``cfg_args``
+    the trainer's options; ``extra`` goes to ``train_log.json``. Returns the folder."""
     out = Path(model_dir)
-    write_ply(scene, out / "point_cloud" / f"iteration_{iteration}" / "point_cloud.ply")
-    write_cameras_json([replace(c, uid=i) for i, c in enumerate(cameras)], out / "cameras.json")
     cfg = argparse.Namespace(data_device="cpu", eval=bool(eval_split), images="images",
                              model_path=str(out.resolve()), resolution=int(resolution), sh_degree=3,
                              source_path=str(Path(source).resolve()), white_background=False)
-    atomic_write_bytes(out / "cfg_args", str(cfg).encode())
+    write_model(scene, out, [replace(c, uid=i) for i, c in enumerate(cameras)], iteration, cfg_args=str(cfg))
     if extra is not None:
         atomic_write_bytes(out / "train_log.json", (json.dumps(extra, indent=1) + "\n").encode())
     return out
@@ -294,6 +294,6 @@ def train(
                  "eval": eval_split, "init": init_note, "extent": extent, "schedule": asdict(sched),
                  "train_seconds": round(train_seconds, 1), "wall_seconds": round(wall, 1),
                  "test_psnr": test_psnr, "test_ssim": test_ssim, "splats": scene.num_splats, "log": log}
-        out = write_model(model_dir, scene, iterations, source, resolution, eval_split,
+        out = write_trained_model(model_dir, scene, iterations, source, resolution, eval_split,
                           [v.camera for v in full.test + full.train], extra)
     return TrainResult(scene, out, iterations, wall, train_seconds, test_psnr, test_ssim, scene.num_splats, log)
