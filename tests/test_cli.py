@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from splatpress.app.commands import main
 from splatpress.app.example import example_scene, make_example
+from splatpress.cli import main
 from splatpress.evaluate.views import evaluate_scene
 from splatpress.io.dataset import load_dataset
 from splatpress.io.ply import read_ply
@@ -72,7 +72,7 @@ def test_evaluate_json(example: Path, tmp_path: Path, capsys: pytest.CaptureFixt
 
 
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "splatpress.app.commands", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "splatpress.cli", *args], capture_output=True, text=True,
                           timeout=300)
 
 

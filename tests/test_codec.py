@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from splatpress import codec
-from splatpress.app.commands import main
 from splatpress.cameras import Camera
+from splatpress.cli import main
 from splatpress.codec import container, entropy, octree, quantize, streams
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.params import CodecParams

@@ -458,7 +458,7 @@ def example(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_compact_command_with_source(example: Path, tmp_path: Path) -> None:
-    from splatpress.app.commands import main
+    from splatpress.cli import main
     from splatpress.io.model_folder import load_model
 
     report = tmp_path / "compact.json"
@@ -475,7 +475,7 @@ def test_compact_command_with_source(example: Path, tmp_path: Path) -> None:
 
 
 def test_compact_command_self_referenced(example: Path, tmp_path: Path, capsys) -> None:
-    from splatpress.app.commands import main
+    from splatpress.cli import main
 
     ply = next((example / "model" / "point_cloud").rglob("point_cloud.ply"))
     assert main(["compact", "-q", "-m", str(ply), "-o", str(tmp_path / "c.ply"), "--lambda", "3"]) == 0
@@ -485,7 +485,7 @@ def test_compact_command_self_referenced(example: Path, tmp_path: Path, capsys) 
 
 
 def test_sh_command(example: Path, tmp_path: Path, capsys) -> None:
-    from splatpress.app.commands import main
+    from splatpress.cli import main
     from splatpress.io.ply import read_ply
 
     assert main(["sh", "-q", "-m", str(example / "model"), "--degree", "1", "-o", str(tmp_path / "d1.ply")]) == 0

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from splatpress.app.commands import main
 from splatpress.app.example import example_scene, make_example
+from splatpress.cli import main
 from splatpress.codec import decode, encode_scene
 from splatpress.codec.params import CodecParams
 from splatpress.codec.quantize import dequantize, quantize, round_trip

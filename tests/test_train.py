@@ -22,7 +22,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from splatpress.app.commands import main
+from splatpress.cli import main
 from splatpress.io.model_folder import load_model
 from splatpress.train import Schedule, train
 from splatpress.train.densify import DensifyStats, densify_and_prune, inverse_sigmoid, reset_opacity
@@ -191,7 +191,7 @@ def test_random_initialisation_without_points(tmp_path: Path) -> None:
 
 
 def test_cli_train_arguments() -> None:
-    from splatpress.app.commands import build_parser
+    from splatpress.cli import build_parser
 
     args = build_parser().parse_args(["train", "-s", "S", "-m", "M", "-r", "2", "--iterations", "50", "--eval",
                                       "--seed", "4"])

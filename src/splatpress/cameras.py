@@ -1,4 +1,4 @@
-"""Pinhole cameras and their constructors.
+"""Pinhole cameras, their constructors, and a view (a camera with its image).
 
 Conventions (as COLMAP and the reference 3DGS): world → camera is x_c = R·x_w + t, camera axes x right, y down,
 z forward. ``cx, cy`` is the principal point in pixels, measured from the top-left corner of the image (COLMAP's
@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -108,3 +109,19 @@ def orbit_cameras(
         eye = center + radius * direction
         cams.append(look_at(eye, center, up, width, height, fov_x, name=f"{prefix}_{i:03d}", uid=i))
     return cams
+
+
+class View(NamedTuple):
+    """One posed image: its camera and, once loaded or rendered, its pixels ((H, W, 3) float32 in [0, 1]).
+
+    The one type for "a camera with its image" everywhere (source photos, self-referenced renders, evaluation
+    views). A named pair, so ``for camera, image in views`` unpacks it.
+    """
+
+    camera: Camera
+    image: np.ndarray | None = None
+
+    @property
+    def name(self) -> str:
+        """The image's name (file name without extension)."""
+        return self.camera.name

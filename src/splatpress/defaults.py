@@ -11,3 +11,9 @@ DMSE_MAX = 1.2e-8
 #: the quantization), which bought back 0.16 dB on snowmiku_plush and 0.13 dB on fox (test views) on the encoder's
 #: output at 1.2·10⁻⁸. Measured at this value in ``benchmarks/compare_formats.py`` (see the README).
 COMPRESS_DMSE_MAX = 1.5e-8
+
+#: The AC precision factor PF of Eq. 8.2 for the lighting coefficients' AC terms (in YCoCg): the codec quantizes
+#: with it (:class:`splatpress.codec.params.CodecParams`) and SH energy compaction forces to exactly zero what
+#: quantizes to zero at it (:func:`splatpress.stages.sh_fit.compact`). Defined here, below both, so the two agree
+#: without the compaction stage importing the codec; its reason is in :mod:`splatpress.codec.params`.
+AC_PF = 48.0

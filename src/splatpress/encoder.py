@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from splatpress.cameras import Camera
+from splatpress.cameras import Camera, View
 from splatpress.codec import Encoded, encode_scene
 from splatpress.codec.files import class_sizes
 from splatpress.codec.params import CodecParams
@@ -39,9 +39,12 @@ from splatpress.evaluate.metrics import psnr
 from splatpress.render import render
 from splatpress.scene import GaussianScene
 from splatpress.stages.colour_fit import fit_colours
-from splatpress.stages.cull import CullReport, cull
+from splatpress.stages.cull import DEFAULT_ITERATIONS, CullReport, cull
 from splatpress.stages.scale_fit import fit_scale_offset, with_scale_offset
 from splatpress.stages.sh_fit import DEFAULT_ALPHA, DEFAULT_LAMBDA, ac_zero_fraction, compact, observe
+
+#: Of the culling iterations, how many run after quantization and compaction (thesis 8.4).
+DEFAULT_FINAL_ITERATIONS = 4
 
 
 @dataclass(frozen=True)
@@ -51,8 +54,8 @@ class EncoderSettings:
     cull: bool = True
     compensate: bool = True
     compact: bool = True
-    iterations: int = 32
-    final_iterations: int = 4
+    iterations: int = DEFAULT_ITERATIONS
+    final_iterations: int = DEFAULT_FINAL_ITERATIONS
     dmse_max: float = COMPRESS_DMSE_MAX
     objective: str = "views"
     lam: float = DEFAULT_LAMBDA
@@ -94,12 +97,12 @@ class EncodeReport:
         return asdict(self)
 
 
-def _mean_psnr(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]]) -> float:
+def _mean_psnr(scene: GaussianScene, views: Sequence[View]) -> float:
     return float(np.mean([psnr(np.clip(render(scene, cam).rgb, 0.0, 1.0), img) for cam, img in views]))
 
 
-def compress_scene(scene: GaussianScene, references: Sequence[tuple[Camera, np.ndarray]],
-                   evaluation: Sequence[tuple[Camera, np.ndarray]], position_cameras: Sequence[Camera] | None,
+def compress_scene(scene: GaussianScene, references: Sequence[View],
+                   evaluation: Sequence[View], position_cameras: Sequence[Camera] | None,
                    settings: EncoderSettings | None = None, iteration: int | None = None, references_kind: str = "",
                    evaluation_kind: str = "", progress: bool = True,
                    carry_cameras: Sequence[Camera] | None = None) -> tuple[Encoded, EncodeReport]:

@@ -1,27 +1,20 @@
-"""The ``splatpress`` command line: thin wrappers over the library, one line per error."""
+"""The command bodies of ``splatpress``: one function per subcommand, printing its table.
+
+Each ``cmd_NAME(args)`` runs one command on the parsed arguments of :mod:`splatpress.cli` and returns the exit
+status; the work itself is in :mod:`splatpress.app.model_ops`, :mod:`splatpress.app.sh_ops`,
+:mod:`splatpress.evaluate.views` and :mod:`splatpress.train`, imported when the command runs so that a command
+loads only what it needs.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
-import sys
 import time
-from collections.abc import Sequence
 from dataclasses import asdict
 
-from splatpress import __version__
-from splatpress.defaults import COMPRESS_DMSE_MAX, DMSE_MAX
 from splatpress.errors import InputError, SplatpressError
-
-DEFAULT_TRAIN_ITERATIONS = 4000
-
-
-def _set_threads(threads: int | None) -> None:
-    if threads:
-        import numba
-
-        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
 
 
 def _write_json(data: dict, path: str) -> None:
@@ -52,29 +45,14 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cameras_for(args: argparse.Namespace, model, need_images: bool):
-    """Views for a command: the source's split with ``-s``, else the model's cameras.json (no images)."""
-    from splatpress.io.dataset import View, load_dataset
+    """Views for a command by :func:`splatpress.app.references.choose_views`: the source's split with ``-s``,
+    else the model's cameras.json resized by ``-r`` (no images)."""
+    from splatpress.app.references import choose_views
 
-    if args.source:
-        ds = load_dataset(args.source, resolution=args.resolution, eval_split=args.split != "all",
-                          load_images=need_images)
-        if args.split == "train":
-            return ds.train
-        if args.split == "test":
-            if not ds.test:
-                raise InputError(f"{args.source}: the source has no test views")
-            return ds.test
-        return ds.train + ds.test
-    if need_images:
+    if not args.source and need_images:
         raise InputError("evaluate needs the source images: pass -s SOURCE")
-    if not model.cameras:
-        raise InputError(f"{args.model}: no cameras.json in the model; pass -s SOURCE for cameras")
-    cams = model.cameras
-    if args.resolution not in (None, 1, -1):
-        from splatpress.io.dataset import target_size
-
-        cams = [c.resized(*target_size(c.width, c.height, args.resolution)) for c in cams]
-    return [View(c, None) for c in cams]
+    return choose_views(model, args.source, args.resolution, split=args.split, load_images=need_images,
+                        around=False).views
 
 
 def cmd_render(args: argparse.Namespace) -> int:
@@ -171,9 +149,9 @@ def _evaluate_compressed(args: argparse.Namespace, model, views) -> int:
 
 def cmd_compress(args: argparse.Namespace) -> int:
     if args.no_cull and args.no_compact:
-        from splatpress.codec.files import compress_model
+        from splatpress.app.model_ops import compress_codec_only
 
-        encoded = compress_model(args.model, args.output, carry_cameras=not args.no_cameras)
+        encoded = compress_codec_only(args.model, args.output, carry_cameras=not args.no_cameras)
         n = encoded.header.num_splats
         print(f"compressed {n:,} splats to {args.output}: {len(encoded.data):,} bytes "
               f"({len(encoded.data) / max(n, 1):.2f} bytes per splat)")
@@ -209,9 +187,9 @@ def cmd_compress(args: argparse.Namespace) -> int:
 
 
 def cmd_decompress(args: argparse.Namespace) -> int:
-    from splatpress.codec.files import decompress_file
+    from splatpress.app.model_ops import decompress_model
 
-    scene, ply = decompress_file(args.file, args.output)
+    scene, ply = decompress_model(args.file, args.output)
     print(f"decompressed {scene.num_splats:,} splats to {ply}")
     return 0
 
@@ -303,154 +281,3 @@ def cmd_example(args: argparse.Namespace) -> int:
     out = make_example(args.output, show_progress=not args.quiet)
     print(f"example written: model {out / 'model'}, source {out / 'data'}")
     return 0
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="splatpress", description=__doc__)
-    parser.add_argument("--version", action="version", version=f"splatpress {__version__}")
-    common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
-    common.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    p = sub.add_parser("info", parents=[common], help="describe a scene")
-    p.add_argument("file", help="a point_cloud.ply, an INRIA model folder or a .splatpress file")
-    p.set_defaults(func=cmd_info)
-
-    def views_args(p: argparse.ArgumentParser, default_split: str) -> None:
-        p.add_argument("-m", "--model", required=True, help="INRIA model folder or a .ply")
-        p.add_argument("-s", "--source", help="training data: COLMAP folder or transforms.json folder")
-        p.add_argument("-r", "--resolution", type=int, default=-1,
-                       help="3DGS resolution rule: 1, 2, 4, 8, or -1 (longest side at most 1600)")
-        p.add_argument("--split", choices=["train", "test", "all"], default=default_split,
-                       help="which views of the source (every 8th image is a test view)")
-
-    p = sub.add_parser("render", parents=[common], help="render a model's views to PNG")
-    views_args(p, "all")
-    p.add_argument("-o", "--output", required=True, help="output folder")
-    p.set_defaults(func=cmd_render)
-
-    p = sub.add_parser("evaluate", parents=[common], help="PSNR / SSIM / LPIPS against the source images")
-    views_args(p, "test")
-    p.add_argument("--json", help="write the report as JSON")
-    p.add_argument("--no-lpips", action="store_true", help="skip LPIPS")
-    p.add_argument("--lpips-backbone", help="path of torchvision's vgg16 weights (vgg16-397923af.pth)")
-    p.add_argument("--lpips-linear", help="path of the LPIPS v0.1 VGG linear-layer weights (vgg.pth)")
-    p.add_argument("--compressed", help="a .splatpress file of the model: both side by side, with the deltas")
-    p.add_argument("--compress-report", help="the compress --report JSON, for the runtime column")
-    p.set_defaults(func=cmd_evaluate)
-
-    p = sub.add_parser("compress", parents=[common], help="compress a model to a .splatpress file")
-    p.add_argument("-m", "--model", required=True, help="INRIA model folder or a .ply")
-    p.add_argument("-o", "--output", required=True, help="output file (.splatpress)")
-    p.add_argument("-s", "--source", help="training data; without it the model's own renders are the reference")
-    p.add_argument("-r", "--resolution", type=int, default=-1, help="3DGS resolution rule for the reference views")
-    p.add_argument("--no-cull", action="store_true", help="skip splat culling")
-    p.add_argument("--no-compact", action="store_true", help="skip SH energy compaction")
-    p.add_argument("--iterations", type=int, default=32, help="culling iterations in all (default 32)")
-    p.add_argument("--final-iterations", type=int, default=4,
-                   help="of those, how many run after quantization and compaction (default 4)")
-    p.add_argument("--dmse-max", type=float, default=COMPRESS_DMSE_MAX,
-                   help=f"largest ΔMSE a removal may cost (default {COMPRESS_DMSE_MAX:g})")
-    p.add_argument("--lambda", dest="lam", type=float, default=1.0, help="compaction's ridge λ (default 1.0)")
-    p.add_argument("--alpha", type=float, default=0.9, help="compaction's column-rule α (default 0.9)")
-    p.add_argument("--no-compensate", action="store_true",
-                   help="leave the splats' sizes and colours as they are after culling (no scale or colour "
-                        "compensation)")
-    p.add_argument("--no-cameras", action="store_true",
-                   help="do not store the cameras (the model's cameras.json, else the source's) in the file")
-    p.add_argument("--report", help="write the step report as JSON")
-    p.set_defaults(func=cmd_compress)
-
-    p = sub.add_parser("decompress", parents=[common], help="decode a .splatpress file to an INRIA ply or model folder")
-    p.add_argument("file", help="a .splatpress file")
-    p.add_argument("-o", "--output", required=True, help="OUT.ply, or a folder for an INRIA model layout")
-    p.set_defaults(func=cmd_decompress)
-
-    p = sub.add_parser("train", parents=[common], help="train a 3DGS scene from posed photos (CPU)")
-    p.add_argument("-s", "--source", required=True, help="training data: COLMAP folder or transforms.json folder")
-    p.add_argument("-m", "--model", required=True, help="output model folder (INRIA layout)")
-    p.add_argument("-r", "--resolution", type=int, default=-1,
-                   help="3DGS resolution rule: 1, 2, 4, 8, or -1 (longest side at most 1600)")
-    p.add_argument("--iterations", type=int, default=DEFAULT_TRAIN_ITERATIONS,
-                   help="iteration budget; the reference schedule is scaled to it "
-                        f"(default {DEFAULT_TRAIN_ITERATIONS})")
-    p.add_argument("--eval", action="store_true", help="hold out every 8th image as a test view")
-    p.add_argument("--seed", type=int, default=0, help="random seed (initialisation, view order, splits)")
-    p.set_defaults(func=cmd_train)
-
-    p = sub.add_parser("cull", parents=[common], help="remove the splats that matter least (thesis chapter 6)")
-    p.add_argument("-m", "--model", required=True, help="INRIA model folder or a .ply")
-    p.add_argument("-s", "--source", help="training data; without it the model's own renders are the reference")
-    p.add_argument("-o", "--output", required=True, help="OUT.ply, or a folder for an INRIA model layout")
-    p.add_argument("-r", "--resolution", type=int, default=-1, help="3DGS resolution rule for the reference views")
-    p.add_argument("--iterations", type=int, default=32, help="culling iterations (default 32)")
-    p.add_argument("--dmse-max", type=float, default=DMSE_MAX,
-                   help=f"largest ΔMSE a removal may cost (default {DMSE_MAX:g})")
-    p.add_argument("--design", type=int, choices=[1, 2], default=1,
-                   help="1: contribution budget (default); 2: spatially dispersed k-d tree selection")
-    p.add_argument("--thesis-formula", action="store_true",
-                   help="score removals with the thesis's fixed-stop formula instead of the exact one")
-    p.add_argument("--pooled", action="store_true",
-                   help="cost a removal by the pooled ΔMSE of all pixels (the thesis) instead of its effect on the "
-                        "mean per-view PSNR")
-    p.add_argument("--no-verify", action="store_true",
-                   help="keep every batch, even one that cost more than |S|·ΔMSE_MAX (the thesis's controller)")
-    p.add_argument("--no-compensate", action="store_true",
-                   help="leave the splats' sizes and colours as they are (no scale or colour compensation after "
-                        "culling)")
-    p.add_argument("--json", help="write the per-iteration report as JSON")
-    p.set_defaults(func=cmd_cull)
-
-    def sh_source_args(p: argparse.ArgumentParser) -> None:
-        p.add_argument("-m", "--model", required=True, help="INRIA model folder or a .ply")
-        p.add_argument("-s", "--source", help="training data, for its cameras (no images are read); without it the "
-                       "model's cameras.json, else cameras around the scene")
-        p.add_argument("-o", "--output", required=True, help="OUT.ply, or a folder for an INRIA model layout")
-        p.add_argument("-r", "--resolution", type=int, default=-1, help="3DGS resolution rule for the cameras")
-        p.add_argument("--json", help="write the report as JSON")
-
-    p = sub.add_parser("compact", parents=[common], help="SH energy compaction (thesis chapter 7)")
-    sh_source_args(p)
-    p.add_argument("--lambda", dest="lam", type=float, default=1.0,
-                   help="regularisation strength λ of the AC coefficients (default 1.0)")
-    p.add_argument("--alpha", type=float, default=0.9,
-                   help="column rule: zero an AC basis more parallel than this to an earlier one (default 0.9; "
-                        "1 turns it off)")
-    p.set_defaults(func=cmd_compact)
-
-    p = sub.add_parser("sh", parents=[common], help="change the SH degree (lower: fitted to the original colours)")
-    sh_source_args(p)
-    p.add_argument("--degree", type=int, required=True, choices=[0, 1, 2, 3], help="the new SH degree")
-    p.add_argument("--truncate", action="store_true", help="lower the degree by dropping coefficients, no fit")
-    p.add_argument("--lambda", dest="lam", type=float, default=0.01,
-                   help="regularisation λ of the fitted AC coefficients, in the units of compact's (default 0.01)")
-    p.add_argument("--alpha", type=float, default=1.0, help="column rule of the fit (default 1: off)")
-    p.set_defaults(func=cmd_sh)
-
-    p = sub.add_parser("example", parents=[common], help="write a small generated example dataset and model")
-    p.add_argument("output", help="output folder")
-    p.set_defaults(func=cmd_example)
-    return parser
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        _set_threads(args.threads)
-        return int(args.func(args) or 0)
-    except SplatpressError as exc:
-        print(f"splatpress: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("splatpress: interrupted", file=sys.stderr)
-        return 130
-    except OSError as exc:
-        name = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
-        print(f"splatpress: error: {name}{exc.strerror or exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

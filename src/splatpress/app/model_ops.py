@@ -1,53 +1,30 @@
-"""Whole-model operations that the command line runs: load, build the references, transform, write."""
+"""Whole-model operations the command line runs: load a model, choose its references, run, write.
+
+:func:`cull_model` (culling and its compensations), :func:`compress_full` (the encoder of
+:mod:`splatpress.encoder`), :func:`compress_codec_only` (the codec alone) and :func:`decompress_model` (a file back
+to a ``.ply`` or a model folder). The references follow :func:`splatpress.app.references.choose_views`. The SH
+operations are :mod:`splatpress.app.sh_ops`.
+"""
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
-from splatpress.app.references import cameras_around, self_reference
-from splatpress.cameras import Camera
-from splatpress.codec import Encoded
+from splatpress.app.references import choose_views, with_self_references
+from splatpress.codec import Encoded, decode, decode_cameras, encode_scene, read_header
+from splatpress.codec.files import read_compressed
+from splatpress.codec.params import CodecParams
 from splatpress.defaults import DMSE_MAX
 from splatpress.encoder import EncodeReport, EncoderSettings, compress_scene
-from splatpress.errors import InputError
 from splatpress.io.atomic import atomic_write_bytes
-from splatpress.io.model_folder import Model, load_model, write_model
+from splatpress.io.dataset import AUTO_RESOLUTION
+from splatpress.io.model_folder import load_model, write_model
+from splatpress.scene import GaussianScene
 from splatpress.stages.colour_fit import ColourFit, compensate_culled
-from splatpress.stages.cull import CullReport, cull
+from splatpress.stages.cull import DEFAULT_DESIGN, DEFAULT_ITERATIONS, CullReport, cull
 from splatpress.stages.scale_fit import Compensation
-
-
-@dataclass
-class References:
-    """(camera, reference image) pairs and where they came from; with a source, also its held-out test views."""
-
-    views: list[tuple[Camera, np.ndarray]]
-    kind: str  # "source photos", "self: cameras.json" or "self: cameras around the scene"
-    test: list[tuple[Camera, np.ndarray]] = field(default_factory=list)
-
-
-def build_references(model: Model, source: str | os.PathLike[str] | None, resolution: int = -1,
-                     progress: bool = True) -> References:
-    """The training photos of ``source`` (its train split), or the model's own renders (self-referenced)."""
-    if source is not None:
-        from splatpress.io.dataset import load_dataset
-
-        ds = load_dataset(source, resolution=resolution, eval_split=True, load_images=True)
-        if not ds.train:
-            raise InputError(f"{source}: no training views")
-        return References([(v.camera, v.image) for v in ds.train], "source photos",
-                          [(v.camera, v.image) for v in ds.test])
-    if model.cameras:
-        from splatpress.io.dataset import target_size
-
-        cams = [c.resized(*target_size(c.width, c.height, resolution)) for c in model.cameras]
-        return References(self_reference(model.scene, cams, progress), "self: cameras.json")
-    return References(self_reference(model.scene, cameras_around(model.scene), progress),
-                      "self: cameras around the scene")
 
 
 @dataclass
@@ -69,14 +46,15 @@ class CullResult:
 
 
 def cull_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str],
-               source: str | os.PathLike[str] | None = None, resolution: int = -1, iterations: int = 32,
-               dmse_max: float = DMSE_MAX, design: int = 1, exact: bool = True, verify: bool = True,
-               objective: str = "views", compensate: bool = True, progress: bool = True) -> CullResult:
+               source: str | os.PathLike[str] | None = None, resolution: int = AUTO_RESOLUTION,
+               iterations: int = DEFAULT_ITERATIONS, dmse_max: float = DMSE_MAX, design: int = DEFAULT_DESIGN,
+               exact: bool = True, verify: bool = True, objective: str = "views", compensate: bool = True,
+               progress: bool = True) -> CullResult:
     """Cull a model, then (with ``compensate``) fit the scale and colour compensations
     (:func:`splatpress.stages.colour_fit.compensate_culled`) on the same references, and write the result (a ``.ply`` or
     a model folder)."""
     model = load_model(model_path)
-    refs = build_references(model, source, resolution, progress)
+    refs = with_self_references(choose_views(model, source, resolution), model.scene, progress)
     culled, report = cull(model.scene, refs.views, iterations=iterations, dmse_max=dmse_max, design=design,
                           exact=exact, verify=verify, objective=objective, progress=progress)
     scale = colour = None
@@ -87,7 +65,7 @@ def cull_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str
 
 
 def compress_full(model_path: str | os.PathLike[str], output: str | os.PathLike[str],
-                  source: str | os.PathLike[str] | None = None, resolution: int = -1,
+                  source: str | os.PathLike[str] | None = None, resolution: int = AUTO_RESOLUTION,
                   settings: EncoderSettings | None = None, progress: bool = True,
                   carry_cameras: bool = True) -> tuple[Encoded, EncodeReport]:
     """The whole encoder (thesis 8.4) on a model, written atomically to ``output``.
@@ -98,19 +76,44 @@ def compress_full(model_path: str | os.PathLike[str], output: str | os.PathLike[
     them); a self-referenced scene without cameras carries none (its cameras are made up)."""
     model = load_model(model_path)
     settings = settings or EncoderSettings()
-    refs = build_references(model, source, resolution, progress)
+    refs = with_self_references(choose_views(model, source, resolution), model.scene, progress)
     if refs.test:
         evaluation, evaluation_kind = refs.test, f"{len(refs.test)} held-out test views"
     else:
         evaluation, evaluation_kind = refs.views, f"the {len(refs.views)} references ({refs.kind})"
-    position_cameras = model.cameras or [cam for cam, _ in refs.views if refs.kind == "source photos"] or None
+    position_cameras = model.cameras or [cam for cam, _ in refs.views if not refs.self_referenced] or None
     carried = None
     if carry_cameras:
         carried = model.cameras or ([cam for cam, _ in [*refs.views, *refs.test]]
-                                    if refs.kind == "source photos" else None)
+                                    if not refs.self_referenced else None)
     encoded, report = compress_scene(model.scene, refs.views, evaluation, position_cameras, settings,
                                      iteration=model.iteration, references_kind=refs.kind,
                                      evaluation_kind=evaluation_kind, progress=progress, carry_cameras=carried)
     atomic_write_bytes(output, encoded.data)
     report.settings["input_ply_bytes"] = model.ply_path.stat().st_size
     return encoded, report
+
+
+def compress_codec_only(model: str | os.PathLike[str], output: str | os.PathLike[str],
+                        params: CodecParams | None = None, carry_cameras: bool = True) -> Encoded:
+    """Compress an INRIA model folder or ``.ply`` to ``output`` with the codec alone (no culling, no compaction).
+
+    Positions use the model's ``cameras.json`` for l_j^min of Eq. 8.1 when it has one, else the extent rule; the
+    file carries those cameras unless ``carry_cameras`` is False.
+    """
+    loaded = load_model(model)
+    encoded = encode_scene(loaded.scene, loaded.cameras, params, iteration=loaded.iteration,
+                           carry_cameras=loaded.cameras if carry_cameras else None)
+    atomic_write_bytes(output, encoded.data)
+    return encoded
+
+
+def decompress_model(path: str | os.PathLike[str], output: str | os.PathLike[str]) -> tuple[GaussianScene, Path]:
+    """Decode ``path`` and write it as an INRIA ply (``output`` ending in ``.ply``) or an INRIA model folder
+    (``output/point_cloud/iteration_N/point_cloud.ply``, ``cfg_args`` and, when the file carries cameras,
+    ``cameras.json``). Everything is decoded before anything is written. Returns the scene and the ply path."""
+    data = read_compressed(path)
+    header = read_header(data, str(path))
+    scene = decode(data, str(path))
+    cameras = decode_cameras(data, str(path))
+    return scene, write_model(scene, output, cameras=cameras, iteration=header.iteration)

@@ -1,18 +1,33 @@
-"""Reference images for the score pass: the source photos, or — self-referenced — the input scene's own renders.
+"""Which views a command works from: the one rule for cameras and reference images.
 
-Most shared scenes are a bare ``.ply``. Without photos, the uncompressed scene's renders are the ground truth:
-culling and compaction then keep the renders as close as possible to the original, from the cameras of the model's
-``cameras.json`` when it has one, else from cameras placed around the scene by :func:`cameras_around`.
+"Reference" means one thing in this project: the images a stage is fitted to (culling's ΔSE, the scale and colour
+fits, the encoder's PSNR) together with their cameras. :func:`choose_views` is the rule every command follows
+(``cull``, ``compact``, ``sh``, ``compress``, ``render`` and ``evaluate``):
+
+1. with a source (``-s``), its photos (or only their cameras, where no pixels are needed) at the ``-r``
+   resolution, the split the command asks for;
+2. else the model's ``cameras.json``, resized by the same ``-r`` rule
+   (:func:`splatpress.io.dataset.target_size`);
+3. else :func:`cameras_around` the scene.
+
+Without photos (2 and 3) the references are self-referenced: the uncompressed scene's own renders
+(:func:`self_reference`), so culling and compaction keep the renders as close as possible to the original. Most
+shared scenes are a bare ``.ply``, which takes rule 3.
 """
 
 from __future__ import annotations
 
 import math
+import os
+from dataclasses import dataclass, field
 
 import numpy as np
 from tqdm import tqdm
 
-from splatpress.cameras import Camera, look_at
+from splatpress.cameras import Camera, View, look_at
+from splatpress.errors import InputError
+from splatpress.io.dataset import AUTO_RESOLUTION, load_dataset, target_size
+from splatpress.io.model_folder import Model
 from splatpress.render import render
 from splatpress.scene import GaussianScene
 
@@ -46,7 +61,66 @@ def cameras_around(scene: GaussianScene, count: int = AROUND_COUNT, width: int =
 
 
 def self_reference(scene: GaussianScene, cameras: list[Camera],
-                   progress: bool = True) -> list[tuple[Camera, np.ndarray]]:
-    """(camera, render of ``scene``) pairs: the scene itself as ground truth."""
-    return [(cam, np.clip(render(scene, cam).rgb, 0.0, 1.0))
+                   progress: bool = True) -> list[View]:
+    """A view per camera holding the render of ``scene``: the scene itself as ground truth."""
+    return [View(cam, np.clip(render(scene, cam).rgb, 0.0, 1.0))
             for cam in tqdm(cameras, desc="reference renders", unit="view", disable=not progress, leave=False)]
+
+
+SOURCE_PHOTOS = "source photos"
+SOURCE_CAMERAS = "source cameras (train split)"
+SELF_CAMERAS_JSON = "self: cameras.json"
+SELF_AROUND = "self: cameras around the scene"
+
+
+@dataclass
+class References:
+    """The views a command works from and where they came from (``kind``: one of the four names above).
+
+    ``test`` holds a source's held-out test views (with ``split="train"``), else nothing. ``images`` is
+    ``None`` on every view until loaded or rendered.
+    """
+
+    views: list[View]
+    kind: str
+    test: list[View] = field(default_factory=list)
+
+    @property
+    def self_referenced(self) -> bool:
+        """Whether the views come from the model (their images are then its own renders)."""
+        return self.kind in (SELF_CAMERAS_JSON, SELF_AROUND)
+
+
+def choose_views(model: Model, source: str | os.PathLike[str] | None, resolution: int = AUTO_RESOLUTION,
+                 split: str = "train", load_images: bool = True, around: bool = True) -> References:
+    """The rule of this module: a source's views, else the model's cameras.json resized, else cameras around.
+
+    ``split`` (``"train"``, ``"test"`` or ``"all"``) picks a source's views; every 8th image is a test view
+    (``"all"`` keeps them in one list, training first, without splitting). ``load_images`` decodes the source's
+    photos (else only their sizes are read). Without ``around`` a model with no ``cameras.json`` is an error
+    instead of rule 3. Self-referenced views carry no images: see :func:`with_self_references`.
+    """
+    if source is not None:
+        ds = load_dataset(source, resolution=resolution, eval_split=split != "all", load_images=load_images)
+        if split == "train":
+            if not ds.train:
+                raise InputError(f"{source}: no training views")
+            return References(ds.train, SOURCE_PHOTOS if load_images else SOURCE_CAMERAS, ds.test)
+        if split == "test":
+            if not ds.test:
+                raise InputError(f"{source}: the source has no test views")
+            return References(ds.test, SOURCE_PHOTOS if load_images else "source cameras (test split)")
+        return References(ds.train + ds.test, SOURCE_PHOTOS if load_images else "source cameras")
+    if model.cameras:
+        cams = [c.resized(*target_size(c.width, c.height, resolution)) for c in model.cameras]
+        return References([View(c) for c in cams], SELF_CAMERAS_JSON)
+    if not around:
+        raise InputError(f"{model.ply_path}: no cameras.json in the model; pass -s SOURCE for cameras")
+    return References([View(c) for c in cameras_around(model.scene)], SELF_AROUND)
+
+
+def with_self_references(refs: References, scene: GaussianScene, progress: bool = True) -> References:
+    """``refs`` with every view's image: the source's photos as they are, else the renders of ``scene``."""
+    if not refs.self_referenced:
+        return refs
+    return References(self_reference(scene, [v.camera for v in refs.views], progress), refs.kind, refs.test)

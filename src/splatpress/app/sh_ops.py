@@ -1,9 +1,8 @@
 """Whole-model SH operations the command line runs: energy compaction and SH degree change (thesis chapter 7).
 
-Both need only cameras and each splat's contribution to them, never the images: with a source, its training
-cameras (the test split is held out); without one, the model's ``cameras.json``, or else the cameras that
-:func:`splatpress.app.references.cameras_around` places around the scene (the same cameras the self-referenced culling
-uses).
+Both need only cameras and each splat's contribution to them, never the images; the cameras follow
+:func:`splatpress.app.references.choose_views` (a source's training cameras, the test split held out; else the
+model's ``cameras.json``; else cameras around the scene: the same cameras the self-referenced culling uses).
 """
 
 from __future__ import annotations
@@ -13,10 +12,11 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from splatpress.cameras import Camera
+from splatpress.app.references import choose_views
 from splatpress.codec.params import CodecParams
 from splatpress.errors import InputError
-from splatpress.io.model_folder import Model, load_model, write_model
+from splatpress.io.dataset import AUTO_RESOLUTION
+from splatpress.io.model_folder import load_model, write_model
 from splatpress.stages.sh_fit import (
     DEFAULT_ALPHA,
     DEFAULT_LAMBDA,
@@ -32,23 +32,8 @@ from splatpress.stages.sh_fit import (
     truncate_degree,
 )
 
-
-def observation_cameras(model: Model, source: str | os.PathLike[str] | None,
-                        resolution: int = -1) -> tuple[list[Camera], str]:
-    """The cameras the solver weights by: the source's training cameras, else the model's, else cameras around
-    the scene. Returns them and where they came from."""
-    from splatpress.app.references import cameras_around
-    from splatpress.io.dataset import load_dataset, target_size
-
-    if source is not None:
-        ds = load_dataset(source, resolution=resolution, eval_split=True, load_images=False)
-        if not ds.train:
-            raise InputError(f"{source}: no training views")
-        return [v.camera for v in ds.train], "source cameras (train split)"
-    if model.cameras:
-        return ([c.resized(*target_size(c.width, c.height, resolution)) for c in model.cameras],
-                "self: cameras.json")
-    return cameras_around(model.scene), "self: cameras around the scene"
+#: The column rule of the degree change's fit: 1 turns it off (the fit keeps every lower-degree basis).
+DEGREE_ALPHA = 1.0
 
 
 @dataclass
@@ -78,14 +63,16 @@ class ShReport:
 
 
 def compact_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str],
-                  source: str | os.PathLike[str] | None = None, resolution: int = -1, lam: float = DEFAULT_LAMBDA,
-                  alpha: float = DEFAULT_ALPHA, progress: bool = True) -> tuple[ShReport, Path]:
+                  source: str | os.PathLike[str] | None = None, resolution: int = AUTO_RESOLUTION,
+                  lam: float = DEFAULT_LAMBDA, alpha: float = DEFAULT_ALPHA,
+                  progress: bool = True) -> tuple[ShReport, Path]:
     """SH energy compaction of a model (thesis 7.4), written as a ``.ply`` or a model folder."""
     model = load_model(model_path)
     scene = model.scene
     pf = CodecParams().ac_pf
     _validate(lam, alpha)  # before the (long) contribution pass
-    cameras, kind = observation_cameras(model, source, resolution)
+    refs = choose_views(model, source, resolution, load_images=False)
+    cameras, kind = [v.camera for v in refs.views], refs.kind
     start = time.perf_counter()
     obs = observe(scene, cameras, progress=progress)
     contribution_seconds = time.perf_counter() - start
@@ -107,8 +94,8 @@ def _validate(lam: float, alpha: float) -> None:
 
 
 def change_degree_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str], degree: int,
-                        source: str | os.PathLike[str] | None = None, resolution: int = -1,
-                        lam: float = DEGREE_LAMBDA, alpha: float = 1.0, truncate: bool = False,
+                        source: str | os.PathLike[str] | None = None, resolution: int = AUTO_RESOLUTION,
+                        lam: float = DEGREE_LAMBDA, alpha: float = DEGREE_ALPHA, truncate: bool = False,
                         progress: bool = True) -> tuple[ShReport, Path]:
     """A model at another SH degree: lowered by the solver (or plain truncation), raised by zero padding."""
     if not 0 <= degree <= 3:
@@ -124,7 +111,8 @@ def change_degree_model(model_path: str | os.PathLike[str], output: str | os.Pat
     elif truncate:
         out = truncate_degree(scene, degree)
     else:
-        cameras, kind = observation_cameras(model, source, resolution)
+        refs = choose_views(model, source, resolution, load_images=False)
+        cameras, kind = [v.camera for v in refs.views], refs.kind
         start = time.perf_counter()
         obs = observe(scene, cameras, progress=progress)
         report.contribution_seconds = time.perf_counter() - start

@@ -1,34 +1,18 @@
-"""Compressed files on disk: compress a model, decompress to an INRIA ply or model folder, describe a file."""
+"""Compressed files on disk: read one (refusing what is not one), recognise one, describe one by attribute class.
+
+Writing a model folder from a file, or a file from a model folder, is the application's job
+(:mod:`splatpress.app.model_ops`): the codec knows scenes and bytes, not the INRIA folder layout.
+"""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-from splatpress.codec import Encoded, container, decode, decode_cameras, encode_scene, read_header
+from splatpress.codec import container, decode_cameras, read_header
 from splatpress.codec.errors import CorruptFileError
-from splatpress.codec.params import CodecParams
-from splatpress.io.atomic import atomic_write_bytes
-from splatpress.io.model_folder import write_model
-from splatpress.scene import GaussianScene
 
 SUFFIX = ".splatpress"
-
-
-def compress_model(model: str | os.PathLike[str], output: str | os.PathLike[str],
-                   params: CodecParams | None = None, carry_cameras: bool = True) -> Encoded:
-    """Compress an INRIA model folder or ``.ply`` to ``output`` with the codec alone (no culling, no compaction).
-
-    Positions use the model's ``cameras.json`` for l_j^min of Eq. 8.1 when it has one, else the extent rule; the
-    file carries those cameras unless ``carry_cameras`` is False.
-    """
-    from splatpress.io.model_folder import load_model
-
-    loaded = load_model(model)
-    encoded = encode_scene(loaded.scene, loaded.cameras, params, iteration=loaded.iteration,
-                           carry_cameras=loaded.cameras if carry_cameras else None)
-    atomic_write_bytes(output, encoded.data)
-    return encoded
 
 
 def read_compressed(path: str | os.PathLike[str]) -> bytes:
@@ -41,17 +25,6 @@ def read_compressed(path: str | os.PathLike[str]) -> bytes:
             raise CorruptFileError(f"{p}: not a splatpress file (bad magic)")
         handle.seek(0)
         return handle.read()
-
-
-def decompress_file(path: str | os.PathLike[str], output: str | os.PathLike[str]) -> tuple[GaussianScene, Path]:
-    """Decode ``path`` and write it as an INRIA ply (``output`` ending in ``.ply``) or an INRIA model folder
-    (``output/point_cloud/iteration_N/point_cloud.ply``, ``cfg_args`` and, when the file carries cameras,
-    ``cameras.json``). Everything is decoded before anything is written. Returns the scene and the ply path."""
-    data = read_compressed(path)
-    header = read_header(data, str(path))
-    scene = decode(data, str(path))
-    cameras = decode_cameras(data, str(path))
-    return scene, write_model(scene, output, cameras=cameras, iteration=header.iteration)
 
 
 def class_sizes(header: container.Header) -> dict[str, tuple[int, int | None]]:

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+from splatpress.defaults import AC_PF
+
 COLOUR_SPACES = ("rgb", "ycocg")
 
 #: No cameras: the distance l_j^min of Eq. 8.1 is replaced by max(R, |μ_j − m|), with m the per-axis median of
@@ -42,7 +44,7 @@ class CodecParams:
     opacity_boost: float = 0.0
     rotation_pf: float = 64.0
     dc_pf: float = 64.0
-    ac_pf: float = 48.0
+    ac_pf: float = AC_PF
     colour_space: str = "ycocg"
     dc_differential: bool = True
 

@@ -10,8 +10,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from splatpress.cameras import Camera
-from splatpress.io.dataset import View
+from splatpress.cameras import Camera, View
 from splatpress.io.images import save_png
 from splatpress.render import render
 from splatpress.scene import GaussianScene

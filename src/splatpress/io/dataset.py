@@ -22,24 +22,24 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from splatpress.cameras import Camera
+from splatpress.cameras import Camera, View
 from splatpress.errors import InputError, SplatpressError
 from splatpress.io.colmap import read_colmap
 from splatpress.io.transforms_json import read_transforms_json
 
 __all__ = [
+    "AUTO_RESOLUTION",
     "LLFF_HOLD",
     "MAX_AUTO_SIDE",
     "Dataset",
     "Source",
-    "View",
     "detect_source",
     "llff_split",
     "load_dataset",
@@ -49,6 +49,8 @@ __all__ = [
 PathLike = str | os.PathLike[str]
 SourceKind = Literal["colmap", "transforms", "transforms_split"]
 
+#: ``-r -1``: the reference 3DGS rule, the longest side bounded by :data:`MAX_AUTO_SIDE` (see :func:`target_size`).
+AUTO_RESOLUTION = -1
 #: Every ``LLFF_HOLD``-th camera (index 0, 8, 16, … after sorting by name) is a test view.
 LLFF_HOLD = 8
 #: With ``resolution=-1``, an image whose longest side exceeds this is downscaled so that side is this long.
@@ -67,19 +69,6 @@ class Source:
     files: tuple[Path, ...]
     #: COLMAP only: the folder holding the images.
     images_dir: Path | None = None
-
-
-@dataclass(frozen=True, eq=False)
-class View:
-    """One posed image: its camera at the loaded resolution and, if loaded, its pixels."""
-
-    camera: Camera
-    image: np.ndarray | None = field(default=None, repr=False)
-
-    @property
-    def name(self) -> str:
-        """The image's name (file name without extension)."""
-        return self.camera.name
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,7 +111,7 @@ def detect_source(path: PathLike, images: str = "images") -> Source:
                      "transforms.json found")
 
 
-def target_size(width: int, height: int, resolution: int = -1) -> tuple[int, int]:
+def target_size(width: int, height: int, resolution: int = AUTO_RESOLUTION) -> tuple[int, int]:
     """The loaded image size for an original ``width``×``height`` image, by the reference 3DGS rule.
 
     - ``resolution`` in 1, 2, 4, 8: divide by it, ``(round(W/r), round(H/r))`` (Python's round-half-even);
@@ -215,7 +204,7 @@ def _load_views(cameras: Sequence[Camera], resolution: int, load_images: bool, w
 
 def load_dataset(
     source: PathLike | Source,
-    resolution: int = -1,
+    resolution: int = AUTO_RESOLUTION,
     eval_split: bool = True,
     load_images: bool = True,
     images: str = "images",

@@ -54,7 +54,7 @@ import numpy as np
 from numba import prange
 from tqdm import tqdm
 
-from splatpress.cameras import Camera
+from splatpress.cameras import Camera, View
 from splatpress.kernels.schedule import claim
 from splatpress.kernels.simd import exp32, exp32_call, lowest_bit, popcount
 from splatpress.render.binning import bin_tiles
@@ -629,7 +629,7 @@ class SceneScore:
                        hits=self.hits[keep], delta_rel=self.delta_rel[keep])
 
 
-def score_views(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], exact: bool = True,
+def score_views(scene: GaussianScene, views: Sequence[View], exact: bool = True,
                 background: np.ndarray | None = None, progress: bool = True, desc: str = "score",
                 on_camera: Callable[[int, CameraScore], None] | None = None) -> SceneScore:
     """Score ``scene`` against every (camera, reference image) pair; cameras are summed in their given order."""

@@ -30,7 +30,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from tqdm import tqdm
 
-from splatpress.cameras import Camera
+from splatpress.cameras import View
 from splatpress.render.backward import colour_gradient, forward
 from splatpress.render.removal import OBJECTIVES
 from splatpress.scene import GaussianScene
@@ -88,7 +88,7 @@ def _view_weight(se: float, values: int, objective: str) -> float:
     return 1.0 if objective == "pooled" else 1.0 / max(se, FIT_MSE_FLOOR * values)
 
 
-def fit_colours(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], objective: str = "views",
+def fit_colours(scene: GaussianScene, views: Sequence[View], objective: str = "views",
                 ridge: float = RIDGE, iterations: int = ITERATIONS, tolerance: float = TOLERANCE,
                 progress: bool = True) -> tuple[GaussianScene, ColourFit]:
     """Solve the module's ridge problem for the base-colour change δ and return the scene with it (or ``scene``
@@ -158,7 +158,7 @@ def fit_colours(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]]
     return (fitted if accepted else scene), fit
 
 
-def compensate_culled(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], objective: str = "views",
+def compensate_culled(scene: GaussianScene, views: Sequence[View], objective: str = "views",
                       progress: bool = True) -> tuple[GaussianScene, Compensation, ColourFit]:
     """Both compensations after culling, on the same references: the scale offset of
     :mod:`splatpress.stages.scale_fit`, then the colours of this module for the grown splats."""

@@ -24,13 +24,17 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from splatpress.cameras import Camera
+from splatpress.cameras import View
 from splatpress.defaults import DMSE_MAX
 from splatpress.render.removal import OBJECTIVES, SceneScore, score_views
 from splatpress.scene import GaussianScene
 
 DISABLED_LOGIT = np.float32(-1e4)  # sigmoid → 0: the splat never reaches α ≥ 1/255
 COMPACT_FRACTION = 0.05
+#: Culling iterations of ``splatpress cull`` and of the encoder, in all.
+DEFAULT_ITERATIONS = 32
+#: The selection rule: 1, the contribution budget (thesis 6.3.1); 2, the dispersed k-d tree selection (6.3.2).
+DEFAULT_DESIGN = 1
 
 
 def mapping(x: np.ndarray, a: float = 0.3) -> np.ndarray:
@@ -138,8 +142,8 @@ def _real_change(after: SceneScore, before: SceneScore, objective: str) -> float
 REJECT_SHRINK = 0.25  # a rejected batch's budget is retried at this fraction; accepted batches double it back to 1
 
 
-def cull(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], iterations: int = 32,
-         dmse_max: float = DMSE_MAX, a: float = 0.3, design: int = 1, exact: bool = True,
+def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_ITERATIONS,
+         dmse_max: float = DMSE_MAX, a: float = 0.3, design: int = DEFAULT_DESIGN, exact: bool = True,
          strictness: float = 3.0, verify: bool = True, objective: str = "views",
          budget_iterations: int | None = None, progress: bool = True,
          on_iteration: Callable[[int, GaussianScene], None] | None = None) -> tuple[GaussianScene, CullReport]:

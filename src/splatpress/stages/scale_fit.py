@@ -21,7 +21,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from tqdm import tqdm
 
-from splatpress.cameras import Camera
+from splatpress.cameras import View
 from splatpress.render import render
 from splatpress.render.removal import OBJECTIVES
 from splatpress.scene import GaussianScene
@@ -59,7 +59,7 @@ def with_scale_offset(scene: GaussianScene, offset: float) -> GaussianScene:
     return replace(scene, log_scales=(scene.log_scales.astype(np.float64) + offset).astype(np.float32))
 
 
-def reference_error(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]],
+def reference_error(scene: GaussianScene, views: Sequence[View],
                     objective: str = "views") -> float:
     """The objective's error of ``scene`` against the references: the pooled MSE of all pixels (``"pooled"``) or
     the geometric mean of the per-view MSEs, each floored at ``FIT_MSE_FLOOR`` (``"views"``; −10·log10 of it is
@@ -82,7 +82,7 @@ def objective_error(errors: Sequence[tuple[float, int]], objective: str) -> floa
     return math.exp(float(np.mean(logs))) if logs else 0.0
 
 
-def fit_scale_offset(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], objective: str = "views",
+def fit_scale_offset(scene: GaussianScene, views: Sequence[View], objective: str = "views",
                      progress: bool = True) -> Compensation:
     """The offset δ that minimises :func:`reference_error` of ``with_scale_offset(scene, δ)``.
 

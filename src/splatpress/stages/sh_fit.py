@@ -64,7 +64,7 @@ from numba import prange
 from tqdm import tqdm
 
 from splatpress.cameras import Camera
-from splatpress.codec.params import CodecParams
+from splatpress.defaults import AC_PF
 from splatpress.kernels.schedule import claim
 from splatpress.kernels.simd import exp32_call
 from splatpress.render.binning import bin_tiles
@@ -621,13 +621,14 @@ def fit_sh(scene: GaussianScene, observations: Observations, degree: int | None 
 
 
 def compact(scene: GaussianScene, observations: Observations, lam: float = DEFAULT_LAMBDA,
-            alpha: float = DEFAULT_ALPHA, ac_pf: float | None = None, two_pass: bool = True
+            alpha: float = DEFAULT_ALPHA, ac_pf: float = AC_PF, two_pass: bool = True
             ) -> tuple[GaussianScene, FitResult]:
     """SH energy compaction of every splat (thesis 7.4): a copy of ``scene`` with compacted lighting coefficients.
 
-    ``ac_pf``: the AC precision factor whose zeros the second pass enforces (default: the codec's,
-    :class:`~splatpress.codec.params.CodecParams`). A degree-0 scene has nothing to compact and is returned as is."""
-    pf = CodecParams().ac_pf if ac_pf is None else float(ac_pf)
+    ``ac_pf``: the AC precision factor whose zeros the second pass enforces (pass the codec's; the default is the
+    codec's default, :data:`splatpress.defaults.AC_PF`). A degree-0 scene has nothing to compact and is returned
+    as is."""
+    pf = float(ac_pf)
     out = scene.copy()
     if scene.sh_degree == 0:
         check_parameters(lam, alpha)
@@ -681,10 +682,10 @@ def change_degree(scene: GaussianScene, degree: int, observations: Observations 
 CHANNELS = ("Y", "Co", "Cg")
 
 
-def ac_zero_fraction(sh: np.ndarray, pf: float | None = None) -> dict[str, float]:
+def ac_zero_fraction(sh: np.ndarray, pf: float = AC_PF) -> dict[str, float]:
     """Fraction of AC coefficients that quantize to zero in YCoCg (q(x) = ⌊½ + x·PF⌋ = 0, Eq. 8.2; ``pf`` defaults
-    to the codec's AC precision factor): overall and per Y, Co, Cg channel."""
-    pf = CodecParams().ac_pf if pf is None else float(pf)
+    to the codec's default AC precision factor): overall and per Y, Co, Cg channel."""
+    pf = float(pf)
     ac = rgb_to_ycocg(np.asarray(sh, np.float64)[:, 1:])
     if ac.size == 0:
         return {"all": 1.0, **{c: 1.0 for c in CHANNELS}}

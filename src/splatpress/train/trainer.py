@@ -45,12 +45,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from splatpress.cameras import Camera
+from splatpress.cameras import Camera, View
 from splatpress.errors import InputError
 from splatpress.evaluate.metrics import psnr
 from splatpress.io.atomic import atomic_write_bytes
 from splatpress.io.colmap import read_colmap_points
-from splatpress.io.dataset import Dataset, View, load_dataset
+from splatpress.io.dataset import AUTO_RESOLUTION, Dataset, load_dataset
 from splatpress.io.model_folder import write_model
 from splatpress.render.backward import backward, forward
 from splatpress.scene import GaussianScene
@@ -63,6 +63,11 @@ from splatpress.train.densify import (
 from splatpress.train.init import random_points, scene_extent, splats_from_points
 from splatpress.train.loss import LAMBDA_DSSIM, training_loss
 from splatpress.train.optim import Adam
+
+#: The iteration budget of ``splatpress train``; the reference schedule (30,000 iterations) is scaled to it.
+DEFAULT_ITERATIONS = 4000
+#: The random seed of initialisation, view order and splits.
+DEFAULT_SEED = 0
 
 
 @dataclass
@@ -184,8 +189,9 @@ def write_trained_model(model_dir: str | os.PathLike[str], scene: GaussianScene,
 
 
 def train(
-    source: str | os.PathLike[str], model_dir: str | os.PathLike[str] | None = None, resolution: int = -1,
-    iterations: int = 4000, eval_split: bool = False, seed: int = 0, schedule: Schedule | None = None,
+    source: str | os.PathLike[str], model_dir: str | os.PathLike[str] | None = None,
+    resolution: int = AUTO_RESOLUTION, iterations: int = DEFAULT_ITERATIONS, eval_split: bool = False,
+    seed: int = DEFAULT_SEED, schedule: Schedule | None = None,
     random_init_points: int = 100_000, progress: bool = True, max_train_views: int | None = None,
     log_every: int = 100,
 ) -> TrainResult:
