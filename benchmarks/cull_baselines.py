@@ -43,7 +43,7 @@ from splatpress.io.model_folder import load_model
 from splatpress.io.ply import read_ply, write_ply
 from splatpress.render.removal import SceneScore, score_views
 from splatpress.scene import GaussianScene
-from splatpress.stages.colour_fit import compensate_culled
+from splatpress.stages.compensation import compensate_culled
 from splatpress.stages.cull import cull
 
 BETA = 0.1  # LightGaussian's volume power

@@ -22,9 +22,10 @@ from splatpress.io.atomic import atomic_write_bytes
 from splatpress.io.dataset import AUTO_RESOLUTION
 from splatpress.io.model_folder import load_model, write_model
 from splatpress.scene import GaussianScene
-from splatpress.stages.colour_fit import ColourFit, compensate_culled
+from splatpress.stages.colour_fit import ColourFit
+from splatpress.stages.compensation import compensate_culled
 from splatpress.stages.cull import DEFAULT_DESIGN, DEFAULT_ITERATIONS, CullReport, cull
-from splatpress.stages.scale_fit import Compensation
+from splatpress.stages.scale_fit import ScaleFit
 
 
 @dataclass
@@ -33,7 +34,7 @@ class CullResult:
     the kind of references used."""
 
     report: CullReport
-    scale: Compensation | None
+    scale: ScaleFit | None
     colour: ColourFit | None
     ply: Path
     references: str
@@ -51,8 +52,8 @@ def cull_model(model_path: str | os.PathLike[str], output: str | os.PathLike[str
                exact: bool = True, verify: bool = True, objective: str = "views", compensate: bool = True,
                progress: bool = True) -> CullResult:
     """Cull a model, then (with ``compensate``) fit the scale and colour compensations
-    (:func:`splatpress.stages.colour_fit.compensate_culled`) on the same references, and write the result (a ``.ply`` or
-    a model folder)."""
+    (:func:`splatpress.stages.compensation.compensate_culled`) on the same references, and write the result (a
+    ``.ply`` or a model folder)."""
     model = load_model(model_path)
     refs = with_self_references(choose_views(model, source, resolution), model.scene, progress)
     culled, report = cull(model.scene, refs.views, iterations=iterations, dmse_max=dmse_max, design=design,

@@ -1,26 +1,34 @@
 """The codec: a (culled, compacted) scene to the bytes we ship and back (thesis chapter 8, 8.1–8.3).
 
-``encode`` quantizes the positions as octree leaves (Eq. 8.1, :mod:`.octree`) and every other attribute uniformly
-(Eq. 8.2, :mod:`.quantize`), lays the integers out attribute by attribute in the octree order (:mod:`.streams`),
-compresses them with zstd level 22 (:mod:`.entropy`) and writes the container (:mod:`.container`). ``decode`` is its
-inverse up to the quantization: ``decode(encode(s))`` equals :func:`reconstruct` of ``s`` bit for bit, every
-position within γ_j of the original. The decoder raises only :class:`CorruptFileError` for a bad file.
+This ``__init__`` is the face only; the files, in the order the encoder uses them:
+
+- ``params.py``: the precision factors PF of Eq. 8.1 and 8.2 (:class:`CodecParams`), each with its reason.
+- ``octree.py``: positions as octree leaves within γ_j of each splat (Eq. 8.1), and the octree order.
+- ``quantize.py``: every other attribute, uniformly (Eq. 8.2), in RGB or YCoCg.
+- ``streams.py``: the integers laid out attribute by attribute in octree order, with the candidate layouts.
+- ``entropy.py``: zstd level 22 with bounded streaming decompression.
+- ``container.py``: the byte layout of a file (magic, header, CRC, frames) and its checked reader.
+- ``scene_codec.py``: :func:`encode_scene` / :func:`decode`, the steps above in order, and :func:`reconstruct`
+  (what the decoder will return, without the bytes).
+- ``files.py``: a compressed file on disk (read it refusing what is not one, describe it per attribute class).
+- ``errors.py``: :class:`CorruptFileError`, the one error the decoder raises.
+
+Folders (an INRIA model in, a ``.ply`` or model folder out) are the application's: :mod:`splatpress.app.model_ops`.
 """
 
-from __future__ import annotations
-
-from collections.abc import Sequence
-from dataclasses import dataclass
-
-import numpy as np
-
-from splatpress.cameras import Camera
-from splatpress.codec import container, entropy, octree, quantize, streams
 from splatpress.codec.container import Header, read_header
 from splatpress.codec.errors import CorruptFileError
-from splatpress.codec.params import EXTENT_PERCENTILE, CodecParams
-from splatpress.errors import InputError
-from splatpress.scene import GaussianScene
+from splatpress.codec.params import CodecParams
+from splatpress.codec.scene_codec import (
+    Encoded,
+    decode,
+    decode_cameras,
+    encode,
+    encode_scene,
+    params_of,
+    position_tolerance,
+    reconstruct,
+)
 
 __all__ = [
     "CodecParams",
@@ -31,203 +39,8 @@ __all__ = [
     "decode_cameras",
     "encode",
     "encode_scene",
+    "params_of",
     "position_tolerance",
     "read_header",
     "reconstruct",
 ]
-
-#: Default stream layout: chosen per stream, the candidate whose zstd frame is smallest (see benchmarks/codec.py).
-AUTO_LAYOUT = None
-#: zstd level at which the candidate layouts are ranked; only the winner is compressed at level 22. On the fixtures'
-#: streams level 9 picks level 22's winner or one within 0.4 % of it, at a twentieth of the time (the dense AC
-#: stream of an unculled 143k-splat scene takes 18 s at level 22).
-CHOICE_LEVEL = 9
-#: Default framing: one zstd frame per stream (exact per-attribute sizes; see benchmarks/codec.py).
-DEFAULT_FRAME_MODE = container.PER_STREAM
-
-
-@dataclass
-class Encoded:
-    """An encoded scene: the file's bytes, its header, the splat order (the octree's), the effective position
-    tolerance γ_j per splat in that order, and the decoded scene (what the decoder will return)."""
-
-    data: bytes
-    header: Header
-    order: np.ndarray
-    gamma: np.ndarray
-    decoded: GaussianScene
-
-
-def position_tolerance(scene: GaussianScene, cameras: Sequence[Camera] | None,
-                       params: CodecParams) -> tuple[np.ndarray, int, float]:
-    """γ_j = PF·l_j^min (Eq. 8.1) per splat, the position rule used and the extent R of the camera-free rule.
-
-    With cameras, l_j^min is the distance to the nearest camera centre. Without, it is max(R, |μ_j − m|) with m the
-    per-axis median of the centres and R the 90th percentile of |μ_j − m| (:func:`.octree.extent_distance`).
-    """
-    if cameras:
-        centres = np.stack([c.center for c in cameras])
-        return params.position_pf * octree.nearest_camera_distance(scene.means, centres), container.RULE_CAMERAS, 0.0
-    dist, radius = octree.extent_distance(scene.means, EXTENT_PERCENTILE)
-    return params.position_pf * dist, container.RULE_EXTENT, radius
-
-
-def _check_scene(scene: GaussianScene) -> None:
-    for name in ("means", "log_scales", "quats", "opacity_logits", "sh"):
-        if not np.isfinite(getattr(scene, name)).all():
-            raise InputError(f"the scene has non-finite {name.replace('_', ' ')} (NaN or Inf): cannot encode it")
-    if scene.num_splats > container.MAX_SPLATS:
-        raise InputError(f"{scene.num_splats:,} splats is more than the format allows ({container.MAX_SPLATS:,})")
-
-
-def _attribute_arrays(q: quantize.QuantizedAttributes, params: CodecParams) -> list[np.ndarray]:
-    dc = quantize.dc_differences(q.dc) if params.dc_differential else q.dc
-    return [q.scale, q.opacity.reshape(-1, 1), q.rotation, dc, q.ac.reshape(q.ac.shape[0], 3 * q.ac.shape[1])]
-
-
-def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, params: CodecParams | None = None,
-                 iteration: int | None = None, layout: int | None = AUTO_LAYOUT,
-                 frame_mode: int = DEFAULT_FRAME_MODE, carry_cameras: Sequence[Camera] | None = None) -> Encoded:
-    """Encode ``scene`` (positions per Eq. 8.1 with ``cameras`` or the extent rule, the rest per Eq. 8.2).
-
-    ``carry_cameras``: cameras stored in the file (as a ``cameras.json``) for the decoder to hand back.
-    ``layout``: the layout bits of every stream (those a stream has: :data:`.streams.LEVEL_ORDER` for the octree,
-    the others for the attributes), or :data:`AUTO_LAYOUT`: per stream, the candidate of
-    :func:`.streams.candidate_layouts` whose zstd frame at :data:`CHOICE_LEVEL` is smallest (the first of equals).
-
-    Deterministic: the same scene, cameras and parameters give the same bytes, whatever the thread count.
-    """
-    params = params or CodecParams()
-    _check_scene(scene)
-    gamma, rule, radius = position_tolerance(scene, cameras, params)
-    tree = octree.build_octree(scene.means, gamma)
-    positions = octree.decode_positions(tree.occupancy, tree.leaf_counts, tree.origin, tree.side)
-    order = tree.order
-    g = octree.effective_gamma(scene.means, gamma)[order]
-    err = np.sqrt(((positions.astype(np.float64) - scene.means[order].astype(np.float64)) ** 2).sum(axis=1))
-    if not (err < g).all():  # the octree guarantees this; a failure here is a bug, never a bad input
-        raise AssertionError("octree position outside its tolerance")
-    q = quantize.quantize(scene, params, order)
-    arrays = [tree.occupancy.reshape(-1, 1), (tree.leaf_counts - 1).reshape(-1, 1), *_attribute_arrays(q, params)]
-    raws, widths, layouts = [], [], []
-    for (name, _, signed), values in zip(container.STREAMS, arrays, strict=True):
-        try:
-            raw, width = streams.pack(values, 0, signed)
-        except ValueError as exc:
-            raise InputError(f"cannot encode the {name} attribute: {exc}") from None
-        if layout is AUTO_LAYOUT:
-            choices = streams.candidate_layouts(name, width)
-        elif name == "octree":
-            choices = [layout & streams.OCTREE_LAYOUT_BITS]
-        else:
-            choices = [layout & streams.LAYOUT_BITS]
-        best: tuple[int, bytes, int] | None = None
-        for lay in choices:
-            if name == "octree":
-                candidate = octree.to_level_order(tree.occupancy).tobytes() if lay & streams.LEVEL_ORDER else raw
-            else:
-                candidate = raw if lay == 0 else streams.pack(values, lay, signed)[0]
-            size = len(entropy.compress(candidate, CHOICE_LEVEL)) if len(choices) > 1 else 0
-            if best is None or size < best[2]:
-                best = (lay, candidate, size)
-        assert best is not None
-        raws.append(best[1])
-        widths.append(width)
-        layouts.append(best[0])
-    header = Header(
-        num_splats=scene.num_splats, num_nodes=int(tree.occupancy.shape[0]), num_leaves=tree.num_leaves,
-        sh_degree=scene.sh_degree, colour_space=params.colour_space, frame_mode=frame_mode,
-        dc_differential=params.dc_differential, position_rule=rule, origin=tuple(float(v) for v in tree.origin),
-        side=float(tree.side), position_pf=float(params.position_pf), extent_radius=float(radius),
-        scale_pf=float(params.scale_pf), opacity_pf=float(params.opacity_pf),
-        opacity_boost=float(params.opacity_boost), rotation_pf=float(params.rotation_pf), dc_pf=float(params.dc_pf),
-        ac_pf=float(params.ac_pf), iteration=iteration, widths=widths, layouts=layouts,
-    )
-    cameras_json = None
-    if carry_cameras:
-        from splatpress.io.cameras_json import cameras_json_bytes
-
-        try:
-            cameras_json = cameras_json_bytes(carry_cameras)
-        except ValueError as exc:
-            raise InputError(f"cannot store the cameras: {exc}") from None
-    try:
-        data = container.write(header, raws, cameras_json)
-    except ValueError as exc:
-        raise InputError(f"cannot encode the scene: {exc}") from None
-    decoded = quantize.dequantize(positions, q, params)
-    return Encoded(data, header, order, g, decoded)
-
-
-def encode(scene: GaussianScene, cameras: Sequence[Camera] | None = None, params: CodecParams | None = None,
-           iteration: int | None = None) -> bytes:
-    """The bytes of ``scene`` compressed (see :func:`encode_scene`)."""
-    return encode_scene(scene, cameras, params, iteration).data
-
-
-def reconstruct(scene: GaussianScene, cameras: Sequence[Camera] | None = None,
-                params: CodecParams | None = None) -> GaussianScene:
-    """The de-quantized scene, in octree order: what ``decode(encode(scene))`` returns."""
-    return encode_scene(scene, cameras, params).decoded
-
-
-def params_of(header: Header) -> CodecParams:
-    """The quantizer parameters a header records."""
-    return CodecParams(position_pf=header.position_pf,
-                       scale_pf=header.scale_pf, opacity_pf=header.opacity_pf, opacity_boost=header.opacity_boost,
-                       rotation_pf=header.rotation_pf, dc_pf=header.dc_pf, ac_pf=header.ac_pf,
-                       colour_space=header.colour_space, dc_differential=header.dc_differential)
-
-
-def decode_cameras(data: bytes | memoryview, name: str = "input") -> list[Camera] | None:
-    """The cameras a compressed file carries, or None. Raises :class:`CorruptFileError` for a bad file."""
-    from splatpress.io.cameras_json import parse_cameras_json
-
-    header = read_header(data, name)
-    raw = container.read_cameras_frame(data, header, name)
-    if raw is None:
-        return None
-    try:
-        return parse_cameras_json(raw, f"{name} (its cameras)")
-    except InputError as exc:
-        raise CorruptFileError(str(exc)) from None
-
-
-def decode(data: bytes | memoryview, name: str = "input") -> GaussianScene:
-    """Decode a compressed scene. Raises :class:`CorruptFileError` (one line, naming ``name``) for any bad input."""
-    header = read_header(data, name)
-    raws = container.read_streams(data, header, name)
-    n = header.num_splats
-    shapes = header.stream_shapes()
-    values = []
-    for raw, (count, comps), w, lay, (stream, _, signed) in zip(raws, shapes, header.widths, header.layouts,
-                                                                container.STREAMS, strict=True):
-        try:
-            values.append(streams.unpack(raw, count, comps, w, lay, signed))
-        except ValueError as exc:
-            raise CorruptFileError(f"{name}: the {stream} stream: {exc}") from None
-    occupancy = values[0].reshape(-1).astype(np.uint8)
-    if header.layouts[0] & streams.LEVEL_ORDER:
-        status, occupancy = octree.from_level_order(occupancy)
-        if status != octree.OK:
-            raise CorruptFileError(f"{name}: {octree.DECODE_ERRORS[status]}")
-    extra = values[1].reshape(-1)
-    if int(extra.sum()) + header.num_leaves != n:  # values < 2^32 and leaves < 2^30: no int64 overflow
-        raise CorruptFileError(f"{name}: the octree leaves hold {int(extra.sum()) + header.num_leaves:,} splats, "
-                               f"the header says {n:,}")
-    status, depths, cells = octree.decode_leaves(occupancy, header.num_leaves)
-    if status != octree.OK:
-        raise CorruptFileError(f"{name}: {octree.DECODE_ERRORS[status]}")
-    origin = np.array(header.origin, dtype=np.float64)
-    scale, opacity, rotation, dc, ac = values[2:]
-    if header.dc_differential:
-        dc = quantize.dc_from_differences(dc)
-    q = quantize.QuantizedAttributes(scale, opacity.reshape(-1), rotation, dc,
-                                     ac.reshape(n, (header.sh_degree + 1) ** 2 - 1, 3))
-    with np.errstate(all="ignore"):  # a forged root cube or PF may overflow: caught by the finiteness check
-        positions = np.repeat(octree.leaf_centres(cells, depths, origin, header.side), extra + 1, axis=0)
-        scene = quantize.dequantize(positions, q, params_of(header))
-    for attr in ("means", "log_scales", "quats", "opacity_logits", "sh"):
-        if not np.isfinite(getattr(scene, attr)).all():
-            raise CorruptFileError(f"{name}: decoded {attr.replace('_', ' ')} are not finite")
-    return scene

@@ -37,11 +37,8 @@ from splatpress.scene import GaussianScene
 from splatpress.sh import C0
 from splatpress.stages.scale_fit import (
     FIT_MSE_FLOOR,
-    Compensation,
-    fit_scale_offset,
     objective_error,
     reference_error,
-    with_scale_offset,
 )
 
 #: λ of the ridge, relative to each splat's (weighted) contribution s_k. Measured on the snowmiku fixture culled
@@ -156,13 +153,3 @@ def fit_colours(scene: GaussianScene, views: Sequence[View], objective: str = "v
     accepted = after < before
     fit = ColourFit(done, rel, before, after, accepted, float(np.abs(delta).mean()))
     return (fitted if accepted else scene), fit
-
-
-def compensate_culled(scene: GaussianScene, views: Sequence[View], objective: str = "views",
-                      progress: bool = True) -> tuple[GaussianScene, Compensation, ColourFit]:
-    """Both compensations after culling, on the same references: the scale offset of
-    :mod:`splatpress.stages.scale_fit`, then the colours of this module for the grown splats."""
-    scale = fit_scale_offset(scene, views, objective, progress=progress)
-    scene = with_scale_offset(scene, scale.offset)
-    scene, colour = fit_colours(scene, views, objective, progress=progress)
-    return scene, scale, colour

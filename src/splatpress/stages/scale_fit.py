@@ -37,7 +37,7 @@ FIT_MSE_FLOOR = 1e-14
 
 
 @dataclass
-class Compensation:
+class ScaleFit:
     """The offset chosen, the objective's error before and after (pooled MSE or the views' geometric-mean MSE),
     and every trial (offset, error) in the order it was made."""
 
@@ -83,7 +83,7 @@ def objective_error(errors: Sequence[tuple[float, int]], objective: str) -> floa
 
 
 def fit_scale_offset(scene: GaussianScene, views: Sequence[View], objective: str = "views",
-                     progress: bool = True) -> Compensation:
+                     progress: bool = True) -> ScaleFit:
     """The offset δ that minimises :func:`reference_error` of ``with_scale_offset(scene, δ)``.
 
     A walk on a grid of ``STEP`` from δ = 0, up or down, while the error falls (at most ``MAX_OFFSET``), then one
@@ -122,4 +122,4 @@ def fit_scale_offset(scene: GaussianScene, views: Sequence[View], objective: str
     chosen = min(trials, key=lambda o: (trials[o], abs(o)))
     if not trials[chosen] < base:
         chosen = 0.0
-    return Compensation(chosen, base, trials[chosen], list(trials.items()))
+    return ScaleFit(chosen, base, trials[chosen], list(trials.items()))
