@@ -1,6 +1,11 @@
 """Mutators for fuzzing the codec's decoder: truncations, bit flips, forged counts, lengths and frames.
 
-Shared by ``tests/test_codec_fuzz.py`` (a short run in the suite) and ``benchmarks/fuzz_codec.py`` (the long run).
+Exercises: :func:`splatpress.codec.decode`, :func:`splatpress.codec.decode_cameras` and
+:func:`splatpress.codec.read_header` (the container reader of :mod:`splatpress.codec.container`): every forged file
+must give :class:`~splatpress.codec.CorruptFileError`, in bounded time and memory.
+
+Shared by ``tests/test_codec_fuzz.py`` (a short run in the suite) and ``python -m benchmarks.fuzz_codec`` (the long
+run).
 Half of the structural mutations recompute the file's CRC, as a forger would, so that they reach the parsers
 behind the checksum.
 """

@@ -1,4 +1,7 @@
-"""Plain float64 numpy twins of the rasterizer, written straight from the reference semantics (DESIGN §3).
+"""Plain float64 numpy twins of the rasterizer, written straight from the reference semantics.
+
+Mirrors: :func:`splatpress.render.project.project` (``twin_project``), :func:`splatpress.render.binning.bin_tiles`
+(``tile_rect``, ``depth_order``) and :func:`splatpress.render.composite.composite` (``twin_composite``).
 
 Nothing here is fast or clever: every step is the textbook formula, so a reader can hold it against the thesis
 and the reference 3DGS rasterizer (``preprocessCUDA``, ``computeCov2D``, ``computeColorFromSH``, ``getRect``,

@@ -1,5 +1,8 @@
 """A dense reference for splat removal, written apart from the score kernel.
 
+Mirrors: :func:`splatpress.render.removal.score_camera` (each splat's ΔSE and its hits), the thesis's modified
+rasterizer.
+
 For every pixel it lists the splats that pass the α tests (in the renderer's depth order, restricted to the
 splats binned to the pixel's tile), then re-composites the pixel once per removed splat with the reference's
 rules: α and the transmittance in float32 exactly as the renderer computes them, colours accumulated in float64.

@@ -1,10 +1,14 @@
-"""A dense brute-force twin of the renderer in PyTorch (float64), for autograd gradients (DESIGN §3).
+"""A dense brute-force twin of the renderer in PyTorch (float64), for autograd gradients.
+
+Mirrors: :func:`splatpress.render.backward.forward` and :func:`splatpress.render.backward.backward` (the
+gradients of the training pass).
 
 Written from the reference semantics, not from the kernels: every drawn splat, in stable depth order, is
 evaluated at every pixel of its tile rectangle; the discrete decisions (power > 0 skip, α < 1/255 skip,
 T·(1 − α) < 1e-4 stop) are taken on the float64 values and held fixed, so autograd differentiates the smooth
 function the renderer evaluates in that region of parameter space, the 0.99 clamp included (``torch.clamp``
-passes no gradient where it clamps). Radii and tile rectangles come from the numpy twin (``twins.py``).
+passes no gradient where it clamps). Radii and tile rectangles come from the numpy twin
+(:mod:`tests.twins.numpy_render`).
 """
 
 from __future__ import annotations

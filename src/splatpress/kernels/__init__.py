@@ -1,1 +1,8 @@
-"""(package docstring below)"""
+"""Numba building blocks with no 3DGS meaning, shared by every parallel loop of the renderer and the stages.
+
+Layer 2, below the render passes:
+
+- ``schedule.py``: dynamic work claiming (threads take items from a shared atomic counter), so a core shared with
+  other work does not hold back the others.
+- ``simd.py``: an exponential LLVM can vectorise and the bit scans of the compositing loops' masks.
+"""

@@ -1,4 +1,16 @@
-"""The CPU rasterizer: projection, tile binning and compositing with the reference 3DGS semantics (DESIGN §3)."""
+"""The CPU rasterizer: projection, tile binning and compositing with the reference 3DGS semantics.
+
+Layer 3, above the numba building blocks of :mod:`splatpress.kernels`, below the stages. :func:`render` here is
+the face (a scene and a camera to an image); the passes:
+
+- ``project.py``: 3D Gaussians to screen-space conics, colours and depths (thesis Eq. 3.2–3.4).
+- ``binning.py``: splats to 16×16 tiles, depth-sorted per tile.
+- ``composite.py``: the image, front-to-back alpha compositing per tile (thesis Eq. 3.4–3.6).
+- ``backward.py``: the training forward pass and its exact gradients, and the base-colour gradient of the colour
+  fit.
+- ``removal.py``: the thesis's modified rasterizer: each splat's contribution and the exact change in squared
+  error if it were removed (culling's scores), and the scene-level objectives over many views.
+"""
 
 from __future__ import annotations
 

@@ -1,1 +1,12 @@
-"""(package docstring below)"""
+"""The compression stages after training, each a function from a scene (and its references) to a scene.
+
+Layer 5: above the render passes they call, below the codec and the encoder that orders them (thesis 8.4). Every
+stage takes its references as :class:`~splatpress.cameras.View` lists and knows nothing of files or of the codec
+(the AC precision factor that compaction targets is passed in).
+
+- ``cull.py``: the culling controller of thesis chapter 6 (scores from :mod:`splatpress.render.removal`).
+- ``scale_fit.py``: one log-scale offset for the splats left after culling.
+- ``colour_fit.py``: the least-squares base colours for the geometry left after culling.
+- ``compensation.py``: the two fits in turn, as ``splatpress cull`` runs them.
+- ``sh_fit.py``: each splat's observations, SH energy compaction and the SH degree change (thesis chapter 7).
+"""
