@@ -1,5 +1,8 @@
 """Positions as the leaves of an octree (thesis 8.1, Eq. 8.1; serialization 8.2).
 
+Long (over 400 lines) because the builder, the two serializations and the checked decoder of one tree belong
+together: a change to the node order must change all of them at once.
+
 Every splat j gets a tolerance γ_j = PF·l_j^min (Eq. 8.1). The root is the axis-aligned cube (``origin``, ``side``)
 around the centres; a node is split while some splat inside it lies at γ_j or farther from the node's centre (as
 decoded, in float32), so each splat ends in a leaf whose centre is within γ_j of it. The tree is serialized depth

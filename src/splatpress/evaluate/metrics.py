@@ -1,5 +1,8 @@
 """Image-quality metrics for renders of a compressed scene against renders of the original (or ground truth).
 
+Long (over 400 lines) because it is the one home of the three metrics: PSNR, the banded-matrix SSIM and the
+locating of LPIPS's weights, each short, are kept in one file so no second copy of a metric can appear.
+
 The three numbers every 3DGS paper reports, defined the way the reference 3D Gaussian Splatting code
 computes them (Kerbl et al. 2023), so values are comparable with published tables:
 
