@@ -22,20 +22,6 @@ from splatpress.codec.params import EXTENT_PERCENTILE, CodecParams
 from splatpress.errors import InputError
 from splatpress.scene import GaussianScene
 
-__all__ = [
-    "CodecParams",
-    "CorruptFileError",
-    "Encoded",
-    "Header",
-    "decode",
-    "decode_cameras",
-    "encode",
-    "encode_scene",
-    "position_tolerance",
-    "read_header",
-    "reconstruct",
-]
-
 #: Default stream layout: chosen per stream, the candidate whose zstd frame is smallest (see benchmarks/codec.py).
 AUTO_LAYOUT = None
 #: zstd level at which the candidate layouts are ranked; only the winner is compressed at level 22. On the fixtures'
