@@ -40,8 +40,16 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
     "splatpress.codec": ("splatpress.io.model_folder", "splatpress.io.dataset"),
 }
 
-#: The longest a module may be, and the modules allowed above it until they are split (each is a kernel
-#: together with the scene-level code around it; the split plan is in the change that introduced this list).
+#: The longest a module may be, and the modules allowed above it until they are split. Each holds a kernel
+#: together with the code around it:
+#: - render/backward.py: the training forward pass (ForwardState … forward) -> render/train_forward.py; the
+#:   projection's backward (_sh_backward, _project_backward_kernel) -> render/project_backward.py; the tiles'
+#:   backward, colour_gradient and backward stay.
+#: - render/removal.py: the scene-level objectives (VIEW_MSE_FLOOR, OBJECTIVES, SceneScore, score_views)
+#:   -> stages/scores.py; the score kernel and score_camera stay.
+#: - stages/sh_fit.py: the contribution pass (_contribution_tile, _contribution_kernel, camera_contribution)
+#:   -> render/contribution.py; Observations, contribution_weights, ObservationBuilder, observe and
+#:   REFERENCE_PIXELS -> stages/observations.py; the solver and the degree change stay.
 MAX_LINES = 600
 #: A module over this many lines says why at the top of its docstring ("Long (over 400 lines) because …").
 LONG_LINES = 400
