@@ -7,7 +7,7 @@ Two scenes, measured in the same run:
 Thread counts are interleaved frame by frame (1, 2, 1, 2, …) and each frame's best time over the repeats is
 kept, so a noisy neighbour hurts both counts alike. The last column renders the same frames from the reference's
 unpruned tile lists (2 threads): the same images, with every splat in every tile of its rectangle evaluated.
-Run: ``python benchmarks/render_speed.py [--repeats 5]``.
+Run: ``python -m benchmarks.render_speed [--repeats 5]``.
 """
 
 from __future__ import annotations
@@ -19,14 +19,15 @@ from pathlib import Path
 
 import numba
 import numpy as np
-from results_io import relative, write_results
 from tqdm import tqdm
 
+from benchmarks.results_io import relative, write_results
+from splatpress.app.example import example_cameras, example_scene
 from splatpress.cameras import orbit_cameras
-from splatpress.example import example_cameras, example_scene
+from splatpress.io.ply import read_ply
+from splatpress.kernels.schedule import claim
 from splatpress.render import bin_tiles, composite, project, render
-from splatpress.render.schedule import claim
-from splatpress.scene import GaussianScene, read_ply
+from splatpress.scene import GaussianScene
 
 ROOT = Path(__file__).resolve().parents[1]
 TRAINED = ROOT.parent / "shared" / "data" / "trained_ply_unpaired" / "point_cloud.ply"

@@ -21,11 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from results_io import relative, write_results  # noqa: E402
-
-from splatpress import codec  # noqa: E402
-from splatpress.scene import GaussianScene  # noqa: E402
+from benchmarks.results_io import relative, write_results
+from splatpress import codec
+from splatpress.scene import GaussianScene
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -65,7 +63,7 @@ def time_page(path: Path, tmp: Path) -> float:
     and file served by ``splatpress view``'s server on localhost."""
     import threading
 
-    from splatpress.view import make_server
+    from splatpress.app.view import make_server
 
     server = make_server(path, port=0)
     threading.Thread(target=server.serve_forever, daemon=True).start()

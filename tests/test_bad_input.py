@@ -21,13 +21,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import make_cameras, make_scene
 from numpy.lib.recfunctions import append_fields, repack_fields
 from PIL import Image
 from plyfile import PlyData, PlyElement
 
-from splatpress.camera_io import write_cameras_json
-from splatpress.scene import read_ply, scene_to_ply_array, write_ply
+from splatpress.io.cameras_json import write_cameras_json
+from splatpress.io.ply import read_ply, scene_to_ply_array, write_ply
+from tests.conftest import make_cameras, make_scene
 
 CLI = Path(sys.executable).parent / "splatpress"
 W, H = 16, 12  # camera size of the sources below

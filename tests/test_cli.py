@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from splatpress.app.example import example_scene, make_example
 from splatpress.cli import main
-from splatpress.dataset import load_dataset
-from splatpress.evaluation import evaluate_scene
-from splatpress.example import example_scene, make_example
-from splatpress.scene import read_ply
+from splatpress.evaluate.views import evaluate_scene
+from splatpress.io.dataset import load_dataset
+from splatpress.io.ply import read_ply
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +107,7 @@ def test_cull_command(example: Path, tmp_path: Path, capsys: pytest.CaptureFixtu
     assert data["references"] == "source photos"
     assert len(data["iterations"]) == 3
     assert data["final_splats"] < data["initial_splats"] == 4000
-    from splatpress.model import load_model
+    from splatpress.io.model_folder import load_model
 
     culled = load_model(out)
     assert culled.scene.num_splats == data["final_splats"]

@@ -25,7 +25,8 @@ from splatpress.codec import container, entropy, octree, quantize, streams
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.params import CodecParams
 from splatpress.errors import InputError
-from splatpress.scene import GaussianScene, read_ply, write_ply
+from splatpress.io.ply import read_ply, write_ply
+from splatpress.scene import GaussianScene
 
 FIELDS = ("means", "log_scales", "quats", "opacity_logits", "sh")
 
@@ -222,7 +223,7 @@ def test_identical_bytes_in_a_fresh_process(tmp_path: Path, scene: GaussianScene
     ply = tmp_path / "s.ply"
     write_ply(scene, ply)
     here = hashlib.sha256(codec.encode(read_ply(ply))).hexdigest()
-    code = ("import hashlib, sys; from splatpress import codec; from splatpress.scene import read_ply; "
+    code = ("import hashlib, sys; from splatpress import codec; from splatpress.io.ply import read_ply; "
             "print(hashlib.sha256(codec.encode(read_ply(sys.argv[1]))).hexdigest())")
     env = dict(os.environ, NUMBA_NUM_THREADS="1")
     out = subprocess.run([sys.executable, "-c", code, str(ply)], capture_output=True, text=True, env=env,
@@ -399,7 +400,7 @@ def _same_cameras(a: list[Camera], b: list[Camera]) -> bool:
 
 @pytest.mark.parametrize("frame_mode", [container.SINGLE_FRAME, container.PER_STREAM])
 def test_cameras_travel_in_the_file(scene: GaussianScene, cameras: list[Camera], frame_mode: int) -> None:
-    from splatpress.camera_io import cameras_json_bytes
+    from splatpress.io.cameras_json import cameras_json_bytes
 
     plain = codec.encode_scene(scene, cameras, frame_mode=frame_mode)
     carried = codec.encode_scene(scene, cameras, frame_mode=frame_mode, carry_cameras=cameras)
@@ -453,8 +454,8 @@ def test_zip_bomb_is_refused() -> None:
 
 
 def test_cli_compress_info_decompress(tmp_path: Path, scene: GaussianScene, capsys) -> None:
-    from splatpress.camera_io import write_cameras_json
-    from splatpress.example import example_cameras
+    from splatpress.app.example import example_cameras
+    from splatpress.io.cameras_json import write_cameras_json
 
     model = tmp_path / "model"
     write_ply(scene, model / "point_cloud" / "iteration_7000" / "point_cloud.ply")

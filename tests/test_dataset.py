@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from splatpress.camera_io import read_colmap_points
 from splatpress.cameras import Camera
-from splatpress.dataset import Dataset, detect_source, llff_split, load_dataset, target_size
 from splatpress.errors import InputError, SplatpressError
+from splatpress.io.colmap import read_colmap_points
+from splatpress.io.dataset import Dataset, detect_source, llff_split, load_dataset, target_size
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SNOW = DATA / "snowmiku_plush"
@@ -58,6 +58,17 @@ def snow_r8() -> Dataset:
 ])
 def test_target_size(size: tuple[int, int], resolution: int, expected: tuple[int, int]) -> None:
     assert target_size(*size, resolution) == expected
+
+
+@pytest.mark.parametrize(("size", "expected"), [
+    ((1200, 2000), (960, 1600)),   # portrait, taller than 1600: the longest side (the height) becomes 1600
+    ((1000, 1600), (1000, 1600)),  # the longest side is exactly 1600: kept
+    ((2000, 2000), (1600, 1600)),
+    ((900, 4000), (360, 1600)),    # scale 2.5: 900 / 2.5 = 360
+])
+def test_target_size_auto_uses_the_longest_side(size: tuple[int, int], expected: tuple[int, int]) -> None:
+    """``-r -1`` bounds the longest side, as the command-line help says, not only the width."""
+    assert target_size(*size, -1) == expected
 
 
 @pytest.mark.parametrize("resolution", [0, -2, -8, 2.5, True, "2"])

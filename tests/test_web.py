@@ -26,7 +26,7 @@ from plyfile import PlyData, PlyElement
 from splatpress import codec
 from splatpress.codec import container
 from splatpress.codec.errors import CorruptFileError
-from splatpress.scene import scene_to_ply_array
+from splatpress.io.ply import scene_to_ply_array
 
 ROOT = Path(__file__).resolve().parents[1]
 WEB = ROOT / "web"
@@ -210,8 +210,8 @@ def test_page_renders_the_example_like_our_renderer(node: str, chromium: Path, e
     """``splatpress view`` serves the page; headless Chromium renders the README example from its first carried
     camera, and the screenshot matches our renderer's image of the decoded scene there (PSNR ≥ 25 dB; Spark sorts
     per splat and we per tile, and Spark packs colours in 8 bits and centres in float16, so not bit-exact)."""
+    from splatpress.app.view import make_server
     from splatpress.render import render
-    from splatpress.view import make_server
 
     data = example.read_bytes()
     cameras = codec.decode_cameras(data)
@@ -268,7 +268,7 @@ def test_page_frames_a_file_without_cameras(node: str, chromium: Path, tmp_path:
     """A file that carries no cameras (and one with no splats at all) opens at a framing camera."""
     from conftest import make_scene
 
-    from splatpress.view import make_server
+    from splatpress.app.view import make_server
 
     path = tmp_path / "plain.splatpress"
     path.write_bytes(codec.encode(make_scene(3, n=splats, degree=1)))

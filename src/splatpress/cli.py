@@ -1,20 +1,31 @@
-"""The ``splatpress`` command line: thin wrappers over the library, one line per error."""
+"""The ``splatpress`` command line: argparse only, one line per command; the bodies are :mod:`splatpress.app.commands`.
+
+The arguments several commands share (``-m``, ``-s``, ``-o``, ``-r`` and the threads / quiet pair) are declared once
+below, and every default is imported from the module that defines it, so the help cannot drift from the library.
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
-import time
 from collections.abc import Sequence
-from dataclasses import asdict
 
 from splatpress import __version__
+from splatpress.app import commands
+from splatpress.app.sh_ops import DEGREE_ALPHA
 from splatpress.defaults import COMPRESS_DMSE_MAX, DMSE_MAX
-from splatpress.errors import InputError, SplatpressError
+from splatpress.encoder import DEFAULT_FINAL_ITERATIONS
+from splatpress.errors import SplatpressError
+from splatpress.io.dataset import AUTO_RESOLUTION, MAX_AUTO_SIDE
+from splatpress.stages.cull import DEFAULT_DESIGN, DEFAULT_ITERATIONS
+from splatpress.stages.sh_fit import DEFAULT_ALPHA, DEFAULT_LAMBDA, DEGREE_LAMBDA
+from splatpress.train.trainer import DEFAULT_ITERATIONS as DEFAULT_TRAIN_ITERATIONS
+from splatpress.train.trainer import DEFAULT_SEED
 
-DEFAULT_TRAIN_ITERATIONS = 4000
+MODEL_IN = "INRIA model folder or a .ply"
+OUTPUT_MODEL = "OUT.ply, or a folder for an INRIA model layout"
+SOURCE_DATA = "training data: COLMAP folder or transforms.json folder"
+SOURCE_REFERENCE = "training data; without it the model's own renders are the reference"
 
 
 def _set_threads(threads: int | None) -> None:
@@ -24,309 +35,22 @@ def _set_threads(threads: int | None) -> None:
         numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
 
 
-def _write_json(data: dict, path: str) -> None:
-    from splatpress.fileio import atomic_write_bytes
-
-    atomic_write_bytes(path, (json.dumps(data, indent=2) + "\n").encode())
+def add_model(p: argparse.ArgumentParser, help: str = MODEL_IN) -> None:
+    p.add_argument("-m", "--model", required=True, help=help)
 
 
-def _load_model(args: argparse.Namespace):
-    """The model of ``-m``, with ``--drop-invalid``; what the reader left out is noted on stderr."""
-    from splatpress.model import load_model
-
-    model = load_model(args.model, drop_invalid=args.drop_invalid)
-    for note in model.notes:
-        print(f"splatpress: note: {note}", file=sys.stderr)
-    return model
+def add_source(p: argparse.ArgumentParser, help: str = SOURCE_REFERENCE, required: bool = False) -> None:
+    p.add_argument("-s", "--source", required=required, help=help)
 
 
-def cmd_info(args: argparse.Namespace) -> int:
-    from splatpress.codec.files import describe, is_compressed_file
-    from splatpress.model import find_ply
-    from splatpress.scene import read_ply_contents
-
-    if is_compressed_file(args.file):
-        print(describe(args.file))
-        return 0
-    ply, _ = find_ply(args.file)
-    contents = read_ply_contents(ply, drop_invalid=True)  # describe a file with invalid splats, do not refuse it
-    scene = contents.scene
-    lo, hi = scene.bounds()
-    size = ply.stat().st_size
-    print(f"file            {ply}")
-    print(f"splats          {contents.total:,}")
-    if contents.invalid:
-        print(f"invalid splats  {contents.invalid:,} ({contents.invalid_text()}); left out below; other "
-              "commands refuse the file unless --drop-invalid")
-    if contents.ignored_properties:
-        print(f"ignored         {', '.join(contents.ignored_properties)} (not used, not carried to outputs)")
-    print(f"sh degree       {scene.sh_degree}")
-    print(f"bounding box    min ({lo[0]:.4g}, {lo[1]:.4g}, {lo[2]:.4g})  max ({hi[0]:.4g}, {hi[1]:.4g}, {hi[2]:.4g})")
-    print(f"file size       {size:,} bytes")
-    print(f"bytes per splat {size / contents.total:.1f}")
-    return 0
+def add_output(p: argparse.ArgumentParser, help: str = OUTPUT_MODEL) -> None:
+    p.add_argument("-o", "--output", required=True, help=help)
 
 
-def _cameras_for(args: argparse.Namespace, model, need_images: bool):
-    """Views for a command: the source's split with ``-s``, else the model's cameras.json (no images)."""
-    from splatpress.dataset import View, load_dataset
-
-    if args.source:
-        ds = load_dataset(args.source, resolution=args.resolution, eval_split=args.split != "all",
-                          load_images=need_images)
-        if args.split == "train":
-            return ds.train
-        if args.split == "test":
-            if not ds.test:
-                raise InputError(f"{args.source}: the source has no test views")
-            return ds.test
-        return ds.train + ds.test
-    if need_images:
-        raise InputError("evaluate needs the source images: pass -s SOURCE")
-    if not model.cameras:
-        raise InputError(f"{args.model}: no cameras.json in the model; pass -s SOURCE for cameras")
-    cams = model.cameras
-    if args.resolution not in (None, 1, -1):
-        from splatpress.dataset import target_size
-
-        cams = [c.resized(*target_size(c.width, c.height, args.resolution)) for c in cams]
-    return [View(c, None) for c in cams]
-
-
-def cmd_render(args: argparse.Namespace) -> int:
-    from splatpress.evaluation import render_to_dir
-
-    model = _load_model(args)
-    views = _cameras_for(args, model, need_images=False)
-    start = time.perf_counter()
-    paths = render_to_dir(model.scene, [v.camera for v in views], args.output, progress=not args.quiet)
-    elapsed = time.perf_counter() - start
-    print(f"rendered {len(paths)} views to {args.output} ({1000 * elapsed / max(1, len(paths)):.1f} ms per view)")
-    return 0
-
-
-def cmd_evaluate(args: argparse.Namespace) -> int:
-    from splatpress.evaluation import evaluate_scene
-
-    model = _load_model(args)
-    views = _cameras_for(args, model, need_images=True)
-    if args.compressed:
-        return _evaluate_compressed(args, model, views)
-    report = evaluate_scene(model.scene, views, use_lpips=not args.no_lpips, progress=not args.quiet,
-                            lpips_backbone=args.lpips_backbone, lpips_linear=args.lpips_linear)
-    mean = report.summary()
-    print(f"{'view':<24} {'PSNR':>8} {'SSIM':>8} {'LPIPS':>8} {'ms':>8}")
-    for v in report.views:
-        lp = f"{v.lpips:.4f}" if v.lpips is not None else "n/a"
-        print(f"{v.name:<24} {v.psnr:8.3f} {v.ssim:8.4f} {lp:>8} {v.render_ms:8.1f}")
-    lp = f"{mean['lpips']:.4f}" if mean["lpips"] is not None else "n/a"
-    print(f"{'mean (' + str(mean['views']) + ' views)':<24} {mean['psnr']:8.3f} {mean['ssim']:8.4f} {lp:>8} "
-          f"{mean['render_ms_per_frame']:8.1f}")
-    if report.lpips_note:
-        print(report.lpips_note)
-    if args.json:
-        data = report.to_json()
-        data["model"] = str(model.ply_path)
-        data["splats"] = model.scene.num_splats
-        _write_json(data, args.json)
-    return 0
-
-
-def _evaluate_compressed(args: argparse.Namespace, model, views) -> int:
-    """Table 8.1: the model and its compressed file side by side on the same views, with the deltas."""
-    from pathlib import Path
-
-    from splatpress.codec import decode
-    from splatpress.codec.files import read_compressed
-    from splatpress.evaluation import evaluate_scene
-
-    data = read_compressed(args.compressed)
-    decoded = decode(data, str(args.compressed))
-    kw = {"use_lpips": not args.no_lpips, "progress": not args.quiet, "lpips_backbone": args.lpips_backbone,
-          "lpips_linear": args.lpips_linear}
-    before = evaluate_scene(model.scene, views, **kw).summary()
-    after = evaluate_scene(decoded, views, **kw).summary()
-    runtime = None
-    if args.compress_report:
-        try:
-            runtime = float(json.loads(Path(args.compress_report).read_text())["seconds"])
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise SplatpressError(f"{args.compress_report}: not a compress report ({exc})") from None
-    ply_bytes = model.ply_path.stat().st_size
-    rows = [
-        ("PSNR (dB)", before["psnr"], after["psnr"], "{:.3f}"),
-        ("SSIM", before["ssim"], after["ssim"], "{:.4f}"),
-        ("LPIPS", before["lpips"], after["lpips"], "{:.4f}"),
-        ("size (bytes)", ply_bytes, len(data), "{:,.0f}"),
-        ("compression factor", 1.0, ply_bytes / len(data), "{:.1f}x"),
-        ("splats", model.scene.num_splats, decoded.num_splats, "{:,.0f}"),
-        ("render ms/frame", before["render_ms_per_frame"], after["render_ms_per_frame"], "{:.1f}"),
-        ("fps", 1000.0 / before["render_ms_per_frame"], 1000.0 / after["render_ms_per_frame"], "{:.2f}"),
-    ]
-    print(f"{len(views)} views; before: {model.ply_path}; after: {args.compressed}")
-    print(f"{'':<20} {'before':>14} {'after':>14} {'delta':>14}")
-    table = {}
-    for name, b, a, fmt in rows:
-        if b is None or a is None:
-            print(f"{name:<20} {'n/a':>14} {'n/a':>14} {'':>14}")
-            continue
-        delta = a - b
-        signed = ("+" if delta >= 0 else "") + fmt.format(delta)
-        print(f"{name:<20} {fmt.format(b):>14} {fmt.format(a):>14} {signed:>14}")
-        table[name] = {"before": b, "after": a, "delta": delta}
-    print(f"{'runtime (s)':<20} {'':>14} {(f'{runtime:.1f}' if runtime is not None else 'n/a'):>14}")
-    if before["lpips_note"]:
-        print(before["lpips_note"])
-    if args.json:
-        _write_json({"views": len(views), "table": table, "runtime_s": runtime, "model": str(model.ply_path),
-                     "compressed": str(args.compressed)}, args.json)
-    return 0
-
-
-def cmd_compress(args: argparse.Namespace) -> int:
-    if args.no_cull and args.no_compact:
-        from splatpress.codec.files import compress_model
-
-        encoded = compress_model(_load_model(args), args.output, carry_cameras=not args.no_cameras)
-        n = encoded.header.num_splats
-        print(f"compressed {n:,} splats to {args.output}: {len(encoded.data):,} bytes "
-              f"({len(encoded.data) / max(n, 1):.2f} bytes per splat)")
-        return 0
-    from splatpress.encoder import EncoderSettings
-    from splatpress.pipeline import compress_full
-
-    try:
-        settings = EncoderSettings(cull=not args.no_cull, compensate=not args.no_compensate,
-                                   compact=not args.no_compact, iterations=args.iterations,
-                                   final_iterations=min(args.final_iterations, args.iterations),
-                                   dmse_max=args.dmse_max, lam=args.lam, alpha=args.alpha)
-    except ValueError as exc:
-        raise SplatpressError(str(exc)) from None
-    encoded, report = compress_full(_load_model(args), args.output, source=args.source, resolution=args.resolution,
-                                    settings=settings, progress=not args.quiet, carry_cameras=not args.no_cameras)
-    print(f"references: {report.references}; PSNR on {report.evaluation}")
-    print(f"{'step':<42} {'time s':>8} {'splats':>10} {'file bytes':>12} {'saved':>11} {'PSNR':>8} {'dB lost':>8}")
-    prev = None
-    for st in report.steps:
-        saved = f"{prev.bytes - st.bytes:11,d}" if prev else f"{'':>11}"
-        lost = f"{prev.psnr - st.psnr:8.3f}" if prev else f"{'':>8}"
-        print(f"{st.name:<42} {st.seconds:8.1f} {st.splats:10,d} {st.bytes:12,d} {saved} {st.psnr:8.3f} {lost}")
-        prev = st
-    ply_bytes = report.settings["input_ply_bytes"]
-    first, last = report.steps[0], report.steps[-1]
-    print(f"wrote {args.output}: {len(encoded.data):,} bytes, {ply_bytes / len(encoded.data):.1f}x smaller than the "
-          f"input ply ({ply_bytes:,} bytes), {first.splats:,} -> {last.splats:,} splats, PSNR {first.psnr:.3f} -> "
-          f"{last.psnr:.3f} dB, {report.seconds:.0f} s")
-    if args.report:
-        _write_json(report.to_json(), args.report)
-    return 0
-
-
-def cmd_decompress(args: argparse.Namespace) -> int:
-    from splatpress.codec.files import decompress_file
-
-    scene, ply = decompress_file(args.file, args.output)
-    print(f"decompressed {scene.num_splats:,} splats to {ply}")
-    return 0
-
-
-def cmd_view(args: argparse.Namespace) -> int:
-    from splatpress import view
-
-    if args.export:
-        print(f"wrote the viewer and {args.file} to {view.export(args.file, args.export)}")
-        return 0
-    view.serve(args.file, args.port)
-    return 0
-
-
-def cmd_train(args: argparse.Namespace) -> int:
-    from splatpress.train import train
-
-    result = train(args.source, args.model, resolution=args.resolution, iterations=args.iterations,
-                   eval_split=args.eval, seed=args.seed, progress=not args.quiet)
-    test = (f", test PSNR {result.test_psnr:.2f} dB, SSIM {result.test_ssim:.4f}"
-            if result.test_psnr is not None else "")
-    print(f"trained {result.iterations:,} iterations in {result.train_seconds / 60:.1f} min: "
-          f"{result.num_splats:,} splats{test}; model written to {result.model_dir}")
-    return 0
-
-
-def cmd_cull(args: argparse.Namespace) -> int:
-    from splatpress.pipeline import cull_model
-
-    result = cull_model(_load_model(args), args.output, source=args.source, resolution=args.resolution,
-                        iterations=args.iterations, dmse_max=args.dmse_max, design=args.design,
-                        exact=not args.thesis_formula, verify=not args.no_verify,
-                        objective="pooled" if args.pooled else "views", compensate=not args.no_compensate,
-                        progress=not args.quiet)
-    report, fit, colour, kind = result.report, result.scale, result.colour, result.references
-    print(f"{'iter':>4} {'splats':>10} {'removed':>9} {'est. dMSE':>11} {'real dMSE':>11} {'PSNR':>8}")
-    for it in report.iterations:
-        real = f"{it.real_dmse:11.3e}" if it.real_dmse is not None else f"{'':>11}"
-        print(f"{it.iteration:4d} {it.splats_left:10,d} {it.removed:9,d} {it.estimated_dmse:11.3e} {real} "
-              f"{it.psnr:8.3f}")
-    kept = report.final_splats / max(report.initial_splats, 1)
-    if fit is not None:
-        print(f"scale compensation: log-scales {fit.offset:+.4f} (splats {100 * (math.exp(fit.offset) - 1):+.1f} %), "
-              f"{fit.gain_db:+.3f} dB against {kind}")
-    if colour is not None:
-        state = f"mean change {colour.mean_change:.4f}" if colour.accepted else "not kept (no gain)"
-        print(f"colour compensation: {colour.iterations} CG iterations, {state}, {colour.gain_db:+.3f} dB "
-              f"against {kind}")
-    print(f"culled {report.initial_splats:,} -> {report.final_splats:,} splats ({100 * (1 - kept):.1f} % removed), "
-          f"PSNR against {kind}: {report.initial_psnr:.3f} -> {result.final_psnr:.3f} dB; wrote {result.ply}")
-    if args.json:
-        data = report.to_json()
-        data["references"] = kind
-        data["compensation"] = None if fit is None else asdict(fit) | {"gain_db": fit.gain_db}
-        data["colour_compensation"] = None if colour is None else asdict(colour) | {"gain_db": colour.gain_db}
-        _write_json(data, args.json)
-    return 0
-
-
-def _print_sh_report(report, ply) -> None:
-    za, zb = report.zero_after, report.zero_before
-    if report.cameras:
-        print(f"weighted by {report.cameras} cameras ({report.references}): {report.seen_splats:,} of "
-              f"{report.splats:,} splats seen; contribution pass {report.contribution_seconds:.1f} s, "
-              f"solver {report.solver_seconds:.2f} s")
-    if zb:
-        print(f"AC coefficients quantizing to zero (PF {report.ac_pf:g}, YCoCg): {100 * zb['all']:.1f} % -> "
-              f"{100 * za['all']:.1f} % (Y {100 * za['Y']:.1f} %, Co {100 * za['Co']:.1f} %, "
-              f"Cg {100 * za['Cg']:.1f} %); mean AC L2 norm {report.ac_norm_before:.4f} -> {report.ac_norm_after:.4f}")
-    print(f"SH degree {report.degree_before} -> {report.degree_after} ({report.operation}); wrote {ply}")
-
-
-def cmd_compact(args: argparse.Namespace) -> int:
-    from splatpress.sh_pipeline import compact_model
-
-    report, ply = compact_model(_load_model(args), args.output, source=args.source, resolution=args.resolution,
-                                lam=args.lam, alpha=args.alpha, progress=not args.quiet)
-    _print_sh_report(report, ply)
-    if args.json:
-        _write_json(report.to_json(), args.json)
-    return 0
-
-
-def cmd_sh(args: argparse.Namespace) -> int:
-    from splatpress.sh_pipeline import change_degree_model
-
-    report, ply = change_degree_model(_load_model(args), args.output, args.degree, source=args.source,
-                                      resolution=args.resolution, lam=args.lam, alpha=args.alpha,
-                                      truncate=args.truncate, progress=not args.quiet)
-    _print_sh_report(report, ply)
-    if args.json:
-        _write_json(report.to_json(), args.json)
-    return 0
-
-
-def cmd_example(args: argparse.Namespace) -> int:
-    from splatpress.example import make_example
-
-    out = make_example(args.output, show_progress=not args.quiet)
-    print(f"example written: model {out / 'model'}, source {out / 'data'}")
-    return 0
+def add_resolution(p: argparse.ArgumentParser, what: str = "") -> None:
+    p.add_argument("-r", "--resolution", type=int, default=AUTO_RESOLUTION,
+                   help=f"3DGS resolution rule{what}: 1, 2, 4, 8, or {AUTO_RESOLUTION} (longest side at most "
+                        f"{MAX_AUTO_SIDE})")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -336,7 +60,6 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
     common.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     sub = parser.add_subparsers(dest="command", required=True)
-
     scene_input = argparse.ArgumentParser(add_help=False)
     scene_input.add_argument("--drop-invalid", action="store_true",
                              help="leave out splats with NaN or Inf values or a zero-length rotation (and say how "
@@ -344,20 +67,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("info", parents=[common], help="describe a scene")
     p.add_argument("file", help="a point_cloud.ply, an INRIA model folder or a .splatpress file")
-    p.set_defaults(func=cmd_info)
+    p.set_defaults(func=commands.cmd_info)
 
     def views_args(p: argparse.ArgumentParser, default_split: str) -> None:
-        p.add_argument("-m", "--model", required=True, help="INRIA model folder or a .ply")
-        p.add_argument("-s", "--source", help="training data: COLMAP folder or transforms.json folder")
-        p.add_argument("-r", "--resolution", type=int, default=-1,
-                       help="3DGS resolution rule: 1, 2, 4, 8, or -1 (longest side at most 1600)")
+        add_model(p)
+        add_source(p, SOURCE_DATA)
+        add_resolution(p)
         p.add_argument("--split", choices=["train", "test", "all"], default=default_split,
                        help="which views of the source (every 8th image is a test view)")
 
     p = sub.add_parser("render", parents=[common, scene_input], help="render a model's views to PNG")
     views_args(p, "all")
-    p.add_argument("-o", "--output", required=True, help="output folder")
-    p.set_defaults(func=cmd_render)
+    add_output(p, "output folder")
+    p.set_defaults(func=commands.cmd_render)
 
     p = sub.add_parser("evaluate", parents=[common, scene_input], help="PSNR / SSIM / LPIPS against the source images")
     views_args(p, "test")
@@ -367,64 +89,70 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lpips-linear", help="path of the LPIPS v0.1 VGG linear-layer weights (vgg.pth)")
     p.add_argument("--compressed", help="a .splatpress file of the model: both side by side, with the deltas")
     p.add_argument("--compress-report", help="the compress --report JSON, for the runtime column")
-    p.set_defaults(func=cmd_evaluate)
+    p.set_defaults(func=commands.cmd_evaluate)
 
     p = sub.add_parser("compress", parents=[common, scene_input], help="compress a model to a .splatpress file")
-    p.add_argument("-m", "--model", required=True, help="INRIA model folder or a .ply")
-    p.add_argument("-o", "--output", required=True, help="output file (.splatpress)")
-    p.add_argument("-s", "--source", help="training data; without it the model's own renders are the reference")
-    p.add_argument("-r", "--resolution", type=int, default=-1, help="3DGS resolution rule for the reference views")
+    add_model(p)
+    add_output(p, "output file (.splatpress)")
+    add_source(p)
+    add_resolution(p, " for the reference views")
     p.add_argument("--no-cull", action="store_true", help="skip splat culling")
     p.add_argument("--no-compact", action="store_true", help="skip SH energy compaction")
-    p.add_argument("--iterations", type=int, default=32, help="culling iterations in all (default 32)")
-    p.add_argument("--final-iterations", type=int, default=4,
-                   help="of those, how many run after quantization and compaction (default 4)")
+    p.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS,
+                   help=f"culling iterations in all (default {DEFAULT_ITERATIONS})")
+    p.add_argument("--final-iterations", type=int, default=DEFAULT_FINAL_ITERATIONS,
+                   help=f"of those, how many run after quantization and compaction (default "
+                        f"{DEFAULT_FINAL_ITERATIONS})")
     p.add_argument("--dmse-max", type=float, default=COMPRESS_DMSE_MAX,
                    help=f"largest ΔMSE a removal may cost (default {COMPRESS_DMSE_MAX:g})")
-    p.add_argument("--lambda", dest="lam", type=float, default=1.0, help="compaction's ridge λ (default 1.0)")
-    p.add_argument("--alpha", type=float, default=0.9, help="compaction's column-rule α (default 0.9)")
+    p.add_argument("--lambda", dest="lam", type=float, default=DEFAULT_LAMBDA,
+                   help=f"compaction's ridge λ (default {DEFAULT_LAMBDA})")
+    p.add_argument("--alpha", type=float, default=DEFAULT_ALPHA,
+                   help=f"compaction's column-rule α (default {DEFAULT_ALPHA})")
     p.add_argument("--no-compensate", action="store_true",
                    help="leave the splats' sizes and colours as they are after culling (no scale or colour "
                         "compensation)")
     p.add_argument("--no-cameras", action="store_true",
                    help="do not store the cameras (the model's cameras.json, else the source's) in the file")
     p.add_argument("--report", help="write the step report as JSON")
-    p.set_defaults(func=cmd_compress)
+    p.set_defaults(func=commands.cmd_compress)
 
     p = sub.add_parser("decompress", parents=[common], help="decode a .splatpress file to an INRIA ply or model folder")
     p.add_argument("file", help="a .splatpress file")
-    p.add_argument("-o", "--output", required=True, help="OUT.ply, or a folder for an INRIA model layout")
-    p.set_defaults(func=cmd_decompress)
+    add_output(p)
+    p.set_defaults(func=commands.cmd_decompress)
 
     p = sub.add_parser("view", parents=[common], help="show a .splatpress file in the browser (Spark viewer page)")
     p.add_argument("file", help="a .splatpress file")
     p.add_argument("--port", type=int, default=8000, help="port on localhost (default 8000; 0: any free port)")
     p.add_argument("--export", metavar="DIR", help="write a self-contained folder for a static host instead")
-    p.set_defaults(func=cmd_view)
+    p.set_defaults(func=commands.cmd_view)
 
     p = sub.add_parser("train", parents=[common], help="train a 3DGS scene from posed photos (CPU)")
-    p.add_argument("-s", "--source", required=True, help="training data: COLMAP folder or transforms.json folder")
-    p.add_argument("-m", "--model", required=True, help="output model folder (INRIA layout)")
-    p.add_argument("-r", "--resolution", type=int, default=-1,
-                   help="3DGS resolution rule: 1, 2, 4, 8, or -1 (longest side at most 1600)")
+    add_source(p, SOURCE_DATA, required=True)
+    add_model(p, "output model folder (INRIA layout)")
+    add_resolution(p)
     p.add_argument("--iterations", type=int, default=DEFAULT_TRAIN_ITERATIONS,
                    help="iteration budget; the reference schedule is scaled to it "
                         f"(default {DEFAULT_TRAIN_ITERATIONS})")
     p.add_argument("--eval", action="store_true", help="hold out every 8th image as a test view")
-    p.add_argument("--seed", type=int, default=0, help="random seed (initialisation, view order, splits)")
-    p.set_defaults(func=cmd_train)
+    p.add_argument("--seed", type=int, default=DEFAULT_SEED,
+                   help="random seed (initialisation, view order, splits)")
+    p.set_defaults(func=commands.cmd_train)
 
     p = sub.add_parser("cull", parents=[common, scene_input],
                        help="remove the splats that matter least (thesis chapter 6)")
-    p.add_argument("-m", "--model", required=True, help="INRIA model folder or a .ply")
-    p.add_argument("-s", "--source", help="training data; without it the model's own renders are the reference")
-    p.add_argument("-o", "--output", required=True, help="OUT.ply, or a folder for an INRIA model layout")
-    p.add_argument("-r", "--resolution", type=int, default=-1, help="3DGS resolution rule for the reference views")
-    p.add_argument("--iterations", type=int, default=32, help="culling iterations (default 32)")
+    add_model(p)
+    add_source(p)
+    add_output(p)
+    add_resolution(p, " for the reference views")
+    p.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS,
+                   help=f"culling iterations (default {DEFAULT_ITERATIONS})")
     p.add_argument("--dmse-max", type=float, default=DMSE_MAX,
                    help=f"largest ΔMSE a removal may cost (default {DMSE_MAX:g})")
-    p.add_argument("--design", type=int, choices=[1, 2], default=1,
-                   help="1: contribution budget (default); 2: spatially dispersed k-d tree selection")
+    p.add_argument("--design", type=int, choices=[1, 2], default=DEFAULT_DESIGN,
+                   help="1: contribution budget; 2: spatially dispersed k-d tree selection "
+                        f"(default {DEFAULT_DESIGN})")
     p.add_argument("--thesis-formula", action="store_true",
                    help="score removals with the thesis's fixed-stop formula instead of the exact one")
     p.add_argument("--pooled", action="store_true",
@@ -436,38 +164,40 @@ def build_parser() -> argparse.ArgumentParser:
                    help="leave the splats' sizes and colours as they are (no scale or colour compensation after "
                         "culling)")
     p.add_argument("--json", help="write the per-iteration report as JSON")
-    p.set_defaults(func=cmd_cull)
+    p.set_defaults(func=commands.cmd_cull)
 
     def sh_source_args(p: argparse.ArgumentParser) -> None:
-        p.add_argument("-m", "--model", required=True, help="INRIA model folder or a .ply")
-        p.add_argument("-s", "--source", help="training data, for its cameras (no images are read); without it the "
-                       "model's cameras.json, else cameras around the scene")
-        p.add_argument("-o", "--output", required=True, help="OUT.ply, or a folder for an INRIA model layout")
-        p.add_argument("-r", "--resolution", type=int, default=-1, help="3DGS resolution rule for the cameras")
+        add_model(p)
+        add_source(p, "training data, for its cameras (no images are read); without it the model's cameras.json, "
+                   "else cameras around the scene")
+        add_output(p)
+        add_resolution(p, " for the cameras")
         p.add_argument("--json", help="write the report as JSON")
 
     p = sub.add_parser("compact", parents=[common, scene_input], help="SH energy compaction (thesis chapter 7)")
     sh_source_args(p)
-    p.add_argument("--lambda", dest="lam", type=float, default=1.0,
-                   help="regularisation strength λ of the AC coefficients (default 1.0)")
-    p.add_argument("--alpha", type=float, default=0.9,
-                   help="column rule: zero an AC basis more parallel than this to an earlier one (default 0.9; "
-                        "1 turns it off)")
-    p.set_defaults(func=cmd_compact)
+    p.add_argument("--lambda", dest="lam", type=float, default=DEFAULT_LAMBDA,
+                   help=f"regularisation strength λ of the AC coefficients (default {DEFAULT_LAMBDA})")
+    p.add_argument("--alpha", type=float, default=DEFAULT_ALPHA,
+                   help=f"column rule: zero an AC basis more parallel than this to an earlier one (default "
+                        f"{DEFAULT_ALPHA}; 1 turns it off)")
+    p.set_defaults(func=commands.cmd_compact)
 
     p = sub.add_parser("sh", parents=[common, scene_input],
                        help="change the SH degree (lower: fitted to the original colours)")
     sh_source_args(p)
     p.add_argument("--degree", type=int, required=True, choices=[0, 1, 2, 3], help="the new SH degree")
     p.add_argument("--truncate", action="store_true", help="lower the degree by dropping coefficients, no fit")
-    p.add_argument("--lambda", dest="lam", type=float, default=0.01,
-                   help="regularisation λ of the fitted AC coefficients, in the units of compact's (default 0.01)")
-    p.add_argument("--alpha", type=float, default=1.0, help="column rule of the fit (default 1: off)")
-    p.set_defaults(func=cmd_sh)
+    p.add_argument("--lambda", dest="lam", type=float, default=DEGREE_LAMBDA,
+                   help=f"regularisation λ of the fitted AC coefficients, in the units of compact's (default "
+                        f"{DEGREE_LAMBDA})")
+    p.add_argument("--alpha", type=float, default=DEGREE_ALPHA,
+                   help=f"column rule of the fit (default {DEGREE_ALPHA:g}: off)")
+    p.set_defaults(func=commands.cmd_sh)
 
     p = sub.add_parser("example", parents=[common], help="write a small generated example dataset and model")
     p.add_argument("output", help="output folder")
-    p.set_defaults(func=cmd_example)
+    p.set_defaults(func=commands.cmd_example)
     return parser
 
 
@@ -481,7 +211,7 @@ _OUTPUTS = {
 
 
 def _check_outputs(args: argparse.Namespace) -> None:
-    from splatpress.fileio import check_output
+    from splatpress.io.atomic import check_output
 
     for name, kind in _OUTPUTS.get(args.command, {}).items():
         if getattr(args, name, None):

@@ -45,13 +45,15 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from splatpress.camera_io import read_colmap_points, write_cameras_json
-from splatpress.cameras import Camera
-from splatpress.dataset import Dataset, View, load_dataset
+from splatpress.cameras import Camera, View
 from splatpress.errors import InputError
-from splatpress.fileio import atomic_write_bytes
+from splatpress.evaluate.metrics import psnr
+from splatpress.io.atomic import atomic_write_bytes
+from splatpress.io.colmap import read_colmap_points
+from splatpress.io.dataset import AUTO_RESOLUTION, Dataset, load_dataset
+from splatpress.io.model_folder import write_model
 from splatpress.render.backward import backward, forward
-from splatpress.scene import GaussianScene, write_ply
+from splatpress.scene import GaussianScene
 from splatpress.train.densify import (
     DensifyStats,
     densify_and_prune,
@@ -59,8 +61,13 @@ from splatpress.train.densify import (
     reset_opacity,
 )
 from splatpress.train.init import random_points, scene_extent, splats_from_points
-from splatpress.train.loss import LAMBDA_DSSIM, psnr, training_loss
+from splatpress.train.loss import LAMBDA_DSSIM, training_loss
 from splatpress.train.optim import Adam
+
+#: The iteration budget of ``splatpress train``; the reference schedule (30,000 iterations) is scaled to it.
+DEFAULT_ITERATIONS = 4000
+#: The random seed of initialisation, view order and splits.
+DEFAULT_SEED = 0
 
 
 @dataclass
@@ -154,7 +161,7 @@ def _scene(params: dict[str, np.ndarray]) -> GaussianScene:
 
 def evaluate_views(scene: GaussianScene, views: list[View], progress: bool = False) -> tuple[float, float]:
     """Mean PSNR and SSIM of ``scene`` over ``views`` (renders clamped to [0, 1], as the reference evaluates)."""
-    from splatpress import metrics
+    from splatpress.evaluate import metrics
     from splatpress.render import render
 
     ps, ss = [], []
@@ -165,25 +172,26 @@ def evaluate_views(scene: GaussianScene, views: list[View], progress: bool = Fal
     return float(np.mean(ps)), float(np.mean(ss))
 
 
-def write_model(model_dir: str | os.PathLike[str], scene: GaussianScene, iteration: int, source: str | Path,
-                resolution: int, eval_split: bool, cameras: list[Camera], extra: dict | None = None) -> Path:
-    """The INRIA layout: ``point_cloud/iteration_N/point_cloud.ply``, ``cameras.json`` (test then train cameras,
-    at the source images' full size, as the reference's ``camera_to_JSON``) and ``cfg_args``."""
+def write_trained_model(model_dir: str | os.PathLike[str], scene: GaussianScene, iteration: int,
+                        source: str | Path, resolution: int, eval_split: bool, cameras: list[Camera],
+                        extra: dict | None = None) -> Path:
+    """The INRIA layout through :func:`splatpress.io.model_folder.write_model`: ``cameras.json`` holds the test
+    then train cameras at the source images' full size, as the reference's ``camera_to_JSON``, and ``cfg_args``
+    the trainer's options; ``extra`` goes to ``train_log.json``. Returns the folder."""
     out = Path(model_dir)
-    write_ply(scene, out / "point_cloud" / f"iteration_{iteration}" / "point_cloud.ply")
-    write_cameras_json([replace(c, uid=i) for i, c in enumerate(cameras)], out / "cameras.json")
     cfg = argparse.Namespace(data_device="cpu", eval=bool(eval_split), images="images",
                              model_path=str(out.resolve()), resolution=int(resolution), sh_degree=3,
                              source_path=str(Path(source).resolve()), white_background=False)
-    atomic_write_bytes(out / "cfg_args", str(cfg).encode())
+    write_model(scene, out, [replace(c, uid=i) for i, c in enumerate(cameras)], iteration, cfg_args=str(cfg))
     if extra is not None:
         atomic_write_bytes(out / "train_log.json", (json.dumps(extra, indent=1) + "\n").encode())
     return out
 
 
 def train(
-    source: str | os.PathLike[str], model_dir: str | os.PathLike[str] | None = None, resolution: int = -1,
-    iterations: int = 4000, eval_split: bool = False, seed: int = 0, schedule: Schedule | None = None,
+    source: str | os.PathLike[str], model_dir: str | os.PathLike[str] | None = None,
+    resolution: int = AUTO_RESOLUTION, iterations: int = DEFAULT_ITERATIONS, eval_split: bool = False,
+    seed: int = DEFAULT_SEED, schedule: Schedule | None = None,
     random_init_points: int = 100_000, progress: bool = True, max_train_views: int | None = None,
     log_every: int = 100,
 ) -> TrainResult:
@@ -292,6 +300,6 @@ def train(
                  "eval": eval_split, "init": init_note, "extent": extent, "schedule": asdict(sched),
                  "train_seconds": round(train_seconds, 1), "wall_seconds": round(wall, 1),
                  "test_psnr": test_psnr, "test_ssim": test_ssim, "splats": scene.num_splats, "log": log}
-        out = write_model(model_dir, scene, iterations, source, resolution, eval_split,
+        out = write_trained_model(model_dir, scene, iterations, source, resolution, eval_split,
                           [v.camera for v in full.test + full.train], extra)
     return TrainResult(scene, out, iterations, wall, train_seconds, test_psnr, test_ssim, scene.num_splats, log)

@@ -64,7 +64,9 @@ from numba import prange
 from tqdm import tqdm
 
 from splatpress.cameras import Camera
-from splatpress.codec.params import CodecParams
+from splatpress.defaults import AC_PF
+from splatpress.kernels.schedule import claim
+from splatpress.kernels.simd import exp32_call
 from splatpress.render.binning import bin_tiles
 from splatpress.render.composite import (
     _ALPHA_MAX,
@@ -85,8 +87,6 @@ from splatpress.render.composite import (
     tile_table,
 )
 from splatpress.render.project import TILE, project
-from splatpress.render.schedule import claim
-from splatpress.render.simd import exp32_call
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0, C1, C2, C3, rgb_to_ycocg
 
@@ -176,7 +176,7 @@ def _contribution_kernel(tile_order, offsets, ranks, pack, width, height, tiles_
 def camera_contribution(scene: GaussianScene, camera: Camera) -> np.ndarray:
     """Every splat's contribution Σ_x T·α to ``camera`` in pixels (Eq. 5.2 × W·H), (N,) float64.
 
-    The same values as :func:`splatpress.score.score_camera`'s ``contribution`` (same compositing, same float64
+    The same values as :func:`splatpress.render.removal.score_camera`'s ``contribution`` (same compositing, same float64
     reduction order), without its reference image and its removal bookkeeping."""
     proj = project(scene, camera)
     bins = bin_tiles(proj)
@@ -609,7 +609,7 @@ def fit_sh(scene: GaussianScene, observations: Observations, degree: int | None 
     total = np.zeros(n, np.float64)
     removed = np.zeros(n, np.int32)
     start = time.perf_counter()
-    # chunks of splats are claimed by the threads one at a time (splatpress.render.schedule), so a core shared
+    # chunks of splats are claimed by the threads one at a time (splatpress.kernels.schedule), so a core shared
     # with another process does not hold the others up; every splat is solved alone, so the result is the same
     # for any schedule
     _scene_kernel(scene.means, scene.sh, observations.centres, observations.ptr, observations.index,
@@ -620,13 +620,14 @@ def fit_sh(scene: GaussianScene, observations: Observations, degree: int | None 
 
 
 def compact(scene: GaussianScene, observations: Observations, lam: float = DEFAULT_LAMBDA,
-            alpha: float = DEFAULT_ALPHA, ac_pf: float | None = None, two_pass: bool = True
+            alpha: float = DEFAULT_ALPHA, ac_pf: float = AC_PF, two_pass: bool = True
             ) -> tuple[GaussianScene, FitResult]:
     """SH energy compaction of every splat (thesis 7.4): a copy of ``scene`` with compacted lighting coefficients.
 
-    ``ac_pf``: the AC precision factor whose zeros the second pass enforces (default: the codec's,
-    :class:`~splatpress.codec.params.CodecParams`). A degree-0 scene has nothing to compact and is returned as is."""
-    pf = CodecParams().ac_pf if ac_pf is None else float(ac_pf)
+    ``ac_pf``: the AC precision factor whose zeros the second pass enforces (pass the codec's; the default is the
+    codec's default, :data:`splatpress.defaults.AC_PF`). A degree-0 scene has nothing to compact and is returned
+    as is."""
+    pf = float(ac_pf)
     out = scene.copy()
     if scene.sh_degree == 0:
         check_parameters(lam, alpha)
@@ -680,10 +681,10 @@ def change_degree(scene: GaussianScene, degree: int, observations: Observations 
 CHANNELS = ("Y", "Co", "Cg")
 
 
-def ac_zero_fraction(sh: np.ndarray, pf: float | None = None) -> dict[str, float]:
+def ac_zero_fraction(sh: np.ndarray, pf: float = AC_PF) -> dict[str, float]:
     """Fraction of AC coefficients that quantize to zero in YCoCg (q(x) = ⌊½ + x·PF⌋ = 0, Eq. 8.2; ``pf`` defaults
-    to the codec's AC precision factor): overall and per Y, Co, Cg channel."""
-    pf = CodecParams().ac_pf if pf is None else float(pf)
+    to the codec's default AC precision factor): overall and per Y, Co, Cg channel."""
+    pf = float(pf)
     ac = rgb_to_ycocg(np.asarray(sh, np.float64)[:, 1:])
     if ac.size == 0:
         return {"all": 1.0, **{c: 1.0 for c in CHANNELS}}

@@ -22,23 +22,24 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from splatpress.camera_io import read_colmap, read_transforms_json
-from splatpress.cameras import Camera
+from splatpress.cameras import Camera, View
 from splatpress.errors import InputError, SplatpressError
+from splatpress.io.colmap import read_colmap
+from splatpress.io.transforms_json import read_transforms_json
 
 __all__ = [
+    "AUTO_RESOLUTION",
     "LLFF_HOLD",
-    "MAX_AUTO_WIDTH",
+    "MAX_AUTO_SIDE",
     "Dataset",
     "Source",
-    "View",
     "detect_source",
     "llff_split",
     "load_dataset",
@@ -48,10 +49,12 @@ __all__ = [
 PathLike = str | os.PathLike[str]
 SourceKind = Literal["colmap", "transforms", "transforms_split"]
 
+#: ``-r -1``: the reference 3DGS rule, the longest side bounded by :data:`MAX_AUTO_SIDE` (see :func:`target_size`).
+AUTO_RESOLUTION = -1
 #: Every ``LLFF_HOLD``-th camera (index 0, 8, 16, … after sorting by name) is a test view.
 LLFF_HOLD = 8
-#: With ``resolution=-1``, images wider than this are downscaled to this width.
-MAX_AUTO_WIDTH = 1600
+#: With ``resolution=-1``, an image whose longest side exceeds this is downscaled so that side is this long.
+MAX_AUTO_SIDE = 1600
 # Largest tolerated relative difference between an image's aspect ratio and its camera's.
 _ASPECT_TOLERANCE = 0.01
 
@@ -66,19 +69,6 @@ class Source:
     files: tuple[Path, ...]
     #: COLMAP only: the folder holding the images.
     images_dir: Path | None = None
-
-
-@dataclass(frozen=True, eq=False)
-class View:
-    """One posed image: its camera at the loaded resolution and, if loaded, its pixels."""
-
-    camera: Camera
-    image: np.ndarray | None = field(default=None, repr=False)
-
-    @property
-    def name(self) -> str:
-        """The image's name (file name without extension)."""
-        return self.camera.name
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,11 +111,12 @@ def detect_source(path: PathLike, images: str = "images") -> Source:
                      "transforms.json found")
 
 
-def target_size(width: int, height: int, resolution: int = -1) -> tuple[int, int]:
+def target_size(width: int, height: int, resolution: int = AUTO_RESOLUTION) -> tuple[int, int]:
     """The loaded image size for an original ``width``×``height`` image, by the reference 3DGS rule.
 
     - ``resolution`` in 1, 2, 4, 8: divide by it, ``(round(W/r), round(H/r))`` (Python's round-half-even);
-    - ``-1``: if ``W > 1600``, scale = W/1600, else 1; then ``(int(W/scale), int(H/scale))``;
+    - ``-1``: with L = max(W, H) the longest side, if ``L > 1600``, scale = L/1600, else 1; then
+      ``(int(W/scale), int(H/scale))`` (the reference tests the width alone; the two agree on landscape images);
     - any other positive value is a target width: scale = W/resolution, then ``(int(W/scale), int(H/scale))``.
 
     As in the reference, the last two truncate: e.g. W = 1601 gives 1601/(1601/1600) = 1599.99… → 1599.
@@ -135,7 +126,8 @@ def target_size(width: int, height: int, resolution: int = -1) -> tuple[int, int
         new_width, new_height = round(width / resolution), round(height / resolution)
     else:
         if resolution == -1:
-            scale = width / MAX_AUTO_WIDTH if width > MAX_AUTO_WIDTH else 1.0
+            longest = max(width, height)
+            scale = longest / MAX_AUTO_SIDE if longest > MAX_AUTO_SIDE else 1.0
         else:
             scale = width / resolution
         new_width, new_height = int(width / float(scale)), int(height / float(scale))
@@ -249,7 +241,7 @@ def _load_views(cameras: Sequence[Camera], resolution: int, load_images: bool, w
 
 def load_dataset(
     source: PathLike | Source,
-    resolution: int = -1,
+    resolution: int = AUTO_RESOLUTION,
     eval_split: bool = True,
     load_images: bool = True,
     images: str = "images",

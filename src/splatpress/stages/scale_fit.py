@@ -21,10 +21,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from tqdm import tqdm
 
-from splatpress.cameras import Camera
+from splatpress.cameras import View
 from splatpress.render import render
+from splatpress.render.removal import OBJECTIVES
 from splatpress.scene import GaussianScene
-from splatpress.score import OBJECTIVES
 
 #: Grid step of the search, in log-scale units (a 1 % size step).
 STEP = 0.01
@@ -37,7 +37,7 @@ FIT_MSE_FLOOR = 1e-14
 
 
 @dataclass
-class Compensation:
+class ScaleFit:
     """The offset chosen, the objective's error before and after (pooled MSE or the views' geometric-mean MSE),
     and every trial (offset, error) in the order it was made."""
 
@@ -59,7 +59,7 @@ def with_scale_offset(scene: GaussianScene, offset: float) -> GaussianScene:
     return replace(scene, log_scales=(scene.log_scales.astype(np.float64) + offset).astype(np.float32))
 
 
-def reference_error(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]],
+def reference_error(scene: GaussianScene, views: Sequence[View],
                     objective: str = "views") -> float:
     """The objective's error of ``scene`` against the references: the pooled MSE of all pixels (``"pooled"``) or
     the geometric mean of the per-view MSEs, each floored at ``FIT_MSE_FLOOR`` (``"views"``; −10·log10 of it is
@@ -82,8 +82,8 @@ def objective_error(errors: Sequence[tuple[float, int]], objective: str) -> floa
     return math.exp(float(np.mean(logs))) if logs else 0.0
 
 
-def fit_scale_offset(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], objective: str = "views",
-                     progress: bool = True) -> Compensation:
+def fit_scale_offset(scene: GaussianScene, views: Sequence[View], objective: str = "views",
+                     progress: bool = True) -> ScaleFit:
     """The offset δ that minimises :func:`reference_error` of ``with_scale_offset(scene, δ)``.
 
     A walk on a grid of ``STEP`` from δ = 0, up or down, while the error falls (at most ``MAX_OFFSET``), then one
@@ -122,4 +122,4 @@ def fit_scale_offset(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndar
     chosen = min(trials, key=lambda o: (trials[o], abs(o)))
     if not trials[chosen] < base:
         chosen = 0.0
-    return Compensation(chosen, base, trials[chosen], list(trials.items()))
+    return ScaleFit(chosen, base, trials[chosen], list(trials.items()))

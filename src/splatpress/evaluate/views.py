@@ -10,9 +10,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from splatpress.cameras import Camera
-from splatpress.dataset import View
-from splatpress.example import save_png
+from splatpress.cameras import Camera, View
+from splatpress.io.images import save_png
 from splatpress.render import render
 from splatpress.scene import GaussianScene
 
@@ -56,7 +55,7 @@ class EvaluationReport:
 def evaluate_scene(scene: GaussianScene, views: list[View], use_lpips: bool = True, progress: bool = True,
                    lpips_backbone: str | None = None, lpips_linear: str | None = None) -> EvaluationReport:
     """Render ``scene`` from every view and score it against the view's image."""
-    from splatpress import metrics
+    from splatpress.evaluate import metrics
 
     report = EvaluationReport()
     lp_ok = False
@@ -93,13 +92,13 @@ def image_stem(name: str) -> str:
 def render_to_dir(scene: GaussianScene, cameras: list[Camera], out_dir: str | os.PathLike[str],
                   progress: bool = True) -> list[Path]:
     """Render every camera to ``out_dir/<name without extension>.png``, all or none
-    (:func:`splatpress.fileio.atomic_folder`).
+    (:func:`splatpress.io.atomic.atomic_folder`).
 
     Two cameras whose names give the same file name (``cam0/0001.png`` and ``cam1/0001.png``, or a name with a
     folder) are refused before anything is rendered: one view would silently overwrite the other.
     """
     from splatpress.errors import InputError
-    from splatpress.fileio import atomic_folder
+    from splatpress.io.atomic import atomic_folder
 
     out = Path(out_dir)
     names: dict[str, str] = {}

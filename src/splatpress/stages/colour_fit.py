@@ -30,19 +30,16 @@ from dataclasses import dataclass, replace
 import numpy as np
 from tqdm import tqdm
 
-from splatpress.cameras import Camera
-from splatpress.compensate import (
+from splatpress.cameras import View
+from splatpress.render.backward import colour_gradient, forward
+from splatpress.render.removal import OBJECTIVES
+from splatpress.scene import GaussianScene
+from splatpress.sh import C0
+from splatpress.stages.scale_fit import (
     FIT_MSE_FLOOR,
-    Compensation,
-    fit_scale_offset,
     objective_error,
     reference_error,
-    with_scale_offset,
 )
-from splatpress.render.backward import colour_gradient, forward
-from splatpress.scene import GaussianScene
-from splatpress.score import OBJECTIVES
-from splatpress.sh import C0
 
 #: λ of the ridge, relative to each splat's (weighted) contribution s_k: a smaller λ fits the references more
 #: closely and needs more conjugate-gradient iterations.
@@ -55,7 +52,7 @@ TOLERANCE = 0.02
 @dataclass
 class ColourFit:
     """What the fit did: CG iterations run, final relative residual, the objective's error before and after
-    (pooled MSE or the views' geometric-mean MSE, as :func:`splatpress.compensate.reference_error`), whether the
+    (pooled MSE or the views' geometric-mean MSE, as :func:`splatpress.stages.scale_fit.reference_error`), whether the
     new colours were kept, and the mean |δ| over splats and channels (colour units, 0–1)."""
 
     iterations: int
@@ -86,7 +83,7 @@ def _view_weight(se: float, values: int, objective: str) -> float:
     return 1.0 if objective == "pooled" else 1.0 / max(se, FIT_MSE_FLOOR * values)
 
 
-def fit_colours(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], objective: str = "views",
+def fit_colours(scene: GaussianScene, views: Sequence[View], objective: str = "views",
                 ridge: float = RIDGE, iterations: int = ITERATIONS, tolerance: float = TOLERANCE,
                 progress: bool = True) -> tuple[GaussianScene, ColourFit]:
     """Solve the module's ridge problem for the base-colour change δ and return the scene with it (or ``scene``
@@ -154,13 +151,3 @@ def fit_colours(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]]
     accepted = after < before
     fit = ColourFit(done, rel, before, after, accepted, float(np.abs(delta).mean()))
     return (fitted if accepted else scene), fit
-
-
-def compensate_culled(scene: GaussianScene, views: Sequence[tuple[Camera, np.ndarray]], objective: str = "views",
-                      progress: bool = True) -> tuple[GaussianScene, Compensation, ColourFit]:
-    """Both compensations after culling, on the same references: the scale offset of
-    :mod:`splatpress.compensate`, then the colours of this module for the grown splats."""
-    scale = fit_scale_offset(scene, views, objective, progress=progress)
-    scene = with_scale_offset(scene, scale.offset)
-    scene, colour = fit_colours(scene, views, objective, progress=progress)
-    return scene, scale, colour

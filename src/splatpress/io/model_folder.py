@@ -9,7 +9,8 @@ from pathlib import Path
 
 from splatpress.cameras import Camera
 from splatpress.errors import InputError
-from splatpress.scene import GaussianScene, read_ply_contents
+from splatpress.io.ply import read_ply_contents
+from splatpress.scene import GaussianScene
 
 _ITERATION = re.compile(r"^iteration_(\d+)$")
 
@@ -54,9 +55,9 @@ def load_model(model: str | os.PathLike[str] | Model, drop_invalid: bool = False
     """Load a model folder (scene of the highest iteration plus ``cameras.json`` if present) or a bare ply.
 
     A :class:`Model` already loaded is returned as it is. ``drop_invalid``: see
-    :func:`splatpress.scene.read_ply_contents`.
+    :func:`splatpress.io.ply.read_ply_contents`.
     """
-    from splatpress.camera_io import read_cameras_json
+    from splatpress.io.cameras_json import read_cameras_json
 
     if isinstance(model, Model):
         return model
@@ -73,13 +74,16 @@ DEFAULT_ITERATION = 30000
 
 
 def write_model(scene: GaussianScene, output: str | os.PathLike[str], cameras: list[Camera] | None = None,
-                iteration: int | None = None) -> Path:
+                iteration: int | None = None, cfg_args: str | None = None) -> Path:
     """Write ``scene`` as a ``.ply`` (``output`` ending in ``.ply``) or as an INRIA model folder
     (``point_cloud/iteration_N/point_cloud.ply``, ``cfg_args`` and, given cameras, ``cameras.json``).
-    A folder is written whole or not at all (:func:`splatpress.fileio.atomic_folder`). Returns the ply's path."""
-    from splatpress.camera_io import write_cameras_json
-    from splatpress.fileio import atomic_folder, atomic_write
-    from splatpress.scene import write_ply
+
+    ``cfg_args`` is the text of the folder's ``cfg_args`` (the trainer's ``Namespace(...)`` of its options); by
+    default the two options a viewer reads, the SH degree and the background. A folder is written whole or not at
+    all (:func:`splatpress.io.atomic.atomic_folder`). Returns the ply's path."""
+    from splatpress.io.atomic import atomic_folder, atomic_write
+    from splatpress.io.cameras_json import write_cameras_json
+    from splatpress.io.ply import write_ply
 
     out = Path(output)
     if out.suffix.lower() == ".ply":
@@ -91,5 +95,6 @@ def write_model(scene: GaussianScene, output: str | os.PathLike[str], cameras: l
         if cameras:
             write_cameras_json(cameras, stage / "cameras.json")
         with atomic_write(stage / "cfg_args") as handle:
-            handle.write(f"Namespace(sh_degree={scene.sh_degree}, white_background=False)".encode())
+            text = f"Namespace(sh_degree={scene.sh_degree}, white_background=False)" if cfg_args is None else cfg_args
+            handle.write(text.encode())
     return out / relative / "point_cloud.ply"

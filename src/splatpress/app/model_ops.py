@@ -1,0 +1,120 @@
+"""Whole-model operations the command line runs: load a model, choose its references, run, write.
+
+:func:`cull_model` (culling and its compensations), :func:`compress_full` (the encoder of
+:mod:`splatpress.encoder`), :func:`compress_codec_only` (the codec alone) and :func:`decompress_model` (a file back
+to a ``.ply`` or a model folder). The references follow :func:`splatpress.app.references.choose_views`. The SH
+operations are :mod:`splatpress.app.sh_ops`.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from splatpress.app.references import choose_views, with_self_references
+from splatpress.codec import Encoded, decode, decode_cameras, encode_scene, read_header
+from splatpress.codec.files import read_compressed
+from splatpress.codec.params import CodecParams
+from splatpress.defaults import DMSE_MAX
+from splatpress.encoder import EncodeReport, EncoderSettings, compress_scene
+from splatpress.io.atomic import atomic_write_bytes
+from splatpress.io.dataset import AUTO_RESOLUTION
+from splatpress.io.model_folder import Model, load_model, write_model
+from splatpress.scene import GaussianScene
+from splatpress.stages.colour_fit import ColourFit
+from splatpress.stages.compensation import compensate_culled
+from splatpress.stages.cull import DEFAULT_DESIGN, DEFAULT_ITERATIONS, CullReport, cull
+from splatpress.stages.scale_fit import ScaleFit
+
+
+@dataclass
+class CullResult:
+    """What :func:`cull_model` did: the culling log, the two compensations (None without), the ply written and
+    the kind of references used."""
+
+    report: CullReport
+    scale: ScaleFit | None
+    colour: ColourFit | None
+    ply: Path
+    references: str
+
+    @property
+    def final_psnr(self) -> float:
+        """The objective's PSNR against the references after culling and both compensations."""
+        gain = (self.scale.gain_db if self.scale else 0.0) + (self.colour.gain_db if self.colour else 0.0)
+        return self.report.final_psnr + gain
+
+
+def cull_model(model_path: str | os.PathLike[str] | Model, output: str | os.PathLike[str],
+               source: str | os.PathLike[str] | None = None, resolution: int = AUTO_RESOLUTION,
+               iterations: int = DEFAULT_ITERATIONS, dmse_max: float = DMSE_MAX, design: int = DEFAULT_DESIGN,
+               exact: bool = True, verify: bool = True, objective: str = "views", compensate: bool = True,
+               progress: bool = True) -> CullResult:
+    """Cull a model, then (with ``compensate``) fit the scale and colour compensations
+    (:func:`splatpress.stages.compensation.compensate_culled`) on the same references, and write the result (a
+    ``.ply`` or a model folder)."""
+    model = load_model(model_path)
+    refs = with_self_references(choose_views(model, source, resolution), model.scene, progress)
+    culled, report = cull(model.scene, refs.views, iterations=iterations, dmse_max=dmse_max, design=design,
+                          exact=exact, verify=verify, objective=objective, progress=progress)
+    scale = colour = None
+    if compensate and iterations > 0:
+        culled, scale, colour = compensate_culled(culled, refs.views, objective, progress=progress)
+    ply = write_model(culled, output, cameras=model.cameras, iteration=model.iteration)
+    return CullResult(report, scale, colour, ply, refs.kind)
+
+
+def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.PathLike[str],
+                  source: str | os.PathLike[str] | None = None, resolution: int = AUTO_RESOLUTION,
+                  settings: EncoderSettings | None = None, progress: bool = True,
+                  carry_cameras: bool = True) -> tuple[Encoded, EncodeReport]:
+    """The whole encoder (thesis 8.4) on a model, written atomically to ``output``.
+
+    References: the source's training photos, else the model's own renders (self-referenced). The report's PSNRs
+    are on the source's held-out test views when it has them, else on the references. With ``carry_cameras`` the
+    file carries the model's ``cameras.json``, else the source's cameras (training and test, as 3DGS writes
+    them); a self-referenced scene without cameras carries none (its cameras are made up)."""
+    model = load_model(model_path)
+    settings = settings or EncoderSettings()
+    refs = with_self_references(choose_views(model, source, resolution), model.scene, progress)
+    if refs.test:
+        evaluation, evaluation_kind = refs.test, f"{len(refs.test)} held-out test views"
+    else:
+        evaluation, evaluation_kind = refs.views, f"the {len(refs.views)} references ({refs.kind})"
+    position_cameras = model.cameras or [cam for cam, _ in refs.views if not refs.self_referenced] or None
+    carried = None
+    if carry_cameras:
+        carried = model.cameras or ([cam for cam, _ in [*refs.views, *refs.test]]
+                                    if not refs.self_referenced else None)
+    encoded, report = compress_scene(model.scene, refs.views, evaluation, position_cameras, settings,
+                                     iteration=model.iteration, references_kind=refs.kind,
+                                     evaluation_kind=evaluation_kind, progress=progress, carry_cameras=carried)
+    atomic_write_bytes(output, encoded.data)
+    report.settings["input_ply_bytes"] = model.ply_path.stat().st_size
+    return encoded, report
+
+
+def compress_codec_only(model: str | os.PathLike[str] | Model, output: str | os.PathLike[str],
+                        params: CodecParams | None = None, carry_cameras: bool = True) -> Encoded:
+    """Compress an INRIA model folder or ``.ply`` to ``output`` with the codec alone (no culling, no compaction).
+
+    Positions use the model's ``cameras.json`` for l_j^min of Eq. 8.1 when it has one, else the extent rule; the
+    file carries those cameras unless ``carry_cameras`` is False.
+    """
+    loaded = load_model(model)
+    encoded = encode_scene(loaded.scene, loaded.cameras, params, iteration=loaded.iteration,
+                           carry_cameras=loaded.cameras if carry_cameras else None)
+    atomic_write_bytes(output, encoded.data)
+    return encoded
+
+
+def decompress_model(path: str | os.PathLike[str], output: str | os.PathLike[str]) -> tuple[GaussianScene, Path]:
+    """Decode ``path`` and write it as an INRIA ply (``output`` ending in ``.ply``) or an INRIA model folder
+    (``output/point_cloud/iteration_N/point_cloud.ply``, ``cfg_args`` and, when the file carries cameras,
+    ``cameras.json``). Everything is decoded before anything is written. Returns the scene and the ply path."""
+    data = read_compressed(path)
+    header = read_header(data, str(path))
+    scene = decode(data, str(path))
+    cameras = decode_cameras(data, str(path))
+    return scene, write_model(scene, output, cameras=cameras, iteration=header.iteration)
