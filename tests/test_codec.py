@@ -14,9 +14,9 @@ from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 
-import numba
 import numpy as np
 import pytest
+from thread_counts import numba_threads
 
 from splatpress import codec
 from splatpress.cameras import Camera
@@ -207,14 +207,11 @@ def test_non_finite_input_is_refused(scene: GaussianScene) -> None:
 
 
 def test_identical_bytes_across_runs_and_thread_counts(scene: GaussianScene, cameras: list[Camera]) -> None:
-    before = numba.get_num_threads()
-    try:
-        numba.set_num_threads(1)
+    """1 thread against 2 (forced, :mod:`thread_counts`): the same bytes."""
+    with numba_threads(1):
         one = codec.encode(scene, cameras)
-        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+    with numba_threads(2):
         two = codec.encode(scene, cameras)
-    finally:
-        numba.set_num_threads(before)
     assert one == two == codec.encode(scene.copy(), cameras)
 
 

@@ -7,9 +7,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import replace
 
-import numba
 import numpy as np
 import pytest
+from thread_counts import numba_threads
 
 from splatpress.cameras import Camera
 from splatpress.colour_fit import fit_colours, with_colour_change
@@ -115,14 +115,11 @@ def test_deterministic_for_any_thread_count(scene_factory, camera_factory) -> No
     scene = scene_factory(33, n=1500, degree=1)
     cameras = list(camera_factory(48, 36).values())
     views = _views(with_colour_change(scene, np.full((scene.num_splats, 3), 0.03)), cameras)
-    threads = numba.get_num_threads()
-    try:
-        numba.set_num_threads(1)
+    # 1 thread against 2 (forced, :mod:`thread_counts`)
+    with numba_threads(1):
         one, fit_one = fit_colours(scene, views, progress=False)
-        numba.set_num_threads(max(2, threads) if numba.config.NUMBA_NUM_THREADS >= 2 else 1)
+    with numba_threads(2):
         two, fit_two = fit_colours(scene, views, progress=False)
-    finally:
-        numba.set_num_threads(threads)
     assert fit_one == fit_two and fit_one.accepted
     np.testing.assert_array_equal(one.sh, two.sh)
 

@@ -14,10 +14,10 @@ import json
 import math
 from pathlib import Path
 
-import numba
 import numpy as np
 import pytest
 import scipy.linalg
+from thread_counts import numba_threads
 
 from splatpress.cameras import Camera
 from splatpress.codec.quantize import quantize_values
@@ -310,16 +310,13 @@ def test_batch_equals_per_splat(small_case) -> None:
 
 def test_deterministic_across_thread_counts(small_case) -> None:
     scene, cams, _ = small_case
-    threads = numba.get_num_threads()
-    try:
-        numba.set_num_threads(1)
+    # 1 thread against 2 (forced, :mod:`thread_counts`)
+    with numba_threads(1):
         one_obs = observe(scene, cams, progress=False)
         one, _ = compact(scene, one_obs)
-        numba.set_num_threads(max(2, min(threads, numba.config.NUMBA_NUM_THREADS)))
+    with numba_threads(2):
         two_obs = observe(scene, cams, progress=False)
         two, _ = compact(scene, two_obs)
-    finally:
-        numba.set_num_threads(threads)
     np.testing.assert_array_equal(one_obs.weight, two_obs.weight)
     np.testing.assert_array_equal(one.sh, two.sh)
     again, _ = compact(scene, two_obs)

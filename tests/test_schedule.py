@@ -6,6 +6,7 @@ import numba
 import numpy as np
 import pytest
 from numba import prange
+from thread_counts import numba_threads
 
 from splatpress.render.schedule import claim
 
@@ -26,15 +27,15 @@ def _claim_all(n_items, lanes, taken_by):
 
 @pytest.mark.parametrize("threads", [1, 2])
 def test_every_item_claimed_exactly_once(threads: int) -> None:
+    """With 1 thread and with 2 (forced, :mod:`thread_counts`): two threads race for the counter."""
     before = numba.get_num_threads()
-    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-    try:
+    with numba_threads(threads):
         lanes = numba.get_num_threads()
+        assert lanes == threads
         n = 2_000_000
         taken_by = np.zeros(n, np.int64)
         final, claims = _claim_all(n, lanes, taken_by)
-    finally:
-        numba.set_num_threads(before)
+    assert numba.get_num_threads() == before  # restored
     assert np.all((taken_by >= 1) & (taken_by <= lanes))  # each item once, by one lane
     assert claims.sum() == n
     # each lane's last claim overshoots by one: the counter ends at n plus one per lane
