@@ -18,12 +18,12 @@ from __future__ import annotations
 import math
 from types import SimpleNamespace
 
-import numba
 import numpy as np
 import pytest
 import torch
 import torch_twin
 from conftest import make_cameras, make_scene
+from thread_counts import numba_threads
 from twins import twin_composite, twin_project
 
 from splatpress.render import render
@@ -123,14 +123,12 @@ def torch_results():
 
 @pytest.mark.parametrize("key", list(CASES))
 def test_forward_matches_renderer_and_twin(torch_results, key: str) -> None:
-    """The training forward pass renders the image of :func:`splatpress.render.render` and of both twins.
-
-    The renderer may evaluate exp with another float32 routine (within 1 ulp), which can flip an α ≥ 1/255
-    decision where α lies within an ulp of it; at most 0.2 % of the pixels may differ by more than 1e-5.
-    """
+    """The training forward pass renders the image of :func:`splatpress.render.render` bit for bit (both take α
+    from the same float32 exp, README "Conventions"), and that of both twins to their float64 precision."""
     r = torch_results[key]
-    ref = render(r.scene, r.camera, background=r.background).rgb
-    assert np.mean(np.abs(r.state.rgb - ref).max(axis=-1) > 1e-5) <= 0.002
+    ref = render(r.scene, r.camera, background=r.background)
+    assert np.array_equal(r.state.rgb.view(np.uint32), ref.rgb.view(np.uint32))
+    assert np.array_equal((np.float32(1.0) - r.state.final_t).view(np.uint32), ref.alpha.view(np.uint32))
     np.testing.assert_allclose(r.state.rgb, r.image, atol=1e-5, rtol=0)
     twin = twin_composite(r.twin, r.camera.width, r.camera.height, r.background)
     np.testing.assert_allclose(r.image, twin.rgb, atol=1e-12, rtol=0)
@@ -191,20 +189,16 @@ def test_gradients_match_finite_differences(torch_results, key: str) -> None:
 
 
 def test_backward_is_deterministic_across_thread_counts() -> None:
-    scene, camera, background, weights = _setup("deg3-orbit-bg")
+    """1 thread, then 2 (forced, :mod:`thread_counts`), then 1 again: the same image and gradients, bit for bit."""
     camera = make_cameras(200, 150)["orbit_002"]
     scene = make_scene(31, 4000, 3)
     weights = np.random.default_rng(0).normal(size=(150, 200, 3)).astype(np.float32)
-    before = numba.get_num_threads()
     results = []
-    try:
-        for threads in (1, min(2, numba.config.NUMBA_NUM_THREADS), 1):
-            numba.set_num_threads(threads)
+    for threads in (1, 2, 1):
+        with numba_threads(threads):
             state = forward(scene, camera)
             g = backward(state, scene, weights)
-            results.append((state.rgb, *(getattr(g, name) for name in GROUPS), g.means2d))
-    finally:
-        numba.set_num_threads(before)
+        results.append((state.rgb, *(getattr(g, name) for name in GROUPS), g.means2d))
     for other in results[1:]:
         for a, b in zip(results[0], other, strict=True):
             assert np.array_equal(a, b)
