@@ -121,14 +121,12 @@ def test_cull_command(example: Path, tmp_path: Path, capsys: pytest.CaptureFixtu
     np.testing.assert_array_equal(culled.scene.means, plain.means)
     grown = (plain.log_scales.astype(np.float64) + fit["offset"]).astype(np.float32)
     np.testing.assert_array_equal(culled.scene.log_scales, grown)
-    # then the colours: refitted (only the DC coefficients move) when that lowered the error, else untouched
+    # then the colours: refitted, only the DC coefficients moving. The example's model has its DC moved by
+    # N(0, 0.03) from the scene that drew the photos (make_example), so the fit lowers the error and is kept
     colour = data["colour_compensation"]
     np.testing.assert_array_equal(culled.scene.sh[:, 1:], plain.sh[:, 1:])
-    if colour["accepted"]:
-        assert colour["error_after"] < colour["error_before"] and colour["gain_db"] > 0
-        assert not np.array_equal(culled.scene.sh[:, 0], plain.sh[:, 0])
-    else:
-        np.testing.assert_array_equal(culled.scene.sh[:, 0], plain.sh[:, 0])
+    assert colour["accepted"] and colour["error_after"] < colour["error_before"] and colour["gain_db"] > 0
+    assert not np.array_equal(culled.scene.sh[:, 0], plain.sh[:, 0])
 
 
 def test_cull_self_referenced_bare_ply(example: Path, tmp_path: Path) -> None:

@@ -20,7 +20,8 @@ import scipy.linalg
 from thread_counts import numba_threads
 
 from splatpress.cameras import Camera
-from splatpress.codec.quantize import quantize_values
+from splatpress.codec.params import CodecParams
+from splatpress.codec.quantize import quantize, quantize_values
 from splatpress.compaction import (
     ObservationBuilder,
     Observations,
@@ -36,7 +37,7 @@ from splatpress.compaction import (
 )
 from splatpress.scene import GaussianScene
 from splatpress.score import score_camera
-from splatpress.sh import rgb_to_ycocg, sh_basis, ycocg_to_rgb
+from splatpress.sh import rgb_to_ycocg, sh_basis
 
 PF = 32.0
 
@@ -434,13 +435,48 @@ def test_bad_parameters_raise(small_case) -> None:
         compact(scene.subset(np.arange(10)), obs)
 
 
-def test_round_trip_through_rgb_keeps_the_zeros(small_case) -> None:
-    """The scene stores RGB; the codec converts back to YCoCg: forced zeros must still quantize to zero."""
+def _numpy_ridge(Y: np.ndarray, w: np.ndarray, c: np.ndarray, lam: float, cols: np.ndarray) -> np.ndarray:
+    """argmin over x supported on ``cols`` of Σ w (Y x − c)² + λ Σ_{i ≥ 1} x_i², by numpy's dense lstsq on the
+    stacked rows [√w·Y; √λ·I without the DC row] (one channel)."""
+    m = Y.shape[1]
+    x = np.zeros(m)
+    ridge = np.sqrt(lam) * np.eye(m)[1:]
+    A = np.vstack([np.sqrt(w)[:, None] * Y, ridge])[:, cols]
+    b = np.concatenate([np.sqrt(w) * c, np.zeros(m - 1)])
+    x[cols] = np.linalg.lstsq(A, b, rcond=None)[0]
+    return x
+
+
+def test_forced_zeros_are_exact_and_quantize_to_zero_through_the_codec(small_case) -> None:
+    """The second pass (README "SH energy compaction"): after the first solve, every AC coefficient x with
+    q(x) = ⌊½ + PF·x⌋ = 0, i.e. −½ ≤ PF·x < ½, is forced to exactly zero and the others are solved again. Each
+    splat's solve is redone here with numpy's lstsq (column rule off, α = 1, so the zero set is the quantizer's
+    alone); then the scene, stored in RGB float32, goes through the codec's quantizer, which must give 0 exactly on
+    that set."""
     scene, cams, contributions = small_case
-    out, _ = compact(scene, build(cams, contributions))
-    ycc = rgb_to_ycocg(out.sh[:, 1:].astype(np.float64))
-    exact = rgb_to_ycocg(ycocg_to_rgb(rgb_to_ycocg(out.sh[:, 1:].astype(np.float64))))
-    np.testing.assert_allclose(ycc, exact, atol=1e-12)
+    params = CodecParams()
+    pf, lam = params.ac_pf, 1.0
+    out, _ = compact(scene, build(cams, contributions), lam=lam, alpha=1.0, ac_pf=pf)
+    codec_q = quantize(out, params).ac  # (N, 15, 3), the integers of the file, YCoCg
+    fitted = rgb_to_ycocg(out.sh.astype(np.float64))
+    checked = forced = moved = 0
+    for k in range(0, scene.num_splats, 5):
+        Y, w, C = twin_system(scene, cams, contributions, k, 3)
+        if len(w) == 0:
+            continue
+        for c in range(3):
+            first = _numpy_ridge(Y, w, C[:, c], lam, np.ones(16, bool))
+            zero = (-0.5 <= pf * first) & (pf * first < 0.5)
+            zero[0] = False  # the DC is never forced
+            again = _numpy_ridge(Y, w, C[:, c], lam, ~zero)
+            assert np.all(again[zero] == 0.0)
+            assert np.all(codec_q[k, zero[1:], c] == 0), (k, c)
+            np.testing.assert_allclose(fitted[k, :, c], again, rtol=0, atol=2e-6)
+            np.testing.assert_array_less(np.abs(fitted[k, zero, c]), 1e-7)  # zero up to the RGB float32 rounding
+            forced += int(zero.sum())
+            moved += int(np.abs(again - first)[~zero].max() > 1e-4)  # the re-solve moved the kept ones
+        checked += 1
+    assert checked > 50 and forced > 10 * checked and moved > 0
     assert ac_zero_fraction(out.sh)["all"] > ac_zero_fraction(scene.sh)["all"]
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -11,13 +12,15 @@ import pytest
 from splatpress.cli import main
 from splatpress.codec import decode, encode_scene
 from splatpress.codec.params import CodecParams
-from splatpress.codec.quantize import dequantize, quantize, round_trip
+from splatpress.codec.quantize import quantize, round_trip
+from splatpress.compaction import compact, observe
 from splatpress.dataset import load_dataset
 from splatpress.encoder import EncoderSettings, compress_scene
 from splatpress.evaluation import evaluate_scene
 from splatpress.example import example_scene, make_example
 from splatpress.model import load_model
-from splatpress.scene import read_ply
+from splatpress.render import render
+from splatpress.scene import GaussianScene, read_ply
 
 
 @pytest.fixture(scope="module")
@@ -26,14 +29,59 @@ def example(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return make_example(out, num_splats=3000, num_views=12, width=96, height=72, show_progress=False)
 
 
-def test_round_trip_is_what_the_codec_does_and_is_stable() -> None:
+def _logit(a: float) -> float:
+    return math.log(a / (1.0 - a))
+
+
+def test_round_trip_is_eq_8_2_worked_by_hand() -> None:
+    """q(x) = ⌊½ + x·PF⌋ and x̂ = (q + b)/PF (Eq. 8.2) with the default PFs, each value worked out by hand; the
+    lighting coefficients chosen so that their YCoCg (Y = ¼r + ½g + ¼b, Co = ½r − ½b, Cg = −¼r + ½g − ¼b) is plain."""
+    params = CodecParams()
+    assert (params.scale_pf, params.opacity_pf, params.opacity_boost, params.rotation_pf, params.dc_pf,
+            params.ac_pf, params.colour_space) == (16, 128, 0, 64, 64, 48, "ycocg")
+    log_scales = [[0.1, -0.1, 0.03125], [-0.03125, 2.0, -1.97], [0.09375, -0.09375, 0.7], [-5.0, 0.0, 1.0]]
+    # 16x + ½ = 2.1 → 2; −1.1 → −2; 1 (a tie rounds up) → 1; 0 → 0; 32.5 → 32; −31.02 → −32; 2 → 2; −1 → −1;
+    # 11.7 → 11; −79.5 → −80; ½ → 0; 16.5 → 16
+    want_scales = np.array([[2, -2, 1], [0, 32, -32], [2, -1, 11], [-80, 0, 16]]) / 16
+    logits = [0.0, _logit(0.3), -20.0, 20.0]
+    # 128α + ½ = 64.5 → 64; 38.9 → 38; ½ + 2.6·10⁻⁷ → 0 (α̂ = 0 kept at 2⁻²⁴); 128.5 − 2.6·10⁻⁷ → 128 (α̂ = 1, kept at
+    # 1 − 2⁻²⁴)
+    want_alpha = [0.5, 38 / 128, 2.0**-24, 1 - 2.0**-24]
+    quats = [[-2.0, 2.0, -2.0, 2.0], [1.0, 0.0, 0.0, 0.0], [0.6, 0.8, 0.0, 0.0], [0.0, 0.0, 0.0, -1.0]]
+    # (w, x, y, z) made unit and w ≥ 0: (½, −½, ½, −½) → 64x + ½ = −31.5 → −32, 32.5 → 32, −31.5 → −32, w = √(1 − ¾);
+    # x = 0.8: 51.7 → 51, w = √(1 − (51/64)²); w = 0 is kept, z = −1: −63.5 → −64
+    want_quats = [[0.5, -0.5, 0.5, -0.5], [1.0, 0.0, 0.0, 0.0], [math.sqrt(1 - (51 / 64) ** 2), 51 / 64, 0.0, 0.0],
+                  [0.0, 0.0, 0.0, -1.0]]
+    sh = np.zeros((4, 4, 3))
+    sh[:, 0] = [[0.5, 0.5, 0.5], [1.0, 0.0, -1.0], [0.1, 0.3, 0.2], [0.0, 0.0, 0.0]]
+    # YCoCg (½, 0, 0): 64·½ + ½ → 32; (0, 1, 0): 64.5 → 64; (0.225, −0.05, 0.075): 14.9 → 14, −2.7 → −3, 5.3 → 5
+    ycocg = np.array([[32, 0, 0], [0, 64, 0], [14, -3, 5], [0, 0, 0]]) / 64
+    want_dc = np.stack([ycocg[:, 0] - ycocg[:, 2] + ycocg[:, 1], ycocg[:, 0] + ycocg[:, 2],
+                        ycocg[:, 0] - ycocg[:, 2] - ycocg[:, 1]], axis=1)
+    sh[0, 1:] = np.array([0.01, 0.0105, -0.0105])[:, None]  # grey: Y = the value, 48Y + ½ = 0.98, 1.004, −0.004
+    sh[1, 1:] = np.array([0.25, 0.0, -0.25])[:, None]  # 12.5 → 12, ½ → 0, −11.5 → −12
+    sh[2, 1] = [0.1, 0.0, -0.1]  # Y = 0, Co = 0.1: 5.3 → 5, Cg = 0
+    f = np.float32
+    want_ac = np.zeros((4, 3, 3), np.float32)
+    want_ac[0, :, :] = np.array([0.0, f(1) / f(48), -f(1) / f(48)], np.float32)[:, None]
+    want_ac[1, :, :] = np.array([0.25, 0.0, -0.25], np.float32)[:, None]
+    want_ac[2, 0] = [f(5) / f(48), 0.0, -(f(5) / f(48))]
+    means = np.arange(12, dtype=np.float64).reshape(4, 3) * 0.37
+    scene = GaussianScene(means, log_scales, quats, logits, sh)
+    out = round_trip(scene, params, ("scale", "opacity", "rotation", "dc", "ac"))
+    np.testing.assert_array_equal(out.means, scene.means)
+    np.testing.assert_array_equal(out.log_scales, want_scales.astype(np.float32))
+    np.testing.assert_allclose(out.opacity_logits, [_logit(a) for a in want_alpha], rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(out.quats, want_quats, rtol=0, atol=1e-7)
+    np.testing.assert_array_equal(out.sh[:, 0], want_dc.astype(np.float32))
+    np.testing.assert_array_equal(out.sh[:, 1:], want_ac)
+
+
+def test_round_trip_is_stable() -> None:
     scene = example_scene(800, seed=4)
     params = CodecParams()
     once = round_trip(scene, params, ("scale", "opacity", "rotation", "dc", "ac"))
     np.testing.assert_array_equal(once.means, scene.means)  # positions are the octree's, at serialization
-    want = dequantize(scene.means, quantize(scene, params), params)
-    np.testing.assert_array_equal(once.log_scales, want.log_scales.astype(np.float32))
-    np.testing.assert_array_equal(once.sh, want.sh.astype(np.float32))
     q1, q2 = quantize(once, params), quantize(round_trip(once, params, ("scale", "opacity", "rotation", "dc", "ac")),
                                               params)
     for name in ("scale", "opacity", "rotation", "dc", "ac"):
@@ -58,20 +106,17 @@ def test_encoder_steps_report_and_determinism(example: Path) -> None:
     assert names[2].startswith("scale compensation") and names[3].startswith("colour compensation")
     assert names[-3].startswith("cull (1") and names[-2].startswith("final colour compensation")
     assert names[-1].startswith("serialize")
+    # the example's model has its DC moved by N(0, 0.03) from the scene that drew the photos (make_example), so
+    # both colour fits have an error to remove and are kept: refitted after the last culling, the compaction and
+    # the quantization, DC quantized (the refusal is tested below, by construction)
     final = report.final_colour_compensation
-    if final["accepted"]:  # refitted after the last culling, the compaction and the quantization, DC quantized
-        assert final["error_after"] < final["error_before"]
-    else:
-        assert report.steps[-2].psnr == report.steps[-3].psnr
+    assert final["accepted"] and final["error_after"] < final["error_before"]
     # the compensation's offset is the one the fit chose on the references, applied to the culled scene
     fit = report.compensation
     assert fit["error_after"] <= fit["error_before"] and f"{fit['offset']:+.4f}" in names[2]
     assert report.steps[2].splats == report.steps[1].splats == report.steps[3].splats
     colour = report.colour_compensation
-    if colour["accepted"]:  # a kept colour fit lowered the references' error; the test views' PSNR is reported
-        assert colour["error_after"] < colour["error_before"]
-    else:
-        assert report.steps[3].psnr == report.steps[2].psnr
+    assert colour["accepted"] and colour["error_after"] < colour["error_before"]
     # the report's numbers are the real ones: the file, the decoded scene, its quality on the test views
     last = report.steps[-1]
     assert last.bytes == len(enc.data) and last.splats == enc.decoded.num_splats < model.scene.num_splats
@@ -86,6 +131,29 @@ def test_encoder_steps_report_and_determinism(example: Path) -> None:
     # identical input, identical file
     again, _ = compress_scene(model.scene, refs, test, model.cameras, settings, progress=False)
     assert again.data == enc.data
+
+
+def test_final_colour_fit_is_not_kept_when_the_references_are_its_start(example: Path) -> None:
+    """Without culling, the steps before the final colour fit (quantization of scale, opacity and rotation, SH
+    compaction weighted by the reference cameras, quantization of the SH) do not look at the reference images: built
+    here, rendered, and given as the references, they leave the fit nothing to remove, so it is not kept and the
+    step changes nothing."""
+    model = load_model(example / "model")
+    cameras = list(model.cameras)[:6]
+    settings = EncoderSettings(cull=False)
+    params = settings.codec
+    start = round_trip(model.scene, params, ("scale", "opacity", "rotation"))
+    start, _ = compact(start, observe(start, cameras, progress=False), lam=settings.lam, alpha=settings.alpha,
+                       ac_pf=params.ac_pf)
+    start = round_trip(start, params, ("dc", "ac"))
+    refs = [(cam, np.clip(render(start, cam).rgb, 0.0, 1.0)) for cam in cameras]
+    enc, report = compress_scene(model.scene, refs, refs, model.cameras, settings, progress=False)
+    names = [s.name for s in report.steps]
+    assert names[-2].startswith("final colour compensation") and "not kept" in names[-2]
+    final = report.final_colour_compensation
+    assert not final["accepted"] and final["iterations"] == 0 and final["error_after"] == final["error_before"]
+    assert report.steps[-2].psnr == report.steps[-3].psnr
+    assert report.steps[-2].bytes == report.steps[-3].bytes
 
 
 def test_compress_decompress_evaluate_commands(example: Path, tmp_path: Path,
