@@ -10,6 +10,7 @@ from splatpress.example import example_cameras, example_scene
 from splatpress.reference import cameras_around, self_reference
 from splatpress.render import render
 from splatpress.scene import GaussianScene
+from splatpress.score import score_camera
 
 
 def test_mapping_eq_6_13() -> None:
@@ -31,16 +32,14 @@ def test_design1_budget_and_order() -> None:
     candidates = np.flatnonzero(dmse < 5e-10)  # all but index 2
     assert cull_budget(contrib, candidates, 2) == pytest.approx((0.1 + 0.2 + 0.05 + 0.15 + 0.2) / 2)
     s = select_design1(dmse, contrib, 5e-10, iterations_left=2)
-    keys = mapping(dmse / 5e-10)
-    # order by m: index 3 (0.02), 1 (m(-0.2)), 5 (0.4), ...; stop once the summed contribution reaches 0.35
-    expected_order = [int(i) for i in candidates[np.argsort(keys[candidates], kind="stable")]]
-    spent, take = 0.0, []
-    for i in expected_order:
-        take.append(i)
-        spent += contrib[i]
-        if spent >= 0.35 - 1e-12:
-            break
-    assert s.tolist() == take
+    # x = ΔMSE/ΔMSE_MAX = (0.6, −0.2, 2, 0.02, −0.8, 0.4); m(x) = x for x ≥ 0 and for x < 0 (a = 0.3)
+    # 0.09/1.4·(√(1 + 2.8·|x|/0.09) − 1): m(−0.2) = 0.0643·(√7.222 − 1) = 0.1085, m(−0.8) = 0.0643·(√25.89 − 1) = 0.2628
+    assert mapping(np.array([-0.2, -0.8]))[0] == pytest.approx(0.09 / 1.4 * (np.sqrt(1 + 0.56 / 0.09) - 1))
+    assert mapping(np.array([-0.2, -0.8]))[1] == pytest.approx(0.09 / 1.4 * (np.sqrt(1 + 2.24 / 0.09) - 1))
+    # order by m: 3 (0.02), 1 (0.1085), 4 (0.2628), 5 (0.4), 0 (0.6); contributions 0.05, 0.2, 0.15 sum to
+    # 0.05, 0.25, 0.40: the third reaches the budget 0.35 and is the last taken
+    assert s.tolist() == [3, 1, 4]
+    assert select_design1(dmse, contrib, 5e-10, iterations_left=2, shrink=0.5).tolist() == [3, 1]  # 0.175
     assert 2 not in select_design1(dmse, contrib, 5e-10, iterations_left=1)
     assert sorted(select_design1(dmse, contrib, 5e-10, iterations_left=1).tolist()) == candidates.tolist()
 
@@ -57,25 +56,36 @@ def test_design2_takes_one_splat_per_cluster() -> None:
     assert select_design2(np.full(32, 2.0), 1.0, means, variances).size == 0  # no candidates
 
 
-def _scene_with_hidden_splats(n_visible: int, n_hidden: int, seed: int) -> GaussianScene:
-    """The example's surfaces plus splats buried inside the opaque sphere, which no camera can see."""
+FAINT_LOGIT = -7.0  # sigmoid(−7) = 9.1·10⁻⁴ < 1/255: α < 1/255 at every pixel, so the compositor never draws it
+
+
+def _scene_with_hidden_splats(n_visible: int, n_hidden: int, n_faint: int, seed: int) -> GaussianScene:
+    """The example's surfaces, then splats buried inside its sphere (seen only through the gaps between its
+    surface splats), then splats too faint to be composited anywhere (α < 1/255 everywhere), in that order."""
     vis = example_scene(n_visible, seed=seed)
     rng = np.random.default_rng(seed)
     inner = rng.normal(size=(n_hidden, 3))
     inner = 0.5 * inner / np.linalg.norm(inner, axis=1, keepdims=True)
     hidden = GaussianScene(inner, np.full((n_hidden, 3), np.log(0.03)), rng.normal(size=(n_hidden, 4)),
                            np.full(n_hidden, 2.0), rng.normal(0, 0.5, (n_hidden, 16, 3)))
-    return GaussianScene(*(np.concatenate([getattr(vis, k), getattr(hidden, k)]) for k in
+    faint = GaussianScene(rng.uniform(-1.5, 1.5, (n_faint, 3)), np.full((n_faint, 3), np.log(0.05)),
+                          rng.normal(size=(n_faint, 4)), np.full(n_faint, FAINT_LOGIT),
+                          rng.normal(0, 0.5, (n_faint, 16, 3)))
+    return GaussianScene(*(np.concatenate([getattr(vis, k), getattr(hidden, k), getattr(faint, k)]) for k in
                            ("means", "log_scales", "quats", "opacity_logits", "sh")))
 
 
 def test_cull_removes_what_no_view_needs() -> None:
-    scene = _scene_with_hidden_splats(6000, 2000, seed=7)
+    scene = _scene_with_hidden_splats(6000, 2000, 500, seed=7)
     cams = example_cameras(8, 96, 72)
     views = self_reference(scene, cams, progress=False)
+    # by construction the faint splats contribute nothing in any view (so their ΔSE is 0, the smallest m(x)),
+    # while the buried ones do show through the sphere
+    contribution = sum(score_camera(scene, cam, image).contribution for cam, image in views)
+    assert np.all(contribution[8000:] == 0.0) and np.all(contribution[:8000] > 0.0)
     culled, report = cull(scene, views, iterations=6, progress=False)
-    assert report.initial_splats == 8000 and report.final_splats == culled.num_splats
-    assert culled.num_splats < 8000 - 1500  # the hidden splats go, and some visible redundancy with them
+    assert report.initial_splats == 8500 and report.final_splats == culled.num_splats
+    assert culled.num_splats < 8000 - 1500  # the faint splats go, and buried and visible redundancy with them
     assert len(report.iterations) == 6
     assert all(it.real_dmse is not None for it in report.iterations)
     # self-referenced: the start matches its reference to float rounding, and what culling costs stays small
@@ -84,6 +94,7 @@ def test_cull_removes_what_no_view_needs() -> None:
     # the removed rows are gone and the kept rows keep their order and values
     rows = np.dtype((np.void, 12))
     kept = np.isin(scene.means.view(rows).ravel(), culled.means.view(rows).ravel())
+    assert not kept[8000:].any()  # every faint splat went
     np.testing.assert_array_equal(scene.means[kept], culled.means)
     test_cam = example_cameras(12, 96, 72)[5]
     err = np.abs(render(culled, test_cam).rgb - render(scene, test_cam).rgb).mean()
