@@ -60,10 +60,53 @@ def test_decode_is_the_dequantized_scene_bit_for_bit(scene_factory, cameras, deg
     back = codec.decode(enc.data)
     assert back.sh_degree == degree and back.num_splats == s.num_splats
     assert bits_equal(back, enc.decoded)
-    # and that is dequantize(quantize(s)) computed independently of the file
-    q = quantize.quantize(s, CodecParams(colour_space=colour_space), enc.order)
-    assert bits_equal(back, quantize.dequantize(back.means, q, CodecParams(colour_space=colour_space)))
     assert sorted(enc.order.tolist()) == list(range(s.num_splats))
+    # and the decoded attributes are Eq. 8.2's, by a twin written here (not the codec's quantizer)
+    check_against_eq_8_2(s.subset(enc.order), back, CodecParams(colour_space=colour_space))
+
+
+def _twin_q(x: np.ndarray, pf: float) -> np.ndarray:
+    """q(x) = ⌊½ + x·PF⌋ (Eq. 8.2), value by value in Python floats."""
+    return np.array([math.floor(0.5 + float(v) * pf) for v in np.ravel(x)], np.int64).reshape(np.shape(x))
+
+
+def _twin_ycocg(rgb: np.ndarray) -> np.ndarray:
+    """(Y, Co, Cg) = (R + 2G + B, 2R − 2B, −R + 2G − B)/4, the lifting transform of YCoCg."""
+    m = np.array([[1.0, 2.0, 1.0], [2.0, 0.0, -2.0], [-1.0, 2.0, -1.0]]) / 4.0
+    return np.asarray(rgb, np.float64) @ m.T
+
+
+def check_against_eq_8_2(s: GaussianScene, d: GaussianScene, p: CodecParams) -> None:
+    """The integers of Eq. 8.2 computed from the scene ``s`` (in file order) are those the decoded scene ``d`` holds:
+    d's values times PF round to them (the decoder's (q + b)/PF, float32 and colour-space rounding are far below
+    half a step), and the rotation's w is √(1 − x² − y² − z²) of them."""
+    def ints(v: np.ndarray, pf: float) -> np.ndarray:
+        scaled = np.asarray(v, np.float64) * pf
+        out = np.rint(scaled).astype(np.int64)
+        assert out.size == 0 or np.abs(scaled - out).max() < 1e-3  # d holds a multiple of 1/PF
+        return out
+
+    np.testing.assert_array_equal(ints(d.log_scales, p.scale_pf), _twin_q(s.log_scales, p.scale_pf))
+    alpha = np.array([1.0 / (1.0 + math.exp(-float(o))) for o in s.opacity_logits])
+    alpha_hat = 1.0 / (1.0 + np.exp(-d.opacity_logits.astype(np.float64)))
+    q_alpha = _twin_q(alpha, p.opacity_pf)
+    inside = (q_alpha > 0) & (q_alpha < p.opacity_pf)  # (q + b)/PF not clipped into (0, 1)
+    assert inside.mean() > 0.9
+    np.testing.assert_array_equal(ints(alpha_hat[inside] - p.opacity_boost / p.opacity_pf, p.opacity_pf),
+                                  q_alpha[inside])
+    quats = s.quats.astype(np.float64)
+    quats /= np.linalg.norm(quats, axis=1, keepdims=True)
+    quats[quats[:, 0] < 0] *= -1.0
+    q_xyz = _twin_q(quats[:, 1:], p.rotation_pf)
+    xyz = q_xyz / p.rotation_pf
+    unit = (xyz ** 2).sum(1) <= 1.0  # else the decoder scales x, y, z back onto the sphere
+    assert unit.mean() > 0.9
+    np.testing.assert_array_equal(ints(d.quats[unit, 1:], p.rotation_pf), q_xyz[unit])
+    np.testing.assert_allclose(d.quats[unit, 0], np.sqrt(1.0 - (xyz[unit] ** 2).sum(1)), rtol=0, atol=1e-6)
+    sh = _twin_ycocg(s.sh) if p.colour_space == "ycocg" else s.sh.astype(np.float64)
+    sh_hat = _twin_ycocg(d.sh) if p.colour_space == "ycocg" else d.sh.astype(np.float64)
+    np.testing.assert_array_equal(ints(sh_hat[:, 0], p.dc_pf), _twin_q(sh[:, 0], p.dc_pf))
+    np.testing.assert_array_equal(ints(sh_hat[:, 1:], p.ac_pf), _twin_q(sh[:, 1:], p.ac_pf))
 
 
 def test_every_position_is_within_gamma(scene: GaussianScene, cameras: list[Camera]) -> None:
