@@ -251,7 +251,7 @@ def test_sh_basis_is_the_closed_form_real_sh() -> None:
     want = _closed_form_sh(dirs)
     for degree in range(4):
         m = (degree + 1) ** 2
-        np.testing.assert_allclose(sh.sh_basis(dirs, degree), want[:, :m], rtol=0, atol=1e-13)
+        np.testing.assert_allclose(sh.sh_basis(dirs, degree), want[:, :m], rtol=0, atol=1e-14)
     # the constants of the reference (as DESIGN lists them) are these normalisations
     assert sh.C0 == pytest.approx(1 / (2 * math.sqrt(math.pi)), rel=1e-15)
     assert sh.C1 == pytest.approx(math.sqrt(3 / (4 * math.pi)), rel=1e-15)
