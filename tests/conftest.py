@@ -8,9 +8,18 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import skip_policy
 
 from splatpress.cameras import Camera, look_at, orbit_cameras
 from splatpress.scene import GaussianScene
+
+pytest_plugins = ("pytester",)  # tests/test_skip_policy.py runs pytest on small generated test files
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Under CI (``CI=true``) a skip is a failure unless its reason is allow-listed: see :mod:`skip_policy`."""
+    skip_policy.register(config)
+
 
 ORBIT_RADIUS = 2.6
 """Distance of the test cameras from the scene centre; the dense part of a scene is the unit ball."""
