@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +20,33 @@ pytest_plugins = ("pytester",)  # tests/test_skip_policy.py runs pytest on small
 def pytest_configure(config: pytest.Config) -> None:
     """Under CI (``CI=true``) a skip is a failure unless its reason is allow-listed: see :mod:`skip_policy`."""
     skip_policy.register(config)
+
+
+SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+"""The real datasets, read in place: ``../shared/data`` seen from the repository root."""
+
+
+def require_shared(*relative: str) -> None:
+    """Fail the calling test (never skip it) when a file of ``../shared/data`` it reads is missing.
+
+    The tests of the real-data paths are the only checks of those paths: a missing dataset must show as a
+    failure, not as a quiet skip."""
+    missing = [SHARED_DATA / r for r in relative if not (SHARED_DATA / r).exists()]
+    if missing:
+        pytest.fail(f"{', '.join(map(str, missing))} not found: these tests read the datasets in ../shared/data, "
+                    "a sibling of the repository", pytrace=False)
+
+
+@pytest.fixture
+def snow_data() -> None:
+    """The snowmiku_plush COLMAP capture is present (else the test fails)."""
+    require_shared("snowmiku_plush/sparse/0/images.bin", "snowmiku_plush/images")
+
+
+@pytest.fixture
+def fox_data() -> None:
+    """The fox ``transforms.json`` capture is present (else the test fails)."""
+    require_shared("fox/transforms.json")
 
 
 ORBIT_RADIUS = 2.6

@@ -33,9 +33,8 @@ from splatpress.errors import InputError
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SNOW = DATA / "snowmiku_plush"
 FOX = DATA / "fox"
-needs_snow = pytest.mark.skipif(not (SNOW / "sparse" / "0" / "images.bin").is_file(),
-                                reason="snowmiku_plush dataset not present")
-needs_fox = pytest.mark.skipif(not (FOX / "transforms.json").is_file(), reason="fox dataset not present")
+needs_snow = pytest.mark.usefixtures("snow_data")  # fails, not skips, without the dataset
+needs_fox = pytest.mark.usefixtures("fox_data")
 
 MODEL_IDS = {"SIMPLE_PINHOLE": 0, "PINHOLE": 1, "SIMPLE_RADIAL": 2, "RADIAL": 3, "OPENCV": 4}
 MODEL_PARAMS = {0: 3, 1: 4, 2: 4, 3: 5, 4: 8}

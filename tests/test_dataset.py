@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_shared
 from PIL import Image
 
 from splatpress.camera_io import read_colmap_points
@@ -19,9 +20,8 @@ from splatpress.errors import InputError, SplatpressError
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SNOW = DATA / "snowmiku_plush"
 FOX = DATA / "fox"
-needs_snow = pytest.mark.skipif(not (SNOW / "sparse" / "0" / "images.bin").is_file(),
-                                reason="snowmiku_plush dataset not present")
-needs_fox = pytest.mark.skipif(not (FOX / "transforms.json").is_file(), reason="fox dataset not present")
+needs_snow = pytest.mark.usefixtures("snow_data")  # fails, not skips, without the dataset
+needs_fox = pytest.mark.usefixtures("fox_data")
 
 SNOW_FX, SNOW_FY = 662.3376883227975, 662.4492681220432
 
@@ -29,8 +29,7 @@ SNOW_FX, SNOW_FY = 662.3376883227975, 662.4492681220432
 @pytest.fixture(scope="module")
 def snow_r8() -> Dataset:
     """snowmiku_plush at 1/8 resolution (100×75) with images, eval split."""
-    if not (SNOW / "sparse" / "0" / "images.bin").is_file():
-        pytest.skip("snowmiku_plush dataset not present")
+    require_shared("snowmiku_plush/sparse/0/images.bin")
     return load_dataset(SNOW, resolution=8)
 
 
@@ -231,8 +230,7 @@ def test_auto_resolution_on_a_wide_image(tmp_path: Path) -> None:
 @pytest.fixture
 def colmap_copy(tmp_path: Path) -> Path:
     """snowmiku's sparse model with 97 small generated 200×150 images (a 1/4-size image folder)."""
-    if not (SNOW / "sparse" / "0" / "images.bin").is_file():
-        pytest.skip("snowmiku_plush dataset not present")
+    require_shared("snowmiku_plush/sparse/0/images.bin")
     shutil.copytree(SNOW / "sparse", tmp_path / "sparse")
     (tmp_path / "images").mkdir()
     for i, image in enumerate(sorted((SNOW / "images").iterdir())):

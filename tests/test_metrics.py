@@ -9,7 +9,7 @@
   an independent LPIPS formula (Zhang et al. 2018) in value, give 0 for identical images, be positive and
   symmetric otherwise, and report missing torch or weights instead of returning a number.
 
-The torch parts skip without torch; the rest runs on numpy and scipy alone.
+The torch parts need torch (installed with the test extras); the rest runs on numpy and scipy alone.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def test_metrics_reject_bad_inputs() -> None:
 
 def _ssim_torch_3dgs(img: np.ndarray, ref: np.ndarray, dtype: Any = None) -> float:
     """3DGS ``loss_utils.ssim`` transcribed: the 2D window g gᵀ, ``F.conv2d`` with padding 5, groups = C."""
-    torch = pytest.importorskip("torch")
+    import torch
     import torch.nn.functional as F
 
     dtype = torch.float64 if dtype is None else dtype
@@ -167,7 +167,7 @@ def test_ssim_matches_torch_twin_large_grayscale() -> None:
 
 def test_ssim_matches_3dgs_float32_to_float32_accuracy() -> None:
     """The reference runs in float32 (window and images); the float64 value agrees to its rounding."""
-    torch = pytest.importorskip("torch")
+    import torch
     rng = np.random.default_rng(5)
     a = rng.random((96, 128, 3)).astype(np.float32)
     b = np.clip(a + rng.normal(0.0, 0.1, size=a.shape), 0.0, 1.0).astype(np.float32)
@@ -210,7 +210,9 @@ _TAP_CH = (64, 128, 256, 512, 512)
 
 
 def _torch() -> Any:
-    return pytest.importorskip("torch")
+    import torch  # the test extras install torch: without it these tests fail, they do not skip
+
+    return torch
 
 
 def _reference_vgg(state: dict[str, Any]) -> Any:

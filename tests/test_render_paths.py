@@ -7,6 +7,7 @@ import sys
 import numba
 import numpy as np
 import pytest
+from conftest import require_shared
 
 from splatpress.example import example_cameras, example_scene
 from splatpress.render import render
@@ -111,8 +112,7 @@ def test_vector_rows_equal_scalar_rows(scene_and_camera, name: str) -> None:
         scene, cam = scene_and_camera
     else:
         ply = Path(__file__).resolve().parents[2] / "shared" / "data" / "trained_ply_unpaired" / "point_cloud.ply"
-        if not ply.is_file():
-            pytest.skip(f"{ply} not found")
+        require_shared("trained_ply_unpaired/point_cloud.ply")
         scene = read_ply(ply)
         centre = np.median(scene.means, axis=0)
         cam = orbit_cameras(centre, 2.0 * float(np.percentile(np.linalg.norm(scene.means - centre, axis=1), 90)),

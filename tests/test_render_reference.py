@@ -39,6 +39,8 @@ from twins import (
 )
 
 from splatpress.cameras import Camera
+from splatpress.render import TILE as RENDER_TILE
+from splatpress.render import project, render
 from splatpress.scene import GaussianScene
 
 PIXEL_TOL = 1e-4
@@ -107,13 +109,9 @@ def reference(scene_factory, camera_factory) -> Callable[[str, str], Reference]:
 
 
 @pytest.fixture(scope="module")
-def renderer():
-    """The renderer's public API; the tests that need it skip until it is importable."""
-    import splatpress.render as module
-
-    if not all(hasattr(module, name) for name in ("render", "project", "TILE")):
-        pytest.skip("splatpress.render does not expose render/project/TILE yet")
-    return module
+def renderer() -> SimpleNamespace:
+    """The renderer's public API, imported at the top of this module: a renamed name fails at collection."""
+    return SimpleNamespace(render=render, project=project, TILE=RENDER_TILE)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -273,8 +271,9 @@ def test_twin_projection_matches_gsplat(reference, key: str) -> None:
     """Twin vs ``gsplat.cuda._torch_impl._fully_fused_projection`` in float64 (same EWA with the same clamp
     limits and +0.3): means (gsplat = ours + 0.5), conics and depths to 1e-10 for the splats both keep; the
     near cull agrees; colours agree with gsplat's SH evaluation (+0.5, clamped at 0)."""
-    torch = pytest.importorskip("torch")
-    impl = pytest.importorskip("gsplat.cuda._torch_impl")
+    import gsplat.cuda._torch_impl as impl  # the test extras install gsplat and torch: a failed import fails
+    import torch
+
     for cam_name in ALL_CAMERAS:
         ref = reference(key, cam_name)
         scene, cam, tw = ref.scene, ref.camera, ref.proj
@@ -469,7 +468,7 @@ def test_render_without_depth_and_default_background(renderer, reference) -> Non
 
 def test_render_is_deterministic(renderer, reference) -> None:
     """Bit-for-bit identical output for repeated calls and for 1 vs 2 numba threads."""
-    numba = pytest.importorskip("numba")
+    import numba
     ref = reference("deg3", "closeup")
     first = renderer.render(ref.scene, ref.camera, background=np.array([0.3, 0.1, 0.7]), return_depth=True)
     again = renderer.render(ref.scene, ref.camera, background=np.array([0.3, 0.1, 0.7]), return_depth=True)

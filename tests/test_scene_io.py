@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_shared
 from numpy.lib.recfunctions import repack_fields
 from plyfile import PlyData, PlyElement
 
@@ -61,8 +62,7 @@ def test_layout_matches_the_reference_writer(tmp_path: Path) -> None:
 
 
 def test_real_trained_scene_loads() -> None:
-    if not TRAINED.is_file():
-        pytest.skip("shared data not present")
+    require_shared("trained_ply_unpaired/point_cloud.ply")
     scene = read_ply(TRAINED)
     assert scene.num_splats == 9080
     assert scene.sh_degree == 3

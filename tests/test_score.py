@@ -7,6 +7,7 @@ import math
 import numba
 import numpy as np
 import pytest
+from conftest import require_shared
 from removal_twin import dense_delta_se, dense_hits
 
 from splatpress.cameras import look_at
@@ -175,15 +176,14 @@ def test_squared_error_matches_the_render(cases) -> None:
 
 
 def trained_view():
-    """The real trained scene seen from an orbit camera at 160×120, or None where the shared data is missing."""
+    """The real trained scene seen from an orbit camera at 160×120 (the test fails where the data is missing)."""
     from pathlib import Path
 
     from splatpress.cameras import orbit_cameras
     from splatpress.scene import read_ply
 
     ply = Path(__file__).resolve().parents[2] / "shared" / "data" / "trained_ply_unpaired" / "point_cloud.ply"
-    if not ply.is_file():
-        return None
+    require_shared("trained_ply_unpaired/point_cloud.ply")
     scene = read_ply(ply)
     centre = np.median(scene.means, axis=0)
     cam = orbit_cameras(centre, 2.0 * float(np.percentile(np.linalg.norm(scene.means - centre, axis=1), 90)),
@@ -197,10 +197,7 @@ def test_vector_rows_equal_scalar_rows(cases, name: str, exact: bool) -> None:
     """The score pass's 16-lane row loops and its per-pixel walk give the same bytes: rows take the vector loops
     always (1), from 6 pixels on (the default) and never (17)."""
     if name == "trained":
-        view = trained_view()
-        if view is None:
-            pytest.skip("the trained scene is not in the shared data")
-        scene, cam = view
+        scene, cam = trained_view()
         rng = np.random.default_rng(7)
         gt = np.clip(render(scene, cam).rgb + rng.normal(0, 0.05, (cam.height, cam.width, 3)), 0, 1)
     else:

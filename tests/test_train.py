@@ -150,7 +150,7 @@ def test_schedule_scaling() -> None:
     assert [i for i in range(1, 30_001) if Schedule.scaled(30_000).resets_opacity(i)] == [3000, 6000, 9000, 12000]
 
 
-needs_data = pytest.mark.skipif(not SNOW.is_dir() or not FOX.is_dir(), reason="shared data not found")
+needs_data = pytest.mark.usefixtures("snow_data", "fox_data")  # fails, not skips, without the datasets
 
 
 @needs_data
