@@ -7,13 +7,16 @@ Two scenes, measured in the same run:
 Thread counts are interleaved frame by frame (1, 2, 1, 2, …) and each frame's best time over the repeats is
 kept, so a noisy neighbour hurts both counts alike. The last column renders the same frames from the reference's
 unpruned tile lists (2 threads): the same images, with every splat in every tile of its rectangle evaluated.
-Run: ``python benchmarks/render_speed.py [--repeats 5]``.
+Run: ``python benchmarks/render_speed.py [--repeats 5]``; ``--smoke`` (CI): the same measurement on 2 small
+frames of each scene (a 5,000-splat generated one), one round; results into the smoke folder.
+Writes ``benchmarks/results/render_speed.json`` and ``.md``.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -26,6 +29,9 @@ from splatpress.example import example_cameras, example_scene
 from splatpress.render import bin_tiles, composite, project, render
 from splatpress.render.schedule import claim
 from splatpress.scene import GaussianScene, read_ply
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results_io import write_results  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TRAINED = ROOT.parent / "shared" / "data" / "trained_ply_unpaired" / "point_cloud.ply"
@@ -45,7 +51,7 @@ def _ceiling_loop(out, n, lanes):
             out[k] = s
 
 
-def machine_ceiling(repeats: int) -> float:
+def machine_ceiling(repeats: int, n: int = 400_000) -> float:
     """The 1- to 2-thread speedup of a trivially parallel compute loop (scheduled as the renderer's kernels are):
     what this machine allows at best."""
     out = np.zeros(64)
@@ -55,7 +61,7 @@ def machine_ceiling(repeats: int) -> float:
         for threads in (1, 2):
             numba.set_num_threads(threads)
             start = time.perf_counter()
-            _ceiling_loop(out, 400_000, threads)
+            _ceiling_loop(out, n, threads)
             best[threads] = min(best[threads], time.perf_counter() - start)
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     return best[1] / best[2]
@@ -113,30 +119,41 @@ def measure(scene: GaussianScene, cameras, repeats: int, label: str) -> dict:
     }
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=5)
-    args = parser.parse_args()
+    parser.add_argument("--smoke", action="store_true", help="tiny frames, one round (CI)")
+    args = parser.parse_args(argv)
+    repeats = 1 if args.smoke else args.repeats
+    (tw, th), (gw, gh), views, splats = ((80, 60), (64, 36), 2, 5000) if args.smoke else \
+        ((800, 600), (1280, 720), 8, 500_000)
     rows = []
     if TRAINED.is_file():
         trained = read_ply(TRAINED)
-        rows.append(measure(trained, orbit_for(trained, 8, 800, 600), args.repeats, "trained 800x600"))
+        rows.append(measure(trained, orbit_for(trained, views, tw, th), repeats, f"trained {tw}x{th}"))
     else:
         print(f"skipping the trained scene: {TRAINED} not found")
-    big = example_scene(500_000, seed=0)
-    cams = [c.resized(1280, 720) for c in example_cameras(8, 320, 180)]
-    rows.append(measure(big, cams, args.repeats, "generated 1280x720"))
-    ceiling = machine_ceiling(args.repeats)
+    big = example_scene(splats, seed=0)
+    cams = [c.resized(gw, gh) for c in example_cameras(views, 320, 180)]
+    rows.append(measure(big, cams, repeats, f"generated {gw}x{gh}"))
+    ceiling = machine_ceiling(repeats, 20_000 if args.smoke else 400_000)
     print()
     print(f"machine ceiling: a trivially parallel loop runs {ceiling:.2f}x faster on 2 threads than on 1")
-    print("| scene | splats | pixels | ms/frame 1T | ms/frame 2T | evals/frame | M evals/s 1T | M evals/s/core 2T "
-          "| speedup 2T/1T | unpruned lists: ms/frame 2T, evals/frame |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    table = ["| scene | splats | pixels | ms/frame 1T | ms/frame 2T | evals/frame | M evals/s 1T | M evals/s/core 2T "
+             "| speedup 2T/1T | unpruned lists: ms/frame 2T, evals/frame |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        print(f"| {r['scene']} | {r['splats']:,} | {r['pixels']:,} | {r['ms_1t']:.1f} | {r['ms_2t']:.1f} | "
+        table.append(f"| {r['scene']} | {r['splats']:,} | {r['pixels']:,} | {r['ms_1t']:.1f} | {r['ms_2t']:.1f} | "
               f"{r['evals_per_frame'] / 1e6:.1f} M | {r['meval_per_s_1t']:.0f} | {r['meval_per_s_2t'] / 2:.0f} | "
               f"{r['speedup']:.2f}x | {r['ms_full_lists_2t']:.1f}, {r['evals_full_lists'] / 1e6:.1f} M |")
+    print("\n".join(table))
+    trained_name = "../" + TRAINED.relative_to(ROOT.parent).as_posix()
+    path = write_results("render_speed", {"trained_scene": trained_name, "repeats": repeats,
+                                          "machine_ceiling_speedup": ceiling, "scenes": rows},
+                         markdown="\n".join(table), smoke=args.smoke)
+    print(f"wrote {path}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
