@@ -5,7 +5,9 @@ forward pass (projection, binning, compositing), the loss with its gradient, the
 control and the Adam step, plus the process CPU time. Wall time on a shared machine also counts other users'
 load; the CPU-time column and the phase ratios are what to compare between runs.
 
-Run: ``python benchmarks/train_speed.py [MODEL_DIR ...]`` (default: the cached fixtures of ``make_fixtures.py``).
+Run: ``python benchmarks/train_speed.py [MODEL_DIR ...]`` (default: the cached fixtures of ``make_fixtures.py``);
+``--smoke`` (CI): the smoke fixtures' logs (``make_fixtures.py --smoke``, trained if missing), results into the smoke
+folder. Writes ``benchmarks/results/train_speed.json`` and ``.md``.
 """
 
 from __future__ import annotations
@@ -16,12 +18,14 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from make_fixtures import FIXTURES, fixture_dir  # noqa: E402
+from make_fixtures import FIXTURES, fixture_dir, use_smoke_fixtures  # noqa: E402
+from results_io import relative, write_results  # noqa: E402
 
 PHASES = ("forward", "loss", "backward", "densify", "adam")
 
 
-def report(model_dir: Path, every: int = 500) -> None:
+def report(model_dir: Path, every: int = 500) -> dict:
+    """Print the table of ``model_dir``'s ``train_log.json``; returns its rows as printed."""
     log_path = model_dir / "train_log.json"
     data = json.loads(log_path.read_text())
     rows = data["log"]
@@ -30,6 +34,7 @@ def report(model_dir: Path, every: int = 500) -> None:
     head = " ".join(f"{p + ' ms':>12}" for p in PHASES)
     print(f"{'iter':>6} {'splats':>9} {'s/it':>6} {'it/s':>6} {head} {'CPU/wall':>9}")
     prev_cpu, prev_wall = 0.0, 0.0
+    kept = []
     for row in rows:
         if row["iteration"] % every and row is not rows[-1]:
             continue
@@ -39,17 +44,28 @@ def report(model_dir: Path, every: int = 500) -> None:
         phases = " ".join(f"{row.get('ms_' + p, float('nan')):>12.1f}" for p in PHASES)
         print(f"{row['iteration']:>6} {row['splats']:>9,} {row['seconds_per_it']:>6.3f} "
               f"{1.0 / row['seconds_per_it']:>6.2f} {phases} {ratio:>9.2f}")
+        kept.append({"iteration": row["iteration"], "splats": row["splats"], "seconds_per_it": row["seconds_per_it"],
+                     **{f"ms_{p}": row.get("ms_" + p) for p in PHASES}, "cpu_per_wall": ratio})
+    return {"model": relative(model_dir), "iterations": data["iterations"], "splats": data["splats"],
+            "train_seconds": data["train_seconds"], "test_psnr": data["test_psnr"], "rows": kept}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("models", nargs="*", type=Path, help="model folders with a train_log.json")
     parser.add_argument("--every", type=int, default=500, help="print every N iterations (default 500)")
+    parser.add_argument("--smoke", action="store_true", help="the smoke fixtures (CI)")
     args = parser.parse_args(argv)
+    if args.smoke:
+        use_smoke_fixtures()
+    every = min(args.every, 10) if args.smoke else args.every
     models = args.models or [fixture_dir(f.name) for f in FIXTURES]
+    results = []
     for model in models:
-        report(model, args.every)
+        results.append(report(model, every))
         print()
+    path = write_results("train_speed", {"every": every, "models": results}, smoke=args.smoke)
+    print(f"wrote {path}")
     return 0
 
 
