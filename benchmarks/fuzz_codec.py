@@ -4,7 +4,8 @@ CRC recomputed). Every case must end in a decoded finite scene or a one-line ``C
 
 Prints the number of cases per mutation kind, how many decoded, the slowest case and the peak traced memory
 (tracemalloc: numpy and Python allocations) against the mutated file's size; the process's peak RSS at the end.
-Run: ``python benchmarks/fuzz_codec.py [--cases 100000]`` (about 10 minutes on one busy core).
+Run: ``python benchmarks/fuzz_codec.py [--cases 100000]`` (about 10 minutes on one busy core); ``--smoke`` (CI):
+300 cases, results into the smoke folder. Writes ``benchmarks/results/fuzz_codec.json``.
 """
 
 from __future__ import annotations
@@ -22,14 +23,19 @@ from hypothesis import strategies as st
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 from codec_mutations import check, mutate, seed_files  # noqa: E402
+from results_io import write_results  # noqa: E402
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", type=int, default=100_000)
     parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
+    parser.add_argument("--smoke", action="store_true", help="300 cases (CI)")
+    args = parser.parse_args(argv)
+    if args.smoke:
+        args.cases = 300
     seeds = seed_files()
     for data in seeds:
         assert check("seed", data).accepted
@@ -80,6 +86,17 @@ def main() -> int:
     print(f"failures        {len(failures)}")
     for line in failures[:20]:
         print("  " + line)
+    path = write_results("fuzz_codec", {
+        "cases": total, "seed": args.seed, "seconds": elapsed, "seed_files": len(seeds),
+        "seed_file_bytes": [min(map(len, seeds)), max(map(len, seeds))],
+        "kinds": {k: {"cases": c, "decoded": accepted[k]} for k, c in sorted(kinds.items())},
+        "slowest_cpu_ms": 1000 * worst["cpu"], "slowest_cpu_kind": worst["cpu_kind"],
+        "slowest_wall_ms": 1000 * worst["seconds"], "slowest_wall_kind": worst["seconds_kind"],
+        "wall_ms_p99_9": 1000 * float(np.percentile(times, 99.9)), "wall_ms_median": 1000 * float(np.median(times)),
+        "peak_traced_bytes": worst["peak"], "peak_kind": worst["peak_kind"], "peak_file_bytes": worst["peak_size"],
+        "max_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "failures": failures,
+    }, smoke=args.smoke)
+    print(f"wrote {path}")
     return 1 if failures else 0
 
 
