@@ -19,7 +19,10 @@ static per-stream histograms (table cost included) and a block-adaptive model (c
 table). Decode speeds are measured side by side in this process and are noisy on a shared machine: read the ratios.
 
 Also measured: the alternatives to the default choices (opacity boost, DC differences, YCoCg). Run:
-``python benchmarks/codec.py [--calibrate] [--speed-splats 200000] [--json out.json]``.
+``python benchmarks/codec.py [--calibrate] [--speed-splats 200000] [--json out.json]``. Writes
+``benchmarks/results/codec.json``. ``--smoke`` (CI): the fox smoke fixture (``make_fixtures.py --smoke``), the
+trained scene self-referenced at 64×48, a 2,000-splat example at 64×48, the calibration sweep at two precision
+factors per attribute and the decode speed on 5,000 splats; results into the smoke folder.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
+import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -42,10 +45,13 @@ from splatpress.codec.params import CodecParams
 from splatpress.render import render
 from splatpress.scene import GaussianScene, read_ply
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from make_fixtures import cache_root, fixture_resolution, fixture_source, use_smoke_fixtures  # noqa: E402
+from results_io import write_results  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 TRAINED = SHARED / "trained_ply_unpaired" / "point_cloud.ply"
-FIXTURES = Path(os.environ.get("SPLATPRESS_FIXTURES", Path.home() / ".cache" / "splatpress" / "fixtures"))
 CLASSES = container.CLASSES
 STREAM_OF_CLASS = {"position": [0, 1], "scale": [2], "opacity": [3], "rotation": [4], "dc": [5], "ac": [6]}
 
@@ -90,24 +96,27 @@ def self_views(scene: GaussianScene, width: int = 400, height: int = 300) -> lis
     return cams
 
 
-def load_benches(with_example: bool) -> list[Bench]:
+def load_benches(with_example: bool, smoke: bool = False) -> list[Bench]:
+    """The fixtures (smoke: the fox smoke fixture only), the trained scene and the example (smoke: all small)."""
     from splatpress.dataset import load_dataset
     from splatpress.model import load_model
 
     benches = []
-    if FIXTURES.is_dir():
-        for folder in sorted(p for p in FIXTURES.iterdir() if (p / "cameras.json").is_file()):
-            source = SHARED / folder.name
+    fixtures = cache_root()
+    if fixtures.is_dir():
+        for folder in sorted(p for p in fixtures.iterdir() if (p / "cameras.json").is_file()
+                             and (p / "fixture.json").is_file() and (not smoke or p.name == "fox")):
+            source = fixture_source(folder.name)
             if not source.is_dir():
                 continue
             model = load_model(folder)
-            ds = load_dataset(source, resolution=2, eval_split=True)
+            ds = load_dataset(source, resolution=fixture_resolution(folder.name), eval_split=True)
             benches.append(Bench(f"fixture {folder.name}", model.scene, model.cameras, [v.camera for v in ds.test],
                                  [v.image for v in ds.test], model.ply_path.stat().st_size))
     if TRAINED.is_file():
         scene = read_ply(TRAINED)
-        benches.append(Bench("trained_ply_unpaired (self-ref)", scene, None, self_views(scene), None,
-                             TRAINED.stat().st_size))
+        views = self_views(scene, 64, 48) if smoke else self_views(scene)
+        benches.append(Bench("trained_ply_unpaired (self-ref)", scene, None, views, None, TRAINED.stat().st_size))
     if with_example:
         import tempfile
 
@@ -115,7 +124,10 @@ def load_benches(with_example: bool) -> list[Bench]:
         from splatpress.example import make_example
 
         out = Path(tempfile.mkdtemp(prefix="splatpress-bench-"))
-        make_example(out, num_splats=24000, num_views=24, width=320, height=240, show_progress=False)
+        if smoke:
+            make_example(out, num_splats=2000, num_views=8, width=64, height=48, show_progress=False)
+        else:
+            make_example(out, num_splats=24000, num_views=24, width=320, height=240, show_progress=False)
         model = load_model(out / "model")
         ds = load_dataset(out / "data", resolution=1, eval_split=True)
         benches.append(Bench("generated example", model.scene, model.cameras, [v.camera for v in ds.test],
@@ -171,14 +183,15 @@ def attribute_table(bench: Bench, params: CodecParams, baseline: float) -> dict:
             "factor": bench.ply_bytes / len(enc.data), "splats": n}
 
 
-def calibrate(bench: Bench, params: CodecParams, baseline: float) -> dict:
-    """Cost and bytes of each attribute across the PF sweep (the others exact)."""
+def calibrate(bench: Bench, params: CodecParams, baseline: float, per_attribute: int | None = None) -> dict:
+    """Cost and bytes of each attribute across the PF sweep (the others exact); ``per_attribute``: only the first
+    that many values of each attribute's sweep."""
     base = quality(bench, bench.scene) if bench.images is not None else math.inf
     out: dict[str, list] = {}
     n = bench.scene.num_splats
     for cls, (key, values) in SWEEP.items():
         out[cls] = []
-        for v in tqdm(values, desc=f"{bench.name}: sweep {cls}", unit="PF", leave=False):
+        for v in tqdm(values[:per_attribute], desc=f"{bench.name}: sweep {cls}", unit="PF", leave=False):
             enc = codec.encode_scene(bench.scene, bench.cameras, replace(params, **{key: v}))
             value = quality(bench, mixed(bench.scene.subset(enc.order), enc.decoded, cls))
             size = sum(enc.header.frame_lengths[i] for i in STREAM_OF_CLASS[cls])
@@ -369,11 +382,15 @@ def main() -> int:
     parser.add_argument("--baseline", type=float, default=30.0,
                         help="test-view PSNR assumed when converting self-referenced PSNR to a cost (dB)")
     parser.add_argument("--speed-splats", type=int, default=200_000, help="generated scene size for decode speed")
-    parser.add_argument("--json", help="write every number as JSON")
+    parser.add_argument("--json", help="also write every number as JSON to this file")
+    parser.add_argument("--smoke", action="store_true", help="small scenes, a short sweep (CI)")
     args = parser.parse_args()
+    if args.smoke:
+        use_smoke_fixtures(["fox"])
+        args.calibrate, args.speed_splats = True, 5000
     params = CodecParams()
-    report: dict = {"params": asdict(params), "benches": {}}
-    for bench in load_benches(not args.no_example):
+    report: dict = {"params": asdict(params), "baseline_db": args.baseline, "benches": {}}
+    for bench in load_benches(not args.no_example, args.smoke):
         if bench.images is None:
             bench.reference = [render(bench.scene, cam).rgb for cam in bench.views]
         entry: dict = {"attributes": attribute_table(bench, params, args.baseline)}
@@ -397,7 +414,7 @@ def main() -> int:
             print(f"| {label} | {d['attribute']} | {d['bytes_per_splat']:.3f} -> {v['bytes_per_splat']:.3f} | "
                   f"{d['cost_db']:.4f} -> {v['cost_db']:.4f} |")
         if args.calibrate:
-            entry["calibration"] = calibrate(bench, params, args.baseline)
+            entry["calibration"] = calibrate(bench, params, args.baseline, 2 if args.smoke else None)
             print("| attribute | PF | bytes/splat | PSNR | cost dB |")
             print("|---|---:|---:|---:|---:|")
             for cls, rows in entry["calibration"].items():
@@ -415,6 +432,8 @@ def main() -> int:
         from splatpress.fileio import atomic_write_bytes
 
         atomic_write_bytes(args.json, (json.dumps(report, indent=2, default=float) + "\n").encode())
+    path = write_results("codec", json.loads(json.dumps(report, default=float)), smoke=args.smoke)
+    print(f"wrote {path}")
     return 0
 
 

@@ -17,13 +17,20 @@ bits per splat are over the input's splat count (so culling shows as fewer bits)
 held-out test views (every 8th image, ``resolution=2``) of the decoded scene, rendered by splatpress. Encode and
 decode times are wall seconds of the whole command (process start and file I/O included), on a shared machine.
 
-Writes ``DIR/table.md``, ``DIR/results.json`` and ``DIR/rd_<fixture>.png`` (x: file size, log scale; y: test PSNR;
-splatpress's curve is the best PSNR of its points at each size or less).
+Writes ``benchmarks/results/compare_formats/results.json`` and ``table.md`` (through ``results_io``: command, commit
+and date inside) and ``rd_<fixture>.png`` (x: file size, log scale; y: test PSNR; splatpress's curve is the best
+PSNR of its points at each size or less) beside them or in ``--out``.
 Run: ``python benchmarks/compare_formats.py [--only fox] [--out DIR] [--preprocessed fox=/path/culled.ply]``.
 
 SOG's SH k-means (a 64K palette for these 110K–143K splat scenes) on Mesa's lavapipe took 15–18 min per iteration
 on a shared 2-core machine, hence ``--sog-iterations 1`` there (splat-transform's default is 10; the count is in the
 table). ``--reuse`` takes the peers' files and times from an earlier run with the same input and settings.
+
+``--smoke`` (CI): the fox smoke fixture (``make_fixtures.py --smoke``), SPZ and compressed.ply through the pinned
+splat-transform (``npm ci`` in ``benchmarks/node``), the codec alone and ``compress`` at its defaults with 2 culling
+iterations, and the preprocessed scene through SPZ and the codec; SOG is left out (it needs a WebGPU adapter, a
+Mesa lavapipe fetched into ``~/.cache``, and minutes per k-means iteration) and the output says so. Results go to
+the smoke folder.
 """
 
 from __future__ import annotations
@@ -43,7 +50,16 @@ from typing import NamedTuple
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import peers  # noqa: E402
-from make_fixtures import DATA, FIXTURES, RESOLUTION, cache_root, fixture_dir  # noqa: E402
+from make_fixtures import (  # noqa: E402
+    DATA,
+    FIXTURES,
+    cache_root,
+    data_relative,
+    fixture_dir,
+    fixture_resolution,
+    use_smoke_fixtures,
+)
+from results_io import results_dir, write_results  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SPLATPRESS = Path(sys.executable).with_name("splatpress")
@@ -148,10 +164,10 @@ def _compress_decompress(model: Path, work: Path, stem: str, extra: list[str],
 
 
 def splatpress_variants(model_dir: Path, source: Path, work: Path | None = None, reuse: bool = False,
-                        pipelines: list[int] | None = None) -> list[Variant]:
+                        pipelines: list[int] | None = None, pipeline_extra: list[str] | None = None) -> list[Variant]:
     """Every splatpress setting compared, each as a :class:`Variant`; ``source`` (the photos) is for settings whose
     culling renders the training views. The codec alone always; the full pipeline for each :data:`PIPELINE_SETTINGS`
-    (or those of the indices ``pipelines``).
+    (or those of the indices ``pipelines``), with ``pipeline_extra`` added to their arguments.
     """
     work = work or cache_root().parent / "compare_formats" / model_dir.name
     work.mkdir(parents=True, exist_ok=True)
@@ -160,7 +176,7 @@ def splatpress_variants(model_dir: Path, source: Path, work: Path | None = None,
         if i > 0 and pipelines is not None and i - 1 not in pipelines:
             continue
         if i > 0:  # the full encoder culls against the training photos at the fixture's resolution
-            extra = [*extra, "-s", str(source), "-r", str(RESOLUTION)]
+            extra = [*extra, *(pipeline_extra or []), "-s", str(source), "-r", str(fixture_resolution(model_dir.name))]
         file, decoded, enc, dec = _compress_decompress(model_dir, work, f"splatpress_{i}", extra, reuse)
         out.append(Variant(label, file, decoded, enc, dec, {"compress": " ".join(extra) or "(defaults)",
                                                             "source": str(source)}))
@@ -218,6 +234,26 @@ def _fmt_settings(settings: dict) -> str:
     return ", ".join(parts)
 
 
+def latest_ply(model: Path) -> Path:
+    """The model folder's ``point_cloud/iteration_N/point_cloud.ply`` of the largest N."""
+    plys = sorted(model.glob("point_cloud/iteration_*/point_cloud.ply"), key=lambda p: int(p.parent.name[10:]))
+    if not plys:
+        raise FileNotFoundError(f"{model}: no point_cloud/iteration_*/point_cloud.ply")
+    return plys[-1]
+
+
+def _relative_paths(obj):
+    """``obj`` with every absolute path string written as ``../shared/data/...``, ``~/...`` or relative to the
+    repository (never this machine's absolute paths)."""
+    if isinstance(obj, dict):
+        return {k: _relative_paths(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_relative_paths(v) for v in obj]
+    if isinstance(obj, str) and obj.startswith("/") and "\n" not in obj:
+        return data_relative(obj)
+    return obj
+
+
 def run_fixture(name: str, args: argparse.Namespace, exe: Path, gpu: peers.GpuSetup) -> list[Row]:
     from splatpress.dataset import load_dataset
 
@@ -225,12 +261,13 @@ def run_fixture(name: str, args: argparse.Namespace, exe: Path, gpu: peers.GpuSe
     model = fixture_dir(name)
     meta = json.loads((model / "fixture.json").read_text())
     source = Path(meta["settings"]["source"]) if Path(meta["settings"]["source"]).is_dir() else args.data / fx.source
-    ply = model / "point_cloud" / ITERATION / "point_cloud.ply"
+    ply = latest_ply(model)
     work = args.work / name
     work.mkdir(parents=True, exist_ok=True)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
-    say(f"== {name}: {ply} ({ply.stat().st_size:,} bytes), test views of {source} at -r {RESOLUTION}")
-    views = load_dataset(source, resolution=RESOLUTION, eval_split=True, load_images=True).test
+    resolution = fixture_resolution(name)
+    say(f"== {name}: {ply} ({ply.stat().st_size:,} bytes), test views of {source} at -r {resolution}")
+    views = load_dataset(source, resolution=resolution, eval_split=True, load_images=True).test
     input_bytes = ply.stat().st_size
     rows: list[Row] = []
 
@@ -283,7 +320,7 @@ def run_fixture(name: str, args: argparse.Namespace, exe: Path, gpu: peers.GpuSe
 
     if "splatpress" not in args.skip:
         try:
-            variants = splatpress_variants(model, source, work, args.reuse, args.pipeline)
+            variants = splatpress_variants(model, source, work, args.reuse, args.pipeline, args.pipeline_extra)
         except Exception as exc:
             rows.append(Row(name, "splatpress", "splatpress", {}, error=f"{type(exc).__name__}: {exc}"))
             say(f"   splatpress: FAILED: {exc}")
@@ -524,8 +561,9 @@ def _parse_preprocessed(items: list[str]) -> dict[str, Path]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", choices=[f.name for f in FIXTURES], action="append", help="only these fixtures")
-    parser.add_argument("--out", type=Path, default=ROOT / "out" / "compare_formats",
-                        help="table.md, results.json and rd_<fixture>.png go here (default out/compare_formats)")
+    parser.add_argument("--out", type=Path,
+                        help="where rd_<fixture>.png go (default: beside results.json, benchmarks/results/"
+                             "compare_formats, or the smoke folder)")
     parser.add_argument("--work", type=Path, default=cache_root().parent / "compare_formats",
                         help="encoded and decoded files (default ~/.cache/splatpress/compare_formats)")
     parser.add_argument("--data", type=Path, default=DATA, help=f"data root (default {DATA})")
@@ -546,8 +584,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pipeline", type=int, nargs="+", choices=range(len(PIPELINE_SETTINGS)),
                         help="run only these of the full-pipeline settings (indices into PIPELINE_SETTINGS)")
     parser.add_argument("-q", "--quiet", action="store_true")
+    parser.add_argument("--smoke", action="store_true",
+                        help="the fox smoke fixture, no SOG, compress with 2 culling iterations (CI)")
     args = parser.parse_args(argv)
     args.preprocessed = _parse_preprocessed(args.preprocessed)
+    args.pipeline_extra = []
+    if args.smoke:
+        args.only = args.only or ["fox"]
+        use_smoke_fixtures(args.only)
+        args.skip = sorted(set(args.skip) | {"sog"})
+        args.pipeline, args.pipeline_extra = [0], ["--iterations", "2", "--final-iterations", "1"]
+        args.work = results_dir(True) / "compare_formats_work"
+        print("--smoke: SOG left out (it needs a WebGPU adapter, fetched as Mesa's lavapipe into ~/.cache, and "
+              "minutes per k-means iteration); compress runs at its defaults with --iterations 2 "
+              "--final-iterations 1 only", flush=True)
+    args.out = args.out or results_dir(args.smoke) / "compare_formats"
     names = [f.name for f in FIXTURES if not args.only or f.name in args.only]
 
     exe = peers.ensure_splat_transform(quiet=args.quiet)
@@ -569,15 +620,21 @@ def main(argv: list[str] | None = None) -> int:
         md.append(f"## {name}\n\n{markdown_table(rows)}")
         rd_plot(rows, args.out / f"rd_{name}.png", f"{name}: test PSNR against file size")
     text = "\n".join(md)
-    (args.out / "table.md").write_text(text)
     results = {"splat_transform": peers.SPLAT_TRANSFORM_VERSION, "sog_device": asdict(gpu) | {"env": None},
-               "command": " ".join([Path(sys.executable).name, *sys.argv]),
+               "skipped": sorted(args.skip), "smoke": args.smoke,
                "fixtures": {n: [asdict(r) for r in rows] for n, rows in all_rows.items()}}
-    (args.out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    path = write_results("compare_formats/results", _relative_paths(results), smoke=args.smoke)
+    meta = json.loads(path.read_text())
+    table = path.with_name("table.md")
+    table.write_text(f"<!-- written by `{meta['command']}` at commit {meta['commit'][:12]} on {meta['date']} -->"
+                     f"\n\n{text}", encoding="utf-8")
     print()
     print(text)
-    print(f"wrote {args.out / 'table.md'}, {args.out / 'results.json'} and rd_<fixture>.png")
-    return 0
+    print(f"wrote {path}, {table} and {args.out}/rd_<fixture>.png")
+    failed = [f"{r.fixture}: {r.label}" for rows in all_rows.values() for r in rows if r.error]
+    if failed:
+        print("failed rows: " + "; ".join(failed), file=sys.stderr)
+    return 1 if failed and args.smoke else 0
 
 
 if __name__ == "__main__":

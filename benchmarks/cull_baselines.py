@@ -21,7 +21,9 @@ this one process so that the ratios are comparable).
 Run: ``python benchmarks/cull_baselines.py [--fixtures snowmiku_plush fox] [--json OUT] [--save-scenes DIR]`` — a
 default culling run at ``-r 2`` takes 20–30 minutes per fixture on 2 cores. The render times here are one pass over
 the test views each; for a careful comparison save the scenes and time them with ``benchmarks/render_culled.py``
-(best of five interleaved rounds).
+(best of five interleaved rounds). ``--smoke`` (CI): the smoke fixture of fox (``make_fixtures.py --smoke``) with its
+first 6 training and 6 test views, 2 culling iterations compared after 1 and 2, results into the smoke folder. Writes
+``benchmarks/results/cull_baselines.json`` (with the table as printed).
 """
 
 from __future__ import annotations
@@ -31,13 +33,15 @@ import json
 import re
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from make_fixtures import DATA, FIXTURES, RESOLUTION, fixture_dir  # noqa: E402
+from make_fixtures import FIXTURES, fixture_dir, fixture_resolution, fixture_source, use_smoke_fixtures  # noqa: E402
+from results_io import relative, write_results  # noqa: E402
 
 from splatpress.colour_fit import compensate_culled  # noqa: E402
 from splatpress.cull import cull  # noqa: E402
@@ -79,13 +83,18 @@ def scene_file_name(name: str, splats: int, method: str) -> str:
 
 
 def run_fixture(name: str, checkpoints: list[int], iterations: int, dmse_max: float,
-                culled_plys: list[Path] | None = None, save_dir: Path | None = None) -> list[dict]:
+                culled_plys: list[Path] | None = None, save_dir: Path | None = None,
+                max_views: int | None = None) -> list[dict]:
+    """All rows of one fixture; ``max_views``: only the first that many training and test views (smoke runs)."""
     model = load_model(fixture_dir(name))
     scene = model.scene
-    ds = load_dataset(DATA / name, resolution=RESOLUTION, eval_split=True, load_images=True)
+    resolution = fixture_resolution(name)
+    ds = load_dataset(fixture_source(name), resolution=resolution, eval_split=True, load_images=True)
+    if max_views is not None:
+        ds = replace(ds, train=ds.train[:max_views], test=ds.test[:max_views])
     views = [(v.camera, v.image) for v in ds.train]
     print(f"\n### {name}: {scene.num_splats:,} splats, {len(views)} training views, {len(ds.test)} test views "
-          f"at -r {RESOLUTION}", flush=True)
+          f"at -r {resolution}", flush=True)
 
     snapshots: dict[int, GaussianScene] = {}
 
@@ -150,7 +159,7 @@ def table(rows: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--fixtures", nargs="+", default=[f.name for f in FIXTURES])
+    parser.add_argument("--fixtures", nargs="+")
     parser.add_argument("--iterations", type=int, default=32)
     parser.add_argument("--dmse-max", type=float, default=DMSE_MAX)
     parser.add_argument("--checkpoints", type=int, nargs="+", default=[4, 8, 16, 24],
@@ -162,7 +171,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--save-scenes", type=Path, metavar="DIR",
                         help="write every compared scene to DIR as FIXTURE_SPLATS_METHOD.ply, for "
                              "benchmarks/render_culled.py's careful render timing")
+    parser.add_argument("--smoke", action="store_true",
+                        help="the fox smoke fixture, 2 iterations compared after 1 and 2 (CI)")
     args = parser.parse_args(argv)
+    if args.smoke:
+        args.fixtures = args.fixtures or ["fox"]
+        args.iterations, args.checkpoints = 2, [1, 2]
+        use_smoke_fixtures(args.fixtures)
+    args.fixtures = args.fixtures or [f.name for f in FIXTURES]
     rows: list[dict] = []
     if args.culled and len(args.fixtures) != 1:
         parser.error("--culled needs exactly one fixture")
@@ -170,10 +186,17 @@ def main(argv: list[str] | None = None) -> int:
         args.save_scenes.mkdir(parents=True, exist_ok=True)
     for name in args.fixtures:
         rows += run_fixture(name, sorted(set(args.checkpoints)), args.iterations, args.dmse_max, args.culled,
-                            args.save_scenes)
+                            args.save_scenes, 6 if args.smoke else None)
     print("\n" + table(rows))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
+    settings = {"fixtures": args.fixtures, "iterations": args.iterations, "checkpoints": sorted(set(args.checkpoints)),
+                "dmse_max": args.dmse_max, "culled": [relative(p) for p in args.culled or []],
+                "resolution": {n: fixture_resolution(n) for n in args.fixtures}}
+    # JSON only: benchmarks/results/cull_baselines.md is a written-up reading of these rows, not overwritten here
+    path = write_results("cull_baselines", {"settings": settings, "rows": rows, "table": table(rows)},
+                         smoke=args.smoke)
+    print(f"wrote {path}")
     return 0
 
 

@@ -5,13 +5,16 @@ noisy neighbour slows them alike; each frame keeps its best time. Prints splats 
 fraction of the original's, the splat-pixel evaluations per frame (the compositor's vectorised pre-pass) and the
 composited splat-pixel pairs (α ≥ 1/255 before the pixel saturates: one exp and one blend each, most of a frame's
 time), counted by the score pass (:func:`splatpress.score.score_camera`'s hits).
-Run: ``python benchmarks/render_culled.py FIXTURE CULLED.ply [CULLED.ply …]``.
+Run: ``python benchmarks/render_culled.py FIXTURE CULLED.ply [CULLED.ply …]``; ``--smoke`` (CI): the smoke fixture
+of snowmiku_plush (``make_fixtures.py --smoke``) against its most opaque half, one round, results into the smoke
+folder. Writes ``benchmarks/results/render_culled.json`` and ``.md``.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -20,25 +23,40 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from make_fixtures import DATA, RESOLUTION, fixture_dir  # noqa: E402
+from make_fixtures import fixture_dir, fixture_resolution, fixture_source, use_smoke_fixtures  # noqa: E402
+from results_io import relative, write_results  # noqa: E402
 
 from splatpress.dataset import load_dataset  # noqa: E402
 from splatpress.model import load_model  # noqa: E402
 from splatpress.render import render  # noqa: E402
-from splatpress.scene import read_ply  # noqa: E402
+from splatpress.scene import read_ply, write_ply  # noqa: E402
 from splatpress.score import score_camera  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("fixture")
-    parser.add_argument("culled", nargs="+", type=Path)
+    parser.add_argument("fixture", nargs="?")
+    parser.add_argument("culled", nargs="*", type=Path)
     parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--smoke", action="store_true",
+                        help="the smoke fixture against its most opaque half, one round (CI)")
     args = parser.parse_args(argv)
-    cams = [v.camera for v in load_dataset(DATA / args.fixture, resolution=RESOLUTION, eval_split=True,
-                                           load_images=False).test]
+    if args.smoke:
+        args.fixture = args.fixture or "snowmiku_plush"
+        use_smoke_fixtures([args.fixture])
+        args.rounds = 1
+    elif not args.fixture or not args.culled:
+        parser.error("give a fixture and at least one culled .ply")
+    cams = [v.camera for v in load_dataset(fixture_source(args.fixture), resolution=fixture_resolution(args.fixture),
+                                           eval_split=True, load_images=False).test]
     scenes = {"original": load_model(fixture_dir(args.fixture)).scene}
-    scenes |= {str(p): read_ply(p) for p in args.culled}
+    if args.smoke and not args.culled:
+        original = scenes["original"]
+        keep = np.sort(np.argsort(-original.opacities, kind="stable")[:original.num_splats // 2])
+        half = Path(tempfile.mkdtemp(prefix="splatpress-smoke-")) / "most_opaque_half.ply"
+        write_ply(original.subset(keep), half)
+        args.culled = [half]
+    scenes |= {relative(p): read_ply(p) for p in args.culled}
     best = {k: np.full(len(cams), np.inf) for k in scenes}
     evals = {k: np.zeros(len(cams)) for k in scenes}
     composited = {k: 0.0 for k in scenes}
@@ -52,12 +70,22 @@ def main(argv: list[str] | None = None) -> int:
                 evals[k][i] = render(s, cam).evaluations
                 best[k][i] = min(best[k][i], time.perf_counter() - start)
     base, n0, e0 = best["original"].mean(), scenes["original"].num_splats, evals["original"].mean()
+    rows = []
     for k, s in scenes.items():
         ms = best[k].mean()
         e = evals[k].mean()
-        print(f"{args.fixture} {k}: {s.num_splats:,} splats ({s.num_splats / n0:.1%}), {1000 * ms:.1f} ms/frame "
-              f"({ms / base:.1%} of the original), {e / 1e6:.1f} M splat-pixel evaluations/frame ({e / e0:.1%}), "
-              f"{composited[k] / 1e6:.2f} M composited ({composited[k] / composited['original']:.1%})")
+        line = (f"{args.fixture} {k}: {s.num_splats:,} splats ({s.num_splats / n0:.1%}), {1000 * ms:.1f} ms/frame "
+                f"({ms / base:.1%} of the original), {e / 1e6:.1f} M splat-pixel evaluations/frame ({e / e0:.1%}), "
+                f"{composited[k] / 1e6:.2f} M composited ({composited[k] / composited['original']:.1%})")
+        print(line)
+        rows.append({"scene": k, "splats": s.num_splats, "splats_fraction": s.num_splats / n0,
+                     "ms_per_frame": 1000 * ms, "time_fraction": ms / base, "evaluations_per_frame": e,
+                     "evaluations_fraction": e / e0, "composited_per_frame": composited[k],
+                     "composited_fraction": composited[k] / composited["original"], "line": line})
+    path = write_results("render_culled", {"fixture": args.fixture, "test_cameras": len(cams),
+                                           "rounds": args.rounds, "scenes": rows},
+                         markdown="\n".join(f"- {r['line']}" for r in rows), smoke=args.smoke)
+    print(f"wrote {path}")
     return 0
 
 

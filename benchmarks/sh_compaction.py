@@ -13,7 +13,10 @@ weighted by the contributions to the training cameras and judged on the held-out
 - degree change: test PSNR of plain truncation against the solver's fit for 3 → 0, 1, 2;
 - solver speed at degree 3 with 100 cameras that all see every splat (the densest case), 1 and 2 threads.
 
-Run: ``nice python benchmarks/sh_compaction.py [--only fox] [--sweep] [--json out.json]``.
+Run: ``nice python benchmarks/sh_compaction.py [--only fox] [--sweep] [--json out.json]``. Writes
+``benchmarks/results/sh_compaction.json``. ``--smoke`` (CI): the fox smoke fixture
+(``make_fixtures.py --smoke``), a two-point sweep, the degree change, the speed with 4 cameras and the memory
+measurement on 2,000 splats; results into the smoke folder.
 """
 
 from __future__ import annotations
@@ -30,7 +33,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from make_fixtures import DATA, FIXTURES, RESOLUTION, fixture_dir  # noqa: E402
+from make_fixtures import FIXTURES, fixture_dir, fixture_resolution, fixture_source, use_smoke_fixtures  # noqa: E402
+from results_io import write_results  # noqa: E402
 
 from splatpress.codec.params import CodecParams  # noqa: E402
 from splatpress.compaction import (  # noqa: E402
@@ -84,8 +88,7 @@ def load_case(name: str, progress: bool) -> Case:
     from splatpress.model import load_model
 
     model = load_model(fixture_dir(name))
-    source = next(DATA / fx.source for fx in FIXTURES if fx.name == name)
-    ds = load_dataset(source, resolution=RESOLUTION, eval_split=True)
+    ds = load_dataset(fixture_source(name), resolution=fixture_resolution(name), eval_split=True)
     start = time.perf_counter()
     obs = observe(model.scene, [v.camera for v in ds.train], progress=progress)
     seconds = time.perf_counter() - start
@@ -209,7 +212,13 @@ def main() -> int:
                         help="also measure peak memory for this many generated splats and 100 cameras (e.g. 1000000)")
     parser.add_argument("--json", help="write every number as JSON")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--smoke", action="store_true", help="the fox smoke fixture, everything small (CI)")
     args = parser.parse_args()
+    speed_cameras = 100
+    if args.smoke:
+        args.only = args.only or "fox"
+        use_smoke_fixtures([args.only])
+        args.sweep, args.lambdas, args.alphas, args.memory_splats, speed_cameras = True, [0.3], [0.8], 2000, 4
 
     results: dict = {"reference_pixels": REFERENCE_PIXELS, "threads": numba.get_num_threads(),
                      "weight_power": args.weight_power, "fixtures": {}}
@@ -265,7 +274,7 @@ def main() -> int:
         from splatpress.model import load_model
 
         scene = load_model(fixture_dir(names[0])).scene
-        speed = measure_speed(scene)
+        speed = measure_speed(scene, speed_cameras)
         results["speed"] = speed
         print(f"\n### Solver speed: degree {speed['degree']}, {speed['cameras']} cameras seeing all "
               f"{speed['splats']:,} splats ({names[0]})\n")
@@ -285,6 +294,8 @@ def main() -> int:
               f"(the scene itself: {mem['scene_bytes'] / gib:.2f} GiB); solver {mem['fit_seconds']:.1f} s")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
+    path = write_results("sh_compaction", results, smoke=args.smoke)
+    print(f"wrote {path}")
     return 0
 
 
