@@ -21,8 +21,8 @@ table). Decode speeds are measured side by side in this process and are noisy on
 Also measured: the alternatives to the default choices (opacity boost, DC differences, YCoCg). Run:
 ``python benchmarks/codec.py [--calibrate] [--speed-splats 200000] [--json out.json]``. Writes
 ``benchmarks/results/codec.json``. ``--smoke`` (CI): the fox smoke fixture (``make_fixtures.py --smoke``), the
-trained scene self-referenced at 64×48, a 2,000-splat example at 64×48, the calibration sweep at two precision
-factors per attribute and the decode speed on 5,000 splats; results into the smoke folder.
+trained scene self-referenced at 64×48, a 2,000-splat example at 64×48 (two views of each), the calibration sweep
+at two precision factors per attribute and the decode speed on 5,000 splats; results into the smoke folder.
 """
 
 from __future__ import annotations
@@ -132,6 +132,10 @@ def load_benches(with_example: bool, smoke: bool = False) -> list[Bench]:
         ds = load_dataset(out / "data", resolution=1, eval_split=True)
         benches.append(Bench("generated example", model.scene, model.cameras, [v.camera for v in ds.test],
                              [v.image for v in ds.test], model.ply_path.stat().st_size))
+    if smoke:  # two views each: the same measurements, seconds instead of minutes
+        for b in benches:
+            b.views = b.views[:2]
+            b.images = None if b.images is None else b.images[:2]
     return benches
 
 
