@@ -39,6 +39,7 @@ import argparse
 import json
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -242,15 +243,18 @@ def latest_ply(model: Path) -> Path:
     return plys[-1]
 
 
+_ABSOLUTE = re.compile(r"(?<![\w.~])/[^\s|,;:)'\"]+")
+
+
 def _relative_paths(obj):
-    """``obj`` with every absolute path string written as ``../shared/data/...``, ``~/...`` or relative to the
-    repository (never this machine's absolute paths)."""
+    """``obj`` with every absolute path in its strings written as ``../shared/data/...``, ``~/...`` or relative to
+    the repository (never this machine's absolute paths), also inside command lines and settings."""
     if isinstance(obj, dict):
         return {k: _relative_paths(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
         return [_relative_paths(v) for v in obj]
-    if isinstance(obj, str) and obj.startswith("/") and "\n" not in obj:
-        return data_relative(obj)
+    if isinstance(obj, str):
+        return _ABSOLUTE.sub(lambda m: data_relative(m.group(0)), obj)
     return obj
 
 
@@ -627,7 +631,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = json.loads(path.read_text())
     table = path.with_name("table.md")
     table.write_text(f"<!-- written by `{meta['command']}` at commit {meta['commit'][:12]} on {meta['date']} -->"
-                     f"\n\n{text}", encoding="utf-8")
+                     f"\n\n{_relative_paths(text)}", encoding="utf-8")
     print()
     print(text)
     print(f"wrote {path}, {table} and {args.out}/rd_<fixture>.png")
