@@ -7,7 +7,9 @@ Two scenes, measured in the same run:
 Thread counts are interleaved frame by frame (1, 2, 1, 2, …) and each frame's best time over the repeats is
 kept, so a noisy neighbour hurts both counts alike. The last column renders the same frames from the reference's
 unpruned tile lists (2 threads): the same images, with every splat in every tile of its rectangle evaluated.
-Run: ``python -m benchmarks.render_speed [--repeats 5]``.
+Run: ``python -m benchmarks.render_speed [--repeats 5]``; ``--smoke`` (CI): the same measurement on 2 small
+frames of each scene (a 5,000-splat generated one), one round; results into the smoke folder.
+Writes ``benchmarks/results/render_speed.json`` and ``.md``.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import numba
 import numpy as np
 from tqdm import tqdm
 
-from benchmarks.results_io import relative, write_results
+from benchmarks.results_io import write_results
 from splatpress.app.example import example_cameras, example_scene
 from splatpress.cameras import orbit_cameras
 from splatpress.io.ply import read_ply
@@ -47,7 +49,7 @@ def _ceiling_loop(out, n, lanes):
             out[k] = s
 
 
-def machine_ceiling(repeats: int) -> float:
+def machine_ceiling(repeats: int, n: int = 400_000) -> float:
     """The 1- to 2-thread speedup of a trivially parallel compute loop (scheduled as the renderer's kernels are):
     what this machine allows at best."""
     out = np.zeros(64)
@@ -57,7 +59,7 @@ def machine_ceiling(repeats: int) -> float:
         for threads in (1, 2):
             numba.set_num_threads(threads)
             start = time.perf_counter()
-            _ceiling_loop(out, 400_000, threads)
+            _ceiling_loop(out, n, threads)
             best[threads] = min(best[threads], time.perf_counter() - start)
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     return best[1] / best[2]
@@ -116,39 +118,45 @@ def measure(scene: GaussianScene, cameras, repeats: int, label: str) -> dict:
 
 
 def markdown(results: dict) -> str:
-    """The results table (the README quotes it verbatim; ``tests/test_docs.py`` regenerates it from the JSON)."""
-    lines = [
-        "| scene | splats | ms/frame, 1 thread | ms/frame, 2 threads | speedup | M evals/s per core, 2 threads "
-        "| unpruned tile lists: ms/frame, 2 threads |",
-        "|---|---:|---:|---:|---:|---:|---:|",
-    ]
+    """The results table (the README quotes it; ``tests/test_docs.py`` regenerates it from the JSON)."""
+    table = ["| scene | splats | ms/frame, 1 thread | ms/frame, 2 threads | speedup | M evals/s per core, 2 threads "
+             "| unpruned tile lists: ms/frame, 2 threads |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
     for r in results["scenes"]:
-        lines.append(f"| {r['scene']} | {r['splats']:,} | {r['ms_1t']:.1f} | {r['ms_2t']:.1f} | {r['speedup']:.2f}× | "
+        table.append(f"| {r['scene']} | {r['splats']:,} | {r['ms_1t']:.1f} | {r['ms_2t']:.1f} | {r['speedup']:.2f}× | "
                      f"{r['meval_per_s_2t'] / 2:.0f} | {r['ms_full_lists_2t']:.1f} |")
-    lines.append("")
-    lines.append(f"Machine ceiling: a trivially parallel loop ran {results['ceiling']:.2f}× as fast on 2 threads "
-                 f"as on 1 (best of {results['repeats']} interleaved rounds).")
-    return "\n".join(lines)
+    table += ["", f"Machine ceiling: a trivially parallel loop ran {results['machine_ceiling_speedup']:.2f}× as fast "
+              f"on 2 threads as on 1 (best of {results['repeats']} interleaved rounds)."]
+    return "\n".join(table)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=5)
-    args = parser.parse_args()
+    parser.add_argument("--smoke", action="store_true", help="tiny frames, one round (CI)")
+    args = parser.parse_args(argv)
+    repeats = 1 if args.smoke else args.repeats
+    (tw, th), (gw, gh), views, splats = ((80, 60), (64, 36), 2, 5000) if args.smoke else \
+        ((800, 600), (1280, 720), 8, 500_000)
     rows = []
     if TRAINED.is_file():
         trained = read_ply(TRAINED)
-        rows.append(measure(trained, orbit_for(trained, 8, 800, 600), args.repeats, "trained 800x600"))
+        rows.append(measure(trained, orbit_for(trained, views, tw, th), repeats, f"trained {tw}x{th}"))
     else:
         print(f"skipping the trained scene: {TRAINED} not found")
-    big = example_scene(500_000, seed=0)
-    cams = [c.resized(1280, 720) for c in example_cameras(8, 320, 180)]
-    rows.append(measure(big, cams, args.repeats, "generated 1280x720"))
-    ceiling = machine_ceiling(args.repeats)
-    results = {"repeats": args.repeats, "ceiling": ceiling, "scenes": rows}
+    big = example_scene(splats, seed=0)
+    cams = [c.resized(gw, gh) for c in example_cameras(views, 320, 180)]
+    rows.append(measure(big, cams, repeats, f"generated {gw}x{gh}"))
+    ceiling = machine_ceiling(repeats, 20_000 if args.smoke else 400_000)
     print()
+    print(f"machine ceiling: a trivially parallel loop runs {ceiling:.2f}x faster on 2 threads than on 1")
+    results = {"trained_scene": "../" + TRAINED.relative_to(ROOT.parent).as_posix(), "repeats": repeats,
+               "machine_ceiling_speedup": ceiling, "scenes": rows}
     print(markdown(results))
-    print(f"wrote {relative(write_results('render_speed', results, markdown(results)))}")
+    path = write_results("render_speed", results, markdown=markdown(results), smoke=args.smoke)
+    print(f"wrote {path}")
+    return 0
+
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

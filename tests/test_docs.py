@@ -14,7 +14,6 @@ from __future__ import annotations
 import importlib.util
 import json
 import re
-import sys
 from pathlib import Path
 
 import pytest
@@ -61,16 +60,9 @@ def marked_tables(page: Path) -> list[tuple[int, str, list[str]]]:
 def script_markdown(results_file: Path) -> str:
     """The table text that the script which wrote ``results_file`` makes from the file's ``results``."""
     data = json.loads(results_file.read_text(encoding="utf-8"))
-    script = ROOT / data["command"].split()[1]
-    assert script.is_file(), f"{results_file.name}: its command names {script.name}, which is not in benchmarks/"
-    saved = list(sys.path)
-    sys.path.insert(0, str(script.parent))  # as when the script runs: its folder first (for results_io)
-    try:
-        spec = importlib.util.spec_from_file_location(f"_bench_{script.stem}", script)
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-    finally:
-        sys.path[:] = saved
+    words = data["command"].split()
+    assert words[:2] == ["python", "-m"] and words[2].startswith("benchmarks."), data["command"]
+    module = importlib.import_module(words[2])
     return module.markdown(data["results"])
 
 
@@ -104,7 +96,7 @@ def test_results_file_says_how_it_was_made(path):
     data = json.loads(path.read_text(encoding="utf-8"))
     for key in ("command", "commit", "date", "results"):
         assert key in data, f"{path.relative_to(ROOT)} has no {key!r}: write it with results_io.write_results"
-    assert data["command"].startswith("python benchmarks/"), data["command"]
+    assert data["command"].startswith("python -m benchmarks."), data["command"]
     assert re.fullmatch(r"[0-9a-f]{40}", data["commit"]), data["commit"]
 
 
@@ -112,7 +104,7 @@ def test_results_file_says_how_it_was_made(path):
                          ids=lambda p: str(p.relative_to(RESULTS)))
 def test_results_table_names_its_run(path):
     first = path.read_text(encoding="utf-8").splitlines()[0]
-    assert re.fullmatch(r"<!-- written by `python benchmarks/\S+.*` at commit [0-9a-f]{12} on \S+ -->", first), \
+    assert re.fullmatch(r"<!-- written by `python -m benchmarks\.\S+.*` at commit [0-9a-f]{12} on \S+ -->", first), \
         f"{path.relative_to(ROOT)} does not start with the line results_io.write_results gives it"
 
 
