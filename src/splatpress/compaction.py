@@ -66,27 +66,10 @@ from tqdm import tqdm
 from splatpress.cameras import Camera
 from splatpress.codec.params import CodecParams
 from splatpress.render.binning import bin_tiles
-from splatpress.render.composite import (
-    _ALPHA_MAX,
-    _ALPHA_MIN,
-    _ONE,
-    _T_STOP,
-    _ZERO,
-    P_CA,
-    P_CB,
-    P_CC,
-    P_GATE,
-    P_MX,
-    P_MY,
-    P_OP,
-    balanced_tile_order,
-    gaussian_power,
-    row_masks,
-    tile_table,
-)
+from splatpress.render.composite import balanced_tile_order, row_masks, splat_geometry, tile_table
+from splatpress.render.pixel import blend_weight, composited, gaussian_power, splat_alpha, stops, transmit
 from splatpress.render.project import TILE, project
 from splatpress.render.schedule import claim
-from splatpress.render.simd import exp32_call
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0, C1, C2, C3, rgb_to_ycocg
 
@@ -115,7 +98,9 @@ _CHUNK = 256
 
 @numba.njit(cache=True)
 def _contribution_tile(tile, offsets, ranks, pack, width, height, tiles_x, contrib) -> None:
-    """Composite one tile as the renderer does and write each intersection's Σ_x T·α to ``contrib``."""
+    """Composite one tile as the renderer does (:mod:`splatpress.render.pixel`'s step) and write each
+    intersection's Σ_x T·α to ``contrib``. The pixels of a row's mask are walked one at a time (the renderer's
+    16-lane rows are not used here); the decisions are the same either way."""
     x0 = (tile % tiles_x) * TILE
     y0 = (tile // tiles_x) * TILE
     tw = min(TILE, width - x0)
@@ -130,9 +115,7 @@ def _contribution_tile(tile, offsets, ranks, pack, width, height, tiles_x, contr
         if n_active == 0:
             break
         k = ranks[j]
-        mx, my = pack[k, P_MX], pack[k, P_MY]
-        ca, cb, cc = pack[k, P_CA], pack[k, P_CB], pack[k, P_CC]
-        op, gate = pack[k, P_OP], pack[k, P_GATE]
+        mx, my, ca, cb, cc, op, gate = splat_geometry(pack, k)
         if row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
             continue
         acc = 0.0
@@ -147,18 +130,18 @@ def _contribution_tile(tile, offsets, ranks, pack, width, height, tiles_x, contr
                 if not active[ly, lx]:
                     continue
                 pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
-                if pw > _ZERO or pw < gate:
+                if pw < gate:
                     continue
-                alpha = min(_ALPHA_MAX, op * exp32_call(pw))
-                if alpha < _ALPHA_MIN:
+                alpha = splat_alpha(op, pw)
+                if not composited(pw, alpha):
                     continue
                 t = trans[ly, lx]
-                test_t = t * (_ONE - alpha)
-                if test_t < _T_STOP:
+                test_t = transmit(t, alpha)
+                if stops(test_t):
                     active[ly, lx] = False
                     n_active -= 1
                     continue
-                acc += float(alpha * t)
+                acc += float(blend_weight(alpha, t))
                 trans[ly, lx] = test_t
         contrib[j] = acc
 

@@ -57,32 +57,31 @@ from tqdm import tqdm
 from splatpress.cameras import Camera
 from splatpress.render.binning import bin_tiles
 from splatpress.render.composite import (
-    _ALPHA_MAX,
-    _ALPHA_MIN,
-    _ONE,
-    _T_STOP,
-    _ZERO,
     P_B,
-    P_CA,
-    P_CB,
-    P_CC,
     P_G,
-    P_GATE,
-    P_MX,
-    P_MY,
-    P_OP,
     P_R,
     balanced_tile_order,
-    gaussian_power,
     row_masks,
+    splat_geometry,
     tile_table,
+)
+from splatpress.render.pixel import (
+    blend_weight,
+    composited,
+    gaussian_power,
+    lifted_stop,
+    splat_alpha,
+    splat_alpha_lanes,
+    stops,
+    transmit,
 )
 from splatpress.render.project import TILE, project
 from splatpress.render.schedule import claim
-from splatpress.render.simd import exp32, exp32_call, lowest_bit, popcount
+from splatpress.render.simd import lowest_bit, popcount
 from splatpress.scene import GaussianScene
 
 F32 = np.float32
+_ZERO = F32(0.0)
 TILE_PIXELS = TILE * TILE
 #: Rows with at least this many pixels to visit take the score pass's 16-lane loops (swept on the trained scene and
 #: snowmiku_plush: 6 in both passes beat 4, 9 and 12 in either).
@@ -176,9 +175,10 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
     row_mask = np.uint32((1 << tw) - 1)  # the pixels inside the image
     one = np.uint32(1)
 
-    # pass 1: composite as the renderer does, logging each composited splat's α and weight; for the exact
-    # treatment, go on past the stop recording the tail, and composite the stop splat's removal (its "shadow")
-    # from T_K until its own stop, both relative to the stop
+    # pass 1: composite as the renderer does (the per-pixel step of :mod:`splatpress.render.pixel`), logging each
+    # composited splat's α and weight; for the exact treatment, go on past the stop recording the tail, and
+    # composite the stop splat's removal (its "shadow") from T_K until its own stop, both relative to the stop.
+    # Its 16-lane row is not the renderer's ``_dense_row``: it also logs α and T·α and keeps the largest α.
     comp = np.zeros(TILE, np.uint32)  # per row, the pixels before their stop
     tail = np.zeros(TILE, np.uint32)  # past the stop, until T falls below the pixel's tail bound
     shad = np.zeros(TILE, np.uint32)  # the stop splat's removal still compositing
@@ -207,9 +207,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
         if n_live == 0:
             break
         k = ranks[j]
-        mx, my = pack[k, P_MX], pack[k, P_MY]
-        ca, cb, cc = pack[k, P_CA], pack[k, P_CB], pack[k, P_CC]
-        op, gate = pack[k, P_OP], pack[k, P_GATE]
+        mx, my, ca, cb, cc, op, gate = splat_geometry(pack, k)
         if row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
             continue
         cr, cg, cbl = pack[k, P_R], pack[k, P_G], pack[k, P_B]
@@ -220,7 +218,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 continue
             py = F32(y0 + ly)
             mc = m & comp[ly]
-            stops = np.uint32(0)
+            stopped = np.uint32(0)
             hit = np.uint32(0)
             if n_l + 2 * TILE > l_cap:
                 return 0.0, 1
@@ -231,12 +229,13 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 for lx in range(TILE):
                     pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
                     on = ((mc >> np.uint32(lx)) & one) != 0
-                    alpha = min(_ALPHA_MAX, op * exp32(pw))
-                    ok = on & (pw <= _ZERO) & (alpha >= _ALPHA_MIN)
+                    alpha = splat_alpha_lanes(op, pw)
+                    ok = on & composited(pw, alpha)
                     t = s1[ly, _T + lx]
-                    test_t = t * (_ONE - alpha)
-                    update = ok & (test_t >= _T_STOP)
-                    w = alpha * t
+                    test_t = transmit(t, alpha)
+                    stop = stops(test_t)
+                    update = ok & (not stop)
+                    w = blend_weight(alpha, t)
                     s1[ly, _CR + lx] = s1[ly, _CR + lx] + cr * w if update else s1[ly, _CR + lx]
                     s1[ly, _CG + lx] = s1[ly, _CG + lx] + cg * w if update else s1[ly, _CG + lx]
                     s1[ly, _CB + lx] = s1[ly, _CB + lx] + cbl * w if update else s1[ly, _CB + lx]
@@ -244,7 +243,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     s1[ly, _AMAX + lx] = max(s1[ly, _AMAX + lx], alpha) if update else s1[ly, _AMAX + lx]
                     log[at + lx] = alpha if update else _ZERO
                     log[at + TILE + lx] = w if update else _ZERO
-                    stops |= np.uint32(ok & (test_t < _T_STOP)) << np.uint32(lx)
+                    stopped |= np.uint32(ok & stop) << np.uint32(lx)
                     hit |= np.uint32(update) << np.uint32(lx)
                 if hit != 0:
                     n_put = 2 * TILE
@@ -254,15 +253,15 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     lx = lowest_bit(bits)
                     bits &= bits - one
                     pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
-                    alpha = min(_ALPHA_MAX, op * exp32_call(pw))
-                    if not ((pw <= _ZERO) & (alpha >= _ALPHA_MIN)):
+                    alpha = splat_alpha(op, pw)
+                    if not composited(pw, alpha):
                         continue
                     t = s1[ly, _T + lx]
-                    test_t = t * (_ONE - alpha)
-                    if test_t < _T_STOP:
-                        stops |= one << np.uint32(lx)
+                    test_t = transmit(t, alpha)
+                    if stops(test_t):
+                        stopped |= one << np.uint32(lx)
                         continue
-                    w = alpha * t
+                    w = blend_weight(alpha, t)
                     s1[ly, _CR + lx] = s1[ly, _CR + lx] + cr * w
                     s1[ly, _CG + lx] = s1[ly, _CG + lx] + cg * w
                     s1[ly, _CB + lx] = s1[ly, _CB + lx] + cbl * w
@@ -278,15 +277,15 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 vis[n_vis, 2] = n_l
                 n_vis += 1
                 n_l += n_put
-            rest = stops | (m & (tail[ly] | shad[ly]))
+            rest = stopped | (m & (tail[ly] | shad[ly]))
             while rest != 0:
                 lx = lowest_bit(rest)
                 rest &= rest - one
                 bit = one << np.uint32(lx)
                 pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
-                alpha = min(_ALPHA_MAX, op * exp32_call(pw))
-                ok = (pw <= _ZERO) & (alpha >= _ALPHA_MIN)
-                if stops & bit:
+                alpha = splat_alpha(op, pw)
+                ok = composited(pw, alpha)
+                if stopped & bit:
                     stop_pos[ly, lx] = j
                     final[ly, lx, 0] = s1[ly, _CR + lx]
                     final[ly, lx, 1] = s1[ly, _CG + lx]
@@ -298,26 +297,27 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     shad[ly] |= bit
                     shadow_t[ly, lx] = s1[ly, _T + lx]
                     tail_t[ly, lx] = s1[ly, _T + lx]
-                    bound[ly, lx] = _T_STOP * (_ONE - s1[ly, _AMAX + lx])
+                    bound[ly, lx] = lifted_stop(s1[ly, _AMAX + lx])
                     tail[ly] |= bit
                     composite = True
                 else:
                     on_s = ok & ((shad[ly] & bit) != 0)
                     st = shadow_t[ly, lx]
-                    st_next = st * (_ONE - alpha)
-                    shadow_on = on_s & (st_next >= _T_STOP)
-                    sw = float(alpha * st)
+                    st_next = transmit(st, alpha)
+                    shadow_stop = stops(st_next)
+                    shadow_on = on_s & (not shadow_stop)
+                    sw = float(blend_weight(alpha, st))
                     shadow[ly, lx, 0] = shadow[ly, lx, 0] + float(cr) * sw if shadow_on else shadow[ly, lx, 0]
                     shadow[ly, lx, 1] = shadow[ly, lx, 1] + float(cg) * sw if shadow_on else shadow[ly, lx, 1]
                     shadow[ly, lx, 2] = shadow[ly, lx, 2] + float(cbl) * sw if shadow_on else shadow[ly, lx, 2]
                     shadow_t[ly, lx] = st_next if shadow_on else st
-                    shad[ly] &= ~(np.uint32(on_s & (st_next < _T_STOP)) << np.uint32(lx))
+                    shad[ly] &= ~(np.uint32(on_s & shadow_stop) << np.uint32(lx))
                     composite = ok & ((tail[ly] & bit) != 0)
                 if not composite:
                     continue
                 t = tail_t[ly, lx]
-                test_t = t * (_ONE - alpha)
-                w = float(alpha * t)
+                test_t = transmit(t, alpha)
+                w = float(blend_weight(alpha, t))
                 tail_u[ly, lx, 0] += float(cr) * w
                 tail_u[ly, lx, 1] += float(cg) * w
                 tail_u[ly, lx, 2] += float(cbl) * w
@@ -416,14 +416,14 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                 reach = np.uint32(0)
                 for lx in range(TILE if (hit & tailed[ly]) != 0 else 0):
                     ok = ((hit >> np.uint32(lx)) & one) != 0
-                    moves = float(_T_STOP * (_ONE - log[a0 + lx])) <= s2[ly, _FT + lx]
+                    moves = float(lifted_stop(log[a0 + lx])) <= s2[ly, _FT + lx]
                     reach |= np.uint32(ok & moves) << np.uint32(lx)
                 bits = reach
                 while bits != 0:
                     lx = lowest_bit(bits)
                     bits &= bits - one
                     p = ly * TILE + lx
-                    threshold = float(_T_STOP * (_ONE - log[a0 + lx]))
+                    threshold = float(lifted_stop(log[a0 + lx]))
                     e = _tail_entry(tails, tail_start[p], tail_start[p + 1], threshold, s2[ly, _FT1 + lx],
                                     s2[ly, _FT2 + lx], s2[ly, _FT3 + lx])
                     s2[ly, _MR + lx] = tails[e, 1]
@@ -457,7 +457,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     w_j = np.float64(log[a + 1])
                     a += 2
                     m_r, m_g, m_b = 0.0, 0.0, 0.0
-                    threshold = float(_T_STOP * (_ONE - F32(a_j)))
+                    threshold = float(lifted_stop(F32(a_j)))
                     if threshold <= s2[ly, _FT + lx]:
                         p = ly * TILE + lx
                         e = _tail_entry(tails, tail_start[p], tail_start[p + 1], threshold, s2[ly, _FT1 + lx],

@@ -40,7 +40,29 @@ from numba import prange
 
 from splatpress.cameras import Camera
 from splatpress.render.binning import TileBins, balanced_tile_order, bin_tiles
-from splatpress.render.project import COV2D_DILATION, TILE, Projection, project
+from splatpress.render.pixel import (
+    alpha_clamped,
+    blend_weight,
+    clamp_alpha,
+    composited,
+    power_at,
+    splat_alpha,
+    stops,
+    transmit,
+)
+from splatpress.render.project import (
+    TILE,
+    Projection,
+    covariance_3d,
+    ewa_jacobian,
+    jacobian_limits,
+    opacity_of,
+    project,
+    rotation_scale,
+    screen_covariance,
+    sh_value,
+    view_point,
+)
 from splatpress.render.schedule import claim
 from splatpress.render.simd import exp32_call
 from splatpress.scene import GaussianScene
@@ -50,9 +72,6 @@ F32 = np.float32
 _HALF = F32(0.5)
 _ONE = F32(1.0)
 _ZERO = F32(0.0)
-_ALPHA_MAX = F32(0.99)
-_ALPHA_MIN = F32(1.0 / 255.0)
-_T_STOP = F32(1e-4)
 TILE_PIXELS = TILE * TILE
 
 #: Columns of the per-intersection and per-splat screen-space gradient: ∂L/∂μ'x, ∂L/∂μ'y, ∂L/∂(conic a, b, c),
@@ -168,6 +187,19 @@ RECORD_COLUMNS = 10
 _SPLAT_BLOCK = 1024  # splats per claimed block of the per-splat kernels
 
 
+@numba.njit(cache=True, inline="always")
+def record_geometry(rec, j):
+    """Intersection ``j``'s splat, as the compositing loops read it: 2D mean (x, y), conic (a, b, c), opacity and
+    α gate; its colour is :func:`record_colour`."""
+    return rec[j, 0], rec[j, 1], rec[j, 2], rec[j, 3], rec[j, 4], rec[j, 5], rec[j, 9]
+
+
+@numba.njit(cache=True, inline="always")
+def record_colour(rec, j):
+    """Intersection ``j``'s splat colour (r, g, b)."""
+    return rec[j, 6], rec[j, 7], rec[j, 8]
+
+
 @numba.njit(parallel=True, cache=True)
 def _gather_kernel(offsets, ids, means2d, conics, opacities, gates, colors, out, lanes):
     """out[j] = the splat record of intersection j: the compositing loops then read memory in order instead
@@ -195,9 +227,10 @@ def _gather_kernel(offsets, ids, means2d, conics, opacities, gates, colors, out,
 @numba.njit(parallel=True, cache=True)
 def _forward_kernel(tile_order, offsets, rec, width, height, tiles_x, background, out_rgb, out_t, out_last,
                     lanes):
-    """The compositor of :mod:`splatpress.render.composite` (same float32 operations in the same order, same
-    decisions), plus T_N and the index of the last contributor of every pixel. Only the pixels inside a
-    splat's α ≥ 1/255 ellipse (:func:`ellipse_spans`) are visited."""
+    """The compositor of :mod:`splatpress.render.composite` (the per-pixel step of :mod:`splatpress.render.pixel`,
+    so the same float32 operations and decisions), plus T_N and the index of the last contributor of every
+    pixel. Its own loop, not :func:`~splatpress.render.composite.composite_tile`, because it records those two and
+    visits only the pixels inside a splat's α ≥ 1/255 ellipse (:func:`ellipse_spans`), as the backward does."""
     next_item = np.zeros(1, np.int64)
     for _lane in prange(lanes):
         while True:
@@ -224,19 +257,11 @@ def _forward_kernel(tile_order, offsets, rec, width, height, tiles_x, background
             for j in range(start, offsets[tile + 1]):
                 if n_active == 0:
                     break
-                mx = rec[j, 0]
-                my = rec[j, 1]
-                ca = rec[j, 2]
-                cb = rec[j, 3]
-                cc = rec[j, 4]
-                op = rec[j, 5]
-                gate = rec[j, 9]
+                mx, my, ca, cb, cc, op, gate = record_geometry(rec, j)
                 row_lo, row_hi = ellipse_spans(mx, my, ca, cb, cc, gate, x0, y0, width, height, xlo, xhi)
                 if row_lo >= row_hi:
                     continue
-                cr = rec[j, 6]
-                cg = rec[j, 7]
-                cbl = rec[j, 8]
+                cr, cg, cbl = record_colour(rec, j)
                 local = np.int32(j - start)
                 for ly in range(row_lo, row_hi):
                     if xlo[ly] > xhi[ly]:
@@ -245,20 +270,19 @@ def _forward_kernel(tile_order, offsets, rec, width, height, tiles_x, background
                     for p in range(ly * TILE + xlo[ly], ly * TILE + xhi[ly] + 1):
                         if not active[p]:
                             continue
-                        dx = mx - pxs[p]
-                        pw = -_HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
-                        if pw < gate or pw > _ZERO:
+                        pw = power_at(ca, cb, cc, mx - pxs[p], dy)
+                        if pw < gate:
                             continue
-                        alpha = min(_ALPHA_MAX, op * exp32_call(pw))
-                        if alpha < _ALPHA_MIN:
+                        alpha = splat_alpha(op, pw)
+                        if not composited(pw, alpha):
                             continue
                         t = trans[p]
-                        test_t = t * (_ONE - alpha)
-                        if test_t < _T_STOP:
+                        test_t = transmit(t, alpha)
+                        if stops(test_t):
                             active[p] = False
                             n_active -= 1
                             continue
-                        w = alpha * t
+                        w = blend_weight(alpha, t)
                         acc[p, 0] += cr * w
                         acc[p, 1] += cg * w
                         acc[p, 2] += cbl * w
@@ -373,19 +397,11 @@ def _backward_tiles_kernel(tile_order, offsets, rec, width, height, tiles_x, rgb
             start = offsets[tile]
             for jj in range(jmax + 1):
                 j = start + jj
-                mx = rec[j, 0]
-                my = rec[j, 1]
-                ca = rec[j, 2]
-                cb = rec[j, 3]
-                cc = rec[j, 4]
-                op = rec[j, 5]
-                gate = rec[j, 9]
+                mx, my, ca, cb, cc, op, gate = record_geometry(rec, j)
                 row_lo, row_hi = ellipse_spans(mx, my, ca, cb, cc, gate, x0, y0, width, height, xlo, xhi)
                 if row_lo >= row_hi:
                     continue
-                cr = rec[j, 6]
-                cg = rec[j, 7]
-                cbl = rec[j, 8]
+                cr, cg, cbl = record_colour(rec, j)
                 g_mx = _ZERO
                 g_my = _ZERO
                 g_ca = _ZERO
@@ -400,31 +416,32 @@ def _backward_tiles_kernel(tile_order, offsets, rec, width, height, tiles_x, rgb
                         continue
                     dy = my - pys[ly * TILE]
                     for p in range(ly * TILE + xlo[ly], ly * TILE + xhi[ly] + 1):
-                        if jj > last[p]:
+                        if jj > last[p]:  # the forward's stop, as its last contributor: no stop test here
                             continue
                         dx = mx - pxs[p]
-                        pw = -_HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
-                        if pw < gate or pw > _ZERO:
+                        pw = power_at(ca, cb, cc, dx, dy)
+                        if pw < gate:
                             continue
+                        # α's factors G and o·G are kept for the derivatives, so not splat_alpha(op, pw)
                         gauss = exp32_call(pw)
                         raw = op * gauss
-                        alpha = min(_ALPHA_MAX, raw)
-                        if alpha < _ALPHA_MIN:
+                        alpha = clamp_alpha(raw)
+                        if not composited(pw, alpha):
                             continue
                         t = trans[p]
-                        w = alpha * t
+                        w = blend_weight(alpha, t)
                         d0 = g0s[p]
                         d1 = g1s[p]
                         d2 = g2s[p]
                         dc = d0 * cr + d1 * cg + d2 * cbl
                         acc = g_acc[p] + w * dc
                         g_acc[p] = acc
-                        trans[p] = t * (_ONE - alpha)
+                        trans[p] = transmit(t, alpha)
                         # ∂C/∂c_k = T_k α_k
                         g_r += w * d0
                         g_g += w * d1
                         g_b += w * d2
-                        if raw >= _ALPHA_MAX:
+                        if alpha_clamped(raw):
                             continue  # α clamped at 0.99: no gradient to o or to the Gaussian
                         dl_da = t * dc - (g_final[p] - acc) / (_ONE - alpha)
                         g_op += gauss * dl_da
@@ -537,16 +554,12 @@ def _project_backward_kernel(
 ):
     """Chain ∂L/∂(μ', conic, opacity, colour) of every drawn splat back to its raw parameters, in float64.
 
-    Recomputes the forward quantities of :func:`splatpress.render.project._project_kernel` (same formulas).
+    Recomputes the forward quantities with the projection's own steps (:func:`~splatpress.render.project.
+    rotation_scale` to :func:`~splatpress.render.project.screen_covariance`), so they are the drawn ones.
     """
     n = means.shape[0]
     m = sh.shape[1]
-    tan_fovx = 0.5 * width / fx
-    tan_fovy = 0.5 * height / fy
-    lim_x_pos = (width - cx) / fx + 0.3 * tan_fovx
-    lim_x_neg = cx / fx + 0.3 * tan_fovx
-    lim_y_pos = (height - cy) / fy + 0.3 * tan_fovy
-    lim_y_neg = cy / fy + 0.3 * tan_fovy
+    lim_x_pos, lim_x_neg, lim_y_pos, lim_y_neg = jacobian_limits(fx, fy, cx, cy, width, height)
     n_blocks = (n + _SPLAT_BLOCK - 1) // _SPLAT_BLOCK
     next_item = np.zeros(1, np.int64)
     for _lane in prange(lanes):
@@ -564,11 +577,9 @@ def _project_backward_kernel(
                 g_cc = screen[i, 4]
                 g_o = screen[i, 5]
                 mx, my, mz = float(means[i, 0]), float(means[i, 1]), float(means[i, 2])
-                px = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz + t[0]
-                py = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz + t[1]
-                pz = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz + t[2]
+                px, py, pz = view_point(R, t, mx, my, mz)
                 # --- opacity = sigmoid(o)
-                op = 1.0 / (1.0 + math.exp(-float(opacity_logits[i])))
+                op = opacity_of(opacity_logits[i])
                 g_opacity[i] = g_o * op * (1.0 - op)
                 # --- colour: SH(d)·L + 0.5 clamped at 0
                 dx, dy, dz = mx - campos[0], my - campos[1], mz - campos[2]
@@ -576,26 +587,11 @@ def _project_backward_kernel(
                 ux, uy, uz = dx, dy, dz
                 if dn > 0.0:
                     ux, uy, uz = dx / dn, dy / dn, dz / dn
-                xx, yy, zz = ux * ux, uy * uy, uz * uz
-                xy, yz, xz = ux * uy, uy * uz, ux * uz
                 g_rgb0 = 0.0
                 g_rgb1 = 0.0
                 g_rgb2 = 0.0
                 for c in range(3):
-                    v = C0 * sh[i, 0, c]
-                    if m > 1:
-                        v += -C1 * uy * sh[i, 1, c] + C1 * uz * sh[i, 2, c] - C1 * ux * sh[i, 3, c]
-                    if m > 4:
-                        v += (C2[0] * xy * sh[i, 4, c] + C2[1] * yz * sh[i, 5, c]
-                              + C2[2] * (2.0 * zz - xx - yy) * sh[i, 6, c] + C2[3] * xz * sh[i, 7, c]
-                              + C2[4] * (xx - yy) * sh[i, 8, c])
-                    if m > 9:
-                        v += (C3[0] * uy * (3.0 * xx - yy) * sh[i, 9, c] + C3[1] * xy * uz * sh[i, 10, c]
-                              + C3[2] * uy * (4.0 * zz - xx - yy) * sh[i, 11, c]
-                              + C3[3] * uz * (2.0 * zz - 3.0 * xx - 3.0 * yy) * sh[i, 12, c]
-                              + C3[4] * ux * (4.0 * zz - xx - yy) * sh[i, 13, c]
-                              + C3[5] * uz * (xx - yy) * sh[i, 14, c] + C3[6] * ux * (xx - 3.0 * yy) * sh[i, 15, c])
-                    if v + 0.5 > 0.0:  # the clamp at 0 passes no gradient
+                    if sh_value(sh, i, m, c, ux, uy, uz) + 0.5 > 0.0:  # the clamp at 0 passes no gradient
                         if c == 0:
                             g_rgb0 = screen[i, 6]
                         elif c == 1:
@@ -615,56 +611,18 @@ def _project_backward_kernel(
                 g_px = g_u * fx / pz
                 g_py = g_v * fy / pz
                 g_pz = -(g_u * fx * px + g_v * fy * py) / (pz * pz)
-                # --- 3D covariance Σ = M Mᵀ, M = R S (Eq. 4.1)
-                qw, qx, qy, qz = float(quats[i, 0]), float(quats[i, 1]), float(quats[i, 2]), float(quats[i, 3])
-                qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-                qw, qx, qy, qz = qw / qn, qx / qn, qy / qn, qz / qn
-                r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-                r01 = 2.0 * (qx * qy - qw * qz)
-                r02 = 2.0 * (qx * qz + qw * qy)
-                r10 = 2.0 * (qx * qy + qw * qz)
-                r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-                r12 = 2.0 * (qy * qz - qw * qx)
-                r20 = 2.0 * (qx * qz - qw * qy)
-                r21 = 2.0 * (qy * qz + qw * qx)
-                r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-                s0 = math.exp(float(log_scales[i, 0]))
-                s1 = math.exp(float(log_scales[i, 1]))
-                s2 = math.exp(float(log_scales[i, 2]))
-                m00, m01, m02 = r00 * s0, r01 * s1, r02 * s2
-                m10, m11, m12 = r10 * s0, r11 * s1, r12 * s2
-                m20, m21, m22 = r20 * s0, r21 * s1, r22 * s2
-                c00 = m00 * m00 + m01 * m01 + m02 * m02
-                c01 = m00 * m10 + m01 * m11 + m02 * m12
-                c02 = m00 * m20 + m01 * m21 + m02 * m22
-                c11 = m10 * m10 + m11 * m11 + m12 * m12
-                c12 = m10 * m20 + m11 * m21 + m12 * m22
-                c22 = m20 * m20 + m21 * m21 + m22 * m22
-                # --- EWA (Eq. 3.2), J at the clamped point
+                # --- the forward's Σ = M Mᵀ, M = R S (Eq. 4.1) and EWA (Eq. 3.2), J at the clamped point
+                (qw, qx, qy, qz, qn, r00, r01, r02, r10, r11, r12, r20, r21, r22,
+                 s0, s1, s2) = rotation_scale(quats, log_scales, i)
+                (m00, m01, m02, m10, m11, m12, m20, m21, m22,
+                 c00, c01, c02, c11, c12, c22) = covariance_3d(r00, r01, r02, r10, r11, r12, r20, r21, r22, s0, s1, s2)
+                txz, tyz, j00, j02, j11, j12 = ewa_jacobian(px, py, pz, fx, fy, lim_x_pos, lim_x_neg, lim_y_pos,
+                                                            lim_y_neg)
+                (t00, t01, t02, t10, t11, t12, u0, u1, u2, v0, v1, v2,
+                 a, b, c) = screen_covariance(R, j00, j02, j11, j12, c00, c01, c02, c11, c12, c22)
+                det = a * c - b * b
                 rx = px / pz
                 ry = py / pz
-                txz = min(lim_x_pos, max(-lim_x_neg, rx))
-                tyz = min(lim_y_pos, max(-lim_y_neg, ry))
-                j00 = fx / pz
-                j02 = -fx * txz / pz
-                j11 = fy / pz
-                j12 = -fy * tyz / pz
-                t00 = j00 * R[0, 0] + j02 * R[2, 0]
-                t01 = j00 * R[0, 1] + j02 * R[2, 1]
-                t02 = j00 * R[0, 2] + j02 * R[2, 2]
-                t10 = j11 * R[1, 0] + j12 * R[2, 0]
-                t11 = j11 * R[1, 1] + j12 * R[2, 1]
-                t12 = j11 * R[1, 2] + j12 * R[2, 2]
-                u0 = t00 * c00 + t01 * c01 + t02 * c02
-                u1 = t00 * c01 + t01 * c11 + t02 * c12
-                u2 = t00 * c02 + t01 * c12 + t02 * c22
-                v0 = t10 * c00 + t11 * c01 + t12 * c02
-                v1 = t10 * c01 + t11 * c11 + t12 * c12
-                v2 = t10 * c02 + t11 * c12 + t12 * c22
-                a = u0 * t00 + u1 * t01 + u2 * t02 + COV2D_DILATION
-                b = u0 * t10 + u1 * t11 + u2 * t12
-                c = v0 * t10 + v1 * t11 + v2 * t12 + COV2D_DILATION
-                det = a * c - b * b
                 # --- conic (c, −b, a)/det → Σ' = [[a, b], [b, c]]
                 id2 = 1.0 / (det * det)
                 g_a = (-c * c * g_ca + b * c * g_cb - b * b * g_cc) * id2

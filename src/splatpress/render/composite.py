@@ -2,7 +2,8 @@
 
 For pixel x and the depth-ordered splats of its tile: power = −½(a·dx² + c·dy²) − b·dx·dy, skip if power > 0;
 α = min(0.99, o·exp(power)), skip if α < 1/255; stop before a splat that would bring T·(1 − α) below 1e-4;
-otherwise c(x) += T·α·c_k and T ← T·(1 − α). Arithmetic is float32, in the reference's operation order.
+otherwise c(x) += T·α·c_k and T ← T·(1 − α). Arithmetic is float32, in the reference's operation order; the
+step itself, shared by every pass, is :mod:`splatpress.render.pixel`.
 
 The kernel processes the 256 pixels of a tile together: a branch-free pass evaluates the Gaussian's exponent at
 every pixel (it vectorises) and keeps, per row, the bit mask of the pixels whose exponent can give α ≥ 1/255 (a
@@ -23,17 +24,21 @@ import numpy as np
 from numba import prange
 
 from splatpress.render.binning import TileBins, balanced_tile_order
+from splatpress.render.pixel import (
+    blend_weight,
+    composited,
+    gaussian_power,
+    splat_alpha,
+    splat_alpha_lanes,
+    stops,
+    transmit,
+)
 from splatpress.render.project import TILE, Projection
 from splatpress.render.schedule import claim
-from splatpress.render.simd import exp32, exp32_call, lowest_bit, popcount
+from splatpress.render.simd import lowest_bit, popcount
 
 F32 = np.float32
-_HALF = F32(0.5)
 _ONE = F32(1.0)
-_ZERO = F32(0.0)
-_ALPHA_MAX = F32(0.99)
-_ALPHA_MIN = F32(1.0 / 255.0)
-_T_STOP = F32(1e-4)
 # columns of the packed, depth-ordered splat table the compositor reads
 P_MX, P_MY, P_CA, P_CB, P_CC, P_OP, P_GATE, P_R, P_G, P_B, P_Z = range(11)
 PACK_COLUMNS = 16  # a 64-byte row
@@ -115,11 +120,9 @@ def tile_table(proj: Projection, bins: TileBins) -> tuple[np.ndarray, np.ndarray
 
 
 @numba.njit(cache=True, inline="always")
-def gaussian_power(mx, my, ca, cb, cc, px, py):
-    """The exponent −½(a·dx² + c·dy²) − b·dx·dy at pixel (px, py), in the reference's float32 operation order."""
-    dx = mx - px
-    dy = my - py
-    return -_HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+def splat_geometry(pack, k):
+    """Row ``k`` of the packed table: the 2D mean (x, y), the conic (a, b, c), the opacity and the α gate."""
+    return pack[k, P_MX], pack[k, P_MY], pack[k, P_CA], pack[k, P_CB], pack[k, P_CC], pack[k, P_OP], pack[k, P_GATE]
 
 
 @numba.njit(cache=True)
@@ -148,22 +151,23 @@ def _dense_row(mx, my, ca, cb, cc, op, cr, cg, cbl, z, x0, py, mask, trans, acc_
     from the pre-pass, and still compositing) are updated exactly as by the scalar path (the same float32
     operations, :func:`exp32`'s α, the same skip and stop decisions); the others are left as they are. Returns the
     mask of the pixels that stop."""
-    stops = np.uint32(0)
+    stopped = np.uint32(0)
     for lx in range(TILE):
         pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
-        alpha = min(_ALPHA_MAX, op * exp32(pw))
+        alpha = splat_alpha_lanes(op, pw)
         t = trans[lx]
-        test_t = t * (_ONE - alpha)
-        ok = (((mask >> np.uint32(lx)) & np.uint32(1)) != 0) & (pw <= _ZERO) & (alpha >= _ALPHA_MIN)
-        stops |= np.uint32(ok & (test_t < _T_STOP)) << np.uint32(lx)
-        update = ok & (test_t >= _T_STOP)
-        w = alpha * t
+        test_t = transmit(t, alpha)
+        ok = (((mask >> np.uint32(lx)) & np.uint32(1)) != 0) & composited(pw, alpha)
+        stop = stops(test_t)
+        stopped |= np.uint32(ok & stop) << np.uint32(lx)
+        update = ok & (not stop)
+        w = blend_weight(alpha, t)
         acc_r[lx] = acc_r[lx] + cr * w if update else acc_r[lx]
         acc_g[lx] = acc_g[lx] + cg * w if update else acc_g[lx]
         acc_b[lx] = acc_b[lx] + cbl * w if update else acc_b[lx]
         dacc[lx] = dacc[lx] + z * w if update else dacc[lx]  # kept whether or not depth is asked for: no branch
         trans[lx] = test_t if update else t
-    return stops
+    return stopped
 
 
 @numba.njit(cache=True)
@@ -192,13 +196,7 @@ def composite_tile(
         if n_active == 0:
             break
         k = ranks[j]
-        mx = pack[k, P_MX]
-        my = pack[k, P_MY]
-        ca = pack[k, P_CA]
-        cb = pack[k, P_CB]
-        cc = pack[k, P_CC]
-        op = pack[k, P_OP]
-        gate = pack[k, P_GATE]
+        mx, my, ca, cb, cc, op, gate = splat_geometry(pack, k)
         evals += tw * th
         if row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
             continue
@@ -215,27 +213,27 @@ def composite_tile(
             py = F32(y0 + ly)
             if popcount(m) >= dense_row:
                 # many pixels: all 16 at once, branch-free (it vectorises), the same operations and decisions
-                stops = _dense_row(mx, my, ca, cb, cc, op, cr, cg, cbl, z, x0, py, m, trans[ly], acc_r[ly],
-                                   acc_g[ly], acc_b[ly], dacc[ly])
-                live[ly] &= ~stops
-                n_active -= popcount(stops)
+                stopped = _dense_row(mx, my, ca, cb, cc, op, cr, cg, cbl, z, x0, py, m, trans[ly], acc_r[ly],
+                                     acc_g[ly], acc_b[ly], dacc[ly])
+                live[ly] &= ~stopped
+                n_active -= popcount(stopped)
                 continue
             while m != 0:
                 lx = lowest_bit(m)
                 m &= m - np.uint32(1)
                 pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
-                if pw > _ZERO or pw < gate:
+                if pw < gate:
                     continue
-                alpha = min(_ALPHA_MAX, op * exp32_call(pw))
-                if alpha < _ALPHA_MIN:
+                alpha = splat_alpha(op, pw)
+                if not composited(pw, alpha):
                     continue
                 t = trans[ly, lx]
-                test_t = t * (_ONE - alpha)
-                if test_t < _T_STOP:
+                test_t = transmit(t, alpha)
+                if stops(test_t):
                     live[ly] &= ~(np.uint32(1) << np.uint32(lx))
                     n_active -= 1
                     continue
-                w = alpha * t
+                w = blend_weight(alpha, t)
                 acc_r[ly, lx] += cr * w
                 acc_g[ly, lx] += cg * w
                 acc_b[ly, lx] += cbl * w

@@ -49,35 +49,151 @@ class Projection:
         return (self.height + TILE - 1) // TILE
 
 
+# The steps of the projection, each an ``inline="always"`` helper that returns its intermediate values: the
+# forward kernel here and the backward of :mod:`splatpress.render.backward` (which needs those intermediates for
+# the chain rule) both call them, so the backward differentiates exactly what is drawn. They take and return flat
+# tuples of scalars: nested tuples unpacked in a parallel kernel trip numba's array analysis ("Dimension mismatch").
+
+
 @numba.njit(cache=True, inline="always")
-def _sh_color(sh: np.ndarray, i: int, m: int, x: float, y: float, z: float, out: np.ndarray) -> None:
-    """computeColorFromSH for splat i at unit direction (x, y, z); writes SH(d)·L + 0.5, clamped at 0, to out[i]."""
+def sh_value(sh, i, m, c, x, y, z):
+    """SH(d)·L of splat i's channel c at the unit direction d = (x, y, z), in the basis order and signs of the
+    reference ``computeColorFromSH`` (before its + 0.5 and the clamp at 0)."""
     xx, yy, zz = x * x, y * y, z * z
     xy, yz, xz = x * y, y * z, x * z
+    v = C0 * sh[i, 0, c]
+    if m > 1:
+        v += -C1 * y * sh[i, 1, c] + C1 * z * sh[i, 2, c] - C1 * x * sh[i, 3, c]
+    if m > 4:
+        v += (
+            C2[0] * xy * sh[i, 4, c]
+            + C2[1] * yz * sh[i, 5, c]
+            + C2[2] * (2.0 * zz - xx - yy) * sh[i, 6, c]
+            + C2[3] * xz * sh[i, 7, c]
+            + C2[4] * (xx - yy) * sh[i, 8, c]
+        )
+    if m > 9:
+        v += (
+            C3[0] * y * (3.0 * xx - yy) * sh[i, 9, c]
+            + C3[1] * xy * z * sh[i, 10, c]
+            + C3[2] * y * (4.0 * zz - xx - yy) * sh[i, 11, c]
+            + C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy) * sh[i, 12, c]
+            + C3[4] * x * (4.0 * zz - xx - yy) * sh[i, 13, c]
+            + C3[5] * z * (xx - yy) * sh[i, 14, c]
+            + C3[6] * x * (xx - 3.0 * yy) * sh[i, 15, c]
+        )
+    return v
+
+
+@numba.njit(cache=True, inline="always")
+def sh_color(sh: np.ndarray, i: int, m: int, x: float, y: float, z: float, out: np.ndarray) -> None:
+    """computeColorFromSH for splat i at unit direction (x, y, z); writes SH(d)·L + 0.5, clamped at 0, to out[i]."""
     for c in range(3):
-        v = C0 * sh[i, 0, c]
-        if m > 1:
-            v += -C1 * y * sh[i, 1, c] + C1 * z * sh[i, 2, c] - C1 * x * sh[i, 3, c]
-        if m > 4:
-            v += (
-                C2[0] * xy * sh[i, 4, c]
-                + C2[1] * yz * sh[i, 5, c]
-                + C2[2] * (2.0 * zz - xx - yy) * sh[i, 6, c]
-                + C2[3] * xz * sh[i, 7, c]
-                + C2[4] * (xx - yy) * sh[i, 8, c]
-            )
-        if m > 9:
-            v += (
-                C3[0] * y * (3.0 * xx - yy) * sh[i, 9, c]
-                + C3[1] * xy * z * sh[i, 10, c]
-                + C3[2] * y * (4.0 * zz - xx - yy) * sh[i, 11, c]
-                + C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy) * sh[i, 12, c]
-                + C3[4] * x * (4.0 * zz - xx - yy) * sh[i, 13, c]
-                + C3[5] * z * (xx - yy) * sh[i, 14, c]
-                + C3[6] * x * (xx - 3.0 * yy) * sh[i, 15, c]
-            )
+        v = sh_value(sh, i, m, c, x, y, z)
         v += 0.5
         out[i, c] = v if v > 0.0 else 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def opacity_of(logit):
+    """The activated opacity sigmoid(o)."""
+    return 1.0 / (1.0 + math.exp(-float(logit)))
+
+
+@numba.njit(cache=True, inline="always")
+def view_point(R, t, mx, my, mz):
+    """The world point (mx, my, mz) in camera coordinates, p = R μ + t."""
+    px = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz + t[0]
+    py = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz + t[1]
+    pz = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz + t[2]
+    return px, py, pz
+
+
+@numba.njit(cache=True, inline="always")
+def rotation_scale(quats, log_scales, i):
+    """Splat i's factors of Σ = R S Sᵀ Rᵀ (Eq. 4.1): the unit quaternion q̂ = q/|q| (w, x, y, z), |q|, the 9
+    entries of R(q̂) row by row and the scales exp(s) (3)."""
+    qw, qx, qy, qz = float(quats[i, 0]), float(quats[i, 1]), float(quats[i, 2]), float(quats[i, 3])
+    qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    qw, qx, qy, qz = qw / qn, qx / qn, qy / qn, qz / qn
+    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r01 = 2.0 * (qx * qy - qw * qz)
+    r02 = 2.0 * (qx * qz + qw * qy)
+    r10 = 2.0 * (qx * qy + qw * qz)
+    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+    r12 = 2.0 * (qy * qz - qw * qx)
+    r20 = 2.0 * (qx * qz - qw * qy)
+    r21 = 2.0 * (qy * qz + qw * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    s0 = math.exp(float(log_scales[i, 0]))
+    s1 = math.exp(float(log_scales[i, 1]))
+    s2 = math.exp(float(log_scales[i, 2]))
+    return qw, qx, qy, qz, qn, r00, r01, r02, r10, r11, r12, r20, r21, r22, s0, s1, s2
+
+
+@numba.njit(cache=True, inline="always")
+def covariance_3d(r00, r01, r02, r10, r11, r12, r20, r21, r22, s0, s1, s2):
+    """M = R S (9 entries, row by row) and the six entries (00, 01, 02, 11, 12, 22) of Σ = M Mᵀ."""
+    m00, m01, m02 = r00 * s0, r01 * s1, r02 * s2
+    m10, m11, m12 = r10 * s0, r11 * s1, r12 * s2
+    m20, m21, m22 = r20 * s0, r21 * s1, r22 * s2
+    c00 = m00 * m00 + m01 * m01 + m02 * m02
+    c01 = m00 * m10 + m01 * m11 + m02 * m12
+    c02 = m00 * m20 + m01 * m21 + m02 * m22
+    c11 = m10 * m10 + m11 * m11 + m12 * m12
+    c12 = m10 * m20 + m11 * m21 + m12 * m22
+    c22 = m20 * m20 + m21 * m21 + m22 * m22
+    return m00, m01, m02, m10, m11, m12, m20, m21, m22, c00, c01, c02, c11, c12, c22
+
+
+@numba.njit(cache=True, inline="always")
+def jacobian_limits(fx, fy, cx, cy, width, height):
+    """The clamp of the Jacobian's point: x/z in [−lim_x_neg, lim_x_pos], y/z in [−lim_y_neg, lim_y_pos]
+    (reference: |x/z| ≤ 1.3·tan(fov/2); this is its general form for an off-centre principal point)."""
+    tan_fovx = 0.5 * width / fx
+    tan_fovy = 0.5 * height / fy
+    lim_x_pos = (width - cx) / fx + 0.3 * tan_fovx
+    lim_x_neg = cx / fx + 0.3 * tan_fovx
+    lim_y_pos = (height - cy) / fy + 0.3 * tan_fovy
+    lim_y_neg = cy / fy + 0.3 * tan_fovy
+    return lim_x_pos, lim_x_neg, lim_y_pos, lim_y_neg
+
+
+@numba.njit(cache=True, inline="always")
+def ewa_jacobian(px, py, pz, fx, fy, lim_x_pos, lim_x_neg, lim_y_pos, lim_y_neg):
+    """The clamped tangents (x/z, y/z) and the non-zero entries (00, 02, 11, 12) of the projection's Jacobian J
+    taken at the clamped point (Eq. 3.2)."""
+    txz = min(lim_x_pos, max(-lim_x_neg, px / pz))
+    tyz = min(lim_y_pos, max(-lim_y_neg, py / pz))
+    j00 = fx / pz
+    j02 = -fx * txz / pz
+    j11 = fy / pz
+    j12 = -fy * tyz / pz
+    return txz, tyz, j00, j02, j11, j12
+
+
+@numba.njit(cache=True, inline="always")
+def _row_times_covariance(t0, t1, t2, c00, c01, c02, c11, c12, c22):
+    """The row (t0, t1, t2) times the symmetric Σ (its entries 00, 01, 02, 11, 12, 22)."""
+    return t0 * c00 + t1 * c01 + t2 * c02, t0 * c01 + t1 * c11 + t2 * c12, t0 * c02 + t1 * c12 + t2 * c22
+
+
+@numba.njit(cache=True, inline="always")
+def screen_covariance(R, j00, j02, j11, j12, c00, c01, c02, c11, c12, c22):
+    """EWA splatting (Eq. 3.2): T = J W (2×3, 6 entries row by row), the rows U = T₀Σ and V = T₁Σ (3 each), and the
+    2D covariance Σ' = T Σ Tᵀ + 0.3·I as (a, b, c) = (Σ'₀₀, Σ'₀₁, Σ'₁₁)."""
+    t00 = j00 * R[0, 0] + j02 * R[2, 0]
+    t01 = j00 * R[0, 1] + j02 * R[2, 1]
+    t02 = j00 * R[0, 2] + j02 * R[2, 2]
+    t10 = j11 * R[1, 0] + j12 * R[2, 0]
+    t11 = j11 * R[1, 1] + j12 * R[2, 1]
+    t12 = j11 * R[1, 2] + j12 * R[2, 2]
+    u0, u1, u2 = _row_times_covariance(t00, t01, t02, c00, c01, c02, c11, c12, c22)
+    v0, v1, v2 = _row_times_covariance(t10, t11, t12, c00, c01, c02, c11, c12, c22)
+    a = u0 * t00 + u1 * t01 + u2 * t02 + COV2D_DILATION
+    b = u0 * t10 + u1 * t11 + u2 * t12
+    c = v0 * t10 + v1 * t11 + v2 * t12 + COV2D_DILATION
+    return t00, t01, t02, t10, t11, t12, u0, u1, u2, v0, v1, v2, a, b, c
 
 
 @numba.njit(parallel=True, cache=True)
@@ -89,13 +205,7 @@ def _project_kernel(
     m = sh.shape[1]
     tiles_x = (width + TILE - 1) // TILE
     tiles_y = (height + TILE - 1) // TILE
-    tan_fovx = 0.5 * width / fx
-    tan_fovy = 0.5 * height / fy
-    # Jacobian clamp (reference: |x/z| <= 1.3 tan(fov/2); the general form for an off-centre principal point)
-    lim_x_pos = (width - cx) / fx + 0.3 * tan_fovx
-    lim_x_neg = cx / fx + 0.3 * tan_fovx
-    lim_y_pos = (height - cy) / fy + 0.3 * tan_fovy
-    lim_y_neg = cy / fy + 0.3 * tan_fovy
+    lim_x_pos, lim_x_neg, lim_y_pos, lim_y_neg = jacobian_limits(fx, fy, cx, cy, width, height)
     # blocks of splats claimed one at a time by each thread (:mod:`.schedule`): the threads finish together
     n_blocks = (n + _BLOCK - 1) // _BLOCK
     next_block = np.zeros(1, np.int64)
@@ -117,61 +227,19 @@ def _project_kernel(
                     conics[i, q] = 0.0
                     colors[i, q] = 0.0
                 mx, my, mz = float(means[i, 0]), float(means[i, 1]), float(means[i, 2])
-                px = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz + t[0]
-                py = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz + t[1]
-                pz = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz + t[2]
+                px, py, pz = view_point(R, t, mx, my, mz)
                 depths[i] = pz
                 if pz <= NEAR_PLANE:
                     continue
-                # 3D covariance Σ = R S Sᵀ Rᵀ (Eq. 4.1)
-                qw, qx, qy, qz = float(quats[i, 0]), float(quats[i, 1]), float(quats[i, 2]), float(quats[i, 3])
-                qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-                qw, qx, qy, qz = qw / qn, qx / qn, qy / qn, qz / qn
-                r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-                r01 = 2.0 * (qx * qy - qw * qz)
-                r02 = 2.0 * (qx * qz + qw * qy)
-                r10 = 2.0 * (qx * qy + qw * qz)
-                r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-                r12 = 2.0 * (qy * qz - qw * qx)
-                r20 = 2.0 * (qx * qz - qw * qy)
-                r21 = 2.0 * (qy * qz + qw * qx)
-                r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-                s0 = math.exp(float(log_scales[i, 0]))
-                s1 = math.exp(float(log_scales[i, 1]))
-                s2 = math.exp(float(log_scales[i, 2]))
-                m00, m01, m02 = r00 * s0, r01 * s1, r02 * s2
-                m10, m11, m12 = r10 * s0, r11 * s1, r12 * s2
-                m20, m21, m22 = r20 * s0, r21 * s1, r22 * s2
-                c00 = m00 * m00 + m01 * m01 + m02 * m02
-                c01 = m00 * m10 + m01 * m11 + m02 * m12
-                c02 = m00 * m20 + m01 * m21 + m02 * m22
-                c11 = m10 * m10 + m11 * m11 + m12 * m12
-                c12 = m10 * m20 + m11 * m21 + m12 * m22
-                c22 = m20 * m20 + m21 * m21 + m22 * m22
-                # EWA (Eq. 3.2): Jacobian at the clamped point
-                txz = min(lim_x_pos, max(-lim_x_neg, px / pz))
-                tyz = min(lim_y_pos, max(-lim_y_neg, py / pz))
-                j00 = fx / pz
-                j02 = -fx * txz / pz
-                j11 = fy / pz
-                j12 = -fy * tyz / pz
-                # T = J W (2x3)
-                t00 = j00 * R[0, 0] + j02 * R[2, 0]
-                t01 = j00 * R[0, 1] + j02 * R[2, 1]
-                t02 = j00 * R[0, 2] + j02 * R[2, 2]
-                t10 = j11 * R[1, 0] + j12 * R[2, 0]
-                t11 = j11 * R[1, 1] + j12 * R[2, 1]
-                t12 = j11 * R[1, 2] + j12 * R[2, 2]
-                # cov2d = T Σ Tᵀ
-                u0 = t00 * c00 + t01 * c01 + t02 * c02
-                u1 = t00 * c01 + t01 * c11 + t02 * c12
-                u2 = t00 * c02 + t01 * c12 + t02 * c22
-                v0 = t10 * c00 + t11 * c01 + t12 * c02
-                v1 = t10 * c01 + t11 * c11 + t12 * c12
-                v2 = t10 * c02 + t11 * c12 + t12 * c22
-                a = u0 * t00 + u1 * t01 + u2 * t02 + COV2D_DILATION
-                b = u0 * t10 + u1 * t11 + u2 * t12
-                c = v0 * t10 + v1 * t11 + v2 * t12 + COV2D_DILATION
+                # Σ = R S Sᵀ Rᵀ (Eq. 4.1), then EWA (Eq. 3.2) with the Jacobian at the clamped point
+                (_qw, _qx, _qy, _qz, _qn, r00, r01, r02, r10, r11, r12, r20, r21, r22,
+                 s0, s1, s2) = rotation_scale(quats, log_scales, i)
+                (_m00, _m01, _m02, _m10, _m11, _m12, _m20, _m21, _m22,
+                 c00, c01, c02, c11, c12, c22) = covariance_3d(r00, r01, r02, r10, r11, r12, r20, r21, r22, s0, s1, s2)
+                _txz, _tyz, j00, j02, j11, j12 = ewa_jacobian(px, py, pz, fx, fy, lim_x_pos, lim_x_neg, lim_y_pos,
+                                                              lim_y_neg)
+                (_t00, _t01, _t02, _t10, _t11, _t12, _u0, _u1, _u2, _v0, _v1, _v2,
+                 a, b, c) = screen_covariance(R, j00, j02, j11, j12, c00, c01, c02, c11, c12, c22)
                 det = a * c - b * b
                 if det == 0.0:
                     continue
@@ -196,12 +264,12 @@ def _project_kernel(
                 conics[i, 0] = c / det
                 conics[i, 1] = -b / det
                 conics[i, 2] = a / det
-                opacities[i] = 1.0 / (1.0 + math.exp(-float(opacity_logits[i])))
+                opacities[i] = opacity_of(opacity_logits[i])
                 dx, dy, dz = mx - campos[0], my - campos[1], mz - campos[2]
                 dn = math.sqrt(dx * dx + dy * dy + dz * dz)
                 if dn > 0.0:
                     dx, dy, dz = dx / dn, dy / dn, dz / dn
-                _sh_color(sh, i, m, dx, dy, dz, colors)
+                sh_color(sh, i, m, dx, dy, dz, colors)
 
 
 def project(scene: GaussianScene, camera: Camera) -> Projection:
