@@ -1,7 +1,7 @@
-"""The per-pixel compositing step every pass inlines (``splatpress.render.pixel``) against DESIGN.md §3, the
-reference 3DGS rasterizer's rule: power = −½(a·dx² + c·dy²) − b·dx·dy, skip if power > 0;
-α = min(0.99, o·exp(power)), skip if α < 1/255; stop before a splat that would bring T·(1 − α) below 1e-4.
-The literal values below are DESIGN.md's, written here independently of the module."""
+"""The per-pixel compositing step every pass inlines (``splatpress.render.pixel``) against the reference 3DGS
+rasterizer's rule (Kerbl et al. 2023, ``renderCUDA``; thesis Eq. 3.4–3.6): power = −½(a·dx² + c·dy²) − b·dx·dy,
+skip if power > 0; α = min(0.99, o·exp(power)), skip if α < 1/255; stop before a splat that would bring
+T·(1 − α) below 1e-4. The literal values below are the reference's, written here independently of the module."""
 
 from __future__ import annotations
 

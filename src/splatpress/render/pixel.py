@@ -1,4 +1,5 @@
-"""The compositing rule of the reference 3DGS rasterizer, written once (thesis Eq. 3.4–3.6; DESIGN.md §3).
+"""The compositing rule of the reference 3DGS rasterizer (Kerbl et al. 2023, ``renderCUDA``), written once
+(thesis Eq. 3.4–3.6).
 
 Per pixel x, front to back over the depth-ordered splats of its tile:
 
