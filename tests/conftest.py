@@ -9,16 +9,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import skip_policy
 
 from splatpress.cameras import Camera, look_at, orbit_cameras
 from splatpress.scene import GaussianScene
+from tests import skip_policy
 
 pytest_plugins = ("pytester",)  # tests/test_skip_policy.py runs pytest on small generated test files
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    """Under CI (``CI=true``) a skip is a failure unless its reason is allow-listed: see :mod:`skip_policy`."""
+    """Under CI (``CI=true``) a skip is a failure unless its reason is allow-listed: see :mod:`tests.skip_policy`."""
     skip_policy.register(config)
 
 

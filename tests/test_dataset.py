@@ -9,13 +9,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import require_shared
 from PIL import Image
 
 from splatpress.cameras import Camera
 from splatpress.errors import InputError, SplatpressError
 from splatpress.io.colmap import read_colmap_points
 from splatpress.io.dataset import Dataset, detect_source, llff_split, load_dataset, target_size
+from tests.conftest import require_shared
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SNOW = DATA / "snowmiku_plush"

@@ -23,7 +23,7 @@ from splatpress import sh
 from splatpress.kernels.simd import exp32
 from splatpress.render import render
 from splatpress.render.backward import _sh_backward, forward
-from splatpress.render.project import _sh_color, project
+from splatpress.render.project import sh_color, project
 from splatpress.render.removal import score_camera
 from tests.conftest import make_cameras, make_scene
 
@@ -162,7 +162,7 @@ def _renderer_sh(coeffs, dirs):
     g_dir = np.empty((n, 3))
     for i in range(n):
         x, y, z = dirs[i, 0], dirs[i, 1], dirs[i, 2]
-        _sh_color(coeffs, i, m, x, y, z, colours)
+        sh_color(coeffs, i, m, x, y, z, colours)
         gx, gy, gz = _sh_backward(coeffs, i, m, x, y, z, 1.0, 1.0, 1.0, g_sh)
         g_dir[i, 0] = gx
         g_dir[i, 1] = gy

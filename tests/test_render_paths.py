@@ -7,10 +7,10 @@ import sys
 import numba
 import numpy as np
 import pytest
-from conftest import require_shared
 
 from splatpress.app.example import example_cameras, example_scene
 from splatpress.render import render
+from tests.conftest import require_shared
 
 composite_module = sys.modules["splatpress.render.composite"]
 

@@ -6,13 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import require_shared
 from numpy.lib.recfunctions import repack_fields
 from plyfile import PlyData, PlyElement
 
 from splatpress.errors import InputError
 from splatpress.io.ply import ply_property_names, read_ply, write_ply
 from splatpress.scene import GaussianScene
+from tests.conftest import require_shared
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 TRAINED = SHARED / "trained_ply_unpaired" / "point_cloud.ply"

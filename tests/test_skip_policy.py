@@ -10,7 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-import skip_policy
+
+from tests import skip_policy
 
 TESTS = Path(__file__).resolve().parent
 
