@@ -33,21 +33,38 @@ export const STREAMS = [
   ['ac', true],
 ];
 
-const CRC_TABLE = (() => {
-  const table = new Uint32Array(256);
+// CRC-32 by slicing: table t holds the CRC of byte n followed by t zero bytes, so that eight bytes are folded in
+// per step (Kounavis and Berry, "A Systematic Approach to Building High Performance Software-Based CRC
+// Generators").
+const CRC_TABLES = (() => {
+  const tables = new Int32Array(8 * 256);
   for (let n = 0; n < 256; n++) {
     let c = n;
     for (let k = 0; k < 8; k++) c = c & 1 ? 0xedb88320 ^ (c >>> 1) : c >>> 1;
-    table[n] = c >>> 0;
+    tables[n] = c;
   }
-  return table;
+  for (let n = 0; n < 256; n++) {
+    for (let t = 1; t < 8; t++) {
+      const prev = tables[256 * (t - 1) + n];
+      tables[256 * t + n] = tables[prev & 0xff] ^ (prev >>> 8);
+    }
+  }
+  return tables;
 })();
 
 /** CRC-32 (the zlib polynomial) of `bytes`. */
 export function crc32(bytes) {
-  let c = 0xffffffff;
-  for (let i = 0; i < bytes.length; i++) c = CRC_TABLE[(c ^ bytes[i]) & 0xff] ^ (c >>> 8);
-  return (c ^ 0xffffffff) >>> 0;
+  const t = CRC_TABLES;
+  let c = -1;
+  const n = bytes.length;
+  let i = 0;
+  for (const end = n - (n % 8); i < end; i += 8) {
+    const a = c ^ (bytes[i] | (bytes[i + 1] << 8) | (bytes[i + 2] << 16) | (bytes[i + 3] << 24));
+    c = t[1792 + (a & 0xff)] ^ t[1536 + ((a >>> 8) & 0xff)] ^ t[1280 + ((a >>> 16) & 0xff)] ^ t[1024 + (a >>> 24)]
+      ^ t[768 + bytes[i + 4]] ^ t[512 + bytes[i + 5]] ^ t[256 + bytes[i + 6]] ^ t[bytes[i + 7]];
+  }
+  for (; i < n; i++) c = t[(c ^ bytes[i]) & 0xff] ^ (c >>> 8);
+  return (c ^ -1) >>> 0;
 }
 
 function fmt(n) {

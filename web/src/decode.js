@@ -6,7 +6,7 @@
 import { parseCamerasJson } from './cameras.js';
 import { readCamerasFrame, readHeader, readStreams, STREAMS, streamShapes } from './container.js';
 import { CorruptFileError } from './errors.js';
-import { DECODE_ERRORS, decodeLeaves, fromLevelOrder } from './octree.js';
+import { DECODE_ERRORS, MAX_DEPTH, decodeLeaves, fromLevelOrder } from './octree.js';
 import { LEVEL_ORDER, unpack } from './streams.js';
 
 export { CorruptFileError } from './errors.js';
@@ -48,9 +48,11 @@ function leafCentres(tree, extra, h, n) {
   const [ox, oy, oz] = h.origin;
   const side = h.side;
   const { depths, cells } = tree;
+  const halves = new Float64Array(MAX_DEPTH + 1);
+  for (let d = 0; d <= MAX_DEPTH; d++) halves[d] = side * 2 ** -(d + 1);
   let j = 0;
   for (let leaf = 0; leaf < depths.length; leaf++) {
-    const half = side * 2 ** -(depths[leaf] + 1);
+    const half = halves[depths[leaf]];
     const x = Math.fround(ox + (2 * cells[3 * leaf] + 1) * half);
     const y = Math.fround(oy + (2 * cells[3 * leaf + 1] + 1) * half);
     const z = Math.fround(oz + (2 * cells[3 * leaf + 2] + 1) * half);
@@ -106,32 +108,55 @@ function dequantizeRotation(q, pf, n) {
 }
 
 /** Lighting: DC = q / PF in float64 rounded to float32, AC = float32(q) / float32(PF) in float32, then YCoCg to
- * RGB in float32 when the header says so. */
+ * RGB in float32 when the header says so; one pass, coefficient by coefficient. Returns null when a value is not
+ * finite. An all-zero AC coefficient (most of them after energy compaction) stays the array's +0: 0 / PF and the
+ * YCoCg sums of zeros are +0 too. */
 function dequantizeLighting(dc, qAc, h, n, m) {
   const sh = new Float32Array(3 * m * n);
   const dcPf = h.dcPf;
   const acPf = Math.fround(h.acPf);
   const ac = 3 * (m - 1);
-  for (let i = 0; i < n; i++) {
-    const base = 3 * m * i;
-    sh[base] = dc[3 * i] / dcPf;
-    sh[base + 1] = dc[3 * i + 1] / dcPf;
-    sh[base + 2] = dc[3 * i + 2] / dcPf;
-    const acBase = ac * i;
-    for (let k = 0; k < ac; k++) sh[base + 3 + k] = Math.fround(qAc[acBase + k]) / acPf;
-  }
-  if (h.colourSpace === 'ycocg') {
-    for (let p = 0; p < sh.length; p += 3) {
-      const y = sh[p];
-      const co = sh[p + 1];
-      const cg = sh[p + 2];
-      const tmp = Math.fround(y - cg);
-      sh[p] = tmp + co;
-      sh[p + 1] = y + cg;
-      sh[p + 2] = tmp - co;
+  const ycocg = h.colourSpace === 'ycocg';
+  const fround = Math.fround;
+  let finite = true;
+  for (let i = 0, base = 0, acBase = 0; i < n; i++) {
+    let a = fround(dc[3 * i] / dcPf);
+    let b = fround(dc[3 * i + 1] / dcPf);
+    let c = fround(dc[3 * i + 2] / dcPf);
+    if (ycocg) {
+      const tmp = fround(a - c);
+      const g = fround(a + c);
+      a = fround(tmp + b);
+      c = fround(tmp - b);
+      b = g;
+    }
+    if (a - a + (b - b) + (c - c) !== 0) finite = false; // NaN or ±Infinity
+    sh[base] = a;
+    sh[base + 1] = b;
+    sh[base + 2] = c;
+    base += 3;
+    for (let k = 0; k < ac; k += 3, base += 3, acBase += 3) {
+      const q0 = qAc[acBase];
+      const q1 = qAc[acBase + 1];
+      const q2 = qAc[acBase + 2];
+      if ((q0 | q1 | q2) === 0) continue;
+      let x = fround(fround(q0) / acPf);
+      let y = fround(fround(q1) / acPf);
+      let z = fround(fround(q2) / acPf);
+      if (ycocg) {
+        const tmp = fround(x - z);
+        const g = fround(x + z);
+        x = fround(tmp + y);
+        z = fround(tmp - y);
+        y = g;
+      }
+      if (x - x + (y - y) + (z - z) !== 0) finite = false;
+      sh[base] = x;
+      sh[base + 1] = y;
+      sh[base + 2] = z;
     }
   }
-  return sh;
+  return finite ? sh : null;
 }
 
 function allFinite(arr) {
@@ -188,12 +213,13 @@ export function decode(bytes, name = 'input', onProgress = () => {}) {
   const logScales = dequantizeScales(qScale, h.scalePf);
   const opacityLogits = dequantizeOpacity(qOpacity, h.opacityPf, h.opacityBoost);
   const quats = dequantizeRotation(qRotation, h.rotationPf, n);
-  const dc = h.dcDifferential ? dcFromDifferences(qDc, n) : Float64Array.from(qDc);
+  const dc = h.dcDifferential ? dcFromDifferences(qDc, n) : qDc;
   const sh = dequantizeLighting(dc, qAc, h, n, m);
   for (const [label, arr] of [['means', means], ['log scales', logScales], ['quats', quats],
-    ['opacity logits', opacityLogits], ['sh', sh]]) {
+    ['opacity logits', opacityLogits]]) {
     if (!allFinite(arr)) throw fail(`decoded ${label} are not finite`);
   }
+  if (sh === null) throw fail('decoded sh are not finite');
   onProgress(1);
   return { header: h, numSplats: n, shDegree: h.shDegree, means, logScales, quats, opacityLogits, sh, cameras };
 }

@@ -19,76 +19,25 @@ export function rawLength(count, components, width, layout) {
   return values * width + (layout & SPARSE ? Math.floor((values + 7) / 8) : 0);
 }
 
-/** `values` unsigned values of `width` bytes at `offset`, little-endian or in byte planes, as a Uint32Array. */
-function readValues(buf, offset, values, width, planes) {
-  const u = new Uint32Array(values);
-  if (width === 1) {
-    for (let i = 0; i < values; i++) u[i] = buf[offset + i];
-  } else if (width === 2) {
-    if (planes) {
-      const p1 = offset + values;
-      for (let i = 0; i < values; i++) u[i] = buf[offset + i] | (buf[p1 + i] << 8);
-    } else {
-      for (let i = 0, p = offset; i < values; i++, p += 2) u[i] = buf[p] | (buf[p + 1] << 8);
-    }
-  } else if (planes) {
-    const p1 = offset + values;
-    const p2 = p1 + values;
-    const p3 = p2 + values;
-    for (let i = 0; i < values; i++) {
-      u[i] = (buf[offset + i] | (buf[p1 + i] << 8) | (buf[p2 + i] << 16) | (buf[p3 + i] << 24)) >>> 0;
-    }
-  } else {
-    for (let i = 0, p = offset; i < values; i++, p += 4) {
-      u[i] = (buf[p] | (buf[p + 1] << 8) | (buf[p + 2] << 16) | (buf[p + 3] << 24)) >>> 0;
-    }
-  }
-  return u;
-}
-
 const POPCOUNT = new Uint8Array(256).map((_, b) => {
   let c = 0;
   for (let x = b; x; x &= x - 1) c++;
   return c;
 });
 
-/** Zigzag-decoded (v >>> 1, negated less one for odd v) values of `u`, transposed when component-major. */
-function signedValues(u, count, components, major) {
-  const out = new Int32Array(u.length);
-  if (major) {
-    for (let c = 0; c < components; c++) {
-      for (let j = 0, k = c * count; j < count; j++, k++) {
-        const v = u[k];
-        out[j * components + c] = (v >>> 1) ^ -(v & 1);
-      }
-    }
-  } else {
-    for (let i = 0; i < u.length; i++) {
-      const v = u[i];
-      out[i] = (v >>> 1) ^ -(v & 1);
-    }
-  }
-  return out;
-}
-
-function unsignedValues(u, count, components, major) {
-  if (!major) return u;
-  const out = new Uint32Array(u.length);
-  for (let c = 0; c < components; c++) {
-    for (let j = 0, k = c * count; j < count; j++, k++) out[j * components + c] = u[k];
-  }
-  return out;
-}
-
 /**
  * Inverse of the encoder's pack: the values in splat-major order (value of splat j, component c at
  * j*components + c), as an Int32Array when `signed` (zigzag undone), else a Uint32Array. `raw` has exactly
  * rawLength bytes (the caller checks). Throws Error for a sparse stream that is not as the encoder writes it.
+ *
+ * One pass over the bytes: each value is read, zigzag-decoded and written straight to its splat-major place
+ * (a sparse stream writes only its non-zero values into the zero-filled output).
  */
 export function unpack(raw, count, components, width, layout, signed) {
   const values = count * components;
   const planes = (layout & BYTE_PLANES) !== 0 && width > 1;
-  let u;
+  const major = (layout & COMPONENT_MAJOR) !== 0 && components > 1;
+  const out = signed ? new Int32Array(values) : new Uint32Array(values);
   if (layout & SPARSE) {
     const maskBytes = Math.floor((values + 7) / 8);
     const pad = 8 * maskBytes - values;
@@ -99,19 +48,42 @@ export function unpack(raw, count, components, width, layout, signed) {
     for (let i = end; i < raw.length; i++) {
       if (raw[i]) throw new Error('sparse stream has non-zero bytes after its values');
     }
-    const nonzero = readValues(raw, maskBytes, k, width, planes);
-    for (let i = 0; i < k; i++) {
-      if (nonzero[i] === 0) throw new Error('sparse stream marks a zero value as non-zero');
-    }
-    u = new Uint32Array(values);
+    // the k non-zero values start at maskBytes: little-endian, or byte planes k bytes apart
+    const p0 = maskBytes;
+    const step = planes ? 1 : width;
+    const plane = planes ? k : 1;
     let next = 0;
     for (let i = 0; i < maskBytes; i++) {
       // set bits from the most significant (value 8i) down
-      for (let b = raw[i]; b; b &= ~(0x80 >>> (Math.clz32(b) - 24))) u[8 * i + Math.clz32(b) - 24] = nonzero[next++];
+      for (let b = raw[i]; b !== 0;) {
+        const bit = Math.clz32(b) - 24;
+        b ^= 0x80 >>> bit;
+        const v = 8 * i + bit;
+        const p = p0 + next * step;
+        let u = raw[p];
+        if (width === 2) u |= raw[p + plane] << 8;
+        else if (width === 4) u |= (raw[p + plane] << 8) | (raw[p + 2 * plane] << 16) | (raw[p + 3 * plane] << 24);
+        next++;
+        if (u === 0) throw new Error('sparse stream marks a zero value as non-zero');
+        const d = major ? (v % count) * components + Math.floor(v / count) : v;
+        out[d] = signed ? (u >>> 1) ^ -(u & 1) : u;
+      }
     }
-  } else {
-    u = readValues(raw, 0, values, width, planes);
+    return out;
   }
-  const major = (layout & COMPONENT_MAJOR) !== 0 && components > 1;
-  return signed ? signedValues(u, count, components, major) : unsignedValues(u, count, components, major);
+  // dense: value k of the stream (component c of splat j when component-major) goes to splat-major place d
+  const outer = major ? components : 1;
+  const inner = major ? count : values;
+  const stride = major ? components : 1;
+  const step = planes ? 1 : width;
+  const plane = planes ? values : 1;
+  for (let c = 0, p = 0; c < outer; c++) {
+    for (let j = 0, d = c; j < inner; j++, d += stride, p += step) {
+      let u = raw[p];
+      if (width === 2) u |= raw[p + plane] << 8;
+      else if (width === 4) u |= (raw[p + plane] << 8) | (raw[p + 2 * plane] << 16) | (raw[p + 3 * plane] << 24);
+      out[d] = signed ? (u >>> 1) ^ -(u & 1) : u;
+    }
+  }
+  return out;
 }
