@@ -26,6 +26,7 @@ from plyfile import PlyData, PlyElement
 from splatpress import codec
 from splatpress.codec import container
 from splatpress.codec.errors import CorruptFileError
+from splatpress.codec.streams import SPARSE
 from splatpress.scene import scene_to_ply_array
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,20 +59,31 @@ def chromium(node: str) -> Path:
     return CHROMIUM
 
 
+#: Splats of the browser tests' scene: the README example's procedural scene, smaller.
+EXAMPLE_SPLATS = 6000
+
+
 @pytest.fixture(scope="session")
 def example(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The README example's compressed file, made once (a few minutes on 2 cores); SPLATPRESS_WEB_EXAMPLE may name
-    one already made by the same two commands."""
-    made = os.environ.get("SPLATPRESS_WEB_EXAMPLE")
-    if made:
-        return Path(made)
-    from splatpress.cli import main
+    """The README example's scene (``splatpress.example``: sphere, ring and disc in flat splats of SH degree 3) at
+    6,000 splats, encoded with 8 of its cameras carried, in seconds. Its SH bands 2 and 3 are zeroed, and band 1
+    on two splats in three, as energy compaction leaves a scene, so the encoder picks the sparse layouts for the
+    lighting as on a compressed scene (the README example itself, culled and compacted, is checked by
+    ``benchmarks/web_decode.py --example``)."""
+    from splatpress.example import example_cameras, example_scene
 
-    root = tmp_path_factory.mktemp("web-example")
-    assert main(["example", str(root / "example")]) == 0
-    out = root / "example" / "scene.splatpress"
-    assert main(["compress", "-m", str(root / "example" / "model"), "-s", str(root / "example" / "data"), "-o",
-                 str(out), "--iterations", "8", "--final-iterations", "2"]) == 0
+    scene = example_scene(EXAMPLE_SPLATS, seed=0)
+    rng = np.random.default_rng(0)
+    sh = scene.sh.copy()
+    sh[:, 4:] = 0.0
+    sh[rng.random(len(sh)) < 2 / 3, 1:4] = 0.0
+    scene = type(scene)(scene.means, scene.log_scales, scene.quats, scene.opacity_logits, sh)
+    cameras = example_cameras(8)
+    encoded = codec.encode_scene(scene, cameras, carry_cameras=cameras)
+    layouts = codec.read_header(encoded.data).layouts
+    assert layouts[-1] & SPARSE  # the AC stream sparse, as after compaction
+    out = tmp_path_factory.mktemp("web-example") / "scene.splatpress"
+    out.write_bytes(encoded.data)
     return out
 
 
