@@ -1,20 +1,43 @@
-// node bench/decode_speed.mjs FILE REPEATS: time the JavaScript decoder (one thread) on FILE, REPEATS times after
-// one warm-up, and print one JSON line {numSplats, bytes, seconds: [...], cpuSeconds: [...]} (wall and CPU time:
-// on a shared machine the CPU time is the decoder's own cost).
+// node bench/decode_speed.mjs FILE REPEATS [BASELINE_DIR]: time the JavaScript decoder (one thread) on FILE,
+// REPEATS times after one warm-up, and print one JSON line {numSplats, bytes, seconds: [...], cpuSeconds: [...],
+// stages: {stage: median ms}} (wall and CPU time: on a shared machine the CPU time is the decoder's own cost).
+// BASELINE_DIR: another copy of src/ (an earlier commit's); its decoder is timed in the same process, run for run
+// alternating with this one, and reported as baselineSeconds and baselineCpuSeconds.
 import { readFileSync } from 'node:fs';
+import { resolve } from 'node:path';
+import { pathToFileURL } from 'node:url';
 import { decode } from '../src/decode.js';
 
-const [file, repeats] = process.argv.slice(2);
+const [file, repeats, baselineDir] = process.argv.slice(2);
 const bytes = new Uint8Array(readFileSync(file));
-const scene = decode(bytes, file);
-const seconds = [];
-const cpuSeconds = [];
-for (let i = 0; i < Number(repeats); i++) {
+const baseline = baselineDir ? (await import(pathToFileURL(resolve(baselineDir, 'decode.js')).href)).decode : null;
+
+function timed(fn) {
   const start = process.hrtime.bigint();
   const cpu = process.cpuUsage();
-  decode(bytes, file);
+  fn();
   const used = process.cpuUsage(cpu);
-  seconds.push(Number(process.hrtime.bigint() - start) / 1e9);
-  cpuSeconds.push((used.user + used.system) / 1e6);
+  return [Number(process.hrtime.bigint() - start) / 1e9, (used.user + used.system) / 1e6];
 }
-process.stdout.write(JSON.stringify({ numSplats: scene.numSplats, bytes: bytes.length, seconds, cpuSeconds }) + '\n');
+
+const median = (v) => [...v].sort((a, b) => a - b)[Math.floor(v.length / 2)];
+const scene = decode(bytes, file);
+if (baseline) baseline(bytes, file);
+const result = { numSplats: scene.numSplats, bytes: bytes.length, seconds: [], cpuSeconds: [] };
+if (baseline) Object.assign(result, { baselineSeconds: [], baselineCpuSeconds: [] });
+const stages = {};
+for (let i = 0; i < Number(repeats); i++) {
+  const [wall, cpu] = timed(() => decode(bytes, file));
+  result.seconds.push(wall);
+  result.cpuSeconds.push(cpu);
+  if (baseline) {
+    const [bWall, bCpu] = timed(() => baseline(bytes, file));
+    result.baselineSeconds.push(bWall);
+    result.baselineCpuSeconds.push(bCpu);
+  }
+  const t = {};
+  decode(bytes, file, () => {}, t);
+  for (const [k, v] of Object.entries(t)) (stages[k] ||= []).push(v);
+}
+result.stages = Object.fromEntries(Object.entries(stages).map(([k, v]) => [k, median(v)]));
+process.stdout.write(JSON.stringify(result) + '\n');

@@ -6,13 +6,14 @@
 import { parseCamerasJson } from './cameras.js';
 import { readCamerasFrame, readHeader, readStreams, STREAMS, streamShapes } from './container.js';
 import { CorruptFileError } from './errors.js';
-import { DECODE_ERRORS, MAX_DEPTH, decodeLeaves, fromLevelOrder } from './octree.js';
-import { LEVEL_ORDER, unpack } from './streams.js';
+import { DECODE_ERRORS, MAX_DEPTH, decodeLeaves, leavesFromLevelOrder } from './octree.js';
+import { LEVEL_ORDER, unpack, unpackScaled } from './streams.js';
 
 export { CorruptFileError } from './errors.js';
 export { isContainer, readHeader } from './container.js';
 
 const ALPHA_EPS = 2 ** -24;
+const AC = STREAMS.findIndex(([stream]) => stream === 'ac');
 const EXACT = 2 ** 53;
 
 /** Cumulative sums along the octree order of the DC differences (thesis 8.2.1), per component, as float64
@@ -107,56 +108,50 @@ function dequantizeRotation(q, pf, n) {
   return quats;
 }
 
-/** Lighting: DC = q / PF in float64 rounded to float32, AC = float32(q) / float32(PF) in float32, then YCoCg to
- * RGB in float32 when the header says so; one pass, coefficient by coefficient. Returns null when a value is not
- * finite. An all-zero AC coefficient (most of them after energy compaction) stays the array's +0: 0 / PF and the
- * YCoCg sums of zeros are +0 too. */
-function dequantizeLighting(dc, qAc, h, n, m) {
-  const sh = new Float32Array(3 * m * n);
+/** Lighting: DC = q / PF in float64 rounded to float32 into `sh`, which holds the AC = float32(q) / float32(PF)
+ * already (unpackScaled), then YCoCg to RGB in float32 when the header says so, coefficient by coefficient.
+ * Returns false when a value is not finite. An all-zero coefficient (most of the AC ones after energy compaction)
+ * is left as it is: the YCoCg sums of +0 are +0. */
+function dequantizeLighting(dc, sh, h, n, m) {
   const dcPf = h.dcPf;
-  const acPf = Math.fround(h.acPf);
-  const ac = 3 * (m - 1);
-  const ycocg = h.colourSpace === 'ycocg';
   const fround = Math.fround;
+  const stride = 3 * m;
   let finite = true;
-  for (let i = 0, base = 0, acBase = 0; i < n; i++) {
-    let a = fround(dc[3 * i] / dcPf);
-    let b = fround(dc[3 * i + 1] / dcPf);
-    let c = fround(dc[3 * i + 2] / dcPf);
-    if (ycocg) {
-      const tmp = fround(a - c);
-      const g = fround(a + c);
-      a = fround(tmp + b);
-      c = fround(tmp - b);
-      b = g;
+  if (h.colourSpace !== 'ycocg') {
+    for (let i = 0, base = 0; i < n; i++, base += stride) {
+      const r = fround(dc[3 * i] / dcPf);
+      const g = fround(dc[3 * i + 1] / dcPf);
+      const b = fround(dc[3 * i + 2] / dcPf);
+      if (r - r + (g - g) + (b - b) !== 0) finite = false; // NaN or ±Infinity
+      sh[base] = r;
+      sh[base + 1] = g;
+      sh[base + 2] = b;
     }
-    if (a - a + (b - b) + (c - c) !== 0) finite = false; // NaN or ±Infinity
-    sh[base] = a;
-    sh[base + 1] = b;
-    sh[base + 2] = c;
-    base += 3;
-    for (let k = 0; k < ac; k += 3, base += 3, acBase += 3) {
-      const q0 = qAc[acBase];
-      const q1 = qAc[acBase + 1];
-      const q2 = qAc[acBase + 2];
-      if ((q0 | q1 | q2) === 0) continue;
-      let x = fround(fround(q0) / acPf);
-      let y = fround(fround(q1) / acPf);
-      let z = fround(fround(q2) / acPf);
-      if (ycocg) {
-        const tmp = fround(x - z);
-        const g = fround(x + z);
-        x = fround(tmp + y);
-        z = fround(tmp - y);
-        y = g;
+    return finite;
+  }
+  for (let i = 0, p = 0; i < n; i++) {
+    // the DC from the differences, then each AC coefficient of this splat, in place
+    let y = fround(dc[3 * i] / dcPf);
+    let co = fround(dc[3 * i + 1] / dcPf);
+    let cg = fround(dc[3 * i + 2] / dcPf);
+    for (let t = 0; t < m; t++, p += 3) {
+      if (t > 0) {
+        y = sh[p];
+        co = sh[p + 1];
+        cg = sh[p + 2];
+        if (y === 0 && co === 0 && cg === 0) continue;
       }
-      if (x - x + (y - y) + (z - z) !== 0) finite = false;
-      sh[base] = x;
-      sh[base + 1] = y;
-      sh[base + 2] = z;
+      const tmp = fround(y - cg);
+      const r = fround(tmp + co);
+      const g = fround(y + cg);
+      const b = fround(tmp - co);
+      if (r - r + (g - g) + (b - b) !== 0) finite = false;
+      sh[p] = r;
+      sh[p + 1] = g;
+      sh[p + 2] = b;
     }
   }
-  return finite ? sh : null;
+  return finite;
 }
 
 function allFinite(arr) {
@@ -171,33 +166,50 @@ function allFinite(arr) {
  * {header, numSplats, shDegree, means (N*3), logScales (N*3), quats (N*4, w x y z), opacityLogits (N),
  *  sh (N*M*3, M = (degree+1)^2, coefficient-major then RGB), cameras (array or null)}, all Float32Array.
  * Throws CorruptFileError (one line, naming `name`) for any bad input; `onProgress(fraction)` is called between
- * the stages.
+ * the stages. `timings`, when given, gets the milliseconds of each stage (header and checksum, cameras, zstd,
+ * streams, octree, centres, attributes, lighting).
  */
-export function decode(bytes, name = 'input', onProgress = () => {}) {
+export function decode(bytes, name = 'input', onProgress = () => {}, timings = null) {
+  let last = timings ? performance.now() : 0;
+  const lap = timings ? (stage) => {
+    const now = performance.now();
+    timings[stage] = (timings[stage] || 0) + now - last;
+    last = now;
+  } : () => {};
   const h = readHeader(bytes, name);
+  lap('header');
   const fail = (problem) => new CorruptFileError(`${name}: ${problem}`);
   let cameras = null;
   const camerasRaw = readCamerasFrame(bytes, h, name);
   if (camerasRaw !== null) cameras = parseCamerasJson(camerasRaw, `${name} (its cameras)`);
+  lap('cameras');
   onProgress(0.05);
   const raws = readStreams(bytes, h, name);
+  lap('zstd');
   onProgress(0.5);
   const n = h.numSplats;
   const m = (h.shDegree + 1) ** 2;
+  // the AC stream goes straight into the SH array (splat j's coefficients at 3·m·j, the AC after the DC's 3)
+  const sh = new Float32Array(3 * m * n);
+  let acFinite = true;
   const values = streamShapes(h).map(([count, comps], i) => {
     try {
+      if (i === AC) {
+        acFinite = unpackScaled(raws[i], count, comps, h.widths[i], h.layouts[i], sh, 3 * m, 3, h.acPf);
+        return null;
+      }
       return unpack(raws[i], count, comps, h.widths[i], h.layouts[i], STREAMS[i][1]);
     } catch (exc) {
       throw fail(`the ${STREAMS[i][0]} stream: ${exc.message}`);
     }
   });
+  lap('streams');
   onProgress(0.7);
-  let occupancy = values[0];
-  if (h.layouts[0] & LEVEL_ORDER) {
-    const r = fromLevelOrder(occupancy);
-    if (r.status) throw fail(DECODE_ERRORS[r.status]);
-    occupancy = r.occupancy;
-  }
+  // level order: walked straight to the leaves; the structural refusals (statuses 1, 2, 4) come first, as when
+  // the bytes are first put in depth-first order, the leaf-count ones (3, 5) after the splat-count check
+  const levelOrder = (h.layouts[0] & LEVEL_ORDER) !== 0;
+  const walked = levelOrder ? leavesFromLevelOrder(values[0], h.numLeaves) : null;
+  if (walked && walked.status && walked.status !== 3 && walked.status !== 5) throw fail(DECODE_ERRORS[walked.status]);
   const extra = values[1];
   let held = h.numLeaves;
   for (let i = 0; i < extra.length && held <= n; i++) held += extra[i];
@@ -205,21 +217,26 @@ export function decode(bytes, name = 'input', onProgress = () => {}) {
     throw fail(`the octree leaves hold ${held > n ? 'more than' : held.toLocaleString('en-US')} splats, ` +
       `the header says ${n.toLocaleString('en-US')}`);
   }
-  const tree = decodeLeaves(occupancy, h.numLeaves);
+  const tree = walked || decodeLeaves(values[0], h.numLeaves);
   if (tree.status) throw fail(DECODE_ERRORS[tree.status]);
+  lap('octree');
 
   const means = leafCentres(tree, extra, h, n);
-  const [qScale, qOpacity, qRotation, qDc, qAc] = values.slice(2);
+  lap('centres');
+  const [qScale, qOpacity, qRotation, qDc] = values.slice(2);
   const logScales = dequantizeScales(qScale, h.scalePf);
   const opacityLogits = dequantizeOpacity(qOpacity, h.opacityPf, h.opacityBoost);
   const quats = dequantizeRotation(qRotation, h.rotationPf, n);
+  lap('attributes');
   const dc = h.dcDifferential ? dcFromDifferences(qDc, n) : qDc;
-  const sh = dequantizeLighting(dc, qAc, h, n, m);
+  const lightingFinite = dequantizeLighting(dc, sh, h, n, m);
+  lap('lighting');
   for (const [label, arr] of [['means', means], ['log scales', logScales], ['quats', quats],
     ['opacity logits', opacityLogits]]) {
     if (!allFinite(arr)) throw fail(`decoded ${label} are not finite`);
   }
-  if (sh === null) throw fail('decoded sh are not finite');
+  if (!acFinite || !lightingFinite) throw fail('decoded sh are not finite');
+  lap('attributes');
   onProgress(1);
   return { header: h, numSplats: n, shDegree: h.shDegree, means, logScales, quats, opacityLogits, sh, cameras };
 }

@@ -125,3 +125,86 @@ export function decodeLeaves(occ, numLeaves) {
   if (leaf !== numLeaves) return { status: 5, depths, cells };
   return { status: 0, depths, cells };
 }
+
+/**
+ * Walk level-order bytes straight to the leaves, in depth-first order: what decodeLeaves(fromLevelOrder(lev))
+ * returns, with the same statuses, in one walk and without the depth-first copy. A first pass checks the levels
+ * (their starts, the node count and the depth bound); the walk then visits the nodes depth first, and since it
+ * meets the nodes of one level in their level order, the first child of each is found by a running cursor per
+ * level.
+ */
+export function leavesFromLevelOrder(lev, numLeaves) {
+  const depths = new Uint8Array(numLeaves);
+  const cells = new Float64Array(3 * numLeaves);
+  const n = lev.length;
+  if (n === 0) return { status: numLeaves === 0 ? 0 : 5, depths, cells };
+  const starts = new Float64Array(MAX_DEPTH + 2);
+  let pos = 0;
+  let count = 1;
+  let levels = 0;
+  while (count > 0) {
+    if (levels > MAX_DEPTH) return { status: 2, depths, cells };
+    if (pos + count > n) return { status: 1, depths, cells };
+    starts[levels] = pos;
+    let below = 0;
+    for (let p = pos, end = pos + count; p < end; p++) below += POPCOUNT[lev[p]];
+    pos += count;
+    levels++;
+    count = below;
+  }
+  if (pos !== n) return { status: 4, depths, cells };
+  starts[levels] = n;
+  // per depth d of the stack: the parent's remaining child mask, its cell, and the level-order index of the next
+  // child (at depth d + 1) to visit; cursor[d]: the first child of the next non-leaf node met at depth d
+  const mask = new Int32Array(MAX_DEPTH + 1);
+  const px = new Float64Array(MAX_DEPTH + 1);
+  const py = new Float64Array(MAX_DEPTH + 1);
+  const pz = new Float64Array(MAX_DEPTH + 1);
+  const next = new Float64Array(MAX_DEPTH + 1);
+  const cursor = new Float64Array(MAX_DEPTH + 2);
+  for (let d = 0; d < levels; d++) cursor[d] = starts[d + 1];
+  let leaf = 0;
+  const root = lev[0];
+  if (root === 0) {
+    if (numLeaves < 1) return { status: 3, depths, cells };
+    leaf = 1;
+  } else {
+    mask[0] = root;
+    next[0] = cursor[0];
+    cursor[0] += POPCOUNT[root];
+    let top = 0;
+    while (top >= 0) {
+      const m = mask[top];
+      if (m === 0) {
+        top--;
+        continue;
+      }
+      const k = 31 - Math.clz32(m & -m);
+      mask[top] = m & (m - 1);
+      const node = next[top]++;
+      const x = 2 * px[top] + (k & 1);
+      const y = 2 * py[top] + ((k >> 1) & 1);
+      const z = 2 * pz[top] + ((k >> 2) & 1);
+      const b = lev[node];
+      if (b !== 0) {
+        const d = top + 1;
+        mask[d] = b;
+        px[d] = x;
+        py[d] = y;
+        pz[d] = z;
+        next[d] = cursor[d];
+        cursor[d] += POPCOUNT[b];
+        top = d;
+      } else {
+        if (leaf >= numLeaves) return { status: 3, depths, cells };
+        depths[leaf] = top + 1;
+        cells[3 * leaf] = x;
+        cells[3 * leaf + 1] = y;
+        cells[3 * leaf + 2] = z;
+        leaf++;
+      }
+    }
+  }
+  if (leaf !== numLeaves) return { status: 5, depths, cells };
+  return { status: 0, depths, cells };
+}

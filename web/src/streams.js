@@ -25,6 +25,23 @@ const POPCOUNT = new Uint8Array(256).map((_, b) => {
   return c;
 });
 
+/** Whether the bytes of `raw` from `start` on are all zero (32 bits at a time where the buffer is aligned). */
+function allZero(raw, start) {
+  const end = raw.length;
+  let i = start;
+  for (; i < end && (raw.byteOffset + i) % 4 !== 0; i++) if (raw[i] !== 0) return false;
+  const words = Math.floor((end - i) / 4);
+  if (words > 0) {
+    const w = new Int32Array(raw.buffer, raw.byteOffset + i, words);
+    let acc = 0;
+    for (let k = 0; k < words; k++) acc |= w[k];
+    if (acc !== 0) return false;
+    i += 4 * words;
+  }
+  for (; i < end; i++) if (raw[i] !== 0) return false;
+  return true;
+}
+
 /**
  * Inverse of the encoder's pack: the values in splat-major order (value of splat j, component c at
  * j*components + c), as an Int32Array when `signed` (zigzag undone), else a Uint32Array. `raw` has exactly
@@ -44,10 +61,7 @@ export function unpack(raw, count, components, width, layout, signed) {
     if (pad && raw[maskBytes - 1] & ((1 << pad) - 1)) throw new Error('sparse mask has bits set past its end');
     let k = 0;
     for (let i = 0; i < maskBytes; i++) k += POPCOUNT[raw[i]];
-    const end = maskBytes + k * width;
-    for (let i = end; i < raw.length; i++) {
-      if (raw[i]) throw new Error('sparse stream has non-zero bytes after its values');
-    }
+    if (!allZero(raw, maskBytes + k * width)) throw new Error('sparse stream has non-zero bytes after its values');
     // the k non-zero values start at maskBytes: little-endian, or byte planes k bytes apart
     const p0 = maskBytes;
     const step = planes ? 1 : width;
@@ -86,4 +100,81 @@ export function unpack(raw, count, components, width, layout, signed) {
     }
   }
   return out;
+}
+
+/**
+ * unpack for a signed stream whose values are wanted as float32(q) / float32(divisor) in a larger float32 array:
+ * component c of splat j goes to out[j * stride + offset + c]. The same checks and refusals as unpack, in the same
+ * order, without the integer array between (for the lighting's AC stream, most of a scene's bytes: its values
+ * land in the SH array in one pass). A sparse stream writes its non-zero values only; a zero is +0 in the
+ * zero-filled `out` as float32(0) / divisor is. Returns false when a value is not finite (float32 overflow).
+ */
+export function unpackScaled(raw, count, components, width, layout, out, stride, offset, divisor) {
+  const values = count * components;
+  const planes = (layout & BYTE_PLANES) !== 0 && width > 1;
+  const major = (layout & COMPONENT_MAJOR) !== 0 && components > 1;
+  const pf = Math.fround(divisor);
+  const fround = Math.fround;
+  let finite = true;
+  if (layout & SPARSE) {
+    const maskBytes = Math.floor((values + 7) / 8);
+    const pad = 8 * maskBytes - values;
+    if (pad && raw[maskBytes - 1] & ((1 << pad) - 1)) throw new Error('sparse mask has bits set past its end');
+    let k = 0;
+    for (let i = 0; i < maskBytes; i++) k += POPCOUNT[raw[i]];
+    if (!allZero(raw, maskBytes + k * width)) throw new Error('sparse stream has non-zero bytes after its values');
+    const p0 = maskBytes;
+    const step = planes ? 1 : width;
+    const plane = planes ? k : 1;
+    // value v is (splat, component) = (v / components, v % components), or (v % count, v / count) when
+    // component-major
+    const rowLength = major ? count : components;
+    let next = 0;
+    for (let i = 0; i < maskBytes; i++) {
+      for (let b = raw[i]; b !== 0;) {
+        const bit = Math.clz32(b) - 24;
+        b ^= 0x80 >>> bit;
+        const v = 8 * i + bit;
+        const p = p0 + next * step;
+        let u = raw[p];
+        if (width === 2) u |= raw[p + plane] << 8;
+        else if (width === 4) u |= (raw[p + plane] << 8) | (raw[p + 2 * plane] << 16) | (raw[p + 3 * plane] << 24);
+        next++;
+        if (u === 0) throw new Error('sparse stream marks a zero value as non-zero');
+        const row = Math.floor(v / rowLength);
+        const col = v - row * rowLength;
+        const d = major ? col * stride + offset + row : row * stride + offset + col;
+        const x = fround(fround((u >>> 1) ^ -(u & 1)) / pf);
+        if (x - x !== 0) finite = false;
+        out[d] = x;
+      }
+    }
+    return finite;
+  }
+  const step = planes ? 1 : width;
+  const plane = planes ? values : 1;
+  if (major) {
+    for (let c = 0, p = 0; c < components; c++) {
+      for (let j = 0, d = offset + c; j < count; j++, d += stride, p += step) {
+        let u = raw[p];
+        if (width === 2) u |= raw[p + plane] << 8;
+        else if (width === 4) u |= (raw[p + plane] << 8) | (raw[p + 2 * plane] << 16) | (raw[p + 3 * plane] << 24);
+        const x = fround(fround((u >>> 1) ^ -(u & 1)) / pf);
+        if (x - x !== 0) finite = false;
+        out[d] = x;
+      }
+    }
+  } else {
+    for (let j = 0, p = 0; j < count; j++) {
+      for (let c = 0, d = j * stride + offset; c < components; c++, d++, p += step) {
+        let u = raw[p];
+        if (width === 2) u |= raw[p + plane] << 8;
+        else if (width === 4) u |= (raw[p + plane] << 8) | (raw[p + 2 * plane] << 16) | (raw[p + 3 * plane] << 24);
+        const x = fround(fround((u >>> 1) ^ -(u & 1)) / pf);
+        if (x - x !== 0) finite = false;
+        out[d] = x;
+      }
+    }
+  }
+  return finite;
 }

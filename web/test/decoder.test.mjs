@@ -10,7 +10,7 @@ import { test } from 'node:test';
 import { fileURLToPath } from 'node:url';
 import { crc32, readHeader } from '../src/container.js';
 import { CorruptFileError, decode } from '../src/decode.js';
-import { decodeLeaves, fromLevelOrder } from '../src/octree.js';
+import { decodeLeaves, fromLevelOrder, leavesFromLevelOrder } from '../src/octree.js';
 import { plyBytes } from '../src/ply.js';
 import { BYTE_PLANES, COMPONENT_MAJOR, SPARSE, unpack } from '../src/streams.js';
 import { decompress } from '../src/zstd.js';
@@ -111,4 +111,45 @@ test('bin/decode.mjs: a ply, or one line and exit 1 with no output', () => {
   } finally {
     rmSync(dir, { recursive: true, force: true });
   }
+});
+
+test('octree: the level-order walk gives what the depth-first walk of the converted bytes gives', () => {
+  // random trees (as level-order bytes), and the same with a byte changed, cut short or grown
+  let seed = 12345;
+  const rand = () => {
+    seed = (seed * 1103515245 + 12345) % 2 ** 31;
+    return seed / 2 ** 31;
+  };
+  const cases = [new Uint8Array(0), new Uint8Array([0]), new Uint8Array([0, 0])];
+  for (let t = 0; t < 300; t++) {
+    const levels = [[1 + Math.floor(rand() * 255)]];
+    const maxDepth = 1 + Math.floor(rand() * 6);
+    for (let d = 1; d <= maxDepth; d++) {
+      const children = levels[d - 1].reduce((a, b) => a + [...b.toString(2)].filter((c) => c === '1').length, 0);
+      levels.push(Array.from({ length: children }, () => (d === maxDepth || rand() < 0.4 ? 0
+        : 1 << Math.floor(rand() * 8) | (rand() < 0.5 ? 1 << Math.floor(rand() * 8) : 0))));
+    }
+    const lev = new Uint8Array(levels.flat());
+    cases.push(lev);
+    const bad = lev.slice();
+    bad[Math.floor(rand() * bad.length)] ^= 1 << Math.floor(rand() * 8);
+    cases.push(bad, lev.subarray(0, Math.floor(rand() * lev.length)), new Uint8Array([...lev, 0]));
+  }
+  cases.push(new Uint8Array(40).fill(1), new Uint8Array([...new Uint8Array(33).fill(1), 0])); // too deep / at most
+  let valid = 0;
+  for (const lev of cases) {
+    const leaves = lev.filter((b) => b === 0).length; // of a valid tree
+    for (const numLeaves of [leaves, leaves + 1, Math.max(0, leaves - 1)]) {
+      const converted = fromLevelOrder(lev);
+      const expected = converted.status ? { status: converted.status } : decodeLeaves(converted.occupancy, numLeaves);
+      const got = leavesFromLevelOrder(lev, numLeaves);
+      assert.equal(got.status, expected.status);
+      if (!expected.status) {
+        valid++;
+        assert.deepEqual([...got.depths], [...expected.depths]);
+        assert.deepEqual([...got.cells], [...expected.cells]);
+      }
+    }
+  }
+  assert.ok(valid > 200, `only ${valid} valid cases`);
 });
