@@ -34,9 +34,11 @@ function pack(scene) {
     if (scene.shDegree < degree) break;
     const arr = new Uint32Array(words * capacity);
     const start = 3 * degree * degree;
+    const coefficients = new Float32Array(count); // one scratch array, no view per splat
     for (let j = 0; j < n; j++) {
       const base = 3 * m * j + start;
-      encode(arr, j, sh.subarray(base, base + count), encoding);
+      for (let k = 0; k < count; k++) coefficients[k] = sh[base + k];
+      encode(arr, j, coefficients, encoding);
     }
     extra[key] = arr;
   }
@@ -69,8 +71,9 @@ self.onmessage = (event) => {
     const transfer = [packedArray.buffer, ...Object.values(extra).map((a) => a.buffer)];
     self.postMessage({
       type: 'done', numSplats: scene.numSplats, shDegree: scene.shDegree, cameras: scene.cameras, packedArray,
-      extra, encoding, decodeMs, packMs: performance.now() - start - decodeMs, bounds: bounds(scene.means,
-        scene.numSplats),
+      extra, encoding, decodeMs, packMs: performance.now() - start - decodeMs,
+      // the framing camera's bounds, only for a file that carries no cameras
+      bounds: scene.cameras && scene.cameras.length ? null : bounds(scene.means, scene.numSplats),
     }, transfer);
   } catch (exc) {
     self.postMessage({ type: 'error', message: exc && exc.message ? exc.message : String(exc) });
