@@ -3,8 +3,14 @@
 Scenes: the trained fixtures' codec-only files when they exist (``--files``), else a generated scene whose lighting
 coefficients are mostly zero, as after energy compaction (the streams then take the sparse layouts). The Python
 decoder runs in this process, the JavaScript one in ``node web/bench/decode_speed.mjs``, one after the other on the
-same file; both are timed as the median of ``--repeats`` runs after a warm-up. ``--smoke`` decodes a tiny scene in
-seconds (CI). Results: ``benchmarks/results/web_decode.json``.
+same file; both are timed as the median of ``--repeats`` runs after a warm-up (the warm-up itself, the first decode
+in a fresh process, is what the viewer page pays: ``node_cold_s``). ``--baseline COMMIT`` times that commit's
+``web/src`` in the same Node process, run for run alternating with the current one, so that the two are compared
+under the same load; the stage times (``decode``'s ``timings``) are those of the current decoder. Every file is also
+decoded to a ply by ``node web/bin/decode.mjs`` and by ``splatpress decompress``, and the two plys must have the same
+bytes. ``--example`` adds the README example's file, made by its two commands (``splatpress example`` and
+``splatpress compress --iterations 8 --final-iterations 2``, minutes). ``--smoke`` decodes a tiny scene in seconds
+(CI). Results: ``benchmarks/results/web_decode.json``.
 """
 
 from __future__ import annotations
@@ -52,12 +58,51 @@ def time_python(data: bytes, repeats: int) -> tuple[float, float]:
     return statistics.median(runs), statistics.median(cpu)
 
 
-def time_node(path: Path, repeats: int) -> tuple[int, float, float]:
-    """Splats, median wall and CPU seconds of the JavaScript decoder in Node."""
-    out = subprocess.run(["node", str(ROOT / "web" / "bench" / "decode_speed.mjs"), str(path), str(repeats)],
-                         capture_output=True, text=True, check=True).stdout
-    r = json.loads(out.strip().splitlines()[-1])
-    return r["numSplats"], statistics.median(r["seconds"]), statistics.median(r["cpuSeconds"])
+def time_node(path: Path, repeats: int, baseline: Path | None) -> dict:
+    """The JavaScript decoder in Node (``web/bench/decode_speed.mjs``): splats, median wall and CPU seconds, the
+    cold first decode, median stage milliseconds, and the same medians for the ``baseline`` copy of ``web/src``."""
+    cmd = ["node", str(ROOT / "web" / "bench" / "decode_speed.mjs"), str(path), str(repeats)]
+    if baseline is not None:
+        cmd.append(str(baseline))
+    r = json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1])
+    out = {"splats": r["numSplats"], "node_s": statistics.median(r["seconds"]),
+           "node_cpu_s": statistics.median(r["cpuSeconds"]), "node_cold_s": r["coldSeconds"],
+           "node_stages_ms": r["stages"]}
+    if baseline is not None:
+        out |= {"baseline_node_s": statistics.median(r["baselineSeconds"]),
+                "baseline_node_cpu_s": statistics.median(r["baselineCpuSeconds"]),
+                "baseline_node_cold_s": r["baselineColdSeconds"]}
+    return out
+
+
+def same_ply(path: Path, tmp: Path) -> bool:
+    """Whether ``node web/bin/decode.mjs`` and ``splatpress decompress`` write the same ply bytes for ``path``."""
+    from splatpress.cli import main as cli
+
+    subprocess.run(["node", str(ROOT / "web" / "bin" / "decode.mjs"), str(path), str(tmp / "js.ply")],
+                   capture_output=True, text=True, check=True)
+    assert cli(["decompress", "-q", str(path), "-o", str(tmp / "py.ply")]) == 0
+    return (tmp / "js.ply").read_bytes() == (tmp / "py.ply").read_bytes()
+
+
+def make_readme_example(tmp: Path) -> Path:
+    """The README example's compressed file, made by the README's two commands."""
+    from splatpress.cli import main as cli
+
+    assert cli(["example", str(tmp / "example")]) == 0
+    out = tmp / "example.splatpress"
+    assert cli(["compress", "-m", str(tmp / "example" / "model"), "-s", str(tmp / "example" / "data"), "-o",
+                str(out), "--iterations", "8", "--final-iterations", "2"]) == 0
+    return out
+
+
+def baseline_sources(commit: str, tmp: Path) -> Path:
+    """``web/src`` as it was at ``commit``, extracted into ``tmp``."""
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit, "web/src"], capture_output=True,
+                             check=True).stdout
+    tmp.mkdir(parents=True, exist_ok=True)
+    subprocess.run(["tar", "-x", "-C", str(tmp)], input=archive, check=True)
+    return tmp / "web" / "src"
 
 
 def time_page(path: Path, tmp: Path) -> float:
@@ -87,45 +132,76 @@ def main() -> int:
     parser.add_argument("--smoke", action="store_true", help="a tiny generated scene, one repeat (seconds)")
     parser.add_argument("--page", action="store_true",
                         help="also time the viewer page in headless Chromium (navigation to first frame)")
+    parser.add_argument("--baseline", metavar="COMMIT", help="also time this commit's web/src, alternating")
+    parser.add_argument("--example", action="store_true",
+                        help="add the README example's file, made by its two commands (minutes)")
     args = parser.parse_args()
     if args.smoke:
-        args.files, args.splats, args.repeats = [], 2_000, 1
+        args.files, args.splats, args.repeats, args.example = [], 2_000, 1, False
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         files = [Path(f).expanduser() for f in args.files]
-        if not files:
+        if args.example:
+            files.append(make_readme_example(Path(tmp)))
+        if not args.files:
             path = Path(tmp) / f"generated_{args.splats}.splatpress"
             path.write_bytes(codec.encode(generated_scene(args.splats)))
-            files = [path]
+            files.append(path)
+        baseline = baseline_sources(args.baseline, Path(tmp) / "baseline") if args.baseline else None
         for path in files:
             data = path.read_bytes()
             py, py_cpu = time_python(data, args.repeats)
-            n, js, js_cpu = time_node(path, args.repeats)
-            name = path.name if path.parent == Path(tmp) else relative(path)
-            row = {"file": name, "splats": n, "bytes": len(data), "python_s": py, "node_s": js,
-                   "node_splats_per_s": n / js, "python_splats_per_s": n / py, "node_over_python": py / js,
-                   "python_cpu_s": py_cpu, "node_cpu_s": js_cpu, "node_cpu_splats_per_s": n / js_cpu,
+            node = time_node(path, args.repeats, baseline)
+            n, js, js_cpu = node["splats"], node["node_s"], node["node_cpu_s"]
+            if path == Path(tmp) / "example.splatpress":
+                name = "README example (splatpress example; compress --iterations 8 --final-iterations 2)"
+            else:
+                name = path.name if path.parent == Path(tmp) else relative(path)
+            identical = same_ply(path, Path(tmp))
+            row = {"file": name, "bytes": len(data), **node, "python_s": py, "node_splats_per_s": n / js,
+                   "python_splats_per_s": n / py, "node_over_python": py / js, "python_cpu_s": py_cpu,
+                   "node_cpu_splats_per_s": n / js_cpu, "ply_identical": identical,
                    "load_average": os.getloadavg()[0]}
+            if baseline is not None:
+                row |= {"baseline_commit": args.baseline, "baseline_node_splats_per_s": n / node["baseline_node_s"],
+                        "baseline_node_cpu_splats_per_s": n / node["baseline_node_cpu_s"],
+                        "cpu_speedup_over_baseline": node["baseline_node_cpu_s"] / js_cpu}
             if args.page:
                 row["page_interactive_ms"] = time_page(path, Path(tmp))
                 print(f"{name}: page interactive {row['page_interactive_ms']:.0f} ms after navigation")
             rows.append(row)
+            stages = ", ".join(f"{k} {v:.1f}" for k, v in node["node_stages_ms"].items())
             print(f"{name}: {n:,} splats, {len(data):,} bytes: node {js * 1e3:.1f} ms ({n / js / 1e6:.2f} M splats/s),"
                   f" python {py * 1e3:.1f} ms ({n / py / 1e6:.2f} M splats/s), node {py / js:.2f}x python; CPU time: "
-                  f"node "
-                  f"{js_cpu * 1e3:.1f} ms ({n / js_cpu / 1e6:.2f} M splats/s), python {py_cpu * 1e3:.1f} ms; load "
-                  f"average {os.getloadavg()[0]:.1f}")
-    lines = ["| file | splats | bytes | node (M splats/s) | node, CPU time (M splats/s) | python (M splats/s) | "
-             "node / python | page (ms) | load average |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+                  f"node {js_cpu * 1e3:.1f} ms ({n / js_cpu / 1e6:.2f} M splats/s), python {py_cpu * 1e3:.1f} ms; "
+                  f"cold first decode {node['node_cold_s'] * 1e3:.1f} ms; stages (ms) {stages}; plys identical "
+                  f"{identical}; load average {os.getloadavg()[0]:.1f}")
+            if baseline is not None:
+                print(f"  baseline {args.baseline}: {n / node['baseline_node_s'] / 1e6:.2f} M splats/s wall, "
+                      f"{n / node['baseline_node_cpu_s'] / 1e6:.2f} M splats/s CPU, cold "
+                      f"{node['baseline_node_cold_s'] * 1e3:.1f} ms; CPU speed-up "
+                      f"{row['cpu_speedup_over_baseline']:.2f}x")
+    nan = float("nan")
+    lines = ["| file | splats | bytes | node (M splats/s) | node, CPU time (M splats/s) | "
+             "before, CPU time (M splats/s) | python (M splats/s) | node / python | cold first decode (ms) | "
+             "page (ms) | plys identical | load average |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |"]
     lines += [f"| {r['file']} | {r['splats']:,} | {r['bytes']:,} | {r['node_splats_per_s'] / 1e6:.2f} | "
-              f"{r['node_cpu_splats_per_s'] / 1e6:.2f} | "
-              f"{r['python_splats_per_s'] / 1e6:.2f} | {r['node_over_python']:.2f} | "
-              f"{r.get('page_interactive_ms', float('nan')):.0f} | {r['load_average']:.1f} |" for r in rows]
+              f"{r['node_cpu_splats_per_s'] / 1e6:.2f} | {r.get('baseline_node_cpu_splats_per_s', nan) / 1e6:.2f} | "
+              f"{r['python_splats_per_s'] / 1e6:.2f} | {r['node_over_python']:.2f} | {r['node_cold_s'] * 1e3:.0f} | "
+              f"{r.get('page_interactive_ms', nan):.0f} | {'yes' if r['ply_identical'] else 'NO'} | "
+              f"{r['load_average']:.1f} |" for r in rows]
+    stage_names = list(rows[0]["node_stages_ms"]) if rows else []
+    lines += ["", "Stage times of the current decoder (median ms): " + ", ".join(stage_names) + ".", "",
+              "| file | " + " | ".join(stage_names) + " |", "| --- |" + " ---: |" * len(stage_names)]
+    lines += [f"| {r['file']} | " + " | ".join(f"{r['node_stages_ms'][k]:.1f}" for k in stage_names) + " |"
+              for r in rows]
+    if args.baseline:
+        lines += ["", f"Before: the decoder at commit {args.baseline}, timed in the same Node process, alternating."]
     path = write_results("web_decode", {"repeats": args.repeats, "rows": rows}, "\n".join(lines) + "\n",
                          smoke=args.smoke)
     print(f"results: {relative(path)}")
-    return 0
+    return 0 if all(r["ply_identical"] for r in rows) else 1
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 // node bench/decode_speed.mjs FILE REPEATS [BASELINE_DIR]: time the JavaScript decoder (one thread) on FILE,
 // REPEATS times after one warm-up, and print one JSON line {numSplats, bytes, seconds: [...], cpuSeconds: [...],
-// stages: {stage: median ms}} (wall and CPU time: on a shared machine the CPU time is the decoder's own cost).
+// coldSeconds (the first decode, the one a page pays), stages: {stage: median ms}} (wall and CPU time: on a shared
+// machine the CPU time is the decoder's own cost).
 // BASELINE_DIR: another copy of src/ (an earlier commit's); its decoder is timed in the same process, run for run
 // alternating with this one, and reported as baselineSeconds and baselineCpuSeconds.
 import { readFileSync } from 'node:fs';
@@ -21,10 +22,13 @@ function timed(fn) {
 }
 
 const median = (v) => [...v].sort((a, b) => a - b)[Math.floor(v.length / 2)];
-const scene = decode(bytes, file);
-if (baseline) baseline(bytes, file);
-const result = { numSplats: scene.numSplats, bytes: bytes.length, seconds: [], cpuSeconds: [] };
-if (baseline) Object.assign(result, { baselineSeconds: [], baselineCpuSeconds: [] });
+let scene;
+const [coldSeconds] = timed(() => { scene = decode(bytes, file); });
+const result = { numSplats: scene.numSplats, bytes: bytes.length, coldSeconds, seconds: [], cpuSeconds: [] };
+if (baseline) {
+  const [baselineColdSeconds] = timed(() => baseline(bytes, file));
+  Object.assign(result, { baselineColdSeconds, baselineSeconds: [], baselineCpuSeconds: [] });
+}
 const stages = {};
 for (let i = 0; i < Number(repeats); i++) {
   const [wall, cpu] = timed(() => decode(bytes, file));
