@@ -114,14 +114,14 @@ function dequantizeRotation(q, pf, n) {
  * is left as it is: the YCoCg sums of +0 are +0. */
 function dequantizeLighting(dc, sh, h, n, m) {
   const dcPf = h.dcPf;
-  const fround = Math.fround;
+
   const stride = 3 * m;
   let finite = true;
   if (h.colourSpace !== 'ycocg') {
     for (let i = 0, base = 0; i < n; i++, base += stride) {
-      const r = fround(dc[3 * i] / dcPf);
-      const g = fround(dc[3 * i + 1] / dcPf);
-      const b = fround(dc[3 * i + 2] / dcPf);
+      const r = Math.fround(dc[3 * i] / dcPf);
+      const g = Math.fround(dc[3 * i + 1] / dcPf);
+      const b = Math.fround(dc[3 * i + 2] / dcPf);
       if (r - r + (g - g) + (b - b) !== 0) finite = false; // NaN or ±Infinity
       sh[base] = r;
       sh[base + 1] = g;
@@ -131,9 +131,9 @@ function dequantizeLighting(dc, sh, h, n, m) {
   }
   for (let i = 0, p = 0; i < n; i++) {
     // the DC from the differences, then each AC coefficient of this splat, in place
-    let y = fround(dc[3 * i] / dcPf);
-    let co = fround(dc[3 * i + 1] / dcPf);
-    let cg = fround(dc[3 * i + 2] / dcPf);
+    let y = Math.fround(dc[3 * i] / dcPf);
+    let co = Math.fround(dc[3 * i + 1] / dcPf);
+    let cg = Math.fround(dc[3 * i + 2] / dcPf);
     for (let t = 0; t < m; t++, p += 3) {
       if (t > 0) {
         y = sh[p];
@@ -141,10 +141,10 @@ function dequantizeLighting(dc, sh, h, n, m) {
         cg = sh[p + 2];
         if (y === 0 && co === 0 && cg === 0) continue;
       }
-      const tmp = fround(y - cg);
-      const r = fround(tmp + co);
-      const g = fround(y + cg);
-      const b = fround(tmp - co);
+      const tmp = Math.fround(y - cg);
+      const r = Math.fround(tmp + co);
+      const g = Math.fround(y + cg);
+      const b = Math.fround(tmp - co);
       if (r - r + (g - g) + (b - b) !== 0) finite = false;
       sh[p] = r;
       sh[p + 1] = g;
