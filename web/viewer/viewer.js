@@ -6,7 +6,7 @@
 // Cameras: cameras.json gives the centre C and the camera-to-world rotation R in OpenCV axes (x right, y down,
 // z forward); three.js cameras look down -z with y up, so the camera's world rotation is R·diag(1, -1, -1).
 import * as THREE from 'three';
-import { PackedSplats, SparkControls, SparkRenderer, SplatMesh } from '@sparkjsdev/spark';
+import { PackedSplats, SparkControls, SparkRenderer, SplatMesh, setPackedSplat, utils } from '@sparkjsdev/spark';
 
 const params = new URLSearchParams(location.search);
 const meta = document.querySelector('meta[name="splatpress-file"]');
@@ -29,6 +29,49 @@ const camera = new THREE.PerspectiveCamera(50, 1, 0.01, 1000);
 const spark = new SparkRenderer({ renderer });
 scene.add(spark);
 const controls = new SparkControls({ canvas: renderer.domElement });
+
+const C0 = 0.28209479177387814;
+const TEX_WIDTH = 2048;
+
+// The decoded splats in Spark's PackedSplats layout. INRIA parameters to Spark's (see docs/format.md, "Showing a
+// decoded scene"): colour = 0.5 + C0·DC, opacity = sigmoid(logit), scale = exp(log-scale), quaternion (w, x, y, z)
+// to Spark's (x, y, z, w); the AC coefficients keep the INRIA basis and order (coefficient-major, RGB inner),
+// which Spark's sh1/sh2/sh3 encoders take as they are.
+function pack(scene) {
+  const n = scene.numSplats;
+  const m = (scene.shDegree + 1) ** 2;
+  const capacity = Math.max(TEX_WIDTH, Math.ceil(n / TEX_WIDTH) * TEX_WIDTH);
+  const packedArray = new Uint32Array(4 * capacity);
+  const { means, logScales, quats, opacityLogits, sh } = scene;
+  // Spark's default encoding: base colour 8 bits in [0, 1], SH coefficients clipped to [-1, 1] (7, 8 and 6 bits for
+  // degrees 1, 2, 3). Ranges fitted to the data and given to PackedSplats were not applied when rendering (Spark
+  // 2.4.0, as used here): the browser test's PSNR against our renderer fell from 32 dB to 20-28 dB with them.
+  const encoding = {};
+  for (let j = 0; j < n; j++) {
+    const s = 3 * m * j;
+    setPackedSplat(packedArray, j, means[3 * j], means[3 * j + 1], means[3 * j + 2],
+      Math.exp(logScales[3 * j]), Math.exp(logScales[3 * j + 1]), Math.exp(logScales[3 * j + 2]),
+      quats[4 * j + 1], quats[4 * j + 2], quats[4 * j + 3], quats[4 * j],
+      1 / (1 + Math.exp(-opacityLogits[j])),
+      0.5 + C0 * sh[s], 0.5 + C0 * sh[s + 1], 0.5 + C0 * sh[s + 2], encoding);
+  }
+  const extra = {};
+  const encoders = [[1, 'sh1', 2, utils.encodeSh1Rgb, 9], [2, 'sh2', 4, utils.encodeSh2Rgb, 15],
+    [3, 'sh3', 4, utils.encodeSh3Rgb, 21]];
+  for (const [degree, key, words, encode, count] of encoders) {
+    if (scene.shDegree < degree) break;
+    const arr = new Uint32Array(words * capacity);
+    const start = 3 * degree * degree;
+    const coefficients = new Float32Array(count); // one scratch array, no view per splat
+    for (let j = 0; j < n; j++) {
+      const base = 3 * m * j + start;
+      for (let k = 0; k < count; k++) coefficients[k] = sh[base + k];
+      encode(arr, j, coefficients, encoding);
+    }
+    extra[key] = arr;
+  }
+  return { packedArray, extra, encoding };
+}
 
 function fmtBytes(n) {
   return n >= 1 << 20 ? `${(n / (1 << 20)).toFixed(2)} MiB` : `${(n / 1024).toFixed(1)} KiB`;
@@ -116,8 +159,10 @@ async function main() {
     worker.postMessage({ bytes: bytes.buffer, name: fileName }, [bytes.buffer]);
   });
   worker.terminate();
-  const packed = new PackedSplats({ packedArray: result.packedArray, numSplats: result.numSplats,
-    extra: result.extra, splatEncoding: result.encoding });
+  const packStart = performance.now();
+  const { packedArray, extra, encoding } = pack(result);
+  const packMs = performance.now() - packStart;
+  const packed = new PackedSplats({ packedArray, numSplats: result.numSplats, extra, splatEncoding: encoding });
   const mesh = new SplatMesh({ packedSplats: packed });
   scene.add(mesh);
   state.cameras = result.cameras && result.cameras.length ? result.cameras : [framingCamera(result.bounds)];
@@ -138,7 +183,7 @@ async function main() {
     }
   });
   Object.assign(window.splatpressViewer, { fileSize, numSplats: result.numSplats,
-    decodeMs: result.decodeMs, packMs: result.packMs, cameras: state.cameras.length });
+    decodeMs: result.decodeMs, packMs, cameras: state.cameras.length });
 }
 
 window.splatpressViewer = { useCamera: (i) => useCamera(i) };
