@@ -3,8 +3,8 @@
 Scenes: the trained fixtures' codec-only files when they exist (``--files``), else a generated scene whose lighting
 coefficients are mostly zero, as after energy compaction (the streams then take the sparse layouts). The Python
 decoder runs in this process, the JavaScript one in ``node web/bench/decode_speed.mjs``, one after the other on the
-same file; both are timed as the median of ``--repeats`` runs after a warm-up (the warm-up itself, the first decode
-in a fresh process, is what the viewer page pays: ``node_cold_s``). ``--baseline COMMIT`` times that commit's
+same file; both are timed as the median of ``--repeats`` runs after a warm-up (the first decode in a fresh process,
+which is what the viewer page pays, is ``node_cold_s``). ``--baseline COMMIT`` times that commit's
 ``web/src`` in the same Node process, run for run alternating with the current one, so that the two are compared
 under the same load; the stage times (``decode``'s ``timings``) are those of the current decoder. Every file is also
 decoded to a ply by ``node web/bin/decode.mjs`` and by ``splatpress decompress``, and the two plys must have the same

@@ -1,7 +1,7 @@
 // node bench/decode_speed.mjs FILE REPEATS [BASELINE_DIR]: time the JavaScript decoder (one thread) on FILE,
-// REPEATS times after one warm-up, and print one JSON line {numSplats, bytes, seconds: [...], cpuSeconds: [...],
-// coldSeconds (the first decode, the one a page pays), stages: {stage: median ms}} (wall and CPU time: on a shared
-// machine the CPU time is the decoder's own cost).
+// REPEATS times after a warm-up (three runs and a second at least), and print one JSON line {numSplats, bytes,
+// seconds: [...], cpuSeconds: [...], coldSeconds (the first decode, the one a page pays), stages: {stage: median
+// ms}} (wall and CPU time: on a shared machine the CPU time is the decoder's own cost).
 // BASELINE_DIR: another copy of src/ (an earlier commit's); its decoder is timed in the same process, run for run
 // alternating with this one, and reported as baselineSeconds and baselineCpuSeconds.
 import { readFileSync } from 'node:fs';
@@ -28,6 +28,12 @@ const result = { numSplats: scene.numSplats, bytes: bytes.length, coldSeconds, s
 if (baseline) {
   const [baselineColdSeconds] = timed(() => baseline(bytes, file));
   Object.assign(result, { baselineColdSeconds, baselineSeconds: [], baselineCpuSeconds: [] });
+}
+// warm-up: until the JIT has settled on both decoders (three runs each, and at least a second in all)
+const warmStart = performance.now();
+for (let i = 0; i < 3 || performance.now() - warmStart < 1000; i++) {
+  decode(bytes, file);
+  if (baseline) baseline(bytes, file);
 }
 const stages = {};
 for (let i = 0; i < Number(repeats); i++) {
