@@ -110,8 +110,8 @@ function dequantizeRotation(q, pf, n) {
 
 /** Lighting: DC = q / PF in float64 rounded to float32 into `sh`, which holds the AC = float32(q) / float32(PF)
  * already (unpackScaled), then YCoCg to RGB in float32 when the header says so, coefficient by coefficient.
- * Returns false when a value is not finite. An all-zero coefficient (most of the AC ones after energy compaction)
- * is left as it is: the YCoCg sums of +0 are +0. */
+ * Returns false when a value is not finite. Every coefficient goes through the same branch-free steps (an all-zero
+ * one too: the YCoCg sums of +0 are +0), which is faster than testing for zeros. */
 function dequantizeLighting(dc, sh, h, n, m) {
   const dcPf = h.dcPf;
 
@@ -131,24 +131,30 @@ function dequantizeLighting(dc, sh, h, n, m) {
   }
   for (let i = 0, p = 0; i < n; i++) {
     // the DC from the differences, then each AC coefficient of this splat, in place
-    let y = Math.fround(dc[3 * i] / dcPf);
-    let co = Math.fround(dc[3 * i + 1] / dcPf);
-    let cg = Math.fround(dc[3 * i + 2] / dcPf);
-    for (let t = 0; t < m; t++, p += 3) {
-      if (t > 0) {
-        y = sh[p];
-        co = sh[p + 1];
-        cg = sh[p + 2];
-        if (y === 0 && co === 0 && cg === 0) continue;
-      }
-      const tmp = Math.fround(y - cg);
-      const r = Math.fround(tmp + co);
-      const g = Math.fround(y + cg);
-      const b = Math.fround(tmp - co);
-      if (r - r + (g - g) + (b - b) !== 0) finite = false;
-      sh[p] = r;
-      sh[p + 1] = g;
-      sh[p + 2] = b;
+    const y = Math.fround(dc[3 * i] / dcPf);
+    const co = Math.fround(dc[3 * i + 1] / dcPf);
+    const cg = Math.fround(dc[3 * i + 2] / dcPf);
+    const tmp = Math.fround(y - cg);
+    const r = Math.fround(tmp + co);
+    const g = Math.fround(y + cg);
+    const b = Math.fround(tmp - co);
+    if (r - r + (g - g) + (b - b) !== 0) finite = false; // NaN or ±Infinity
+    sh[p] = r;
+    sh[p + 1] = g;
+    sh[p + 2] = b;
+    p += 3;
+    for (const end = p + stride - 3; p < end; p += 3) {
+      const ay = sh[p];
+      const aco = sh[p + 1];
+      const acg = sh[p + 2];
+      const at = Math.fround(ay - acg);
+      const ar = Math.fround(at + aco);
+      const ag = Math.fround(ay + acg);
+      const ab = Math.fround(at - aco);
+      if (ar - ar + (ag - ag) + (ab - ab) !== 0) finite = false;
+      sh[p] = ar;
+      sh[p + 1] = ag;
+      sh[p + 2] = ab;
     }
   }
   return finite;
