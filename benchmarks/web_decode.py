@@ -192,7 +192,8 @@ def main() -> int:
               f"{r.get('page_interactive_ms', nan):.0f} | {'yes' if r['ply_identical'] else 'NO'} | "
               f"{r['load_average']:.1f} |" for r in rows]
     stage_names = list(rows[0]["node_stages_ms"]) if rows else []
-    lines += ["", "Stage times of the current decoder (median ms): " + ", ".join(stage_names) + ".", "",
+    lines += ["", "Stage times of the current decoder (median wall-clock ms, so under the load above): "
+              + ", ".join(stage_names) + ".", "",
               "| file | " + " | ".join(stage_names) + " |", "| --- |" + " ---: |" * len(stage_names)]
     lines += [f"| {r['file']} | " + " | ".join(f"{r['node_stages_ms'][k]:.1f}" for k in stage_names) + " |"
               for r in rows]
