@@ -23,7 +23,7 @@ from splatpress import sh
 from splatpress.kernels.simd import exp32
 from splatpress.render import render
 from splatpress.render.backward import _sh_backward, forward
-from splatpress.render.project import sh_color, project
+from splatpress.render.project import project, sh_color
 from splatpress.render.removal import score_camera
 from tests.conftest import make_cameras, make_scene
 

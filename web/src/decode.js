@@ -6,13 +6,14 @@
 import { parseCamerasJson } from './cameras.js';
 import { readCamerasFrame, readHeader, readStreams, STREAMS, streamShapes } from './container.js';
 import { CorruptFileError } from './errors.js';
-import { DECODE_ERRORS, decodeLeaves, fromLevelOrder } from './octree.js';
-import { LEVEL_ORDER, unpack } from './streams.js';
+import { DECODE_ERRORS, MAX_DEPTH, decodeLeaves, leavesFromLevelOrder } from './octree.js';
+import { LEVEL_ORDER, unpack, unpackScaled } from './streams.js';
 
 export { CorruptFileError } from './errors.js';
 export { isContainer, readHeader } from './container.js';
 
 const ALPHA_EPS = 2 ** -24;
+const AC = STREAMS.findIndex(([stream]) => stream === 'ac');
 const EXACT = 2 ** 53;
 
 /** Cumulative sums along the octree order of the DC differences (thesis 8.2.1), per component, as float64
@@ -48,9 +49,11 @@ function leafCentres(tree, extra, h, n) {
   const [ox, oy, oz] = h.origin;
   const side = h.side;
   const { depths, cells } = tree;
+  const halves = new Float64Array(MAX_DEPTH + 1);
+  for (let d = 0; d <= MAX_DEPTH; d++) halves[d] = side * 2 ** -(d + 1);
   let j = 0;
   for (let leaf = 0; leaf < depths.length; leaf++) {
-    const half = side * 2 ** -(depths[leaf] + 1);
+    const half = halves[depths[leaf]];
     const x = Math.fround(ox + (2 * cells[3 * leaf] + 1) * half);
     const y = Math.fround(oy + (2 * cells[3 * leaf + 1] + 1) * half);
     const z = Math.fround(oz + (2 * cells[3 * leaf + 2] + 1) * half);
@@ -105,33 +108,56 @@ function dequantizeRotation(q, pf, n) {
   return quats;
 }
 
-/** Lighting: DC = q / PF in float64 rounded to float32, AC = float32(q) / float32(PF) in float32, then YCoCg to
- * RGB in float32 when the header says so. */
-function dequantizeLighting(dc, qAc, h, n, m) {
-  const sh = new Float32Array(3 * m * n);
+/** Lighting: DC = q / PF in float64 rounded to float32 into `sh`, which holds the AC = float32(q) / float32(PF)
+ * already (unpackScaled), then YCoCg to RGB in float32 when the header says so, coefficient by coefficient.
+ * Returns false when a value is not finite. Every coefficient goes through the same branch-free steps (an all-zero
+ * one too: the YCoCg sums of +0 are +0), which is faster than testing for zeros. */
+function dequantizeLighting(dc, sh, h, n, m) {
   const dcPf = h.dcPf;
-  const acPf = Math.fround(h.acPf);
-  const ac = 3 * (m - 1);
-  for (let i = 0; i < n; i++) {
-    const base = 3 * m * i;
-    sh[base] = dc[3 * i] / dcPf;
-    sh[base + 1] = dc[3 * i + 1] / dcPf;
-    sh[base + 2] = dc[3 * i + 2] / dcPf;
-    const acBase = ac * i;
-    for (let k = 0; k < ac; k++) sh[base + 3 + k] = Math.fround(qAc[acBase + k]) / acPf;
+
+  const stride = 3 * m;
+  let finite = true;
+  if (h.colourSpace !== 'ycocg') {
+    for (let i = 0, base = 0; i < n; i++, base += stride) {
+      const r = Math.fround(dc[3 * i] / dcPf);
+      const g = Math.fround(dc[3 * i + 1] / dcPf);
+      const b = Math.fround(dc[3 * i + 2] / dcPf);
+      if (r - r + (g - g) + (b - b) !== 0) finite = false; // NaN or ±Infinity
+      sh[base] = r;
+      sh[base + 1] = g;
+      sh[base + 2] = b;
+    }
+    return finite;
   }
-  if (h.colourSpace === 'ycocg') {
-    for (let p = 0; p < sh.length; p += 3) {
-      const y = sh[p];
-      const co = sh[p + 1];
-      const cg = sh[p + 2];
-      const tmp = Math.fround(y - cg);
-      sh[p] = tmp + co;
-      sh[p + 1] = y + cg;
-      sh[p + 2] = tmp - co;
+  for (let i = 0, p = 0; i < n; i++) {
+    // the DC from the differences, then each AC coefficient of this splat, in place
+    const y = Math.fround(dc[3 * i] / dcPf);
+    const co = Math.fround(dc[3 * i + 1] / dcPf);
+    const cg = Math.fround(dc[3 * i + 2] / dcPf);
+    const tmp = Math.fround(y - cg);
+    const r = Math.fround(tmp + co);
+    const g = Math.fround(y + cg);
+    const b = Math.fround(tmp - co);
+    if (r - r + (g - g) + (b - b) !== 0) finite = false; // NaN or ±Infinity
+    sh[p] = r;
+    sh[p + 1] = g;
+    sh[p + 2] = b;
+    p += 3;
+    for (const end = p + stride - 3; p < end; p += 3) {
+      const ay = sh[p];
+      const aco = sh[p + 1];
+      const acg = sh[p + 2];
+      const at = Math.fround(ay - acg);
+      const ar = Math.fround(at + aco);
+      const ag = Math.fround(ay + acg);
+      const ab = Math.fround(at - aco);
+      if (ar - ar + (ag - ag) + (ab - ab) !== 0) finite = false;
+      sh[p] = ar;
+      sh[p + 1] = ag;
+      sh[p + 2] = ab;
     }
   }
-  return sh;
+  return finite;
 }
 
 function allFinite(arr) {
@@ -146,33 +172,50 @@ function allFinite(arr) {
  * {header, numSplats, shDegree, means (N*3), logScales (N*3), quats (N*4, w x y z), opacityLogits (N),
  *  sh (N*M*3, M = (degree+1)^2, coefficient-major then RGB), cameras (array or null)}, all Float32Array.
  * Throws CorruptFileError (one line, naming `name`) for any bad input; `onProgress(fraction)` is called between
- * the stages.
+ * the stages. `timings`, when given, gets the milliseconds of each stage (header and checksum, cameras, zstd,
+ * streams, octree, centres, attributes, lighting).
  */
-export function decode(bytes, name = 'input', onProgress = () => {}) {
+export function decode(bytes, name = 'input', onProgress = () => {}, timings = null) {
+  let last = timings ? performance.now() : 0;
+  const lap = timings ? (stage) => {
+    const now = performance.now();
+    timings[stage] = (timings[stage] || 0) + now - last;
+    last = now;
+  } : () => {};
   const h = readHeader(bytes, name);
+  lap('header');
   const fail = (problem) => new CorruptFileError(`${name}: ${problem}`);
   let cameras = null;
   const camerasRaw = readCamerasFrame(bytes, h, name);
   if (camerasRaw !== null) cameras = parseCamerasJson(camerasRaw, `${name} (its cameras)`);
+  lap('cameras');
   onProgress(0.05);
   const raws = readStreams(bytes, h, name);
+  lap('zstd');
   onProgress(0.5);
   const n = h.numSplats;
   const m = (h.shDegree + 1) ** 2;
+  // the AC stream goes straight into the SH array (splat j's coefficients at 3·m·j, the AC after the DC's 3)
+  const sh = new Float32Array(3 * m * n);
+  let acFinite = true;
   const values = streamShapes(h).map(([count, comps], i) => {
     try {
+      if (i === AC) {
+        acFinite = unpackScaled(raws[i], count, comps, h.widths[i], h.layouts[i], sh, 3 * m, 3, h.acPf);
+        return null;
+      }
       return unpack(raws[i], count, comps, h.widths[i], h.layouts[i], STREAMS[i][1]);
     } catch (exc) {
       throw fail(`the ${STREAMS[i][0]} stream: ${exc.message}`);
     }
   });
+  lap('streams');
   onProgress(0.7);
-  let occupancy = values[0];
-  if (h.layouts[0] & LEVEL_ORDER) {
-    const r = fromLevelOrder(occupancy);
-    if (r.status) throw fail(DECODE_ERRORS[r.status]);
-    occupancy = r.occupancy;
-  }
+  // level order: walked straight to the leaves; the structural refusals (statuses 1, 2, 4) come first, as when
+  // the bytes are first put in depth-first order, the leaf-count ones (3, 5) after the splat-count check
+  const levelOrder = (h.layouts[0] & LEVEL_ORDER) !== 0;
+  const walked = levelOrder ? leavesFromLevelOrder(values[0], h.numLeaves) : null;
+  if (walked && walked.status && walked.status !== 3 && walked.status !== 5) throw fail(DECODE_ERRORS[walked.status]);
   const extra = values[1];
   let held = h.numLeaves;
   for (let i = 0; i < extra.length && held <= n; i++) held += extra[i];
@@ -180,20 +223,26 @@ export function decode(bytes, name = 'input', onProgress = () => {}) {
     throw fail(`the octree leaves hold ${held > n ? 'more than' : held.toLocaleString('en-US')} splats, ` +
       `the header says ${n.toLocaleString('en-US')}`);
   }
-  const tree = decodeLeaves(occupancy, h.numLeaves);
+  const tree = walked || decodeLeaves(values[0], h.numLeaves);
   if (tree.status) throw fail(DECODE_ERRORS[tree.status]);
+  lap('octree');
 
   const means = leafCentres(tree, extra, h, n);
-  const [qScale, qOpacity, qRotation, qDc, qAc] = values.slice(2);
+  lap('centres');
+  const [qScale, qOpacity, qRotation, qDc] = values.slice(2);
   const logScales = dequantizeScales(qScale, h.scalePf);
   const opacityLogits = dequantizeOpacity(qOpacity, h.opacityPf, h.opacityBoost);
   const quats = dequantizeRotation(qRotation, h.rotationPf, n);
-  const dc = h.dcDifferential ? dcFromDifferences(qDc, n) : Float64Array.from(qDc);
-  const sh = dequantizeLighting(dc, qAc, h, n, m);
+  lap('attributes');
+  const dc = h.dcDifferential ? dcFromDifferences(qDc, n) : qDc;
+  const lightingFinite = dequantizeLighting(dc, sh, h, n, m);
+  lap('lighting');
   for (const [label, arr] of [['means', means], ['log scales', logScales], ['quats', quats],
-    ['opacity logits', opacityLogits], ['sh', sh]]) {
+    ['opacity logits', opacityLogits]]) {
     if (!allFinite(arr)) throw fail(`decoded ${label} are not finite`);
   }
+  if (!acFinite || !lightingFinite) throw fail('decoded sh are not finite');
+  lap('attributes');
   onProgress(1);
   return { header: h, numSplats: n, shDegree: h.shDegree, means, logScales, quats, opacityLogits, sh, cameras };
 }
