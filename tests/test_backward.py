@@ -24,7 +24,8 @@ import torch
 
 import tests.twins.torch_render as torch_twin
 from splatpress.render import render
-from splatpress.render.backward import backward, forward
+from splatpress.render.backward import backward
+from splatpress.render.train_forward import forward
 from splatpress.scene import GaussianScene
 from tests.conftest import make_cameras, make_scene
 from tests.thread_counts import numba_threads

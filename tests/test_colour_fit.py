@@ -12,7 +12,8 @@ import pytest
 
 from splatpress.cameras import Camera
 from splatpress.render import render
-from splatpress.render.backward import colour_gradient, forward
+from splatpress.render.backward import colour_gradient
+from splatpress.render.train_forward import forward
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0
 from splatpress.stages.colour_fit import fit_colours, with_colour_change

@@ -22,9 +22,10 @@ import pytest
 from splatpress import sh
 from splatpress.kernels.simd import exp32
 from splatpress.render import render
-from splatpress.render.backward import _sh_backward, forward
-from splatpress.render.project import sh_color, project
+from splatpress.render.project import project, sh_color
+from splatpress.render.project_backward import sh_backward
 from splatpress.render.removal import score_camera
+from splatpress.render.train_forward import forward
 from tests.conftest import make_cameras, make_scene
 
 # ------------------------------------------------------------------------------- bit-identical passes
@@ -163,7 +164,7 @@ def _renderer_sh(coeffs, dirs):
     for i in range(n):
         x, y, z = dirs[i, 0], dirs[i, 1], dirs[i, 2]
         sh_color(coeffs, i, m, x, y, z, colours)
-        gx, gy, gz = _sh_backward(coeffs, i, m, x, y, z, 1.0, 1.0, 1.0, g_sh)
+        gx, gy, gz = sh_backward(coeffs, i, m, x, y, z, 1.0, 1.0, 1.0, g_sh)
         g_dir[i, 0] = gx
         g_dir[i, 1] = gy
         g_dir[i, 2] = gz

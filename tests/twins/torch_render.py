@@ -1,6 +1,6 @@
 """A dense brute-force twin of the renderer in PyTorch (float64), for autograd gradients.
 
-Mirrors: :func:`splatpress.render.backward.forward` and :func:`splatpress.render.backward.backward` (the
+Mirrors: :func:`splatpress.render.train_forward.forward` and :func:`splatpress.render.backward.backward` (the
 gradients of the training pass).
 
 Written from the reference semantics, not from the kernels: every drawn splat, in stable depth order, is

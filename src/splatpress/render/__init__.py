@@ -6,8 +6,11 @@ the face (a scene and a camera to an image); the conventions are in docs/renderi
 - ``project.py``: 3D Gaussians to screen-space conics, colours and depths (thesis Eq. 3.2–3.4).
 - ``binning.py``: splats to 16×16 tiles, depth-sorted per tile.
 - ``composite.py``: the image, front-to-back alpha compositing per tile (thesis Eq. 3.4–3.6).
-- ``backward.py``: the training forward pass and its exact gradients, and the base-colour gradient of the colour
-  fit.
+- ``train_forward.py``: the training forward pass: the image, and per pixel T_N and the last contributor.
+- ``backward.py``: its exact gradients through the compositing (thesis Eq. 3.4–3.6), and the base-colour gradient of
+  the colour fit.
+- ``project_backward.py``: the gradients through the projection, covariance and SH colour (thesis Eq. 3.2, 4.1,
+  3.7–3.8).
 - ``removal.py``: the thesis's modified rasterizer: each splat's contribution and the exact change in squared
   error if it were removed (culling's scores), and the scene-level objectives over many views.
 """

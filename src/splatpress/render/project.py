@@ -50,7 +50,7 @@ class Projection:
 
 
 # The steps of the projection, each an ``inline="always"`` helper that returns its intermediate values: the
-# forward kernel here and the backward of :mod:`splatpress.render.backward` (which needs those intermediates for
+# forward kernel here and the backward of :mod:`splatpress.render.project_backward` (which needs those intermediates for
 # the chain rule) both call them, so the backward differentiates exactly what is drawn. They take and return flat
 # tuples of scalars: nested tuples unpacked in a parallel kernel trip numba's array analysis ("Dimension mismatch").
 

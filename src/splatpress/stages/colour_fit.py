@@ -8,7 +8,7 @@ not clamped at 0) and the image by W_v·δ. The fit solves the weighted ridge pr
     min_δ  Σ_v ω_v ‖W_v δ − r_v‖² + λ Σ_k s_k ‖δ_k‖²,   r_v = ref_v − clip(C_v),   s_k = Σ_v ω_v Σ_p w_vk(p),
 
 whose normal equations (Σ_v ω_v W_vᵀW_v + λ·diag(s)) δ = Σ_v ω_v W_vᵀ r_v are solved by conjugate gradients
-preconditioned with diag(s): W_v·x is a render with the colours x (:func:`splatpress.render.backward.forward`'s
+preconditioned with diag(s): W_v·x is a render with the colours x (:func:`splatpress.render.train_forward.forward`'s
 ``colors``), W_vᵀ·u the colour part of the renderer's backward (:func:`~splatpress.render.backward.colour_gradient`).
 The view weights follow culling's objective: ω_v = 1 for the pooled MSE; for the mean per-view ln MSE,
 ω_v = 1/SE_v, its second-order model (Δ ln SE_v ≈ ΔSE_v / SE_v). The ridge s_k holds back the splats the views
@@ -31,8 +31,9 @@ import numpy as np
 from tqdm import tqdm
 
 from splatpress.cameras import View
-from splatpress.render.backward import colour_gradient, forward
+from splatpress.render.backward import colour_gradient
 from splatpress.render.removal import OBJECTIVES
+from splatpress.render.train_forward import forward
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0
 from splatpress.stages.scale_fit import (

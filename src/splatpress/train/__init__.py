@@ -1,7 +1,8 @@
 """CPU training of 3D Gaussian Splatting scenes from posed photos (Kerbl et al. 2023), with the reference recipe
 scaled to an iteration budget: :func:`train` writes an INRIA model folder.
 
-Layer 7, beside the encoder: it uses the differentiable pass of :mod:`splatpress.render.backward`, the metrics of
+Layer 7, beside the encoder: it uses the differentiable pass of :mod:`splatpress.render.train_forward` and
+:mod:`splatpress.render.backward`, the metrics of
 :mod:`splatpress.evaluate` and the folder writer of :mod:`splatpress.io.model_folder`.
 
 - ``trainer.py``: the loop, its schedule and the model folder it writes.

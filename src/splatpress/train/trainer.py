@@ -52,7 +52,8 @@ from splatpress.io.atomic import atomic_write_bytes
 from splatpress.io.colmap import read_colmap_points
 from splatpress.io.dataset import AUTO_RESOLUTION, Dataset, load_dataset
 from splatpress.io.model_folder import write_model
-from splatpress.render.backward import backward, forward
+from splatpress.render.backward import backward
+from splatpress.render.train_forward import forward
 from splatpress.scene import GaussianScene
 from splatpress.train.densify import (
     DensifyStats,
