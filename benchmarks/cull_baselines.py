@@ -50,10 +50,10 @@ from splatpress.evaluate.views import evaluate_scene
 from splatpress.io.dataset import load_dataset
 from splatpress.io.model_folder import load_model
 from splatpress.io.ply import read_ply, write_ply
-from splatpress.render.removal import SceneScore, score_views
 from splatpress.scene import GaussianScene
 from splatpress.stages.compensation import compensate_culled
 from splatpress.stages.cull import cull
+from splatpress.stages.scores import SceneScore, score_views
 
 BETA = 0.1  # LightGaussian's volume power
 

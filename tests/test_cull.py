@@ -129,7 +129,7 @@ def _two_white_splats() -> tuple[GaussianScene, list]:
 
 def test_verification_puts_back_a_batch_the_approximation_got_wrong() -> None:
     scene, views = _two_white_splats()
-    from splatpress.render.removal import score_views
+    from splatpress.stages.scores import score_views
 
     assert (score_views(scene, views, progress=False).delta_se < 0).all()
     blind, blind_report = cull(scene, views, iterations=1, dmse_max=1e-6, verify=False, objective="pooled",
@@ -166,7 +166,7 @@ def test_verified_culling_keeps_its_promise() -> None:
 def test_view_objective_predicts_the_mean_per_view_psnr() -> None:
     """objective_dmse("views") is, to first order, M·Δ(mean_v ln MSE_v): checked by removing single splats and
     re-rendering, on views matched very differently well (so that the pooled ΔMSE would rank them otherwise)."""
-    from splatpress.render.removal import score_views
+    from splatpress.stages.scores import score_views
 
     scene = example_scene(1500, seed=21)
     cams = example_cameras(4, 48, 36)

@@ -42,8 +42,6 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
 
 #: The longest a module may be, and the modules allowed above it until they are split. Each holds a kernel
 #: together with the code around it:
-#: - render/removal.py: the scene-level objectives (VIEW_MSE_FLOOR, OBJECTIVES, SceneScore, score_views)
-#:   -> stages/scores.py; the score kernel and score_camera stay.
 #: - stages/sh_fit.py: the contribution pass (_contribution_tile, _contribution_kernel, camera_contribution)
 #:   -> render/contribution.py; Observations, contribution_weights, ObservationBuilder, observe and
 #:   REFERENCE_PIXELS -> stages/observations.py; the solver and the degree change stay.
@@ -51,7 +49,7 @@ MAX_LINES = 600
 #: A module over this many lines says why at the top of its docstring ("Long (over 400 lines) because …").
 LONG_LINES = 400
 MAX_LONG_MODULES = 3
-OVER_LIMIT: set[str] = {"splatpress.render.removal", "splatpress.stages.sh_fit"}
+OVER_LIMIT: set[str] = {"splatpress.stages.sh_fit"}
 
 
 def module_name(path: Path) -> str:

@@ -11,8 +11,9 @@ import pytest
 from splatpress.app.example import example_cameras, example_scene
 from splatpress.cameras import look_at
 from splatpress.render import render
-from splatpress.render.removal import score_camera, score_views
+from splatpress.render.removal import score_camera
 from splatpress.scene import GaussianScene
+from splatpress.stages.scores import score_views
 from tests.conftest import require_shared
 from tests.twins.removal import dense_delta_se, dense_hits
 

@@ -12,7 +12,7 @@ the face (a scene and a camera to an image); the conventions are in docs/renderi
 - ``project_backward.py``: the gradients through the projection, covariance and SH colour (thesis Eq. 3.2, 4.1,
   3.7–3.8).
 - ``removal.py``: the thesis's modified rasterizer: each splat's contribution and the exact change in squared
-  error if it were removed (culling's scores), and the scene-level objectives over many views.
+  error if it were removed, for one camera (culling's scores; summed over views in :mod:`splatpress.stages.scores`).
 """
 
 from __future__ import annotations

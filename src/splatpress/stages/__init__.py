@@ -4,7 +4,9 @@ Layer 5: above the render passes they call, below the codec and the encoder that
 stage takes its references as :class:`~splatpress.cameras.View` lists and knows nothing of files or of the codec
 (the AC precision factor that compaction targets is passed in).
 
-- ``cull.py``: the culling controller of thesis chapter 6 (scores from :mod:`splatpress.render.removal`).
+- ``scores.py``: the score pass of :mod:`splatpress.render.removal` summed over the views: contributions, ΔSE and
+  the per-view objective that culling and the two fits share (thesis Eq. 5.3, 6.3).
+- ``cull.py``: the culling controller of thesis chapter 6 (scores from ``scores.py``).
 - ``scale_fit.py``: one log-scale offset for the splats left after culling.
 - ``colour_fit.py``: the least-squares base colours for the geometry left after culling.
 - ``compensation.py``: the two fits in turn, as ``splatpress cull`` runs them.

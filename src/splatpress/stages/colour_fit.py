@@ -32,7 +32,6 @@ from tqdm import tqdm
 
 from splatpress.cameras import View
 from splatpress.render.backward import colour_gradient
-from splatpress.render.removal import OBJECTIVES
 from splatpress.render.train_forward import forward
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0
@@ -41,6 +40,7 @@ from splatpress.stages.scale_fit import (
     objective_error,
     reference_error,
 )
+from splatpress.stages.scores import OBJECTIVES
 
 #: λ of the ridge, relative to each splat's (weighted) contribution s_k: a smaller λ fits the references more
 #: closely and needs more conjugate-gradient iterations.

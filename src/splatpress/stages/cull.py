@@ -1,7 +1,7 @@
 """The culling controller (thesis 6.3, design 1; the k-d tree design 2 of 6.3.2 as an option).
 
-Each iteration scores the current scene against the reference images (:mod:`splatpress.render.removal`), then removes a
-set S of splats:
+Each iteration scores the current scene against the reference images (:mod:`splatpress.stages.scores`), then removes
+a set S of splats:
 
 - candidates C = {j : ΔMSE_j < ΔMSE_MAX};
 - cull_budget = Σ_{k ∈ C} I_k / iterations_left (Eq. 6.11);
@@ -26,8 +26,8 @@ from tqdm import tqdm
 
 from splatpress.cameras import View
 from splatpress.defaults import DMSE_MAX
-from splatpress.render.removal import OBJECTIVES, SceneScore, score_views
 from splatpress.scene import GaussianScene
+from splatpress.stages.scores import OBJECTIVES, SceneScore, score_views
 
 DISABLED_LOGIT = np.float32(-1e4)  # sigmoid → 0: the splat never reaches α ≥ 1/255
 COMPACT_FRACTION = 0.05

@@ -23,8 +23,8 @@ from tqdm import tqdm
 
 from splatpress.cameras import View
 from splatpress.render import render
-from splatpress.render.removal import OBJECTIVES
 from splatpress.scene import GaussianScene
+from splatpress.stages.scores import OBJECTIVES
 
 #: Grid step of the search, in log-scale units (a 1 % size step).
 STEP = 0.01
