@@ -37,18 +37,16 @@ from splatpress.codec.params import CodecParams
 from splatpress.evaluate.views import evaluate_scene
 from splatpress.scene import GaussianScene
 from splatpress.sh import rgb_to_ycocg, ycocg_to_rgb
+from splatpress.stages.observations import REFERENCE_PIXELS, Observations, observe
 from splatpress.stages.sh_fit import (
     DEFAULT_ALPHA,
     DEFAULT_LAMBDA,
     DEGREE_LAMBDA,
-    REFERENCE_PIXELS,
-    Observations,
     ac_zero_fraction,
     change_degree,
     compact,
     fit_sh,
     mean_ac_norm,
-    observe,
     truncate_degree,
 )
 
@@ -165,7 +163,7 @@ def measure_memory(splats: int, cameras: int = 100, visible: float = 0.5, seed: 
     import tracemalloc
 
     from splatpress.app.references import cameras_around
-    from splatpress.stages.sh_fit import ObservationBuilder
+    from splatpress.stages.observations import ObservationBuilder
 
     rng = np.random.default_rng(seed)
     scene = GaussianScene(rng.normal(size=(splats, 3)), np.full((splats, 3), -3.0),

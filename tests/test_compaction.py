@@ -21,18 +21,16 @@ import scipy.linalg
 from splatpress.cameras import Camera
 from splatpress.codec.params import CodecParams
 from splatpress.codec.quantize import quantize, quantize_values
+from splatpress.render.contribution import camera_contribution
 from splatpress.render.removal import score_camera
 from splatpress.scene import GaussianScene
 from splatpress.sh import rgb_to_ycocg, sh_basis
+from splatpress.stages.observations import ObservationBuilder, Observations, observe
 from splatpress.stages.sh_fit import (
-    ObservationBuilder,
-    Observations,
     ac_zero_fraction,
-    camera_contribution,
     change_degree,
     compact,
     fit_sh,
-    observe,
     pad_degree,
     solve_normal_equations,
     truncate_degree,
@@ -262,7 +260,7 @@ def build(cams: list[Camera], contributions: np.ndarray, columns: np.ndarray | N
 def twin_system(scene: GaussianScene, cams: list[Camera], contributions: np.ndarray, k: int, degree: int):
     """Splat k's weighted system in numpy: rows = cameras that see it, Y from sh_basis, C the drawn colour − 0.5
     in YCoCg, w = contribution / pixels / cameras · P_ref."""
-    from splatpress.stages.sh_fit import REFERENCE_PIXELS
+    from splatpress.stages.observations import REFERENCE_PIXELS
 
     seen = [i for i in range(len(cams)) if contributions[i, k] > 0]
     mu = scene.means[k].astype(np.float64)

@@ -21,7 +21,8 @@ from splatpress.io.model_folder import load_model
 from splatpress.io.ply import read_ply
 from splatpress.render import render
 from splatpress.scene import GaussianScene
-from splatpress.stages.sh_fit import compact, observe
+from splatpress.stages.observations import observe
+from splatpress.stages.sh_fit import compact
 
 
 @pytest.fixture(scope="module")

@@ -42,9 +42,8 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
 
 #: The longest a module may be, and the modules allowed above it until they are split. Each holds a kernel
 #: together with the code around it:
-#: - stages/sh_fit.py: the contribution pass (_contribution_tile, _contribution_kernel, camera_contribution)
-#:   -> render/contribution.py; Observations, contribution_weights, ObservationBuilder, observe and
-#:   REFERENCE_PIXELS -> stages/observations.py; the solver and the degree change stay.
+#: - stages/sh_fit.py (under 600 lines, over 400): the solver's numba kernels -> stages/sh_solver.py; the
+#:   solver's face and the degree change stay.
 MAX_LINES = 600
 #: A module over this many lines says why at the top of its docstring ("Long (over 400 lines) because …").
 LONG_LINES = 400

@@ -233,7 +233,7 @@ def test_gathered_tile_table_is_identical(cases, monkeypatch: pytest.MonkeyPatch
     renderer does); they give the same bytes as from the depth-ordered table."""
     import sys
 
-    from splatpress.stages.sh_fit import camera_contribution
+    from splatpress.render.contribution import camera_contribution
 
     composite_module = sys.modules["splatpress.render.composite"]
     _, scene, cam, gt = next(c for c in cases if c[0] == "opaque shell")

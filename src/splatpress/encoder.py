@@ -40,8 +40,9 @@ from splatpress.render import render
 from splatpress.scene import GaussianScene
 from splatpress.stages.colour_fit import fit_colours
 from splatpress.stages.cull import DEFAULT_ITERATIONS, CullReport, cull
+from splatpress.stages.observations import observe
 from splatpress.stages.scale_fit import fit_scale_offset, with_scale_offset
-from splatpress.stages.sh_fit import DEFAULT_ALPHA, DEFAULT_LAMBDA, ac_zero_fraction, compact, observe
+from splatpress.stages.sh_fit import DEFAULT_ALPHA, DEFAULT_LAMBDA, ac_zero_fraction, compact
 
 #: Of the culling iterations, how many run after quantization and compaction (thesis 8.4).
 DEFAULT_FINAL_ITERATIONS = 4

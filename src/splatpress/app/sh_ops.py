@@ -17,17 +17,16 @@ from splatpress.codec.params import CodecParams
 from splatpress.errors import InputError
 from splatpress.io.dataset import AUTO_RESOLUTION
 from splatpress.io.model_folder import Model, load_model, write_model
+from splatpress.stages.observations import REFERENCE_PIXELS, observe
 from splatpress.stages.sh_fit import (
     DEFAULT_ALPHA,
     DEFAULT_LAMBDA,
     DEGREE_LAMBDA,
-    REFERENCE_PIXELS,
     ac_zero_fraction,
     change_degree,
     check_parameters,
     compact,
     mean_ac_norm,
-    observe,
     pad_degree,
     truncate_degree,
 )

@@ -13,6 +13,8 @@ the face (a scene and a camera to an image); the conventions are in docs/renderi
   3.7–3.8).
 - ``removal.py``: the thesis's modified rasterizer: each splat's contribution and the exact change in squared
   error if it were removed, for one camera (culling's scores; summed over views in :mod:`splatpress.stages.scores`).
+- ``contribution.py``: each splat's contribution Σ T·α to one camera, without a reference image (thesis Eq. 5.2;
+  the row weights of SH compaction).
 """
 
 from __future__ import annotations

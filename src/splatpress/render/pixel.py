@@ -13,8 +13,8 @@ in float32 and in the reference's operation order. Every pass inlines these help
 splices them into the caller's IR before type inference, so the caller's loops compile, and vectorise, as if
 the lines were written there): the renderer (:mod:`splatpress.render.composite`), the training forward
 (:mod:`splatpress.render.train_forward`) and backward (:mod:`splatpress.render.backward`), the score pass
-(:mod:`splatpress.render.removal`) and the contribution pass (:mod:`splatpress.stages.sh_fit`). They therefore make
-the same decisions bit for bit, so contributions, ΔSE and gradients are those of the rendered image.
+(:mod:`splatpress.render.removal`) and the contribution pass (:mod:`splatpress.render.contribution`). They
+therefore make the same decisions bit for bit, so contributions, ΔSE and gradients are those of the rendered image.
 
 What the passes keep apart is what they do with the step: the accumulators they blend into, how they walk the
 pixels (16 lanes with masks, or one set bit at a time), and what they do at the stop (the score pass goes on past

@@ -10,5 +10,6 @@ stage takes its references as :class:`~splatpress.cameras.View` lists and knows 
 - ``scale_fit.py``: one log-scale offset for the splats left after culling.
 - ``colour_fit.py``: the least-squares base colours for the geometry left after culling.
 - ``compensation.py``: the two fits in turn, as ``splatpress cull`` runs them.
-- ``sh_fit.py``: each splat's observations, SH energy compaction and the SH degree change (thesis chapter 7).
+- ``observations.py``: which cameras see each splat, with the row weights of SH compaction (thesis Eq. 7.12–7.13).
+- ``sh_fit.py``: SH energy compaction and the SH degree change (thesis chapter 7).
 """

@@ -8,37 +8,14 @@ with one row per camera i that sees the splat: Y_i = SH basis at d_i = normalize
 splat's colour for that camera as the original scene draws it, and Γ = √λ·diag(0, 1, …, 1) (Eq. 7.10: the DC
 term is not regularised). The colour model is YCoCg (7.4.1 "Color model"). On top of the closed form:
 
-- contribution weighting (Eq. 7.12–7.13): the rows are weighted by the splat's contribution to each camera (see
-  the weights below);
+- contribution weighting (Eq. 7.12–7.13): the rows are weighted by the splat's contribution to each camera (the
+  weights and their normalisation: :mod:`splatpress.stages.observations`);
 - the column rule (Eq. 7.14): AC column i is zeroed (L'_i = 0) when |cosine similarity| > α with an earlier
   column j < i of the weighted basis, cos(i, j) = (YᵀWY)_ij / √((YᵀWY)_ii (YᵀWY)_jj); every earlier column
   counts, kept or not, as the thesis states (the rule is not transitive);
 - two-pass regularisation (7.4.1): the coefficients of the first solve that quantize to zero
   (q(x) = ⌊½ + x·PF⌋ = 0, Eq. 8.2 with the codec's AC precision factor) are forced to exactly zero in their channel
   and the remaining ones re-solved.
-
-Weights. The thesis multiplies the rows of Y and C by I_k(s_i) (Eq. 7.12–7.13) and argues that a splat drawn 10×
-more in one camera should be "punished 10 times as harshly" there. We follow the argument: the squared-error term of
-row i is weighted by w_i ∝ I_k(s_i) (rows of Y and C scaled by √w_i). That is also what a colour change costs in
-the image: changing splat k's colour by δ in camera i changes its pixels by T·α·δ, a squared error
-Σ_x (T·α)²·δ² ≤ I_k(s_i)·δ², linear in the contribution (equal for an opaque splat). Squaring the contribution
-(the literal substitution) would weight a splat twice as large in the image 4× as much; measured on the trained
-fixtures, it reaches nearly the same sparsity at the same PSNR cost (``benchmarks/sh_compaction.py
---weight-power 2``), so the choice rests on the argument.
-
-The scale of the weights fixes what λ means. Contributions in pixel units (Σ_x T·α) grow with the image size and
-summed over cameras with the camera count, so the same λ would regularise a scene differently at ``-r 1`` and
-``-r 2``, or with 50 or 200 photos. We normalise to a quantity that does not depend on either:
-
-    w_i = P_ref · (Σ_x T·α in camera i) / (W_i·H_i) / N_cameras,
-
-the fraction of image i the splat draws, averaged over all N cameras (those that do not see it add zero), in units
-of a reference image of P_ref = :data:`REFERENCE_PIXELS` pixels. Σ_i w_i·δ_i² is then P_ref times the splat's
-share of the mean (over cameras) per-pixel squared error that a colour error δ would cause — the quantity PSNR
-averages — and λ = 1 trades one unit of squared AC coefficient against 1/P_ref of mean per-pixel squared error,
-at any resolution and camera count. P_ref was calibrated on the trained fixtures (``benchmarks/sh_compaction.py
---sweep``) so that the defaults λ = 1.0, α = 0.9 cost little test-view PSNR while most of the AC coefficients
-quantize to zero (docs/compaction.md).
 
 The target colours C are the original scene's colours as drawn: SH(d)·L + 0.5 clamped at 0 (the renderer's colour
 rule, docs/rendering.md), minus the 0.5 offset, converted to YCoCg. A splat no camera sees keeps its DC coefficients
@@ -47,38 +24,27 @@ basis fitted to the original degree's colours (:func:`change_degree`); raising t
 
 Everything per splat runs in float64 inside one numba kernel (the thesis notes float32 instabilities when the
 model is barely regularised, 7.4.1); splats are independent and each is computed in a fixed order, so the result
-is identical for any thread count. Memory: the observations are kept sparse (one int32 splat index and one
-float32 weight per (camera, splat) pair that contributes), never a dense per-camera basis array.
+is identical for any thread count.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 from numba import prange
-from tqdm import tqdm
 
-from splatpress.cameras import Camera
 from splatpress.defaults import AC_PF
 from splatpress.kernels.schedule import claim
-from splatpress.render.binning import bin_tiles
-from splatpress.render.composite import balanced_tile_order, row_masks, splat_geometry, tile_table
-from splatpress.render.pixel import blend_weight, composited, gaussian_power, splat_alpha, stops, transmit
-from splatpress.render.project import TILE, project
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0, C1, C2, C3, rgb_to_ycocg
+from splatpress.stages.observations import Observations
 
 F32 = np.float32
 
-#: P_ref of the weight normalisation (module docstring): the image size, in pixels, in whose units a splat's mean
-#: per-camera image fraction is expressed — a 4096×3072 (12.6-megapixel) photo. Calibrated with
-#: ``benchmarks/sh_compaction.py --sweep`` on the trained fixtures (the figures: docs/results.md).
-REFERENCE_PIXELS = 4096 * 3072
 DEFAULT_LAMBDA = 1.0
 DEFAULT_ALPHA = 0.9
 #: λ of the degree change's fit (no column rule): a light ridge that keeps few-view splats from overfitting their
@@ -89,173 +55,6 @@ _ZERO_COLUMN = 1e-12
 #: A Cholesky pivot below this fraction of its diagonal entry marks the column as dependent on the kept ones.
 _PIVOT_TOL = 1e-12
 _CHUNK = 256
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# Contributions: Σ_x T·α per splat and camera (thesis Eq. 5.2, in pixels), without a reference image.
-# ---------------------------------------------------------------------------------------------------------------
-
-@numba.njit(cache=True)
-def _contribution_tile(tile, offsets, ranks, pack, width, height, tiles_x, contrib) -> None:
-    """Composite one tile as the renderer does (:mod:`splatpress.render.pixel`'s step) and write each
-    intersection's Σ_x T·α to ``contrib``. The pixels of a row's mask are walked one at a time (the renderer's
-    16-lane rows are not used here); the decisions are the same either way."""
-    x0 = (tile % tiles_x) * TILE
-    y0 = (tile // tiles_x) * TILE
-    tw = min(TILE, width - x0)
-    th = min(TILE, height - y0)
-    trans = np.ones((TILE, TILE), np.float32)
-    active = np.zeros((TILE, TILE), np.bool_)
-    active[:th, :tw] = True
-    rows = np.zeros(TILE, np.uint32)
-    row_mask = np.uint32((1 << tw) - 1)  # the pixels inside the image
-    n_active = tw * th
-    for j in range(offsets[tile], offsets[tile + 1]):
-        if n_active == 0:
-            break
-        k = ranks[j]
-        mx, my, ca, cb, cc, op, gate = splat_geometry(pack, k)
-        if row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
-            continue
-        acc = 0.0
-        for ly in range(th):
-            m = rows[ly] & row_mask
-            if m == 0:
-                continue
-            py = F32(y0 + ly)
-            for lx in range(tw):
-                if not (m >> np.uint32(lx)) & np.uint32(1):
-                    continue
-                if not active[ly, lx]:
-                    continue
-                pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
-                if pw < gate:
-                    continue
-                alpha = splat_alpha(op, pw)
-                if not composited(pw, alpha):
-                    continue
-                t = trans[ly, lx]
-                test_t = transmit(t, alpha)
-                if stops(test_t):
-                    active[ly, lx] = False
-                    n_active -= 1
-                    continue
-                acc += float(blend_weight(alpha, t))
-                trans[ly, lx] = test_t
-        contrib[j] = acc
-
-
-@numba.njit(parallel=True, cache=True)
-def _contribution_kernel(tile_order, offsets, ranks, pack, width, height, tiles_x, contrib, lanes):
-    next_item = np.zeros(1, np.int64)
-    for _lane in prange(lanes):
-        while True:
-            k = claim(next_item)
-            if k >= tile_order.shape[0]:
-                break
-            _contribution_tile(tile_order[k], offsets, ranks, pack, width, height, tiles_x, contrib)
-
-
-def camera_contribution(scene: GaussianScene, camera: Camera) -> np.ndarray:
-    """Every splat's contribution Σ_x T·α to ``camera`` in pixels (Eq. 5.2 × W·H), (N,) float64.
-
-    The same values as :func:`splatpress.render.removal.score_camera`'s ``contribution`` (same compositing, same float64
-    reduction order), without its reference image and its removal bookkeeping."""
-    proj = project(scene, camera)
-    bins = bin_tiles(proj)
-    pack, rows = tile_table(proj, bins)
-    contrib_int = np.zeros(bins.num_intersections, np.float64)
-    _contribution_kernel(balanced_tile_order(bins), bins.offsets, rows, pack, camera.width, camera.height,
-                         bins.tiles_x, contrib_int, numba.get_num_threads())
-    # intersection order is a fixed order, so the float64 sum is fixed (bincount adds sequentially)
-    return np.bincount(bins.ids, weights=contrib_int, minlength=scene.num_splats)
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# Observations: which cameras see which splats, with the normalised row weights of Eq. 7.12–7.13.
-# ---------------------------------------------------------------------------------------------------------------
-
-@dataclass
-class Observations:
-    """The (camera, splat) pairs with a non-zero contribution and their row weights (normalised, see the module).
-
-    Stored by camera: camera c sees splats ``index[ptr[c]:ptr[c + 1]]`` (ascending) with weights
-    ``weight[ptr[c]:ptr[c + 1]]``; ``centres[c]`` is its centre."""
-
-    centres: np.ndarray  # (C, 3) float64
-    ptr: np.ndarray  # (C + 1,) int64
-    index: np.ndarray  # (nnz,) int32
-    weight: np.ndarray  # (nnz,) float32
-    num_splats: int
-
-    @property
-    def num_cameras(self) -> int:
-        return int(self.centres.shape[0])
-
-    @property
-    def num_pairs(self) -> int:
-        return int(self.index.shape[0])
-
-    def total_weight(self) -> np.ndarray:
-        """Σ_i w_i per splat, (N,) float64: zero for a splat no camera sees."""
-        return np.bincount(self.index, weights=self.weight.astype(np.float64), minlength=self.num_splats)
-
-
-def contribution_weights(contribution: np.ndarray, pixels: int, num_cameras: int,
-                         reference_pixels: float = REFERENCE_PIXELS) -> np.ndarray:
-    """The row weights of one camera: P_ref · contribution / pixels / N_cameras (module docstring), float64."""
-    return np.asarray(contribution, np.float64) * (reference_pixels / (float(pixels) * max(num_cameras, 1)))
-
-
-class ObservationBuilder:
-    """Collects one camera's contributions at a time (in any order) into :class:`Observations`."""
-
-    def __init__(self, num_splats: int, cameras: Sequence[Camera], reference_pixels: float = REFERENCE_PIXELS):
-        self.num_splats = int(num_splats)
-        self.cameras = list(cameras)
-        self.reference_pixels = float(reference_pixels)
-        self._index: list[np.ndarray | None] = [None] * len(self.cameras)
-        self._weight: list[np.ndarray | None] = [None] * len(self.cameras)
-
-    def add(self, camera_index: int, contribution: np.ndarray) -> None:
-        """Record camera ``camera_index``'s per-splat contributions Σ_x T·α in pixels, (N,)."""
-        contribution = np.asarray(contribution)
-        if contribution.shape != (self.num_splats,):
-            raise ValueError(f"contribution has shape {contribution.shape}, expected ({self.num_splats},)")
-        cam = self.cameras[camera_index]
-        nz = np.flatnonzero(contribution > 0.0)
-        self._index[camera_index] = nz.astype(np.int32)
-        self._weight[camera_index] = contribution_weights(contribution[nz], cam.width * cam.height,
-                                                          len(self.cameras), self.reference_pixels).astype(F32)
-
-    def build(self) -> Observations:
-        missing = [i for i, v in enumerate(self._index) if v is None]
-        if missing:
-            raise ValueError(f"no contributions recorded for camera(s) {missing[:5]}")
-        counts = np.array([v.shape[0] for v in self._index], np.int64)  # type: ignore[union-attr]
-        ptr = np.zeros(len(self.cameras) + 1, np.int64)
-        np.cumsum(counts, out=ptr[1:])
-        empty_i, empty_w = np.zeros(0, np.int32), np.zeros(0, F32)
-        index = np.concatenate(self._index) if self._index else empty_i  # type: ignore[arg-type]
-        weight = np.concatenate(self._weight) if self._weight else empty_w  # type: ignore[arg-type]
-        self._index = [None] * len(self.cameras)
-        self._weight = [None] * len(self.cameras)
-        centres = (np.stack([c.center for c in self.cameras]).astype(np.float64) if self.cameras
-                   else np.zeros((0, 3)))
-        return Observations(centres, ptr, index, weight, self.num_splats)
-
-
-def observe(scene: GaussianScene, cameras: Sequence[Camera], progress: bool = True, desc: str = "contributions",
-            reference_pixels: float = REFERENCE_PIXELS,
-            on_camera: Callable[[int, np.ndarray], None] | None = None) -> Observations:
-    """Run the contribution pass for every camera (one render each) and collect the observations."""
-    builder = ObservationBuilder(scene.num_splats, cameras, reference_pixels)
-    for i, cam in enumerate(tqdm(cameras, desc=desc, unit="view", disable=not progress, leave=False)):
-        contribution = camera_contribution(scene, cam)
-        builder.add(i, contribution)
-        if on_camera is not None:
-            on_camera(i, contribution)
-    return builder.build()
 
 
 # ---------------------------------------------------------------------------------------------------------------
