@@ -40,15 +40,12 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
     "splatpress.codec": ("splatpress.io.model_folder", "splatpress.io.dataset"),
 }
 
-#: The longest a module may be, and the modules allowed above it until they are split. Each holds a kernel
-#: together with the code around it:
-#: - stages/sh_fit.py (under 600 lines, over 400): the solver's numba kernels -> stages/sh_solver.py; the
-#:   solver's face and the degree change stay.
+#: The longest a module may be, and the modules allowed above it until they are split (none now).
 MAX_LINES = 600
 #: A module over this many lines says why at the top of its docstring ("Long (over 400 lines) because …").
 LONG_LINES = 400
 MAX_LONG_MODULES = 3
-OVER_LIMIT: set[str] = {"splatpress.stages.sh_fit"}
+OVER_LIMIT: set[str] = set()
 
 
 def module_name(path: Path) -> str:

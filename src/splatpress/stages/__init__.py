@@ -12,4 +12,5 @@ stage takes its references as :class:`~splatpress.cameras.View` lists and knows 
 - ``compensation.py``: the two fits in turn, as ``splatpress cull`` runs them.
 - ``observations.py``: which cameras see each splat, with the row weights of SH compaction (thesis Eq. 7.12–7.13).
 - ``sh_fit.py``: SH energy compaction and the SH degree change (thesis chapter 7).
+- ``sh_solver.py``: its per-splat weighted ridge solver as numba kernels (thesis Eq. 7.9–7.14).
 """
