@@ -11,8 +11,9 @@ import pytest
 from splatpress.app.example import example_cameras, example_scene
 from splatpress.cameras import look_at
 from splatpress.render import render
-from splatpress.render.removal import score_camera, score_views
+from splatpress.render.removal import score_camera
 from splatpress.scene import GaussianScene
+from splatpress.stages.scores import score_views
 from tests.conftest import require_shared
 from tests.twins.removal import dense_delta_se, dense_hits
 
@@ -232,7 +233,7 @@ def test_gathered_tile_table_is_identical(cases, monkeypatch: pytest.MonkeyPatch
     renderer does); they give the same bytes as from the depth-ordered table."""
     import sys
 
-    from splatpress.stages.sh_fit import camera_contribution
+    from splatpress.render.contribution import camera_contribution
 
     composite_module = sys.modules["splatpress.render.composite"]
     _, scene, cam, gt = next(c for c in cases if c[0] == "opaque shell")
