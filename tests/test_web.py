@@ -120,7 +120,7 @@ def test_seed_files_decode_to_the_same_ply(node: str, tmp_path: Path) -> None:
     """Every shape of file the format has (SH 0–3, both framings, every layout, with and without cameras): the
     JavaScript decoder's ply has the bytes of the Python decoder's."""
     sys.path.insert(0, str(ROOT / "tests"))
-    from codec_mutations import seed_files
+    from tests.twins.codec_mutations import seed_files
 
     expected = {}
     for i, data in enumerate(seed_files()):
@@ -144,7 +144,7 @@ def test_mutated_files_refused_alike(node: str, tmp_path: Path) -> None:
     that refuses names a zstd error, or when the two zstd layers gave different bytes; everything behind the zstd
     layer must agree exactly."""
     sys.path.insert(0, str(ROOT / "tests"))
-    from codec_mutations import mutate, seed_files
+    from tests.twins.codec_mutations import mutate, seed_files
 
     rng = np.random.default_rng(20240611)
     seeds = seed_files()
@@ -278,9 +278,8 @@ def test_exported_folder_shows_the_scene(node: str, chromium: Path, example: Pat
 @pytest.mark.parametrize("splats", [0, 300])
 def test_page_frames_a_file_without_cameras(node: str, chromium: Path, tmp_path: Path, splats: int) -> None:
     """A file that carries no cameras (and one with no splats at all) opens at a framing camera."""
-    from conftest import make_scene
-
     from splatpress.app.view import make_server
+    from tests.conftest import make_scene
 
     path = tmp_path / "plain.splatpress"
     path.write_bytes(codec.encode(make_scene(3, n=splats, degree=1)))
