@@ -61,18 +61,18 @@ MAX_SPLATS = 1 << 30
 #: Decoder memory grows with the splat count, so a file must hold at least one byte per splat beyond this many
 #: splats (real scenes take 5–25): a small file cannot make the decoder allocate for a huge scene.
 FREE_SPLATS = 1 << 16
-SINGLE_FRAME = 0
-PER_STREAM = 1
-FLAG_DC_DIFFERENTIAL = 1
-FLAG_CAMERAS = 2
+#: Frame modes: the streams in one zstd frame, or one frame per stream.
+SINGLE_FRAME, PER_STREAM = 0, 1
+#: Header flag bits.
+FLAG_DC_DIFFERENTIAL, FLAG_CAMERAS = 1, 2
 #: Largest ``cameras.json`` a file may carry (10,000 cameras take about 4 MiB). Beyond ``CAMERAS_FREE_BYTES`` it
 #: must also take at least 1/``CAMERAS_MAX_RATIO`` of its size in the file (JSON cameras compress well), so
 #: that a small forged file cannot make the decoder parse megabytes of numbers into Python objects.
 MAX_CAMERAS_JSON = 1 << 22
 CAMERAS_FREE_BYTES = 1 << 16
 CAMERAS_MAX_RATIO = 64
-RULE_CAMERAS = 0
-RULE_EXTENT = 1
+#: Position precision rules: γ_j from the nearest camera, or one step from the scene's extent.
+RULE_CAMERAS, RULE_EXTENT = 0, 1
 UNKNOWN_ITERATION = 0xFFFFFFFF
 COLOUR_SPACE_IDS = {"rgb": 0, "ycocg": 1}
 

@@ -137,15 +137,20 @@ def parse_json(path: PathLike, data: bytes, exact: bool = False) -> Any:
         raise fail(path, "not valid JSON (a number out of range)") from None
 
 
-def load_json(path: PathLike, exact: bool = False) -> Any:
-    """The parsed JSON file; with ``exact`` its non-integer numbers are :class:`~decimal.Decimal`."""
+def read_input(path: PathLike, expected: str) -> bytes:
+    """The bytes of the input file ``path``, or an :class:`InputError` naming it: missing, a directory where
+    ``expected`` (such as "a JSON file") was wanted, or unreadable."""
     try:
         with open(path, "rb") as handle:
-            data = handle.read()
+            return handle.read()
     except FileNotFoundError:
         raise fail(path, "file not found") from None
     except IsADirectoryError:
-        raise fail(path, "is a directory, expected a JSON file") from None
+        raise fail(path, f"is a directory, expected {expected}") from None
     except OSError as error:
         raise fail(path, f"cannot read: {error.strerror or error}") from None
-    return parse_json(path, data, exact)
+
+
+def load_json(path: PathLike, exact: bool = False) -> Any:
+    """The parsed JSON file; with ``exact`` its non-integer numbers are :class:`~decimal.Decimal`."""
+    return parse_json(path, read_input(path, "a JSON file"), exact)

@@ -24,25 +24,17 @@ import numpy as np
 
 from splatpress.cameras import Camera
 from splatpress.io.atomic import atomic_write
-from splatpress.io.camera_parsing import PathLike, fail, name_without_extension, quat_to_rotation
+from splatpress.io.camera_parsing import PathLike, fail, name_without_extension, quat_to_rotation, read_input
 
 __all__ = ["COLMAP_CAMERA_MODELS", "read_colmap", "read_colmap_points", "write_colmap_text"]
 
-#: COLMAP camera models: model id → (name, number of parameters), as in COLMAP's ``read_write_model.py``.
-COLMAP_CAMERA_MODELS: dict[int, tuple[str, int]] = {
-    0: ("SIMPLE_PINHOLE", 3),
-    1: ("PINHOLE", 4),
-    2: ("SIMPLE_RADIAL", 4),
-    3: ("RADIAL", 5),
-    4: ("OPENCV", 8),
-    5: ("OPENCV_FISHEYE", 8),
-    6: ("FULL_OPENCV", 12),
-    7: ("FOV", 5),
-    8: ("SIMPLE_RADIAL_FISHEYE", 4),
-    9: ("RADIAL_FISHEYE", 5),
-    10: ("THIN_PRISM_FISHEYE", 12),
-    11: ("RAD_TAN_THIN_PRISM_FISHEYE", 16),
-}
+#: COLMAP camera models: model id → (name, number of parameters), as in COLMAP's ``read_write_model.py`` (the id
+#: is the position in this list).
+COLMAP_CAMERA_MODELS: dict[int, tuple[str, int]] = dict(enumerate([
+    ("SIMPLE_PINHOLE", 3), ("PINHOLE", 4), ("SIMPLE_RADIAL", 4), ("RADIAL", 5),
+    ("OPENCV", 8), ("OPENCV_FISHEYE", 8), ("FULL_OPENCV", 12), ("FOV", 5),
+    ("SIMPLE_RADIAL_FISHEYE", 4), ("RADIAL_FISHEYE", 5), ("THIN_PRISM_FISHEYE", 12), ("RAD_TAN_THIN_PRISM_FISHEYE", 16),
+]))
 _COLMAP_MODEL_PARAMS = {name: count for name, count in COLMAP_CAMERA_MODELS.values()}
 
 
@@ -51,12 +43,7 @@ class _BinaryReader:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        try:
-            self.data = path.read_bytes()
-        except FileNotFoundError:
-            raise fail(path, "file not found") from None
-        except OSError as error:
-            raise fail(path, f"cannot read: {error.strerror or error}") from None
+        self.data = read_input(path, "a COLMAP binary file")
         self.offset = 0
 
     @property
@@ -101,14 +88,23 @@ class _BinaryReader:
 
 
 def _text_lines(path: Path) -> list[str]:
+    data = read_input(path, "a COLMAP text file")
     try:
-        return path.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise fail(path, "file not found") from None
+        return data.decode("utf-8").splitlines()
     except UnicodeDecodeError:
         raise fail(path, "not a text file (not UTF-8)") from None
-    except OSError as error:
-        raise fail(path, f"cannot read: {error.strerror or error}") from None
+
+
+def _tokens(path: Path, line_no: int, line: str, minimum: int, layout: str) -> list[str] | None:
+    """The tokens of a data line of a COLMAP text file, ``None`` for a blank or comment line; a clear error naming
+    the ``layout`` when there are fewer than ``minimum``."""
+    line = line.strip()
+    if not line or line.startswith("#"):
+        return None
+    tokens = line.split()
+    if len(tokens) < minimum:
+        raise fail(path, f"line {line_no}: expected {layout}")
+    return tokens
 
 
 def _parse(path: Path, line_no: int, convert: type, token: str, what: str) -> Any:
@@ -189,12 +185,9 @@ def _read_colmap_cameras_bin(path: Path) -> dict[int, tuple[int, int, float, flo
 def _read_colmap_cameras_txt(path: Path) -> dict[int, tuple[int, int, float, float, float, float]]:
     cameras = {}
     for line_no, line in enumerate(_text_lines(path), 1):
-        line = line.strip()
-        if not line or line.startswith("#"):
+        tokens = _tokens(path, line_no, line, 4, "CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]")
+        if tokens is None:
             continue
-        tokens = line.split()
-        if len(tokens) < 4:
-            raise fail(path, f"line {line_no}: expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]")
         camera_id = _parse(path, line_no, int, tokens[0], "camera id")
         model = tokens[1]
         if model not in _COLMAP_MODEL_PARAMS:
@@ -235,13 +228,11 @@ def _read_colmap_images_txt(path: Path) -> list[_ImageRecord]:
     images = []
     line_no = 0
     while line_no < len(lines):
-        line = lines[line_no].strip()
+        line = lines[line_no]
         line_no += 1
-        if not line or line.startswith("#"):
+        tokens = _tokens(path, line_no, line, 10, "IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME")
+        if tokens is None:
             continue
-        tokens = line.split()
-        if len(tokens) < 10:
-            raise fail(path, f"line {line_no}: expected IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME")
         image_id = _parse(path, line_no, int, tokens[0], "image id")
         values = [_parse(path, line_no, float, token, "pose value") for token in tokens[1:8]]
         camera_id = _parse(path, line_no, int, tokens[8], "camera id")
@@ -330,13 +321,12 @@ def _read_colmap_points_txt(path: Path) -> tuple[np.ndarray, np.ndarray]:
     xyz_rows: list[list[float]] = []
     rgb_rows: list[list[int]] = []
     for line_no, line in enumerate(_text_lines(path), 1):
-        line = line.strip()
-        if not line or line.startswith("#"):
+        layout = "POINT3D_ID X Y Z R G B ERROR TRACK[] (IMAGE_ID, POINT2D_IDX pairs)"
+        tokens = _tokens(path, line_no, line, 8, layout)
+        if tokens is None:
             continue
-        tokens = line.split()
-        if len(tokens) < 8 or (len(tokens) - 8) % 2:
-            raise fail(path, f"line {line_no}: expected POINT3D_ID X Y Z R G B ERROR TRACK[] "
-                              "(IMAGE_ID, POINT2D_IDX pairs)")
+        if (len(tokens) - 8) % 2:
+            raise fail(path, f"line {line_no}: expected {layout}")
         xyz_rows.append([_parse(path, line_no, float, token, "coordinate") for token in tokens[1:4]])
         colour = [_parse(path, line_no, int, token, "colour") for token in tokens[4:7]]
         if not all(0 <= c <= 255 for c in colour):

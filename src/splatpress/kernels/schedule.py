@@ -15,19 +15,22 @@ element (monotonic ordering suffices: the counter orders nothing but itself).
 Numba does not see the counter change (the intrinsic is opaque to its analyses), so a kernel uses a fresh
 counter per loop and never reads it back.
 
-Use::
+The generators :func:`claimed` and :func:`claimed_in` are compiled in every process, never cached: numba
+registers a generator's implementation only when it compiles it, so a kernel compiled in a process that loaded
+the generator from the cache would fail (``KeyError`` in ``get_generator_impl``). The kernels that use them are
+cached as usual.
+
+Use (:func:`claimed` yields the items one lane takes; :func:`block_range` the splats of a block)::
 
     counter = np.zeros(1, np.int64)
-    for lane in prange(lanes):          # one lane per thread
-        while True:
-            item = claim(counter)
-            if item >= n_items:
-                break
+    for _lane in prange(lanes):         # one lane per thread
+        for item in claimed(counter, n_items):
             ...
 """
 
 from __future__ import annotations
 
+import numba
 from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
@@ -47,3 +50,38 @@ def claim(typingctx, counter):
         return builder.atomic_rmw("add", pointer, context.get_constant(types.int64, 1), "monotonic")
 
     return sig, codegen
+
+
+@numba.njit  # not cached: see the module docstring
+def claimed(counter, n_items):
+    """The items ``0 .. n_items − 1`` this lane claims from ``counter``, one :func:`claim` each, until none is left.
+    A generator, so every kernel's loop over its work is one ``for`` line and the claiming rule stays here."""
+    while True:
+        item = claim(counter)
+        if item >= n_items:
+            return
+        yield item
+
+
+@numba.njit  # not cached: see the module docstring
+def claimed_in(counter, order):
+    """The entries of ``order`` (1-D) this lane claims from ``counter``, one position per :func:`claim`: the
+    tiles of a heaviest-first tile order, say."""
+    while True:
+        k = claim(counter)
+        if k >= order.shape[0]:
+            return
+        yield order[k]
+
+
+@numba.njit(cache=True, inline="always")
+def block_range(block, size, n):
+    """The indices of block ``block`` of ``size`` items each, out of ``n``: what one claim covers when the items
+    are too small to claim one at a time (splats)."""
+    return range(block * size, min(n, (block + 1) * size))
+
+
+@numba.njit(cache=True, inline="always")
+def block_count(n, size):
+    """How many blocks of ``size`` cover ``n`` items."""
+    return (n + size - 1) // size

@@ -3,7 +3,10 @@
 Layer 3, above the numba building blocks of :mod:`splatpress.kernels`, below the stages. :func:`render` here is
 the face (a scene and a camera to an image); the conventions are in docs/rendering.md. The passes:
 
-- ``project.py``: 3D Gaussians to screen-space conics, colours and depths (thesis Eq. 3.2–3.4).
+- ``pixel.py``: the compositing rule, written once: α, the skip, the stop and the blend as inline helpers that
+  every pass below calls (thesis Eq. 3.4–3.6).
+- ``project.py``: 3D Gaussians to screen-space conics, colours and depths (thesis Eq. 3.2–3.4); its
+  ``projection_chain`` is the one the backward pass differentiates.
 - ``binning.py``: splats to 16×16 tiles, depth-sorted per tile.
 - ``composite.py``: the image, front-to-back alpha compositing per tile (thesis Eq. 3.4–3.6).
 - ``train_forward.py``: the training forward pass: the image, and per pixel T_N and the last contributor.

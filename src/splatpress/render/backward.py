@@ -33,7 +33,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from splatpress.kernels.schedule import claim
+from splatpress.kernels.schedule import claimed_in
 from splatpress.kernels.simd import exp32_call
 from splatpress.render.pixel import alpha_clamped, blend_weight, clamp_alpha, composited, power_at, transmit
 from splatpress.render.project import TILE
@@ -44,7 +44,7 @@ from splatpress.render.train_forward import (
     ellipse_spans,
     record_colour,
     record_geometry,
-    tile_pixel_grid,
+    tile_pixels,
 )
 from splatpress.scene import GaussianScene
 
@@ -90,14 +90,8 @@ def _backward_tiles_kernel(tile_order, offsets, rec, width, height, tiles_x, rgb
     """
     next_item = np.zeros(1, np.int64)
     for _lane in prange(lanes):
-        while True:
-            k = claim(next_item)
-            if k >= tile_order.shape[0]:
-                break
-            tile = tile_order[k]
-            pxs = np.empty(TILE_PIXELS, np.float32)
-            pys = np.empty(TILE_PIXELS, np.float32)
-            inside = np.empty(TILE_PIXELS, np.bool_)
+        for tile in claimed_in(next_item, tile_order):
+            pxs, pys, inside, x0, y0 = tile_pixels(tile, tiles_x, width, height)
             trans = np.ones(TILE_PIXELS, np.float32)
             g_acc = np.zeros(TILE_PIXELS, np.float32)  # g·Σ_{i≤k} T_i α_i c_i
             g_final = np.zeros(TILE_PIXELS, np.float32)  # g·C
@@ -107,9 +101,6 @@ def _backward_tiles_kernel(tile_order, offsets, rec, width, height, tiles_x, rgb
             last = np.full(TILE_PIXELS, -1, np.int32)
             xlo = np.empty(TILE, np.int64)
             xhi = np.empty(TILE, np.int64)
-            tile_pixel_grid(tile, tiles_x, width, height, pxs, pys, inside)
-            x0 = (tile % tiles_x) * TILE
-            y0 = (tile // tiles_x) * TILE
             jmax = -1
             for p in range(TILE_PIXELS):
                 if not inside[p]:

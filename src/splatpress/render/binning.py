@@ -25,7 +25,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from splatpress.kernels.schedule import claim
+from splatpress.kernels.schedule import block_count, block_range, claimed
 from splatpress.render.project import TILE, Projection
 
 
@@ -170,15 +170,11 @@ def _bin_kernel(order, rects, means2d, conics, gates, width, height, tiles_x, n_
     lane_counts = np.zeros((lanes, n_chunks, n_tiles), np.int64)
     box = np.empty((n, 4), np.int32)
     masks = np.empty(n, np.uint64)
-    n_blocks = (n_splats + _COUNT_BLOCK - 1) // _COUNT_BLOCK
     next_item = np.zeros(1, np.int64)
     for lane in prange(lanes):
         counts = lane_counts[lane]
-        while True:
-            blk = claim(next_item)
-            if blk >= n_blocks:
-                break
-            for i in range(blk * _COUNT_BLOCK, min(n_splats, (blk + 1) * _COUNT_BLOCK)):
+        for blk in claimed(next_item, block_count(n_splats, _COUNT_BLOCK)):
+            for i in block_range(blk, _COUNT_BLOCK, n_splats):
                 k = depth_pos[i]
                 if k < 0:
                     continue
@@ -215,12 +211,9 @@ def _bin_kernel(order, rects, means2d, conics, gates, width, height, tiles_x, n_
     ranks = np.empty(running, np.int32)
     next_chunk = np.zeros(1, np.int64)
     for _lane in prange(lanes):
-        while True:
-            ci = claim(next_chunk)
-            if ci >= n_chunks:
-                break
+        for ci in claimed(next_chunk, n_chunks):
             pos = starts[ci]
-            for k in range(ci * chunk, min(n, (ci + 1) * chunk)):
+            for k in block_range(ci, chunk, n):
                 i = order[k]
                 tx0 = box[k, 0]
                 ty0 = box[k, 1]

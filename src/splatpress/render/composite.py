@@ -23,14 +23,16 @@ import numba
 import numpy as np
 from numba import prange
 
-from splatpress.kernels.schedule import claim
+from splatpress.kernels.schedule import block_count, block_range, claimed, claimed_in
 from splatpress.kernels.simd import lowest_bit, popcount
 from splatpress.render.binning import TileBins, balanced_tile_order
 from splatpress.render.pixel import (
+    SKIP,
+    STOP,
     blend_weight,
     composited,
     gaussian_power,
-    splat_alpha,
+    pixel_step,
     splat_alpha_lanes,
     stops,
     transmit,
@@ -58,14 +60,10 @@ def pack_into(pack, order, means2d, conics, opacities, gates, colors, depths, la
     """:func:`pack_splats` into the first ``len(order)`` rows of ``pack`` (columns past ``P_Z`` untouched), on
     ``lanes`` threads."""
     n = order.shape[0]
-    n_blocks = (n + _PACK_BLOCK - 1) // _PACK_BLOCK
     next_block = np.zeros(1, np.int64)
     for _lane in prange(lanes):
-        while True:
-            b = claim(next_block)
-            if b >= n_blocks:
-                break
-            for k in range(b * _PACK_BLOCK, min(n, (b + 1) * _PACK_BLOCK)):
+        for b in claimed(next_block, block_count(n, _PACK_BLOCK)):
+            for k in block_range(b, _PACK_BLOCK, n):
                 i = order[k]
                 pack[k, P_MX] = means2d[i, 0]
                 pack[k, P_MY] = means2d[i, 1]
@@ -124,6 +122,24 @@ def splat_geometry(pack, k):
     return pack[k, P_MX], pack[k, P_MY], pack[k, P_CA], pack[k, P_CB], pack[k, P_CC], pack[k, P_OP], pack[k, P_GATE]
 
 
+@numba.njit(cache=True, inline="always")
+def tile_box(tile, tiles_x, width, height):
+    """``(x0, y0, tw, th)``: the corner of ``tile`` and its width and height inside the image."""
+    x0 = (tile % tiles_x) * TILE
+    y0 = (tile // tiles_x) * TILE
+    return x0, y0, min(TILE, width - x0), min(TILE, height - y0)
+
+
+@numba.njit(cache=True, inline="always")
+def tile_splat(pack, ranks, j, x0, y0, rows):
+    """The splat at position ``j`` of a tile's list: ``(k, mx, my, ca, cb, cc, op, gate, reached)`` with k its
+    packed row, its geometry (:func:`splat_geometry`), and its per-row masks written to ``rows``
+    (:func:`row_masks`), whose OR is ``reached`` (0: it reaches no pixel of the tile)."""
+    k = ranks[j]
+    mx, my, ca, cb, cc, op, gate = splat_geometry(pack, k)
+    return k, mx, my, ca, cb, cc, op, gate, row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows)
+
+
 @numba.njit(cache=True)
 def row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) -> int:
     """Pass 1, branch-free so it vectorises: per tile row, the bit mask of the pixels (bit ``lx``) whose exponent
@@ -176,10 +192,7 @@ def composite_tile(
 ) -> int:
     """Composite one tile into the output images; returns the splat-pixel evaluations made. Rows with at least
     ``dense_row`` pixels to composite take :func:`_dense_row`."""
-    x0 = (tile % tiles_x) * TILE
-    y0 = (tile // tiles_x) * TILE
-    tw = min(TILE, width - x0)
-    th = min(TILE, height - y0)
+    x0, y0, tw, th = tile_box(tile, tiles_x, width, height)
     trans = np.ones((TILE, TILE), np.float32)
     acc_r = np.zeros((TILE, TILE), np.float32)
     acc_g = np.zeros((TILE, TILE), np.float32)
@@ -194,10 +207,9 @@ def composite_tile(
     for j in range(offsets[tile], offsets[tile + 1]):
         if n_active == 0:
             break
-        k = ranks[j]
-        mx, my, ca, cb, cc, op, gate = splat_geometry(pack, k)
+        k, mx, my, ca, cb, cc, op, gate, reached = tile_splat(pack, ranks, j, x0, y0, rows)
         evals += tw * th
-        if row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
+        if reached == 0:
             continue
         cr = pack[k, P_R]
         cg = pack[k, P_G]
@@ -221,24 +233,19 @@ def composite_tile(
                 lx = lowest_bit(m)
                 m &= m - np.uint32(1)
                 pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
-                if pw < gate:
+                step, _alpha, w, t_next = pixel_step(pw, op, gate, trans[ly, lx])
+                if step == SKIP:
                     continue
-                alpha = splat_alpha(op, pw)
-                if not composited(pw, alpha):
-                    continue
-                t = trans[ly, lx]
-                test_t = transmit(t, alpha)
-                if stops(test_t):
+                if step == STOP:
                     live[ly] &= ~(np.uint32(1) << np.uint32(lx))
                     n_active -= 1
                     continue
-                w = blend_weight(alpha, t)
                 acc_r[ly, lx] += cr * w
                 acc_g[ly, lx] += cg * w
                 acc_b[ly, lx] += cbl * w
                 if want_depth:
                     dacc[ly, lx] += z * w
-                trans[ly, lx] = test_t
+                trans[ly, lx] = t_next
     for ly in range(th):
         for lx in range(tw):
             t = trans[ly, lx]
@@ -262,11 +269,7 @@ def _composite_kernel(
     # threads finish together (prange alone hands each thread one contiguous block: all heavy tiles to the first).
     counter = np.zeros(1, np.int64)
     for _lane in prange(lanes):
-        while True:
-            k = claim(counter)
-            if k >= tile_order.shape[0]:
-                break
-            tile = tile_order[k]
+        for tile in claimed_in(counter, tile_order):
             evals_per_tile[tile] = composite_tile(
                 tile, offsets, ranks, pack, width, height, tiles_x, background, want_depth, out_rgb, out_alpha,
                 out_depth, dense_row,

@@ -13,10 +13,15 @@ import numpy as np
 from numba import prange
 
 from splatpress.cameras import Camera
-from splatpress.kernels.schedule import claim
+from splatpress.kernels.schedule import claimed_in
 from splatpress.render.binning import bin_tiles
-from splatpress.render.composite import balanced_tile_order, row_masks, splat_geometry, tile_table
-from splatpress.render.pixel import blend_weight, composited, gaussian_power, splat_alpha, stops, transmit
+from splatpress.render.composite import balanced_tile_order, tile_box, tile_splat, tile_table
+from splatpress.render.pixel import (
+    SKIP,
+    STOP,
+    gaussian_power,
+    pixel_step,
+)
 from splatpress.render.project import TILE, project
 from splatpress.scene import GaussianScene
 
@@ -28,10 +33,7 @@ def _contribution_tile(tile, offsets, ranks, pack, width, height, tiles_x, contr
     """Composite one tile as the renderer does (:mod:`splatpress.render.pixel`'s step) and write each
     intersection's Σ_x T·α to ``contrib``. The pixels of a row's mask are walked one at a time (the renderer's
     16-lane rows are not used here); the decisions are the same either way."""
-    x0 = (tile % tiles_x) * TILE
-    y0 = (tile // tiles_x) * TILE
-    tw = min(TILE, width - x0)
-    th = min(TILE, height - y0)
+    x0, y0, tw, th = tile_box(tile, tiles_x, width, height)
     trans = np.ones((TILE, TILE), np.float32)
     active = np.zeros((TILE, TILE), np.bool_)
     active[:th, :tw] = True
@@ -39,11 +41,8 @@ def _contribution_tile(tile, offsets, ranks, pack, width, height, tiles_x, contr
     row_mask = np.uint32((1 << tw) - 1)  # the pixels inside the image
     n_active = tw * th
     for j in range(offsets[tile], offsets[tile + 1]):
-        if n_active == 0:
-            break
-        k = ranks[j]
-        mx, my, ca, cb, cc, op, gate = splat_geometry(pack, k)
-        if row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
+        _k, mx, my, ca, cb, cc, op, gate, reached = tile_splat(pack, ranks, j, x0, y0, rows)
+        if reached == 0:
             continue
         acc = 0.0
         for ly in range(th):
@@ -57,31 +56,26 @@ def _contribution_tile(tile, offsets, ranks, pack, width, height, tiles_x, contr
                 if not active[ly, lx]:
                     continue
                 pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
-                if pw < gate:
+                step, _alpha, w, t_next = pixel_step(pw, op, gate, trans[ly, lx])
+                if step == SKIP:
                     continue
-                alpha = splat_alpha(op, pw)
-                if not composited(pw, alpha):
-                    continue
-                t = trans[ly, lx]
-                test_t = transmit(t, alpha)
-                if stops(test_t):
+                if step == STOP:
                     active[ly, lx] = False
                     n_active -= 1
                     continue
-                acc += float(blend_weight(alpha, t))
-                trans[ly, lx] = test_t
+                acc += float(w)
+                trans[ly, lx] = t_next
         contrib[j] = acc
+        if n_active == 0:  # every pixel has stopped (checked after a splat: a tile starts with pixels)
+            break
 
 
 @numba.njit(parallel=True, cache=True)
 def _contribution_kernel(tile_order, offsets, ranks, pack, width, height, tiles_x, contrib, lanes):
     next_item = np.zeros(1, np.int64)
     for _lane in prange(lanes):
-        while True:
-            k = claim(next_item)
-            if k >= tile_order.shape[0]:
-                break
-            _contribution_tile(tile_order[k], offsets, ranks, pack, width, height, tiles_x, contrib)
+        for tile in claimed_in(next_item, tile_order):
+            _contribution_tile(tile, offsets, ranks, pack, width, height, tiles_x, contrib)
 
 
 def camera_contribution(scene: GaussianScene, camera: Camera) -> np.ndarray:

@@ -16,6 +16,9 @@ the lines were written there): the renderer (:mod:`splatpress.render.composite`)
 (:mod:`splatpress.render.removal`) and the contribution pass (:mod:`splatpress.render.contribution`). They
 therefore make the same decisions bit for bit, so contributions, ΔSE and gradients are those of the rendered image.
 
+The scalar loops take the whole step at once (:func:`pixel_step`); the 16-lane loops, which need it as masks, and
+the backward pass, which keeps α's factors for their derivatives, call the rules one by one.
+
 What the passes keep apart is what they do with the step: the accumulators they blend into, how they walk the
 pixels (16 lanes with masks, or one set bit at a time), and what they do at the stop (the score pass goes on past
 it, :func:`lifted_stop`). Each says why beside its loop.
@@ -38,6 +41,10 @@ T_STOP = F32(1e-4)
 _HALF = F32(0.5)
 _ONE = F32(1.0)
 _ZERO = F32(0.0)
+#: Outcomes of :func:`pixel_step`.
+SKIP = 0
+STOP = 1
+BLEND = 2
 
 
 @numba.njit(cache=True, inline="always")
@@ -109,3 +116,23 @@ def lifted_stop(alpha):
     """The stop once a splat of ``alpha`` is removed, as a bound on the transmittances T it left in place:
     removing it divides every later T by (1 − α), so a later splat stops where T < 1e-4·(1 − α)."""
     return T_STOP * (_ONE - alpha)
+
+
+@numba.njit(cache=True, inline="always")
+def pixel_step(pw, op, gate, t):
+    """The step of a splat of opacity ``op`` at a pixel of transmittance ``t`` where its exponent is ``pw``:
+    ``(outcome, α, T·α, T')`` with outcome :data:`SKIP` (not composited: T unchanged), :data:`STOP` (the pixel stops
+    before it) or :data:`BLEND` (composite with weight T·α, then T ← T'). For the scalar loops (the exponential is
+    a call, :func:`splat_alpha`).
+
+    ``gate`` is the splat's power bound (:func:`splatpress.render.binning.alpha_gate`): below it α < 1/255 for
+    sure, so the exponential is skipped. Pixels taken from a row mask of ``power ≥ gate`` pass it already."""
+    if pw < gate:
+        return SKIP, _ZERO, _ZERO, t
+    alpha = splat_alpha(op, pw)
+    if not composited(pw, alpha):
+        return SKIP, alpha, _ZERO, t
+    t_next = transmit(t, alpha)
+    if stops(t_next):
+        return STOP, alpha, _ZERO, t_next
+    return BLEND, alpha, blend_weight(alpha, t), t_next

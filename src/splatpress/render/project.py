@@ -16,7 +16,7 @@ import numpy as np
 from numba import prange
 
 from splatpress.cameras import Camera
-from splatpress.kernels.schedule import claim
+from splatpress.kernels.schedule import block_count, block_range, claimed
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0, C1, C2, C3
 
@@ -196,6 +196,20 @@ def screen_covariance(R, j00, j02, j11, j12, c00, c01, c02, c11, c12, c22):
     return t00, t01, t02, t10, t11, t12, u0, u1, u2, v0, v1, v2, a, b, c
 
 
+@numba.njit(cache=True, inline="always")
+def projection_chain(quats, log_scales, i, R, px, py, pz, fx, fy, limits):
+    """Splat i's whole chain from its parameters to its 2D covariance, for the camera point (px, py, pz):
+    :func:`rotation_scale` → :func:`covariance_3d` (Eq. 4.1) → :func:`ewa_jacobian` → :func:`screen_covariance`
+    (Eq. 3.2), their tuples joined into one of 17 + 15 + 6 + 15 values (flat: numba's parallel array analysis
+    rejects nested tuples inside ``prange``). The projection keeps (a, b, c), the last three; the backward pass
+    (:mod:`splatpress.render.project_backward`) every intermediate, so both use the same operations."""
+    rs = rotation_scale(quats, log_scales, i)
+    cov = covariance_3d(rs[5], rs[6], rs[7], rs[8], rs[9], rs[10], rs[11], rs[12], rs[13], rs[14], rs[15], rs[16])
+    jac = ewa_jacobian(px, py, pz, fx, fy, limits[0], limits[1], limits[2], limits[3])
+    screen = screen_covariance(R, jac[2], jac[3], jac[4], jac[5], cov[9], cov[10], cov[11], cov[12], cov[13], cov[14])
+    return rs + cov + jac + screen
+
+
 @numba.njit(parallel=True, cache=True)
 def _project_kernel(
     means, log_scales, quats, opacity_logits, sh, R, t, campos, fx, fy, cx, cy, width, height,
@@ -205,16 +219,12 @@ def _project_kernel(
     m = sh.shape[1]
     tiles_x = (width + TILE - 1) // TILE
     tiles_y = (height + TILE - 1) // TILE
-    lim_x_pos, lim_x_neg, lim_y_pos, lim_y_neg = jacobian_limits(fx, fy, cx, cy, width, height)
+    limits = jacobian_limits(fx, fy, cx, cy, width, height)
     # blocks of splats claimed one at a time by each thread (:mod:`.schedule`): the threads finish together
-    n_blocks = (n + _BLOCK - 1) // _BLOCK
     next_block = np.zeros(1, np.int64)
     for _lane in prange(lanes):
-        while True:
-            b = claim(next_block)
-            if b >= n_blocks:
-                break
-            for i in range(b * _BLOCK, min(n, (b + 1) * _BLOCK)):
+        for b in claimed(next_block, block_count(n, _BLOCK)):
+            for i in block_range(b, _BLOCK, n):
                 # every output is written here (zeros for a splat that is not drawn), so the caller's arrays
                 # need no serial zero-fill
                 radii[i] = 0
@@ -232,14 +242,8 @@ def _project_kernel(
                 if pz <= NEAR_PLANE:
                     continue
                 # Σ = R S Sᵀ Rᵀ (Eq. 4.1), then EWA (Eq. 3.2) with the Jacobian at the clamped point
-                (_qw, _qx, _qy, _qz, _qn, r00, r01, r02, r10, r11, r12, r20, r21, r22,
-                 s0, s1, s2) = rotation_scale(quats, log_scales, i)
-                (_m00, _m01, _m02, _m10, _m11, _m12, _m20, _m21, _m22,
-                 c00, c01, c02, c11, c12, c22) = covariance_3d(r00, r01, r02, r10, r11, r12, r20, r21, r22, s0, s1, s2)
-                _txz, _tyz, j00, j02, j11, j12 = ewa_jacobian(px, py, pz, fx, fy, lim_x_pos, lim_x_neg, lim_y_pos,
-                                                              lim_y_neg)
-                (_t00, _t01, _t02, _t10, _t11, _t12, _u0, _u1, _u2, _v0, _v1, _v2,
-                 a, b, c) = screen_covariance(R, j00, j02, j11, j12, c00, c01, c02, c11, c12, c22)
+                chain = projection_chain(quats, log_scales, i, R, px, py, pz, fx, fy, limits)
+                a, b, c = chain[-3], chain[-2], chain[-1]
                 det = a * c - b * b
                 if det == 0.0:
                     continue
@@ -255,15 +259,9 @@ def _project_kernel(
                 if (xmax - xmin) * (ymax - ymin) == 0:
                     continue
                 radii[i] = radius
-                rects[i, 0] = xmin
-                rects[i, 1] = ymin
-                rects[i, 2] = xmax
-                rects[i, 3] = ymax
-                means2d[i, 0] = u
-                means2d[i, 1] = v
-                conics[i, 0] = c / det
-                conics[i, 1] = -b / det
-                conics[i, 2] = a / det
+                rects[i, 0], rects[i, 1], rects[i, 2], rects[i, 3] = xmin, ymin, xmax, ymax
+                means2d[i, 0], means2d[i, 1] = u, v
+                conics[i, 0], conics[i, 1], conics[i, 2] = c / det, -b / det, a / det
                 opacities[i] = opacity_of(opacity_logits[i])
                 dx, dy, dz = mx - campos[0], my - campos[1], mz - campos[2]
                 dn = math.sqrt(dx * dx + dy * dy + dz * dz)

@@ -20,20 +20,23 @@ import numba
 import numpy as np
 from numba import prange
 
-from splatpress.kernels.schedule import claim
+from splatpress.kernels.schedule import block_count, block_range, claimed
 from splatpress.render.project import (
-    covariance_3d,
-    ewa_jacobian,
     jacobian_limits,
     opacity_of,
-    rotation_scale,
-    screen_covariance,
+    projection_chain,
     sh_value,
     view_point,
 )
 from splatpress.sh import C0, C1, C2, C3
 
 _SPLAT_BLOCK = 1024  # splats per claimed block of the per-splat kernels
+
+
+@numba.njit(cache=True, inline="always")
+def _row_pair(g0, g1, x0, x1, x2, y0, y1, y2):
+    """The row g0·x + g1·y of a 2×2 matrix (its row (g0, g1)) times the 2×3 matrix with rows x and y."""
+    return g0 * x0 + g1 * y0, g0 * x1 + g1 * y1, g0 * x2 + g1 * y2
 
 
 @numba.njit(cache=True, inline="always")
@@ -119,15 +122,12 @@ def project_backward_kernel(
     """
     n = means.shape[0]
     m = sh.shape[1]
-    lim_x_pos, lim_x_neg, lim_y_pos, lim_y_neg = jacobian_limits(fx, fy, cx, cy, width, height)
-    n_blocks = (n + _SPLAT_BLOCK - 1) // _SPLAT_BLOCK
+    limits = jacobian_limits(fx, fy, cx, cy, width, height)
+    lim_x_pos, lim_x_neg, lim_y_pos, lim_y_neg = limits
     next_item = np.zeros(1, np.int64)
     for _lane in prange(lanes):
-        while True:
-            blk = claim(next_item)
-            if blk >= n_blocks:
-                break
-            for i in range(blk * _SPLAT_BLOCK, min(n, (blk + 1) * _SPLAT_BLOCK)):
+        for blk in claimed(next_item, block_count(n, _SPLAT_BLOCK)):
+            for i in block_range(blk, _SPLAT_BLOCK, n):
                 if radii[i] <= 0:
                     continue
                 g_u = screen[i, 0]
@@ -172,14 +172,11 @@ def project_backward_kernel(
                 g_py = g_v * fy / pz
                 g_pz = -(g_u * fx * px + g_v * fy * py) / (pz * pz)
                 # --- the forward's Σ = M Mᵀ, M = R S (Eq. 4.1) and EWA (Eq. 3.2), J at the clamped point
-                (qw, qx, qy, qz, qn, r00, r01, r02, r10, r11, r12, r20, r21, r22,
-                 s0, s1, s2) = rotation_scale(quats, log_scales, i)
-                (m00, m01, m02, m10, m11, m12, m20, m21, m22,
-                 c00, c01, c02, c11, c12, c22) = covariance_3d(r00, r01, r02, r10, r11, r12, r20, r21, r22, s0, s1, s2)
-                txz, tyz, j00, j02, j11, j12 = ewa_jacobian(px, py, pz, fx, fy, lim_x_pos, lim_x_neg, lim_y_pos,
-                                                            lim_y_neg)
-                (t00, t01, t02, t10, t11, t12, u0, u1, u2, v0, v1, v2,
-                 a, b, c) = screen_covariance(R, j00, j02, j11, j12, c00, c01, c02, c11, c12, c22)
+                chain = projection_chain(quats, log_scales, i, R, px, py, pz, fx, fy, limits)
+                qw, qx, qy, qz, qn, r00, r01, r02, r10, r11, r12, r20, r21, r22, s0, s1, s2 = chain[0:17]
+                m00, m01, m02, m10, m11, m12, m20, m21, m22, c00, c01, c02, c11, c12, c22 = chain[17:32]
+                txz, tyz, j00, j02, j11, j12 = chain[32:38]
+                t00, t01, t02, t10, t11, t12, u0, u1, u2, v0, v1, v2, a, b, c = chain[38:53]
                 det = a * c - b * b
                 rx = px / pz
                 ry = py / pz
@@ -191,19 +188,12 @@ def project_backward_kernel(
                 # symmetric G = ∂L/∂Σ' with the off-diagonal shared: G = [[g_a, g_b/2], [g_b/2, g_c]]
                 h01 = 0.5 * g_b
                 # ∂L/∂T = 2 G T Σ ;  (T Σ) rows are (u0, u1, u2) and (v0, v1, v2)
-                dt00 = 2.0 * (g_a * u0 + h01 * v0)
-                dt01 = 2.0 * (g_a * u1 + h01 * v1)
-                dt02 = 2.0 * (g_a * u2 + h01 * v2)
-                dt10 = 2.0 * (h01 * u0 + g_c * v0)
-                dt11 = 2.0 * (h01 * u1 + g_c * v1)
-                dt12 = 2.0 * (h01 * u2 + g_c * v2)
+                d00, d01, d02 = _row_pair(g_a, h01, u0, u1, u2, v0, v1, v2)
+                d10, d11, d12 = _row_pair(h01, g_c, u0, u1, u2, v0, v1, v2)
+                dt00, dt01, dt02, dt10, dt11, dt12 = 2.0 * d00, 2.0 * d01, 2.0 * d02, 2.0 * d10, 2.0 * d11, 2.0 * d12
                 # ∂L/∂Σ = Tᵀ G T (symmetric 3×3); first K = G T (2×3)
-                k00 = g_a * t00 + h01 * t10
-                k01 = g_a * t01 + h01 * t11
-                k02 = g_a * t02 + h01 * t12
-                k10 = h01 * t00 + g_c * t10
-                k11 = h01 * t01 + g_c * t11
-                k12 = h01 * t02 + g_c * t12
+                k00, k01, k02 = _row_pair(g_a, h01, t00, t01, t02, t10, t11, t12)
+                k10, k11, k12 = _row_pair(h01, g_c, t00, t01, t02, t10, t11, t12)
                 s00 = t00 * k00 + t10 * k10
                 s01 = t00 * k01 + t10 * k11
                 s02 = t00 * k02 + t10 * k12

@@ -56,7 +56,7 @@ import numpy as np
 from numba import prange
 
 from splatpress.cameras import Camera
-from splatpress.kernels.schedule import claim
+from splatpress.kernels.schedule import claimed_in
 from splatpress.kernels.simd import lowest_bit, popcount
 from splatpress.render.binning import bin_tiles
 from splatpress.render.composite import (
@@ -64,15 +64,18 @@ from splatpress.render.composite import (
     P_G,
     P_R,
     balanced_tile_order,
-    row_masks,
-    splat_geometry,
+    tile_box,
+    tile_splat,
     tile_table,
 )
 from splatpress.render.pixel import (
+    SKIP,
+    STOP,
     blend_weight,
     composited,
     gaussian_power,
     lifted_stop,
+    pixel_step,
     splat_alpha,
     splat_alpha_lanes,
     stops,
@@ -166,10 +169,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
     image against ``gt`` and 0, or, before writing anything, 1 when ``log`` or 2 when the tail arrays are too
     short: the caller grows that one and scores the tile again. Growing them here instead (arrays reassigned inside
     the loops) slowed both passes, the thesis's formula too."""
-    x0 = (tile % tiles_x) * TILE
-    y0 = (tile // tiles_x) * TILE
-    tw = min(TILE, width - x0)
-    th = min(TILE, height - y0)
+    x0, y0, tw, th = tile_box(tile, tiles_x, width, height)
     start = offsets[tile]
     end = offsets[tile + 1]
     rows = np.zeros(TILE, np.uint32)
@@ -207,9 +207,8 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
     for j in range(start, end):
         if n_live == 0:
             break
-        k = ranks[j]
-        mx, my, ca, cb, cc, op, gate = splat_geometry(pack, k)
-        if row_masks(mx, my, ca, cb, cc, gate, x0, y0, rows) == 0:
+        k, mx, my, ca, cb, cc, op, gate, reached = tile_splat(pack, ranks, j, x0, y0, rows)
+        if reached == 0:
             continue
         cr, cg, cbl = pack[k, P_R], pack[k, P_G], pack[k, P_B]
         for ly in range(th):
@@ -254,19 +253,16 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
                     lx = lowest_bit(bits)
                     bits &= bits - one
                     pw = gaussian_power(mx, my, ca, cb, cc, F32(x0 + lx), py)
-                    alpha = splat_alpha(op, pw)
-                    if not composited(pw, alpha):
+                    step, alpha, w, t_next = pixel_step(pw, op, gate, s1[ly, _T + lx])
+                    if step == SKIP:
                         continue
-                    t = s1[ly, _T + lx]
-                    test_t = transmit(t, alpha)
-                    if stops(test_t):
+                    if step == STOP:
                         stopped |= one << np.uint32(lx)
                         continue
-                    w = blend_weight(alpha, t)
                     s1[ly, _CR + lx] = s1[ly, _CR + lx] + cr * w
                     s1[ly, _CG + lx] = s1[ly, _CG + lx] + cg * w
                     s1[ly, _CB + lx] = s1[ly, _CB + lx] + cbl * w
-                    s1[ly, _T + lx] = test_t
+                    s1[ly, _T + lx] = t_next
                     s1[ly, _AMAX + lx] = max(s1[ly, _AMAX + lx], alpha)
                     log[n_l + n_put] = alpha
                     log[n_l + n_put + 1] = w
@@ -490,11 +486,7 @@ def _score_kernel(tile_order, offsets, ranks, pack, width, height, tiles_x, gt, 
         tail_pix = np.empty(tail_size, np.int32)
         tail_val = np.empty((tail_size, 4), np.float64)
         tails = np.empty((tail_size, 4), np.float64)
-        while True:
-            k = claim(next_item)
-            if k >= tile_order.shape[0]:
-                break
-            tile = tile_order[k]
+        for tile in claimed_in(next_item, tile_order):
             rows_splats = TILE * (offsets[tile + 1] - offsets[tile])  # the most ``vis`` entries: a row and splat each
             if vis.shape[0] < rows_splats:
                 vis = np.empty((2 * rows_splats, 3), np.int64)

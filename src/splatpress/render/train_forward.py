@@ -19,9 +19,14 @@ import numpy as np
 from numba import prange
 
 from splatpress.cameras import Camera
-from splatpress.kernels.schedule import claim
+from splatpress.kernels.schedule import claimed, claimed_in
 from splatpress.render.binning import TileBins, balanced_tile_order, bin_tiles
-from splatpress.render.pixel import blend_weight, composited, power_at, splat_alpha, stops, transmit
+from splatpress.render.pixel import (
+    SKIP,
+    STOP,
+    pixel_step,
+    power_at,
+)
 from splatpress.render.project import TILE, Projection, project
 from splatpress.scene import GaussianScene
 
@@ -46,8 +51,12 @@ class ForwardState:
 
 
 @numba.njit(cache=True, inline="always")
-def tile_pixel_grid(tile, tiles_x, width, height, pxs, pys, inside):
-    """Pixel coordinates of a tile's 256 slots (row-major); slots outside the image are marked not inside."""
+def tile_pixels(tile, tiles_x, width, height):
+    """``(pxs, pys, inside, x0, y0)``: the pixel coordinates of a tile's 256 slots (row-major), whether each is
+    inside the image, and the tile's corner."""
+    pxs = np.empty(TILE_PIXELS, np.float32)
+    pys = np.empty(TILE_PIXELS, np.float32)
+    inside = np.empty(TILE_PIXELS, np.bool_)
     x0 = (tile % tiles_x) * TILE
     y0 = (tile // tiles_x) * TILE
     for p in range(TILE_PIXELS):
@@ -56,6 +65,7 @@ def tile_pixel_grid(tile, tiles_x, width, height, pxs, pys, inside):
         pxs[p] = F32(x0 + lx)
         pys[p] = F32(y0 + ly)
         inside[p] = (x0 + lx < width) and (y0 + ly < height)
+    return pxs, pys, inside, x0, y0
 
 
 _RHO_SLACK = 1e-3  # added to the ellipse's level: float32 rounding of power is < 1e-5 here, so no pixel is missed
@@ -135,10 +145,7 @@ def _gather_kernel(offsets, ids, means2d, conics, opacities, gates, colors, out,
     of jumping between splats (the lists are in depth order, the splats in storage order)."""
     next_item = np.zeros(1, np.int64)
     for _lane in prange(lanes):
-        while True:
-            tile = claim(next_item)
-            if tile >= offsets.shape[0] - 1:
-                break
+        for tile in claimed(next_item, offsets.shape[0] - 1):
             for j in range(offsets[tile], offsets[tile + 1]):
                 i = ids[j]
                 out[j, 0] = means2d[i, 0]
@@ -162,26 +169,17 @@ def _forward_kernel(tile_order, offsets, rec, width, height, tiles_x, background
     visits only the pixels inside a splat's α ≥ 1/255 ellipse (:func:`ellipse_spans`), as the backward does."""
     next_item = np.zeros(1, np.int64)
     for _lane in prange(lanes):
-        while True:
-            k = claim(next_item)
-            if k >= tile_order.shape[0]:
-                break
-            tile = tile_order[k]
-            pxs = np.empty(TILE_PIXELS, np.float32)
-            pys = np.empty(TILE_PIXELS, np.float32)
-            inside = np.empty(TILE_PIXELS, np.bool_)
+        for tile in claimed_in(next_item, tile_order):
+            pxs, pys, inside, x0, y0 = tile_pixels(tile, tiles_x, width, height)
             trans = np.ones(TILE_PIXELS, np.float32)
             acc = np.zeros((TILE_PIXELS, 3), np.float32)
             last = np.full(TILE_PIXELS, -1, np.int32)
             xlo = np.empty(TILE, np.int64)
             xhi = np.empty(TILE, np.int64)
-            tile_pixel_grid(tile, tiles_x, width, height, pxs, pys, inside)
             active = inside.copy()
             n_active = 0
             for p in range(TILE_PIXELS):
                 n_active += inside[p]
-            x0 = (tile % tiles_x) * TILE
-            y0 = (tile // tiles_x) * TILE
             start = offsets[tile]
             for j in range(start, offsets[tile + 1]):
                 if n_active == 0:
@@ -200,22 +198,17 @@ def _forward_kernel(tile_order, offsets, rec, width, height, tiles_x, background
                         if not active[p]:
                             continue
                         pw = power_at(ca, cb, cc, mx - pxs[p], dy)
-                        if pw < gate:
+                        step, _alpha, w, t_next = pixel_step(pw, op, gate, trans[p])
+                        if step == SKIP:
                             continue
-                        alpha = splat_alpha(op, pw)
-                        if not composited(pw, alpha):
-                            continue
-                        t = trans[p]
-                        test_t = transmit(t, alpha)
-                        if stops(test_t):
+                        if step == STOP:
                             active[p] = False
                             n_active -= 1
                             continue
-                        w = blend_weight(alpha, t)
                         acc[p, 0] += cr * w
                         acc[p, 1] += cg * w
                         acc[p, 2] += cbl * w
-                        trans[p] = test_t
+                        trans[p] = t_next
                         last[p] = local
             for p in range(TILE_PIXELS):
                 if not inside[p]:

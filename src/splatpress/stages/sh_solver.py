@@ -20,7 +20,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from splatpress.kernels.schedule import claim
+from splatpress.kernels.schedule import block_count, block_range, claimed
 from splatpress.sh import C0, C1, C2, C3
 
 #: A column whose weighted squared norm is below this fraction of the largest one is treated as zero (no data).
@@ -99,6 +99,14 @@ def _quantizes_to_zero(v, pf) -> bool:
     return math.floor(0.5 + v * pf) == 0.0
 
 
+@numba.njit(cache=True, inline="always")
+def _fit_scratch(m):
+    """One lane's scratch for :func:`_fit` on m coefficients, allocated once and overwritten for every splat:
+    ``(x, keep, keep_c, L, idx)`` of shapes (m, 3), (m,), (m,), (m, m), (m,)."""
+    return (np.empty((m, 3), np.float64), np.empty(m, np.bool_), np.empty(m, np.bool_),
+            np.empty((m, m), np.float64), np.empty(m, np.int64))
+
+
 @numba.njit(cache=True)
 def _fit(A, b, m, reg, alpha, pf, x, keep, keep_c, L, idx) -> int:
     """Solve one splat from its normal equations: A = YᵀWY (m, m), b = YᵀWC (m, 3) → x (m, 3).
@@ -144,19 +152,11 @@ _GRAM_BLOCK = 64  # splats per claimed block
 @numba.njit(parallel=True, cache=True)
 def gram_kernel(gram, rhs, reg, alpha, pf, out, removed, lanes):
     n, m = gram.shape[0], gram.shape[1]
-    n_blocks = (n + _GRAM_BLOCK - 1) // _GRAM_BLOCK
     next_item = np.zeros(1, np.int64)
     for _lane in prange(lanes):
-        keep = np.empty(m, np.bool_)
-        keep_c = np.empty(m, np.bool_)
-        L = np.empty((m, m), np.float64)
-        idx = np.empty(m, np.int64)
-        x = np.empty((m, 3), np.float64)
-        while True:
-            blk = claim(next_item)
-            if blk >= n_blocks:
-                break
-            for k in range(blk * _GRAM_BLOCK, min(n, (blk + 1) * _GRAM_BLOCK)):
+        x, keep, keep_c, L, idx = _fit_scratch(m)
+        for blk in claimed(next_item, block_count(n, _GRAM_BLOCK)):
+            for k in block_range(blk, _GRAM_BLOCK, n):
                 removed[k] = _fit(gram[k], rhs[k], m, reg, alpha, pf, x, keep, keep_c, L, idx)
                 out[k] = x
 
@@ -238,7 +238,6 @@ def scene_kernel(means, sh, centres, ptr, index, weight, m_out, reg, alpha, pf, 
     n = means.shape[0]
     m_in = sh.shape[1]
     n_cam = centres.shape[0]
-    n_chunks = (n + _CHUNK - 1) // _CHUNK
     next_item = np.zeros(1, np.int64)
     for _lane in prange(lanes):
         # scratch for one splat's system, allocated once per lane and overwritten for every splat
@@ -252,15 +251,8 @@ def scene_kernel(means, sh, centres, ptr, index, weight, m_out, reg, alpha, pf, 
         T = np.empty((3, n_cam), np.float64)
         A = np.empty((m_out, m_out), np.float64)
         b = np.empty((m_out, 3), np.float64)
-        keep = np.empty(m_out, np.bool_)
-        keep_c = np.empty(m_out, np.bool_)
-        L = np.empty((m_out, m_out), np.float64)
-        idx = np.empty(m_out, np.int64)
-        x = np.empty((m_out, 3), np.float64)
-        while True:
-            ci = claim(next_item)
-            if ci >= n_chunks:
-                break
+        x, keep, keep_c, L, idx = _fit_scratch(m_out)
+        for ci in claimed(next_item, block_count(n, _CHUNK)):
             k0 = ci * _CHUNK
             k1 = min(n, k0 + _CHUNK)
             for c in range(n_cam):

@@ -35,10 +35,27 @@ _F2 = np.float32(2.0)
 
 
 @numba.njit(cache=True, inline="always")
-def _vertical(planes, k, y, g, out_row, r):
-    """out_row[r + x] = Σ_i g[i]·planes[k, y + i − r, x] (rows outside the image are zero)."""
-    h = planes.shape[1]
-    w = planes.shape[2]
+def _plane_value(q, a, b, k, y, x):
+    """Pixel (y, x) of channel k of the plane ``q`` filtered for SSIM: a, b, a², b² or a·b for q = 0 … 4."""
+    if q == 0:
+        return a[k, y, x]
+    if q == 1:
+        return b[k, y, x]
+    if q == 2:
+        v = a[k, y, x]
+        return v * v
+    if q == 3:
+        v = b[k, y, x]
+        return v * v
+    return a[k, y, x] * b[k, y, x]
+
+
+@numba.njit(cache=True, inline="always")
+def _vertical(a, b, q, k, y, g, out_row, r):
+    """out_row[r + x] = Σ_i g[i]·P[k, y + i − r, x] for the plane P = :func:`_plane_value` ``q`` of (a, b) (rows
+    outside the image are zero). The products are formed here, so they are never stored as planes."""
+    h = a.shape[1]
+    w = a.shape[2]
     for x in range(w):
         out_row[r + x] = _F0
     for i in range(g.shape[0]):
@@ -47,7 +64,7 @@ def _vertical(planes, k, y, g, out_row, r):
             continue
         gi = g[i]
         for x in range(w):
-            out_row[r + x] += gi * planes[k, yy, x]
+            out_row[r + x] += gi * _plane_value(q, a, b, k, yy, x)
 
 
 @numba.njit(cache=True, inline="always")
@@ -67,36 +84,12 @@ def _ssim_forward(x, y, g, c1, c2, row_sums, d_mu, d_s11, d_s12):
     the three planes the adjoint filter needs (see the module docstring)."""
     n_c, h, w = x.shape
     r = g.shape[0] // 2
-    for job in prange(n_c * h):
-        c = job // h
-        yy = job % h
-        pad = np.zeros(w + 2 * r, np.float32)
+    for job in prange(n_c * h):  # one job per channel and row
+        c, yy = job // h, job % h
+        pad = np.zeros(w + 2 * r, np.float32)  # the vertical pass's row, zero-padded for the horizontal one
         f = np.empty((5, w), np.float32)
         for q in range(5):
-            for xx in range(w):
-                pad[r + xx] = _F0
-            for i in range(g.shape[0]):
-                yi = yy + i - r
-                if yi < 0 or yi >= h:
-                    continue
-                gi = g[i]
-                if q == 0:
-                    for xx in range(w):
-                        pad[r + xx] += gi * x[c, yi, xx]
-                elif q == 1:
-                    for xx in range(w):
-                        pad[r + xx] += gi * y[c, yi, xx]
-                elif q == 2:
-                    for xx in range(w):
-                        v = x[c, yi, xx]
-                        pad[r + xx] += gi * (v * v)
-                elif q == 3:
-                    for xx in range(w):
-                        v = y[c, yi, xx]
-                        pad[r + xx] += gi * (v * v)
-                else:
-                    for xx in range(w):
-                        pad[r + xx] += gi * (x[c, yi, xx] * y[c, yi, xx])
+            _vertical(x, y, q, c, yy, g, pad, r)
             _horizontal(pad, g, f[q], w)
         total = 0.0
         for xx in range(w):
@@ -127,17 +120,14 @@ def _loss_backward(x, y, g, d_mu, d_s11, d_s12, w_l1, w_ssim, out):
     n_c, h, w = x.shape
     r = g.shape[0] // 2
     for job in prange(n_c * h):
-        c = job // h
-        yy = job % h
+        c, yy = job // h, job % h
         pad = np.zeros(w + 2 * r, np.float32)
-        f0 = np.empty(w, np.float32)
-        f1 = np.empty(w, np.float32)
-        f2 = np.empty(w, np.float32)
-        _vertical(d_mu, c, yy, g, pad, r)
+        f0, f1, f2 = np.empty(w, np.float32), np.empty(w, np.float32), np.empty(w, np.float32)
+        _vertical(d_mu, d_mu, 0, c, yy, g, pad, r)
         _horizontal(pad, g, f0, w)
-        _vertical(d_s11, c, yy, g, pad, r)
+        _vertical(d_s11, d_s11, 0, c, yy, g, pad, r)
         _horizontal(pad, g, f1, w)
-        _vertical(d_s12, c, yy, g, pad, r)
+        _vertical(d_s12, d_s12, 0, c, yy, g, pad, r)
         _horizontal(pad, g, f2, w)
         for xx in range(w):
             xv = x[c, yy, xx]
