@@ -44,13 +44,22 @@ def _git(*args: str) -> str:
     return out.stdout.strip()
 
 
+def portable(arg: str) -> str:
+    """A command-line argument with its absolute path (the whole argument, or the value of ``NAME=PATH``) made
+    :func:`relative`, so that a results file names no folder of the machine that ran it."""
+    name, sep, value = arg.rpartition("=")
+    return f"{name}{sep}{relative(value)}" if os.path.isabs(value) else arg
+
+
 def provenance() -> dict[str, Any]:
-    """The command line (script path relative to the root), commit, dirty flag, UTC date and machine of this run."""
+    """The command line (script path relative to the root, every absolute path :func:`portable`), commit, dirty
+    flag, UTC date and machine of this run."""
     spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    args = [portable(a) for a in sys.argv[1:]]
     if spec is not None and spec.name:  # run as ``python -m benchmarks.NAME``
-        argv = ["-m", spec.name, *sys.argv[1:]]
+        argv = ["-m", spec.name, *args]
     else:
-        argv = [relative(sys.argv[0]) if sys.argv and sys.argv[0] else "python", *sys.argv[1:]]
+        argv = [relative(sys.argv[0]) if sys.argv and sys.argv[0] else "python", *args]
     return {
         "command": "python " + " ".join(argv),
         "commit": _git("rev-parse", "HEAD") or "unknown",

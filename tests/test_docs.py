@@ -154,3 +154,15 @@ def test_docs_cited_by_the_sources_exist():
                       for m in re.findall(r"docs/[\w-]+\.md", p.read_text(encoding="utf-8"))
                       if not (ROOT / m).is_file()})
     assert not missing, "cite pages that do not exist: " + ", ".join(missing)
+
+
+def test_results_commands_carry_no_absolute_path():
+    """What a benchmark records as its command: absolute paths, whole or after ``NAME=``, become relative (to the
+    repository, else ``~/``, else the bare name); other arguments are kept as given."""
+    from benchmarks.results_io import ROOT as BENCH_ROOT
+    from benchmarks.results_io import portable
+
+    assert portable("fox=/nowhere/of/ours/report.json") == "fox=report.json"
+    assert portable(str(BENCH_ROOT / "docs" / "results.md")) == "docs/results.md"
+    assert portable(str(Path.home() / ".cache" / "x.ply")) == "~/.cache/x.ply"
+    assert [portable(a) for a in ("--only", "fox", "a=b", "rel/path.json")] == ["--only", "fox", "a=b", "rel/path.json"]
