@@ -11,6 +11,8 @@ Rows per fixture (``benchmarks/make_fixtures.py``; the input is its ``point_clou
   at the fixture's resolution) at its defaults and two other settings, :data:`PIPELINE_SETTINGS`;
 - splatpress's culled-and-compacted scene written through SPZ and SOG (and through splatpress's codec alone):
   :func:`preprocessed_ply`, the decoded default output unless ``--preprocessed NAME=PLY`` names one.
+- ``compress -o FILE.spz`` at its defaults: the same encoder quantizing as SPZ does, written by our own SPZ
+  writer (:mod:`splatpress.codec.spz`), beside splat-transform's SPZ of the same preprocessed scene.
 
 Size is the bytes of the compressed file (SOG: the ``.sog`` bundle), the factor is input ``.ply`` bytes / size,
 bits per splat are over the input's splat count (so culling shows as fewer bits). Quality: PSNR and SSIM on the
@@ -143,10 +145,11 @@ def run_key(model: Path, extra: list[str]) -> dict:
 
 
 def _compress_decompress(model: Path, work: Path, stem: str, extra: list[str],
-                         reuse: bool = False) -> tuple[Path, Path, float, float]:
-    """Compress and decompress with the CLI, timing both; ``stem.run.json`` records the run. With ``reuse`` a
-    recorded run of the same arguments, input and ``src/`` tree is taken as is, timings included."""
-    file = work / f"{stem}.splatpress"
+                         reuse: bool = False, suffix: str = ".splatpress") -> tuple[Path, Path, float, float]:
+    """Compress (to the format ``suffix`` names) and decompress with the CLI, timing both; ``stem.run.json``
+    records the run. With ``reuse`` a recorded run of the same arguments, input and ``src/`` tree is taken as is,
+    timings included."""
+    file = work / f"{stem}{suffix}"
     decoded = work / f"{stem}.decoded.ply"
     side = work / f"{stem}.run.json"
     key = run_key(model, extra)
@@ -331,6 +334,19 @@ def run_fixture(name: str, args: argparse.Namespace, exe: Path, gpu: peers.GpuSe
             row = Row(name, "splatpress", v.label, dict(v.settings), file=str(v.file), bytes=v.file.stat().st_size,
                       encode_s=v.encode_s, decode_s=v.decode_s)
             score(row, v.decoded_ply)
+        if "spz" not in args.skip:  # our encoder written as SPZ by our own writer, at compress's defaults
+            extra = [*(args.pipeline_extra or []), "-s", str(source), "-r", str(fixture_resolution(name))]
+            row = Row(name, "spz", "splatpress compress → SPZ v3 (our writer)", {"compress": " ".join(extra)},
+                      preprocessed=True)
+            try:
+                file, decoded, enc, dec = _compress_decompress(model, work, "splatpress_spz", extra, args.reuse,
+                                                               suffix=".spz")
+                row.file, row.bytes, row.encode_s, row.decode_s = str(file), file.stat().st_size, enc, dec
+                score(row, decoded)
+            except Exception as exc:
+                row.error = f"{type(exc).__name__}: {exc}"
+                rows.append(row)
+                say(f"   splatpress → SPZ: FAILED: {exc}")
     else:
         variants = []
     pre = preprocessed_ply(model, source, args.preprocessed.get(name), variants)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
@@ -137,3 +138,20 @@ def test_cull_self_referenced_bare_ply(example: Path, tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert "cameras around the scene" in proc.stdout
     assert out.is_file()
+
+
+def test_every_command_prints_its_help(capsys: pytest.CaptureFixture[str]) -> None:
+    """``--help`` of every subcommand formats (argparse expands ``%`` in help texts, so a stray one breaks it) and
+    names each of the command's options."""
+    from splatpress.cli import build_parser, main
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    assert len(sub.choices) >= 10
+    for name, command in sub.choices.items():
+        with pytest.raises(SystemExit) as exit_info:
+            main([name, "--help"])
+        assert exit_info.value.code == 0
+        text = capsys.readouterr().out
+        for action in command._actions:
+            assert all(opt in text for opt in action.option_strings), (name, action.option_strings)

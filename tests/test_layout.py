@@ -29,9 +29,10 @@ LAYERS: dict[str, int] = {
     "splatpress.codec": 6,
     "splatpress.encoder": 7,
     "splatpress.train": 7,
-    "splatpress.app": 8,
-    "splatpress.cli": 9,
-    "splatpress.__main__": 9,
+    "splatpress.rate_control": 8,
+    "splatpress.app": 9,
+    "splatpress.cli": 10,
+    "splatpress.__main__": 10,
 }
 
 #: Imports that the layer order allows but the design does not: each layer knows only its own job.

@@ -13,10 +13,13 @@ from collections.abc import Sequence
 from splatpress import __version__
 from splatpress.app import commands
 from splatpress.app.sh_ops import DEGREE_ALPHA
+from splatpress.codec.spz import DEFAULT_VERSION as SPZ_DEFAULT_VERSION
+from splatpress.codec.spz import VERSIONS as SPZ_VERSIONS
 from splatpress.defaults import COMPRESS_DMSE_MAX, DMSE_MAX
 from splatpress.encoder import DEFAULT_FINAL_ITERATIONS
 from splatpress.errors import SplatpressError
 from splatpress.io.dataset import AUTO_RESOLUTION, MAX_AUTO_SIDE
+from splatpress.rate_control import LOSS_TOLERANCE, SIZE_TOLERANCE, parse_size
 from splatpress.stages.cull import DEFAULT_DESIGN, DEFAULT_ITERATIONS
 from splatpress.stages.sh_fit import DEFAULT_ALPHA, DEFAULT_LAMBDA, DEGREE_LAMBDA
 from splatpress.train.trainer import DEFAULT_ITERATIONS as DEFAULT_TRAIN_ITERATIONS
@@ -33,6 +36,13 @@ def _set_threads(threads: int | None) -> None:
         import numba
 
         numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+
+
+def _size(text: str) -> int:
+    try:
+        return parse_size(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def add_model(p: argparse.ArgumentParser, help: str = MODEL_IN) -> None:
@@ -87,13 +97,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-lpips", action="store_true", help="skip LPIPS")
     p.add_argument("--lpips-backbone", help="path of torchvision's vgg16 weights (vgg16-397923af.pth)")
     p.add_argument("--lpips-linear", help="path of the LPIPS v0.1 VGG linear-layer weights (vgg.pth)")
-    p.add_argument("--compressed", help="a .splatpress file of the model: both side by side, with the deltas")
+    p.add_argument("--compressed", help="a .splatpress or .spz file of the model: both side by side, with the "
+                                        "deltas")
     p.add_argument("--compress-report", help="the compress --report JSON, for the runtime column")
     p.set_defaults(func=commands.cmd_evaluate)
 
-    p = sub.add_parser("compress", parents=[common, scene_input], help="compress a model to a .splatpress file")
+    p = sub.add_parser("compress", parents=[common, scene_input],
+                       help="compress a model to a .splatpress, .spz or (culled) .ply file")
     add_model(p)
-    add_output(p, "output file (.splatpress)")
+    add_output(p, "output file: .splatpress (our codec), .spz (Niantic SPZ) or .ply (INRIA); the suffix picks "
+                  "the format and the encoder quantizes as that format does")
     add_source(p)
     add_resolution(p, " for the reference views")
     p.add_argument("--no-cull", action="store_true", help="skip splat culling")
@@ -114,11 +127,23 @@ def build_parser() -> argparse.ArgumentParser:
                         "compensation)")
     p.add_argument("--no-cameras", action="store_true",
                    help="do not store the cameras (the model's cameras.json, else the source's) in the file")
+    p.add_argument("--spz-version", type=int, choices=SPZ_VERSIONS, default=SPZ_DEFAULT_VERSION,
+                   help=f"SPZ version for a .spz output (default {SPZ_DEFAULT_VERSION}, which every current viewer "
+                        "reads; 4 is zstd, read by splat-transform and the reference library)")
+    goal = p.add_mutually_exclusive_group()
+    goal.add_argument("--target-size", type=_size, metavar="SIZE",
+                      help="the largest file to write, in bytes or as 2MB, 800kB, 1.5MiB: culling goes as deep as "
+                           f"it must, landing within {SIZE_TOLERANCE * 100:g} %% below (all iterations run before "
+                           "compaction); a target that cannot be met is an error and writes nothing")
+    goal.add_argument("--target-loss", type=float, metavar="DB",
+                      help="the most PSNR the file may lose against the model, in dB, on the report's evaluation views "
+                           f"(held-out test views, else the references), landing within {LOSS_TOLERANCE:g} dB below")
     p.add_argument("--report", help="write the step report as JSON")
     p.set_defaults(func=commands.cmd_compress)
 
-    p = sub.add_parser("decompress", parents=[common], help="decode a .splatpress file to an INRIA ply or model folder")
-    p.add_argument("file", help="a .splatpress file")
+    p = sub.add_parser("decompress", parents=[common],
+                       help="decode a .splatpress or .spz file to an INRIA ply or model folder")
+    p.add_argument("file", help="a .splatpress or .spz file")
     add_output(p)
     p.set_defaults(func=commands.cmd_decompress)
 

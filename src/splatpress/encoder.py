@@ -30,10 +30,9 @@ import numpy as np
 from tqdm import tqdm
 
 from splatpress.cameras import Camera, View
-from splatpress.codec import Encoded, encode_scene
-from splatpress.codec.files import class_sizes
+from splatpress.codec import Encoded
 from splatpress.codec.params import CodecParams
-from splatpress.codec.quantize import round_trip
+from splatpress.codec.targets import PlyTarget, SplatpressTarget, SpzTarget, Written
 from splatpress.defaults import COMPRESS_DMSE_MAX
 from splatpress.evaluate.metrics import psnr
 from splatpress.render import render
@@ -92,13 +91,15 @@ class EncodeReport:
     compensation: dict = field(default_factory=dict)
     colour_compensation: dict = field(default_factory=dict)
     final_colour_compensation: dict = field(default_factory=dict)
+    rate_control: dict = field(default_factory=dict)  # :mod:`splatpress.rate_control`: asked, tried, chosen
     seconds: float = 0.0
 
     def to_json(self) -> dict:
         return asdict(self)
 
 
-def _mean_psnr(scene: GaussianScene, views: Sequence[View]) -> float:
+def evaluation_psnr(scene: GaussianScene, views: Sequence[View]) -> float:
+    """The mean PSNR of ``scene``'s renders (clipped to [0, 1]) against the views' images: the report's figure."""
     return float(np.mean([psnr(np.clip(render(scene, cam).rgb, 0.0, 1.0), img) for cam, img in views]))
 
 
@@ -106,42 +107,56 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
                    evaluation: Sequence[View], position_cameras: Sequence[Camera] | None,
                    settings: EncoderSettings | None = None, iteration: int | None = None, references_kind: str = "",
                    evaluation_kind: str = "", progress: bool = True,
-                   carry_cameras: Sequence[Camera] | None = None) -> tuple[Encoded, EncodeReport]:
+                   carry_cameras: Sequence[Camera] | None = None,
+                   target: SpzTarget | PlyTarget | None = None,
+                   after_cull: bool = False) -> tuple[Encoded | Written, EncodeReport]:
     """Run the encoder of thesis 8.4 on ``scene``.
 
     ``references``: the (camera, image) pairs culling scores against and whose cameras weight the compaction;
     ``evaluation``: the views the report's PSNRs come from (held-out photos, or the references);
     ``position_cameras``: the cameras of Eq. 8.1's l_j^min (None: the codec's extent rule);
-    ``carry_cameras``: cameras the file carries (their bytes count in every step's size).
+    ``carry_cameras``: cameras the file carries (their bytes count in every step's size);
+    ``target``: another format to write (:mod:`splatpress.codec.targets`): every quantization is that format's,
+    and compaction runs only where it makes that format smaller. None: a ``.splatpress`` file;
+    ``after_cull``: ``scene`` is already culled (the rate control's cut): no culling, the rest as after it.
     """
     settings = settings or EncoderSettings()
     report = EncodeReport(references_kind, evaluation_kind, {k: v for k, v in asdict(settings).items()})
     params = settings.codec
+    if target is None:
+        target = SplatpressTarget(position_cameras, params, carry_cameras, iteration)
+    report.settings["format"] = target.name
+    compacts = settings.compact and target.compacts
     start_all = time.perf_counter()
-    steps = ["cull"] if settings.cull and settings.iterations > settings.final_iterations else []
-    final = ["cull (final)"] if settings.cull and settings.final_iterations > 0 else []
-    if settings.compensate and settings.cull and settings.iterations > 0:
-        (steps if steps else final).extend(["compensate", "colour"])
-    steps += ["quantize", "compact", "quantize SH"] if settings.compact else []
+    culling = settings.cull and not after_cull
+    culled = (culling and settings.iterations > 0) or after_cull
+    steps = ["cull"] if culling and settings.iterations > settings.final_iterations else []
+    final = ["cull (final)"] if culling and settings.final_iterations > 0 else []
+    if settings.compensate and culled:
+        (steps if steps or after_cull else final).extend(["compensate", "colour"])
+    if compacts:
+        steps += ["quantize", "compact", "quantize SH"]
+    elif target.coarse:  # without compaction, the final refit still sees the format's quantization
+        steps += ["quantize", "quantize SH"]
     steps += final
-    if settings.compensate and ((settings.cull and settings.iterations > 0) or settings.compact):
+    if settings.compensate and (culled or compacts or target.coarse):
         steps.append("colour (final)")
     bar = tqdm(total=len(steps) + 2, desc="compress", unit="step", disable=not progress)
 
     def record(name: str, current: GaussianScene, seconds: float) -> None:
-        size = len(encode_scene(current, position_cameras, params, carry_cameras=carry_cameras).data)
-        report.steps.append(StepReport(name, seconds, current.num_splats, size, _mean_psnr(current, evaluation)))
+        size = target.size(current)
+        report.steps.append(StepReport(name, seconds, current.num_splats, size, evaluation_psnr(current, evaluation)))
         bar.set_postfix(step=name, splats=current.num_splats)
         bar.update()
 
     def run_cull(current: GaussianScene, iterations: int, total: int) -> GaussianScene:
         out, log = cull(current, references, iterations=iterations, dmse_max=settings.dmse_max,
                         objective=settings.objective, budget_iterations=total, progress=progress)
-        report.culling.append(_cull_summary(log))
+        report.culling.append(cull_summary(log))
         return out
 
     current = scene
-    record("input (codec alone)", current, 0.0)
+    record(target.input_step, current, 0.0)
     for name in steps:
         t0 = time.perf_counter()
         if name == "cull":
@@ -159,39 +174,39 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
                                               else " (not kept)"))
         elif name == "colour (final)":
             current, colour = fit_colours(current, references, settings.objective, progress=progress)
-            current = round_trip(current, params, ("dc",))
+            current = target.quantize(current, ("dc",))
             report.final_colour_compensation = asdict(colour) | {"gain_db": colour.gain_db}
             label = "final colour compensation" + (f" ({colour.iterations} CG it.)" if colour.accepted
                                                     else " (not kept)")
         elif name == "quantize":
-            current = round_trip(current, params, ("scale", "opacity", "rotation"))
+            current = target.quantize(current, ("scale", "opacity", "rotation"))
             label = "quantize scale, opacity, rotation"
         elif name == "compact":
             obs = observe(current, [cam for cam, _ in references], progress=progress)
-            current, _ = compact(current, obs, lam=settings.lam, alpha=settings.alpha, ac_pf=params.ac_pf)
+            current, _ = compact(current, obs, lam=settings.lam, alpha=settings.alpha, ac_pf=target.ac_pf)
             label = f"SH compaction (λ {settings.lam:g}, α {settings.alpha:g})"
         elif name == "quantize SH":
-            current = round_trip(current, params, ("dc", "ac"))
+            current = target.quantize(current, ("dc", "ac"))
             label = "quantize SH"
         else:
             current = run_cull(current, settings.final_iterations, settings.final_iterations)
             label = f"cull ({settings.final_iterations} final iterations)"
         record(label, current, time.perf_counter() - t0)
     t0 = time.perf_counter()
-    encoded = encode_scene(current, position_cameras, params, iteration=iteration, carry_cameras=carry_cameras)
+    encoded = target.write(current)
     seconds = time.perf_counter() - t0
-    report.steps.append(StepReport("serialize + zstd (positions quantized)", seconds, current.num_splats,
-                                   len(encoded.data), _mean_psnr(encoded.decoded, evaluation)))
+    report.steps.append(StepReport(target.final_step, seconds, current.num_splats, len(encoded.data),
+                                   evaluation_psnr(encoded.decoded, evaluation)))
     bar.update()
     bar.close()
-    report.class_bytes = {cls: int(sizes[1] if sizes[1] is not None else sizes[0])
-                          for cls, sizes in class_sizes(encoded.header).items()}
-    report.ac_zero = ac_zero_fraction(current.sh, params.ac_pf) if current.sh_degree > 0 else {}
+    report.class_bytes = target.class_bytes(encoded)
+    report.ac_zero = ac_zero_fraction(current.sh, target.ac_pf) if current.sh_degree > 0 and target.ac_pf else {}
     report.seconds = time.perf_counter() - start_all
     return encoded, report
 
 
-def _cull_summary(log: CullReport) -> dict:
+def cull_summary(log: CullReport) -> dict:
+    """The report's line for one culling run: splats and PSNR before and after, batches rejected, passes."""
     data = log.to_json()
     return {k: data[k] for k in ("initial_splats", "final_splats", "initial_psnr", "final_psnr", "rejected")} | {
         "iterations": len(log.iterations)}

@@ -115,12 +115,11 @@ def _evaluate_compressed(args: argparse.Namespace, model, views) -> int:
     """Table 8.1: the model and its compressed file side by side on the same views, with the deltas."""
     from pathlib import Path
 
-    from splatpress.codec import decode
-    from splatpress.codec.files import read_compressed
+    from splatpress.codec.files import load_compressed
     from splatpress.evaluate.views import evaluate_scene
 
-    data = read_compressed(args.compressed)
-    decoded = decode(data, str(args.compressed))
+    decoded = load_compressed(args.compressed).scene
+    size = Path(args.compressed).stat().st_size
     kw = {"use_lpips": not args.no_lpips, "progress": not args.quiet, "lpips_backbone": args.lpips_backbone,
           "lpips_linear": args.lpips_linear}
     before = evaluate_scene(model.scene, views, **kw).summary()
@@ -136,8 +135,8 @@ def _evaluate_compressed(args: argparse.Namespace, model, views) -> int:
         ("PSNR (dB)", before["psnr"], after["psnr"], "{:.3f}"),
         ("SSIM", before["ssim"], after["ssim"], "{:.4f}"),
         ("LPIPS", before["lpips"], after["lpips"], "{:.4f}"),
-        ("size (bytes)", ply_bytes, len(data), "{:,.0f}"),
-        ("compression factor", 1.0, ply_bytes / len(data), "{:.1f}x"),
+        ("size (bytes)", ply_bytes, size, "{:,.0f}"),
+        ("compression factor", 1.0, ply_bytes / size, "{:.1f}x"),
         ("splats", model.scene.num_splats, decoded.num_splats, "{:,.0f}"),
         ("render ms/frame", before["render_ms_per_frame"], after["render_ms_per_frame"], "{:.1f}"),
         ("fps", 1000.0 / before["render_ms_per_frame"], 1000.0 / after["render_ms_per_frame"], "{:.2f}"),
@@ -166,23 +165,33 @@ def cmd_compress(args: argparse.Namespace) -> int:
     if args.no_cull and args.no_compact:
         from splatpress.app.model_ops import compress_codec_only
 
-        encoded = compress_codec_only(_load_model(args), args.output, carry_cameras=not args.no_cameras)
-        n = encoded.header.num_splats
+        encoded = compress_codec_only(_load_model(args), args.output, carry_cameras=not args.no_cameras,
+                                      spz_version=args.spz_version)
+        n = encoded.decoded.num_splats
         print(f"compressed {n:,} splats to {args.output}: {len(encoded.data):,} bytes "
               f"({len(encoded.data) / max(n, 1):.2f} bytes per splat)")
         return 0
     from splatpress.app.model_ops import compress_full
     from splatpress.encoder import EncoderSettings
+    from splatpress.rate_control import Goal
 
+    goal = None
     try:
         settings = EncoderSettings(cull=not args.no_cull, compensate=not args.no_compensate,
                                    compact=not args.no_compact, iterations=args.iterations,
                                    final_iterations=min(args.final_iterations, args.iterations),
                                    dmse_max=args.dmse_max, lam=args.lam, alpha=args.alpha)
+        if args.target_size is not None:
+            goal = Goal("size", args.target_size)
+        elif args.target_loss is not None:
+            goal = Goal("loss", args.target_loss)
     except ValueError as exc:
         raise SplatpressError(str(exc)) from None
+    if goal is not None and (args.no_cull or args.iterations < 1):
+        raise SplatpressError(f"--target-{goal.kind} needs culling: leave out --no-cull, and give --iterations >= 1")
     encoded, report = compress_full(_load_model(args), args.output, source=args.source, resolution=args.resolution,
-                                    settings=settings, progress=not args.quiet, carry_cameras=not args.no_cameras)
+                                    settings=settings, progress=not args.quiet, carry_cameras=not args.no_cameras,
+                                    spz_version=args.spz_version, goal=goal)
     print(f"references: {report.references}; PSNR on {report.evaluation}")
     print(f"{'step':<42} {'time s':>8} {'splats':>10} {'file bytes':>12} {'saved':>11} {'PSNR':>8} {'dB lost':>8}")
     prev = None
@@ -196,9 +205,29 @@ def cmd_compress(args: argparse.Namespace) -> int:
     print(f"wrote {args.output}: {len(encoded.data):,} bytes, {ply_bytes / len(encoded.data):.1f}x smaller than the "
           f"input ply ({ply_bytes:,} bytes), {first.splats:,} -> {last.splats:,} splats, PSNR {first.psnr:.3f} -> "
           f"{last.psnr:.3f} dB, {report.seconds:.0f} s")
+    if report.rate_control:
+        print(_rate_control_line(report))
     if args.report:
         _write_json(report.to_json(), args.report)
     return 0
+
+
+def _rate_control_line(report) -> str:
+    rc = report.rate_control
+    probe = rc["probes"][rc["chosen"]]
+    if rc["goal"] == "size":
+        asked = f"at most {rc['target']:,.0f} bytes"
+        reached = f"{probe['reached']:,.0f} bytes ({probe['reached'] / rc['target']:.1%} of it)"
+    else:
+        asked = f"a loss of at most {rc['target']:.3f} dB"
+        reached = f"a loss of {probe['reached']:.3f} dB"
+    tries = ", ".join(f"{p['splats']:,} splats -> {p['reached']:,.0f} B" if rc["goal"] == "size"
+                      else f"{p['splats']:,} splats -> {p['reached']:.3f} dB" for p in rc["probes"])
+    note = "" if rc["close"] else " (the closest that does not pass it)"
+    stages = len(rc["culling_runs"]) - 1
+    depth = f", deepened in {stages} stage(s) to ΔMSE_MAX {rc['deepest_dmse_max']:g}" if stages else ""
+    return (f"rate control: asked {asked}; cut the culling run{depth} at {probe['splats']:,} splats, reaching "
+            f"{reached}{note}; tried {tries}")
 
 
 def cmd_decompress(args: argparse.Namespace) -> int:

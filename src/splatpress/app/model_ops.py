@@ -13,14 +13,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from splatpress.app.references import choose_views, with_self_references
-from splatpress.codec import Encoded, decode, decode_cameras, encode_scene, read_header
-from splatpress.codec.files import read_compressed
+from splatpress.codec import Encoded, encode_scene, spz
+from splatpress.codec.files import load_compressed
 from splatpress.codec.params import CodecParams
+from splatpress.codec.targets import PlyTarget, SpzTarget, Written, format_of
 from splatpress.defaults import DMSE_MAX
 from splatpress.encoder import EncodeReport, EncoderSettings, compress_scene
 from splatpress.io.atomic import atomic_write_bytes
 from splatpress.io.dataset import AUTO_RESOLUTION
 from splatpress.io.model_folder import Model, load_model, write_model
+from splatpress.rate_control import Goal, TargetMissed, compress_to_goal
 from splatpress.scene import GaussianScene
 from splatpress.stages.colour_fit import ColourFit
 from splatpress.stages.compensation import compensate_culled
@@ -65,16 +67,30 @@ def cull_model(model_path: str | os.PathLike[str] | Model, output: str | os.Path
     return CullResult(report, scale, colour, ply, refs.kind)
 
 
+def output_target(output: str | os.PathLike[str],
+                  spz_version: int = spz.DEFAULT_VERSION) -> SpzTarget | PlyTarget | None:
+    """The format ``output``'s suffix asks for: :class:`SpzTarget` for ``.spz``, :class:`PlyTarget` for ``.ply``,
+    None (our codec) for anything else."""
+    kind = format_of(output)
+    if kind == "spz":
+        return SpzTarget(spz_version)
+    return PlyTarget() if kind == "ply" else None
+
+
 def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.PathLike[str],
                   source: str | os.PathLike[str] | None = None, resolution: int = AUTO_RESOLUTION,
                   settings: EncoderSettings | None = None, progress: bool = True,
-                  carry_cameras: bool = True) -> tuple[Encoded, EncodeReport]:
-    """The whole encoder (thesis 8.4) on a model, written atomically to ``output``.
+                  carry_cameras: bool = True, spz_version: int = spz.DEFAULT_VERSION,
+                  goal: Goal | None = None) -> tuple[Encoded | Written, EncodeReport]:
+    """The whole encoder (thesis 8.4) on a model, written atomically to ``output`` in the format its suffix names
+    (:func:`output_target`: SPZ and PLY carry no cameras).
 
     References: the source's training photos, else the model's own renders (self-referenced). The report's PSNRs
     are on the source's held-out test views when it has them, else on the references. With ``carry_cameras`` the
     file carries the model's ``cameras.json``, else the source's cameras (training and test, as 3DGS writes
-    them); a self-referenced scene without cameras carries none (its cameras are made up)."""
+    them); a self-referenced scene without cameras carries none (its cameras are made up). With a ``goal`` (a
+    size or a loss, :mod:`splatpress.rate_control`) the culling depth is chosen to meet it; a goal that cannot be
+    met raises :class:`~splatpress.rate_control.TargetMissed` naming ``output``, and nothing is written."""
     model = load_model(model_path)
     settings = settings or EncoderSettings()
     refs = with_self_references(choose_views(model, source, resolution), model.scene, progress)
@@ -87,22 +103,36 @@ def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.P
     if carry_cameras:
         carried = model.cameras or ([cam for cam, _ in [*refs.views, *refs.test]]
                                     if not refs.self_referenced else None)
-    encoded, report = compress_scene(model.scene, refs.views, evaluation, position_cameras, settings,
-                                     iteration=model.iteration, references_kind=refs.kind,
-                                     evaluation_kind=evaluation_kind, progress=progress, carry_cameras=carried)
+    run = dict(iteration=model.iteration, references_kind=refs.kind, evaluation_kind=evaluation_kind,
+               progress=progress, carry_cameras=carried, target=output_target(output, spz_version))
+    if goal is None:
+        encoded, report = compress_scene(model.scene, refs.views, evaluation, position_cameras, settings, **run)
+    else:
+        try:
+            encoded, report = compress_to_goal(model.scene, refs.views, evaluation, position_cameras, goal, settings,
+                                               **run)
+        except TargetMissed as exc:
+            raise TargetMissed(f"{output}: {exc}") from None
     atomic_write_bytes(output, encoded.data)
     report.settings["input_ply_bytes"] = model.ply_path.stat().st_size
     return encoded, report
 
 
 def compress_codec_only(model: str | os.PathLike[str] | Model, output: str | os.PathLike[str],
-                        params: CodecParams | None = None, carry_cameras: bool = True) -> Encoded:
-    """Compress an INRIA model folder or ``.ply`` to ``output`` with the codec alone (no culling, no compaction).
+                        params: CodecParams | None = None, carry_cameras: bool = True,
+                        spz_version: int = spz.DEFAULT_VERSION) -> Encoded | Written:
+    """Compress an INRIA model folder or ``.ply`` to ``output`` with the codec alone (no culling, no compaction),
+    or convert it to the SPZ or PLY its suffix names.
 
     Positions use the model's ``cameras.json`` for l_j^min of Eq. 8.1 when it has one, else the extent rule; the
     file carries those cameras unless ``carry_cameras`` is False.
     """
     loaded = load_model(model)
+    target = output_target(output, spz_version)
+    if target is not None:
+        written = target.write(loaded.scene)
+        atomic_write_bytes(output, written.data)
+        return written
     encoded = encode_scene(loaded.scene, loaded.cameras, params, iteration=loaded.iteration,
                            carry_cameras=loaded.cameras if carry_cameras else None)
     atomic_write_bytes(output, encoded.data)
@@ -113,8 +143,5 @@ def decompress_model(path: str | os.PathLike[str], output: str | os.PathLike[str
     """Decode ``path`` and write it as an INRIA ply (``output`` ending in ``.ply``) or an INRIA model folder
     (``output/point_cloud/iteration_N/point_cloud.ply``, ``cfg_args`` and, when the file carries cameras,
     ``cameras.json``). Everything is decoded before anything is written. Returns the scene and the ply path."""
-    data = read_compressed(path)
-    header = read_header(data, str(path))
-    scene = decode(data, str(path))
-    cameras = decode_cameras(data, str(path))
-    return scene, write_model(scene, output, cameras=cameras, iteration=header.iteration)
+    loaded = load_compressed(path)
+    return loaded.scene, write_model(loaded.scene, output, cameras=loaded.cameras, iteration=loaded.iteration)

@@ -18,7 +18,7 @@ from importlib import resources
 from pathlib import Path
 
 from splatpress.codec.container import read_header
-from splatpress.codec.files import read_compressed
+from splatpress.codec.files import file_kind, read_compressed
 from splatpress.errors import InputError
 
 #: The page's files in the package, besides index.html (which is written with the file's name).
@@ -45,6 +45,9 @@ def page_html(file_name: str) -> str:
 def _checked(path: str | os.PathLike[str]) -> Path:
     """The path of a compressed file whose header and checksum are valid (one-line error otherwise)."""
     p = Path(path)
+    if file_kind(p) == "spz":
+        raise InputError(f"{p}: an SPZ file: this page shows .splatpress files; open it in any SPZ viewer "
+                               "(Spark, SuperSplat) or compress the model to .splatpress")
     read_header(read_compressed(p), str(p))
     return p
 

@@ -10,7 +10,9 @@ This ``__init__`` is the face only; the files, in the order the encoder uses the
 - ``container.py``: the byte layout of a file (magic, header, CRC, frames) and its checked reader.
 - ``scene_codec.py``: :func:`encode_scene` / :func:`decode`, the steps above in order, and :func:`reconstruct`
   (what the decoder will return, without the bytes).
-- ``files.py``: a compressed file on disk (read it refusing what is not one, describe it per attribute class).
+- ``files.py``: a compressed file on disk, ours or SPZ (read it refusing what is not one, describe it).
+- ``spz.py``: Niantic's SPZ (versions 2–4), written and read, for the viewers that read it.
+- ``targets.py``: the formats the encoder can write (ours, SPZ, PLY), each with its own quantization.
 - ``errors.py``: :class:`CorruptFileError`, the one error the decoder raises.
 
 Folders (an INRIA model in, a ``.ply`` or model folder out) are the application's: :mod:`splatpress.app.model_ops`.

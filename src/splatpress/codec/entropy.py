@@ -35,14 +35,15 @@ def compress(raw: bytes, level: int = LEVEL) -> bytes:
     return zstandard.ZstdCompressor(compression_params=params).compress(raw)
 
 
-def decompress(frame: bytes | memoryview, expected: int) -> bytearray:
-    """Decode one zstd frame that must produce exactly ``expected`` bytes; :class:`FrameError` otherwise.
+def decompress(frame: bytes | memoryview, expected: int, max_window_log: int = WINDOW_LOG) -> bytearray:
+    """Decode one zstd frame that must produce exactly ``expected`` bytes; :class:`FrameError` otherwise. Frames
+    whose window exceeds 2^``max_window_log`` are refused (ours never do; other writers' files may ask for more).
 
     Output is read in pieces of at most 1 MiB, so a frame claiming more than it holds allocates nothing extra, and
     reading stops once the output passes ``expected``. Bytes after the frame are read as a further frame, so they
     either fail to decode or lengthen the output: both are refused.
     """
-    dctx = zstandard.ZstdDecompressor(max_window_size=1 << WINDOW_LOG)
+    dctx = zstandard.ZstdDecompressor(max_window_size=1 << max_window_log)
     reader = dctx.stream_reader(io.BytesIO(frame), read_size=_READ, read_across_frames=True)
     out = bytearray()
     try:

@@ -1,4 +1,5 @@
 """Compressed files on disk: read one (refusing what is not one), recognise one, describe one by attribute class.
+Both kinds of compressed file are read here: ours (``.splatpress``) and SPZ (:mod:`splatpress.codec.spz`).
 
 Writing a model folder from a file, or a file from a model folder, is the application's job
 (:mod:`splatpress.app.model_ops`): the codec knows scenes and bytes, not the INRIA folder layout.
@@ -7,12 +8,52 @@ Writing a model folder from a file, or a file from a model folder, is the applic
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
-from splatpress.codec import container, decode_cameras, read_header
+from splatpress.cameras import Camera
+from splatpress.codec import container, decode, decode_cameras, read_header, spz
 from splatpress.codec.errors import CorruptFileError
+from splatpress.scene import GaussianScene
 
 SUFFIX = ".splatpress"
+_GZIP = b"\x1f\x8b"
+
+
+@dataclass
+class LoadedFile:
+    """A compressed file decoded: its scene, the cameras it carries (None: none), its training iteration (None:
+    unknown) and its format (``splatpress`` or ``spz``)."""
+
+    scene: GaussianScene
+    cameras: list[Camera] | None
+    iteration: int | None
+    kind: str
+
+
+def file_kind(path: str | os.PathLike[str]) -> str | None:
+    """``splatpress`` or ``spz`` for a file that starts as one (an SPZ file is gzip, so a gzip file named
+    ``.spz`` counts), None for anything else."""
+    p = Path(path)
+    if not p.is_file():
+        return None
+    with p.open("rb") as handle:
+        head = handle.read(len(container.MAGIC))
+    if container.is_container(head):
+        return "splatpress"
+    if head[:4] == spz.MAGIC.to_bytes(4, "little") or (head[:2] == _GZIP and p.suffix.lower() == ".spz"):
+        return "spz"
+    return None
+
+
+def load_compressed(path: str | os.PathLike[str]) -> LoadedFile:
+    """Decode a ``.splatpress`` or an SPZ file, everything checked (:class:`CorruptFileError` otherwise)."""
+    if file_kind(path) == "spz":
+        scene, _ = spz.decode_spz(Path(path).read_bytes(), str(path))
+        return LoadedFile(scene, None, None, "spz")
+    data = read_compressed(path)
+    header = read_header(data, str(path))
+    return LoadedFile(decode(data, str(path)), decode_cameras(data, str(path)), header.iteration, "splatpress")
 
 
 def read_compressed(path: str | os.PathLike[str]) -> bytes:
@@ -40,8 +81,31 @@ def class_sizes(header: container.Header) -> dict[str, tuple[int, int | None]]:
     return {c: (v[0], v[1]) for c, v in out.items()}
 
 
+def describe_spz(path: str | os.PathLike[str]) -> str:
+    """The header of an SPZ file, its blocks' sizes and the scene's extent."""
+    data = Path(path).read_bytes()
+    scene, h = spz.decode_spz(data, str(path))
+    lo, hi = scene.bounds()
+    n = h.num_points
+    container_kind = "zstd, one frame per block" if h.version == 4 else "one gzip stream"
+    lines = [
+        f"file            {path}",
+        f"format          SPZ v{h.version} ({container_kind})",
+        f"splats          {n:,}",
+        f"sh degree       {h.sh_degree}",
+        f"positions       24-bit fixed point, {h.fractional_bits} fractional bits (step {2.0 ** -h.fractional_bits:g})",
+        f"flags           {'antialiased' if h.antialiased else 'none'}",
+        f"bounding box    min ({lo[0]:.4g}, {lo[1]:.4g}, {lo[2]:.4g})  max ({hi[0]:.4g}, {hi[1]:.4g}, {hi[2]:.4g})",
+        f"file size       {h.file_bytes:,} bytes ({h.file_bytes / n:.2f} bytes per splat)",
+    ]
+    return "\n".join(lines)
+
+
 def describe(path: str | os.PathLike[str]) -> str:
-    """The header of a compressed file and its bytes per attribute class (the columns of Table 8.2)."""
+    """The header of a compressed file and its bytes per attribute class (the columns of Table 8.2); an SPZ file
+    by :func:`describe_spz`."""
+    if file_kind(path) == "spz":
+        return describe_spz(path)
     data = read_compressed(path)
     h = read_header(data, str(path))
     n = h.num_splats
@@ -96,9 +160,5 @@ def _cameras_line(data: bytes, header: container.Header, name: str) -> str:
 
 
 def is_compressed_file(path: str | os.PathLike[str]) -> bool:
-    """Whether ``path`` is a file that starts with the container's magic."""
-    p = Path(path)
-    if not p.is_file():
-        return False
-    with p.open("rb") as handle:
-        return container.is_container(handle.read(len(container.MAGIC)))
+    """Whether ``path`` is a compressed file of either kind (:func:`file_kind`)."""
+    return file_kind(path) is not None

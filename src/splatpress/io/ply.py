@@ -6,6 +6,7 @@ rot_0..3``. ``f_rest`` is channel-major: the R channel's M−1 AC coefficients f
 
 from __future__ import annotations
 
+import io
 import math
 import os
 from dataclasses import dataclass
@@ -15,7 +16,7 @@ import numpy as np
 from plyfile import PlyData, PlyElement
 
 from splatpress.errors import InputError
-from splatpress.io.atomic import atomic_write
+from splatpress.io.atomic import atomic_write_bytes
 from splatpress.scene import GaussianScene
 
 _REQUIRED = (
@@ -191,8 +192,13 @@ def scene_to_ply_array(scene: GaussianScene) -> np.ndarray:
     return arr
 
 
+def ply_bytes(scene: GaussianScene) -> bytes:
+    """``scene`` as a binary little-endian INRIA ``point_cloud.ply``."""
+    buffer = io.BytesIO()
+    PlyData([PlyElement.describe(scene_to_ply_array(scene), "vertex")], text=False, byte_order="<").write(buffer)
+    return buffer.getvalue()
+
+
 def write_ply(scene: GaussianScene, path: str | os.PathLike[str]) -> None:
     """Write ``scene`` as a binary little-endian INRIA ``point_cloud.ply``, atomically."""
-    element = PlyElement.describe(scene_to_ply_array(scene), "vertex")
-    with atomic_write(path) as handle:
-        PlyData([element], text=False, byte_order="<").write(handle)
+    atomic_write_bytes(path, ply_bytes(scene))

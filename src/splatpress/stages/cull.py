@@ -146,7 +146,9 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
          dmse_max: float = DMSE_MAX, a: float = 0.3, design: int = DEFAULT_DESIGN, exact: bool = True,
          strictness: float = 3.0, verify: bool = True, objective: str = "views",
          budget_iterations: int | None = None, progress: bool = True,
-         on_iteration: Callable[[int, GaussianScene], None] | None = None) -> tuple[GaussianScene, CullReport]:
+         on_iteration: Callable[[int, GaussianScene], None] | None = None,
+         on_batch: Callable[[int, np.ndarray], None] | None = None,
+         stop: Callable[[], bool] | None = None) -> tuple[GaussianScene, CullReport]:
     """Remove splats whose removal costs little against the (camera, reference image) ``views``.
 
     ``iterations`` is the number of score passes (plus one final pass that measures the last batch). With
@@ -168,7 +170,11 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
     passes the total, so that its last pass does not take every candidate.
 
     Returns the culled scene (splats in their original order) and the per-iteration log. ``on_iteration(it,
-    scene)`` sees the scene left after each iteration's removal (its splats in no particular order).
+    scene)`` sees the scene left after each iteration's removal (its splats in no particular order);
+    ``on_batch(it, removed)`` the original indices of each kept batch, in the order the selection took them
+    (design 1: cheapest first), so that every prefix of the batches' concatenation is a scene between two
+    iterations (the rate control of :mod:`splatpress.rate_control` cuts there); ``stop()``, asked after each
+    kept batch, ends the run there when it returns True (no further pass is spent).
     """
     if design not in (1, 2):
         raise ValueError(f"culling design must be 1 or 2, not {design}")
@@ -201,6 +207,9 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
                 shrink *= REJECT_SHRINK
             else:
                 shrink = min(1.0, 2.0 * shrink)
+                if on_batch is not None:
+                    on_batch(log.iteration, index[chosen])
+                last_pass = last_pass or (stop is not None and stop())
                 if on_iteration is not None:
                     on_iteration(log.iteration, work.subset(enabled))
                 if int((~enabled).sum()) > COMPACT_FRACTION * enabled.size:

@@ -1,0 +1,151 @@
+"""The file formats the encoder can write, each with its own quantization: ``.splatpress`` (our codec), SPZ and PLY.
+
+The encoder (:mod:`splatpress.encoder`) runs the same steps for each, but quantizes the way the chosen format
+will, so that compaction and the final colour refit see what the viewer will show, and it skips the steps that
+cannot make that format smaller (SH compaction leaves a PLY's size unchanged: every coefficient is a float32).
+
+A target answers four questions: the bytes a scene would take (:meth:`Target.size`), the scene with some
+attribute classes quantized and read back (:meth:`Target.quantize`; classes as :func:`splatpress.codec.quantize.
+round_trip` names them), the file itself with its decoded scene (:meth:`Target.write`), and its bytes by
+attribute class where the format keeps them apart (:meth:`Target.class_bytes`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from splatpress.cameras import Camera
+from splatpress.codec import spz
+from splatpress.codec.files import class_sizes
+from splatpress.codec.params import CodecParams
+from splatpress.codec.quantize import round_trip
+from splatpress.codec.scene_codec import encode_scene
+from splatpress.io.ply import ply_bytes
+from splatpress.scene import GaussianScene
+
+#: Output suffix → format name; any other suffix is a ``.splatpress`` file.
+SUFFIXES = {".spz": "spz", ".ply": "ply"}
+
+
+@dataclass
+class Written:
+    """A file a target wrote: its bytes and the scene a reader will decode from them."""
+
+    data: bytes
+    decoded: GaussianScene
+    class_bytes: dict[str, int] = field(default_factory=dict)
+
+
+def format_of(path: str | Path) -> str:
+    """``spz``, ``ply`` or ``splatpress``, from the output's suffix."""
+    return SUFFIXES.get(Path(path).suffix.lower(), "splatpress")
+
+
+@dataclass
+class SplatpressTarget:
+    """Our codec (thesis chapter 8): octree positions, Eq. 8.2 quantization, zstd."""
+
+    position_cameras: Sequence[Camera] | None = None
+    params: CodecParams = field(default_factory=CodecParams)
+    carry_cameras: Sequence[Camera] | None = None
+    iteration: int | None = None
+    name: str = "splatpress"
+    compacts: bool = True
+    #: Whether the format's quantization is coarse enough that, without compaction, the scene is still quantized
+    #: before the final colour refit (ours: no, as the thesis's encoder; SPZ: yes, its 4-bit AC costs dB).
+    coarse: bool = False
+    input_step: str = "input (codec alone)"
+    final_step: str = "serialize + zstd (positions quantized)"
+
+    @property
+    def ac_pf(self) -> float:
+        return self.params.ac_pf
+
+    def size(self, scene: GaussianScene) -> int:
+        return len(encode_scene(scene, self.position_cameras, self.params, carry_cameras=self.carry_cameras).data)
+
+    def quantize(self, scene: GaussianScene, classes: tuple[str, ...]) -> GaussianScene:
+        return round_trip(scene, self.params, classes)
+
+    def write(self, scene: GaussianScene):
+        """The :class:`~splatpress.codec.scene_codec.Encoded` file (its header, bytes and decoded scene)."""
+        return encode_scene(scene, self.position_cameras, self.params, iteration=self.iteration,
+                            carry_cameras=self.carry_cameras)
+
+    def class_bytes(self, written) -> dict[str, int]:
+        return {cls: int(sizes[1] if sizes[1] is not None else sizes[0])
+                for cls, sizes in class_sizes(written.header).items()}
+
+
+@dataclass
+class SpzTarget:
+    """Niantic's SPZ (:mod:`splatpress.codec.spz`): what Spark, SuperSplat and splat-transform read."""
+
+    version: int = spz.DEFAULT_VERSION
+    name: str = "spz"
+    compacts: bool = True
+    coarse: bool = True
+    #: The PF whose zero bucket compaction forces to zero: SPZ stores an AC coefficient as 128 (zero) when
+    #: round(128·v) is in −4…3 at degree 1 and −8…7 above, so |v| < 3.5/128, the tighter, is zero at every degree.
+    ac_pf: float = 128.0 / 7.0
+    input_step: str = "input (written as SPZ)"
+
+    @property
+    def final_step(self) -> str:
+        return f"write SPZ v{self.version} (positions quantized)"
+
+    def size(self, scene: GaussianScene) -> int:
+        return len(spz.encode_spz(scene, self.version))
+
+    def quantize(self, scene: GaussianScene, classes: tuple[str, ...]) -> GaussianScene:
+        """``scene`` with the named classes as SPZ stores them (positions stay: they are quantized once, at the
+        end, as the octree does for our codec)."""
+        q = spz.spz_round_trip(scene, self.version)
+        log_scales, quats, logits, sh = scene.log_scales, scene.quats, scene.opacity_logits, scene.sh.copy()
+        for cls in classes:
+            if cls == "scale":
+                log_scales = q.log_scales
+            elif cls == "opacity":
+                logits = q.opacity_logits
+            elif cls == "rotation":
+                quats = q.quats
+            elif cls == "dc":
+                sh[:, 0] = q.sh[:, 0]
+            elif cls == "ac":
+                sh[:, 1:] = q.sh[:, 1:]
+            else:
+                raise ValueError(f"unknown attribute class {cls!r}")
+        return GaussianScene(scene.means, log_scales, quats, logits, sh)
+
+    def write(self, scene: GaussianScene) -> Written:
+        data = spz.encode_spz(scene, self.version)
+        return Written(data, spz.decode_spz(data)[0])
+
+    def class_bytes(self, written: Written) -> dict[str, int]:
+        return {}  # one gzip stream (v2, v3); v4's streams are listed by ``splatpress info``
+
+
+@dataclass
+class PlyTarget:
+    """The INRIA ``point_cloud.ply``: float32, read by every viewer; culling is what makes it smaller."""
+
+    name: str = "ply"
+    compacts: bool = False
+    coarse: bool = False
+    ac_pf: float = 0.0
+    input_step: str = "input (written as PLY)"
+    final_step: str = "write PLY (float32)"
+
+    def size(self, scene: GaussianScene) -> int:
+        return len(ply_bytes(scene))
+
+    def quantize(self, scene: GaussianScene, classes: tuple[str, ...]) -> GaussianScene:
+        return scene
+
+    def write(self, scene: GaussianScene) -> Written:
+        return Written(ply_bytes(scene), scene)
+
+    def class_bytes(self, written: Written) -> dict[str, int]:
+        return {}
