@@ -19,7 +19,7 @@ bits per splat are over the input's splat count (so culling shows as fewer bits)
 held-out test views (every 8th image, ``resolution=2``) of the decoded scene, rendered by splatpress. Encode and
 decode times are wall seconds of the whole command (process start and file I/O included), on a shared machine.
 
-Writes ``benchmarks/results/compare_formats/results.json`` and ``table.md`` (through ``results_io``: command, commit
+Writes ``benchmarks/results/compare_formats/results.json`` and ``results.md`` (through ``results_io``: command, commit
 and date inside) and ``rd_<fixture>.png`` (x: file size, log scale; y: test PSNR; splatpress's curve is the best
 PSNR of its points at each size or less) beside them or in ``--out``.
 Run: ``python -m benchmarks.compare_formats [--only fox] [--out DIR] [--preprocessed fox=/path/culled.ply]``.
@@ -382,6 +382,17 @@ def _num(x: float | None, fmt: str) -> str:
     return "–" if x is None else format(x, fmt)
 
 
+def markdown(results: dict) -> str:
+    """The page the docs quote, from a results file's ``results``: a table per fixture, in the order run."""
+    gpu = results["sog_device"]
+    device = peers.GpuSetup(env={}, adapter=gpu["adapter"], driver=gpu["driver"]).describe()
+    md = [f"# splatpress against SPZ, SOG and compressed.ply\n\nsplat-transform {results['splat_transform']}; "
+          f"SOG on {device}.\n"]
+    for name, rows in results["fixtures"].items():
+        md.append(f"## {name}\n\n{markdown_table([Row(**r) for r in rows])}")
+    return "\n".join(md)
+
+
 def markdown_table(rows: list[Row]) -> str:
     head = ("| format | settings | splats | size | × vs .ply | bits/splat | test PSNR (dB) | ΔPSNR | SSIM "
             "| encode (s) | decode (s) |")
@@ -632,20 +643,15 @@ def main(argv: list[str] | None = None) -> int:
         all_rows[name] = run_fixture(name, args, exe, gpu)
 
     args.out.mkdir(parents=True, exist_ok=True)
-    md = [f"# splatpress against SPZ, SOG and compressed.ply\n\nsplat-transform {peers.SPLAT_TRANSFORM_VERSION}; "
-          f"SOG on {gpu.describe()}.\n"]
     for name, rows in all_rows.items():
-        md.append(f"## {name}\n\n{markdown_table(rows)}")
         rd_plot(rows, args.out / f"rd_{name}.png", f"{name}: test PSNR against file size")
-    text = "\n".join(md)
     results = {"splat_transform": peers.SPLAT_TRANSFORM_VERSION, "sog_device": asdict(gpu) | {"env": None},
                "skipped": sorted(args.skip), "smoke": args.smoke,
                "fixtures": {n: [asdict(r) for r in rows] for n, rows in all_rows.items()}}
-    path = write_results("compare_formats/results", _relative_paths(results), smoke=args.smoke)
-    meta = json.loads(path.read_text())
-    table = path.with_name("table.md")
-    table.write_text(f"<!-- written by `{meta['command']}` at commit {meta['commit'][:12]} on {meta['date']} -->"
-                     f"\n\n{_relative_paths(text)}", encoding="utf-8")
+    results = _relative_paths(results)
+    text = markdown(results)
+    path = write_results("compare_formats/results", results, text, smoke=args.smoke)
+    table = path.with_suffix(".md")
     print()
     print(text)
     print(f"wrote {path}, {table} and {args.out}/rd_<fixture>.png")

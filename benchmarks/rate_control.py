@@ -6,13 +6,14 @@ test views), in one process: the encoder at ``compress``'s defaults (its file si
 
 - ``--target-size`` at ``SIZE_FRACTIONS`` × S: one deeper than the default's point, so the culling run deepens
   past the default's end;
-- ``--target-loss`` at L + ``LOSS_OFFSETS``: one shallower than the default's point, so the cut lies on the
-  default's own culling path.
+- ``--target-loss`` at L + ``LOSS_OFFSETS``: 0.3 dB more than the default loses, as a user trading quality for
+  size would ask; where culling and compensation gain PSNR (an under-trained scene), what the tail recovers
+  varies along the path, and the tries must find where the loss crosses the target.
 
 Each row: the target, what the file reached (bytes, dB lost), whether it is within the band (5 % below a size,
 0.05 dB below a loss), the splats kept, the tries, and its wall time over the default encode's (``--default-report``
 gives that run's time: compare only runs made under the same load). Writes ``benchmarks/results/rate_control.json``
-and ``.md`` (``--smoke``: the smoke fixtures, 2 culling iterations, into the smoke folder).
+and ``.md`` (``--smoke``: the first asked fixture's smoke stand-in, 2 culling iterations, into the smoke folder).
 
 Run: ``python -m benchmarks.rate_control [--only fox] [--goals size loss] [--default-report fox=REPORT.json]``.
 """
@@ -32,7 +33,7 @@ from splatpress.encoder import EncoderSettings
 from splatpress.rate_control import Goal, TargetMissed
 
 SIZE_FRACTIONS = (0.8,)
-LOSS_OFFSETS = (-0.1,)
+LOSS_OFFSETS = (0.3,)
 
 
 def _default(name: str, model: Path, source: Path, resolution: int, settings: EncoderSettings,
@@ -105,12 +106,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--default-report", action="append", default=[], metavar="FIXTURE=JSON",
                         help="a compress --report of the default encode, instead of running it here")
     parser.add_argument("--name", default="rate_control", help="results file name (default rate_control)")
-    parser.add_argument("--smoke", action="store_true", help="smoke fixtures, 2 culling iterations (CI)")
+    parser.add_argument("--smoke", action="store_true", help="the first smoke fixture, 2 culling iterations (CI)")
     args = parser.parse_args(argv)
     names = args.only or [f.name for f in FIXTURES]
     reports = dict(item.split("=", 1) for item in args.default_report)
     settings = EncoderSettings()
-    if args.smoke:
+    if args.smoke:  # one fixture: the run only has to show that every step works
+        names = names[:1]
         use_smoke_fixtures(names)
         settings = EncoderSettings(iterations=2, final_iterations=0)
     rows = []
