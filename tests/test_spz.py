@@ -106,6 +106,17 @@ def test_round_trip_within_the_format_steps(version: int) -> None:
     assert encode_spz(scene, version) == encode_spz(scene, version)
 
 
+def test_v3_and_v4_hold_the_same_scene() -> None:
+    """v3 and v4 share every quantization (v4 changes the container: a plain header and one zstd frame per block
+    instead of one gzip stream), so a scene reads back the same from both, and the encoder's steps, which quantize
+    through the format, are the same for both versions."""
+    scene = example_scene(3000, seed=5)
+    v3, v4 = (decode_spz(encode_spz(scene, v))[0] for v in (3, 4))
+    for name in ("means", "log_scales", "quats", "opacity_logits", "sh"):
+        assert np.array_equal(getattr(v3, name), getattr(v4, name)), name
+    assert read_header(encode_spz(scene, 3))[1] == read_header(encode_spz(scene, 4))[1]  # the same six blocks
+
+
 def test_positions_take_fewer_bits_when_far_and_never_wrap() -> None:
     assert position_bits(np.array([[2047.9, 0, 0]], np.float32)) == 12
     assert position_bits(np.array([[3000.0, 0, -5000.0]], np.float32)) == 10
