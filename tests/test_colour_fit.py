@@ -34,8 +34,9 @@ def small(scene_factory: Callable[..., GaussianScene], camera_factory) -> tuple[
     return scene, list(camera_factory(20, 14, count=3).values())
 
 
-def _views(scene: GaussianScene, cameras: list[Camera]) -> list[tuple[Camera, np.ndarray]]:
-    return [(c, np.clip(render(scene, c).rgb, 0.0, 1.0)) for c in cameras]
+def _views(scene: GaussianScene, cameras: list[Camera],
+           background: np.ndarray | None = None) -> list[tuple[Camera, np.ndarray]]:
+    return [(c, np.clip(render(scene, c, background).rgb, 0.0, 1.0)) for c in cameras]
 
 
 def _weight_matrix(scene: GaussianScene, camera: Camera) -> np.ndarray:
@@ -63,19 +64,22 @@ def test_forward_colours_and_colour_gradient_are_the_weight_matrix_and_its_trans
         forward(scene, cam, colors=x[:-1])
 
 
-@pytest.mark.parametrize("objective", ["views", "pooled"])
-def test_the_solve_is_the_dense_ridge_solution(small, objective: str) -> None:
+@pytest.mark.parametrize(("objective", "white"), [("views", False), ("pooled", False), ("views", True)])
+def test_the_solve_is_the_dense_ridge_solution(small, objective: str, white: bool) -> None:
+    """On a white background the image is W·c + T_N (affine in c): the same solve, with the residual taken on
+    white and W the colours' linear part (rendered on black, one splat at a time)."""
     scene, cameras = small
     rng = np.random.default_rng(3)
     truth = with_colour_change(scene, rng.normal(0.0, 0.05, size=(scene.num_splats, 3)))
-    views = _views(truth, cameras)
+    background = np.ones(3, np.float32) if white else None
+    views = _views(truth, cameras, background)
     ridge = 0.05
     hessian = np.zeros((scene.num_splats, scene.num_splats))
     rhs = np.zeros((scene.num_splats, 3))
     seen = np.zeros(scene.num_splats)
     for cam, ref in views:
         w = _weight_matrix(scene, cam)
-        residual = (ref - np.clip(render(scene, cam).rgb, 0.0, 1.0)).reshape(-1, 3).astype(np.float64)
+        residual = (ref - np.clip(render(scene, cam, background).rgb, 0.0, 1.0)).reshape(-1, 3).astype(np.float64)
         omega = 1.0 if objective == "pooled" else 1.0 / float((residual ** 2).sum())
         hessian += omega * w.T @ w
         rhs += omega * w.T @ residual
@@ -85,12 +89,12 @@ def test_the_solve_is_the_dense_ridge_solution(small, objective: str) -> None:
     expected = np.zeros_like(rhs)
     expected[drawn] = np.linalg.solve((hessian + ridge * np.diag(seen))[np.ix_(drawn, drawn)], rhs[drawn])
     fitted, fit = fit_colours(scene, views, objective, ridge=ridge, iterations=400, tolerance=1e-9,
-                              progress=False)
+                              progress=False, background=background)
     assert fit.accepted and fit.residual <= 1e-9
     delta = (fitted.sh[:, 0].astype(np.float64) - scene.sh[:, 0]) * C0
     np.testing.assert_allclose(delta, expected, atol=2e-5)
-    assert fit.error_after == pytest.approx(reference_error(fitted, views, objective), rel=1e-12)
-    assert fit.error_before == pytest.approx(reference_error(scene, views, objective), rel=1e-9)
+    assert fit.error_after == pytest.approx(reference_error(fitted, views, objective, background), rel=1e-12)
+    assert fit.error_before == pytest.approx(reference_error(scene, views, objective, background), rel=1e-9)
     assert fit.gain_db > 0
 
 

@@ -21,6 +21,7 @@ LAYERS: dict[str, int] = {
     "splatpress.scene": 0,
     "splatpress.cameras": 0,
     "splatpress.sh": 0,
+    "splatpress.background": 0,
     "splatpress.io": 1,
     "splatpress.kernels": 2,
     "splatpress.render": 3,

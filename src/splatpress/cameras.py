@@ -31,6 +31,9 @@ class Camera:
     t: np.ndarray = field(repr=False)
     image_path: Path | None = None
     uid: int = 0
+    #: The image's mask (grey, 255 = keep, 0 = background), if its source has masks; the last field so that
+    #: positional constructors keep working.
+    mask_path: Path | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "R", np.asarray(self.R, dtype=np.float64).reshape(3, 3))

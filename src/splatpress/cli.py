@@ -70,6 +70,14 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
     common.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     sub = parser.add_subparsers(dest="command", required=True)
+    background = argparse.ArgumentParser(add_help=False)
+    colour = background.add_mutually_exclusive_group()
+    colour.add_argument("-w", "--white-background", dest="white", action="store_const", const=True, default=None,
+                        help="the scene is on a white background (3DGS's -w): photos' alpha and masks composite "
+                             "on white, and every render does (default: what the model's cfg_args says, else "
+                             "black)")
+    colour.add_argument("--black-background", dest="white", action="store_const", const=False,
+                        help="a black background even where the model's cfg_args says white")
     scene_input = argparse.ArgumentParser(add_help=False)
     scene_input.add_argument("--drop-invalid", action="store_true",
                              help="leave out splats with NaN or Inf values or a zero-length rotation (and say how "
@@ -86,12 +94,13 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--split", choices=["train", "test", "all"], default=default_split,
                        help="which views of the source (every 8th image is a test view)")
 
-    p = sub.add_parser("render", parents=[common, scene_input], help="render a model's views to PNG")
+    p = sub.add_parser("render", parents=[common, scene_input, background], help="render a model's views to PNG")
     views_args(p, "all")
     add_output(p, "output folder")
     p.set_defaults(func=commands.cmd_render)
 
-    p = sub.add_parser("evaluate", parents=[common, scene_input], help="PSNR / SSIM / LPIPS against the source images")
+    p = sub.add_parser("evaluate", parents=[common, scene_input, background],
+                       help="PSNR / SSIM / LPIPS against the source images")
     views_args(p, "test")
     p.add_argument("--json", help="write the report as JSON")
     p.add_argument("--no-lpips", action="store_true", help="skip LPIPS")
@@ -102,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compress-report", help="the compress --report JSON, for the runtime column")
     p.set_defaults(func=commands.cmd_evaluate)
 
-    p = sub.add_parser("compress", parents=[common, scene_input],
+    p = sub.add_parser("compress", parents=[common, scene_input, background],
                        help="compress a model to a .splatpress, .spz or (culled) .ply file")
     add_model(p)
     add_output(p, "output file: .splatpress (our codec), .spz (Niantic SPZ) or .ply (INRIA); the suffix picks "
@@ -153,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--export", metavar="DIR", help="write a self-contained folder for a static host instead")
     p.set_defaults(func=commands.cmd_view)
 
-    p = sub.add_parser("train", parents=[common], help="train a 3DGS scene from posed photos (CPU)")
+    p = sub.add_parser("train", parents=[common, background], help="train a 3DGS scene from posed photos (CPU)")
     add_source(p, SOURCE_DATA, required=True)
     add_model(p, "output model folder (INRIA layout)")
     add_resolution(p)
@@ -165,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="random seed (initialisation, view order, splits)")
     p.set_defaults(func=commands.cmd_train)
 
-    p = sub.add_parser("cull", parents=[common, scene_input],
+    p = sub.add_parser("cull", parents=[common, scene_input, background],
                        help="remove the splats that matter least (thesis chapter 6)")
     add_model(p)
     add_source(p)
@@ -199,7 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
         add_resolution(p, " for the cameras")
         p.add_argument("--json", help="write the report as JSON")
 
-    p = sub.add_parser("compact", parents=[common, scene_input], help="SH energy compaction (thesis chapter 7)")
+    p = sub.add_parser("compact", parents=[common, scene_input, background],
+                       help="SH energy compaction (thesis chapter 7)")
     sh_source_args(p)
     p.add_argument("--lambda", dest="lam", type=float, default=DEFAULT_LAMBDA,
                    help=f"regularisation strength λ of the AC coefficients (default {DEFAULT_LAMBDA})")
@@ -208,7 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
                         f"{DEFAULT_ALPHA}; 1 turns it off)")
     p.set_defaults(func=commands.cmd_compact)
 
-    p = sub.add_parser("sh", parents=[common, scene_input],
+    p = sub.add_parser("sh", parents=[common, scene_input, background],
                        help="change the SH degree (lower: fitted to the original colours)")
     sh_source_args(p)
     p.add_argument("--degree", type=int, required=True, choices=[0, 1, 2, 3], help="the new SH degree")

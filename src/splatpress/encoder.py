@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from tqdm import tqdm
 
+from splatpress.background import background_name, is_white
 from splatpress.cameras import Camera, View
 from splatpress.codec import Encoded
 from splatpress.codec.params import CodecParams
@@ -98,9 +99,10 @@ class EncodeReport:
         return asdict(self)
 
 
-def evaluation_psnr(scene: GaussianScene, views: Sequence[View]) -> float:
-    """The mean PSNR of ``scene``'s renders (clipped to [0, 1]) against the views' images: the report's figure."""
-    return float(np.mean([psnr(np.clip(render(scene, cam).rgb, 0.0, 1.0), img) for cam, img in views]))
+def evaluation_psnr(scene: GaussianScene, views: Sequence[View], background: np.ndarray | None = None) -> float:
+    """The mean PSNR of ``scene``'s renders on ``background`` (None: black; clipped to [0, 1]) against the views'
+    images: the report's figure."""
+    return float(np.mean([psnr(np.clip(render(scene, cam, background).rgb, 0.0, 1.0), img) for cam, img in views]))
 
 
 def compress_scene(scene: GaussianScene, references: Sequence[View],
@@ -109,7 +111,8 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
                    evaluation_kind: str = "", progress: bool = True,
                    carry_cameras: Sequence[Camera] | None = None,
                    target: SpzTarget | PlyTarget | None = None,
-                   after_cull: bool = False) -> tuple[Encoded | Written, EncodeReport]:
+                   after_cull: bool = False,
+                   background: np.ndarray | None = None) -> tuple[Encoded | Written, EncodeReport]:
     """Run the encoder of thesis 8.4 on ``scene``.
 
     ``references``: the (camera, image) pairs culling scores against and whose cameras weight the compaction;
@@ -118,14 +121,18 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
     ``carry_cameras``: cameras the file carries (their bytes count in every step's size);
     ``target``: another format to write (:mod:`splatpress.codec.targets`): every quantization is that format's,
     and compaction runs only where it makes that format smaller. None: a ``.splatpress`` file;
-    ``after_cull``: ``scene`` is already culled (the rate control's cut): no culling, the rest as after it.
+    ``after_cull``: ``scene`` is already culled (the rate control's cut): no culling, the rest as after it;
+    ``background``: what the references and evaluation images are composited on (None: black,
+    :mod:`splatpress.background`): culling, both fits and every PSNR render on it, and a ``.splatpress`` file
+    records it.
     """
     settings = settings or EncoderSettings()
     report = EncodeReport(references_kind, evaluation_kind, {k: v for k, v in asdict(settings).items()})
     params = settings.codec
     if target is None:
-        target = SplatpressTarget(position_cameras, params, carry_cameras, iteration)
+        target = SplatpressTarget(position_cameras, params, carry_cameras, iteration, is_white(background))
     report.settings["format"] = target.name
+    report.settings["background"] = background_name(background)
     compacts = settings.compact and target.compacts
     start_all = time.perf_counter()
     culling = settings.cull and not after_cull
@@ -145,13 +152,15 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
 
     def record(name: str, current: GaussianScene, seconds: float) -> None:
         size = target.size(current)
-        report.steps.append(StepReport(name, seconds, current.num_splats, size, evaluation_psnr(current, evaluation)))
+        report.steps.append(StepReport(name, seconds, current.num_splats, size,
+                                       evaluation_psnr(current, evaluation, background)))
         bar.set_postfix(step=name, splats=current.num_splats)
         bar.update()
 
     def run_cull(current: GaussianScene, iterations: int, total: int) -> GaussianScene:
         out, log = cull(current, references, iterations=iterations, dmse_max=settings.dmse_max,
-                        objective=settings.objective, budget_iterations=total, progress=progress)
+                        objective=settings.objective, budget_iterations=total, progress=progress,
+                        background=background)
         report.culling.append(cull_summary(log))
         return out
 
@@ -163,17 +172,19 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
             current = run_cull(current, settings.iterations - settings.final_iterations, settings.iterations)
             label = f"cull ({settings.iterations - settings.final_iterations} iterations)"
         elif name == "compensate":
-            fit = fit_scale_offset(current, references, settings.objective, progress=progress)
+            fit = fit_scale_offset(current, references, settings.objective, progress=progress, background=background)
             current = with_scale_offset(current, fit.offset)
             report.compensation = asdict(fit) | {"gain_db": fit.gain_db}
             label = f"scale compensation (log-scale {fit.offset:+.4f})"
         elif name == "colour":
-            current, colour = fit_colours(current, references, settings.objective, progress=progress)
+            current, colour = fit_colours(current, references, settings.objective, progress=progress,
+                                          background=background)
             report.colour_compensation = asdict(colour) | {"gain_db": colour.gain_db}
             label = ("colour compensation" + (f" ({colour.iterations} CG iterations)" if colour.accepted
                                               else " (not kept)"))
         elif name == "colour (final)":
-            current, colour = fit_colours(current, references, settings.objective, progress=progress)
+            current, colour = fit_colours(current, references, settings.objective, progress=progress,
+                                          background=background)
             current = target.quantize(current, ("dc",))
             report.final_colour_compensation = asdict(colour) | {"gain_db": colour.gain_db}
             label = "final colour compensation" + (f" ({colour.iterations} CG it.)" if colour.accepted
@@ -196,7 +207,7 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
     encoded = target.write(current)
     seconds = time.perf_counter() - t0
     report.steps.append(StepReport(target.final_step, seconds, current.num_splats, len(encoded.data),
-                                   evaluation_psnr(encoded.decoded, evaluation)))
+                                   evaluation_psnr(encoded.decoded, evaluation, background)))
     bar.update()
     bar.close()
     report.class_bytes = target.class_bytes(encoded)

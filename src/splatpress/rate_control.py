@@ -38,6 +38,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 from tqdm import tqdm
 
+from splatpress.background import is_white
 from splatpress.cameras import Camera, View
 from splatpress.codec import Encoded
 from splatpress.codec.targets import PlyTarget, SplatpressTarget, SpzTarget, Written
@@ -171,8 +172,9 @@ class CullPath:
     ``order`` is the original indices of the removed splats, batch after batch, each batch cheapest first."""
 
     def __init__(self, scene: GaussianScene, references: Sequence[View], settings: EncoderSettings,
-                 progress: bool = True) -> None:
+                 progress: bool = True, background: np.ndarray | None = None) -> None:
         self.scene, self.references, self.settings, self.progress = scene, references, settings, progress
+        self.background = background
         self.parts: list[np.ndarray] = []
         self.order = np.zeros(0, np.int64)  # the parts, concatenated
         self.reports: list[dict] = []
@@ -202,7 +204,7 @@ class CullPath:
         t0 = time.perf_counter()
         _, log = cull(start, self.references, iterations=iterations, dmse_max=dmse_max,
                       objective=self.settings.objective, progress=self.progress, on_batch=kept,
-                      stop=None if stop is None else lambda: stop(self.order.size))
+                      stop=None if stop is None else lambda: stop(self.order.size), background=self.background)
         self.seconds += time.perf_counter() - t0
         self.reports.append(cull_summary(log) | {"dmse_max": dmse_max})
 
@@ -222,7 +224,8 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
                      settings: EncoderSettings | None = None, iteration: int | None = None,
                      references_kind: str = "", evaluation_kind: str = "", progress: bool = True,
                      carry_cameras: Sequence[Camera] | None = None,
-                     target: SpzTarget | PlyTarget | None = None) -> tuple[Encoded | Written, EncodeReport]:
+                     target: SpzTarget | PlyTarget | None = None,
+                     background: np.ndarray | None = None) -> tuple[Encoded | Written, EncodeReport]:
     """The encoder (:func:`splatpress.encoder.compress_scene`, same arguments) at the cut of one culling run that
     meets ``goal``; raises :class:`TargetMissed` when none of the probes does. The report is the kept probe's, its
     first culling step the run cut there, and ``rate_control`` says what was asked, tried, chosen and reached."""
@@ -230,13 +233,13 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
     if not settings.cull or settings.iterations < 1:
         raise ValueError("a size or loss target needs culling (at least one iteration)")
     if target is None:
-        target = SplatpressTarget(position_cameras, settings.codec, carry_cameras, iteration)
+        target = SplatpressTarget(position_cameras, settings.codec, carry_cameras, iteration, is_white(background))
     start = time.perf_counter()
-    base_psnr = evaluation_psnr(scene, evaluation)
+    base_psnr = evaluation_psnr(scene, evaluation, background)
     base_bytes = target.size(scene)
     compacts = settings.compact and target.compacts and scene.sh_degree > 0
     size_goal = goal.kind == "size"
-    path = CullPath(scene, references, settings, progress)
+    path = CullPath(scene, references, settings, progress, background)
     proxies: dict[int, float] = {}
     calibrations: list[dict] = []
 
@@ -249,7 +252,7 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
                     cut.sh[:, 1:] = 0.0
                 proxies[r] = float(target.size(cut))
             else:
-                proxies[r] = base_psnr - evaluation_psnr(cut, evaluation)
+                proxies[r] = base_psnr - evaluation_psnr(cut, evaluation, background)
         return proxies[r]
 
     def compacted_ratio(r: int) -> float:
@@ -295,7 +298,8 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
         written, report = compress_scene(path.cut(r), references, evaluation, position_cameras, tail_settings,
                                          iteration=iteration, references_kind=references_kind,
                                          evaluation_kind=evaluation_kind, progress=progress,
-                                         carry_cameras=carry_cameras, target=target, after_cull=True)
+                                         carry_cameras=carry_cameras, target=target, after_cull=True,
+                                         background=background)
         last = report.steps[-1]
         reached = float(last.bytes) if size_goal else base_psnr - last.psnr
         probe = Probe(r, scene.num_splats - r, proxy(r), reached, last.bytes, last.psnr, time.perf_counter() - t0)

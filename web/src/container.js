@@ -14,6 +14,8 @@ export const SINGLE_FRAME = 0;
 export const PER_STREAM = 1;
 export const FLAG_DC_DIFFERENTIAL = 1;
 export const FLAG_CAMERAS = 2;
+/** The scene was trained on a white background (3DGS's -w); clear: black. */
+export const FLAG_WHITE_BACKGROUND = 4;
 export const MAX_CAMERAS_JSON = 2 ** 22;
 export const CAMERAS_FREE_BYTES = 2 ** 16;
 export const CAMERAS_MAX_RATIO = 64;
@@ -130,7 +132,7 @@ export function readHeader(bytes, name = 'input') {
   if (colour >= COLOUR_SPACES.length) throw fail(`unknown colour space ${colour}`);
   if (channels !== 3) throw fail(`${channels} colour channels (3 supported)`);
   if (frameMode !== SINGLE_FRAME && frameMode !== PER_STREAM) throw fail(`unknown frame mode ${frameMode}`);
-  if (flags & ~(FLAG_DC_DIFFERENTIAL | FLAG_CAMERAS) || reserved || reserved2) {
+  if (flags & ~(FLAG_DC_DIFFERENTIAL | FLAG_CAMERAS | FLAG_WHITE_BACKGROUND) || reserved || reserved2) {
     throw fail('unknown flags or non-zero reserved fields');
   }
   if (rule !== 0 && rule !== 1) throw fail(`unknown position rule ${rule}`);
@@ -178,6 +180,7 @@ export function readHeader(bytes, name = 'input') {
     colourSpace: COLOUR_SPACES[colour],
     frameMode,
     dcDifferential: (flags & FLAG_DC_DIFFERENTIAL) !== 0,
+    whiteBackground: (flags & FLAG_WHITE_BACKGROUND) !== 0,
     positionRule: rule,
     origin,
     side,

@@ -61,24 +61,41 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cameras_for(args: argparse.Namespace, model, need_images: bool):
-    """Views for a command by :func:`splatpress.app.references.choose_views`: the source's split with ``-s``,
-    else the model's cameras.json resized by ``-r`` (no images)."""
+def _say_background(why: str) -> None:
+    """Name the background on stderr unless it is the plain default, so a cfg_args that chose white is seen."""
+    if not why.startswith("black (the default)"):
+        print(f"splatpress: note: background {why}", file=sys.stderr)
+
+
+def _background(args: argparse.Namespace, model):
+    """The command's background (:func:`splatpress.app.references.choose_background`), said when not black."""
+    from splatpress.app.references import choose_background
+
+    background, why = choose_background(model, args.white)
+    _say_background(why)
+    return background
+
+
+def _cameras_for(args: argparse.Namespace, model, need_images: bool, background):
+    """Views for a command by :func:`splatpress.app.references.choose_views`: the source's split with ``-s``
+    (photos on ``background``), else the model's cameras.json resized by ``-r`` (no images)."""
     from splatpress.app.references import choose_views
 
     if not args.source and need_images:
         raise InputError("evaluate needs the source images: pass -s SOURCE")
     return choose_views(model, args.source, args.resolution, split=args.split, load_images=need_images,
-                        around=False).views
+                        around=False, background=background).views
 
 
 def cmd_render(args: argparse.Namespace) -> int:
     from splatpress.evaluate.views import render_to_dir
 
     model = _load_model(args)
-    views = _cameras_for(args, model, need_images=False)
+    background = _background(args, model)
+    views = _cameras_for(args, model, need_images=False, background=background)
     start = time.perf_counter()
-    paths = render_to_dir(model.scene, [v.camera for v in views], args.output, progress=not args.quiet)
+    paths = render_to_dir(model.scene, [v.camera for v in views], args.output, progress=not args.quiet,
+                          background=background)
     elapsed = time.perf_counter() - start
     print(f"rendered {len(paths)} views to {args.output} ({1000 * elapsed / max(1, len(paths)):.1f} ms per view)")
     return 0
@@ -88,11 +105,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from splatpress.evaluate.views import evaluate_scene
 
     model = _load_model(args)
-    views = _cameras_for(args, model, need_images=True)
+    background = _background(args, model)
+    views = _cameras_for(args, model, need_images=True, background=background)
     if args.compressed:
-        return _evaluate_compressed(args, model, views)
+        return _evaluate_compressed(args, model, views, background)
     report = evaluate_scene(model.scene, views, use_lpips=not args.no_lpips, progress=not args.quiet,
-                            lpips_backbone=args.lpips_backbone, lpips_linear=args.lpips_linear)
+                            lpips_backbone=args.lpips_backbone, lpips_linear=args.lpips_linear,
+                            background=background)
     mean = report.summary()
     print(f"{'view':<24} {'PSNR':>8} {'SSIM':>8} {'LPIPS':>8} {'ms':>8}")
     for v in report.views:
@@ -111,8 +130,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _evaluate_compressed(args: argparse.Namespace, model, views) -> int:
-    """Table 8.1: the model and its compressed file side by side on the same views, with the deltas."""
+def _evaluate_compressed(args: argparse.Namespace, model, views, background) -> int:
+    """Table 8.1: the model and its compressed file side by side on the same views (on the same background),
+    with the deltas."""
     from pathlib import Path
 
     from splatpress.codec.files import load_compressed
@@ -121,7 +141,7 @@ def _evaluate_compressed(args: argparse.Namespace, model, views) -> int:
     decoded = load_compressed(args.compressed).scene
     size = Path(args.compressed).stat().st_size
     kw = {"use_lpips": not args.no_lpips, "progress": not args.quiet, "lpips_backbone": args.lpips_backbone,
-          "lpips_linear": args.lpips_linear}
+          "lpips_linear": args.lpips_linear, "background": background}
     before = evaluate_scene(model.scene, views, **kw).summary()
     after = evaluate_scene(decoded, views, **kw).summary()
     runtime = None
@@ -166,7 +186,7 @@ def cmd_compress(args: argparse.Namespace) -> int:
         from splatpress.app.model_ops import compress_codec_only
 
         encoded = compress_codec_only(_load_model(args), args.output, carry_cameras=not args.no_cameras,
-                                      spz_version=args.spz_version)
+                                      spz_version=args.spz_version, white=args.white)
         n = encoded.decoded.num_splats
         print(f"compressed {n:,} splats to {args.output}: {len(encoded.data):,} bytes "
               f"({len(encoded.data) / max(n, 1):.2f} bytes per splat)")
@@ -191,8 +211,9 @@ def cmd_compress(args: argparse.Namespace) -> int:
         raise SplatpressError(f"--target-{goal.kind} needs culling: leave out --no-cull, and give --iterations >= 1")
     encoded, report = compress_full(_load_model(args), args.output, source=args.source, resolution=args.resolution,
                                     settings=settings, progress=not args.quiet, carry_cameras=not args.no_cameras,
-                                    spz_version=args.spz_version, goal=goal)
-    print(f"references: {report.references}; PSNR on {report.evaluation}")
+                                    spz_version=args.spz_version, goal=goal, white=args.white)
+    print(f"references: {report.references}; PSNR on {report.evaluation}; background "
+          f"{report.settings['background_from']}")
     print(f"{'step':<42} {'time s':>8} {'splats':>10} {'file bytes':>12} {'saved':>11} {'PSNR':>8} {'dB lost':>8}")
     prev = None
     for st in report.steps:
@@ -252,7 +273,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from splatpress.train import train
 
     result = train(args.source, args.model, resolution=args.resolution, iterations=args.iterations,
-                   eval_split=args.eval, seed=args.seed, progress=not args.quiet)
+                   eval_split=args.eval, seed=args.seed, progress=not args.quiet, white_background=bool(args.white))
     test = (f", test PSNR {result.test_psnr:.2f} dB, SSIM {result.test_ssim:.4f}"
             if result.test_psnr is not None else "")
     print(f"trained {result.iterations:,} iterations in {result.train_seconds / 60:.1f} min: "
@@ -267,7 +288,8 @@ def cmd_cull(args: argparse.Namespace) -> int:
                         iterations=args.iterations, dmse_max=args.dmse_max, design=args.design,
                         exact=not args.thesis_formula, verify=not args.no_verify,
                         objective="pooled" if args.pooled else "views", compensate=not args.no_compensate,
-                        progress=not args.quiet)
+                        progress=not args.quiet, white=args.white)
+    _say_background(result.background)
     report, fit, colour, kind = result.report, result.scale, result.colour, result.references
     print(f"{'iter':>4} {'splats':>10} {'removed':>9} {'est. dMSE':>11} {'real dMSE':>11} {'PSNR':>8}")
     for it in report.iterations:
@@ -310,7 +332,7 @@ def cmd_compact(args: argparse.Namespace) -> int:
     from splatpress.app.sh_ops import compact_model
 
     report, ply = compact_model(_load_model(args), args.output, source=args.source, resolution=args.resolution,
-                                lam=args.lam, alpha=args.alpha, progress=not args.quiet)
+                                lam=args.lam, alpha=args.alpha, progress=not args.quiet, white=args.white)
     _print_sh_report(report, ply)
     if args.json:
         _write_json(report.to_json(), args.json)
@@ -322,7 +344,7 @@ def cmd_sh(args: argparse.Namespace) -> int:
 
     report, ply = change_degree_model(_load_model(args), args.output, args.degree, source=args.source,
                                       resolution=args.resolution, lam=args.lam, alpha=args.alpha,
-                                      truncate=args.truncate, progress=not args.quiet)
+                                      truncate=args.truncate, progress=not args.quiet, white=args.white)
     _print_sh_report(report, ply)
     if args.json:
         _write_json(report.to_json(), args.json)

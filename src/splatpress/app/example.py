@@ -7,6 +7,11 @@
 - ``DIR/model/``: an INRIA model folder (``point_cloud/iteration_7000/point_cloud.ply``, ``cameras.json``,
   ``cfg_args``) holding the ground truth with small parameter noise, as an imperfect training run would leave it.
 
+``make_object_example(DIR, photos)`` writes an object capture instead (the sphere and its ring, no floor), as a
+COLMAP source whose photos hold the object alone: ``"rgba"`` photos with their alpha (the NeRF-synthetic kind), or
+``"masked"`` photos of the object over clutter that changes from photo to photo, with binary masks of it in
+``masks/`` (a turntable capture). Either needs its background handled (:mod:`splatpress.background`).
+
 Everything is seeded, so the same call writes the same files.
 """
 
@@ -86,6 +91,13 @@ def example_scene(num_splats: int = 24000, seed: int = 0) -> GaussianScene:
     return GaussianScene(means, log_scales, quats, np.log(opacity / (1 - opacity)), sh)
 
 
+def object_scene(num_splats: int = 24000, seed: int = 0) -> GaussianScene:
+    """The striped sphere and its ring of :func:`example_scene` without the disc: an object with empty space
+    around it, whose silhouette shows the background."""
+    scene = example_scene(num_splats, seed)
+    return scene.subset(np.arange(num_splats // 2 + num_splats // 4))
+
+
 def example_cameras(count: int = 24, width: int = 320, height: int = 240) -> list[Camera]:
     """Two rings of cameras around the scene, names ``view_XXX``."""
     low = orbit_cameras(np.zeros(3), 4.2, count // 2, width, height, math.radians(55), math.radians(12))
@@ -126,4 +138,62 @@ def make_example(out_dir: str | os.PathLike[str], num_splats: int = 24000, num_v
     with atomic_write(mdir / "cfg_args") as f:
         f.write(f"Namespace(sh_degree=3, source_path='{data.resolve()}', model_path='{mdir.resolve()}', "
                 "images='images', resolution=-1, white_background=False, eval=True)".encode())
+    return out
+
+
+def _clutter(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
+    """A cluttered backdrop, different in every photo: a few random colour blobs on a random-grey table."""
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float64)
+    image = np.full((height, width, 3), rng.uniform(0.2, 0.8))
+    for _ in range(6):
+        cy, cx = rng.uniform(0, height), rng.uniform(0, width)
+        radius = rng.uniform(0.1, 0.35) * max(height, width)
+        weight = np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * radius ** 2))[..., None]
+        image = image * (1 - weight) + rng.uniform(0, 1, 3) * weight
+    return image
+
+
+def make_object_example(out_dir: str | os.PathLike[str], photos: str = "rgba", num_splats: int = 4000,
+                        num_views: int = 16, width: int = 96, height: int = 72, seed: int = 0,
+                        white_background: bool = True, show_progress: bool = True) -> Path:
+    """Write an object capture under ``out_dir`` (see the module docstring): ``data/`` (COLMAP text, photos in
+    ``images/``; ``"masked"`` also ``masks/``) and ``model/`` (the object with parameter noise; its ``cfg_args``
+    says ``white_background``). ``"rgba"`` photos carry the object's coverage as alpha (its straight colour where
+    covered); ``"masked"`` photos show the object over :func:`_clutter`, and the mask is its coverage above one
+    half. Returns ``out_dir``."""
+    from tqdm import tqdm
+
+    from splatpress.io.cameras_json import write_cameras_json
+    from splatpress.render import render
+
+    if photos not in ("rgba", "masked"):
+        raise ValueError(f"photos must be 'rgba' or 'masked', not {photos!r}")
+    out = Path(out_dir)
+    truth = object_scene(num_splats * 4 // 3, seed)  # the object keeps 3/4 of the example's splats
+    cameras = example_cameras(num_views, width, height)
+    data = out / "data"
+    rng = np.random.default_rng(seed + 2)
+    for cam in tqdm(cameras, desc="object photos", unit="view", disable=not show_progress):
+        shot = render(truth, cam)
+        alpha = np.clip(shot.alpha, 0.0, 1.0)[..., None]
+        if photos == "rgba":
+            straight = np.where(alpha > 0, shot.rgb / np.maximum(alpha, 1e-12), 0.0)
+            save_png(np.concatenate([np.clip(straight, 0, 1), alpha], axis=2), data / "images" / f"{cam.name}.png")
+        else:
+            save_png(shot.rgb + (1 - alpha) * _clutter(rng, cam.height, cam.width),
+                     data / "images" / f"{cam.name}.png")
+            save_png((alpha[..., 0] > 0.5).astype(np.float64), data / "masks" / f"{cam.name}.png")
+    pick = rng.choice(truth.num_splats, size=min(1000, truth.num_splats), replace=False)
+    colors = np.clip((truth.sh[pick, 0] * C0 + 0.5) * 255, 0, 255)
+    write_colmap_text(cameras, truth.means[pick].astype(np.float64), colors, data / "sparse" / "0")
+    model = truth.copy()
+    model.means += rng.normal(0, 0.002, model.means.shape).astype(np.float32)
+    model.sh[:, 0] += rng.normal(0, 0.03, model.sh[:, 0].shape).astype(np.float32)
+    model.log_scales += rng.normal(0, 0.05, model.log_scales.shape).astype(np.float32)
+    mdir = out / "model"
+    write_ply(model, mdir / "point_cloud" / "iteration_7000" / "point_cloud.ply")
+    write_cameras_json(cameras, mdir / "cameras.json")
+    with atomic_write(mdir / "cfg_args") as f:
+        f.write(f"Namespace(sh_degree=3, images='images', resolution=-1, white_background={white_background}, "
+                "eval=True)".encode())
     return out

@@ -2,8 +2,9 @@
 
 :func:`cull_model` (culling and its compensations), :func:`compress_full` (the encoder of
 :mod:`splatpress.encoder`), :func:`compress_codec_only` (the codec alone) and :func:`decompress_model` (a file back
-to a ``.ply`` or a model folder). The references follow :func:`splatpress.app.references.choose_views`. The SH
-operations are :mod:`splatpress.app.sh_ops`.
+to a ``.ply`` or a model folder). The references follow :func:`splatpress.app.references.choose_views`, the
+background :func:`~splatpress.app.references.choose_background` (``white``: the command line's choice, None
+to follow the model's ``cfg_args``). The SH operations are :mod:`splatpress.app.sh_ops`.
 """
 
 from __future__ import annotations
@@ -12,7 +13,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from splatpress.app.references import choose_views, with_self_references
+from splatpress.app.references import choose_background, choose_views, with_self_references
+from splatpress.background import is_white
 from splatpress.codec import Encoded, encode_scene, spz
 from splatpress.codec.files import load_compressed
 from splatpress.codec.params import CodecParams
@@ -40,6 +42,8 @@ class CullResult:
     colour: ColourFit | None
     ply: Path
     references: str
+    #: The background and why (:func:`~splatpress.app.references.choose_background`).
+    background: str = "black (the default)"
 
     @property
     def final_psnr(self) -> float:
@@ -52,19 +56,23 @@ def cull_model(model_path: str | os.PathLike[str] | Model, output: str | os.Path
                source: str | os.PathLike[str] | None = None, resolution: int = AUTO_RESOLUTION,
                iterations: int = DEFAULT_ITERATIONS, dmse_max: float = DMSE_MAX, design: int = DEFAULT_DESIGN,
                exact: bool = True, verify: bool = True, objective: str = "views", compensate: bool = True,
-               progress: bool = True) -> CullResult:
+               progress: bool = True, white: bool | None = None) -> CullResult:
     """Cull a model, then (with ``compensate``) fit the scale and colour compensations
     (:func:`splatpress.stages.compensation.compensate_culled`) on the same references, and write the result (a
     ``.ply`` or a model folder)."""
     model = load_model(model_path)
-    refs = with_self_references(choose_views(model, source, resolution), model.scene, progress)
+    background, why = choose_background(model, white)
+    refs = with_self_references(choose_views(model, source, resolution, background=background), model.scene,
+                                progress)
     culled, report = cull(model.scene, refs.views, iterations=iterations, dmse_max=dmse_max, design=design,
-                          exact=exact, verify=verify, objective=objective, progress=progress)
+                          exact=exact, verify=verify, objective=objective, progress=progress, background=background)
     scale = colour = None
     if compensate and iterations > 0:
-        culled, scale, colour = compensate_culled(culled, refs.views, objective, progress=progress)
-    ply = write_model(culled, output, cameras=model.cameras, iteration=model.iteration)
-    return CullResult(report, scale, colour, ply, refs.kind)
+        culled, scale, colour = compensate_culled(culled, refs.views, objective, progress=progress,
+                                                  background=background)
+    ply = write_model(culled, output, cameras=model.cameras, iteration=model.iteration,
+                      white_background=is_white(background))
+    return CullResult(report, scale, colour, ply, refs.kind, why)
 
 
 def output_target(output: str | os.PathLike[str],
@@ -81,7 +89,7 @@ def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.P
                   source: str | os.PathLike[str] | None = None, resolution: int = AUTO_RESOLUTION,
                   settings: EncoderSettings | None = None, progress: bool = True,
                   carry_cameras: bool = True, spz_version: int = spz.DEFAULT_VERSION,
-                  goal: Goal | None = None) -> tuple[Encoded | Written, EncodeReport]:
+                  goal: Goal | None = None, white: bool | None = None) -> tuple[Encoded | Written, EncodeReport]:
     """The whole encoder (thesis 8.4) on a model, written atomically to ``output`` in the format its suffix names
     (:func:`output_target`: SPZ and PLY carry no cameras).
 
@@ -90,10 +98,14 @@ def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.P
     file carries the model's ``cameras.json``, else the source's cameras (training and test, as 3DGS writes
     them); a self-referenced scene without cameras carries none (its cameras are made up). With a ``goal`` (a
     size or a loss, :mod:`splatpress.rate_control`) the culling depth is chosen to meet it; a goal that cannot be
-    met raises :class:`~splatpress.rate_control.TargetMissed` naming ``output``, and nothing is written."""
+    met raises :class:`~splatpress.rate_control.TargetMissed` naming ``output``, and nothing is written. The
+    background follows :func:`~splatpress.app.references.choose_background` (the report's ``settings`` say which
+    and why); a ``.splatpress`` file records it."""
     model = load_model(model_path)
     settings = settings or EncoderSettings()
-    refs = with_self_references(choose_views(model, source, resolution), model.scene, progress)
+    background, why = choose_background(model, white)
+    refs = with_self_references(choose_views(model, source, resolution, background=background), model.scene,
+                                progress)
     if refs.test:
         evaluation, evaluation_kind = refs.test, f"{len(refs.test)} held-out test views"
     else:
@@ -104,7 +116,8 @@ def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.P
         carried = model.cameras or ([cam for cam, _ in [*refs.views, *refs.test]]
                                     if not refs.self_referenced else None)
     run = dict(iteration=model.iteration, references_kind=refs.kind, evaluation_kind=evaluation_kind,
-               progress=progress, carry_cameras=carried, target=output_target(output, spz_version))
+               progress=progress, carry_cameras=carried, target=output_target(output, spz_version),
+               background=background)
     if goal is None:
         encoded, report = compress_scene(model.scene, refs.views, evaluation, position_cameras, settings, **run)
     else:
@@ -115,17 +128,19 @@ def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.P
             raise TargetMissed(f"{output}: {exc}") from None
     atomic_write_bytes(output, encoded.data)
     report.settings["input_ply_bytes"] = model.ply_path.stat().st_size
+    report.settings["background_from"] = why
     return encoded, report
 
 
 def compress_codec_only(model: str | os.PathLike[str] | Model, output: str | os.PathLike[str],
                         params: CodecParams | None = None, carry_cameras: bool = True,
-                        spz_version: int = spz.DEFAULT_VERSION) -> Encoded | Written:
+                        spz_version: int = spz.DEFAULT_VERSION, white: bool | None = None) -> Encoded | Written:
     """Compress an INRIA model folder or ``.ply`` to ``output`` with the codec alone (no culling, no compaction),
     or convert it to the SPZ or PLY its suffix names.
 
     Positions use the model's ``cameras.json`` for l_j^min of Eq. 8.1 when it has one, else the extent rule; the
-    file carries those cameras unless ``carry_cameras`` is False.
+    file carries those cameras unless ``carry_cameras`` is False, and records the background of
+    :func:`~splatpress.app.references.choose_background`.
     """
     loaded = load_model(model)
     target = output_target(output, spz_version)
@@ -134,14 +149,17 @@ def compress_codec_only(model: str | os.PathLike[str] | Model, output: str | os.
         atomic_write_bytes(output, written.data)
         return written
     encoded = encode_scene(loaded.scene, loaded.cameras, params, iteration=loaded.iteration,
-                           carry_cameras=loaded.cameras if carry_cameras else None)
+                           carry_cameras=loaded.cameras if carry_cameras else None,
+                           white_background=is_white(choose_background(loaded, white)[0]))
     atomic_write_bytes(output, encoded.data)
     return encoded
 
 
 def decompress_model(path: str | os.PathLike[str], output: str | os.PathLike[str]) -> tuple[GaussianScene, Path]:
     """Decode ``path`` and write it as an INRIA ply (``output`` ending in ``.ply``) or an INRIA model folder
-    (``output/point_cloud/iteration_N/point_cloud.ply``, ``cfg_args`` and, when the file carries cameras,
-    ``cameras.json``). Everything is decoded before anything is written. Returns the scene and the ply path."""
+    (``output/point_cloud/iteration_N/point_cloud.ply``, ``cfg_args`` with the background the file records and,
+    when the file carries cameras, ``cameras.json``). Everything is decoded before anything is written. Returns the
+    scene and the ply path."""
     loaded = load_compressed(path)
-    return loaded.scene, write_model(loaded.scene, output, cameras=loaded.cameras, iteration=loaded.iteration)
+    return loaded.scene, write_model(loaded.scene, output, cameras=loaded.cameras, iteration=loaded.iteration,
+                                     white_background=loaded.white_background)

@@ -12,7 +12,8 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from splatpress.app.references import choose_views
+from splatpress.app.references import choose_background, choose_views
+from splatpress.background import is_white
 from splatpress.codec.params import CodecParams
 from splatpress.errors import InputError
 from splatpress.io.dataset import AUTO_RESOLUTION
@@ -64,8 +65,9 @@ class ShReport:
 def compact_model(model_path: str | os.PathLike[str] | Model, output: str | os.PathLike[str],
                   source: str | os.PathLike[str] | None = None, resolution: int = AUTO_RESOLUTION,
                   lam: float = DEFAULT_LAMBDA, alpha: float = DEFAULT_ALPHA,
-                  progress: bool = True) -> tuple[ShReport, Path]:
-    """SH energy compaction of a model (thesis 7.4), written as a ``.ply`` or a model folder."""
+                  progress: bool = True, white: bool | None = None) -> tuple[ShReport, Path]:
+    """SH energy compaction of a model (thesis 7.4), written as a ``.ply`` or a model folder (whose ``cfg_args``
+    keeps the background of :func:`~splatpress.app.references.choose_background`: compaction itself needs none)."""
     model = load_model(model_path)
     scene = model.scene
     pf = CodecParams().ac_pf
@@ -81,7 +83,8 @@ def compact_model(model_path: str | os.PathLike[str] | Model, output: str | os.P
                       zero_after=ac_zero_fraction(out.sh, pf), ac_norm_before=mean_ac_norm(scene.sh),
                       ac_norm_after=mean_ac_norm(out.sh), contribution_seconds=contribution_seconds,
                       solver_seconds=result.seconds)
-    ply = write_model(out, output, cameras=model.cameras, iteration=model.iteration)
+    ply = write_model(out, output, cameras=model.cameras, iteration=model.iteration,
+                      white_background=is_white(choose_background(model, white)[0]))
     return report, ply
 
 
@@ -95,8 +98,9 @@ def _validate(lam: float, alpha: float) -> None:
 def change_degree_model(model_path: str | os.PathLike[str] | Model, output: str | os.PathLike[str], degree: int,
                         source: str | os.PathLike[str] | None = None, resolution: int = AUTO_RESOLUTION,
                         lam: float = DEGREE_LAMBDA, alpha: float = DEGREE_ALPHA, truncate: bool = False,
-                        progress: bool = True) -> tuple[ShReport, Path]:
-    """A model at another SH degree: lowered by the solver (or plain truncation), raised by zero padding."""
+                        progress: bool = True, white: bool | None = None) -> tuple[ShReport, Path]:
+    """A model at another SH degree: lowered by the solver (or plain truncation), raised by zero padding; a model
+    folder's ``cfg_args`` keeps the background, as in :func:`compact_model`."""
     if not 0 <= degree <= 3:
         raise InputError(f"--degree must be 0, 1, 2 or 3, got {degree}")
     _validate(lam, alpha)
@@ -123,5 +127,6 @@ def change_degree_model(model_path: str | os.PathLike[str] | Model, output: str 
     pf = report.ac_pf
     report.zero_before, report.zero_after = ac_zero_fraction(scene.sh, pf), ac_zero_fraction(out.sh, pf)
     report.ac_norm_before, report.ac_norm_after = mean_ac_norm(scene.sh), mean_ac_norm(out.sh)
-    ply = write_model(out, output, cameras=model.cameras, iteration=model.iteration)
+    ply = write_model(out, output, cameras=model.cameras, iteration=model.iteration,
+                      white_background=is_white(choose_background(model, white)[0]))
     return report, ply

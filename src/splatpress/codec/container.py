@@ -14,7 +14,8 @@ Layout, all little-endian (``python -m splatpress info FILE`` prints it for a fi
     29      1     colour space of the lighting coefficients (0 RGB, 1 YCoCg)
     30      1     colour channels (3)
     31      1     frame mode (0: one zstd frame for all streams, 1: one frame per stream)
-    32      1     flags (bit 0: DC coefficients differentially coded; bit 1: the file carries cameras)
+    32      1     flags (bit 0: DC coefficients differentially coded; bit 1: the file carries cameras; bit 2: the
+                  scene was trained on a white background, 3DGS's ``-w``; clear: black)
     33      1     position rule of Eq. 8.1 (0: nearest camera, 1: scene extent, no cameras)
     34      2     reserved (0)
     36      24    octree root corner (3 × f64)
@@ -64,7 +65,7 @@ FREE_SPLATS = 1 << 16
 #: Frame modes: the streams in one zstd frame, or one frame per stream.
 SINGLE_FRAME, PER_STREAM = 0, 1
 #: Header flag bits.
-FLAG_DC_DIFFERENTIAL, FLAG_CAMERAS = 1, 2
+FLAG_DC_DIFFERENTIAL, FLAG_CAMERAS, FLAG_WHITE_BACKGROUND = 1, 2, 4
 #: Largest ``cameras.json`` a file may carry (10,000 cameras take about 4 MiB). Beyond ``CAMERAS_FREE_BYTES`` it
 #: must also take at least 1/``CAMERAS_MAX_RATIO`` of its size in the file (JSON cameras compress well), so
 #: that a small forged file cannot make the decoder parse megabytes of numbers into Python objects.
@@ -122,6 +123,7 @@ class Header:
     frame_lengths: list[int] = field(default_factory=list)
     file_size: int = 0
     has_cameras: bool = False
+    white_background: bool = False
 
     @property
     def stream_frames(self) -> int:
@@ -161,7 +163,8 @@ def write(header: Header, raw_streams: list[bytes], cameras_json: bytes | None =
                              f"format's {CAMERAS_MAX_RATIO}:1 (thousands of identical cameras?)")
         frames.append(frame)
     header.frame_lengths = [len(f) for f in frames]
-    flags = (FLAG_DC_DIFFERENTIAL if header.dc_differential else 0) | (FLAG_CAMERAS if header.has_cameras else 0)
+    flags = ((FLAG_DC_DIFFERENTIAL if header.dc_differential else 0) | (FLAG_CAMERAS if header.has_cameras else 0)
+             | (FLAG_WHITE_BACKGROUND if header.white_background else 0))
     iteration = UNKNOWN_ITERATION if header.iteration is None else header.iteration
     fixed = _FIXED.pack(
         MAGIC, VERSION, header.header_size, 0, header.num_splats, header.num_nodes, header.num_leaves,
@@ -234,7 +237,7 @@ def read_header(data: bytes | memoryview, name: str = "input") -> Header:
         raise _fail(name, f"{channels} colour channels (3 supported)")
     if frame_mode not in (SINGLE_FRAME, PER_STREAM):
         raise _fail(name, f"unknown frame mode {frame_mode}")
-    if flags & ~(FLAG_DC_DIFFERENTIAL | FLAG_CAMERAS) or reserved or reserved2:
+    if flags & ~(FLAG_DC_DIFFERENTIAL | FLAG_CAMERAS | FLAG_WHITE_BACKGROUND) or reserved or reserved2:
         raise _fail(name, "unknown flags or non-zero reserved fields")
     if rule not in (RULE_CAMERAS, RULE_EXTENT):
         raise _fail(name, f"unknown position rule {rule}")
@@ -278,6 +281,7 @@ def read_header(data: bytes | memoryview, name: str = "input") -> Header:
         rotation_pf=_pf(name, "rotation", rotation_pf), dc_pf=_pf(name, "DC", dc_pf), ac_pf=_pf(name, "AC", ac_pf),
         iteration=None if iteration == UNKNOWN_ITERATION else iteration, widths=widths, layouts=layouts,
         frame_lengths=frame_lengths, file_size=size, has_cameras=has_cameras,
+        white_background=bool(flags & FLAG_WHITE_BACKGROUND),
     )
     return header
 

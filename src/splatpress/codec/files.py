@@ -23,12 +23,14 @@ _GZIP = b"\x1f\x8b"
 @dataclass
 class LoadedFile:
     """A compressed file decoded: its scene, the cameras it carries (None: none), its training iteration (None:
-    unknown) and its format (``splatpress`` or ``spz``)."""
+    unknown), its format (``splatpress`` or ``spz``) and whether it records a white background (SPZ records
+    none: False)."""
 
     scene: GaussianScene
     cameras: list[Camera] | None
     iteration: int | None
     kind: str
+    white_background: bool = False
 
 
 def file_kind(path: str | os.PathLike[str]) -> str | None:
@@ -53,7 +55,8 @@ def load_compressed(path: str | os.PathLike[str]) -> LoadedFile:
         return LoadedFile(scene, None, None, "spz")
     data = read_compressed(path)
     header = read_header(data, str(path))
-    return LoadedFile(decode(data, str(path)), decode_cameras(data, str(path)), header.iteration, "splatpress")
+    return LoadedFile(decode(data, str(path)), decode_cameras(data, str(path)), header.iteration, "splatpress",
+                      header.white_background)
 
 
 def read_compressed(path: str | os.PathLike[str]) -> bytes:
@@ -126,6 +129,7 @@ def describe(path: str | os.PathLike[str]) -> str:
         f"frames          {'one zstd frame' if h.frame_mode == container.SINGLE_FRAME else 'one zstd frame per stream'}"
         f" (level 22)",
         f"iteration       {'unknown' if h.iteration is None else h.iteration}",
+        f"background      {'white' if h.white_background else 'black'} (what the scene was trained on)",
         f"cameras         {_cameras_line(data, h, str(path))}",
         f"file size       {h.file_size:,} bytes ({h.file_size / max(n, 1):.2f} bytes per splat, "
         f"header {h.header_size})",

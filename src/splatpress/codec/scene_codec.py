@@ -72,10 +72,12 @@ def _attribute_arrays(q: quantize.QuantizedAttributes, params: CodecParams) -> l
 
 def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, params: CodecParams | None = None,
                  iteration: int | None = None, layout: int | None = AUTO_LAYOUT,
-                 frame_mode: int = DEFAULT_FRAME_MODE, carry_cameras: Sequence[Camera] | None = None) -> Encoded:
+                 frame_mode: int = DEFAULT_FRAME_MODE, carry_cameras: Sequence[Camera] | None = None,
+                 white_background: bool = False) -> Encoded:
     """Encode ``scene`` (positions per Eq. 8.1 with ``cameras`` or the extent rule, the rest per Eq. 8.2).
 
-    ``carry_cameras``: cameras stored in the file (as a ``cameras.json``) for the decoder to hand back.
+    ``carry_cameras``: cameras stored in the file (as a ``cameras.json``) for the decoder to hand back;
+    ``white_background``: the scene was trained on white (the header's flag, :mod:`splatpress.background`).
     ``layout``: the layout bits of every stream (those a stream has: :data:`.streams.LEVEL_ORDER` for the octree,
     the others for the attributes), or :data:`AUTO_LAYOUT`: per stream, the candidate of
     :func:`.streams.candidate_layouts` whose zstd frame at :data:`CHOICE_LEVEL` is smallest (the first of equals).
@@ -127,6 +129,7 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
         scale_pf=float(params.scale_pf), opacity_pf=float(params.opacity_pf),
         opacity_boost=float(params.opacity_boost), rotation_pf=float(params.rotation_pf), dc_pf=float(params.dc_pf),
         ac_pf=float(params.ac_pf), iteration=iteration, widths=widths, layouts=layouts,
+        white_background=white_background,
     )
     cameras_json = None
     if carry_cameras:

@@ -51,6 +51,8 @@ class SplatpressTarget:
     params: CodecParams = field(default_factory=CodecParams)
     carry_cameras: Sequence[Camera] | None = None
     iteration: int | None = None
+    #: The header's background flag (:mod:`splatpress.background`).
+    white_background: bool = False
     name: str = "splatpress"
     compacts: bool = True
     #: Whether the format's quantization is coarse enough that, without compaction, the scene is still quantized
@@ -72,7 +74,7 @@ class SplatpressTarget:
     def write(self, scene: GaussianScene):
         """The :class:`~splatpress.codec.scene_codec.Encoded` file (its header, bytes and decoded scene)."""
         return encode_scene(scene, self.position_cameras, self.params, iteration=self.iteration,
-                            carry_cameras=self.carry_cameras)
+                            carry_cameras=self.carry_cameras, white_background=self.white_background)
 
     def class_bytes(self, written) -> dict[str, int]:
         return {cls: int(sizes[1] if sizes[1] is not None else sizes[0])

@@ -53,8 +53,10 @@ class EvaluationReport:
 
 
 def evaluate_scene(scene: GaussianScene, views: list[View], use_lpips: bool = True, progress: bool = True,
-                   lpips_backbone: str | None = None, lpips_linear: str | None = None) -> EvaluationReport:
-    """Render ``scene`` from every view and score it against the view's image."""
+                   lpips_backbone: str | None = None, lpips_linear: str | None = None,
+                   background: np.ndarray | None = None) -> EvaluationReport:
+    """Render ``scene`` from every view on ``background`` (None: black, the images' own) and score it against the
+    view's image."""
     from splatpress.evaluate import metrics
 
     report = EvaluationReport()
@@ -66,12 +68,12 @@ def evaluate_scene(scene: GaussianScene, views: list[View], use_lpips: bool = Tr
     else:
         report.lpips_note = "LPIPS not requested"
     if views:
-        render(scene, views[0].camera)  # warm-up, so the first view's time is not the kernels' loading
+        render(scene, views[0].camera, background)  # warm-up, so the first view's time is not the kernels' loading
     for view in tqdm(views, desc="evaluate", unit="view", disable=not progress):
         if view.image is None:
             raise ValueError(f"view {view.camera.name} has no image")
         start = time.perf_counter()
-        rgb = render(scene, view.camera).rgb
+        rgb = render(scene, view.camera, background).rgb
         ms = (time.perf_counter() - start) * 1000.0
         img = np.clip(rgb, 0.0, 1.0)
         lp = metrics.lpips(img, view.image, lpips_backbone, lpips_linear, convention="3dgs") if lp_ok else None
@@ -90,8 +92,8 @@ def image_stem(name: str) -> str:
 
 
 def render_to_dir(scene: GaussianScene, cameras: list[Camera], out_dir: str | os.PathLike[str],
-                  progress: bool = True) -> list[Path]:
-    """Render every camera to ``out_dir/<name without extension>.png``, all or none
+                  progress: bool = True, background: np.ndarray | None = None) -> list[Path]:
+    """Render every camera (on ``background``, None: black) to ``out_dir/<name without extension>.png``, all or none
     (:func:`splatpress.io.atomic.atomic_folder`).
 
     Two cameras whose names give the same file name (``cam0/0001.png`` and ``cam1/0001.png``, or a name with a
@@ -110,5 +112,5 @@ def render_to_dir(scene: GaussianScene, cameras: list[Camera], out_dir: str | os
         names[stem] = cam.name
     with atomic_folder(out) as stage:
         for cam in tqdm(cameras, desc="render", unit="view", disable=not progress):
-            save_png(render(scene, cam).rgb, stage / f"{image_stem(cam.name)}.png")
+            save_png(render(scene, cam, background).rgb, stage / f"{image_stem(cam.name)}.png")
     return [out / f"{image_stem(cam.name)}.png" for cam in cameras]

@@ -10,11 +10,26 @@ A source folder is one of
 
 COLMAP is checked first, then the split files, then ``transforms.json``, as the reference loader does.
 
-Images are float32 (H, W, 3) in [0, 1]. An image with an alpha channel is composited over black (the
-renderer's default background): ``rgb·α``, rounded to 8 bits, before resizing. The reference does this for
-NeRF-synthetic data (with its default black background), and its original release multiplied every RGBA
-training image by its alpha, which is the same thing. EXIF orientation tags are ignored, as in the reference
-and COLMAP: pixels are used as stored.
+Images are float32 (H, W, 3) in [0, 1]. EXIF orientation tags are ignored, as in the reference and COLMAP:
+pixels are used as stored.
+
+Background, alpha and masks. An image with an alpha channel is composited over the ``background`` colour of
+:func:`load_dataset` (default black, the renderer's default; white is the reference's ``--white_background``),
+as the reference loader does for NeRF-synthetic data: ``colour·α + background·(1 − α)``. Its original release
+multiplied every RGBA training image by its alpha, which is the same thing over black. A source may also give
+a mask per image, a grey image with 255 = keep and 0 = background (soft values blend):
+
+- ``transforms*.json``: a frame's ``mask_path`` (the nerfstudio convention), relative to the json's folder;
+  every frame of a file has one or none does;
+- COLMAP: a ``masks/`` folder beside the images folder (``SOURCE/masks/`` for ``SOURCE/images/``); when it
+  exists every image needs a mask there, looked up as the image's relative name (``IMG_1.jpg``), that name
+  with ``.png`` appended (``IMG_1.jpg.png``, COLMAP's own convention) and the name with its extension
+  replaced by ``.png`` (``IMG_1.png``), in that order.
+
+A mask is a weight like α; an image with both uses their product. Everything is done in 8-bit integers at
+the image's original size, before resizing, so that black with no mask gives exactly the bytes of plain
+``rgb·α`` compositing: see :func:`splatpress.io.photos.composite_rgb` for the rounding and
+:func:`splatpress.io.photos.mask_values` for how mask files of each Pillow mode are read.
 """
 
 from __future__ import annotations
@@ -22,7 +37,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
@@ -32,6 +47,7 @@ from PIL import Image, UnidentifiedImageError
 from splatpress.cameras import Camera, View
 from splatpress.errors import InputError, SplatpressError
 from splatpress.io.colmap import read_colmap
+from splatpress.io.photos import BLACK_BYTES, background_bytes, composite_rgb, read_mask
 from splatpress.io.transforms_json import read_transforms_json
 
 __all__ = [
@@ -151,32 +167,6 @@ def llff_split(cameras: Sequence[Camera], hold: int = LLFF_HOLD) -> tuple[list[C
     return train, test
 
 
-# Pillow's 16-bit grayscale modes; its convert("RGB") clips them at 255 instead of scaling.
-_GRAY16_MODES = ("I;16", "I;16L", "I;16B", "I;16N")
-
-
-def _composite_rgb(image: Image.Image) -> Image.Image:
-    """An RGB image: alpha (if any) composited over black, ``(rgb·α + 127) // 255`` in 8 bits.
-
-    16-bit grayscale is scaled to 8 bits, ``(v·255 + 32767) // 65535`` (Pillow's own conversion clips it, which
-    turns almost every pixel white); 32-bit integer and float images have no fixed range and are refused.
-    """
-    if image.mode in _GRAY16_MODES:
-        gray = np.asarray(image, dtype=np.uint32)
-        gray8 = ((gray * 255 + 32767) // 65535).astype(np.uint8)
-        return Image.fromarray(np.repeat(gray8[..., None], 3, axis=2), "RGB")
-    if image.mode in ("I", "F"):
-        raise ValueError(f"{'32-bit integer' if image.mode == 'I' else 'floating-point'} pixels (Pillow mode "
-                         f"{image.mode}) have no fixed range; convert the image to 8-bit RGB")
-    has_alpha = image.mode in ("RGBA", "LA", "PA", "RGBa", "La") or (
-        image.mode == "P" and "transparency" in image.info)
-    if not has_alpha:
-        return image if image.mode == "RGB" else image.convert("RGB")
-    rgba = np.asarray(image.convert("RGBA"), dtype=np.uint16)
-    rgb = (rgba[..., :3] * rgba[..., 3:4] + 127) // 255
-    return Image.fromarray(rgb.astype(np.uint8), "RGB")
-
-
 def _check_aspect(image_path: Path, camera: Camera, width: int, height: int) -> None:
     expected = camera.width / camera.height
     if abs(width / height - expected) > _ASPECT_TOLERANCE * expected:
@@ -185,8 +175,14 @@ def _check_aspect(image_path: Path, camera: Camera, width: int, height: int) -> 
                          "image?)")
 
 
-def _load_view(camera: Camera, resolution: int, load_images: bool) -> View:
-    """One view: the camera is rescaled to its image file's size, then by the resolution rule."""
+def _load_view(camera: Camera, resolution: int, load_images: bool,
+               background: tuple[int, int, int] = BLACK_BYTES) -> View:
+    """One view: the camera is rescaled to its image file's size, then by the resolution rule.
+
+    Alpha and the mask are applied over ``background`` (bytes) at the original size, then the result is
+    resized: compositing after resizing would blend the resampled colours of background pixels (often
+    garbage in a masked photo) into the kept ones.
+    """
     path = camera.image_path
     if path is None or (not load_images and not path.is_file()):
         width, height = camera.width, camera.height
@@ -202,7 +198,8 @@ def _load_view(camera: Camera, resolution: int, load_images: bool) -> View:
                 raise InputError(f"{path}: {error}") from None
             if not load_images:
                 return View(camera.resized(*size), None)
-            rgb = _composite_rgb(handle)
+            mask = None if camera.mask_path is None else read_mask(camera.mask_path, path, (width, height))
+            rgb = composite_rgb(handle, background, mask)
             if rgb.size != size:
                 rgb = rgb.resize(size, Image.Resampling.BICUBIC)
             pixels = np.asarray(rgb, dtype=np.float32) / np.float32(255.0)
@@ -232,11 +229,61 @@ def _check_images_exist(source: Source, listed: Sequence[Sequence[Camera]]) -> N
                              f"{len(missing)} of its {len(cameras)} images are missing: {shown})")
 
 
-def _load_views(cameras: Sequence[Camera], resolution: int, load_images: bool, workers: int) -> list[View]:
+def _colmap_masks_dir(source: Source) -> Path:
+    """Where a COLMAP source keeps its masks: ``masks/`` beside its images folder."""
+    assert source.images_dir is not None
+    return source.images_dir.parent / "masks"
+
+
+def _mask_candidates(first: Path) -> list[Path]:
+    """The files tried for a COLMAP mask, in order: the image's name, that name + ``.png`` (COLMAP's own
+    convention), and the name with its extension replaced by ``.png`` (duplicates dropped)."""
+    candidates = [first, first.with_name(first.name + ".png"), first.with_suffix(".png")]
+    return list(dict.fromkeys(candidates))
+
+
+def _with_colmap_masks(cameras: Sequence[Camera], images_dir: Path, masks_dir: Path) -> list[Camera]:
+    """The cameras with ``mask_path`` set to their mask in ``masks_dir``: the first of
+    :func:`_mask_candidates` that exists, else the first (so that the missing-mask error names it)."""
+    result = []
+    for camera in cameras:
+        if camera.image_path is None:
+            result.append(camera)
+            continue
+        try:
+            relative = camera.image_path.relative_to(images_dir)
+        except ValueError:  # an absolute COLMAP image name: look for its file name
+            relative = Path(camera.image_path.name)
+        candidates = _mask_candidates(masks_dir / relative)
+        mask = next((candidate for candidate in candidates if candidate.is_file()), candidates[0])
+        result.append(replace(camera, mask_path=mask))
+    return result
+
+
+def _check_masks_exist(source: Source, listed: Sequence[Sequence[Camera]]) -> None:
+    """Refuse, before decoding any image, a source whose masks are not all there, naming the first missing
+    mask and its image."""
+    for index, cameras in enumerate(listed):
+        missing = [c for c in cameras if c.mask_path is not None and not c.mask_path.is_file()]
+        if not missing:
+            continue
+        first = missing[0]
+        assert first.mask_path is not None
+        if source.kind == "colmap":
+            tried = ", ".join(p.name for p in _mask_candidates(first.mask_path))
+            where = f"{_colmap_masks_dir(source)} exists, so every image needs a mask; tried {tried}"
+        else:
+            where = f"listed in {_listing_file(source, index)}"
+        raise InputError(f"{first.mask_path}: mask not found (the mask of image {first.image_path}; {where}; "
+                         f"{len(missing)} of its {len(cameras)} masks are missing)")
+
+
+def _load_views(cameras: Sequence[Camera], resolution: int, load_images: bool, workers: int,
+                background: tuple[int, int, int] = BLACK_BYTES) -> list[View]:
     if workers <= 1 or len(cameras) < 2:
-        return [_load_view(camera, resolution, load_images) for camera in cameras]
+        return [_load_view(camera, resolution, load_images, background) for camera in cameras]
     with ThreadPoolExecutor(max_workers=workers) as pool:  # Pillow decodes without holding the GIL
-        return list(pool.map(lambda camera: _load_view(camera, resolution, load_images), cameras))
+        return list(pool.map(lambda camera: _load_view(camera, resolution, load_images, background), cameras))
 
 
 def load_dataset(
@@ -246,6 +293,7 @@ def load_dataset(
     load_images: bool = True,
     images: str = "images",
     workers: int | None = None,
+    background: np.ndarray | Sequence[float] | None = None,
 ) -> Dataset:
     """Load the cameras (and images) of a source folder, resized by :func:`target_size`, split for evaluation.
 
@@ -261,12 +309,22 @@ def load_dataset(
     headers, or from the camera files where an image is absent. When ``load_images`` is true, images the
     source lists but lacks are an ``InputError`` naming the first, the listing file, how many are missing and
     the first few, before any image is decoded; an unreadable image is one naming it.
+
+    ``background`` is the RGB colour in [0, 1] (default ``None``: black) that alpha and masks composite over
+    (see the module docstring); it should be the colour the renderer is trained with, or the model learns the
+    wrong colour for transparent pixels. Masks (a frame's ``mask_path``, or COLMAP's ``masks/`` folder) go
+    with their camera's ``mask_path`` and are read only when ``load_images`` is true; then a missing mask is
+    an ``InputError`` naming it and its image, before any image is decoded, and so is a mask of another size
+    than its image, or one that cannot be read.
     """
     _check_resolution(resolution)
+    fill = background_bytes(background)
     src = source if isinstance(source, Source) else detect_source(source, images)
     if src.kind == "colmap":
         assert src.images_dir is not None
         cameras = read_colmap(src.files[0], src.images_dir)
+        if _colmap_masks_dir(src).is_dir():
+            cameras = _with_colmap_masks(cameras, src.images_dir, _colmap_masks_dir(src))
         listed = [cameras]
         train_cams, test_cams = llff_split(cameras) if eval_split else (cameras, [])
     elif src.kind == "transforms":
@@ -282,7 +340,8 @@ def load_dataset(
             train_cams, test_cams = train_cams + test_cams, []
     if load_images:
         _check_images_exist(src, listed)
+        _check_masks_exist(src, listed)
     if workers is None:
         workers = min(8, os.cpu_count() or 1)
-    views = _load_views(train_cams + test_cams, resolution, load_images, workers)
+    views = _load_views(train_cams + test_cams, resolution, load_images, workers, fill)
     return Dataset(views[:len(train_cams)], views[len(train_cams):], src, resolution)

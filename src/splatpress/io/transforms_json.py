@@ -88,6 +88,13 @@ def read_transforms_json(path: PathLike, images_root: PathLike | None = None) ->
     ``file_path`` is relative to ``images_root`` (default: the json's folder), with or without an extension
     (:data:`IMAGE_EXTENSIONS` are tried). ``name`` is the image's file name without extension, ``uid`` the
     frame index.
+
+    A frame's ``mask_path`` (the nerfstudio convention: a grey image, 255 = keep, 0 = background) becomes the
+    camera's ``mask_path``, relative to the same folder as ``file_path`` and used as written (a mask file has
+    no reason to lack its extension). Either every frame of a file has one or none does: a file where only
+    some do is refused, naming the first frame without one, since training on a mix of masked and unmasked
+    photos of one capture is almost certainly a broken file. The masks are not opened here; the dataset
+    loader checks and reads them.
     """
     path = Path(path)
     root = path.parent if images_root is None else Path(images_root)
@@ -126,6 +133,10 @@ def read_transforms_json(path: PathLike, images_root: PathLike | None = None) ->
                                   "images first (e.g. with `colmap image_undistorter`)")
 
         image_path, exists = _resolve_image(root, file_path)
+        mask_value = frame.get("mask_path")
+        if mask_value is not None and (not isinstance(mask_value, str) or not mask_value):
+            raise fail(path, f"{where}: 'mask_path' must be a non-empty string, got {mask_value!r}")
+        mask_path = None if mask_value is None else root / mask_value
         if value("w") is not None and value("h") is not None:
             width = parse_positive_int(path, f"{where}: w", value("w"))
             height = parse_positive_int(path, f"{where}: h", value("h"))
@@ -165,5 +176,18 @@ def read_transforms_json(path: PathLike, images_root: PathLike | None = None) ->
         # the camera centre −Rᵀt is the file's translation column.
         R = np.ascontiguousarray(nearest_rotation(rotation).T)
         cameras.append(Camera(name_without_extension(image_path.name), width, height, fx, fy, cx, cy, R,
-                              translation_of(R, c2w[:, 3]), image_path=image_path, uid=index))
+                              translation_of(R, c2w[:, 3]), image_path=image_path, uid=index,
+                              mask_path=mask_path))
+    _check_masks_all_or_none(path, frames, cameras)
     return cameras
+
+
+def _check_masks_all_or_none(path: Path, frames: list[Any], cameras: list[Camera]) -> None:
+    """Refuse a file where some frames have a ``mask_path`` and others do not, naming the first without."""
+    with_mask = [index for index, camera in enumerate(cameras) if camera.mask_path is not None]
+    if not with_mask or len(with_mask) == len(cameras):
+        return
+    first = next(index for index, camera in enumerate(cameras) if camera.mask_path is None)
+    raise fail(path, f"frame {first} ({frames[first]['file_path']}) has no 'mask_path' but {len(with_mask)} of "
+                     f"the {len(cameras)} frames have one (first: frame {with_mask[0]}): give every frame a mask "
+                     "or none")

@@ -86,9 +86,12 @@ def _view_weight(se: float, values: int, objective: str) -> float:
 
 def fit_colours(scene: GaussianScene, views: Sequence[View], objective: str = "views",
                 ridge: float = RIDGE, iterations: int = ITERATIONS, tolerance: float = TOLERANCE,
-                progress: bool = True) -> tuple[GaussianScene, ColourFit]:
+                progress: bool = True, background: np.ndarray | None = None) -> tuple[GaussianScene, ColourFit]:
     """Solve the module's ridge problem for the base-colour change δ and return the scene with it (or ``scene``
     itself when it would not lower the objective's error) and what happened.
+
+    The residual is taken against renders on ``background`` (None: black), the references' own; the normal
+    operator renders the colours alone on black, since C = A·c + T_N·bg is affine in c and A is its linear part.
 
     Deterministic for any thread count: the renderer's forward and colour backward are, and the solver is plain
     float64 numpy in a fixed order.
@@ -102,7 +105,7 @@ def fit_colours(scene: GaussianScene, views: Sequence[View], objective: str = "v
     seen = np.zeros((n, 3))
     errors = []
     for v, (camera, image) in enumerate(views):
-        state = forward(scene, camera)
+        state = forward(scene, camera, background)
         rgb = np.clip(state.rgb, 0.0, 1.0).astype(np.float64)
         residual = np.asarray(image, dtype=np.float64) - rgb
         se = float((residual ** 2).sum())
@@ -148,7 +151,7 @@ def fit_colours(scene: GaussianScene, views: Sequence[View], objective: str = "v
     if done == 0:
         return scene, ColourFit(0, rel, before, before, False, 0.0)
     fitted = with_colour_change(scene, delta)
-    after = reference_error(fitted, views, objective)
+    after = reference_error(fitted, views, objective, background)
     accepted = after < before
     fit = ColourFit(done, rel, before, after, accepted, float(np.abs(delta).mean()))
     return (fitted if accepted else scene), fit

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
+
 from splatpress.cameras import View
 from splatpress.scene import GaussianScene
 from splatpress.stages.colour_fit import ColourFit, fit_colours
@@ -17,11 +19,12 @@ from splatpress.stages.scale_fit import ScaleFit, fit_scale_offset, with_scale_o
 
 
 def compensate_culled(scene: GaussianScene, views: Sequence[View], objective: str = "views",
-                      progress: bool = True) -> tuple[GaussianScene, ScaleFit, ColourFit]:
+                      progress: bool = True,
+                      background: np.ndarray | None = None) -> tuple[GaussianScene, ScaleFit, ColourFit]:
     """Both compensations after culling, on the same references: the scale offset of
     :mod:`splatpress.stages.scale_fit`, then the base colours of :mod:`splatpress.stages.colour_fit`
-    for the grown splats."""
-    scale = fit_scale_offset(scene, views, objective, progress=progress)
+    for the grown splats, both on the references' ``background`` (None: black)."""
+    scale = fit_scale_offset(scene, views, objective, progress=progress, background=background)
     scene = with_scale_offset(scene, scale.offset)
-    scene, colour = fit_colours(scene, views, objective, progress=progress)
+    scene, colour = fit_colours(scene, views, objective, progress=progress, background=background)
     return scene, scale, colour

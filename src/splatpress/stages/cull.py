@@ -148,8 +148,10 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
          budget_iterations: int | None = None, progress: bool = True,
          on_iteration: Callable[[int, GaussianScene], None] | None = None,
          on_batch: Callable[[int, np.ndarray], None] | None = None,
-         stop: Callable[[], bool] | None = None) -> tuple[GaussianScene, CullReport]:
-    """Remove splats whose removal costs little against the (camera, reference image) ``views``.
+         stop: Callable[[], bool] | None = None,
+         background: np.ndarray | None = None) -> tuple[GaussianScene, CullReport]:
+    """Remove splats whose removal costs little against the (camera, reference image) ``views``, whose images
+    are composited on ``background`` (None: black): every score pass renders on it.
 
     ``iterations`` is the number of score passes (plus one final pass that measures the last batch). With
     ``verify`` (beyond the thesis), each batch S is checked at the next pass against the promise of ΔMSE_MAX —
@@ -190,7 +192,7 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
     bar = tqdm(range(iterations + 1), desc="cull", unit="pass", disable=not progress)
     for it in bar:
         last_pass = it == iterations
-        scores = score_views(work, views, exact=exact, progress=progress,
+        scores = score_views(work, views, exact=exact, background=background, progress=progress,
                              desc="final score" if last_pass else f"score {it + 1}/{iterations}")
         if report is None:
             start = scores.psnr(objective)

@@ -60,15 +60,16 @@ def with_scale_offset(scene: GaussianScene, offset: float) -> GaussianScene:
 
 
 def reference_error(scene: GaussianScene, views: Sequence[View],
-                    objective: str = "views") -> float:
+                    objective: str = "views", background: np.ndarray | None = None) -> float:
     """The objective's error of ``scene`` against the references: the pooled MSE of all pixels (``"pooled"``) or
     the geometric mean of the per-view MSEs, each floored at ``FIT_MSE_FLOOR`` (``"views"``; −10·log10 of it is
-    the mean per-view PSNR). Renders are clamped to [0, 1], as the score pass clamps them."""
+    the mean per-view PSNR). Renders are clamped to [0, 1], as the score pass clamps them, and composited on
+    ``background`` (None: black), the references' own."""
     if objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {OBJECTIVES}, not {objective!r}")
     errors = []
     for camera, image in views:
-        rgb = np.clip(render(scene, camera).rgb, 0.0, 1.0).astype(np.float64)
+        rgb = np.clip(render(scene, camera, background).rgb, 0.0, 1.0).astype(np.float64)
         errors.append((float(((rgb - np.asarray(image, dtype=np.float64)) ** 2).sum()), rgb.size))
     return objective_error(errors, objective)
 
@@ -83,7 +84,7 @@ def objective_error(errors: Sequence[tuple[float, int]], objective: str) -> floa
 
 
 def fit_scale_offset(scene: GaussianScene, views: Sequence[View], objective: str = "views",
-                     progress: bool = True) -> ScaleFit:
+                     progress: bool = True, background: np.ndarray | None = None) -> ScaleFit:
     """The offset δ that minimises :func:`reference_error` of ``with_scale_offset(scene, δ)``.
 
     A walk on a grid of ``STEP`` from δ = 0, up or down, while the error falls (at most ``MAX_OFFSET``), then one
@@ -96,7 +97,7 @@ def fit_scale_offset(scene: GaussianScene, views: Sequence[View], objective: str
     def error(offset: float) -> float:
         offset = round(offset, 6)
         if offset not in trials:
-            trials[offset] = reference_error(with_scale_offset(scene, offset), views, objective)
+            trials[offset] = reference_error(with_scale_offset(scene, offset), views, objective, background)
             bar.update()
             bar.set_postfix(offset=f"{offset:+.3f}")
         return trials[offset]

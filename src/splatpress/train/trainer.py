@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from splatpress.background import background_rgb
 from splatpress.cameras import Camera, View
 from splatpress.errors import InputError
 from splatpress.evaluate.metrics import psnr
@@ -160,14 +161,16 @@ def _scene(params: dict[str, np.ndarray]) -> GaussianScene:
                          params["sh"])
 
 
-def evaluate_views(scene: GaussianScene, views: list[View], progress: bool = False) -> tuple[float, float]:
-    """Mean PSNR and SSIM of ``scene`` over ``views`` (renders clamped to [0, 1], as the reference evaluates)."""
+def evaluate_views(scene: GaussianScene, views: list[View], progress: bool = False,
+                   background: np.ndarray | None = None) -> tuple[float, float]:
+    """Mean PSNR and SSIM of ``scene`` over ``views`` (renders on ``background``, None: black, clamped to [0, 1],
+    as the reference evaluates)."""
     from splatpress.evaluate import metrics
     from splatpress.render import render
 
     ps, ss = [], []
     for view in tqdm(views, desc="test views", unit="view", disable=not progress, leave=False):
-        img = np.clip(render(scene, view.camera).rgb, 0.0, 1.0)
+        img = np.clip(render(scene, view.camera, background).rgb, 0.0, 1.0)
         ps.append(metrics.psnr(img, view.image))
         ss.append(metrics.ssim(img, view.image))
     return float(np.mean(ps)), float(np.mean(ss))
@@ -175,14 +178,14 @@ def evaluate_views(scene: GaussianScene, views: list[View], progress: bool = Fal
 
 def write_trained_model(model_dir: str | os.PathLike[str], scene: GaussianScene, iteration: int,
                         source: str | Path, resolution: int, eval_split: bool, cameras: list[Camera],
-                        extra: dict | None = None) -> Path:
+                        extra: dict | None = None, white_background: bool = False) -> Path:
     """The INRIA layout through :func:`splatpress.io.model_folder.write_model`: ``cameras.json`` holds the test
     then train cameras at the source images' full size, as the reference's ``camera_to_JSON``, and ``cfg_args``
     the trainer's options; ``extra`` goes to ``train_log.json``. Returns the folder."""
     out = Path(model_dir)
     cfg = argparse.Namespace(data_device="cpu", eval=bool(eval_split), images="images",
                              model_path=str(out.resolve()), resolution=int(resolution), sh_degree=3,
-                             source_path=str(Path(source).resolve()), white_background=False)
+                             source_path=str(Path(source).resolve()), white_background=bool(white_background))
     write_model(scene, out, [replace(c, uid=i) for i, c in enumerate(cameras)], iteration, cfg_args=str(cfg))
     if extra is not None:
         atomic_write_bytes(out / "train_log.json", (json.dumps(extra, indent=1) + "\n").encode())
@@ -194,18 +197,23 @@ def train(
     resolution: int = AUTO_RESOLUTION, iterations: int = DEFAULT_ITERATIONS, eval_split: bool = False,
     seed: int = DEFAULT_SEED, schedule: Schedule | None = None,
     random_init_points: int = 100_000, progress: bool = True, max_train_views: int | None = None,
-    log_every: int = 100,
+    log_every: int = 100, white_background: bool = False,
 ) -> TrainResult:
     """Train a 3DGS scene from the posed photos in ``source`` and write it to ``model_dir`` (INRIA layout).
 
     ``eval_split`` holds out every 8th image (the reference ``--eval``); the returned result then carries the
     test-view PSNR/SSIM. ``max_train_views`` limits the training views (for quick tests).
+
+    ``white_background`` (the reference's ``-w``): photos (their alpha, their masks) are composited on white, every
+    render is, and ``cfg_args`` records it; as the reference, opacities are also reset once when densification
+    starts, so that splats grown dark against the early white do not stay.
     """
     start_wall = time.perf_counter()
     sched = schedule if schedule is not None else Schedule.scaled(iterations)
     iterations = sched.iterations
     rng = np.random.default_rng(seed)
-    data = load_dataset(source, resolution=resolution, eval_split=eval_split)
+    bg = background_rgb(white_background)
+    data = load_dataset(source, resolution=resolution, eval_split=eval_split, background=bg)
     train_views = data.train if max_train_views is None else data.train[:max_train_views]
     if not train_views:
         raise InputError(f"{source}: no training views")
@@ -213,7 +221,6 @@ def train(
     params, init_note = initial_params(data, random_init_points, rng, sched.sh_degree)
     adam = Adam(params)
     stats = DensifyStats.zeros(params["means"].shape[0])
-    bg = np.zeros(3, np.float32)
     feature_lr = np.full(((sched.sh_degree + 1) ** 2, 3), sched.feature_lr / sched.feature_rest_divisor, np.float32)
     feature_lr[0] = sched.feature_lr
     log: list[dict] = []
@@ -263,7 +270,7 @@ def train(
                 params = {k: np.ascontiguousarray(v[perm]) for k, v in params.items()}
                 adam.keep(perm)
                 stats = DensifyStats.zeros(params["means"].shape[0])
-            if sched.resets_opacity(iteration):
+            if sched.resets_opacity(iteration) or (white_background and iteration == sched.densify_from):
                 reset_opacity(params, adam)
                 grads.opacity_logits[...] = 0.0  # the reference replaces the tensor: no opacity step this time
         t5 = time.perf_counter()
@@ -292,7 +299,7 @@ def train(
     scene = _scene(params)
     test_psnr = test_ssim = None
     if data.test:
-        test_psnr, test_ssim = evaluate_views(scene, data.test, progress)
+        test_psnr, test_ssim = evaluate_views(scene, data.test, progress, bg)
     wall = time.perf_counter() - start_wall
     out = None
     if model_dir is not None:
@@ -302,5 +309,5 @@ def train(
                  "train_seconds": round(train_seconds, 1), "wall_seconds": round(wall, 1),
                  "test_psnr": test_psnr, "test_ssim": test_ssim, "splats": scene.num_splats, "log": log}
         out = write_trained_model(model_dir, scene, iterations, source, resolution, eval_split,
-                          [v.camera for v in full.test + full.train], extra)
+                          [v.camera for v in full.test + full.train], extra, white_background)
     return TrainResult(scene, out, iterations, wall, train_seconds, test_psnr, test_ssim, scene.num_splats, log)
