@@ -95,6 +95,20 @@ test('header refusals: magic, version, checksum, truncation', () => {
   assert.throws(() => decode(seed.subarray(0, seed.length - 1), 'x'), CorruptFileError);
 });
 
+test('the background flag: bit 2 of the flags byte says white, the splats unchanged; other bits refused', () => {
+  assert.equal(readHeader(seed, 'x').whiteBackground, false);
+  const flagged = (bits) => {
+    const b = seed.slice();
+    b[32] |= bits;
+    new DataView(b.buffer).setUint32(12, crc32(b.subarray(16)), true);
+    return b;
+  };
+  const white = decode(flagged(4), 'x');
+  assert.equal(white.header.whiteBackground, true);
+  assert.deepEqual(white.means, decode(seed, 'x').means);
+  assert.throws(() => decode(flagged(8), 'x'), /unknown flags/);
+});
+
 test('bin/decode.mjs: a ply, or one line and exit 1 with no output', () => {
   const dir = mkdtempSync(join(tmpdir(), 'splatpress-test-'));
   try {

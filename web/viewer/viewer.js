@@ -159,6 +159,8 @@ async function main() {
     worker.postMessage({ bytes: bytes.buffer, name: fileName }, [bytes.buffer]);
   });
   worker.terminate();
+  // the background the scene was trained on (the file's header flag): uncovered pixels show it, as in training
+  renderer.setClearColor(result.whiteBackground ? 0xffffff : 0x000000, 1);
   const packStart = performance.now();
   const { packedArray, extra, encoding } = pack(result);
   const packMs = performance.now() - packStart;

@@ -28,7 +28,7 @@ self.onmessage = (event) => {
     const { means, logScales, quats, opacityLogits, sh } = scene;
     self.postMessage({
       type: 'done', numSplats: scene.numSplats, shDegree: scene.shDegree, cameras: scene.cameras, means, logScales,
-      quats, opacityLogits, sh, decodeMs,
+      quats, opacityLogits, sh, decodeMs, whiteBackground: scene.header.whiteBackground,
       // the framing camera's bounds, only for a file that carries no cameras
       bounds: scene.cameras && scene.cameras.length ? null : bounds(means, scene.numSplats),
     }, [means.buffer, logScales.buffer, quats.buffer, opacityLogits.buffer, sh.buffer]);
