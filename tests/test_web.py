@@ -217,14 +217,36 @@ def _psnr(a: np.ndarray, b: np.ndarray) -> float:
     return float("inf") if mse == 0 else 10 * np.log10(1.0 / mse)
 
 
-def test_page_renders_the_example_like_our_renderer(node: str, chromium: Path, example: Path,
-                                                    tmp_path: Path) -> None:
+def _variant(example: Path, variant: str, folder: Path) -> Path:
+    """The example file as it is, with its cameras' principal points off centre and fx ≠ fy (``"off-centre"``),
+    or flagged as trained on white (``"white"``)."""
+    if variant == "plain":
+        return example
+    from dataclasses import replace
+
+    data = example.read_bytes()
+    scene, cameras = codec.decode(data), codec.decode_cameras(data)
+    assert cameras
+    if variant == "off-centre":
+        cameras = [replace(c, cx=0.44 * c.width, cy=0.57 * c.height, fx=1.12 * c.fx) for c in cameras]
+    encoded = codec.encode_scene(scene, cameras, carry_cameras=cameras, white_background=variant == "white")
+    out = folder / "scene.splatpress"
+    out.write_bytes(encoded.data)
+    return out
+
+
+@pytest.mark.parametrize("variant", ["plain", "off-centre", "white"])
+def test_page_renders_the_example_like_our_renderer(node: str, chromium: Path, example: Path, tmp_path: Path,
+                                                    variant: str) -> None:
     """``splatpress view`` serves the page; headless Chromium renders the README example from its first carried
     camera, and the screenshot matches our renderer's image of the decoded scene there (PSNR ≥ 25 dB; Spark sorts
-    per splat and we per tile, and Spark packs colours in 8 bits and centres in float16, so not bit-exact)."""
+    per splat and we per tile, and Spark packs colours in 8 bits and centres in float16, so not bit-exact). The
+    page follows the camera's pinhole exactly (a principal point off centre, fx ≠ fy) and clears to the background
+    the file records."""
     from splatpress.app.view import make_server
     from splatpress.render import render
 
+    example = _variant(example, variant, tmp_path)
     data = example.read_bytes()
     cameras = codec.decode_cameras(data)
     assert cameras
@@ -243,12 +265,13 @@ def test_page_renders_the_example_like_our_renderer(node: str, chromium: Path, e
     assert info["cameras"] == len(cameras) and info["cameraName"].startswith(f"camera 1/{len(cameras)}: {cam.name}")
     assert info["cameraNameAfterNext"].startswith(f"camera 2/{len(cameras)}: {cameras[1].name}")
     page = np.asarray(Image.open(shot).convert("RGB"), dtype=np.float64) / 255.0
-    ours = np.clip(render(codec.decode(data), cam).rgb, 0.0, 1.0)
+    background = np.ones(3, np.float32) if codec.read_header(data).white_background else None
+    ours = np.clip(render(codec.decode(data), cam, background).rgb, 0.0, 1.0)
     assert page.shape == ours.shape
     psnr = _psnr(page, ours)
     print(f"page vs renderer PSNR {psnr:.2f} dB; page interactive {info['navigationToReadyMs']:.0f} ms after "
           f"navigation, decode {info['decodeMs']:.0f} ms")
-    if os.environ.get("SPLATPRESS_WRITE_SCREENSHOT"):
+    if os.environ.get("SPLATPRESS_WRITE_SCREENSHOT") and variant == "plain":
         SCREENSHOT.parent.mkdir(exist_ok=True)
         Image.fromarray(np.concatenate([(page * 255).round(), (ours * 255).round()], axis=1).astype(np.uint8)).save(
             SCREENSHOT)

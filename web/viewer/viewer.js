@@ -77,15 +77,36 @@ function fmtBytes(n) {
   return n >= 1 << 20 ? `${(n / (1 << 20)).toFixed(2)} MiB` : `${(n / 1024).toFixed(1)} KiB`;
 }
 
+// The projection of a carried camera, its pinhole exactly (fx, fy and the principal point cx, cy of a W x H image,
+// u = fx·x/z + cx, v = fy·y/z + cy in OpenCV axes), with its image fitted inside the w x h canvas at scale
+// s = min(w/W, h/H) and centred; the canvas beyond it shows more of the scene, never a stretched one. In three.js
+// camera axes (y up, looking down -z) that is NDC x = A·x/(-z) + B, NDC y = C·y/(-z) + D with the constants
+// below, and the usual depth rows for the near and far planes.
+function setProjection(view, w, h) {
+  const s = Math.min(w / view.width, h / view.height);
+  const cx = view.cx === undefined ? view.width / 2 : view.cx;
+  const cy = view.cy === undefined ? view.height / 2 : view.cy;
+  const a = (2 * s * view.fx) / w;
+  const b = (s * (2 * cx - view.width)) / w;
+  const c = (2 * s * view.fy) / h;
+  const d = (s * (view.height - 2 * cy)) / h;
+  const { near: n, far: f } = camera;
+  camera.projectionMatrix.set(
+    a, 0, -b, 0,
+    0, c, -d, 0,
+    0, 0, -(f + n) / (f - n), (-2 * f * n) / (f - n),
+    0, 0, -1, 0);
+  camera.projectionMatrixInverse.copy(camera.projectionMatrix).invert();
+}
+
 function resize() {
   const view = state.cameras[state.index];
   const w = params.get('width') ? Number(params.get('width')) : window.innerWidth;
   const h = params.get('height') ? Number(params.get('height')) : window.innerHeight;
   renderer.setSize(w, h);
-  // the vertical field of view of the carried camera (its fy and height); the canvas's aspect sets the rest
-  if (view) camera.fov = (2 * Math.atan(view.height / (2 * view.fy)) * 180) / Math.PI;
   camera.aspect = w / h;
-  camera.updateProjectionMatrix();
+  if (view) setProjection(view, w, h);
+  else camera.updateProjectionMatrix();
 }
 
 function useCamera(i) {
