@@ -116,18 +116,20 @@ def rgba_rows(work: Path, size: dict, settings: EncoderSettings) -> list[dict]:
 
 
 def markdown(results: dict) -> str:
-    """The two tables the docs quote."""
-    out = ["Masked object capture (test PSNR in dB; 'object': the masked test photos on white):", "",
-           "| training | splats | trained: object | trained: own test photos | compressed: object | "
-           "compressed: own test photos | file bytes |", "|---|---|---|---|---|---|---|"]
+    """One table for the docs: per capture and handling, the model's and the compressed file's test PSNR (dB)."""
+    out = ["| capture | background | splats | model PSNR | compressed PSNR | change | file bytes | PSNR against |",
+           "|---|---|---|---|---|---|---|---|"]
     for r in results["masked"]:
-        out.append(f"| {r['case']} | {r['splats']:,} | {r['trained_object_psnr']:.2f} | {r['trained_own_psnr']:.2f} "
-                   f"| {r['compressed_object_psnr']:.2f} | {r['compressed_own_psnr']:.2f} | {r['bytes']:,} |")
-    out += ["", "RGBA object, compressed at the defaults (test PSNR in dB on each run's background):", "",
-            "| background | splats | PSNR before | after | lost | file bytes |", "|---|---|---|---|---|---|"]
+        against = [("the object on white", r["trained_object_psnr"], r["compressed_object_psnr"])]
+        if r["background"] == "black":
+            against.append(("its own raw test photos", r["trained_own_psnr"], r["compressed_own_psnr"]))
+        for what, model, compressed in against:
+            out.append(f"| masked photos | {r['case']} | {r['splats']:,} → {r['compressed_splats']:,} | {model:.2f} | "
+                       f"{compressed:.2f} | {compressed - model:+.2f} | {r['bytes']:,} | {what} |")
     for r in results["rgba"]:
-        out.append(f"| {r['case']} | {r['splats_in']:,} → {r['splats_out']:,} | {r['psnr_before']:.2f} | "
-                   f"{r['psnr_after']:.2f} | {r['loss']:.2f} | {r['bytes']:,} |")
+        out.append(f"| RGBA photos | {r['case']} | {r['splats_in']:,} → {r['splats_out']:,} | {r['psnr_before']:.2f} | "
+                   f"{r['psnr_after']:.2f} | {-r['loss']:+.2f} | {r['bytes']:,} | its test views on "
+                   f"{'black' if r['case'].startswith('black') else 'white'} |")
     return "\n".join(out)
 
 
