@@ -105,6 +105,22 @@ def evaluation_psnr(scene: GaussianScene, views: Sequence[View], background: np.
     return float(np.mean([psnr(np.clip(render(scene, cam, background).rgb, 0.0, 1.0), img) for cam, img in views]))
 
 
+def default_target(position_cameras: Sequence[Camera] | None, params: CodecParams,
+                   carry_cameras: Sequence[Camera] | None, iteration: int | None,
+                   background: np.ndarray | None) -> SplatpressTarget:
+    """Our own format, the encoder's target when none is given: positions by ``position_cameras`` (Eq. 8.1), the
+    cameras it carries, the model's iteration and the background flag."""
+    return SplatpressTarget(position_cameras, params, carry_cameras, iteration, is_white(background))
+
+
+def compact_for(target: SplatpressTarget | SpzTarget | PlyTarget, scene: GaussianScene, cameras: Sequence[Camera],
+                settings: EncoderSettings, progress: bool = True) -> GaussianScene:
+    """SH energy compaction (chapter 7) of ``scene`` against ``cameras``, zeroing what ``target`` quantizes to
+    zero: the encoder's compaction step, and the rate control's calibration of it."""
+    obs = observe(scene, cameras, progress=progress)
+    return compact(scene, obs, lam=settings.lam, alpha=settings.alpha, ac_pf=target.ac_pf)[0]
+
+
 def compress_scene(scene: GaussianScene, references: Sequence[View],
                    evaluation: Sequence[View], position_cameras: Sequence[Camera] | None,
                    settings: EncoderSettings | None = None, iteration: int | None = None, references_kind: str = "",
@@ -130,7 +146,7 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
     report = EncodeReport(references_kind, evaluation_kind, {k: v for k, v in asdict(settings).items()})
     params = settings.codec
     if target is None:
-        target = SplatpressTarget(position_cameras, params, carry_cameras, iteration, is_white(background))
+        target = default_target(position_cameras, params, carry_cameras, iteration, background)
     report.settings["format"] = target.name
     report.settings["background"] = background_name(background)
     compacts = settings.compact and target.compacts
@@ -193,8 +209,7 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
             current = target.quantize(current, ("scale", "opacity", "rotation"))
             label = "quantize scale, opacity, rotation"
         elif name == "compact":
-            obs = observe(current, [cam for cam, _ in references], progress=progress)
-            current, _ = compact(current, obs, lam=settings.lam, alpha=settings.alpha, ac_pf=target.ac_pf)
+            current = compact_for(target, current, [cam for cam, _ in references], settings, progress)
             label = f"SH compaction (λ {settings.lam:g}, α {settings.alpha:g})"
         elif name == "quantize SH":
             current = target.quantize(current, ("dc", "ac"))

@@ -38,16 +38,22 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 from tqdm import tqdm
 
-from splatpress.background import is_white
 from splatpress.cameras import Camera, View
 from splatpress.codec import Encoded
-from splatpress.codec.targets import PlyTarget, SplatpressTarget, SpzTarget, Written
-from splatpress.encoder import EncodeReport, EncoderSettings, StepReport, compress_scene, cull_summary, evaluation_psnr
+from splatpress.codec.targets import PlyTarget, SpzTarget, Written
+from splatpress.encoder import (
+    EncodeReport,
+    EncoderSettings,
+    StepReport,
+    compact_for,
+    compress_scene,
+    cull_summary,
+    default_target,
+    evaluation_psnr,
+)
 from splatpress.errors import SplatpressError
 from splatpress.scene import GaussianScene
 from splatpress.stages.cull import cull
-from splatpress.stages.observations import observe
-from splatpress.stages.sh_fit import compact
 
 #: Past the encoder's own culling, the path deepens in at most this many stages, each at twice the ΔMSE_MAX of
 #: the last (so down to 2⁵ times the settings'), each of ``STAGE_PASSES`` scoring passes.
@@ -233,7 +239,7 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
     if not settings.cull or settings.iterations < 1:
         raise ValueError("a size or loss target needs culling (at least one iteration)")
     if target is None:
-        target = SplatpressTarget(position_cameras, settings.codec, carry_cameras, iteration, is_white(background))
+        target = default_target(position_cameras, settings.codec, carry_cameras, iteration, background)
     start = time.perf_counter()
     base_psnr = evaluation_psnr(scene, evaluation, background)
     base_bytes = target.size(scene)
@@ -258,8 +264,7 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
     def compacted_ratio(r: int) -> float:
         """Bytes of the cut after compaction and quantization over its proxy: how far the zeroed AC undershoots."""
         cut = target.quantize(path.cut(r), ("scale", "opacity", "rotation"))
-        obs = observe(cut, [cam for cam, _ in references], progress=progress)
-        cut, _ = compact(cut, obs, lam=settings.lam, alpha=settings.alpha, ac_pf=target.ac_pf)
+        cut = compact_for(target, cut, [cam for cam, _ in references], settings, progress)
         ratio = target.size(target.quantize(cut, ("dc", "ac"))) / proxy(r)
         calibrations.append({"cut": r, "splats": scene.num_splats - r, "ratio": ratio})
         return ratio
