@@ -3,7 +3,7 @@
 // against the file's real size before anything is allocated.
 import { CorruptFileError } from './errors.js';
 import { MAX_DEPTH } from './octree.js';
-import { LAYOUT_BITS, OCTREE_LAYOUT_BITS, WIDTHS, rawLength } from './streams.js';
+import { LAYOUT_BITS, LITTLE_ENDIAN, OCTREE_LAYOUT_BITS, WIDTHS, rawLength } from './streams.js';
 import { FrameError, decompress } from './zstd.js';
 
 export const MAGIC = [0x89, 0x53, 0x50, 0x4c, 0x41, 0x54, 0x50, 0x0a]; // "\x89SPLATP\n"
@@ -35,18 +35,18 @@ export const STREAMS = [
   ['ac', true],
 ];
 
-// CRC-32 by slicing: table t holds the CRC of byte n followed by t zero bytes, so that eight bytes are folded in
-// per step (Kounavis and Berry, "A Systematic Approach to Building High Performance Software-Based CRC
-// Generators").
+// CRC-32 by slicing: table t holds the CRC of byte n followed by t zero bytes, so that sixteen bytes (four
+// little-endian words) are folded in per step (Kounavis and Berry, "A Systematic Approach to Building High
+// Performance Software-Based CRC Generators").
 const CRC_TABLES = (() => {
-  const tables = new Int32Array(8 * 256);
+  const tables = new Int32Array(16 * 256);
   for (let n = 0; n < 256; n++) {
     let c = n;
     for (let k = 0; k < 8; k++) c = c & 1 ? 0xedb88320 ^ (c >>> 1) : c >>> 1;
     tables[n] = c;
   }
   for (let n = 0; n < 256; n++) {
-    for (let t = 1; t < 8; t++) {
+    for (let t = 1; t < 16; t++) {
       const prev = tables[256 * (t - 1) + n];
       tables[256 * t + n] = tables[prev & 0xff] ^ (prev >>> 8);
     }
@@ -60,10 +60,21 @@ export function crc32(bytes) {
   let c = -1;
   const n = bytes.length;
   let i = 0;
-  for (const end = n - (n % 8); i < end; i += 8) {
-    const a = c ^ (bytes[i] | (bytes[i + 1] << 8) | (bytes[i + 2] << 16) | (bytes[i + 3] << 24));
-    c = t[1792 + (a & 0xff)] ^ t[1536 + ((a >>> 8) & 0xff)] ^ t[1280 + ((a >>> 16) & 0xff)] ^ t[1024 + (a >>> 24)]
-      ^ t[768 + bytes[i + 4]] ^ t[512 + bytes[i + 5]] ^ t[256 + bytes[i + 6]] ^ t[bytes[i + 7]];
+  if (LITTLE_ENDIAN) {
+    for (; i < n && (bytes.byteOffset + i) % 4 !== 0; i++) c = t[(c ^ bytes[i]) & 0xff] ^ (c >>> 8);
+    const words = 4 * Math.floor((n - i) / 16);
+    const w = new Int32Array(bytes.buffer, bytes.byteOffset + i, words);
+    for (let k = 0; k < words; k += 4) {
+      const a = c ^ w[k];
+      const b = w[k + 1];
+      const d = w[k + 2];
+      const e = w[k + 3];
+      c = t[3840 + (a & 0xff)] ^ t[3584 + ((a >>> 8) & 0xff)] ^ t[3328 + ((a >>> 16) & 0xff)] ^ t[3072 + (a >>> 24)]
+        ^ t[2816 + (b & 0xff)] ^ t[2560 + ((b >>> 8) & 0xff)] ^ t[2304 + ((b >>> 16) & 0xff)] ^ t[2048 + (b >>> 24)]
+        ^ t[1792 + (d & 0xff)] ^ t[1536 + ((d >>> 8) & 0xff)] ^ t[1280 + ((d >>> 16) & 0xff)] ^ t[1024 + (d >>> 24)]
+        ^ t[768 + (e & 0xff)] ^ t[512 + ((e >>> 8) & 0xff)] ^ t[256 + ((e >>> 16) & 0xff)] ^ t[e >>> 24];
+    }
+    i += 4 * words;
   }
   for (; i < n; i++) c = t[(c ^ bytes[i]) & 0xff] ^ (c >>> 8);
   return (c ^ -1) >>> 0;

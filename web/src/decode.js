@@ -6,13 +6,15 @@
 import { parseCamerasJson } from './cameras.js';
 import { readCamerasFrame, readHeader, readStreams, STREAMS, streamShapes } from './container.js';
 import { CorruptFileError } from './errors.js';
+import { unpackLighting } from './lighting.js';
 import { DECODE_ERRORS, MAX_DEPTH, decodeLeaves, leavesFromLevelOrder } from './octree.js';
-import { LEVEL_ORDER, unpack, unpackScaled } from './streams.js';
+import { LEVEL_ORDER, unpack } from './streams.js';
 
 export { CorruptFileError } from './errors.js';
 export { isContainer, readHeader } from './container.js';
 
 const ALPHA_EPS = 2 ** -24;
+const DC = STREAMS.findIndex(([stream]) => stream === 'dc');
 const AC = STREAMS.findIndex(([stream]) => stream === 'ac');
 const EXACT = 2 ** 53;
 
@@ -43,53 +45,76 @@ function dcFromDifferences(diff, n) {
 }
 
 /** Leaf centres origin + (2 cell + 1)·side·2^-(depth+1) in float64, rounded once to float32, one per splat
- * (octree.leaf_centres, repeated by the leaf's splat count). */
-function leafCentres(tree, extra, h, n) {
-  const means = new Float32Array(3 * n);
+ * (octree.leaf_centres, repeated by the leaf's splat count). Returns false when a centre is not finite. */
+function leafCentres(tree, extra, h, means) {
   const [ox, oy, oz] = h.origin;
   const side = h.side;
   const { depths, cells } = tree;
   const halves = new Float64Array(MAX_DEPTH + 1);
   for (let d = 0; d <= MAX_DEPTH; d++) halves[d] = side * 2 ** -(d + 1);
-  let j = 0;
-  for (let leaf = 0; leaf < depths.length; leaf++) {
+  let nonFinite = 0; // x - x is 0 for a finite x, NaN otherwise: the sum is 0 exactly when every x is finite
+  for (let leaf = 0, j = 0; leaf < depths.length; leaf++) {
     const half = halves[depths[leaf]];
     const x = Math.fround(ox + (2 * cells[3 * leaf] + 1) * half);
     const y = Math.fround(oy + (2 * cells[3 * leaf + 1] + 1) * half);
     const z = Math.fround(oz + (2 * cells[3 * leaf + 2] + 1) * half);
-    for (let k = extra[leaf]; k >= 0; k--, j++) {
-      means[3 * j] = x;
-      means[3 * j + 1] = y;
-      means[3 * j + 2] = z;
+    nonFinite += x - x + (y - y) + (z - z);
+    for (let k = extra[leaf]; k >= 0; k--, j += 3) {
+      means[j] = x;
+      means[j + 1] = y;
+      means[j + 2] = z;
     }
   }
-  return means;
+  return nonFinite === 0;
 }
 
-/** Log-scales q / PF in float64 (Eq. 8.2), rounded to float32. */
-function dequantizeScales(q, pf) {
-  const out = new Float32Array(q.length);
-  for (let i = 0; i < q.length; i++) out[i] = q[i] / pf;
-  return out;
+/** Log-scales q / PF in float64 (Eq. 8.2), rounded to float32; false when one is not finite. */
+function dequantizeScales(q, pf, out) {
+  let nonFinite = 0;
+  for (let i = 0; i < q.length; i++) {
+    const x = Math.fround(q[i] / pf);
+    nonFinite += x - x;
+    out[i] = x;
+  }
+  return nonFinite === 0;
 }
 
 /** Opacity α = (q + b) / PF clipped inside (0, 1), written back as the logit log α − log1p(−α), in float64
- * (8.2.3). */
-function dequantizeOpacity(q, pf, boost) {
-  const out = new Float32Array(q.length);
-  for (let i = 0; i < q.length; i++) {
-    let a = (q[i] + boost) / pf;
-    a = Math.min(Math.max(a, ALPHA_EPS), 1 - ALPHA_EPS);
-    out[i] = Math.log(a) - Math.log1p(-a);
+ * (8.2.3); false when one is not finite. Values of at most two bytes take few distinct values, and each logit is
+ * computed once, into a table indexed by q + 2^15 (NaN: not yet computed; a logit never is). */
+function dequantizeOpacity(q, pf, boost, out) {
+  const logit = (v) => {
+    const a = Math.min(Math.max((v + boost) / pf, ALPHA_EPS), 1 - ALPHA_EPS);
+    return Math.log(a) - Math.log1p(-a);
+  };
+  let nonFinite = 0;
+  if (q.BYTES_PER_ELEMENT <= 2) {
+    const memo = new Float32Array(1 << 16).fill(NaN);
+    for (let i = 0; i < q.length; i++) {
+      const key = q[i] + (1 << 15);
+      let x = memo[key];
+      if (x !== x) {
+        x = Math.fround(logit(q[i]));
+        memo[key] = x;
+      }
+      nonFinite += x - x;
+      out[i] = x;
+    }
+  } else {
+    for (let i = 0; i < q.length; i++) {
+      const x = Math.fround(logit(q[i]));
+      nonFinite += x - x;
+      out[i] = x;
+    }
   }
-  return out;
+  return nonFinite === 0;
 }
 
 /** Quaternions (w, x, y, z): x, y, z = q / PF (renormalised past unit length), w = √(1 − x² − y² − z²) ≥ 0, in
- * float64 (8.2.2). */
-function dequantizeRotation(q, pf, n) {
-  const quats = new Float32Array(4 * n);
-  for (let i = 0; i < n; i++) {
+ * float64 (8.2.2); false when one is not finite. */
+function dequantizeRotation(q, pf, n, quats) {
+  let nonFinite = 0;
+  for (let i = 0, j = 0; i < n; i++, j += 4) {
     let x = q[3 * i] / pf;
     let y = q[3 * i + 1] / pf;
     let z = q[3 * i + 2] / pf;
@@ -100,71 +125,14 @@ function dequantizeRotation(q, pf, n) {
       y /= r;
       z /= r;
     }
-    quats[4 * i] = Math.sqrt(Math.max(0, 1 - (x * x + y * y + z * z)));
-    quats[4 * i + 1] = x;
-    quats[4 * i + 2] = y;
-    quats[4 * i + 3] = z;
+    const w = Math.sqrt(Math.max(0, 1 - (x * x + y * y + z * z)));
+    nonFinite += x - x + (y - y) + (z - z) + (w - w); // all within [-1, 1] or NaN: float32 keeps them finite
+    quats[j] = w;
+    quats[j + 1] = x;
+    quats[j + 2] = y;
+    quats[j + 3] = z;
   }
-  return quats;
-}
-
-/** Lighting: DC = q / PF in float64 rounded to float32 into `sh`, which holds the AC = float32(q) / float32(PF)
- * already (unpackScaled), then YCoCg to RGB in float32 when the header says so, coefficient by coefficient.
- * Returns false when a value is not finite. Every coefficient goes through the same branch-free steps (an all-zero
- * one too: the YCoCg sums of +0 are +0), which is faster than testing for zeros. */
-function dequantizeLighting(dc, sh, h, n, m) {
-  const dcPf = h.dcPf;
-
-  const stride = 3 * m;
-  let finite = true;
-  if (h.colourSpace !== 'ycocg') {
-    for (let i = 0, base = 0; i < n; i++, base += stride) {
-      const r = Math.fround(dc[3 * i] / dcPf);
-      const g = Math.fround(dc[3 * i + 1] / dcPf);
-      const b = Math.fround(dc[3 * i + 2] / dcPf);
-      if (r - r + (g - g) + (b - b) !== 0) finite = false; // NaN or ±Infinity
-      sh[base] = r;
-      sh[base + 1] = g;
-      sh[base + 2] = b;
-    }
-    return finite;
-  }
-  for (let i = 0, p = 0; i < n; i++) {
-    // the DC from the differences, then each AC coefficient of this splat, in place
-    const y = Math.fround(dc[3 * i] / dcPf);
-    const co = Math.fround(dc[3 * i + 1] / dcPf);
-    const cg = Math.fround(dc[3 * i + 2] / dcPf);
-    const tmp = Math.fround(y - cg);
-    const r = Math.fround(tmp + co);
-    const g = Math.fround(y + cg);
-    const b = Math.fround(tmp - co);
-    if (r - r + (g - g) + (b - b) !== 0) finite = false; // NaN or ±Infinity
-    sh[p] = r;
-    sh[p + 1] = g;
-    sh[p + 2] = b;
-    p += 3;
-    for (const end = p + stride - 3; p < end; p += 3) {
-      const ay = sh[p];
-      const aco = sh[p + 1];
-      const acg = sh[p + 2];
-      const at = Math.fround(ay - acg);
-      const ar = Math.fround(at + aco);
-      const ag = Math.fround(ay + acg);
-      const ab = Math.fround(at - aco);
-      if (ar - ar + (ag - ag) + (ab - ab) !== 0) finite = false;
-      sh[p] = ar;
-      sh[p + 1] = ag;
-      sh[p + 2] = ab;
-    }
-  }
-  return finite;
-}
-
-function allFinite(arr) {
-  for (let i = 0; i < arr.length; i++) {
-    if (arr[i] - arr[i] !== 0) return false; // NaN or ±Infinity
-  }
-  return true;
+  return nonFinite === 0;
 }
 
 /**
@@ -173,7 +141,8 @@ function allFinite(arr) {
  *  sh (N*M*3, M = (degree+1)^2, coefficient-major then RGB), cameras (array or null)}, all Float32Array.
  * Throws CorruptFileError (one line, naming `name`) for any bad input; `onProgress(fraction)` is called between
  * the stages. `timings`, when given, gets the milliseconds of each stage (header and checksum, cameras, zstd,
- * streams, octree, centres, attributes, lighting).
+ * streams and lighting (the SH are finished block by block as the AC stream is read), octree, centres,
+ * attributes).
  */
 export function decode(bytes, name = 'input', onProgress = () => {}, timings = null) {
   let last = timings ? performance.now() : 0;
@@ -195,20 +164,26 @@ export function decode(bytes, name = 'input', onProgress = () => {}, timings = n
   onProgress(0.5);
   const n = h.numSplats;
   const m = (h.shDegree + 1) ** 2;
-  // the AC stream goes straight into the SH array (splat j's coefficients at 3·m·j, the AC after the DC's 3)
   const sh = new Float32Array(3 * m * n);
-  let acFinite = true;
-  const values = streamShapes(h).map(([count, comps], i) => {
+  let shFinite = true;
+  const values = [];
+  for (const [i, [count, comps]] of streamShapes(h).entries()) {
     try {
-      if (i === AC) {
-        acFinite = unpackScaled(raws[i], count, comps, h.widths[i], h.layouts[i], sh, 3 * m, 3, h.acPf);
-        return null;
+      if (i !== AC) {
+        values.push(unpack(raws[i], count, comps, h.widths[i], h.layouts[i], STREAMS[i][1]));
+        continue;
       }
-      return unpack(raws[i], count, comps, h.widths[i], h.layouts[i], STREAMS[i][1]);
+      // the AC stream goes straight into the SH array, which gets the DC too (so the streams stage includes the
+      // lighting); DC differences are summed there unless a sum could leave float64's exact range (2^22 splats
+      // and more)
+      const sums = h.dcDifferential && n * 2 ** 31 < EXACT;
+      const dc = h.dcDifferential && !sums ? dcFromDifferences(values[DC], n) : values[DC];
+      shFinite = unpackLighting(raws[i], count, comps, h.widths[i], h.layouts[i], h.acPf, dc, sums, h.dcPf,
+        h.colourSpace === 'ycocg', sh);
     } catch (exc) {
       throw fail(`the ${STREAMS[i][0]} stream: ${exc.message}`);
     }
-  });
+  }
   lap('streams');
   onProgress(0.7);
   // level order: walked straight to the leaves; the structural refusals (statuses 1, 2, 4) come first, as when
@@ -227,22 +202,22 @@ export function decode(bytes, name = 'input', onProgress = () => {}, timings = n
   if (tree.status) throw fail(DECODE_ERRORS[tree.status]);
   lap('octree');
 
-  const means = leafCentres(tree, extra, h, n);
+  const means = new Float32Array(3 * n);
+  const meansFinite = leafCentres(tree, extra, h, means);
   lap('centres');
-  const [qScale, qOpacity, qRotation, qDc] = values.slice(2);
-  const logScales = dequantizeScales(qScale, h.scalePf);
-  const opacityLogits = dequantizeOpacity(qOpacity, h.opacityPf, h.opacityBoost);
-  const quats = dequantizeRotation(qRotation, h.rotationPf, n);
+  const [qScale, qOpacity, qRotation] = values.slice(2);
+  const logScales = new Float32Array(3 * n);
+  const opacityLogits = new Float32Array(n);
+  const quats = new Float32Array(4 * n);
+  const finite = [
+    ['means', meansFinite],
+    ['log scales', dequantizeScales(qScale, h.scalePf, logScales)],
+    ['quats', dequantizeRotation(qRotation, h.rotationPf, n, quats)],
+    ['opacity logits', dequantizeOpacity(qOpacity, h.opacityPf, h.opacityBoost, opacityLogits)],
+    ['sh', shFinite],
+  ];
   lap('attributes');
-  const dc = h.dcDifferential ? dcFromDifferences(qDc, n) : qDc;
-  const lightingFinite = dequantizeLighting(dc, sh, h, n, m);
-  lap('lighting');
-  for (const [label, arr] of [['means', means], ['log scales', logScales], ['quats', quats],
-    ['opacity logits', opacityLogits]]) {
-    if (!allFinite(arr)) throw fail(`decoded ${label} are not finite`);
-  }
-  if (!acFinite || !lightingFinite) throw fail('decoded sh are not finite');
-  lap('attributes');
+  for (const [label, ok] of finite) if (!ok) throw fail(`decoded ${label} are not finite`);
   onProgress(1);
   return { header: h, numSplats: n, shDegree: h.shDegree, means, logScales, quats, opacityLogits, sh, cameras };
 }

@@ -5,14 +5,17 @@
 // input may hold several frames back to back (and skippable frames); together they must decode to exactly
 // `expected` bytes. Each frame's header is read here before libzstd starts on it, and a frame asking for a window
 // beyond 2^20 bytes is refused (the Python reader's max_window_size), which bounds libzstd's allocation; output is
-// taken at most 128 KiB at a time into a buffer that grows with the real output and is refused as soon as it
-// passes `expected`, so a forged frame can never make us allocate for a claimed size. Input that ends inside a
-// frame ends the data, as in the Python reader (the length check then refuses it).
+// taken at most 128 KiB at a time into a buffer, refused as soon as it passes `expected`. The buffer is allocated
+// up front for `expected` bytes when they are at most OUTPUT_RATIO times the input's (as for most streams), else
+// for that many, and grows with the real output beyond: what a forged frame makes us allocate before its output
+// is real stays bounded by its own size. Input that ends inside a frame ends the data, as in the Python reader
+// (the length check then refuses it).
 import { ZSTD_WASM_BASE64 } from './zstd-wasm.js';
 
 export const WINDOW_LOG = 20;
 const MAX_WINDOW = 2 ** WINDOW_LOG;
 const ZSTD_MAGIC = 0xfd2fb528;
+const OUTPUT_RATIO = 64;
 
 /** A frame is not valid zstd, asks for too much memory, or decodes to the wrong length. */
 export class FrameError extends Error {}
@@ -70,12 +73,25 @@ function frameWindow(buf, pos) {
 
 const isError = (ret) => (ret >>> 0) > 0xffffff00;
 
+/** Whether the `count` bytes of `heap` from `start` (4-byte aligned, as malloc's blocks are) are all zero. */
+function zeroBytes(heap, start, count) {
+  const words = count >>> 2;
+  const w = new Int32Array(heap.buffer, start, words);
+  let acc = 0;
+  // 64 words at a time, to stop soon after the first non-zero one
+  for (let i = 0; i < words && acc === 0; i += 64) {
+    for (let j = i, end = Math.min(words, i + 64); j < end; j++) acc |= w[j];
+  }
+  for (let i = start + 4 * words; i < start + count; i++) acc |= heap[i];
+  return acc === 0;
+}
+
 /**
  * Decode the zstd frames of `frame` (a Uint8Array), which must produce exactly `expected` bytes.
  * Throws FrameError otherwise. Returns a Uint8Array of `expected` bytes.
  */
 export function decompress(frame, expected) {
-  let out = new Uint8Array(Math.min(expected, 1 << 16));
+  let out = new Uint8Array(Math.min(expected, Math.max(1 << 16, OUTPUT_RATIO * frame.length)));
   let length = 0;
   const big = (n) => n.toLocaleString('en-US');
   if (frame.length) {
@@ -116,7 +132,8 @@ export function decompress(frame, expected) {
           grown.set(out.subarray(0, length));
           out = grown;
         }
-        out.set(z.heapU8().subarray(dst, dst + produced), length);
+        // `out` starts zero-filled: runs of zeros (a sparse stream's tail) need no copy, and its pages no writing
+        if (!zeroBytes(z.heapU8(), dst, produced)) out.set(z.heapU8().subarray(dst, dst + produced), length);
         length += produced;
         atFrameStart = ret === 0;
         if (newPos === pos && produced === 0) break; // no progress: the input ends inside a frame

@@ -10,9 +10,12 @@ import { test } from 'node:test';
 import { fileURLToPath } from 'node:url';
 import { crc32, readHeader } from '../src/container.js';
 import { CorruptFileError, decode } from '../src/decode.js';
+import { ROWS, unpackLighting } from '../src/lighting.js';
 import { decodeLeaves, fromLevelOrder, leavesFromLevelOrder } from '../src/octree.js';
 import { plyBytes } from '../src/ply.js';
-import { BYTE_PLANES, COMPONENT_MAJOR, SPARSE, unpack } from '../src/streams.js';
+import {
+  BYTE_PLANES, COMPONENT_MAJOR, SPARSE, countBits, maskBits, popcount, rawLength, unpack,
+} from '../src/streams.js';
 import { decompress } from '../src/zstd.js';
 
 const here = dirname(fileURLToPath(import.meta.url));
@@ -38,6 +41,134 @@ test('unpack: zigzag, widths, component-major, byte planes, sparse', () => {
   assert.throws(() => unpack(new Uint8Array([0b11000000, 5, 4, 0, 9]), 2, 2, 1, SPARSE, false), /after its values/);
   assert.deepEqual([...unpack(new Uint8Array([255, 255, 255, 255]), 1, 1, 4, 0, true)], [-(2 ** 31)]);
   assert.deepEqual([...unpack(new Uint8Array([255, 255, 255, 255]), 1, 1, 4, 0, false)], [2 ** 32 - 1]);
+});
+
+/** A deterministic generator of numbers in [0, 1). */
+function generator(seed) {
+  return () => {
+    seed = (seed * 1103515245 + 12345) % 2 ** 31;
+    return seed / 2 ** 31;
+  };
+}
+
+/** The encoder's pack (splatpress.codec.streams.pack) of signed `values` (count x components, splat-major). */
+function pack(values, count, components, layout) {
+  const u = values.map((q) => (q < 0 ? -2 * q - 1 : 2 * q));
+  const top = u.reduce((a, b) => Math.max(a, b), 0);
+  const width = top < 2 ** 8 ? 1 : top < 2 ** 16 ? 2 : 4;
+  const flat = layout & COMPONENT_MAJOR
+    ? Array.from({ length: u.length }, (_, v) => u[(v % count) * components + Math.floor(v / count)]) : u;
+  const body = (list) => {
+    const out = new Uint8Array(list.length * width);
+    list.forEach((x, i) => {
+      for (let b = 0; b < width; b++) {
+        out[layout & BYTE_PLANES ? b * list.length + i : i * width + b] = Math.floor(x / 2 ** (8 * b)) & 0xff;
+      }
+    });
+    return out;
+  };
+  const raw = new Uint8Array(rawLength(count, components, width, layout));
+  if (!(layout & SPARSE)) {
+    raw.set(body(flat));
+    return { raw, width };
+  }
+  flat.forEach((x, v) => { if (x) raw[v >> 3] |= 0x80 >> (v & 7); });
+  raw.set(body(flat.filter((x) => x)), Math.ceil(flat.length / 8));
+  return { raw, width };
+}
+
+test('bit counts and mask reads', () => {
+  const rand = generator(7);
+  const buffer = new Uint8Array(102).map(() => Math.floor(rand() * 256));
+  const bytes = buffer.subarray(1); // not 4-byte aligned
+  const bit = (i) => (bytes[i >> 3] >> (7 - (i & 7))) & 1;
+  const naive = (a, b) => {
+    let k = 0;
+    for (let i = a; i < b; i++) k += bit(i);
+    return k;
+  };
+  for (const [a, b] of [[0, 0], [0, 808], [3, 5], [5, 17], [9, 800], [64, 130], [1, 807]]) {
+    assert.equal(countBits(bytes, a, b), naive(a, b), `bits ${a} to ${b}`);
+  }
+  for (const [from, to] of [[0, 101], [0, 3], [2, 99], [3, 100], [40, 40]]) {
+    assert.equal(popcount(bytes, from, to), naive(8 * from, 8 * to), `bytes ${from} to ${to}`);
+  }
+  for (const pos of [0, 1, 7, 8, 13, 770, 790, 805]) {
+    let w = 0;
+    for (let i = 0; i < 32; i++) w = (w << 1) | (pos + i < 808 ? bit(pos + i) : 0);
+    assert.equal(maskBits(bytes, pos, 101), w, `32 bits from ${pos}`);
+  }
+});
+
+test('lighting: every layout and width, against unpack and the float32 steps of the Python decoder', () => {
+  const rand = generator(99);
+  const fround = Math.fround;
+  const bits = (a) => new Uint32Array(a.buffer);
+  for (const components of [0, 9, 45]) {
+    for (const count of [1, 31, ROWS + 70]) {
+      for (const layout of [0, COMPONENT_MAJOR, BYTE_PLANES, SPARSE, SPARSE | COMPONENT_MAJOR,
+        SPARSE | BYTE_PLANES | COMPONENT_MAJOR]) {
+        for (const magnitude of [100, 3000, 2 ** 20]) {
+          const q = Array.from({ length: count * components }, () => (rand() < 0.7 ? 0
+            : Math.floor((rand() - 0.5) * magnitude)));
+          const { raw, width } = pack(q, count, components, layout);
+          const dc = new Int32Array(3 * count).map(() => Math.floor((rand() - 0.5) * 200));
+          for (const [convert, sums] of [[true, true], [false, false]]) {
+            const acPf = 1000;
+            const dcPf = 64;
+            const stride = components + 3;
+            const expected = new Float32Array(count * stride);
+            const ints = unpack(raw, count, components, width, layout, true);
+            let s = [0, 0, 0];
+            for (let j = 0; j < count; j++) {
+              s = s.map((x, c) => (sums ? x + dc[3 * j + c] : dc[3 * j + c]));
+              const coefficients = [s.map((x) => fround(x / dcPf))];
+              for (let c = 0; c < components; c += 3) {
+                coefficients.push([0, 1, 2].map((e) => fround(fround(ints[j * components + c + e]) / fround(acPf))));
+              }
+              coefficients.forEach(([a, b, c], k) => {
+                const tmp = fround(a - c);
+                const values = convert ? [fround(tmp + b), fround(a + c), fround(tmp - b)] : [a, b, c];
+                expected.set(values, j * stride + 3 * k);
+              });
+            }
+            const sh = new Float32Array(count * stride);
+            assert.ok(unpackLighting(raw, count, components, width, layout, acPf, dc, sums, dcPf, convert, sh));
+            assert.deepEqual(bits(sh), bits(expected), `${count} x ${components}, width ${width}, layout ${layout}`);
+          }
+        }
+      }
+    }
+  }
+});
+
+test('lighting: the refusals of unpack, and values that are not finite', () => {
+  const q = [0, 0, 5, 0, -3, 0, 0, 0, 0, 7, 0, 0, 0, 0, 0, 0, 1, 2];
+  const dc = new Int32Array(6);
+  for (const layout of [SPARSE, SPARSE | COMPONENT_MAJOR]) {
+    const { raw, width } = pack(q, 2, 9, layout);
+    const refusal = (mutate) => {
+      const bad = raw.slice();
+      mutate(bad);
+      let message = null;
+      try {
+        unpack(bad, 2, 9, width, layout, true);
+      } catch (exc) {
+        message = exc.message;
+      }
+      assert.ok(message);
+      assert.throws(() => unpackLighting(bad, 2, 9, width, layout, 1000, dc, true, 64, true, new Float32Array(24)),
+        { message });
+    };
+    refusal((b) => { b[2] |= 0x3f; }); // bits past the mask's end (18 values: 6 bits of padding)
+    refusal((b) => { b[b.length - 1] = 1; }); // a non-zero byte after the values
+    refusal((b) => { b[3] = 0; }); // a zero value marked as non-zero
+    const sh = new Float32Array(24);
+    assert.equal(unpackLighting(raw, 2, 9, width, layout, 1e-50, dc, true, 64, true, sh), false); // PF float32 0
+    const big = new Int32Array([0, 0, 0, 5, 0, 0]);
+    assert.equal(unpackLighting(raw, 2, 9, width, layout, 1000, big, true, 1e-300, true, sh), false); // overflow
+    assert.equal(unpackLighting(raw, 2, 9, width, layout, 1e-40, dc, true, 64, true, sh), false); // AC overflow
+  }
 });
 
 test('octree: a hand-made tree, depth first and level by level', () => {
@@ -70,6 +201,19 @@ test('zstd: a hand-made raw-block frame, and refusals', () => {
   const wide = new Uint8Array([0x28, 0xb5, 0x2f, 0xfd, 0x00, 11 << 3, 0x29, 0, 0, 1, 2, 3, 4, 5]);
   assert.throws(() => decompress(wide, 5), /too much memory/);
   assert.throws(() => decompress(new Uint8Array([1, 2, 3, 4, 5, 6]), 5), /not valid zstd/);
+});
+
+test('zstd: long runs of zeros and output far past the input\'s size', () => {
+  // a frame (window 2^20, no content size) of RLE blocks (type 1: one byte, repeated) and a raw one
+  const block = (type, size, content, last = false) => [(size << 3) | (type << 1) | (last ? 1 : 0), (size >> 5) & 0xff,
+    size >> 13, ...content];
+  const frame = new Uint8Array([0x28, 0xb5, 0x2f, 0xfd, 0x00, 10 << 3, ...block(1, 1 << 17, [0]),
+    ...block(1, 70000, [0]), ...block(0, 5, new TextEncoder().encode('hello')), ...block(1, 1000, [7]),
+    ...block(1, 1 << 17, [0]), ...block(1, 20000, [0], true)]);
+  const expected = new Uint8Array((1 << 17) + 70000 + 5 + 1000 + (1 << 17) + 20000);
+  expected.set(new TextEncoder().encode('hello'), (1 << 17) + 70000);
+  expected.fill(7, (1 << 17) + 70005, (1 << 17) + 71005);
+  assert.deepEqual(decompress(frame, expected.length), expected);
 });
 
 test('the committed seed file decodes to the Python decoder\'s ply', () => {
