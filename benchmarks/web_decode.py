@@ -1,7 +1,8 @@
 """Decode speed of the JavaScript decoder (Node, one thread) against the Python decoder, side by side.
 
-Scenes: the trained fixtures' codec-only files when they exist (``--files``), else a generated scene whose lighting
-coefficients are mostly zero, as after energy compaction (the streams then take the sparse layouts). The Python
+Scenes: the files given (``--files``: the fixtures' compressed files, say) and a generated scene of ``--splats``
+splats whose lighting coefficients are mostly zero, as after energy compaction (the streams then take the sparse
+layouts). The Python
 decoder runs in this process, the JavaScript one in ``node web/bench/decode_speed.mjs``, one after the other on the
 same file; both are timed as the median of ``--repeats`` runs after a warm-up (the first decode in a fresh process,
 which is what the viewer page pays, is ``node_cold_s``). ``--baseline COMMIT`` times that commit's
@@ -125,7 +126,7 @@ def time_page(path: Path, tmp: Path) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--files", nargs="*", default=[], help=".splatpress files to time (default: a generated one)")
-    parser.add_argument("--splats", type=int, default=200_000, help="splats of the generated scene")
+    parser.add_argument("--splats", type=int, default=200_000, help="splats of the generated scene (0: none)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--smoke", action="store_true", help="a tiny generated scene, one repeat (seconds)")
     parser.add_argument("--page", action="store_true",
@@ -141,7 +142,7 @@ def main() -> int:
         files = [Path(f).expanduser() for f in args.files]
         if args.example:
             files.append(make_readme_example(Path(tmp)))
-        if not args.files:
+        if args.splats > 0:  # the speed target's scene, beside any files given
             path = Path(tmp) / f"generated_{args.splats}.splatpress"
             path.write_bytes(codec.encode(generated_scene(args.splats)))
             files.append(path)
