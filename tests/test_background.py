@@ -147,6 +147,29 @@ def test_cli_names_the_background_it_took_from_cfg_args(rgba: Path, tmp_path: Pa
     assert both.returncode == 2 and "not allowed with" in both.stderr
 
 
+def test_evaluate_scores_on_the_background_of_cfg_args(rgba: Path, tmp_path: Path) -> None:
+    """``evaluate`` (and ``--compressed``) render on the background the model records, against photos on it."""
+    test = [(v.camera, v.image) for v in load_dataset(rgba / "data", resolution=1, background=WHITE).test]
+    scene = load_model(rgba / "model").scene
+    out = tmp_path / "object.splatpress"
+    out.write_bytes(encode_scene(scene, white_background=True).data)
+    on_black = [(v.camera, v.image) for v in load_dataset(rgba / "data", resolution=1).test]
+    for extra, expected in (([], evaluation_psnr(scene, test, WHITE)),
+                            (["--black-background"], evaluation_psnr(scene, on_black))):
+        report = tmp_path / "report.json"
+        result = _splatpress("evaluate", "-m", str(rgba / "model"), "-s", str(rgba / "data"), "-r", "1", "-q",
+                             "--no-lpips", "--json", str(report), *extra)
+        assert result.returncode == 0, result.stderr
+        assert json.loads(report.read_text())["mean"]["psnr"] == pytest.approx(expected, abs=1e-6)
+    assert evaluation_psnr(scene, test, BLACK) < evaluation_psnr(scene, test, WHITE) - 10.0
+    both = _splatpress("evaluate", "-m", str(rgba / "model"), "-s", str(rgba / "data"), "-r", "1", "-q",
+                       "--no-lpips", "--compressed", str(out), "--json", str(tmp_path / "side.json"))
+    assert both.returncode == 0, both.stderr
+    table = json.loads((tmp_path / "side.json").read_text())["table"]
+    assert table["PSNR (dB)"]["before"] == pytest.approx(evaluation_psnr(scene, test, WHITE), abs=1e-6)
+    assert table["PSNR (dB)"]["after"] > 30.0
+
+
 @pytest.fixture(scope="module")
 def masked(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return make_object_example(tmp_path_factory.mktemp("masked"), "masked", num_splats=2000, num_views=16,
