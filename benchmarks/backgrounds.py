@@ -27,10 +27,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
 from benchmarks.results_io import write_results
-from splatpress.app.example import make_object_example
+from splatpress.app.example import flatten_photos, make_object_example
 from splatpress.app.model_ops import compress_full
 from splatpress.background import background_rgb
 from splatpress.codec.files import load_compressed
@@ -46,16 +45,6 @@ SMOKE = {"num_splats": 600, "num_views": 8, "width": 48, "height": 36, "train_it
 
 def _test_views(source: Path, background: np.ndarray) -> list:
     return [(v.camera, v.image) for v in load_dataset(source, resolution=1, background=background).test]
-
-
-def _flatten(source: Path, out: Path, background: np.ndarray) -> Path:
-    """A copy of a COLMAP source whose photos (alpha, masks) are composited on ``background``, saved as RGB."""
-    shutil.copytree(source / "sparse", out / "sparse")
-    for view in load_dataset(source, resolution=1, eval_split=False, background=background).train:
-        path = out / "images" / view.camera.image_path.name
-        path.parent.mkdir(parents=True, exist_ok=True)
-        Image.fromarray(np.round(view.image * 255).astype(np.uint8), "RGB").save(path)
-    return out
 
 
 def masked_rows(work: Path, size: dict, settings: EncoderSettings) -> list[dict]:
@@ -95,7 +84,7 @@ def rgba_rows(work: Path, size: dict, settings: EncoderSettings) -> list[dict]:
     capture = make_object_example(work / "rgba", "rgba", num_splats=size["num_splats"], num_views=size["num_views"],
                                   width=size["width"], height=size["height"], show_progress=False)
     data, model = capture / "data", capture / "model"
-    flat = _flatten(data, work / "flat", WHITE)
+    flat = flatten_photos(data, work / "flat", WHITE)
     ply = load_model(model).ply_path
     rows = []
     for name, m, source, white, judge in (("white (cfg_args)", model, data, None, WHITE),

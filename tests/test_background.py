@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from splatpress.app.example import make_object_example
+from splatpress.app.example import flatten_photos, make_object_example
 from splatpress.app.model_ops import compress_full, cull_model, decompress_model
 from splatpress.app.references import choose_background
 from splatpress.background import background_rgb, is_white
@@ -49,18 +49,6 @@ def _test_loss(model_ply: Path, culled_ply: Path, source: Path, background: np.n
     views = [(v.camera, v.image) for v in test]
     before = evaluation_psnr(load_model(model_ply).scene, views, background)
     return before - evaluation_psnr(load_model(culled_ply).scene, views, background)
-
-
-def _flatten(source: Path, out: Path, background: np.ndarray) -> Path:
-    """A copy of a COLMAP source whose RGBA photos are composited on ``background`` and saved as RGB."""
-    import shutil
-
-    shutil.copytree(source / "sparse", out / "sparse")
-    for view in load_dataset(source, resolution=1, eval_split=False, background=background).train:
-        path = out / "images" / view.camera.image_path.name
-        path.parent.mkdir(parents=True, exist_ok=True)
-        Image.fromarray(np.round(view.image * 255).astype(np.uint8), "RGB").save(path)
-    return out
 
 
 def test_rgba_photos_composite_on_the_background_the_model_records(rgba: Path) -> None:
@@ -93,7 +81,7 @@ def test_culling_on_its_own_background_costs_what_its_black_twin_costs(rgba: Pat
     assert min(removed) > 0.1, removed
     assert loss_white <= loss_black + 0.3, (loss_white, loss_black)
     # the mishandled case: white photos (no alpha left to say so) scored against black renders
-    flat = _flatten(source, tmp_path / "flat", WHITE)
+    flat = flatten_photos(source, tmp_path / "flat", WHITE)
     wrong = cull_model(ply, tmp_path / "wrong.ply", source=flat, resolution=1, iterations=6, dmse_max=DMSE_MAX,
                        progress=False)
     assert wrong.background.startswith("black")

@@ -114,7 +114,6 @@ def make_example(out_dir: str | os.PathLike[str], num_splats: int = 24000, num_v
     """Write the example dataset and model under ``out_dir`` (see the module docstring); returns ``out_dir``."""
     from tqdm import tqdm
 
-    from splatpress.io.cameras_json import write_cameras_json
     from splatpress.render import render
 
     out = Path(out_dir)
@@ -123,22 +122,30 @@ def make_example(out_dir: str | os.PathLike[str], num_splats: int = 24000, num_v
     data = out / "data"
     for cam in tqdm(cameras, desc="example photos", unit="view", disable=not show_progress):
         save_png(render(truth, cam).rgb, data / "images" / f"{cam.name}.png")
-    rng = np.random.default_rng(seed + 1)
-    pick = rng.choice(num_splats, size=min(2000, num_splats), replace=False)
+    mdir = out / "model"
+    _write_points_and_model(truth, cameras, np.random.default_rng(seed + 1), 2000, data, mdir,
+                            f"Namespace(sh_degree=3, source_path='{data.resolve()}', model_path='{mdir.resolve()}', "
+                            "images='images', resolution=-1, white_background=False, eval=True)")
+    return out
+
+
+def _write_points_and_model(truth: GaussianScene, cameras: list[Camera], rng: np.random.Generator, points: int,
+                            data: Path, mdir: Path, cfg_args: str) -> None:
+    """The COLMAP text model of ``data`` (``points`` of the truth's centres as its sparse points) and the model
+    folder ``mdir``: the truth with small parameter noise, as an imperfect training run would leave it."""
+    from splatpress.io.cameras_json import write_cameras_json
+
+    pick = rng.choice(truth.num_splats, size=min(points, truth.num_splats), replace=False)
     colors = np.clip((truth.sh[pick, 0] * C0 + 0.5) * 255, 0, 255)
     write_colmap_text(cameras, truth.means[pick].astype(np.float64), colors, data / "sparse" / "0")
-
     model = truth.copy()
     model.means += rng.normal(0, 0.002, model.means.shape).astype(np.float32)
     model.sh[:, 0] += rng.normal(0, 0.03, model.sh[:, 0].shape).astype(np.float32)
     model.log_scales += rng.normal(0, 0.05, model.log_scales.shape).astype(np.float32)
-    mdir = out / "model"
     write_ply(model, mdir / "point_cloud" / "iteration_7000" / "point_cloud.ply")
     write_cameras_json(cameras, mdir / "cameras.json")
     with atomic_write(mdir / "cfg_args") as f:
-        f.write(f"Namespace(sh_degree=3, source_path='{data.resolve()}', model_path='{mdir.resolve()}', "
-                "images='images', resolution=-1, white_background=False, eval=True)".encode())
-    return out
+        f.write(cfg_args.encode())
 
 
 def _clutter(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
@@ -163,7 +170,6 @@ def make_object_example(out_dir: str | os.PathLike[str], photos: str = "rgba", n
     half. Returns ``out_dir``."""
     from tqdm import tqdm
 
-    from splatpress.io.cameras_json import write_cameras_json
     from splatpress.render import render
 
     if photos not in ("rgba", "masked"):
@@ -183,17 +189,27 @@ def make_object_example(out_dir: str | os.PathLike[str], photos: str = "rgba", n
             save_png(shot.rgb + (1 - alpha) * _clutter(rng, cam.height, cam.width),
                      data / "images" / f"{cam.name}.png")
             save_png((alpha[..., 0] > 0.5).astype(np.float64), data / "masks" / f"{cam.name}.png")
-    pick = rng.choice(truth.num_splats, size=min(1000, truth.num_splats), replace=False)
-    colors = np.clip((truth.sh[pick, 0] * C0 + 0.5) * 255, 0, 255)
-    write_colmap_text(cameras, truth.means[pick].astype(np.float64), colors, data / "sparse" / "0")
-    model = truth.copy()
-    model.means += rng.normal(0, 0.002, model.means.shape).astype(np.float32)
-    model.sh[:, 0] += rng.normal(0, 0.03, model.sh[:, 0].shape).astype(np.float32)
-    model.log_scales += rng.normal(0, 0.05, model.log_scales.shape).astype(np.float32)
-    mdir = out / "model"
-    write_ply(model, mdir / "point_cloud" / "iteration_7000" / "point_cloud.ply")
-    write_cameras_json(cameras, mdir / "cameras.json")
-    with atomic_write(mdir / "cfg_args") as f:
-        f.write(f"Namespace(sh_degree=3, images='images', resolution=-1, white_background={white_background}, "
-                "eval=True)".encode())
+    _write_points_and_model(truth, cameras, rng, 1000, data, out / "model",
+                            f"Namespace(sh_degree=3, images='images', resolution=-1, "
+                            f"white_background={white_background}, eval=True)")
     return out
+
+
+def flatten_photos(source: str | os.PathLike[str], out: str | os.PathLike[str], background: np.ndarray) -> Path:
+    """A copy of the COLMAP source ``source`` at ``out`` whose photos are composited on ``background`` (their alpha
+    and masks applied, :mod:`splatpress.io.dataset`) and saved as plain RGB: photos that no longer say where the
+    object ends, as a capture shot on a white backdrop does. Returns ``out``."""
+    import shutil
+
+    from PIL import Image
+
+    from splatpress.io.dataset import load_dataset
+
+    src, dst = Path(source), Path(out)
+    shutil.copytree(src / "sparse", dst / "sparse")
+    for view in load_dataset(src, resolution=1, eval_split=False, background=background).train:
+        assert view.camera.image_path is not None and view.image is not None
+        path = dst / "images" / view.camera.image_path.name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray(np.round(view.image * 255).astype(np.uint8), "RGB").save(path)
+    return dst
