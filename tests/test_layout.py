@@ -29,6 +29,7 @@ LAYERS: dict[str, int] = {
     "splatpress.stages": 5,
     "splatpress.codec": 6,
     "splatpress.encoder": 7,
+    "splatpress.cluster": 7,
     "splatpress.train": 7,
     "splatpress.rate_control": 8,
     "splatpress.app": 9,

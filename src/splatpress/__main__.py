@@ -4,4 +4,6 @@ import sys
 
 from splatpress.cli import main
 
-sys.exit(main())
+# guarded: the worker processes of ``--workers`` import the main module again, and must not run the command
+if __name__ == "__main__":
+    sys.exit(main())

@@ -78,6 +78,15 @@ def build_parser() -> argparse.ArgumentParser:
                              "black)")
     colour.add_argument("--black-background", dest="white", action="store_const", const=False,
                         help="a black background even where the model's cfg_args says white")
+    cluster = argparse.ArgumentParser(add_help=False)
+    where = cluster.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, metavar="N",
+                       help="culling's score passes on a local Dask cluster of N worker processes sharing the "
+                            "cores (the same file as without; needs splatpress[dask])")
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="culling's score passes on the Dask cluster at ADDRESS (tcp://HOST:8786, started by "
+                            "dask-scheduler and dask-worker with this splatpress installed; the same file as "
+                            "without)")
     scene_input = argparse.ArgumentParser(add_help=False)
     scene_input.add_argument("--drop-invalid", action="store_true",
                              help="leave out splats with NaN or Inf values or a zero-length rotation (and say how "
@@ -111,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compress-report", help="the compress --report JSON, for the runtime column")
     p.set_defaults(func=commands.cmd_evaluate)
 
-    p = sub.add_parser("compress", parents=[common, scene_input, background],
+    p = sub.add_parser("compress", parents=[common, scene_input, background, cluster],
                        help="compress a model to a .splatpress, .spz or (culled) .ply file")
     add_model(p)
     add_output(p, "output file: .splatpress (our codec), .spz (Niantic SPZ) or .ply (INRIA); the suffix picks "
@@ -174,7 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="random seed (initialisation, view order, splits)")
     p.set_defaults(func=commands.cmd_train)
 
-    p = sub.add_parser("cull", parents=[common, scene_input, background],
+    p = sub.add_parser("cull", parents=[common, scene_input, background, cluster],
                        help="remove the splats that matter least (thesis chapter 6)")
     add_model(p)
     add_source(p)

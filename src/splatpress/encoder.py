@@ -42,6 +42,7 @@ from splatpress.stages.colour_fit import fit_colours
 from splatpress.stages.cull import DEFAULT_ITERATIONS, CullReport, cull
 from splatpress.stages.observations import observe
 from splatpress.stages.scale_fit import fit_scale_offset, with_scale_offset
+from splatpress.stages.scores import ScorePasses
 from splatpress.stages.sh_fit import DEFAULT_ALPHA, DEFAULT_LAMBDA, ac_zero_fraction, compact
 
 #: Of the culling iterations, how many run after quantization and compaction (thesis 8.4).
@@ -128,7 +129,8 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
                    carry_cameras: Sequence[Camera] | None = None,
                    target: SpzTarget | PlyTarget | None = None,
                    after_cull: bool = False,
-                   background: np.ndarray | None = None) -> tuple[Encoded | Written, EncodeReport]:
+                   background: np.ndarray | None = None,
+                   passes: ScorePasses | None = None) -> tuple[Encoded | Written, EncodeReport]:
     """Run the encoder of thesis 8.4 on ``scene``.
 
     ``references``: the (camera, image) pairs culling scores against and whose cameras weight the compaction;
@@ -140,7 +142,9 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
     ``after_cull``: ``scene`` is already culled (the rate control's cut): no culling, the rest as after it;
     ``background``: what the references and evaluation images are composited on (None: black,
     :mod:`splatpress.background`): culling, both fits and every PSNR render on it, and a ``.splatpress`` file
-    records it.
+    records it;
+    ``passes``: where culling's score passes run (:class:`splatpress.stages.scores.ScorePasses`, over
+    ``references``; None: in this process).
     """
     settings = settings or EncoderSettings()
     report = EncodeReport(references_kind, evaluation_kind, {k: v for k, v in asdict(settings).items()})
@@ -176,7 +180,7 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
     def run_cull(current: GaussianScene, iterations: int, total: int) -> GaussianScene:
         out, log = cull(current, references, iterations=iterations, dmse_max=settings.dmse_max,
                         objective=settings.objective, budget_iterations=total, progress=progress,
-                        background=background)
+                        background=background, passes=passes)
         report.culling.append(cull_summary(log))
         return out
 

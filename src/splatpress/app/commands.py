@@ -211,7 +211,8 @@ def cmd_compress(args: argparse.Namespace) -> int:
         raise SplatpressError(f"--target-{goal.kind} needs culling: leave out --no-cull, and give --iterations >= 1")
     encoded, report = compress_full(_load_model(args), args.output, source=args.source, resolution=args.resolution,
                                     settings=settings, progress=not args.quiet, carry_cameras=not args.no_cameras,
-                                    spz_version=args.spz_version, goal=goal, white=args.white)
+                                    spz_version=args.spz_version, goal=goal, white=args.white,
+                                    workers=args.workers, scheduler=args.scheduler)
     print(f"references: {report.references}; PSNR on {report.evaluation}; background "
           f"{report.settings['background_from']}")
     print(f"{'step':<42} {'time s':>8} {'splats':>10} {'file bytes':>12} {'saved':>11} {'PSNR':>8} {'dB lost':>8}")
@@ -288,7 +289,8 @@ def cmd_cull(args: argparse.Namespace) -> int:
                         iterations=args.iterations, dmse_max=args.dmse_max, design=args.design,
                         exact=not args.thesis_formula, verify=not args.no_verify,
                         objective="pooled" if args.pooled else "views", compensate=not args.no_compensate,
-                        progress=not args.quiet, white=args.white)
+                        progress=not args.quiet, white=args.white, workers=args.workers,
+                        scheduler=args.scheduler)
     _say_background(result.background)
     report, fit, colour, kind = result.report, result.scale, result.colour, result.references
     print(f"{'iter':>4} {'splats':>10} {'removed':>9} {'est. dMSE':>11} {'real dMSE':>11} {'PSNR':>8}")

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from splatpress.app.references import choose_background, choose_views, with_self_references
 from splatpress.background import is_white
+from splatpress.cluster import cluster_passes
 from splatpress.codec import Encoded, encode_scene, spz
 from splatpress.codec.files import load_compressed
 from splatpress.codec.params import CodecParams
@@ -56,16 +57,20 @@ def cull_model(model_path: str | os.PathLike[str] | Model, output: str | os.Path
                source: str | os.PathLike[str] | None = None, resolution: int = AUTO_RESOLUTION,
                iterations: int = DEFAULT_ITERATIONS, dmse_max: float = DMSE_MAX, design: int = DEFAULT_DESIGN,
                exact: bool = True, verify: bool = True, objective: str = "views", compensate: bool = True,
-               progress: bool = True, white: bool | None = None) -> CullResult:
+               progress: bool = True, white: bool | None = None, workers: int | None = None,
+               scheduler: str | None = None) -> CullResult:
     """Cull a model, then (with ``compensate``) fit the scale and colour compensations
     (:func:`splatpress.stages.compensation.compensate_culled`) on the same references, and write the result (a
-    ``.ply`` or a model folder)."""
+    ``.ply`` or a model folder). ``workers`` or ``scheduler``: the score passes on a Dask cluster
+    (:func:`splatpress.cluster.cluster_passes`), with the same result."""
     model = load_model(model_path)
     background, why = choose_background(model, white)
     refs = with_self_references(choose_views(model, source, resolution, background=background), model.scene,
                                 progress)
-    culled, report = cull(model.scene, refs.views, iterations=iterations, dmse_max=dmse_max, design=design,
-                          exact=exact, verify=verify, objective=objective, progress=progress, background=background)
+    with cluster_passes(refs.views, workers, scheduler, progress) as passes:
+        culled, report = cull(model.scene, refs.views, iterations=iterations, dmse_max=dmse_max, design=design,
+                              exact=exact, verify=verify, objective=objective, progress=progress,
+                              background=background, passes=passes)
     scale = colour = None
     if compensate and iterations > 0:
         culled, scale, colour = compensate_culled(culled, refs.views, objective, progress=progress,
@@ -89,7 +94,8 @@ def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.P
                   source: str | os.PathLike[str] | None = None, resolution: int = AUTO_RESOLUTION,
                   settings: EncoderSettings | None = None, progress: bool = True,
                   carry_cameras: bool = True, spz_version: int = spz.DEFAULT_VERSION,
-                  goal: Goal | None = None, white: bool | None = None) -> tuple[Encoded | Written, EncodeReport]:
+                  goal: Goal | None = None, white: bool | None = None, workers: int | None = None,
+                  scheduler: str | None = None) -> tuple[Encoded | Written, EncodeReport]:
     """The whole encoder (thesis 8.4) on a model, written atomically to ``output`` in the format its suffix names
     (:func:`output_target`: SPZ and PLY carry no cameras).
 
@@ -100,7 +106,8 @@ def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.P
     size or a loss, :mod:`splatpress.rate_control`) the culling depth is chosen to meet it; a goal that cannot be
     met raises :class:`~splatpress.rate_control.TargetMissed` naming ``output``, and nothing is written. The
     background follows :func:`~splatpress.app.references.choose_background` (the report's ``settings`` say which
-    and why); a ``.splatpress`` file records it."""
+    and why); a ``.splatpress`` file records it. ``workers`` or ``scheduler``: culling's score passes on a Dask
+    cluster (:func:`splatpress.cluster.cluster_passes`), with the same bytes written."""
     model = load_model(model_path)
     settings = settings or EncoderSettings()
     background, why = choose_background(model, white)
@@ -118,14 +125,16 @@ def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.P
     run = dict(iteration=model.iteration, references_kind=refs.kind, evaluation_kind=evaluation_kind,
                progress=progress, carry_cameras=carried, target=output_target(output, spz_version),
                background=background)
-    if goal is None:
-        encoded, report = compress_scene(model.scene, refs.views, evaluation, position_cameras, settings, **run)
-    else:
-        try:
-            encoded, report = compress_to_goal(model.scene, refs.views, evaluation, position_cameras, goal, settings,
-                                               **run)
-        except TargetMissed as exc:
-            raise TargetMissed(f"{output}: {exc}") from None
+    with cluster_passes(refs.views, workers, scheduler, progress) as passes:
+        if goal is None:
+            encoded, report = compress_scene(model.scene, refs.views, evaluation, position_cameras, settings,
+                                             passes=passes, **run)
+        else:
+            try:
+                encoded, report = compress_to_goal(model.scene, refs.views, evaluation, position_cameras, goal,
+                                                   settings, passes=passes, **run)
+            except TargetMissed as exc:
+                raise TargetMissed(f"{output}: {exc}") from None
     atomic_write_bytes(output, encoded.data)
     report.settings["input_ply_bytes"] = model.ply_path.stat().st_size
     report.settings["background_from"] = why

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from splatpress.cameras import View
 from splatpress.defaults import DMSE_MAX
 from splatpress.scene import GaussianScene
-from splatpress.stages.scores import OBJECTIVES, SceneScore, score_views
+from splatpress.stages.scores import OBJECTIVES, LocalPasses, SceneScore, ScorePasses
 
 DISABLED_LOGIT = np.float32(-1e4)  # sigmoid → 0: the splat never reaches α ≥ 1/255
 COMPACT_FRACTION = 0.05
@@ -149,7 +149,8 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
          on_iteration: Callable[[int, GaussianScene], None] | None = None,
          on_batch: Callable[[int, np.ndarray], None] | None = None,
          stop: Callable[[], bool] | None = None,
-         background: np.ndarray | None = None) -> tuple[GaussianScene, CullReport]:
+         background: np.ndarray | None = None,
+         passes: ScorePasses | None = None) -> tuple[GaussianScene, CullReport]:
     """Remove splats whose removal costs little against the (camera, reference image) ``views``, whose images
     are composited on ``background`` (None: black): every score pass renders on it.
 
@@ -177,6 +178,9 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
     (design 1: cheapest first), so that every prefix of the batches' concatenation is a scene between two
     iterations (the rate control of :mod:`splatpress.rate_control` cuts there); ``stop()``, asked after each
     kept batch, ends the run there when it returns True (no further pass is spent).
+
+    ``passes``: where the score passes run (:class:`splatpress.stages.scores.ScorePasses`; None: in this process),
+    over the same ``views``; the sums, and so the result, are the same bytes wherever they run.
     """
     if design not in (1, 2):
         raise ValueError(f"culling design must be 1 or 2, not {design}")
@@ -189,11 +193,12 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
     report: CullReport | None = None
     pending: tuple[np.ndarray, np.ndarray, CullIteration, SceneScore] | None = None  # the unverified batch
     shrink = 1.0
+    passes = passes or LocalPasses(views, progress)
+    passes.start(scene, exact, background)
     bar = tqdm(range(iterations + 1), desc="cull", unit="pass", disable=not progress)
     for it in bar:
         last_pass = it == iterations
-        scores = score_views(work, views, exact=exact, background=background, progress=progress,
-                             desc="final score" if last_pass else f"score {it + 1}/{iterations}")
+        scores = passes.score(work, index, enabled, "final score" if last_pass else f"score {it + 1}/{iterations}")
         if report is None:
             start = scores.psnr(objective)
             report = CullReport(scene.num_splats, scene.num_splats, start, start)

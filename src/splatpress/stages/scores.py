@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from typing import Protocol, TypeVar
 
 import numpy as np
 from tqdm import tqdm
@@ -25,6 +26,8 @@ from splatpress.scene import GaussianScene
 VIEW_MSE_FLOOR = 1e-5
 
 OBJECTIVES = ("views", "pooled")
+
+T = TypeVar("T")
 
 
 @dataclass
@@ -90,10 +93,62 @@ class SceneScore:
                        hits=self.hits[keep], delta_rel=self.delta_rel[keep])
 
 
-def score_views(scene: GaussianScene, views: Sequence[View], exact: bool = True,
-                background: np.ndarray | None = None, progress: bool = True, desc: str = "score",
-                on_camera: Callable[[int, CameraScore], None] | None = None) -> SceneScore:
-    """Score ``scene`` against every (camera, reference image) pair; cameras are summed in their given order."""
+#: Views per group. A pass sums each group's views in their order, then the groups' sums pairwise in a fixed
+#: tree (:func:`tree_sum`): float addition does not associate, and this order is the same whether one process
+#: scores every group or a cluster's workers share them (:mod:`splatpress.cluster`), so the sums are the same bytes.
+GROUP_VIEWS = 8
+
+
+@dataclass
+class PartialScore:
+    """The sums of :class:`SceneScore` over some views, before dividing by their number: what one group of views
+    (or a subtree of groups) gives, and what a worker sends back."""
+
+    contribution: np.ndarray  # Σ_v I_k(v) / pixels(v)
+    delta_se: np.ndarray
+    delta_rel: np.ndarray
+    hits: np.ndarray
+    view_mse: np.ndarray  # of these views, in their order
+    values: int
+    squared_error: float
+
+    def __add__(self, other: PartialScore) -> PartialScore:
+        """This group's sums followed by ``other``'s (the later views)."""
+        return PartialScore(self.contribution + other.contribution, self.delta_se + other.delta_se,
+                            self.delta_rel + other.delta_rel, self.hits + other.hits,
+                            np.concatenate([self.view_mse, other.view_mse]), self.values + other.values,
+                            self.squared_error + other.squared_error)
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in (self.contribution, self.delta_se, self.delta_rel, self.hits, self.view_mse))
+
+    def finish(self) -> SceneScore:
+        """The scene-level scores: I_k of Eq. 5.3 is the mean over the views."""
+        return SceneScore(self.contribution / max(self.view_mse.size, 1), self.delta_se, self.values,
+                          self.squared_error, self.hits, self.delta_rel, self.view_mse)
+
+
+def view_groups(count: int, size: int = GROUP_VIEWS) -> list[range]:
+    """The groups of :data:`GROUP_VIEWS` consecutive views (the last one shorter) of ``count`` views."""
+    return [range(start, min(start + size, count)) for start in range(0, count, size)]
+
+
+def tree_sum(parts: Sequence[T], add: Callable[[T, T], T]) -> T:
+    """``parts`` summed pairwise, level by level ((0 + 1) + (2 + 3), …; an odd last one carried up): the one
+    order every way of scoring the groups uses."""
+    level = list(parts)
+    if not level:
+        raise ValueError("nothing to sum")
+    while len(level) > 1:
+        level = [add(level[i], level[i + 1]) if i + 1 < len(level) else level[i] for i in range(0, len(level), 2)]
+    return level[0]
+
+
+def score_group(scene: GaussianScene, views: Sequence[View], exact: bool = True,
+                background: np.ndarray | None = None,
+                on_camera: Callable[[int, CameraScore], None] | None = None) -> PartialScore:
+    """The sums of one group of views, in their order: each view's pass (:func:`score_camera`) added in."""
     contribution = np.zeros(scene.num_splats, np.float64)
     delta_se = np.zeros(scene.num_splats, np.float64)
     delta_rel = np.zeros(scene.num_splats, np.float64)
@@ -101,7 +156,7 @@ def score_views(scene: GaussianScene, views: Sequence[View], exact: bool = True,
     view_mse = np.zeros(len(views), np.float64)
     values = 0
     squared_error = 0.0
-    for index, (camera, image) in enumerate(tqdm(views, desc=desc, unit="view", disable=not progress, leave=False)):
+    for index, (camera, image) in enumerate(views):
         cs = score_camera(scene, camera, image, exact, background)
         contribution += cs.contribution / cs.pixels
         delta_se += cs.delta_se
@@ -112,4 +167,60 @@ def score_views(scene: GaussianScene, views: Sequence[View], exact: bool = True,
         squared_error += cs.squared_error
         if on_camera is not None:
             on_camera(index, cs)
-    return SceneScore(contribution / max(len(views), 1), delta_se, values, squared_error, hits, delta_rel, view_mse)
+    return PartialScore(contribution, delta_se, delta_rel, hits, view_mse, values, squared_error)
+
+
+def empty_score(num_splats: int) -> SceneScore:
+    """The scores of no view at all."""
+    zeros = np.zeros(num_splats, np.float64)
+    return SceneScore(zeros, zeros.copy(), 0, 0.0, np.zeros(num_splats, np.int64), zeros.copy(), np.zeros(0))
+
+
+def score_views(scene: GaussianScene, views: Sequence[View], exact: bool = True,
+                background: np.ndarray | None = None, progress: bool = True, desc: str = "score",
+                on_camera: Callable[[int, CameraScore], None] | None = None) -> SceneScore:
+    """Score ``scene`` against every (camera, reference image) pair, summed by groups (:data:`GROUP_VIEWS`) and
+    the groups by :func:`tree_sum`; ``on_camera(i, score)`` sees each view's pass, ``i`` its index in ``views``."""
+    if not views:
+        return empty_score(scene.num_splats)
+    bar = tqdm(total=len(views), desc=desc, unit="view", disable=not progress, leave=False)
+    parts = []
+    for group in view_groups(len(views)):
+        def seen(i: int, cs: CameraScore, start: int = group.start) -> None:
+            bar.update()
+            if on_camera is not None:
+                on_camera(start + i, cs)
+        parts.append(score_group(scene, [views[i] for i in group], exact, background, seen))
+    bar.close()
+    return tree_sum(parts, PartialScore.__add__).finish()
+
+
+class ScorePasses(Protocol):
+    """Where culling's score passes run (:func:`splatpress.stages.cull.cull`): in this process
+    (:class:`LocalPasses`) or on a cluster's workers (:class:`splatpress.cluster.ClusterPasses`), with the same
+    sums in either.
+
+    ``start`` is told the scene a culling run begins with; each ``score`` then scores the scene the run holds,
+    which is always ``scene.subset(rows)`` with the opacity of the rows not ``enabled`` set to the culled value,
+    so that a worker holding ``scene`` needs only the two masks to rebuild it.
+    """
+
+    def start(self, scene: GaussianScene, exact: bool, background: np.ndarray | None) -> None: ...
+
+    def score(self, work: GaussianScene, rows: np.ndarray, enabled: np.ndarray, desc: str) -> SceneScore: ...
+
+
+class LocalPasses:
+    """Score passes in this process, over ``views``."""
+
+    def __init__(self, views: Sequence[View], progress: bool = True) -> None:
+        self.views = views
+        self.progress = progress
+        self.exact = True
+        self.background: np.ndarray | None = None
+
+    def start(self, scene: GaussianScene, exact: bool, background: np.ndarray | None) -> None:
+        self.exact, self.background = exact, background
+
+    def score(self, work: GaussianScene, rows: np.ndarray, enabled: np.ndarray, desc: str) -> SceneScore:
+        return score_views(work, self.views, self.exact, self.background, self.progress, desc)

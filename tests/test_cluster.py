@@ -1,0 +1,135 @@
+"""Culling's score passes on a Dask cluster: the same sums, and so the same file, as in one process.
+
+The group sums are checked against a plain sum over the views' passes, the fixed tree on a case where every
+order gives a different answer, the masks a pass sends against the scene the culling run holds, and a real
+``LocalCluster`` of two worker processes against the single process: the scores, a culling run and a whole
+``splatpress compress`` from the command line (whose worker processes re-import the main module).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from splatpress.app.example import example_cameras, example_scene, make_example
+from splatpress.app.references import self_reference
+from splatpress.cli import main
+from splatpress.render.removal import score_camera
+from splatpress.scene import GaussianScene
+from splatpress.stages.cull import DISABLED_LOGIT, cull
+from splatpress.stages.scores import GROUP_VIEWS, LocalPasses, score_views, tree_sum, view_groups
+
+pytest.importorskip("distributed")
+
+from splatpress.cluster import PassMasks, cluster_passes  # noqa: E402
+
+FIELDS = ("means", "log_scales", "quats", "opacity_logits", "sh")
+
+
+def _noisy_views(n_views: int = 19, splats: int = 3000) -> tuple[GaussianScene, list]:
+    """The example scene's renders as references, and the scene with its base colours moved (so culling has
+    error to weigh); 19 views make groups of 8, 8 and 3."""
+    scene = example_scene(splats, seed=3)
+    views = self_reference(scene, example_cameras(n_views, 80, 60), progress=False)
+    noisy = scene.copy()
+    noisy.sh[:, 0] += np.random.default_rng(0).normal(0, 0.05, noisy.sh[:, 0].shape).astype(np.float32)
+    return noisy, views
+
+
+def test_tree_sum_order_is_fixed() -> None:
+    assert tree_sum(list("abcde"), lambda a, b: f"({a}{b})") == "(((ab)(cd))e)"
+    assert tree_sum(["x"], lambda a, b: a + b) == "x"
+    assert [list(g) for g in view_groups(19, 8)] == [list(range(8)), list(range(8, 16)), [16, 17, 18]]
+
+
+def test_group_sums_match_a_plain_sum_over_views() -> None:
+    scene, views = _noisy_views()
+    got = score_views(scene, views, progress=False)
+    passes = [score_camera(scene, cam, image) for cam, image in views]
+    np.testing.assert_allclose(got.delta_se, sum(p.delta_se for p in passes), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(got.contribution, sum(p.contribution / p.pixels for p in passes) / len(views),
+                               rtol=1e-12, atol=1e-18)
+    np.testing.assert_array_equal(got.hits, sum(p.hits for p in passes))
+    np.testing.assert_allclose(got.view_mse, [p.squared_error / (3 * p.pixels) for p in passes], rtol=1e-15)
+    assert got.values == sum(3 * p.pixels for p in passes)
+
+
+def test_pass_masks_rebuild_the_scene_the_run_holds() -> None:
+    scene = example_scene(1000, seed=1)
+    rng = np.random.default_rng(2)
+    rows = np.sort(rng.choice(1000, 700, replace=False))
+    enabled = rng.random(700) > 0.2
+    work = scene.subset(rows)
+    work.opacity_logits[~enabled] = DISABLED_LOGIT
+    masks = PassMasks.pack(1000, rows, enabled)
+    rebuilt = masks.scene(scene)
+    for name in FIELDS:
+        np.testing.assert_array_equal(getattr(rebuilt, name), getattr(work, name), name)
+    assert masks.nbytes == 125 + 88  # a bit per splat each
+
+
+@pytest.fixture(scope="module")
+def local_cluster():
+    scene, views = _noisy_views()
+    with cluster_passes(views, workers=2, progress=False) as passes:
+        yield scene, views, passes
+
+
+def test_cluster_scores_equal_one_process(local_cluster) -> None:
+    scene, views, passes = local_cluster
+    assert len(passes.client.scheduler_info()["workers"]) == 2
+    rows = np.arange(scene.num_splats)
+    enabled = np.ones(scene.num_splats, bool)
+    enabled[::7] = False
+    work = scene.copy()
+    work.opacity_logits[~enabled] = DISABLED_LOGIT
+    passes.start(scene, True, None)
+    remote = passes.score(work, rows, enabled, "score")
+    local = LocalPasses(views, progress=False)
+    local.start(scene, True, None)
+    here = local.score(work, rows, enabled, "score")
+    for name in ("contribution", "delta_se", "delta_rel", "hits", "view_mse"):
+        np.testing.assert_array_equal(getattr(remote, name), getattr(here, name), name)
+    assert (remote.values, remote.squared_error) == (here.values, here.squared_error)
+    traffic = passes.traffic[-1]
+    assert traffic.groups == -(-len(views) // GROUP_VIEWS) == 3
+    assert traffic.partials >= 3 * scene.num_splats * 32
+
+
+def test_cluster_culling_equals_one_process(local_cluster) -> None:
+    scene, views, passes = local_cluster
+    here, log_here = cull(scene, views, iterations=4, progress=False)
+    there, log_there = cull(scene, views, iterations=4, progress=False, passes=passes)
+    assert here.num_splats < scene.num_splats
+    for name in FIELDS:
+        np.testing.assert_array_equal(getattr(there, name), getattr(here, name), name)
+    assert log_there.to_json() == log_here.to_json()
+
+
+@pytest.fixture(scope="module")
+def example(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("example")
+    return make_example(out, num_splats=1500, num_views=17, width=96, height=72, show_progress=False)
+
+
+def test_compress_with_workers_writes_the_same_file(example: Path, tmp_path: Path) -> None:
+    args = ["compress", "-q", "-m", str(example / "model"), "-s", str(example / "data"), "-r", "1",
+            "--iterations", "2", "--final-iterations", "1"]
+    assert main([*args, "-o", str(tmp_path / "one.splatpress")]) == 0
+    proc = subprocess.run([sys.executable, "-m", "splatpress", *args, "--workers", "2",
+                           "-o", str(tmp_path / "two.splatpress")], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (tmp_path / "two.splatpress").read_bytes() == (tmp_path / "one.splatpress").read_bytes()
+
+
+def test_unreachable_scheduler_is_one_line(example: Path, tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "splatpress", "cull", "-q", "-m", str(example / "model"),
+                           "-s", str(example / "data"), "-o", str(tmp_path / "out.ply"), "--iterations", "1",
+                           "--scheduler", "tcp://127.0.0.1:9"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0 and "Dask scheduler at tcp://127.0.0.1:9" in proc.stderr
+    assert not (tmp_path / "out.ply").exists()
