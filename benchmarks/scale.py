@@ -1,0 +1,374 @@
+"""Where an encode's time and memory go at real-scene sizes, and what a whole encode at the defaults would take.
+
+Workloads: a trained fixture's splats (a real 3DGS scene trained on real photos) multiplied to the splat count of
+a published scene, each splat split into k jittered copies inside its own footprint: its two largest axes shrunk
+by √k, its normal axis kept, the copies offset so that their mixture has the splat's own spread. They cover what
+it covered, so the scale distribution's shape, the opacities and the colours stay the trained scene's (the
+composited splats per pixel are measured beside it). Seen from the fixture's cameras at the published photos'
+pixel count:
+
+- ``truck``: Tanks and Temples Truck as 3DGS trains it: 2.5 M splats, 251 photos (219 training views with every
+  8th held out) of 979×546;
+- ``garden``: Mip-NeRF 360 garden at its 4× downscale: 5.8 M splats, 185 photos (161 training) of 1297×840;
+- ``memory``: the memory target, 6 M splats and 300 views of 1 megapixel (1155×866).
+
+The trained fixtures themselves are rows too, at their own views. Each row runs in a child process (its peak RSS
+is its own) and times, per view over a few sample views, every kind of pass the encoder makes — the plain render,
+culling's score pass, the colour fit's operator (a forward and the colour backward) and the compaction's
+contribution pass — at the full splat count and at the count left after culling, plus the compaction's solve
+and one codec run. The projection multiplies these by the encoder's pass counts at the defaults: culling's
+score passes (the splat count falling linearly between the two measured ones), the scale fit's trials, the two
+colour fits' CG iterations (at their cap unless ``--report`` gives a real encode's counts), the compaction and
+the evaluation renders and codec runs after every step. ``--workers N`` scores 16 views of the Truck-like scene
+in this process and on a local Dask cluster of N workers, reports the bytes each pass moves, and projects the
+encode to k machines: culling's passes divided by k, plus their traffic at 1 Gbit/s; the rest as on one.
+
+Memory: each row's peak RSS with its sample views' photos held, and for ``memory`` the peak plus the float32
+photos of the views it does not hold (the encoder holds every reference photo).
+
+Run: ``python -m benchmarks.scale [--only truck] [--views 2] [--workers 2] [--report FOX_REPORT.json]``;
+``--smoke`` (CI): the smoke fixture multiplied to tiny workloads. Writes ``benchmarks/results/scale.json``
+and ``.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import resource
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from benchmarks.make_fixtures import (
+    fixture_dir,
+    fixture_resolution,
+    fixture_source,
+    use_smoke_fixtures,
+)
+from benchmarks.results_io import write_results
+
+#: The template every workload multiplies.
+TEMPLATE = "fox"
+#: Of the splats, the share left after culling at the defaults where no real encode's report says: inside the
+#: thesis's 54–84 % removed.
+CULLED_LEFT = 0.35
+#: Bytes per second between machines for the cluster projection (1 Gbit/s).
+NETWORK = 1.25e8
+#: Views a cluster pass scores: two groups.
+CLUSTER_VIEWS = 16
+
+
+@dataclass(frozen=True)
+class Workload:
+    name: str
+    splats: int
+    views: int  # training views (the references)
+    test_views: int
+    width: int
+    height: int
+    what: str
+
+
+WORKLOADS = {
+    "truck": Workload("truck", 2_500_000, 219, 32, 979, 546,
+                      "Tanks and Temples Truck (3DGS): 2.5 M splats, 219 + 32 photos of 979×546"),
+    "garden": Workload("garden", 5_800_000, 161, 24, 1297, 840,
+                       "Mip-NeRF 360 garden, 4× downscale: 5.8 M splats, 161 + 24 photos of 1297×840"),
+    "memory": Workload("memory", 6_000_000, 262, 38, 1155, 866, "6 M splats, 300 views of 1 megapixel"),
+}
+SMOKE = {
+    "truck": Workload("truck", 20_000, 219, 32, 98, 55, "smoke: 20k splats, 98×55"),
+    "memory": Workload("memory", 30_000, 262, 38, 115, 87, "smoke: 30k splats, 115×87"),
+}
+
+
+def multiplied(template, splats: int, seed: int = 0):
+    """``template`` with each splat split into about k = splats / N copies, jittered within its footprint along
+    its two largest axes, those axes shrunk by √k (the normal axis kept): the same coverage in more splats."""
+    from splatpress.scene import GaussianScene
+
+    rng = np.random.default_rng(seed)
+    k = splats / template.num_splats
+    src = np.sort(rng.integers(0, template.num_splats, splats)) if k < 1 else np.arange(splats) % template.num_splats
+    q = template.quats[src].astype(np.float64)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    rot = np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                    np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                    np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
+    log_scales = template.log_scales[src].astype(np.float64)
+    normal_axis = np.argmin(log_scales, axis=1)
+    surface = np.ones_like(log_scales)
+    surface[np.arange(splats), normal_axis] = 0.0
+    # copies of σ/√k at offsets of σ·√(1 − 1/k): their mixture has the parent's variance, so the same footprint
+    spread = math.sqrt(max(1.0 - 1.0 / k, 0.0))
+    jitter = rng.normal(0.0, spread, (splats, 3)) * np.exp(log_scales) * surface
+    means = template.means[src] + np.einsum("nij,nj->ni", rot, jitter)
+    shrink = 0.5 * math.log(max(k, 1.0)) * surface
+    return GaussianScene(means, log_scales - shrink, template.quats[src], template.opacity_logits[src],
+                         template.sh[src])
+
+
+def _mean_seconds(fn, items) -> float:
+    times = []
+    for item in items:
+        t0 = time.perf_counter()
+        fn(item)
+        times.append(time.perf_counter() - t0)
+    return float(np.mean(times))
+
+
+def unit_costs(scene, views) -> dict:
+    """Seconds per view of each pass kind on ``scene`` over ``views`` (camera, reference) pairs."""
+    from splatpress.render import render
+    from splatpress.render.backward import colour_gradient
+    from splatpress.render.contribution import camera_contribution
+    from splatpress.render.removal import score_camera
+    from splatpress.render.train_forward import forward
+
+    colours = np.full((scene.num_splats, 3), 0.5, np.float32)
+
+    def colour_op(view) -> None:
+        state = forward(scene, view[0], colors=colours)
+        colour_gradient(state, state.rgb)
+
+    hits = []
+
+    def score(view) -> None:
+        cs = score_camera(scene, view[0], view[1])
+        hits.append(cs.hits.sum() / cs.pixels)
+
+    return {"render": _mean_seconds(lambda v: render(scene, v[0]), views),
+            "score": _mean_seconds(score, views),
+            "colour_op": _mean_seconds(colour_op, views),
+            "observe": _mean_seconds(lambda v: camera_contribution(scene, v[0]), views),
+            "composited_per_pixel": float(np.mean(hits))}
+
+
+def measure_row(name: str, sample: int, smoke: bool) -> dict:
+    """One row, in this (child) process: the scene, its sample views, the unit costs at two splat counts."""
+    from splatpress.app.references import self_reference
+    from splatpress.codec import encode_scene
+    from splatpress.io.dataset import load_dataset
+    from splatpress.io.model_folder import load_model
+    from splatpress.stages.observations import observe
+    from splatpress.stages.sh_fit import compact
+
+    t0 = time.perf_counter()
+    template = load_model(fixture_dir(TEMPLATE if name in WORKLOADS or name in SMOKE else name))
+    if name in (SMOKE if smoke else WORKLOADS):
+        wl = (SMOKE if smoke else WORKLOADS)[name]
+        scene = multiplied(template.scene, wl.splats)
+        cams = [c.resized(*_fit_pixels(c.width, c.height, wl.width * wl.height)) for c in template.cameras]
+        cams = cams[:: max(1, len(cams) // sample)][:sample]
+        views = self_reference(scene, cams, progress=False)  # the scene's own renders stand for the photos
+        counts = {"views": wl.views, "test_views": wl.test_views}
+        what = wl.what
+    else:
+        scene = template.scene
+        ds = load_dataset(fixture_source(name), resolution=fixture_resolution(name), eval_split=True)
+        views = ds.train[:: max(1, len(ds.train) // sample)][:sample]
+        counts = {"views": len(ds.train), "test_views": len(ds.test)}
+        what = f"trained fixture {name}"
+    setup = time.perf_counter() - t0
+    unit_costs(scene.subset(np.arange(min(1000, scene.num_splats))), views[:1])  # load every kernel first
+    full = unit_costs(scene, views)
+    left = scene.subset(np.arange(0, scene.num_splats, round(1 / CULLED_LEFT)))
+    culled = unit_costs(left, views)
+    t1 = time.perf_counter()
+    obs = observe(left, [c for c, _ in views], progress=False)
+    compact(left, obs)
+    compaction = (time.perf_counter() - t1) / len(views)  # per view: the solve scales with the cameras weighed
+    t1 = time.perf_counter()
+    encode_scene(left, [c for c, _ in views])
+    codec = time.perf_counter() - t1
+    image = views[0][1]
+    encode = None
+    if name == "memory":
+        encode = encode_memory(scene, views)
+    return {"encode_probe": encode, "row": name, "what": what, "splats": scene.num_splats,
+            "culled_splats": left.num_splats,
+            "width": views[0][0].width, "height": views[0][0].height, "sample_views": len(views), **counts,
+            "full": full, "culled": culled, "compaction_per_view": compaction, "codec_seconds": codec,
+            "setup_seconds": setup, "photo_bytes": int(np.asarray(image, np.float32).nbytes),
+            "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}
+
+
+def encode_memory(scene, views) -> dict:
+    """The whole encoder (two culling passes, then one, every other step at the defaults) on ``scene`` with its
+    base colours moved (so that both fits work) against ``views``: its peak RSS is every step's working set with
+    these views held. Iterations do not add memory: each pass streams over the views into per-splat sums."""
+    from splatpress.encoder import EncoderSettings, compress_scene
+
+    noisy = scene.copy()
+    noisy.sh[:, 0] += np.random.default_rng(1).normal(0, 0.05, noisy.sh[:, 0].shape).astype(np.float32)
+    t0 = time.perf_counter()
+    encoded, report = compress_scene(noisy, views, views[:1], [c for c, _ in views],
+                                     EncoderSettings(iterations=2, final_iterations=1), progress=False)
+    return {"seconds": time.perf_counter() - t0, "bytes": len(encoded.data), "splats": report.steps[-1].splats,
+            "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}
+
+
+def _fit_pixels(width: int, height: int, pixels: int) -> tuple[int, int]:
+    """A size of about ``pixels`` with the aspect of ``width``×``height``."""
+    s = math.sqrt(pixels / (width * height))
+    return max(8, round(width * s)), max(8, round(height * s))
+
+
+def project(row: dict, counts: dict) -> dict:
+    """The encode's seconds at the defaults from ``row``'s unit costs and the pass ``counts``."""
+    from splatpress.encoder import DEFAULT_FINAL_ITERATIONS
+    from splatpress.stages.cull import DEFAULT_ITERATIONS
+
+    v, t, f, c = row["views"], row["test_views"], row["full"], row["culled"]
+    first = DEFAULT_ITERATIONS - DEFAULT_FINAL_ITERATIONS + 1  # passes of the first run (the last one measures)
+    # the first run's splat count falls from full to culled: its passes cost the mean of the two on average
+    steps = {
+        "cull": first * v * 0.5 * (f["score"] + c["score"]),
+        "scale fit": counts["scale_trials"] * v * c["render"],
+        "colour fits": sum(counts["cg"]) * v * c["colour_op"] + 2 * v * (c["colour_op"] + c["render"]),
+        "compaction": v * (c["observe"] + row["compaction_per_view"]),
+        "final cull": (DEFAULT_FINAL_ITERATIONS + 1) * v * c["score"],
+        "evaluation": counts["records"] * (t * c["render"] + row["codec_seconds"]),
+    }
+    steps["total"] = sum(steps.values())
+    return steps
+
+
+def cluster_row(sample: int, workers: int, smoke: bool) -> dict:
+    """One score pass over ``sample`` views of the Truck-like scene, here and on ``workers`` local workers."""
+    from splatpress.app.references import self_reference
+    from splatpress.cluster import cluster_passes
+    from splatpress.io.model_folder import load_model
+    from splatpress.stages.scores import LocalPasses
+
+    wl = (SMOKE if smoke else WORKLOADS)["truck"]
+    template = load_model(fixture_dir(TEMPLATE))
+    scene = multiplied(template.scene, wl.splats)
+    cams = [c.resized(*_fit_pixels(c.width, c.height, wl.width * wl.height)) for c in template.cameras]
+    views = self_reference(scene, (cams * sample)[:sample], progress=False)
+    rows, enabled = np.arange(scene.num_splats), np.ones(scene.num_splats, bool)
+    local = LocalPasses(views, progress=False)
+    local.start(scene, True, None)
+    t0 = time.perf_counter()
+    here = local.score(scene, rows, enabled, "score")
+    local_s = time.perf_counter() - t0
+    with cluster_passes(views, workers=workers, progress=False) as passes:
+        passes.start(scene, True, None)
+        passes.score(scene, rows, enabled, "warm-up")
+        t0 = time.perf_counter()
+        there = passes.score(scene, rows, enabled, "score")
+        cluster_s = time.perf_counter() - t0
+        traffic = passes.traffic[-1]
+    assert np.array_equal(here.delta_se, there.delta_se) and np.array_equal(here.contribution, there.contribution)
+    return {"splats": scene.num_splats, "views": len(views), "workers": workers, "local_seconds": local_s,
+            "cluster_seconds": cluster_s, "speedup": local_s / cluster_s, "mask_bytes": traffic.masks,
+            "partial_bytes": traffic.partials, "groups": traffic.groups, "identical": True}
+
+
+def run_child(args: list[str]) -> dict:
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.scale", *args], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise SystemExit(f"benchmarks.scale {' '.join(args)} failed:\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def markdown(results: dict) -> str:
+    lines = ["| row | splats | views × pixels | composited / px | render s/view | score s/view (× render) | "
+             "colour op s/view | peak RSS GiB | projected encode, 2 cores |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for row in results["rows"]:
+        f, p = row["full"], row["projection"]
+        lines.append(f"| {row['row']} | {row['splats']:,} | {row['views']} × {row['width']}×{row['height']} | "
+                     f"{f['composited_per_pixel']:.1f} | {f['render']:.2f} | {f['score']:.2f} "
+                     f"({f['score'] / f['render']:.2f}×) | {f['colour_op']:.2f} | "
+                     f"{row['peak_rss_bytes'] / 2**30:.2f} | {p['total'] / 60:.0f} min |")
+    lines += ["", "| row | " + " | ".join(k for k in results["rows"][0]["projection"] if k != "total") + " |",
+              "|---|" + "---:|" * (len(results["rows"][0]["projection"]) - 1)]
+    for row in results["rows"]:
+        lines.append(f"| {row['row']} | " + " | ".join(f"{s / 60:.1f} min" for k, s in row["projection"].items()
+                                                       if k != "total") + " |")
+    if "memory_projection_bytes" in results:
+        lines += ["", f"6 M splats, 300 views of 1 MP: projected peak {results['memory_projection_bytes'] / 2**30:.1f}"
+                      " GiB (the measured peak of a whole encode holding its sample views, plus the other views' "
+                      "float32 photos)"]
+    if results.get("cluster"):
+        c = results["cluster"]
+        lines += ["", f"Cluster: one pass over {c['views']} views of {c['splats']:,} splats: "
+                      f"{c['local_seconds']:.1f} s in one process, {c['cluster_seconds']:.1f} s on "
+                      f"{c['workers']} local workers "
+                      f"({c['speedup']:.2f}×, same bytes); {c['mask_bytes'] / 1e6:.2f} MB of masks and at most "
+                      f"{c['partial_bytes'] / 1e6:.0f} MB of partial sums moved per pass. Truck-like encode on k "
+                      "machines: " + ", ".join(f"{k}: {m:.0f} min" for k, m in c["projection_minutes"].items())]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", action="append", help="rows to run (workloads and fixture names)")
+    parser.add_argument("--views", type=int, default=2, help="sample views per row (default 2)")
+    parser.add_argument("--workers", type=int, default=0, help="also time a pass on a local Dask cluster")
+    parser.add_argument("--report", help="a real encode's report (compress --report) of the template fixture: "
+                                         "its scale trials and CG iterations replace the caps")
+    parser.add_argument("--smoke", action="store_true", help="tiny workloads of the smoke fixture (CI)")
+    parser.add_argument("--child", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.smoke:
+        use_smoke_fixtures([TEMPLATE])
+    if args.child:
+        print(json.dumps(measure_row(args.child, args.views, args.smoke)))
+        return 0
+    from splatpress.stages.colour_fit import ITERATIONS
+    from splatpress.stages.cull import DEFAULT_ITERATIONS
+    from splatpress.stages.scale_fit import MAX_OFFSET, STEP
+
+    counts = {"scale_trials": int(round(MAX_OFFSET / STEP)) + 4, "cg": [ITERATIONS, ITERATIONS], "records": 10,
+              "from": "the caps"}
+    if args.report:
+        report = json.loads(open(args.report, encoding="utf-8").read())
+        counts = {"scale_trials": len(report["compensation"]["trials"]),
+                  "cg": [report["colour_compensation"]["iterations"],
+                         report["final_colour_compensation"]["iterations"]],
+                  "records": len(report["steps"]), "from": "a real encode's report"}
+    names = args.only or [*(SMOKE if args.smoke else WORKLOADS), TEMPLATE]
+    rows = []
+    for name in names:
+        print(f"--- {name}", flush=True)
+        row = run_child(["--child", name, "--views", str(args.views), *(["--smoke"] if args.smoke else [])])
+        row["projection"] = project(row, counts)
+        print(json.dumps({k: row[k] for k in ("row", "splats", "full", "projection")}), flush=True)
+        rows.append(row)
+    results = {"template": TEMPLATE, "counts": counts, "rows": rows,
+               "load_average_at_end": os.getloadavg()}  # other jobs on the cores slow every unit alike
+    mem = next((r for r in rows if r["row"] == "memory"), None)
+    if mem is not None:
+        peak = max(mem["peak_rss_bytes"], (mem["encode_probe"] or {}).get("peak_rss_bytes", 0))
+        results["memory_projection_bytes"] = peak + (mem["views"] + mem["test_views"]
+                                                     - mem["sample_views"]) * mem["photo_bytes"]
+    if args.workers:
+        c = cluster_row(CLUSTER_VIEWS, args.workers, args.smoke)
+        truck = next((r for r in rows if r["row"] == "truck"), None)
+        if truck is not None:
+            p = truck["projection"]
+            passes = DEFAULT_ITERATIONS + 2  # the encoder's score passes: its two culling runs end with one each
+            traffic = (c["mask_bytes"] + c["partial_bytes"] * truck["views"] / c["views"]) / NETWORK
+            c["projection_minutes"] = {k: ((p["cull"] + p["final cull"]) / k + passes * traffic
+                                           + p["total"] - p["cull"] - p["final cull"]) / 60 for k in (1, 2, 4, 8)}
+        else:
+            c["projection_minutes"] = {}
+        results["cluster"] = c
+    md = markdown(results)
+    print(md)
+    path = write_results("scale", results, markdown=md, smoke=args.smoke)
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
