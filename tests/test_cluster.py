@@ -20,12 +20,14 @@ from splatpress.app.references import self_reference
 from splatpress.cli import main
 from splatpress.render.removal import score_camera
 from splatpress.scene import GaussianScene
+from splatpress.stages.compensation import compensate_culled
 from splatpress.stages.cull import DISABLED_LOGIT, cull
 from splatpress.stages.scores import GROUP_VIEWS, LocalPasses, score_views, tree_sum, view_groups
+from splatpress.stages.view_map import LocalMap
 
 pytest.importorskip("distributed")
 
-from splatpress.cluster import PassMasks, cluster_passes  # noqa: E402
+from splatpress.cluster import PassMasks, cluster_map  # noqa: E402
 
 FIELDS = ("means", "log_scales", "quats", "opacity_logits", "sh")
 
@@ -75,13 +77,14 @@ def test_pass_masks_rebuild_the_scene_the_run_holds() -> None:
 @pytest.fixture(scope="module")
 def local_cluster():
     scene, views = _noisy_views()
-    with cluster_passes(views, workers=2, progress=False) as passes:
-        yield scene, views, passes
+    with cluster_map(views, workers=2, progress=False) as views_at:
+        yield scene, views, views_at
 
 
 def test_cluster_scores_equal_one_process(local_cluster) -> None:
-    scene, views, passes = local_cluster
-    assert len(passes.client.scheduler_info()["workers"]) == 2
+    scene, views, views_at = local_cluster
+    assert views_at.workers == 2
+    passes = views_at.score_passes(progress=False)
     rows = np.arange(scene.num_splats)
     enabled = np.ones(scene.num_splats, bool)
     enabled[::7] = False
@@ -95,19 +98,46 @@ def test_cluster_scores_equal_one_process(local_cluster) -> None:
     for name in ("contribution", "delta_se", "delta_rel", "hits", "view_mse"):
         np.testing.assert_array_equal(getattr(remote, name), getattr(here, name), name)
     assert (remote.values, remote.squared_error) == (here.values, here.squared_error)
-    traffic = passes.traffic[-1]
+    traffic = views_at.traffic[-1]
+    assert traffic.task == "score_group_task"
     assert traffic.groups == -(-len(views) // GROUP_VIEWS) == 3
-    assert traffic.partials >= 3 * scene.num_splats * 32
+    assert traffic.results >= 3 * scene.num_splats * 32  # four float64 or int64 sums per splat and group
+    assert traffic.sent < 2 * 2 * (scene.num_splats // 8 + 64)  # two bit masks to each worker
 
 
 def test_cluster_culling_equals_one_process(local_cluster) -> None:
-    scene, views, passes = local_cluster
+    scene, views, views_at = local_cluster
     here, log_here = cull(scene, views, iterations=4, progress=False)
-    there, log_there = cull(scene, views, iterations=4, progress=False, passes=passes)
+    there, log_there = cull(scene, views, iterations=4, progress=False, view_map=views_at)
     assert here.num_splats < scene.num_splats
     for name in FIELDS:
         np.testing.assert_array_equal(getattr(there, name), getattr(here, name), name)
     assert log_there.to_json() == log_here.to_json()
+
+
+def test_cluster_compensation_equals_one_process(local_cluster) -> None:
+    """Both fits, their every trial and CG product run on the workers: the same offsets, errors and colours."""
+    scene, views, views_at = local_cluster
+    here = compensate_culled(scene, views, progress=False)
+    there = compensate_culled(scene, views, progress=False, view_map=views_at)
+    assert here[1] == there[1] and here[2] == there[2]
+    assert here[2].accepted and here[2].iterations > 0  # the colours moved: the CG products ran
+    for name in FIELDS:
+        np.testing.assert_array_equal(getattr(there[0], name), getattr(here[0], name), name)
+    tasks = {t.task for t in views_at.traffic}
+    assert {"_offset_errors", "_colour_sums", "_normal_products", "_changed_errors"} <= tasks
+
+
+def test_local_map_sums_like_a_plain_loop() -> None:
+    """The colour fit's grouped sums against the plain sum over views they replace (to rounding)."""
+    from splatpress.stages.colour_fit import _normal_products
+
+    scene, views = _noisy_views(11, 800)
+    x = np.random.default_rng(5).normal(size=(scene.num_splats, 3))
+    weights = np.linspace(0.5, 2.0, len(views))
+    grouped = LocalMap(views).map_reduce(_normal_products, scene, x, weights)
+    plain = sum(_normal_products(scene, [view], i, x, weights) for i, view in enumerate(views))
+    np.testing.assert_allclose(grouped, plain, rtol=1e-12, atol=1e-14)
 
 
 @pytest.fixture(scope="module")

@@ -1,11 +1,13 @@
-"""Culling's score passes on a Dask cluster: a map over groups of views, then a reduce in a fixed order.
+"""The passes over the reference views on a Dask cluster: a map over groups of views, a reduce in a fixed order.
 
-A pass is a sum over views, so it splits: each worker holds the scene a culling run starts from and
-its share of the reference views, each pass sends it the two masks that say which splats are left and which are
-culled (a bit per splat each), and each group of :data:`splatpress.stages.scores.GROUP_VIEWS` views comes back
-as one :class:`~splatpress.stages.scores.PartialScore`. The partial sums are added on the workers in the tree of
-:func:`~splatpress.stages.scores.tree_sum`, the order a single process uses too, so the scores, and every byte
-of the file after them, are the same whatever the number of workers.
+Culling's score passes, the scale fit's trials and the colour fit's products are sums over the reference views, so
+they split (:mod:`splatpress.stages.view_map`): each worker holds its share of the views (groups of
+:data:`splatpress.stages.scores.GROUP_VIEWS` consecutive views, scattered once) and the scene of the step at
+hand; each pass sends what changed — culling's two bit masks (the splats left, the splats culled), a scale
+offset, the colour fit's vector — and every group's result comes back as one partial sum. The partial sums are
+added on the workers in the tree of :func:`~splatpress.stages.scores.tree_sum`, the order a single process uses
+too, so every sum, and every byte of the file after them, is the same whatever the number of workers. The
+compaction's observation pass and the report's evaluation renders still run in the calling process.
 
 ``--workers N`` starts a local cluster of N worker processes (one task at a time each, the cores shared among
 them); ``--scheduler tcp://HOST:8786`` joins a cluster that ``dask-scheduler`` and ``dask-worker`` started, whose
@@ -16,6 +18,7 @@ workers import this same version of splatpress. Dask is an optional dependency (
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import operator
 import os
 import threading
@@ -66,33 +69,51 @@ class PassMasks:
         return self.rows.nbytes + self.enabled.nbytes
 
 
-def score_group_task(start: GaussianScene, views: Sequence[View], masks: PassMasks, exact: bool,
-                     background: np.ndarray | None, threads: int | None) -> PartialScore:
-    """A worker's share of a pass: the scene rebuilt from the masks, one group of views scored."""
+def score_group_task(start: GaussianScene, views: Sequence[View], first: int, masks: PassMasks, exact: bool,
+                     background: np.ndarray | None) -> PartialScore:
+    """A :mod:`~splatpress.stages.view_map` task: one group's share of a score pass, on the scene the masks
+    rebuild from the run's first scene."""
+    return score_group(masks.scene(start), views, exact, background)
+
+
+def _run_task(task, held, views: Sequence[View], first: int, args: tuple, threads: int | None):
+    """On a worker: ``task`` on one group, one task at a time per process."""
     with _PASS_LOCK:
         if threads:
             numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
-        return score_group(masks.scene(start), views, exact, background)
+        return task(held, views, first, *args)
+
+
+def _nbytes(value) -> int:
+    """About the bytes ``value`` takes on the wire: its arrays, and 8 per other leaf."""
+    if isinstance(value, np.ndarray):
+        return value.nbytes
+    if isinstance(value, (list, tuple)):
+        return sum(_nbytes(v) for v in value)
+    if dataclasses.is_dataclass(value):
+        return sum(_nbytes(getattr(value, f.name)) for f in dataclasses.fields(value))
+    return 8
 
 
 @dataclass
 class PassTraffic:
-    """Bytes one pass moves: masks to the workers, partial sums between workers and to this process (an upper
-    bound: a sum added on the worker that made it moves nothing)."""
+    """Bytes one pass moves: its arguments to every worker, and the groups' results between workers and to this
+    process (an upper bound: a sum added on the worker that made it moves nothing)."""
 
-    masks: int
-    partials: int
+    task: str
+    sent: int
+    results: int
     groups: int
 
     @property
     def total(self) -> int:
-        return self.masks + self.partials
+        return self.sent + self.results
 
 
 @dataclass
-class ClusterPasses:
-    """:class:`~splatpress.stages.scores.ScorePasses` on a Dask ``client``'s workers, over ``views``: each
-    group of views is scattered once, to one worker, and stays there for every pass of every culling run."""
+class ClusterMap:
+    """A :class:`~splatpress.stages.view_map.ViewMap` on a Dask ``client``'s workers, over ``views``: each group
+    of views is scattered once, to one worker, and stays there for every pass of the encode."""
 
     client: object
     views: Sequence[View]
@@ -102,46 +123,73 @@ class ClusterPasses:
 
     def __post_init__(self) -> None:
         self.groups = view_groups(len(self.views))
-        self._views = self.client.scatter([[self.views[i] for i in g] for g in self.groups])
+        self._views = self.client.scatter([[self.views[i] for i in g] for g in self.groups], hash=False)
+
+    @property
+    def workers(self) -> int:
+        return len(self.client.scheduler_info().get("workers", {})) or 1
+
+    def hold(self, scene: GaussianScene):
+        return self.client.scatter(scene, broadcast=True, hash=False)
+
+    def map_reduce(self, task, held, *args, seen=None):
+        from distributed import as_completed
+
+        if not self.groups:
+            raise ValueError("no views to pass over")
+        sent = self.client.scatter(args, broadcast=True, hash=False) if args else ()
+        parts = [self.client.submit(_run_task, task, held, views, g.start, sent, self.threads, pure=False)
+                 for views, g in zip(self._views, self.groups, strict=True)]
+        total = tree_sum(parts, lambda a, b: self.client.submit(operator.add, a, b, pure=False))
+        sizes = {part.key: len(g) for part, g in zip(parts, self.groups, strict=True)}
+        results = 0
+        for future in as_completed(parts):
+            results += _nbytes(future.result())  # a worker's error surfaces here
+            if seen is not None:
+                seen(sizes[future.key])
+        value = total.result()
+        self.traffic.append(PassTraffic(task.__name__, _nbytes(args) * self.workers, results, len(parts)))
+        return value
+
+    def score_passes(self, progress: bool = True) -> ClusterPasses:
+        return ClusterPasses(self, progress)
+
+
+@dataclass
+class ClusterPasses:
+    """Culling's :class:`~splatpress.stages.scores.ScorePasses` on a :class:`ClusterMap`: the run's first scene
+    held once, each pass sending the two masks."""
+
+    views_at: ClusterMap
+    progress: bool = True
+
+    def __post_init__(self) -> None:
         self._start = None
         self._count = 0
         self.exact = True
         self.background: np.ndarray | None = None
 
     def start(self, scene: GaussianScene, exact: bool, background: np.ndarray | None) -> None:
-        self._start = self.client.scatter(scene, broadcast=True)
+        self._start = self.views_at.hold(scene)
         self._count = scene.num_splats
         self.exact, self.background = exact, background
 
     def score(self, work: GaussianScene, rows: np.ndarray, enabled: np.ndarray, desc: str) -> SceneScore:
-        from distributed import as_completed
-
         if self._start is None:
             raise RuntimeError("start() must come before score()")
-        if not self.groups:
-            from splatpress.stages.scores import empty_score
-            return empty_score(work.num_splats)
         masks = PassMasks.pack(self._count, rows, enabled)
-        workers = len(self.client.scheduler_info().get("workers", {})) or 1
-        masks_future = self.client.scatter(masks, broadcast=True)
-        parts = [self.client.submit(score_group_task, self._start, views, masks_future, self.exact,
-                                    self.background, self.threads, pure=False)
-                 for views in self._views]
-        total = tree_sum(parts, lambda a, b: self.client.submit(operator.add, a, b, pure=False))
-        with tqdm(total=len(self.views), desc=desc, unit="view", disable=not self.progress, leave=False) as bar:
-            for future in as_completed(parts):
-                future.result()  # a worker's error surfaces here
-                bar.update(len(self.groups[parts.index(future)]))
-        result: PartialScore = total.result()
-        self.traffic.append(PassTraffic(masks.nbytes * workers, result.nbytes * len(parts), len(parts)))
-        return result.finish()
+        with tqdm(total=len(self.views_at.views), desc=desc, unit="view", disable=not self.progress,
+                  leave=False) as bar:
+            total: PartialScore = self.views_at.map_reduce(score_group_task, self._start, masks, self.exact,
+                                                           self.background, seen=bar.update)
+        return total.finish()
 
 
 @contextlib.contextmanager
-def cluster_passes(views: Sequence[View], workers: int | None = None, scheduler: str | None = None,
-                   progress: bool = True) -> Iterator[ClusterPasses | None]:
-    """Score passes on a local cluster of ``workers`` processes, or on the cluster at ``scheduler``; None when
-    neither is asked for (the passes then run in this process)."""
+def cluster_map(views: Sequence[View], workers: int | None = None, scheduler: str | None = None,
+                progress: bool = True) -> Iterator[ClusterMap | None]:
+    """The passes over ``views`` on a local cluster of ``workers`` processes, or on the cluster at ``scheduler``;
+    None when neither is asked for (the passes then run in this process)."""
     if not workers and not scheduler:
         yield None
         return
@@ -164,4 +212,4 @@ def cluster_passes(views: Sequence[View], workers: int | None = None, scheduler:
                 n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                 silence_logs=40, env={"NUMBA_NUM_THREADS": str(threads)}))
             client = stack.enter_context(Client(cluster))
-        yield ClusterPasses(client, views, progress, threads)
+        yield ClusterMap(client, views, progress, threads)

@@ -42,8 +42,8 @@ from splatpress.stages.colour_fit import fit_colours
 from splatpress.stages.cull import DEFAULT_ITERATIONS, CullReport, cull
 from splatpress.stages.observations import observe
 from splatpress.stages.scale_fit import fit_scale_offset, with_scale_offset
-from splatpress.stages.scores import ScorePasses
 from splatpress.stages.sh_fit import DEFAULT_ALPHA, DEFAULT_LAMBDA, ac_zero_fraction, compact
+from splatpress.stages.view_map import ViewMap
 
 #: Of the culling iterations, how many run after quantization and compaction (thesis 8.4).
 DEFAULT_FINAL_ITERATIONS = 4
@@ -130,7 +130,7 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
                    target: SpzTarget | PlyTarget | None = None,
                    after_cull: bool = False,
                    background: np.ndarray | None = None,
-                   passes: ScorePasses | None = None) -> tuple[Encoded | Written, EncodeReport]:
+                   view_map: ViewMap | None = None) -> tuple[Encoded | Written, EncodeReport]:
     """Run the encoder of thesis 8.4 on ``scene``.
 
     ``references``: the (camera, image) pairs culling scores against and whose cameras weight the compaction;
@@ -143,8 +143,8 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
     ``background``: what the references and evaluation images are composited on (None: black,
     :mod:`splatpress.background`): culling, both fits and every PSNR render on it, and a ``.splatpress`` file
     records it;
-    ``passes``: where culling's score passes run (:class:`splatpress.stages.scores.ScorePasses`, over
-    ``references``; None: in this process).
+    ``view_map``: where the passes over ``references`` run — culling's, the scale fit's and the colour fits'
+    (:mod:`splatpress.stages.view_map`; None: in this process); the same bytes wherever.
     """
     settings = settings or EncoderSettings()
     report = EncodeReport(references_kind, evaluation_kind, {k: v for k, v in asdict(settings).items()})
@@ -180,7 +180,7 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
     def run_cull(current: GaussianScene, iterations: int, total: int) -> GaussianScene:
         out, log = cull(current, references, iterations=iterations, dmse_max=settings.dmse_max,
                         objective=settings.objective, budget_iterations=total, progress=progress,
-                        background=background, passes=passes)
+                        background=background, view_map=view_map)
         report.culling.append(cull_summary(log))
         return out
 
@@ -192,19 +192,20 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
             current = run_cull(current, settings.iterations - settings.final_iterations, settings.iterations)
             label = f"cull ({settings.iterations - settings.final_iterations} iterations)"
         elif name == "compensate":
-            fit = fit_scale_offset(current, references, settings.objective, progress=progress, background=background)
+            fit = fit_scale_offset(current, references, settings.objective, progress=progress, background=background,
+                                   view_map=view_map)
             current = with_scale_offset(current, fit.offset)
             report.compensation = asdict(fit) | {"gain_db": fit.gain_db}
             label = f"scale compensation (log-scale {fit.offset:+.4f})"
         elif name == "colour":
             current, colour = fit_colours(current, references, settings.objective, progress=progress,
-                                          background=background)
+                                          background=background, view_map=view_map)
             report.colour_compensation = asdict(colour) | {"gain_db": colour.gain_db}
             label = ("colour compensation" + (f" ({colour.iterations} CG iterations)" if colour.accepted
                                               else " (not kept)"))
         elif name == "colour (final)":
             current, colour = fit_colours(current, references, settings.objective, progress=progress,
-                                          background=background)
+                                          background=background, view_map=view_map)
             current = target.quantize(current, ("dc",))
             report.final_colour_compensation = asdict(colour) | {"gain_db": colour.gain_db}
             label = "final colour compensation" + (f" ({colour.iterations} CG it.)" if colour.accepted

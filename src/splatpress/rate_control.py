@@ -54,7 +54,7 @@ from splatpress.encoder import (
 from splatpress.errors import SplatpressError
 from splatpress.scene import GaussianScene
 from splatpress.stages.cull import cull
-from splatpress.stages.scores import ScorePasses
+from splatpress.stages.view_map import ViewMap
 
 #: Past the encoder's own culling, the path deepens in at most this many stages, each at twice the ΔMSE_MAX of
 #: the last (so down to 2⁵ times the settings'), each of ``STAGE_PASSES`` scoring passes.
@@ -180,10 +180,10 @@ class CullPath:
 
     def __init__(self, scene: GaussianScene, references: Sequence[View], settings: EncoderSettings,
                  progress: bool = True, background: np.ndarray | None = None,
-                 passes: ScorePasses | None = None) -> None:
+                 view_map: ViewMap | None = None) -> None:
         self.scene, self.references, self.settings, self.progress = scene, references, settings, progress
         self.background = background
-        self.passes = passes
+        self.view_map = view_map
         self.parts: list[np.ndarray] = []
         self.order = np.zeros(0, np.int64)  # the parts, concatenated
         self.reports: list[dict] = []
@@ -214,7 +214,7 @@ class CullPath:
         _, log = cull(start, self.references, iterations=iterations, dmse_max=dmse_max,
                       objective=self.settings.objective, progress=self.progress, on_batch=kept,
                       stop=None if stop is None else lambda: stop(self.order.size), background=self.background,
-                      passes=self.passes)
+                      view_map=self.view_map)
         self.seconds += time.perf_counter() - t0
         self.reports.append(cull_summary(log) | {"dmse_max": dmse_max})
 
@@ -236,7 +236,7 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
                      carry_cameras: Sequence[Camera] | None = None,
                      target: SpzTarget | PlyTarget | None = None,
                      background: np.ndarray | None = None,
-                     passes: ScorePasses | None = None) -> tuple[Encoded | Written, EncodeReport]:
+                     view_map: ViewMap | None = None) -> tuple[Encoded | Written, EncodeReport]:
     """The encoder (:func:`splatpress.encoder.compress_scene`, same arguments) at the cut of one culling run that
     meets ``goal``; raises :class:`TargetMissed` when none of the probes does. The report is the kept probe's, its
     first culling step the run cut there, and ``rate_control`` says what was asked, tried, chosen and reached."""
@@ -250,7 +250,7 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
     base_bytes = target.size(scene)
     compacts = settings.compact and target.compacts and scene.sh_degree > 0
     size_goal = goal.kind == "size"
-    path = CullPath(scene, references, settings, progress, background, passes)
+    path = CullPath(scene, references, settings, progress, background, view_map)
     proxies: dict[int, float] = {}
     calibrations: list[dict] = []
 
@@ -309,7 +309,7 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
                                          iteration=iteration, references_kind=references_kind,
                                          evaluation_kind=evaluation_kind, progress=progress,
                                          carry_cameras=carry_cameras, target=target, after_cull=True,
-                                         background=background, passes=passes)
+                                         background=background, view_map=view_map)
         last = report.steps[-1]
         reached = float(last.bytes) if size_goal else base_psnr - last.psnr
         probe = Probe(r, scene.num_splats - r, proxy(r), reached, last.bytes, last.psnr, time.perf_counter() - t0)

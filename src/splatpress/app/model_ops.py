@@ -15,7 +15,7 @@ from pathlib import Path
 
 from splatpress.app.references import choose_background, choose_views, with_self_references
 from splatpress.background import is_white
-from splatpress.cluster import cluster_passes
+from splatpress.cluster import cluster_map
 from splatpress.codec import Encoded, encode_scene, spz
 from splatpress.codec.files import load_compressed
 from splatpress.codec.params import CodecParams
@@ -61,20 +61,20 @@ def cull_model(model_path: str | os.PathLike[str] | Model, output: str | os.Path
                scheduler: str | None = None) -> CullResult:
     """Cull a model, then (with ``compensate``) fit the scale and colour compensations
     (:func:`splatpress.stages.compensation.compensate_culled`) on the same references, and write the result (a
-    ``.ply`` or a model folder). ``workers`` or ``scheduler``: the score passes on a Dask cluster
-    (:func:`splatpress.cluster.cluster_passes`), with the same result."""
+    ``.ply`` or a model folder). ``workers`` or ``scheduler``: the passes over the references on a
+    Dask cluster (:func:`splatpress.cluster.cluster_map`), with the same result."""
     model = load_model(model_path)
     background, why = choose_background(model, white)
     refs = with_self_references(choose_views(model, source, resolution, background=background), model.scene,
                                 progress)
-    with cluster_passes(refs.views, workers, scheduler, progress) as passes:
+    scale = colour = None
+    with cluster_map(refs.views, workers, scheduler, progress) as view_map:
         culled, report = cull(model.scene, refs.views, iterations=iterations, dmse_max=dmse_max, design=design,
                               exact=exact, verify=verify, objective=objective, progress=progress,
-                              background=background, passes=passes)
-    scale = colour = None
-    if compensate and iterations > 0:
-        culled, scale, colour = compensate_culled(culled, refs.views, objective, progress=progress,
-                                                  background=background)
+                              background=background, view_map=view_map)
+        if compensate and iterations > 0:
+            culled, scale, colour = compensate_culled(culled, refs.views, objective, progress=progress,
+                                                      background=background, view_map=view_map)
     ply = write_model(culled, output, cameras=model.cameras, iteration=model.iteration,
                       white_background=is_white(background))
     return CullResult(report, scale, colour, ply, refs.kind, why)
@@ -107,7 +107,7 @@ def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.P
     met raises :class:`~splatpress.rate_control.TargetMissed` naming ``output``, and nothing is written. The
     background follows :func:`~splatpress.app.references.choose_background` (the report's ``settings`` say which
     and why); a ``.splatpress`` file records it. ``workers`` or ``scheduler``: culling's score passes on a Dask
-    cluster (:func:`splatpress.cluster.cluster_passes`), with the same bytes written."""
+    cluster (:func:`splatpress.cluster.cluster_map`), with the same bytes written."""
     model = load_model(model_path)
     settings = settings or EncoderSettings()
     background, why = choose_background(model, white)
@@ -125,14 +125,14 @@ def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.P
     run = dict(iteration=model.iteration, references_kind=refs.kind, evaluation_kind=evaluation_kind,
                progress=progress, carry_cameras=carried, target=output_target(output, spz_version),
                background=background)
-    with cluster_passes(refs.views, workers, scheduler, progress) as passes:
+    with cluster_map(refs.views, workers, scheduler, progress) as view_map:
         if goal is None:
             encoded, report = compress_scene(model.scene, refs.views, evaluation, position_cameras, settings,
-                                             passes=passes, **run)
+                                             view_map=view_map, **run)
         else:
             try:
                 encoded, report = compress_to_goal(model.scene, refs.views, evaluation, position_cameras, goal,
-                                                   settings, passes=passes, **run)
+                                                   settings, view_map=view_map, **run)
             except TargetMissed as exc:
                 raise TargetMissed(f"{output}: {exc}") from None
     atomic_write_bytes(output, encoded.data)

@@ -35,12 +35,9 @@ from splatpress.render.backward import colour_gradient
 from splatpress.render.train_forward import forward
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0
-from splatpress.stages.scale_fit import (
-    FIT_MSE_FLOOR,
-    objective_error,
-    reference_error,
-)
+from splatpress.stages.scale_fit import FIT_MSE_FLOOR, objective_error, view_errors
 from splatpress.stages.scores import OBJECTIVES
+from splatpress.stages.view_map import ViewMap, view_map_for
 
 #: λ of the ridge, relative to each splat's (weighted) contribution s_k: a smaller λ fits the references more
 #: closely and needs more conjugate-gradient iterations.
@@ -84,47 +81,86 @@ def _view_weight(se: float, values: int, objective: str) -> float:
     return 1.0 if objective == "pooled" else 1.0 / max(se, FIT_MSE_FLOOR * values)
 
 
+@dataclass
+class ColourSums:
+    """The fit's right-hand side over some views: Σ ω_v W_vᵀ r_v, the ridge's Σ ω_v W_vᵀ 1, and each view's
+    (squared error, values) and ω_v, in view order."""
+
+    rhs: np.ndarray
+    seen: np.ndarray
+    errors: list[tuple[float, int]]
+    weights: list[float]
+
+    def __add__(self, other: ColourSums) -> ColourSums:
+        return ColourSums(self.rhs + other.rhs, self.seen + other.seen, self.errors + other.errors,
+                          self.weights + other.weights)
+
+
+def _colour_sums(scene: GaussianScene, views: Sequence[View], first: int, objective: str,
+                 background: np.ndarray | None) -> ColourSums:
+    """A :mod:`~splatpress.stages.view_map` task: the group's residuals against renders on ``background``,
+    weights and right-hand sides."""
+    n = scene.num_splats
+    sums = ColourSums(np.zeros((n, 3)), np.zeros((n, 3)), [], [])
+    for camera, image in views:
+        state = forward(scene, camera, background)
+        rgb = np.clip(state.rgb, 0.0, 1.0).astype(np.float64)
+        residual = np.asarray(image, dtype=np.float64) - rgb
+        se = float((residual ** 2).sum())
+        weight = _view_weight(se, residual.size, objective)
+        sums.errors.append((se, residual.size))
+        sums.weights.append(weight)
+        sums.rhs += weight * colour_gradient(state, residual)
+        sums.seen += weight * colour_gradient(state, np.ones_like(state.rgb))
+    return sums
+
+
+def _normal_products(scene: GaussianScene, views: Sequence[View], first: int, x: np.ndarray,
+                     weights: np.ndarray) -> np.ndarray:
+    """A :mod:`~splatpress.stages.view_map` task: Σ_v ω_v W_vᵀ W_v x over the group (the colours ``x`` rendered
+    alone, on black, and taken back through the colour backward)."""
+    out = np.zeros((scene.num_splats, 3))
+    for i, (camera, _) in enumerate(views):
+        state = forward(scene, camera, colors=x)
+        out += weights[first + i] * colour_gradient(state, state.rgb)
+    return out
+
+
+def _changed_errors(scene: GaussianScene, views: Sequence[View], first: int, delta: np.ndarray,
+                    background: np.ndarray | None) -> list[tuple[float, int]]:
+    """A :mod:`~splatpress.stages.view_map` task: the group's view errors with the colour change applied."""
+    return view_errors(with_colour_change(scene, delta), views, background)
+
+
 def fit_colours(scene: GaussianScene, views: Sequence[View], objective: str = "views",
                 ridge: float = RIDGE, iterations: int = ITERATIONS, tolerance: float = TOLERANCE,
-                progress: bool = True, background: np.ndarray | None = None) -> tuple[GaussianScene, ColourFit]:
+                progress: bool = True, background: np.ndarray | None = None,
+                view_map: ViewMap | None = None) -> tuple[GaussianScene, ColourFit]:
     """Solve the module's ridge problem for the base-colour change δ and return the scene with it (or ``scene``
     itself when it would not lower the objective's error) and what happened.
 
     The residual is taken against renders on ``background`` (None: black), the references' own; the normal
     operator renders the colours alone on black, since C = A·c + T_N·bg is affine in c and A is its linear part.
 
-    Deterministic for any thread count: the renderer's forward and colour backward are, and the solver is plain
-    float64 numpy in a fixed order.
+    Deterministic for any thread count and wherever ``view_map`` runs the views (None: in this process): the
+    renderer's forward and colour backward are, the views' sums are added in the view map's fixed tree, and the
+    solver is plain float64 numpy in a fixed order.
     """
     if objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {OBJECTIVES}, not {objective!r}")
     n = scene.num_splats
+    views_at = view_map_for(views, view_map)
+    held = views_at.hold(scene)
     bar = tqdm(total=len(views) * (iterations + 1), desc="colour compensation", unit="view", disable=not progress)
-    weights = np.empty(len(views))
-    rhs = np.zeros((n, 3))
-    seen = np.zeros((n, 3))
-    errors = []
-    for v, (camera, image) in enumerate(views):
-        state = forward(scene, camera, background)
-        rgb = np.clip(state.rgb, 0.0, 1.0).astype(np.float64)
-        residual = np.asarray(image, dtype=np.float64) - rgb
-        se = float((residual ** 2).sum())
-        errors.append((se, residual.size))
-        weights[v] = _view_weight(se, residual.size, objective)
-        rhs += weights[v] * colour_gradient(state, residual)
-        seen += weights[v] * colour_gradient(state, np.ones_like(state.rgb))
-        bar.update()
-    before = objective_error(errors, objective)
+    sums = views_at.map_reduce(_colour_sums, held, objective, background, seen=bar.update)
+    weights = np.asarray(sums.weights)
+    rhs, seen = sums.rhs, sums.seen
+    before = objective_error(sums.errors, objective)
     reg = ridge * seen
     inverse = np.where(seen > 0.0, 1.0 / np.where(seen > 0.0, seen, 1.0), 0.0)  # Jacobi on diag(s)
 
     def normal_operator(x: np.ndarray) -> np.ndarray:
-        out = reg * x
-        for w, (camera, _) in zip(weights, views, strict=True):
-            state = forward(scene, camera, colors=x)
-            out += w * colour_gradient(state, state.rgb)
-            bar.update()
-        return out
+        return reg * x + views_at.map_reduce(_normal_products, held, x, weights, seen=bar.update)
 
     delta = np.zeros((n, 3))
     r = rhs.copy()
@@ -151,7 +187,7 @@ def fit_colours(scene: GaussianScene, views: Sequence[View], objective: str = "v
     if done == 0:
         return scene, ColourFit(0, rel, before, before, False, 0.0)
     fitted = with_colour_change(scene, delta)
-    after = reference_error(fitted, views, objective, background)
+    after = objective_error(views_at.map_reduce(_changed_errors, held, delta, background), objective)
     accepted = after < before
     fit = ColourFit(done, rel, before, after, accepted, float(np.abs(delta).mean()))
     return (fitted if accepted else scene), fit

@@ -16,15 +16,18 @@ from splatpress.cameras import View
 from splatpress.scene import GaussianScene
 from splatpress.stages.colour_fit import ColourFit, fit_colours
 from splatpress.stages.scale_fit import ScaleFit, fit_scale_offset, with_scale_offset
+from splatpress.stages.view_map import ViewMap
 
 
 def compensate_culled(scene: GaussianScene, views: Sequence[View], objective: str = "views",
                       progress: bool = True,
-                      background: np.ndarray | None = None) -> tuple[GaussianScene, ScaleFit, ColourFit]:
+                      background: np.ndarray | None = None,
+                      view_map: ViewMap | None = None) -> tuple[GaussianScene, ScaleFit, ColourFit]:
     """Both compensations after culling, on the same references: the scale offset of
     :mod:`splatpress.stages.scale_fit`, then the base colours of :mod:`splatpress.stages.colour_fit`
-    for the grown splats, both on the references' ``background`` (None: black)."""
-    scale = fit_scale_offset(scene, views, objective, progress=progress, background=background)
+    for the grown splats, both on the references' ``background`` (None: black), where ``view_map`` runs the views."""
+    scale = fit_scale_offset(scene, views, objective, progress=progress, background=background, view_map=view_map)
     scene = with_scale_offset(scene, scale.offset)
-    scene, colour = fit_colours(scene, views, objective, progress=progress, background=background)
+    scene, colour = fit_colours(scene, views, objective, progress=progress, background=background,
+                                view_map=view_map)
     return scene, scale, colour

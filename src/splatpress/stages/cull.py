@@ -27,7 +27,8 @@ from tqdm import tqdm
 from splatpress.cameras import View
 from splatpress.defaults import DMSE_MAX
 from splatpress.scene import GaussianScene
-from splatpress.stages.scores import OBJECTIVES, LocalPasses, SceneScore, ScorePasses
+from splatpress.stages.scores import OBJECTIVES, SceneScore
+from splatpress.stages.view_map import ViewMap, view_map_for
 
 DISABLED_LOGIT = np.float32(-1e4)  # sigmoid → 0: the splat never reaches α ≥ 1/255
 COMPACT_FRACTION = 0.05
@@ -150,7 +151,7 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
          on_batch: Callable[[int, np.ndarray], None] | None = None,
          stop: Callable[[], bool] | None = None,
          background: np.ndarray | None = None,
-         passes: ScorePasses | None = None) -> tuple[GaussianScene, CullReport]:
+         view_map: ViewMap | None = None) -> tuple[GaussianScene, CullReport]:
     """Remove splats whose removal costs little against the (camera, reference image) ``views``, whose images
     are composited on ``background`` (None: black): every score pass renders on it.
 
@@ -179,8 +180,8 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
     iterations (the rate control of :mod:`splatpress.rate_control` cuts there); ``stop()``, asked after each
     kept batch, ends the run there when it returns True (no further pass is spent).
 
-    ``passes``: where the score passes run (:class:`splatpress.stages.scores.ScorePasses`; None: in this process),
-    over the same ``views``; the sums, and so the result, are the same bytes wherever they run.
+    ``view_map``: where the score passes run (:mod:`splatpress.stages.view_map`, holding the same ``views``; None:
+    in this process); the sums, and so the result, are the same bytes wherever they run.
     """
     if design not in (1, 2):
         raise ValueError(f"culling design must be 1 or 2, not {design}")
@@ -193,7 +194,7 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
     report: CullReport | None = None
     pending: tuple[np.ndarray, np.ndarray, CullIteration, SceneScore] | None = None  # the unverified batch
     shrink = 1.0
-    passes = passes or LocalPasses(views, progress)
+    passes = view_map_for(views, view_map).score_passes(progress)
     passes.start(scene, exact, background)
     bar = tqdm(range(iterations + 1), desc="cull", unit="pass", disable=not progress)
     for it in bar:

@@ -25,6 +25,7 @@ from splatpress.cameras import View
 from splatpress.render import render
 from splatpress.scene import GaussianScene
 from splatpress.stages.scores import OBJECTIVES
+from splatpress.stages.view_map import ViewMap, view_map_for
 
 #: Grid step of the search, in log-scale units (a 1 % size step).
 STEP = 0.01
@@ -59,19 +60,32 @@ def with_scale_offset(scene: GaussianScene, offset: float) -> GaussianScene:
     return replace(scene, log_scales=(scene.log_scales.astype(np.float64) + offset).astype(np.float32))
 
 
-def reference_error(scene: GaussianScene, views: Sequence[View],
-                    objective: str = "views", background: np.ndarray | None = None) -> float:
-    """The objective's error of ``scene`` against the references: the pooled MSE of all pixels (``"pooled"``) or
-    the geometric mean of the per-view MSEs, each floored at ``FIT_MSE_FLOOR`` (``"views"``; −10·log10 of it is
-    the mean per-view PSNR). Renders are clamped to [0, 1], as the score pass clamps them, and composited on
-    ``background`` (None: black), the references' own."""
-    if objective not in OBJECTIVES:
-        raise ValueError(f"objective must be one of {OBJECTIVES}, not {objective!r}")
+def view_errors(scene: GaussianScene, views: Sequence[View],
+                background: np.ndarray | None = None) -> list[tuple[float, int]]:
+    """Each view's (squared error, values) of ``scene``'s render, clamped to [0, 1] as the score pass clamps it and
+    composited on ``background`` (None: black), against the view's reference."""
     errors = []
     for camera, image in views:
         rgb = np.clip(render(scene, camera, background).rgb, 0.0, 1.0).astype(np.float64)
         errors.append((float(((rgb - np.asarray(image, dtype=np.float64)) ** 2).sum()), rgb.size))
-    return objective_error(errors, objective)
+    return errors
+
+
+def reference_error(scene: GaussianScene, views: Sequence[View],
+                    objective: str = "views", background: np.ndarray | None = None) -> float:
+    """The objective's error of ``scene`` against the references: the pooled MSE of all pixels (``"pooled"``) or
+    the geometric mean of the per-view MSEs, each floored at ``FIT_MSE_FLOOR`` (``"views"``; −10·log10 of it is
+    the mean per-view PSNR), from :func:`view_errors`."""
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {OBJECTIVES}, not {objective!r}")
+    return objective_error(view_errors(scene, views, background), objective)
+
+
+def _offset_errors(scene: GaussianScene, views: Sequence[View], first: int, offset: float,
+                   background: np.ndarray | None) -> list[tuple[float, int]]:
+    """A :mod:`~splatpress.stages.view_map` task: the group's :func:`view_errors` of the scene grown by
+    ``offset``."""
+    return view_errors(with_scale_offset(scene, offset), views, background)
 
 
 def objective_error(errors: Sequence[tuple[float, int]], objective: str) -> float:
@@ -84,20 +98,26 @@ def objective_error(errors: Sequence[tuple[float, int]], objective: str) -> floa
 
 
 def fit_scale_offset(scene: GaussianScene, views: Sequence[View], objective: str = "views",
-                     progress: bool = True, background: np.ndarray | None = None) -> ScaleFit:
+                     progress: bool = True, background: np.ndarray | None = None,
+                     view_map: ViewMap | None = None) -> ScaleFit:
     """The offset δ that minimises :func:`reference_error` of ``with_scale_offset(scene, δ)``.
 
     A walk on a grid of ``STEP`` from δ = 0, up or down, while the error falls (at most ``MAX_OFFSET``), then one
     trial at the vertex of the parabola through the best grid point and its neighbours. The best trial wins; δ = 0
-    unless some offset lowers the error. Every trial renders all ``views``.
+    unless some offset lowers the error. Every trial renders all ``views``, where ``view_map`` runs them (None: in
+    this process; the same errors wherever).
     """
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {OBJECTIVES}, not {objective!r}")
+    views_at = view_map_for(views, view_map)
+    held = views_at.hold(scene)
     bar = tqdm(desc="scale compensation", unit="trial", disable=not progress)
     trials: dict[float, float] = {}
 
     def error(offset: float) -> float:
         offset = round(offset, 6)
         if offset not in trials:
-            trials[offset] = reference_error(with_scale_offset(scene, offset), views, objective, background)
+            trials[offset] = objective_error(views_at.map_reduce(_offset_errors, held, offset, background), objective)
             bar.update()
             bar.set_postfix(offset=f"{offset:+.3f}")
         return trials[offset]
