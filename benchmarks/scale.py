@@ -19,9 +19,9 @@ contribution pass — at the full splat count and at the count left after cullin
 and one codec run. The projection multiplies these by the encoder's pass counts at the defaults: culling's
 score passes (the splat count falling linearly between the two measured ones), the scale fit's trials, the two
 colour fits' CG iterations (at their cap unless ``--report`` gives a real encode's counts), the compaction and
-the evaluation renders and codec runs after every step. ``--workers N`` scores 16 views of the Truck-like scene
-in this process and on a local Dask cluster of N workers, reports the bytes each pass moves, and projects the
-encode to k machines: culling's passes divided by k, plus their traffic at 1 Gbit/s; the rest as on one.
+the evaluation renders and codec runs after every step. ``--workers N`` runs a score pass and a colour-fit product
+over 16 views of the Truck-like scene in this process and on a local Dask cluster of N workers, reports the bytes
+each moves, and projects the encode to k machines (:func:`cluster_projection`).
 
 Memory: each row's peak RSS with its sample views' photos held, and for ``memory`` the peak plus the float32
 photos of the views it does not hold (the encoder holds every reference photo).
@@ -242,11 +242,13 @@ def project(row: dict, counts: dict) -> dict:
 
 
 def cluster_row(sample: int, workers: int, smoke: bool) -> dict:
-    """One score pass over ``sample`` views of the Truck-like scene, here and on ``workers`` local workers."""
+    """A score pass and a colour-fit product over ``sample`` views of the Truck-like scene, here and on
+    ``workers`` local workers (the same sums asserted), with the bytes each moves."""
     from splatpress.app.references import self_reference
-    from splatpress.cluster import cluster_passes
+    from splatpress.cluster import cluster_map
     from splatpress.io.model_folder import load_model
-    from splatpress.stages.scores import LocalPasses
+    from splatpress.stages.colour_fit import _normal_products
+    from splatpress.stages.view_map import LocalMap
 
     wl = (SMOKE if smoke else WORKLOADS)["truck"]
     template = load_model(fixture_dir(TEMPLATE))
@@ -254,22 +256,52 @@ def cluster_row(sample: int, workers: int, smoke: bool) -> dict:
     cams = [c.resized(*_fit_pixels(c.width, c.height, wl.width * wl.height)) for c in template.cameras]
     views = self_reference(scene, (cams * sample)[:sample], progress=False)
     rows, enabled = np.arange(scene.num_splats), np.ones(scene.num_splats, bool)
-    local = LocalPasses(views, progress=False)
-    local.start(scene, True, None)
-    t0 = time.perf_counter()
-    here = local.score(scene, rows, enabled, "score")
-    local_s = time.perf_counter() - t0
-    with cluster_passes(views, workers=workers, progress=False) as passes:
-        passes.start(scene, True, None)
-        passes.score(scene, rows, enabled, "warm-up")
-        t0 = time.perf_counter()
-        there = passes.score(scene, rows, enabled, "score")
-        cluster_s = time.perf_counter() - t0
-        traffic = passes.traffic[-1]
-    assert np.array_equal(here.delta_se, there.delta_se) and np.array_equal(here.contribution, there.contribution)
-    return {"splats": scene.num_splats, "views": len(views), "workers": workers, "local_seconds": local_s,
-            "cluster_seconds": cluster_s, "speedup": local_s / cluster_s, "mask_bytes": traffic.masks,
-            "partial_bytes": traffic.partials, "groups": traffic.groups, "identical": True}
+    x = np.full((scene.num_splats, 3), 0.25)
+    weights = np.ones(len(views))
+    here_map = LocalMap(views)
+    timed = {}
+    with cluster_map(views, workers=workers, progress=False) as there_map:
+        for name, views_at in (("local", here_map), ("cluster", there_map)):
+            passes = views_at.score_passes(progress=False)
+            passes.start(scene, True, None)
+            held = views_at.hold(scene)
+            if name == "cluster":  # the workers' first pass loads their kernels
+                passes.score(scene, rows, enabled, "warm-up")
+            t0 = time.perf_counter()
+            score = passes.score(scene, rows, enabled, "score")
+            t1 = time.perf_counter()
+            product = views_at.map_reduce(_normal_products, held, x, weights)
+            timed[name] = (score, product, t1 - t0, time.perf_counter() - t1)
+        traffic = {t.task: t for t in there_map.traffic[-2:]}
+    (s0, p0, a0, b0), (s1, p1, a1, b1) = timed["local"], timed["cluster"]
+    assert np.array_equal(s0.delta_se, s1.delta_se) and np.array_equal(p0, p1), "the cluster's sums differ"
+    score_t, colour_t = traffic["score_group_task"], traffic["_normal_products"]
+    return {"splats": scene.num_splats, "views": len(views), "workers": workers, "identical": True,
+            "score_local_seconds": a0, "score_cluster_seconds": a1, "colour_local_seconds": b0,
+            "colour_cluster_seconds": b1, "speedup": (a0 + b0) / (a1 + b1),
+            "score_sent_bytes_per_worker": score_t.sent / workers,
+            "score_partial_bytes": score_t.results / score_t.groups,
+            "colour_sent_bytes_per_worker": colour_t.sent / workers,
+            "colour_partial_bytes": colour_t.results / colour_t.groups}
+
+
+def cluster_projection(truck: dict, c: dict, counts: dict, machines: int) -> float:
+    """Minutes of the Truck-like encode on ``machines`` machines of this kind: the passes over the references
+    divided among them, each pass also paying its traffic at :data:`NETWORK` (its arguments sent to every
+    machine, then the tree's levels each moving one partial sum in parallel, and the last to the caller); the
+    compaction and the evaluation as on one."""
+    from splatpress.stages.cull import DEFAULT_ITERATIONS
+
+    p = truck["projection"]
+    groups = math.ceil(truck["views"] / 8)
+    levels = math.ceil(math.log2(max(groups, 2))) + 1
+    score_passes = DEFAULT_ITERATIONS + 2
+    colour_passes = sum(counts["cg"]) + 4  # the products, each fit's right-hand side and its final errors
+    traffic = (score_passes * (machines * c["score_sent_bytes_per_worker"] + levels * c["score_partial_bytes"])
+               + colour_passes * (machines * c["colour_sent_bytes_per_worker"]
+                                  + levels * c["colour_partial_bytes"])) / NETWORK if machines > 1 else 0.0
+    spread = p["cull"] + p["final cull"] + p["scale fit"] + p["colour fits"]
+    return (spread / machines + traffic + p["compaction"] + p["evaluation"]) / 60
 
 
 def run_child(args: list[str]) -> dict:
@@ -300,12 +332,15 @@ def markdown(results: dict) -> str:
                       "float32 photos)"]
     if results.get("cluster"):
         c = results["cluster"]
-        lines += ["", f"Cluster: one pass over {c['views']} views of {c['splats']:,} splats: "
-                      f"{c['local_seconds']:.1f} s in one process, {c['cluster_seconds']:.1f} s on "
-                      f"{c['workers']} local workers "
-                      f"({c['speedup']:.2f}×, same bytes); {c['mask_bytes'] / 1e6:.2f} MB of masks and at most "
-                      f"{c['partial_bytes'] / 1e6:.0f} MB of partial sums moved per pass. Truck-like encode on k "
-                      "machines: " + ", ".join(f"{k}: {m:.0f} min" for k, m in c["projection_minutes"].items())]
+        lines += ["", f"Cluster: a score pass and a colour-fit product over {c['views']} views of {c['splats']:,} "
+                      f"splats took {c['score_local_seconds'] + c['colour_local_seconds']:.1f} s in one process and "
+                      f"{c['score_cluster_seconds'] + c['colour_cluster_seconds']:.1f} s on {c['workers']} local "
+                      f"workers sharing its cores ({c['speedup']:.2f}×, the same sums); a score pass sends "
+                      f"{c['score_sent_bytes_per_worker'] / 1e6:.2f} MB to each worker and moves "
+                      f"{c['score_partial_bytes'] / 1e6:.0f} MB per partial sum, a colour product "
+                      f"{c['colour_sent_bytes_per_worker'] / 1e6:.0f} MB and {c['colour_partial_bytes'] / 1e6:.0f} "
+                      "MB. Truck-like encode on k machines: "
+                      + ", ".join(f"{k}: {m:.0f} min" for k, m in c["projection_minutes"].items())]
     return "\n".join(lines)
 
 
@@ -325,7 +360,6 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(measure_row(args.child, args.views, args.smoke)))
         return 0
     from splatpress.stages.colour_fit import ITERATIONS
-    from splatpress.stages.cull import DEFAULT_ITERATIONS
     from splatpress.stages.scale_fit import MAX_OFFSET, STEP
 
     counts = {"scale_trials": int(round(MAX_OFFSET / STEP)) + 4, "cg": [ITERATIONS, ITERATIONS], "records": 10,
@@ -354,14 +388,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.workers:
         c = cluster_row(CLUSTER_VIEWS, args.workers, args.smoke)
         truck = next((r for r in rows if r["row"] == "truck"), None)
-        if truck is not None:
-            p = truck["projection"]
-            passes = DEFAULT_ITERATIONS + 2  # the encoder's score passes: its two culling runs end with one each
-            traffic = (c["mask_bytes"] + c["partial_bytes"] * truck["views"] / c["views"]) / NETWORK
-            c["projection_minutes"] = {k: ((p["cull"] + p["final cull"]) / k + passes * traffic
-                                           + p["total"] - p["cull"] - p["final cull"]) / 60 for k in (1, 2, 4, 8)}
-        else:
-            c["projection_minutes"] = {}
+        c["projection_minutes"] = ({k: cluster_projection(truck, c, counts, k) for k in (1, 2, 4, 8)}
+                                   if truck is not None else {})
         results["cluster"] = c
     md = markdown(results)
     print(md)
