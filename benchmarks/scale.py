@@ -27,8 +27,8 @@ Memory: each row's peak RSS with its sample views' photos held, and for ``memory
 photos of the views it does not hold (the encoder holds every reference photo).
 
 Run: ``python -m benchmarks.scale [--only truck] [--views 2] [--workers 2] [--report FOX_REPORT.json]``;
-``--smoke`` (CI): the smoke fixture multiplied to tiny workloads. Writes ``benchmarks/results/scale.json``
-and ``.md``.
+``--smoke`` (CI): the smoke fixture multiplied to tiny workloads, and the cluster row on 2 workers. Writes
+``benchmarks/results/scale.json`` and ``.md``.
 """
 
 from __future__ import annotations
@@ -356,6 +356,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.smoke:
         use_smoke_fixtures([TEMPLATE])
+        args.workers = args.workers or 2  # the cluster path runs in CI too
     if args.child:
         print(json.dumps(measure_row(args.child, args.views, args.smoke)))
         return 0
