@@ -16,7 +16,7 @@ from splatpress.app.sh_ops import DEGREE_ALPHA
 from splatpress.codec.spz import DEFAULT_VERSION as SPZ_DEFAULT_VERSION
 from splatpress.codec.spz import VERSIONS as SPZ_VERSIONS
 from splatpress.defaults import COMPRESS_DMSE_MAX, DMSE_MAX
-from splatpress.encoder import DEFAULT_FINAL_ITERATIONS
+from splatpress.encoder import COLOUR_ITERATIONS, DEFAULT_FINAL_ITERATIONS
 from splatpress.errors import SplatpressError
 from splatpress.io.dataset import AUTO_RESOLUTION, MAX_AUTO_SIDE
 from splatpress.rate_control import LOSS_TOLERANCE, SIZE_TOLERANCE, parse_size
@@ -143,6 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-compensate", action="store_true",
                    help="leave the splats' sizes and colours as they are after culling (no scale or colour "
                         "compensation)")
+    p.add_argument("--colour-iterations", type=int, default=COLOUR_ITERATIONS, metavar="N",
+                   help="conjugate-gradient iterations of each colour compensation at most: each costs a render "
+                        f"and a backward of every reference (default {COLOUR_ITERATIONS})")
     p.add_argument("--no-cameras", action="store_true",
                    help="do not store the cameras (the model's cameras.json, else the source's) in the file")
     p.add_argument("--spz-version", type=int, choices=SPZ_VERSIONS, default=SPZ_DEFAULT_VERSION,

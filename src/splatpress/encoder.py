@@ -38,6 +38,7 @@ from splatpress.defaults import COMPRESS_DMSE_MAX
 from splatpress.evaluate.metrics import psnr
 from splatpress.render import render
 from splatpress.scene import GaussianScene
+from splatpress.stages.colour_fit import ITERATIONS as COLOUR_ITERATIONS
 from splatpress.stages.colour_fit import fit_colours
 from splatpress.stages.cull import DEFAULT_ITERATIONS, CullReport, cull
 from splatpress.stages.observations import observe
@@ -61,10 +62,13 @@ class EncoderSettings:
     dmse_max: float = COMPRESS_DMSE_MAX
     objective: str = "views"
     lam: float = DEFAULT_LAMBDA
+    colour_iterations: int = COLOUR_ITERATIONS  # the colour fits' CG iterations at most
     alpha: float = DEFAULT_ALPHA
     codec: CodecParams = field(default_factory=CodecParams)
 
     def __post_init__(self) -> None:
+        if self.colour_iterations < 0:
+            raise ValueError(f"colour iterations must be 0 or more, not {self.colour_iterations}")
         if self.iterations < 0 or not 0 <= self.final_iterations <= self.iterations:
             raise ValueError(f"need 0 <= final iterations ({self.final_iterations}) <= iterations "
                              f"({self.iterations})")
@@ -199,13 +203,15 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
             label = f"scale compensation (log-scale {fit.offset:+.4f})"
         elif name == "colour":
             current, colour = fit_colours(current, references, settings.objective, progress=progress,
-                                          background=background, view_map=view_map)
+                                          background=background, view_map=view_map,
+                                          iterations=settings.colour_iterations)
             report.colour_compensation = asdict(colour) | {"gain_db": colour.gain_db}
             label = ("colour compensation" + (f" ({colour.iterations} CG iterations)" if colour.accepted
                                               else " (not kept)"))
         elif name == "colour (final)":
             current, colour = fit_colours(current, references, settings.objective, progress=progress,
-                                          background=background, view_map=view_map)
+                                          background=background, view_map=view_map,
+                                          iterations=settings.colour_iterations)
             current = target.quantize(current, ("dc",))
             report.final_colour_compensation = asdict(colour) | {"gain_db": colour.gain_db}
             label = "final colour compensation" + (f" ({colour.iterations} CG it.)" if colour.accepted

@@ -200,7 +200,8 @@ def cmd_compress(args: argparse.Namespace) -> int:
         settings = EncoderSettings(cull=not args.no_cull, compensate=not args.no_compensate,
                                    compact=not args.no_compact, iterations=args.iterations,
                                    final_iterations=min(args.final_iterations, args.iterations),
-                                   dmse_max=args.dmse_max, lam=args.lam, alpha=args.alpha)
+                                   dmse_max=args.dmse_max, lam=args.lam, alpha=args.alpha,
+                                   colour_iterations=args.colour_iterations)
         if args.target_size is not None:
             goal = Goal("size", args.target_size)
         elif args.target_loss is not None:
