@@ -44,6 +44,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from benchmarks.make_fixtures import (
     fixture_dir,
@@ -97,11 +98,7 @@ def multiplied(template, splats: int, seed: int = 0):
     k = splats / template.num_splats
     src = np.sort(rng.integers(0, template.num_splats, splats)) if k < 1 else np.arange(splats) % template.num_splats
     q = template.quats[src].astype(np.float64)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = q.T
-    rot = np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-                    np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-                    np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
+    rot = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()  # ours is (w, x, y, z), scipy's scalar last
     log_scales = template.log_scales[src].astype(np.float64)
     normal_axis = np.argmin(log_scales, axis=1)
     surface = np.ones_like(log_scales)
@@ -260,7 +257,7 @@ def cluster_row(sample: int, workers: int, smoke: bool) -> dict:
     weights = np.ones(len(views))
     here_map = LocalMap(views)
     timed = {}
-    with cluster_map(views, workers=workers, progress=False) as there_map:
+    with cluster_map(views, workers=workers) as there_map:
         for name, views_at in (("local", here_map), ("cluster", there_map)):
             passes = views_at.score_passes(progress=False)
             passes.start(scene, True, None)

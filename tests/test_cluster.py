@@ -77,7 +77,7 @@ def test_pass_masks_rebuild_the_scene_the_run_holds() -> None:
 @pytest.fixture(scope="module")
 def local_cluster():
     scene, views = _noisy_views()
-    with cluster_map(views, workers=2, progress=False) as views_at:
+    with cluster_map(views, workers=2) as views_at:
         yield scene, views, views_at
 
 

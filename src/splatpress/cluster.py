@@ -105,10 +105,6 @@ class PassTraffic:
     results: int
     groups: int
 
-    @property
-    def total(self) -> int:
-        return self.sent + self.results
-
 
 @dataclass
 class ClusterMap:
@@ -117,7 +113,6 @@ class ClusterMap:
 
     client: object
     views: Sequence[View]
-    progress: bool = True
     threads: int | None = None  # numba threads per worker process (None: numba's default, all cores)
     traffic: list[PassTraffic] = field(default_factory=list)
 
@@ -186,8 +181,8 @@ class ClusterPasses:
 
 
 @contextlib.contextmanager
-def cluster_map(views: Sequence[View], workers: int | None = None, scheduler: str | None = None,
-                progress: bool = True) -> Iterator[ClusterMap | None]:
+def cluster_map(views: Sequence[View], workers: int | None = None,
+                scheduler: str | None = None) -> Iterator[ClusterMap | None]:
     """The passes over ``views`` on a local cluster of ``workers`` processes, or on the cluster at ``scheduler``;
     None when neither is asked for (the passes then run in this process)."""
     if not workers and not scheduler:
@@ -212,4 +207,4 @@ def cluster_map(views: Sequence[View], workers: int | None = None, scheduler: st
                 n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                 silence_logs=40, env={"NUMBA_NUM_THREADS": str(threads)}))
             client = stack.enter_context(Client(cluster))
-        yield ClusterMap(client, views, progress, threads)
+        yield ClusterMap(client, views, threads)

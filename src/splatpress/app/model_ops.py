@@ -68,7 +68,7 @@ def cull_model(model_path: str | os.PathLike[str] | Model, output: str | os.Path
     refs = with_self_references(choose_views(model, source, resolution, background=background), model.scene,
                                 progress)
     scale = colour = None
-    with cluster_map(refs.views, workers, scheduler, progress) as view_map:
+    with cluster_map(refs.views, workers, scheduler) as view_map:
         culled, report = cull(model.scene, refs.views, iterations=iterations, dmse_max=dmse_max, design=design,
                               exact=exact, verify=verify, objective=objective, progress=progress,
                               background=background, view_map=view_map)
@@ -125,7 +125,7 @@ def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.P
     run = dict(iteration=model.iteration, references_kind=refs.kind, evaluation_kind=evaluation_kind,
                progress=progress, carry_cameras=carried, target=output_target(output, spz_version),
                background=background)
-    with cluster_map(refs.views, workers, scheduler, progress) as view_map:
+    with cluster_map(refs.views, workers, scheduler) as view_map:
         if goal is None:
             encoded, report = compress_scene(model.scene, refs.views, evaluation, position_cameras, settings,
                                              view_map=view_map, **run)

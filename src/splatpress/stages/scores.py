@@ -119,10 +119,6 @@ class PartialScore:
                             np.concatenate([self.view_mse, other.view_mse]), self.values + other.values,
                             self.squared_error + other.squared_error)
 
-    @property
-    def nbytes(self) -> int:
-        return sum(a.nbytes for a in (self.contribution, self.delta_se, self.delta_rel, self.hits, self.view_mse))
-
     def finish(self) -> SceneScore:
         """The scene-level scores: I_k of Eq. 5.3 is the mean over the views."""
         return SceneScore(self.contribution / max(self.view_mse.size, 1), self.delta_se, self.values,
