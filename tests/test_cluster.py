@@ -22,7 +22,7 @@ from splatpress.render.removal import score_camera
 from splatpress.scene import GaussianScene
 from splatpress.stages.compensation import compensate_culled
 from splatpress.stages.cull import DISABLED_LOGIT, cull
-from splatpress.stages.scores import GROUP_VIEWS, LocalPasses, score_views, tree_sum, view_groups
+from splatpress.stages.scores import GROUP_VIEWS, LocalPasses, TreeSum, score_views, tree_sum, view_groups
 from splatpress.stages.view_map import LocalMap
 
 pytest.importorskip("distributed")
@@ -46,6 +46,24 @@ def test_tree_sum_order_is_fixed() -> None:
     assert tree_sum(list("abcde"), lambda a, b: f"({a}{b})") == "(((ab)(cd))e)"
     assert tree_sum(["x"], lambda a, b: a + b) == "x"
     assert [list(g) for g in view_groups(19, 8)] == [list(range(8)), list(range(8, 16)), [16, 17, 18]]
+
+
+def test_streamed_tree_sum_has_the_same_order_and_holds_few_parts() -> None:
+    """TreeSum, fed one part at a time, brackets every count as tree_sum does, holding at most log2(n) + 1 sums."""
+    def add(a: str, b: str) -> str:
+        return f"({a}{b})"
+
+    for n in range(1, 300):
+        names = [f"v{i}." for i in range(n)]
+        stream = TreeSum(add)
+        held = 0
+        for name in names:
+            stream.push(name)
+            held = max(held, len(stream._stack))
+        assert stream.total() == tree_sum(names, add), n
+        assert held <= n.bit_length(), n
+    with pytest.raises(ValueError):
+        TreeSum(add).total()
 
 
 def test_group_sums_match_a_plain_sum_over_views() -> None:

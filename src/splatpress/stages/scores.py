@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Protocol, TypeVar
+from typing import Generic, Protocol, TypeVar
 
 import numpy as np
 from tqdm import tqdm
@@ -141,6 +141,36 @@ def tree_sum(parts: Sequence[T], add: Callable[[T, T], T]) -> T:
     return level[0]
 
 
+class TreeSum(Generic[T]):
+    """:func:`tree_sum`'s order, with the parts given one at a time: it holds at most one partial sum per bit of
+    the count so far (log2 of the groups, plus one), never every group's per-splat arrays at once.
+
+    The level-by-level tree of n parts is the same as this binary counter's: each complete subtree of 2^b parts
+    is summed as soon as its last part arrives, and at the end the subtrees left, one per set bit of n, are
+    added from the smallest (the latest parts) up, which is where the level-by-level tree carries its odd parts.
+    """
+
+    def __init__(self, add: Callable[[T, T], T]) -> None:
+        self.add = add
+        self._stack: list[tuple[int, T]] = []  # (parts summed, their sum), sizes strictly decreasing
+
+    def push(self, part: T) -> None:
+        size, value = 1, part
+        while self._stack and self._stack[-1][0] == size:
+            below, left = self._stack.pop()
+            value = self.add(left, value)
+            size += below
+        self._stack.append((size, value))
+
+    def total(self) -> T:
+        if not self._stack:
+            raise ValueError("nothing to sum")
+        _, value = self._stack.pop()
+        while self._stack:
+            value = self.add(self._stack.pop()[1], value)
+        return value
+
+
 def score_group(scene: GaussianScene, views: Sequence[View], exact: bool = True,
                 background: np.ndarray | None = None,
                 on_camera: Callable[[int, CameraScore], None] | None = None) -> PartialScore:
@@ -180,15 +210,15 @@ def score_views(scene: GaussianScene, views: Sequence[View], exact: bool = True,
     if not views:
         return empty_score(scene.num_splats)
     bar = tqdm(total=len(views), desc=desc, unit="view", disable=not progress, leave=False)
-    parts = []
+    total: TreeSum[PartialScore] = TreeSum(PartialScore.__add__)
     for group in view_groups(len(views)):
         def seen(i: int, cs: CameraScore, start: int = group.start) -> None:
             bar.update()
             if on_camera is not None:
                 on_camera(start + i, cs)
-        parts.append(score_group(scene, [views[i] for i in group], exact, background, seen))
+        total.push(score_group(scene, [views[i] for i in group], exact, background, seen))
     bar.close()
-    return tree_sum(parts, PartialScore.__add__).finish()
+    return total.total().finish()
 
 
 class ScorePasses(Protocol):

@@ -20,7 +20,7 @@ from typing import Any, Protocol
 
 from splatpress.cameras import View
 from splatpress.scene import GaussianScene
-from splatpress.stages.scores import LocalPasses, ScorePasses, tree_sum, view_groups
+from splatpress.stages.scores import LocalPasses, ScorePasses, TreeSum, view_groups
 
 Task = Callable[..., Any]
 
@@ -53,12 +53,12 @@ class LocalMap:
 
     def map_reduce(self, task: Task, held: GaussianScene, *args: Any,
                    seen: Callable[[int], None] | None = None) -> Any:
-        parts = []
+        total: TreeSum[Any] = TreeSum(operator.add)
         for group in self.groups:
-            parts.append(task(held, [self.views[i] for i in group], group.start, *args))
+            total.push(task(held, [self.views[i] for i in group], group.start, *args))
             if seen is not None:
                 seen(len(group))
-        return tree_sum(parts, operator.add)
+        return total.total()
 
     def score_passes(self, progress: bool = True) -> ScorePasses:
         return LocalPasses(self.views, progress)
