@@ -25,7 +25,14 @@ from splatpress.render.contribution import camera_contribution
 from splatpress.render.removal import score_camera
 from splatpress.scene import GaussianScene
 from splatpress.sh import rgb_to_ycocg, sh_basis
-from splatpress.stages.observations import ObservationBuilder, Observations, observe
+from splatpress.stages.observations import (
+    PAIR_BYTES,
+    ObservationBuilder,
+    Observations,
+    observe,
+    observe_blocks,
+    splat_blocks,
+)
 from splatpress.stages.sh_fit import (
     ac_zero_fraction,
     change_degree,
@@ -320,6 +327,46 @@ def test_deterministic_across_thread_counts(small_case) -> None:
     np.testing.assert_array_equal(one.sh, two.sh)
     again, _ = compact(scene, two_obs)
     np.testing.assert_array_equal(again.sh, two.sh)
+
+
+def test_splat_blocks_fit_the_budget() -> None:
+    assert splat_blocks(10, 0, 1) == [range(0, 10)]
+    assert splat_blocks(10, 100, 100 * PAIR_BYTES) == [range(0, 10)]
+    assert splat_blocks(10, 101, 100 * PAIR_BYTES) == [range(0, 9), range(9, 10)]
+    assert splat_blocks(10, 1e9, 1) == [range(k, k + 1) for k in range(10)]  # never emptier than one splat
+    assert splat_blocks(0, 5, 1) == [range(0)]
+    blocks = splat_blocks(1000, 7e6, 2**20)
+    assert [b.start for b in blocks[1:]] == [b.stop for b in blocks[:-1]] and blocks[-1].stop == 1000
+    assert max(len(b) for b in blocks) * 7e6 / 1000 * PAIR_BYTES <= 2**20
+
+
+@pytest.mark.parametrize("degree", [None, 1])
+def test_blocked_observations_give_the_same_fit(small_case, degree: int | None) -> None:
+    """Observed a block of splats at a time (a budget of about a quarter of the pairs), the compaction and the
+    degree change are the same bytes as from every observation at once; the blocks hold a quarter of the pairs."""
+    scene, cams, contributions = small_case
+    whole = observe(scene, cams, progress=False)
+    budget = whole.num_pairs * PAIR_BYTES // 4
+    blocks = list(observe_blocks(scene, cams, progress=False, budget_bytes=budget))
+    assert len(blocks) >= 4
+    assert [b.start for b, _ in blocks[1:]] == [b.stop for b, _ in blocks[:-1]]
+    assert sum(obs.num_pairs for _, obs in blocks) == whole.num_pairs
+    for block, obs in blocks:
+        np.testing.assert_array_equal(obs.index + block.start, whole.index[(whole.index >= block.start)
+                                                                            & (whole.index < block.stop)])
+    if degree is None:
+        one, one_fit = compact(scene, whole)
+        cut, cut_fit = compact(scene, iter(blocks))
+    else:
+        one, one_fit = change_degree(scene, degree, whole)
+        cut, cut_fit = change_degree(scene, degree, iter(blocks))
+    np.testing.assert_array_equal(cut.sh, one.sh)
+    np.testing.assert_array_equal(cut_fit.seen, one_fit.seen)
+    np.testing.assert_array_equal(cut_fit.column_rule, one_fit.column_rule)
+    with pytest.raises(ValueError, match="cover"):
+        compact(scene, iter(blocks[:-1]))
+    with pytest.raises(ValueError, match="continue"):
+        compact(scene, iter(blocks[1:]))
 
 
 def test_unseen_splats_keep_dc_and_lose_ac(small_case) -> None:

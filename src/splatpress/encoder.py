@@ -41,7 +41,7 @@ from splatpress.scene import GaussianScene
 from splatpress.stages.colour_fit import ITERATIONS as COLOUR_ITERATIONS
 from splatpress.stages.colour_fit import fit_colours
 from splatpress.stages.cull import DEFAULT_ITERATIONS, CullReport, cull
-from splatpress.stages.observations import observe
+from splatpress.stages.observations import observe_blocks
 from splatpress.stages.scale_fit import fit_scale_offset, with_scale_offset
 from splatpress.stages.sh_fit import DEFAULT_ALPHA, DEFAULT_LAMBDA, ac_zero_fraction, compact
 from splatpress.stages.view_map import ViewMap
@@ -122,8 +122,8 @@ def compact_for(target: SplatpressTarget | SpzTarget | PlyTarget, scene: Gaussia
                 settings: EncoderSettings, progress: bool = True) -> GaussianScene:
     """SH energy compaction (chapter 7) of ``scene`` against ``cameras``, zeroing what ``target`` quantizes to
     zero: the encoder's compaction step, and the rate control's calibration of it."""
-    obs = observe(scene, cameras, progress=progress)
-    return compact(scene, obs, lam=settings.lam, alpha=settings.alpha, ac_pf=target.ac_pf)[0]
+    blocks = observe_blocks(scene, cameras, progress=progress)
+    return compact(scene, blocks, lam=settings.lam, alpha=settings.alpha, ac_pf=target.ac_pf)[0]
 
 
 def compress_scene(scene: GaussianScene, references: Sequence[View],

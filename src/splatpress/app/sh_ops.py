@@ -18,7 +18,7 @@ from splatpress.codec.params import CodecParams
 from splatpress.errors import InputError
 from splatpress.io.dataset import AUTO_RESOLUTION
 from splatpress.io.model_folder import Model, load_model, write_model
-from splatpress.stages.observations import REFERENCE_PIXELS, observe
+from splatpress.stages.observations import REFERENCE_PIXELS, observe_blocks
 from splatpress.stages.sh_fit import (
     DEFAULT_ALPHA,
     DEFAULT_LAMBDA,
@@ -75,9 +75,9 @@ def compact_model(model_path: str | os.PathLike[str] | Model, output: str | os.P
     refs = choose_views(model, source, resolution, load_images=False)
     cameras, kind = [v.camera for v in refs.views], refs.kind
     start = time.perf_counter()
-    obs = observe(scene, cameras, progress=progress)
-    contribution_seconds = time.perf_counter() - start
-    out, result = compact(scene, obs, lam=lam, alpha=alpha, ac_pf=pf)
+    # the contribution passes run as the solver asks for each block of splats: their time is the rest
+    out, result = compact(scene, observe_blocks(scene, cameras, progress=progress), lam=lam, alpha=alpha, ac_pf=pf)
+    contribution_seconds = time.perf_counter() - start - result.seconds
     report = ShReport("compact", scene.num_splats, scene.sh_degree, out.sh_degree, len(cameras), kind, lam, alpha,
                       pf, seen_splats=int(result.seen.sum()), zero_before=ac_zero_fraction(scene.sh, pf),
                       zero_after=ac_zero_fraction(out.sh, pf), ac_norm_before=mean_ac_norm(scene.sh),
@@ -117,10 +117,10 @@ def change_degree_model(model_path: str | os.PathLike[str] | Model, output: str 
         refs = choose_views(model, source, resolution, load_images=False)
         cameras, kind = [v.camera for v in refs.views], refs.kind
         start = time.perf_counter()
-        obs = observe(scene, cameras, progress=progress)
-        report.contribution_seconds = time.perf_counter() - start
-        out, result = change_degree(scene, degree, obs, lam=lam, alpha=alpha)
+        out, result = change_degree(scene, degree, observe_blocks(scene, cameras, progress=progress), lam=lam,
+                                    alpha=alpha)
         assert result is not None
+        report.contribution_seconds = time.perf_counter() - start - result.seconds
         report.cameras, report.references, report.lam, report.alpha = len(cameras), kind, lam, alpha
         report.seen_splats = int(result.seen.sum())
         report.solver_seconds = result.seconds

@@ -28,12 +28,16 @@ at any resolution and camera count. P_ref was calibrated on the trained fixtures
 quantize to zero (docs/compaction.md).
 
 Memory: the observations are kept sparse (one int32 splat index and one float32 weight per (camera, splat) pair
-that contributes), never a dense per-camera basis array.
+that contributes), never a dense per-camera basis array. A scene of millions of splats seen by hundreds of cameras
+still has billions of pairs, so :func:`observe_blocks` cuts the splats into consecutive blocks whose pairs fit
+:data:`OBSERVATION_BUDGET_BYTES` and observes one block at a time, at one more contribution pass per camera for
+each further block. The solver treats every splat alone, so the fit is the same bytes however the splats are cut.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import math
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +48,11 @@ from splatpress.render.contribution import camera_contribution
 from splatpress.scene import GaussianScene
 
 F32 = np.float32
+
+#: The most bytes one block's observations may take while they are collected (:func:`observe_blocks`): a pair's
+#: int32 index and float32 weight, twice (the per-camera arrays, then the joined ones).
+OBSERVATION_BUDGET_BYTES = 2 * 2**30
+PAIR_BYTES = 2 * (4 + 4)
 
 #: P_ref of the weight normalisation (module docstring): the image size, in pixels, in whose units a splat's mean
 #: per-camera image fraction is expressed — a 4096×3072 (12.6-megapixel) photo. Calibrated with
@@ -132,3 +141,40 @@ def observe(scene: GaussianScene, cameras: Sequence[Camera], progress: bool = Tr
         if on_camera is not None:
             on_camera(i, contribution)
     return builder.build()
+
+
+#: Observations of consecutive blocks of the splats: each block's range and its observations (indices from the
+#: block's start), as :func:`observe_blocks` yields them; the solver takes these or one :class:`Observations`.
+ObservationBlocks = Iterable[tuple[range, Observations]]
+
+
+def splat_blocks(num_splats: int, pairs: float, budget_bytes: int = OBSERVATION_BUDGET_BYTES) -> list[range]:
+    """Consecutive blocks of the splats, each as long as keeps its share of ``pairs`` (the expected (camera,
+    splat) pairs of all of them, spread evenly) within ``budget_bytes``, and never shorter than one splat."""
+    if num_splats <= 0:
+        return [range(0)]
+    if pairs * PAIR_BYTES <= budget_bytes:
+        return [range(num_splats)]
+    size = max(1, math.floor(budget_bytes * num_splats / (pairs * PAIR_BYTES)))
+    return [range(k, min(k + size, num_splats)) for k in range(0, num_splats, size)]
+
+
+def observe_blocks(scene: GaussianScene, cameras: Sequence[Camera], progress: bool = True,
+                   desc: str = "contributions", budget_bytes: int = OBSERVATION_BUDGET_BYTES,
+                   reference_pixels: float = REFERENCE_PIXELS) -> Iterator[tuple[range, Observations]]:
+    """The observations of ``scene``'s splats, a block at a time (module docstring, "Memory"): each block's range
+    and the observations of its splats (indices from the block's start). The first camera's pass sizes the
+    blocks: its pairs times the cameras; one block costs exactly :func:`observe`'s passes."""
+    first = camera_contribution(scene, cameras[0]) if cameras else None
+    pairs = float(np.count_nonzero(first)) * len(cameras) if first is not None else 0.0
+    blocks = splat_blocks(scene.num_splats, pairs, budget_bytes)
+    for b, block in enumerate(blocks):
+        builder = ObservationBuilder(len(block), cameras, reference_pixels)
+        label = desc if len(blocks) == 1 else f"{desc} {b + 1}/{len(blocks)}"
+        for i, cam in enumerate(tqdm(cameras, desc=label, unit="view", disable=not progress, leave=False)):
+            if i == 0 and first is not None:
+                contribution, first = first, None
+            else:
+                contribution = camera_contribution(scene, cam)
+            builder.add(i, contribution[block.start:block.stop])
+        yield block, builder.build()

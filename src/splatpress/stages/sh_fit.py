@@ -39,7 +39,7 @@ import numpy as np
 from splatpress.defaults import AC_PF
 from splatpress.scene import GaussianScene
 from splatpress.sh import rgb_to_ycocg
-from splatpress.stages.observations import Observations
+from splatpress.stages.observations import ObservationBlocks, Observations
 from splatpress.stages.sh_solver import gram_kernel, scene_kernel
 
 F32 = np.float32
@@ -97,13 +97,23 @@ class FitResult:
     seconds: float
 
 
-def fit_sh(scene: GaussianScene, observations: Observations, degree: int | None = None,
+def _blocks(scene: GaussianScene, observations: Observations | ObservationBlocks) -> ObservationBlocks:
+    """``observations`` as blocks: one :class:`Observations` is the block of every splat."""
+    if isinstance(observations, Observations):
+        if observations.num_splats != scene.num_splats:
+            raise ValueError(f"observations are for {observations.num_splats} splats, the scene has "
+                             f"{scene.num_splats}")
+        return [(range(scene.num_splats), observations)]
+    return observations
+
+
+def fit_sh(scene: GaussianScene, observations: Observations | ObservationBlocks, degree: int | None = None,
            lam: float = DEFAULT_LAMBDA, alpha: float = DEFAULT_ALPHA, pf: float | None = None) -> FitResult:
     """Fit degree-``degree`` lighting coefficients (default: the scene's) to the scene's drawn colours at the
     observed directions: weighted ridge regression (Eq. 7.11–7.13) in YCoCg, column rule (7.14) and, with ``pf``,
-    the two-pass regularisation. A splat no camera sees keeps its DC coefficients, its AC ones become zero."""
-    if observations.num_splats != scene.num_splats:
-        raise ValueError(f"observations are for {observations.num_splats} splats, the scene has {scene.num_splats}")
+    the two-pass regularisation. A splat no camera sees keeps its DC coefficients, its AC ones become zero.
+    ``observations``: all of them, or blocks of consecutive splats (:func:`~splatpress.stages.observations.
+    observe_blocks`), which must cover every splat in order."""
     degree = scene.sh_degree if degree is None else int(degree)
     if not 0 <= degree <= scene.sh_degree:
         raise ValueError(f"the solver fits degrees 0..{scene.sh_degree}, got {degree}")
@@ -113,18 +123,26 @@ def fit_sh(scene: GaussianScene, observations: Observations, degree: int | None 
     out = np.empty((n, m_out, 3), F32)
     total = np.zeros(n, np.float64)
     removed = np.zeros(n, np.int32)
-    start = time.perf_counter()
-    # chunks of splats are claimed by the threads one at a time (splatpress.kernels.schedule), so a core shared
-    # with another process does not hold the others up; every splat is solved alone, so the result is the same
-    # for any schedule
-    scene_kernel(scene.means, scene.sh, observations.centres, observations.ptr, observations.index,
-                 observations.weight, m_out, tikhonov_diagonal(m_out, lam), float(alpha),
-                 0.0 if pf is None else float(pf), out, total, removed, numba.get_num_threads())
-    seconds = time.perf_counter() - start
+    seconds, covered = 0.0, 0
+    for block, obs in _blocks(scene, observations):
+        if block.start != covered or obs.num_splats != len(block):
+            raise ValueError(f"observation block {block} does not continue from splat {covered}")
+        covered = block.stop
+        start = time.perf_counter()
+        # chunks of splats are claimed by the threads one at a time (splatpress.kernels.schedule), so a core shared
+        # with another process does not hold the others up; every splat is solved alone, so the result is the
+        # same for any schedule and any blocks
+        rows = slice(block.start, block.stop)
+        scene_kernel(scene.means[rows], scene.sh[rows], obs.centres, obs.ptr, obs.index, obs.weight, m_out,
+                     tikhonov_diagonal(m_out, lam), float(alpha), 0.0 if pf is None else float(pf), out[rows],
+                     total[rows], removed[rows], numba.get_num_threads())
+        seconds += time.perf_counter() - start
+    if covered != n:
+        raise ValueError(f"the observations cover {covered} splats, the scene has {n}")
     return FitResult(out, total > 0.0, removed, seconds)
 
 
-def compact(scene: GaussianScene, observations: Observations, lam: float = DEFAULT_LAMBDA,
+def compact(scene: GaussianScene, observations: Observations | ObservationBlocks, lam: float = DEFAULT_LAMBDA,
             alpha: float = DEFAULT_ALPHA, ac_pf: float = AC_PF, two_pass: bool = True
             ) -> tuple[GaussianScene, FitResult]:
     """SH energy compaction of every splat (thesis 7.4): a copy of ``scene`` with compacted lighting coefficients.
@@ -136,8 +154,10 @@ def compact(scene: GaussianScene, observations: Observations, lam: float = DEFAU
     out = scene.copy()
     if scene.sh_degree == 0:
         check_parameters(lam, alpha)
-        return out, FitResult(out.sh.copy(), observations.total_weight() > 0, np.zeros(scene.num_splats, np.int32),
-                              0.0)
+        seen = np.zeros(scene.num_splats, bool)
+        for block, obs in _blocks(scene, observations):
+            seen[block.start:block.stop] = obs.total_weight() > 0
+        return out, FitResult(out.sh.copy(), seen, np.zeros(scene.num_splats, np.int32), 0.0)
     result = fit_sh(scene, observations, lam=lam, alpha=alpha, pf=pf if two_pass else None)
     out.sh = result.sh
     return out, result
@@ -163,7 +183,7 @@ def truncate_degree(scene: GaussianScene, degree: int) -> GaussianScene:
     return out
 
 
-def change_degree(scene: GaussianScene, degree: int, observations: Observations | None = None,
+def change_degree(scene: GaussianScene, degree: int, observations: Observations | ObservationBlocks | None = None,
                   lam: float = DEGREE_LAMBDA, alpha: float = 1.0) -> tuple[GaussianScene, FitResult | None]:
     """``scene`` at SH ``degree``: lower degrees by fitting the lower basis to the original colours at the observed
     directions (:func:`fit_sh`, needs ``observations``), higher degrees by zero padding."""
