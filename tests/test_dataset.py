@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import pickle
 import shutil
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from splatpress.cameras import Camera
+from splatpress.cameras import Camera, Photo
 from splatpress.errors import InputError, SplatpressError
 from splatpress.io.colmap import read_colmap_points
 from splatpress.io.dataset import Dataset, detect_source, llff_split, load_dataset, target_size
@@ -120,6 +121,30 @@ def test_detect_source_errors(tmp_path: Path) -> None:
 # ----------------------------------------------------------------------------------------------------------
 
 
+def test_photos_are_held_as_bytes_and_read_as_the_reference_float_image(snow_r8: Dataset) -> None:
+    """A loaded photo keeps its 8-bit pixels (a quarter of the float32 image) and reads, through every numpy
+    entry point the passes use, as exactly the reference loader's float32 ``pixels / 255``."""
+    view = snow_r8.views[0]
+    assert isinstance(view.image, Photo)
+    photo = view.image
+    with Image.open(view.camera.image_path) as handle:
+        decoded = np.asarray(handle.convert("RGB").resize((100, 75), Image.Resampling.BICUBIC))
+    np.testing.assert_array_equal(photo.pixels, decoded)
+    reference = decoded.astype(np.float32) / np.float32(255.0)  # the float image as it was held before
+    for read in (np.asarray(photo), np.ascontiguousarray(photo, dtype=np.float32), np.array(photo)):
+        assert read.dtype == np.float32 and read.shape == (75, 100, 3)
+        np.testing.assert_array_equal(read, reference)
+    np.testing.assert_array_equal(np.asarray(photo, dtype=np.float64), reference.astype(np.float64))
+    residual = np.zeros(reference.shape) - photo  # an operator against an array converts it too
+    np.testing.assert_array_equal(residual, -reference.astype(np.float64))
+    assert type(photo - photo) is np.ndarray and not (photo - photo).any()
+    assert photo.pixels.nbytes * 4 == reference.nbytes
+    again = pickle.loads(pickle.dumps(photo))  # as a cluster's workers receive it
+    np.testing.assert_array_equal(np.asarray(again), reference)
+    with pytest.raises(ValueError, match="uint8"):
+        Photo(reference)
+
+
 def test_snowmiku_split_and_sizes(snow_r8: Dataset) -> None:
     assert (len(snow_r8.train), len(snow_r8.test)) == (84, 13)
     names = sorted(v.name for v in snow_r8.views)
@@ -130,7 +155,8 @@ def test_snowmiku_split_and_sizes(snow_r8: Dataset) -> None:
         assert (cam.width, cam.height) == (100, 75)
         assert (cam.fx, cam.fy, cam.cx, cam.cy) == pytest.approx((SNOW_FX / 8, SNOW_FY / 8, 50.0, 37.5))
         assert view.image is not None and view.image.shape == (75, 100, 3) and view.image.dtype == np.float32
-        assert 0.0 <= view.image.min() and view.image.max() <= 1.0
+        image = np.asarray(view.image)
+        assert 0.0 <= image.min() and image.max() <= 1.0
 
 
 def test_snowmiku_pixels_are_the_downscaled_photo(snow_r8: Dataset) -> None:
@@ -139,7 +165,7 @@ def test_snowmiku_pixels_are_the_downscaled_photo(snow_r8: Dataset) -> None:
     assert view.camera.image_path is not None
     full = np.asarray(Image.open(view.camera.image_path).convert("RGB"), dtype=np.float64) / 255.0
     blocks = full.reshape(75, 8, 100, 8, 3).mean(axis=(1, 3))
-    assert np.abs(view.image.mean(axis=(0, 1)) - full.mean(axis=(0, 1))).max() < 2 / 255
+    assert np.abs(np.asarray(view.image).mean(axis=(0, 1)) - full.mean(axis=(0, 1))).max() < 2 / 255
     assert np.abs(view.image - blocks).mean() < 0.03
     other = snow_r8.test[5].image
     assert np.abs(other - blocks).mean() > 3 * np.abs(view.image - blocks).mean()
@@ -157,7 +183,7 @@ def test_snowmiku_points_match_the_pixels(snow_r8: Dataset) -> None:
         u = np.floor(cam.fx * pc[:, 0] / z + cam.cx).astype(int)
         v = np.floor(cam.fy * pc[:, 1] / z + cam.cy).astype(int)
         ok = (pc[:, 2] > 0.1) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
-        return float(np.median(np.abs(image[v[ok], u[ok]] * 255.0 - rgb[ok])))
+        return float(np.median(np.abs(np.asarray(image)[v[ok], u[ok]] * 255.0 - rgb[ok])))
 
     own = np.array([colour_error(views[i].image, views[i].camera) for i in range(0, 97, 4)])
     other = np.array([colour_error(views[i].image, views[(i + 3) % 97].camera) for i in range(0, 97, 4)])
@@ -223,7 +249,7 @@ def test_nerf_synthetic_split_and_alpha(tmp_path: Path) -> None:
     rgba = pixels["test/r_1"].astype(np.float64)
     expected = np.floor((rgba[..., :3] * rgba[..., 3:] + 127) / 255) / 255
     np.testing.assert_allclose(view.image, expected, atol=1e-7)
-    assert view.image[0, 0].tolist() == [0.0, 0.0, 0.0]
+    assert np.asarray(view.image)[0, 0].tolist() == [0.0, 0.0, 0.0]
     assert view.camera.fx == pytest.approx(16 / (2 * math.tan(angle / 2)))
     merged = load_dataset(tmp_path, resolution=1, eval_split=False, load_images=False)
     assert [v.name for v in merged.train] == ["r_2", "r_0", "r_1", "r_1", "r_0"] and merged.test == []
@@ -235,7 +261,7 @@ def test_auto_resolution_on_a_wide_image(tmp_path: Path) -> None:
     (view,) = load_dataset(tmp_path, eval_split=False).train
     assert view.image is not None and view.image.shape == (1200, 1600, 3)
     assert (view.camera.width, view.camera.fx, view.camera.cx) == (1600, 1000.0, 800.0)
-    np.testing.assert_allclose(view.image.mean(axis=(0, 1)), np.array([200, 100, 50]) / 255, atol=2 / 255)
+    np.testing.assert_allclose(np.asarray(view.image).mean(axis=(0, 1)), np.array([200, 100, 50]) / 255, atol=2 / 255)
 
 
 @pytest.fixture

@@ -60,7 +60,7 @@ def _float_composite(colour: np.ndarray, weight: np.ndarray, background: tuple[f
 def _only_view(root: Path, **kwargs: object) -> np.ndarray:
     (view,) = load_dataset(root, resolution=1, eval_split=False, **kwargs).train  # type: ignore[arg-type]
     assert view.image is not None
-    return view.image
+    return np.asarray(view.image)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -85,7 +85,7 @@ def test_rgba_over_a_background(rgba_source: tuple[Path, np.ndarray, np.ndarray]
                                 background: tuple[float, float, float]) -> None:
     root, rgba, rgb = rgba_source
     data = load_dataset(root, resolution=1, eval_split=False, background=background)
-    images = {view.name: view.image for view in data.train}
+    images = {view.name: np.asarray(view.image) for view in data.train}
     expected = _float_composite(rgba[..., :3], rgba[..., 3] / 255.0, background)
     assert np.abs(images["a_0"] - expected).max() <= ONE_BYTE
     back = np.round(255.0 * np.asarray(background)) / 255.0
@@ -118,7 +118,7 @@ def _only_view_named(root: Path, name: str, **kwargs: object) -> np.ndarray:
     data = load_dataset(root, resolution=1, eval_split=False, **kwargs)  # type: ignore[arg-type]
     (image,) = [view.image for view in data.train if view.name == name]
     assert image is not None
-    return image
+    return np.asarray(image)
 
 
 @pytest.mark.parametrize("background", [(1.0, 1.0), (0.0, 0.0, 1.5), (0.0, float("nan"), 0.0), "white", 1.0])
@@ -166,8 +166,8 @@ def test_mask_path_from_transforms(tmp_path: Path, mode: str, background: tuple[
     _write_transforms(tmp_path, [_frame("r_0", 0.0, "masks/r_0.png")])  # file_path without extension
     (view,) = load_dataset(tmp_path, resolution=1, eval_split=False, background=background).train
     assert view.camera.mask_path == tmp_path / "masks" / "r_0.png"
-    image = view.image
-    assert image is not None
+    assert view.image is not None
+    image = np.asarray(view.image)
     back = np.round(255.0 * np.asarray(background)) / 255.0
     keep, drop = mask == 255, mask == 0
     np.testing.assert_allclose(image[keep], rgb[keep] / 255.0, atol=1e-7)  # kept: unchanged
@@ -274,8 +274,9 @@ def test_colmap_masks_folder_and_lookup_order(tmp_path: Path) -> None:
     for view in data.views:
         rgb, mask = _decoded(tmp_path / "images" / f"{view.name}.jpg"), weights[view.name]
         assert view.image is not None
-        np.testing.assert_allclose(view.image[mask == 255], rgb[mask == 255] / 255.0, atol=1e-7)
-        np.testing.assert_allclose(view.image[mask == 0], 1.0, atol=1e-7)
+        image = np.asarray(view.image)
+        np.testing.assert_allclose(image[mask == 255], rgb[mask == 255] / 255.0, atol=1e-7)
+        np.testing.assert_allclose(image[mask == 0], 1.0, atol=1e-7)
         assert np.abs(view.image - _float_composite(rgb, mask / 255.0, background)).max() <= ONE_BYTE
 
 

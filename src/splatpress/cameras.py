@@ -114,15 +114,47 @@ def orbit_cameras(
     return cams
 
 
+@dataclass(frozen=True, eq=False)
+class Photo(np.lib.mixins.NDArrayOperatorsMixin):
+    """An 8-bit photo kept as its bytes, read as the float32 image (H, W, 3) in [0, 1] wherever an array is asked
+    for (``np.asarray``, a kernel's ``np.ascontiguousarray``, an arithmetic operator or ufunc, which return
+    arrays).
+
+    The conversion is the one the reference 3DGS loader makes, ``pixels / 255`` in float32, done afresh on each
+    read: the encoder holds every reference photo for the whole run, and a quarter of the float32 image's memory is
+    what lets a few hundred megapixel photos sit beside millions of splats (and moves a quarter of the bytes to a
+    cluster's workers). A pass converts one view at a time and lets it go.
+    """
+
+    pixels: np.ndarray  # (H, W, 3) uint8
+
+    def __post_init__(self) -> None:
+        if self.pixels.dtype != np.uint8 or self.pixels.ndim != 3 or self.pixels.shape[2] != 3:
+            raise ValueError(f"a photo is (H, W, 3) uint8, got {self.pixels.shape} {self.pixels.dtype}")
+
+    def __array__(self, dtype: np.dtype | type | None = None, copy: bool | None = None) -> np.ndarray:
+        image = self.pixels.astype(np.float32) / np.float32(255.0)
+        return image if dtype is None else image.astype(dtype, copy=False)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.pixels.shape
+
+    @property
+    def dtype(self) -> np.dtype:
+        return np.dtype(np.float32)
+
+
 class View(NamedTuple):
-    """One posed image: its camera and, once loaded or rendered, its pixels ((H, W, 3) float32 in [0, 1]).
+    """One posed image: its camera and, once loaded or rendered, its pixels: (H, W, 3) float32 in [0, 1], or a
+    :class:`Photo` that reads as such.
 
     The one type for "a camera with its image" everywhere (source photos, self-referenced renders, evaluation
     views). A named pair, so ``for camera, image in views`` unpacks it.
     """
 
     camera: Camera
-    image: np.ndarray | None = None
+    image: np.ndarray | Photo | None = None
 
     @property
     def name(self) -> str:

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from splatpress.cameras import Camera, orbit_cameras
+from splatpress.cameras import Camera, Photo, orbit_cameras
 from splatpress.io.atomic import atomic_write
 from splatpress.io.colmap import write_colmap_text
 from splatpress.io.images import save_png
@@ -208,8 +208,8 @@ def flatten_photos(source: str | os.PathLike[str], out: str | os.PathLike[str], 
     src, dst = Path(source), Path(out)
     shutil.copytree(src / "sparse", dst / "sparse")
     for view in load_dataset(src, resolution=1, eval_split=False, background=background).train:
-        assert view.camera.image_path is not None and view.image is not None
+        assert view.camera.image_path is not None and isinstance(view.image, Photo)
         path = dst / "images" / view.camera.image_path.name
         path.parent.mkdir(parents=True, exist_ok=True)
-        Image.fromarray(np.round(view.image * 255).astype(np.uint8), "RGB").save(path)
+        Image.fromarray(view.image.pixels, "RGB").save(path)  # the composited bytes, as loaded
     return dst

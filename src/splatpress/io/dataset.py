@@ -10,8 +10,8 @@ A source folder is one of
 
 COLMAP is checked first, then the split files, then ``transforms.json``, as the reference loader does.
 
-Images are float32 (H, W, 3) in [0, 1]. EXIF orientation tags are ignored, as in the reference and COLMAP:
-pixels are used as stored.
+Images are 8-bit :class:`~splatpress.cameras.Photo` objects, read as float32 (H, W, 3) in [0, 1]. EXIF
+orientation tags are ignored, as in the reference and COLMAP: pixels are used as stored.
 
 Background, alpha and masks. An image with an alpha channel is composited over the ``background`` colour of
 :func:`load_dataset` (default black, the renderer's default; white is the reference's ``--white_background``),
@@ -44,7 +44,7 @@ from typing import Literal
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from splatpress.cameras import Camera, View
+from splatpress.cameras import Camera, Photo, View
 from splatpress.errors import InputError, SplatpressError
 from splatpress.io.colmap import read_colmap
 from splatpress.io.photos import BLACK_BYTES, background_bytes, composite_rgb, read_mask
@@ -202,7 +202,7 @@ def _load_view(camera: Camera, resolution: int, load_images: bool,
             rgb = composite_rgb(handle, background, mask)
             if rgb.size != size:
                 rgb = rgb.resize(size, Image.Resampling.BICUBIC)
-            pixels = np.asarray(rgb, dtype=np.float32) / np.float32(255.0)
+            pixels = Photo(np.asarray(rgb, dtype=np.uint8))
     except FileNotFoundError:
         raise InputError(f"{path}: image not found (listed for camera {camera.name!r})") from None
     except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as error:
