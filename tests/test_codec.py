@@ -527,3 +527,47 @@ def test_cli_compress_info_decompress(tmp_path: Path, scene: GaussianScene, caps
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "checksum" in err
     assert not (tmp_path / "bad.ply").exists()
+
+
+def test_blocked_quantize_pack_and_dequantize_equal_the_whole_array_formulas(scene_factory) -> None:
+    """Past one block of splats (quantize.BLOCK, streams.PACK_BLOCK), the blocked passes give the integers, bytes
+    and floats of Eq. 8.2 written over the whole arrays at once."""
+    n = quantize.BLOCK + 1234
+    s = scene_factory(5, n=n)
+    params = CodecParams()
+    order = np.random.default_rng(0).permutation(n)
+    q = quantize.quantize(s, params, order)
+    t = s.subset(order)
+    alpha = 1.0 / (1.0 + np.exp(-t.opacity_logits.astype(np.float64)))
+    sh = quantize.to_colour_space(t.sh, params.colour_space)
+
+    def q_of(x: np.ndarray, pf: float) -> np.ndarray:
+        return np.floor(0.5 + np.asarray(x, np.float64) * pf).astype(np.int64)
+
+    np.testing.assert_array_equal(q.scale, q_of(t.log_scales, params.scale_pf))
+    np.testing.assert_array_equal(q.opacity, q_of(alpha, params.opacity_pf))
+    np.testing.assert_array_equal(q.rotation, q_of(quantize.canonical_quaternions(t.quats)[:, 1:], params.rotation_pf))
+    np.testing.assert_array_equal(q.dc, q_of(sh[:, 0], params.dc_pf))
+    np.testing.assert_array_equal(q.ac, q_of(sh[:, 1:], params.ac_pf))
+    assert n > streams.PACK_BLOCK
+    for values, signed in ((q.ac, True), (q.dc, True), (np.abs(q.scale), False)):
+        flat = values.reshape(n, -1)
+        u = streams.zigzag(flat) if signed else flat.astype(np.uint64)
+        width = streams.width_for(u)
+        for layout in streams.candidate_layouts("ac", width):
+            raw, got_width = streams.pack(values, layout, signed)
+            assert got_width == width
+            np.testing.assert_array_equal(streams.unpack(raw, n, flat.shape[1], width, layout, signed), flat)
+        whole = u.astype({1: np.uint8, 2: "<u2", 4: "<u4"}[width])
+        assert streams.pack(values, 0, signed)[0] == whole.tobytes()
+    d = quantize.dequantize(t.means, q, params)
+    xyz = q.rotation / params.rotation_pf
+    n2 = (xyz * xyz).sum(axis=1, keepdims=True)
+    xyz = np.where(n2 > 1.0, xyz / np.sqrt(np.maximum(n2, 1.0)), xyz)
+    w = np.sqrt(np.maximum(0.0, 1.0 - (xyz * xyz).sum(axis=1, keepdims=True)))
+    np.testing.assert_array_equal(d.quats, np.concatenate([w, xyz], axis=1).astype(np.float32))
+    np.testing.assert_array_equal(d.log_scales, (q.scale / params.scale_pf).astype(np.float32))
+    ac = np.empty((n, q.ac.shape[1], 3), np.float32)
+    np.divide(q.ac, np.float32(params.ac_pf), out=ac, dtype=np.float32, casting="unsafe")
+    whole_sh = np.concatenate([(q.dc / params.dc_pf).astype(np.float32)[:, None], ac], axis=1)
+    np.testing.assert_array_equal(d.sh, quantize.from_colour_space(whole_sh, params.colour_space))

@@ -67,40 +67,60 @@ def from_colour_space(sh: np.ndarray, colour_space: str) -> np.ndarray:
     return ycocg_to_rgb(sh) if colour_space == "ycocg" else sh
 
 
+#: Splats quantized or de-quantized at a time: the float64 intermediates (the lighting coefficients in the colour
+#: space, their products with PF) of a block, never of the whole scene; every step is per splat, so the integers
+#: and floats are the same as in one go.
+BLOCK = 1 << 16
+
+
 def quantize(scene: GaussianScene, params: CodecParams, order: np.ndarray | None = None) -> QuantizedAttributes:
     """Quantize every non-positional attribute of ``scene`` (taken in ``order``) with Eq. 8.2."""
-    if order is not None:
-        scene = scene.subset(order)
-    alpha = 1.0 / (1.0 + np.exp(-scene.opacity_logits.astype(np.float64)))
-    quats = canonical_quaternions(scene.quats)
-    sh = to_colour_space(scene.sh, params.colour_space)
-    return QuantizedAttributes(
-        scale=quantize_values(scene.log_scales, params.scale_pf),
-        opacity=quantize_values(alpha, params.opacity_pf),
-        rotation=quantize_values(quats[:, 1:], params.rotation_pf),
-        dc=quantize_values(sh[:, 0], params.dc_pf),
-        ac=quantize_values(sh[:, 1:], params.ac_pf),
-    )
+    n = scene.num_splats
+    rows = np.arange(n) if order is None else np.asarray(order)
+    m = scene.sh.shape[1]
+    q = QuantizedAttributes(scale=np.empty((n, 3), np.int64), opacity=np.empty(n, np.int64),
+                            rotation=np.empty((n, 3), np.int64), dc=np.empty((n, 3), np.int64),
+                            ac=np.empty((n, m - 1, 3), np.int64))
+    for start in range(0, n, BLOCK):
+        at = rows[start:start + BLOCK]
+        out = slice(start, start + at.shape[0])
+        alpha = 1.0 / (1.0 + np.exp(-scene.opacity_logits[at].astype(np.float64)))
+        quats = canonical_quaternions(scene.quats[at])
+        sh = to_colour_space(scene.sh[at], params.colour_space)
+        q.scale[out] = quantize_values(scene.log_scales[at], params.scale_pf)
+        q.opacity[out] = quantize_values(alpha, params.opacity_pf)
+        q.rotation[out] = quantize_values(quats[:, 1:], params.rotation_pf)
+        q.dc[out] = quantize_values(sh[:, 0], params.dc_pf)
+        q.ac[out] = quantize_values(sh[:, 1:], params.ac_pf)
+    return q
 
 
 def dequantize(positions: np.ndarray, q: QuantizedAttributes, params: CodecParams) -> GaussianScene:
     """The decoder's reconstruction of a scene from octree positions and the integers of Eq. 8.2."""
-    log_scales = dequantize_values(q.scale, params.scale_pf)
-    alpha = np.clip(dequantize_values(q.opacity, params.opacity_pf, params.opacity_boost), _ALPHA_EPS,
-                    1.0 - _ALPHA_EPS)
-    logits = np.log(alpha) - np.log1p(-alpha)
-    xyz = dequantize_values(q.rotation, params.rotation_pf)
-    n2 = (xyz * xyz).sum(axis=1, keepdims=True)
-    over = n2 > 1.0
-    xyz = np.where(over, xyz / np.sqrt(np.where(over, n2, 1.0)), xyz)
-    w = np.sqrt(np.maximum(0.0, 1.0 - (xyz * xyz).sum(axis=1, keepdims=True)))
-    quats = np.concatenate([w, xyz], axis=1)
+    n = q.dc.shape[0]
     m = q.ac.shape[1] + 1
-    # the AC coefficients are most of the data: de-quantized in float32 (q/PF rounded once)
-    sh = np.empty((q.dc.shape[0], m, 3), dtype=np.float32)
-    sh[:, 0] = dequantize_values(q.dc, params.dc_pf)
-    np.divide(q.ac, np.float32(params.ac_pf), out=sh[:, 1:], dtype=np.float32, casting="unsafe")
-    sh = from_colour_space(sh, params.colour_space)
+    # float64 arithmetic rounded once into the scene's float32, as GaussianScene would round it
+    log_scales = np.empty((n, 3), np.float32)
+    logits = np.empty(n, np.float32)
+    quats = np.empty((n, 4), np.float32)
+    sh = np.empty((n, m, 3), dtype=np.float32)
+    for start in range(0, n, BLOCK):
+        b = slice(start, min(start + BLOCK, n))
+        log_scales[b] = dequantize_values(q.scale[b], params.scale_pf)
+        alpha = np.clip(dequantize_values(q.opacity[b], params.opacity_pf, params.opacity_boost), _ALPHA_EPS,
+                        1.0 - _ALPHA_EPS)
+        logits[b] = np.log(alpha) - np.log1p(-alpha)
+        xyz = dequantize_values(q.rotation[b], params.rotation_pf)
+        n2 = (xyz * xyz).sum(axis=1, keepdims=True)
+        over = n2 > 1.0
+        xyz = np.where(over, xyz / np.sqrt(np.where(over, n2, 1.0)), xyz)
+        quats[b, 0] = np.sqrt(np.maximum(0.0, 1.0 - (xyz * xyz).sum(axis=1)))
+        quats[b, 1:] = xyz
+        # the AC coefficients are most of the data: de-quantized in float32 (q/PF rounded once)
+        block = np.empty((b.stop - b.start, m, 3), dtype=np.float32)
+        block[:, 0] = dequantize_values(q.dc[b], params.dc_pf)
+        np.divide(q.ac[b], np.float32(params.ac_pf), out=block[:, 1:], dtype=np.float32, casting="unsafe")
+        sh[b] = from_colour_space(block, params.colour_space)
     return GaussianScene(positions, log_scales, quats, logits, sh)
 
 

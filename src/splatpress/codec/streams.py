@@ -59,12 +59,32 @@ def _values_bytes(values: np.ndarray, width: int, layout: int) -> bytes:
     return data.tobytes()
 
 
+#: Rows zigzagged at a time by :func:`pack`: the 64-bit intermediates of a block, never of the whole stream.
+PACK_BLOCK = 1 << 16
+
+
+def _narrowed(v: np.ndarray, signed: bool) -> tuple[np.ndarray, int]:
+    """``v`` (n, C) as unsigned values (zigzagged if ``signed``) of the narrowest width that holds them, converted
+    a block of rows at a time; the width from the extremes, which zigzag maps to its largest values."""
+    if v.size == 0:
+        return np.zeros(v.shape, _DTYPES[1]), 1
+    lo, hi = int(v.min()), int(v.max())
+    if not signed and lo < 0:
+        raise ValueError(f"a quantized value ({lo}) is negative in an unsigned stream")
+    top = max(2 * hi, -2 * lo - 1) if signed else hi
+    width = width_for(np.array([max(top, 0)], np.uint64))
+    out = np.empty(v.shape, _DTYPES[width])
+    for start in range(0, v.shape[0], PACK_BLOCK):
+        block = v[start:start + PACK_BLOCK]
+        out[start:start + PACK_BLOCK] = zigzag(block) if signed else block
+    return out, width
+
+
 def pack(values: np.ndarray, layout: int, signed: bool) -> tuple[bytes, int]:
     """Serialize an (n, C) integer array; returns the bytes and the width used."""
     v = np.asarray(values)
     v = v.reshape(v.shape[0], int(np.prod(v.shape[1:], dtype=np.int64)))
-    u = zigzag(v) if signed else v.astype(np.uint64)
-    width = width_for(u)
+    u, width = _narrowed(v, signed)
     if layout & COMPONENT_MAJOR:
         u = u.T
     flat = np.ascontiguousarray(u).reshape(-1)
