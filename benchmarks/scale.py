@@ -23,10 +23,14 @@ the evaluation renders and codec runs after every step. ``--workers N`` runs a s
 over 16 views of the Truck-like scene in this process and on a local Dask cluster of N workers, reports the bytes
 each moves, and projects the encode to k machines (:func:`cluster_projection`).
 
-Memory: each row's peak RSS with its sample views' photos held, and for ``memory`` the peak plus the float32
-photos of the views it does not hold (the encoder holds every reference photo).
+Memory: each row's peak RSS with its sample views' photos held (the renders stand for the photos as 8-bit
+:class:`~splatpress.cameras.Photo` objects, as a source's photos are held). For ``memory`` the projected peak at
+all its views (:func:`memory_projection`) adds to the measured peak what grows with the views: the photos of the
+views it does not hold, the compaction's (camera, splat) pairs up to the observation budget, and the partial sums
+the streamed tree of a pass holds (one per bit of the group count).
 
-Run: ``python -m benchmarks.scale [--only truck] [--views 2] [--workers 2] [--report FOX_REPORT.json]``;
+Run: ``python -m benchmarks.scale [--only truck] [--views 2] [--workers 2] [--report FOX_REPORT.json]
+[--results NAME]``;
 ``--smoke`` (CI): the smoke fixture multiplied to tiny workloads, and the cluster row on 2 workers. Writes
 ``benchmarks/results/scale.json`` and ``.md``.
 """
@@ -148,31 +152,37 @@ def unit_costs(scene, views) -> dict:
             "composited_per_pixel": float(np.mean(hits))}
 
 
-def measure_row(name: str, sample: int, smoke: bool) -> dict:
-    """One row, in this (child) process: the scene, its sample views, the unit costs at two splat counts."""
+def workload(name: str, sample: int, smoke: bool) -> tuple:
+    """Row ``name``'s scene, its ``sample`` views, the view counts it stands for and its description."""
     from splatpress.app.references import self_reference
-    from splatpress.codec import encode_scene
+    from splatpress.cameras import Photo, View
     from splatpress.io.dataset import load_dataset
     from splatpress.io.model_folder import load_model
-    from splatpress.stages.observations import observe
-    from splatpress.stages.sh_fit import compact
 
-    t0 = time.perf_counter()
     template = load_model(fixture_dir(TEMPLATE if name in WORKLOADS or name in SMOKE else name))
     if name in (SMOKE if smoke else WORKLOADS):
         wl = (SMOKE if smoke else WORKLOADS)[name]
         scene = multiplied(template.scene, wl.splats)
         cams = [c.resized(*_fit_pixels(c.width, c.height, wl.width * wl.height)) for c in template.cameras]
         cams = cams[:: max(1, len(cams) // sample)][:sample]
-        views = self_reference(scene, cams, progress=False)  # the scene's own renders stand for the photos
-        counts = {"views": wl.views, "test_views": wl.test_views}
-        what = wl.what
-    else:
-        scene = template.scene
-        ds = load_dataset(fixture_source(name), resolution=fixture_resolution(name), eval_split=True)
-        views = ds.train[:: max(1, len(ds.train) // sample)][:sample]
-        counts = {"views": len(ds.train), "test_views": len(ds.test)}
-        what = f"trained fixture {name}"
+        # the scene's own renders stand for the photos, held as a source's photos are
+        views = [View(c, Photo(np.round(np.clip(np.asarray(img), 0.0, 1.0) * 255.0).astype(np.uint8)))
+                 for c, img in self_reference(scene, cams, progress=False)]
+        return scene, views, {"views": wl.views, "test_views": wl.test_views}, wl.what
+    ds = load_dataset(fixture_source(name), resolution=fixture_resolution(name), eval_split=True)
+    views = ds.train[:: max(1, len(ds.train) // sample)][:sample]
+    return template.scene, views, {"views": len(ds.train), "test_views": len(ds.test)}, f"trained fixture {name}"
+
+
+def measure_row(name: str, sample: int, smoke: bool) -> dict:
+    """One row, in this (child) process: the scene, its sample views, the unit costs at two splat counts."""
+    from splatpress.cameras import Photo
+    from splatpress.codec import encode_scene
+    from splatpress.stages.observations import observe
+    from splatpress.stages.sh_fit import compact
+
+    t0 = time.perf_counter()
+    scene, views, counts, what = workload(name, sample, smoke)
     setup = time.perf_counter() - t0
     unit_costs(scene.subset(np.arange(min(1000, scene.num_splats))), views[:1])  # load every kernel first
     full = unit_costs(scene, views)
@@ -180,36 +190,60 @@ def measure_row(name: str, sample: int, smoke: bool) -> dict:
     culled = unit_costs(left, views)
     t1 = time.perf_counter()
     obs = observe(left, [c for c, _ in views], progress=False)
+    pairs_per_view = obs.num_pairs / len(views)
     compact(left, obs)
+    del obs
     compaction = (time.perf_counter() - t1) / len(views)  # per view: the solve scales with the cameras weighed
     t1 = time.perf_counter()
     encode_scene(left, [c for c, _ in views])
     codec = time.perf_counter() - t1
     image = views[0][1]
-    encode = None
-    if name == "memory":
-        encode = encode_memory(scene, views)
-    return {"encode_probe": encode, "row": name, "what": what, "splats": scene.num_splats,
+    return {"encode_probe": None, "row": name, "what": what, "splats": scene.num_splats,
             "culled_splats": left.num_splats,
             "width": views[0][0].width, "height": views[0][0].height, "sample_views": len(views), **counts,
             "full": full, "culled": culled, "compaction_per_view": compaction, "codec_seconds": codec,
-            "setup_seconds": setup, "photo_bytes": int(np.asarray(image, np.float32).nbytes),
+            "setup_seconds": setup, "observation_pairs_per_view": pairs_per_view,
+            "photo_bytes": int(image.pixels.nbytes if isinstance(image, Photo) else np.asarray(image).nbytes),
             "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}
 
 
-def encode_memory(scene, views) -> dict:
-    """The whole encoder (two culling passes, then one, every other step at the defaults) on ``scene`` with its
-    base colours moved (so that both fits work) against ``views``: its peak RSS is every step's working set with
-    these views held. Iterations do not add memory: each pass streams over the views into per-splat sums."""
+def memory_projection(row: dict) -> dict:
+    """The peak of the ``memory`` row's encode at all its views: the measured peak (sample views held) plus what
+    grows with the view count V: the other views' photos; the compaction's (camera, splat) pairs at the culled
+    splat count, up to :data:`~splatpress.stages.observations.OBSERVATION_BUDGET_BYTES`; and the partial sums a
+    pass's streamed tree holds beyond the sample's, one :class:`~splatpress.stages.scores.PartialScore` (4 × 8 B
+    per splat) per bit of the group count, at the full splat count."""
+    from splatpress.stages.observations import OBSERVATION_BUDGET_BYTES, PAIR_BYTES
+    from splatpress.stages.scores import GROUP_VIEWS
+
+    measured = row["encode_probe"]["peak_rss_bytes"]
+    views = row["views"] + row["test_views"]
+    photos = (views - row["sample_views"]) * row["photo_bytes"]
+    pairs = row["observation_pairs_per_view"] * row["views"] * PAIR_BYTES
+    groups = math.ceil(row["views"] / GROUP_VIEWS)
+    sample_groups = math.ceil(row["sample_views"] / GROUP_VIEWS)
+    partials = (groups.bit_length() - sample_groups.bit_length()) * row["splats"] * 4 * 8
+    parts = {"measured": measured, "photos": photos, "observations": min(pairs, OBSERVATION_BUDGET_BYTES),
+             "observations_unblocked": pairs, "partial_sums": partials}
+    parts["total"] = measured + photos + parts["observations"] + partials
+    return parts
+
+
+def encode_memory(name: str, sample: int, smoke: bool) -> dict:
+    """In a child process of its own, holding only what an encode holds (the scene and its reference views): the
+    whole encoder (two culling passes, then one, every other step at the defaults) on row ``name``'s scene with
+    its base colours moved (so that both fits work). Its peak RSS is every step's working set with these views
+    held; iterations do not add memory, as each pass streams over the views into per-splat sums."""
     from splatpress.encoder import EncoderSettings, compress_scene
 
-    noisy = scene.copy()
-    noisy.sh[:, 0] += np.random.default_rng(1).normal(0, 0.05, noisy.sh[:, 0].shape).astype(np.float32)
+    scene, views, _, _ = workload(name, sample, smoke)
+    scene.sh[:, 0] += np.random.default_rng(1).normal(0, 0.05, scene.sh[:, 0].shape).astype(np.float32)
+    held = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # the setup's own peak (the multiplying)
     t0 = time.perf_counter()
-    encoded, report = compress_scene(noisy, views, views[:1], [c for c, _ in views],
+    encoded, report = compress_scene(scene, views, views[:1], [c for c, _ in views],
                                      EncoderSettings(iterations=2, final_iterations=1), progress=False)
     return {"seconds": time.perf_counter() - t0, "bytes": len(encoded.data), "splats": report.steps[-1].splats,
-            "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}
+            "setup_peak_rss_bytes": held, "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}
 
 
 def _fit_pixels(width: int, height: int, pixels: int) -> tuple[int, int]:
@@ -323,10 +357,14 @@ def markdown(results: dict) -> str:
     for row in results["rows"]:
         lines.append(f"| {row['row']} | " + " | ".join(f"{s / 60:.1f} min" for k, s in row["projection"].items()
                                                        if k != "total") + " |")
-    if "memory_projection_bytes" in results:
-        lines += ["", f"6 M splats, 300 views of 1 MP: projected peak {results['memory_projection_bytes'] / 2**30:.1f}"
-                      " GiB (the measured peak of a whole encode holding its sample views, plus the other views' "
-                      "float32 photos)"]
+    if "memory_projection" in results:
+        m = {k: v / 2**30 for k, v in results["memory_projection"].items()}
+        what = next(r["what"] for r in results["rows"] if r["row"] == "memory")
+        lines += ["", f"{what}: projected peak {m['total']:.1f} GiB: the measured peak of a "
+                      f"whole encode holding its sample views ({m['measured']:.1f}), the other views' 8-bit photos "
+                      f"({m['photos']:.1f}), the compaction's observations within their budget "
+                      f"({m['observations']:.1f}; {m['observations_unblocked']:.1f} in one block) and the partial "
+                      f"sums of a pass's tree ({m['partial_sums']:.1f})"]
     if results.get("cluster"):
         c = results["cluster"]
         lines += ["", f"Cluster: a score pass and a colour-fit product over {c['views']} views of {c['splats']:,} "
@@ -344,18 +382,24 @@ def markdown(results: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", action="append", help="rows to run (workloads and fixture names)")
+    parser.add_argument("--results", default="scale", help="results name (default scale: benchmarks/results/"
+                                                           "scale.json and .md)")
     parser.add_argument("--views", type=int, default=2, help="sample views per row (default 2)")
     parser.add_argument("--workers", type=int, default=0, help="also time a pass on a local Dask cluster")
     parser.add_argument("--report", help="a real encode's report (compress --report) of the template fixture: "
                                          "its scale trials and CG iterations replace the caps")
     parser.add_argument("--smoke", action="store_true", help="tiny workloads of the smoke fixture (CI)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
+    parser.add_argument("--encode-child", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.smoke:
         use_smoke_fixtures([TEMPLATE])
         args.workers = args.workers or 2  # the cluster path runs in CI too
     if args.child:
         print(json.dumps(measure_row(args.child, args.views, args.smoke)))
+        return 0
+    if args.encode_child:
+        print(json.dumps(encode_memory(args.encode_child, args.views, args.smoke)))
         return 0
     from splatpress.stages.colour_fit import ITERATIONS
     from splatpress.stages.scale_fit import MAX_OFFSET, STEP
@@ -373,6 +417,9 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         print(f"--- {name}", flush=True)
         row = run_child(["--child", name, "--views", str(args.views), *(["--smoke"] if args.smoke else [])])
+        if name == "memory":
+            row["encode_probe"] = run_child(["--encode-child", name, "--views", str(args.views),
+                                             *(["--smoke"] if args.smoke else [])])
         row["projection"] = project(row, counts)
         print(json.dumps({k: row[k] for k in ("row", "splats", "full", "projection")}), flush=True)
         rows.append(row)
@@ -380,9 +427,7 @@ def main(argv: list[str] | None = None) -> int:
                "load_average_at_end": os.getloadavg()}  # other jobs on the cores slow every unit alike
     mem = next((r for r in rows if r["row"] == "memory"), None)
     if mem is not None:
-        peak = max(mem["peak_rss_bytes"], (mem["encode_probe"] or {}).get("peak_rss_bytes", 0))
-        results["memory_projection_bytes"] = peak + (mem["views"] + mem["test_views"]
-                                                     - mem["sample_views"]) * mem["photo_bytes"]
+        results["memory_projection"] = memory_projection(mem)
     if args.workers:
         c = cluster_row(CLUSTER_VIEWS, args.workers, args.smoke)
         truck = next((r for r in rows if r["row"] == "truck"), None)
@@ -391,7 +436,7 @@ def main(argv: list[str] | None = None) -> int:
         results["cluster"] = c
     md = markdown(results)
     print(md)
-    path = write_results("scale", results, markdown=md, smoke=args.smoke)
+    path = write_results(args.results, results, markdown=md, smoke=args.smoke)
     print(f"wrote {path}")
     return 0
 
