@@ -181,13 +181,17 @@ def main() -> int:
                       f"{node['baseline_node_cold_s'] * 1e3:.1f} ms; CPU speed-up "
                       f"{row['cpu_speedup_over_baseline']:.2f}x")
     nan = float("nan")
+    before = args.baseline is not None  # the baseline's column only when one was timed
     lines = ["| file | splats | bytes | node (M splats/s) | node, CPU time (M splats/s) | "
-             "before, CPU time (M splats/s) | python (M splats/s) | node / python | cold first decode (ms) | "
-             "page (ms) | plys identical | load average |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |"]
+             + ("before, CPU time (M splats/s) | " if before else "")
+             + "python (M splats/s) | node / python | cold first decode (ms) | page (ms) | plys identical | "
+             "load average |",
+             "| --- | ---: | ---: | ---: | ---: |" + (" ---: |" if before else "")
+             + " ---: | ---: | ---: | ---: | --- | ---: |"]
     lines += [f"| {r['file']} | {r['splats']:,} | {r['bytes']:,} | {r['node_splats_per_s'] / 1e6:.2f} | "
-              f"{r['node_cpu_splats_per_s'] / 1e6:.2f} | {r.get('baseline_node_cpu_splats_per_s', nan) / 1e6:.2f} | "
-              f"{r['python_splats_per_s'] / 1e6:.2f} | {r['node_over_python']:.2f} | {r['node_cold_s'] * 1e3:.0f} | "
+              f"{r['node_cpu_splats_per_s'] / 1e6:.2f} | "
+              + (f"{r.get('baseline_node_cpu_splats_per_s', nan) / 1e6:.2f} | " if before else "")
+              + f"{r['python_splats_per_s'] / 1e6:.2f} | {r['node_over_python']:.2f} | {r['node_cold_s'] * 1e3:.0f} | "
               f"{r.get('page_interactive_ms', nan):.0f} | {'yes' if r['ply_identical'] else 'NO'} | "
               f"{r['load_average']:.1f} |" for r in rows]
     stage_names = list(rows[0]["node_stages_ms"]) if rows else []
