@@ -123,6 +123,35 @@ def time_page(path: Path, tmp: Path) -> float:
     return float(json.loads(out.strip().splitlines()[-1])["navigationToReadyMs"])
 
 
+def markdown(results: dict) -> str:
+    """The results' tables: speeds, page time and ply identity per file, then the decoder's stage times."""
+    rows = results["rows"]
+    baseline = next((r["baseline_commit"] for r in rows if "baseline_commit" in r), None)
+    nan = float("nan")
+    before = baseline is not None  # the baseline's column only when one was timed
+    lines = ["| file | splats | bytes | node (M splats/s) | node, CPU time (M splats/s) | "
+             + ("before, CPU time (M splats/s) | " if before else "")
+             + "python (M splats/s) | node / python | cold first decode (ms) | page (ms) | plys identical | "
+             "load average |",
+             "| --- | ---: | ---: | ---: | ---: |" + (" ---: |" if before else "")
+             + " ---: | ---: | ---: | ---: | --- | ---: |"]
+    lines += [f"| {r['file']} | {r['splats']:,} | {r['bytes']:,} | {r['node_splats_per_s'] / 1e6:.2f} | "
+              f"{r['node_cpu_splats_per_s'] / 1e6:.2f} | "
+              + (f"{r.get('baseline_node_cpu_splats_per_s', nan) / 1e6:.2f} | " if before else "")
+              + f"{r['python_splats_per_s'] / 1e6:.2f} | {r['node_over_python']:.2f} | {r['node_cold_s'] * 1e3:.0f} | "
+              f"{r.get('page_interactive_ms', nan):.0f} | {'yes' if r['ply_identical'] else 'NO'} | "
+              f"{r['load_average']:.1f} |" for r in rows]
+    stage_names = list(rows[0]["node_stages_ms"]) if rows else []
+    lines += ["", "Stage times of the current decoder (median wall-clock ms, so under the load above): "
+              + ", ".join(stage_names) + ".", "",
+              "| file | " + " | ".join(stage_names) + " |", "| --- |" + " ---: |" * len(stage_names)]
+    lines += [f"| {r['file']} | " + " | ".join(f"{r['node_stages_ms'][k]:.1f}" for k in stage_names) + " |"
+              for r in rows]
+    if before:
+        lines += ["", f"Before: the decoder at commit {baseline}, timed in the same Node process, alternating."]
+    return "\n".join(lines) + "\n"
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--files", nargs="*", default=[], help=".splatpress files to time (default: a generated one)")
@@ -180,29 +209,7 @@ def main() -> int:
                       f"{n / node['baseline_node_cpu_s'] / 1e6:.2f} M splats/s CPU, cold "
                       f"{node['baseline_node_cold_s'] * 1e3:.1f} ms; CPU speed-up "
                       f"{row['cpu_speedup_over_baseline']:.2f}x")
-    nan = float("nan")
-    before = args.baseline is not None  # the baseline's column only when one was timed
-    lines = ["| file | splats | bytes | node (M splats/s) | node, CPU time (M splats/s) | "
-             + ("before, CPU time (M splats/s) | " if before else "")
-             + "python (M splats/s) | node / python | cold first decode (ms) | page (ms) | plys identical | "
-             "load average |",
-             "| --- | ---: | ---: | ---: | ---: |" + (" ---: |" if before else "")
-             + " ---: | ---: | ---: | ---: | --- | ---: |"]
-    lines += [f"| {r['file']} | {r['splats']:,} | {r['bytes']:,} | {r['node_splats_per_s'] / 1e6:.2f} | "
-              f"{r['node_cpu_splats_per_s'] / 1e6:.2f} | "
-              + (f"{r.get('baseline_node_cpu_splats_per_s', nan) / 1e6:.2f} | " if before else "")
-              + f"{r['python_splats_per_s'] / 1e6:.2f} | {r['node_over_python']:.2f} | {r['node_cold_s'] * 1e3:.0f} | "
-              f"{r.get('page_interactive_ms', nan):.0f} | {'yes' if r['ply_identical'] else 'NO'} | "
-              f"{r['load_average']:.1f} |" for r in rows]
-    stage_names = list(rows[0]["node_stages_ms"]) if rows else []
-    lines += ["", "Stage times of the current decoder (median wall-clock ms, so under the load above): "
-              + ", ".join(stage_names) + ".", "",
-              "| file | " + " | ".join(stage_names) + " |", "| --- |" + " ---: |" * len(stage_names)]
-    lines += [f"| {r['file']} | " + " | ".join(f"{r['node_stages_ms'][k]:.1f}" for k in stage_names) + " |"
-              for r in rows]
-    if args.baseline:
-        lines += ["", f"Before: the decoder at commit {args.baseline}, timed in the same Node process, alternating."]
-    path = write_results("web_decode", {"repeats": args.repeats, "rows": rows}, "\n".join(lines) + "\n",
+    path = write_results("web_decode", {"repeats": args.repeats, "rows": rows}, markdown({"rows": rows}),
                          smoke=args.smoke)
     print(f"results: {relative(path)}")
     return 0 if all(r["ply_identical"] for r in rows) else 1
