@@ -42,8 +42,11 @@ from splatpress.stages.view_map import ViewMap, view_map_for
 #: λ of the ridge, relative to each splat's (weighted) contribution s_k: a smaller λ fits the references more
 #: closely and needs more conjugate-gradient iterations.
 RIDGE = 0.03
-#: Conjugate-gradient iterations at most, and the relative residual ‖r‖/‖b‖ at which they stop.
-ITERATIONS = 12
+#: Conjugate-gradient iterations at most, and the relative residual ‖r‖/‖b‖ at which they stop. Each iteration
+#: is a render and a backward of every reference; the first few take most of the gain (CG reduces the largest
+#: error components first), so the cap is low: against 12, on the trained fixtures it removed the same splats
+#: within a point and reached the same test PSNR within the noise of a run (docs/results.md, "Scale").
+ITERATIONS = 4
 TOLERANCE = 0.02
 
 
