@@ -44,8 +44,8 @@ from splatpress.stages.view_map import ViewMap, view_map_for
 RIDGE = 0.03
 #: Conjugate-gradient iterations at most, and the relative residual ‖r‖/‖b‖ at which they stop. Each iteration
 #: is a render and a backward of every reference; the first few take most of the gain (CG reduces the largest
-#: error components first), so the cap is low: against 12, on the trained fixtures it removed the same splats
-#: within a point and reached the same test PSNR within the noise of a run (docs/results.md, "Scale").
+#: error components first), so the cap is low. It was chosen on the trained fixtures' encodes, where a higher
+#: cap changed neither the splats culling removes nor the test PSNR beyond a run's noise.
 ITERATIONS = 4
 TOLERANCE = 0.02
 
