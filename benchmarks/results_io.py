@@ -63,7 +63,9 @@ def provenance() -> dict[str, Any]:
     return {
         "command": "python " + " ".join(argv),
         "commit": _git("rev-parse", "HEAD") or "unknown",
-        "dirty": bool(_git("status", "--porcelain", "--untracked-files=no")),
+        # changes to the code, not to the results a run writes as it goes (a benchmark over several fixtures
+        # saves its files after each one)
+        "dirty": bool(_git("status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)benchmarks/results")),
         "date": datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat(),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
     }
