@@ -133,14 +133,10 @@ class ObservationBuilder:
 def observe(scene: GaussianScene, cameras: Sequence[Camera], progress: bool = True, desc: str = "contributions",
             reference_pixels: float = REFERENCE_PIXELS,
             on_camera: Callable[[int, np.ndarray], None] | None = None) -> Observations:
-    """Run the contribution pass for every camera (one render each) and collect the observations."""
-    builder = ObservationBuilder(scene.num_splats, cameras, reference_pixels)
-    for i, cam in enumerate(tqdm(cameras, desc=desc, unit="view", disable=not progress, leave=False)):
-        contribution = camera_contribution(scene, cam)
-        builder.add(i, contribution)
-        if on_camera is not None:
-            on_camera(i, contribution)
-    return builder.build()
+    """Run the contribution pass for every camera (one render each) and collect the observations: the one block
+    of :func:`observe_blocks` with no budget."""
+    ((_, observations),) = observe_blocks(scene, cameras, progress, desc, math.inf, reference_pixels, on_camera)
+    return observations
 
 
 #: Observations of consecutive blocks of the splats: each block's range and its observations (indices from the
@@ -148,7 +144,7 @@ def observe(scene: GaussianScene, cameras: Sequence[Camera], progress: bool = Tr
 ObservationBlocks = Iterable[tuple[range, Observations]]
 
 
-def splat_blocks(num_splats: int, pairs: float, budget_bytes: int = OBSERVATION_BUDGET_BYTES) -> list[range]:
+def splat_blocks(num_splats: int, pairs: float, budget_bytes: float = OBSERVATION_BUDGET_BYTES) -> list[range]:
     """Consecutive blocks of the splats, each as long as keeps its share of ``pairs`` (the expected (camera,
     splat) pairs of all of them, spread evenly) within ``budget_bytes``, and never shorter than one splat."""
     if num_splats <= 0:
@@ -160,11 +156,14 @@ def splat_blocks(num_splats: int, pairs: float, budget_bytes: int = OBSERVATION_
 
 
 def observe_blocks(scene: GaussianScene, cameras: Sequence[Camera], progress: bool = True,
-                   desc: str = "contributions", budget_bytes: int = OBSERVATION_BUDGET_BYTES,
-                   reference_pixels: float = REFERENCE_PIXELS) -> Iterator[tuple[range, Observations]]:
+                   desc: str = "contributions", budget_bytes: float = OBSERVATION_BUDGET_BYTES,
+                   reference_pixels: float = REFERENCE_PIXELS,
+                   on_camera: Callable[[int, np.ndarray], None] | None = None
+                   ) -> Iterator[tuple[range, Observations]]:
     """The observations of ``scene``'s splats, a block at a time (module docstring, "Memory"): each block's range
     and the observations of its splats (indices from the block's start). The first camera's pass sizes the
-    blocks: its pairs times the cameras; one block costs exactly :func:`observe`'s passes."""
+    blocks: its pairs times the cameras; one block costs one contribution pass per camera. ``on_camera(i, c)``
+    sees each pass's whole contribution array."""
     first = camera_contribution(scene, cameras[0]) if cameras else None
     pairs = float(np.count_nonzero(first)) * len(cameras) if first is not None else 0.0
     blocks = splat_blocks(scene.num_splats, pairs, budget_bytes)
@@ -177,4 +176,6 @@ def observe_blocks(scene: GaussianScene, cameras: Sequence[Camera], progress: bo
             else:
                 contribution = camera_contribution(scene, cam)
             builder.add(i, contribution[block.start:block.stop])
+            if on_camera is not None:
+                on_camera(i, contribution)
         yield block, builder.build()
