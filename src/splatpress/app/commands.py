@@ -186,7 +186,8 @@ def cmd_compress(args: argparse.Namespace) -> int:
         from splatpress.app.model_ops import compress_codec_only
 
         encoded = compress_codec_only(_load_model(args), args.output, carry_cameras=not args.no_cameras,
-                                      spz_version=args.spz_version, white=args.white)
+                                      spz_version=args.spz_version, white=args.white,
+                                      spz_reference=args.spz_reference)
         n = encoded.decoded.num_splats
         print(f"compressed {n:,} splats to {args.output}: {len(encoded.data):,} bytes "
               f"({len(encoded.data) / max(n, 1):.2f} bytes per splat)")
@@ -212,8 +213,8 @@ def cmd_compress(args: argparse.Namespace) -> int:
         raise SplatpressError(f"--target-{goal.kind} needs culling: leave out --no-cull, and give --iterations >= 1")
     encoded, report = compress_full(_load_model(args), args.output, source=args.source, resolution=args.resolution,
                                     settings=settings, progress=not args.quiet, carry_cameras=not args.no_cameras,
-                                    spz_version=args.spz_version, goal=goal, white=args.white,
-                                    workers=args.workers, scheduler=args.scheduler)
+                                    spz_version=args.spz_version, spz_reference=args.spz_reference, goal=goal,
+                                    white=args.white, workers=args.workers, scheduler=args.scheduler)
     print(f"references: {report.references}; PSNR on {report.evaluation}; background "
           f"{report.settings['background_from']}")
     print(f"{'step':<42} {'time s':>8} {'splats':>10} {'file bytes':>12} {'saved':>11} {'PSNR':>8} {'dB lost':>8}")

@@ -10,11 +10,13 @@ to follow the model's ``cfg_args``). The SH operations are :mod:`splatpress.app.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from splatpress.app.references import choose_background, choose_views, with_self_references
 from splatpress.background import is_white
+from splatpress.cameras import Camera
 from splatpress.cluster import cluster_map
 from splatpress.codec import Encoded, encode_scene, spz
 from splatpress.codec.files import load_compressed
@@ -80,13 +82,15 @@ def cull_model(model_path: str | os.PathLike[str] | Model, output: str | os.Path
     return CullResult(report, scale, colour, ply, refs.kind, why)
 
 
-def output_target(output: str | os.PathLike[str],
-                  spz_version: int = spz.DEFAULT_VERSION) -> SpzTarget | PlyTarget | None:
-    """The format ``output``'s suffix asks for: :class:`SpzTarget` for ``.spz``, :class:`PlyTarget` for ``.ply``,
-    None (our codec) for anything else."""
+def output_target(output: str | os.PathLike[str], spz_version: int = spz.DEFAULT_VERSION,
+                  position_cameras: Sequence[Camera] | None = None,
+                  spz_reference: bool = False) -> SpzTarget | PlyTarget | None:
+    """The format ``output``'s suffix asks for: :class:`SpzTarget` for ``.spz`` (its positions' bits chosen for
+    ``position_cameras``, or the reference library's quantization with ``spz_reference``), :class:`PlyTarget` for
+    ``.ply``, None (our codec) for anything else."""
     kind = format_of(output)
     if kind == "spz":
-        return SpzTarget(spz_version)
+        return SpzTarget.reference(spz_version) if spz_reference else SpzTarget(spz_version, position_cameras)
     return PlyTarget() if kind == "ply" else None
 
 
@@ -94,8 +98,8 @@ def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.P
                   source: str | os.PathLike[str] | None = None, resolution: int = AUTO_RESOLUTION,
                   settings: EncoderSettings | None = None, progress: bool = True,
                   carry_cameras: bool = True, spz_version: int = spz.DEFAULT_VERSION,
-                  goal: Goal | None = None, white: bool | None = None, workers: int | None = None,
-                  scheduler: str | None = None) -> tuple[Encoded | Written, EncodeReport]:
+                  spz_reference: bool = False, goal: Goal | None = None, white: bool | None = None,
+                  workers: int | None = None, scheduler: str | None = None) -> tuple[Encoded | Written, EncodeReport]:
     """The whole encoder (thesis 8.4) on a model, written atomically to ``output`` in the format its suffix names
     (:func:`output_target`: SPZ and PLY carry no cameras).
 
@@ -123,7 +127,8 @@ def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.P
         carried = model.cameras or ([cam for cam, _ in [*refs.views, *refs.test]]
                                     if not refs.self_referenced else None)
     run = dict(iteration=model.iteration, references_kind=refs.kind, evaluation_kind=evaluation_kind,
-               progress=progress, carry_cameras=carried, target=output_target(output, spz_version),
+               progress=progress, carry_cameras=carried,
+               target=output_target(output, spz_version, position_cameras, spz_reference),
                background=background)
     with cluster_map(refs.views, workers, scheduler) as view_map:
         if goal is None:
@@ -143,7 +148,8 @@ def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.P
 
 def compress_codec_only(model: str | os.PathLike[str] | Model, output: str | os.PathLike[str],
                         params: CodecParams | None = None, carry_cameras: bool = True,
-                        spz_version: int = spz.DEFAULT_VERSION, white: bool | None = None) -> Encoded | Written:
+                        spz_version: int = spz.DEFAULT_VERSION, white: bool | None = None,
+                        spz_reference: bool = False) -> Encoded | Written:
     """Compress an INRIA model folder or ``.ply`` to ``output`` with the codec alone (no culling, no compaction),
     or convert it to the SPZ or PLY its suffix names.
 
@@ -152,7 +158,7 @@ def compress_codec_only(model: str | os.PathLike[str] | Model, output: str | os.
     :func:`~splatpress.app.references.choose_background`.
     """
     loaded = load_model(model)
-    target = output_target(output, spz_version)
+    target = output_target(output, spz_version, loaded.cameras, spz_reference)
     if target is not None:
         written = target.write(loaded.scene)
         atomic_write_bytes(output, written.data)

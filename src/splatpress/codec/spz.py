@@ -5,9 +5,15 @@ The file holds, per splat and block by block: positions as 24-bit fixed point wi
 (three bytes each), opacity as a byte of sigmoid(o), the DC colour as a byte of f_dc·0.15 + 0.5, log-scales as
 bytes of (s + 10)·16, the rotation (v2: x, y, z of the quaternion with w ≥ 0 as bytes; v3 and v4: "smallest three",
 a 2-bit index of the largest component and three 10-bit signed components in one 32-bit word), and the AC lighting
-coefficients as bytes of v·128 + 128 kept to 5 bits for degree 1 and 4 bits above. Versions 2 and 3 are one gzip
-stream of a 16-byte header and the six blocks; version 4 is a 32-byte plain header, a table of contents and one
-zstd frame per non-empty block. Every rounding is the reference's: float32 arithmetic, halves away from zero.
+coefficients as bytes of v·128 + 128 (the reference keeps 5 bits for degree 1 and 4 bits above). Versions 2 and 3
+are one gzip stream of a 16-byte header and the six blocks; version 4 is a 32-byte plain header, a table of contents
+and one zstd frame per non-empty block. Every rounding is the reference's: float32 arithmetic, halves away from zero.
+
+Two of these are the writer's choice, not the format's, and every reader honours them: the fractional bits of the
+positions (in the header) and the bits each SH degree is rounded to (the bytes are read as bytes). The defaults
+here are the reference's (12 bits; 5, 4, 4); the encoder's SPZ target chooses its own
+(:class:`splatpress.codec.targets.SpzTarget`). The gzip stream is written by libdeflate (the ``deflate`` package)
+at its highest level, a plain RFC 1952 stream any gzip reader inflates, a few per cent smaller than zlib's.
 
 Axes: the blocks hold the scene's own coordinates, as the reference library's ``ply_to_spz`` and ``spz_to_ply``,
 splat-transform (3.x) and Spark write and read them: a ``.ply`` converted to ``.spz`` and back by any of them
@@ -23,10 +29,12 @@ by its own size, and decompression stops at the size the header implies.
 
 from __future__ import annotations
 
+import math
 import struct
 import zlib
 from dataclasses import dataclass
 
+import deflate
 import numpy as np
 
 from splatpress.codec import entropy
@@ -40,8 +48,11 @@ VERSIONS = (2, 3, 4)
 DEFAULT_VERSION = 3
 FRACTIONAL_BITS = 12
 COLOR_SCALE = np.float32(0.15)
-SH1_BITS = 5
-SH_REST_BITS = 4
+#: The bits the reference's ``quantizeSH`` keeps of each SH degree's byte (degree 1, 2, 3).
+REFERENCE_SH_BITS = (5, 4, 4)
+#: libdeflate's highest level, for the file; a fast level for sizes along the way (:func:`encoded_size`).
+GZIP_LEVEL = 12
+FAST_GZIP_LEVEL = 6
 FLAG_ANTIALIASED = 0x1
 #: Beyond this many splats a file must hold at least one byte per splat (see the module docstring).
 FREE_POINTS = 1 << 16
@@ -81,14 +92,14 @@ def _to_u8(x: np.ndarray) -> np.ndarray:
     return np.clip(_round(x), 0, 255).astype(np.uint8)
 
 
-def position_bits(means: np.ndarray) -> int:
-    """The fractional bits for ``means``: :data:`FRACTIONAL_BITS` when every coordinate fits 24 signed bits, else
-    the most that fit; a clear error when not even whole units fit."""
+def position_bits(means: np.ndarray, finest: int = FRACTIONAL_BITS) -> int:
+    """The fractional bits for ``means``: ``finest`` (default :data:`FRACTIONAL_BITS`) when every coordinate fits
+    24 signed bits, else the most that fit; a clear error when not even whole units fit."""
     m = np.asarray(means, dtype=_F32)
     if m.size and not np.all(np.isfinite(m)):
         raise SplatpressError("SPZ: a splat position is not finite")
     peak = float(np.max(np.abs(m))) if m.size else 0.0
-    for bits in range(FRACTIONAL_BITS, -1, -1):
+    for bits in range(min(finest, 23), -1, -1):
         if _round(np.float64(_F32(peak) * _F32(1 << bits))) <= (1 << 23) - 1:
             return bits
     raise SplatpressError(f"SPZ: a splat position ({peak:g}) is beyond the format's range of ±{(1 << 23) - 1:,} "
@@ -138,18 +149,42 @@ def _unpack_rotations(block: np.ndarray, n: int, version: int) -> np.ndarray:
     return np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1).astype(_F32)
 
 
-def _quantize_sh(ac: np.ndarray) -> np.ndarray:
-    """AC coefficients (N, M−1, 3) to bytes, coefficient-major and RGB inside (the scene's own order): degree 1 at
-    :data:`SH1_BITS`, the rest at :data:`SH_REST_BITS` (the reference's ``quantizeSH``)."""
+def pixel_bits(distance: float, focal: float, pixel_error: float) -> int:
+    """The fewest fractional bits (at most :data:`FRACTIONAL_BITS`) at which the largest rounding error of a
+    position, √3/2 of a step, seen from ``distance`` through a pinhole of ``focal`` pixels, is at most
+    ``pixel_error`` pixels: the screen-space rule of thesis Eq. 8.1 (a tolerance proportional to the distance to
+    the camera) for one step shared by every splat."""
+    if not (distance > 0 and focal > 0 and pixel_error > 0) or not math.isfinite(distance * focal):
+        return FRACTIONAL_BITS
+    need = math.log2(math.sqrt(3.0) / 2.0 * focal / (pixel_error * distance))
+    return int(min(FRACTIONAL_BITS, max(0, math.ceil(need))))
+
+
+def sh_zero_threshold(sh_bits: tuple[int, int, int]) -> float:
+    """The largest |v| every degree writes as the zero byte 128 with ``sh_bits``: half a bucket less half a unit of
+    the byte (round(128·v) is first taken to an integer), at the finest degree's bucket."""
+    bucket = 1 << (8 - max(sh_bits))
+    return max(bucket / 2 - 0.5, 0.5) / 128.0
+
+
+def _check_sh_bits(sh_bits: tuple[int, int, int]) -> None:
+    if len(sh_bits) != 3 or not all(1 <= int(b) <= 8 for b in sh_bits):
+        raise SplatpressError(f"SPZ SH bits must be three numbers of 1..8 (degrees 1, 2, 3), not {sh_bits}")
+
+
+def _quantize_sh(ac: np.ndarray, sh_bits: tuple[int, int, int] = REFERENCE_SH_BITS) -> np.ndarray:
+    """AC coefficients (N, M−1, 3) to bytes, coefficient-major and RGB inside (the scene's own order), each degree
+    rounded to its bits of ``sh_bits`` (the reference's ``quantizeSH`` at (5, 4, 4))."""
     q = (_round(ac.astype(_F32) * _F32(128.0)) + 128).astype(np.int64)
-    bucket = np.full(ac.shape[1], 1 << (8 - SH_REST_BITS), np.int64)
-    bucket[:3] = 1 << (8 - SH1_BITS)
+    degree = np.repeat([0, 1, 2], [3, 5, 7])[: ac.shape[1]]
+    bucket = (1 << (8 - np.asarray(sh_bits, np.int64)))[degree]
     b = bucket[None, :, None]
     q = np.trunc((q + b // 2) / b).astype(np.int64) * b  # C integer division (truncates toward zero)
     return np.clip(q, 0, 255).astype(np.uint8).reshape(len(ac), -1)
 
 
-def _blocks(scene: GaussianScene, version: int, bits: int) -> list[bytes]:
+def _blocks(scene: GaussianScene, version: int, bits: int,
+            sh_bits: tuple[int, int, int] = REFERENCE_SH_BITS) -> list[bytes]:
     n = scene.num_splats
     fixed = _round(scene.means.astype(_F32) * _F32(1 << bits)).astype(np.int64).reshape(-1)
     positions = ((fixed[:, None] >> np.arange(0, 24, 8)) & 0xFF).astype(np.uint8)
@@ -158,24 +193,28 @@ def _blocks(scene: GaussianScene, version: int, bits: int) -> list[bytes]:
     colors = _to_u8(scene.sh[:, 0, :].astype(_F32) * (COLOR_SCALE * _F32(255.0)) + _F32(0.5 * 255.0))
     scales = _to_u8((scene.log_scales.astype(_F32) + _F32(10.0)) * _F32(16.0))
     rotations = _pack_rotations(scene.quats, version)
-    sh = _quantize_sh(scene.sh[:, 1:, :]) if scene.sh_degree > 0 else np.zeros((n, 0), np.uint8)
+    sh = _quantize_sh(scene.sh[:, 1:, :], sh_bits) if scene.sh_degree > 0 else np.zeros((n, 0), np.uint8)
     return [a.tobytes() for a in (positions, alphas, colors, scales, rotations, sh)]
 
 
-def encode_spz(scene: GaussianScene, version: int = DEFAULT_VERSION, antialiased: bool = False) -> bytes:
-    """The SPZ file of ``scene`` (see the module docstring). Deterministic: equal scenes give equal bytes."""
+def encode_spz(scene: GaussianScene, version: int = DEFAULT_VERSION, antialiased: bool = False,
+               fractional_bits: int = FRACTIONAL_BITS, sh_bits: tuple[int, int, int] = REFERENCE_SH_BITS,
+               level: int = GZIP_LEVEL) -> bytes:
+    """The SPZ file of ``scene`` (see the module docstring): positions at ``fractional_bits`` (fewer when a centre
+    would not fit), each SH degree at its bits of ``sh_bits``, versions 2–3 gzipped at libdeflate's ``level``.
+    Deterministic: equal scenes give equal bytes (the gzip header carries no time stamp)."""
     if version not in VERSIONS:
         raise SplatpressError(f"SPZ version {version} is not one of {', '.join(map(str, VERSIONS))}")
+    _check_sh_bits(sh_bits)
     n = scene.num_splats
     if n == 0:
         raise SplatpressError("SPZ: the scene has no splats (the format needs at least one)")
-    bits = position_bits(scene.means)
+    bits = position_bits(scene.means, fractional_bits)
     flags = FLAG_ANTIALIASED if antialiased else 0
-    blocks = _blocks(scene, version, bits)
+    blocks = _blocks(scene, version, bits, sh_bits)
     if version < 4:
         raw = _LEGACY.pack(MAGIC, version, n, scene.sh_degree, bits, flags, 0) + b"".join(blocks)
-        packer = zlib.compressobj(9, zlib.DEFLATED, 16 + zlib.MAX_WBITS, 9)
-        return packer.compress(raw) + packer.flush()  # zlib's gzip header has no time stamp: equal bytes
+        return deflate.gzip_compress(raw, level)
     streams = [entropy.compress(b, level=19) for b in blocks if b]
     sizes = [len(b) for b in blocks if b]
     header = _V4.pack(MAGIC, 4, n, scene.sh_degree, bits, flags, len(streams), _V4.size)
@@ -281,25 +320,40 @@ def read_header(data: bytes, name: str = "<bytes>") -> tuple[SpzHeader, list[byt
 def decode_spz(data: bytes, name: str = "<bytes>") -> tuple[GaussianScene, SpzHeader]:
     """The scene an SPZ file holds, as the reference's ``unpackGaussians`` reads it, and its header. Opacity bytes
     0 and 255 are read as 10⁻⁶ and 1 − 10⁻⁶ (as splat-transform does), so every logit is finite."""
-    header, (pos, alpha, color, scale, rot, sh) = read_header(data, name)
-    n, degree = header.num_points, header.sh_degree
+    header, blocks = read_header(data, name)
+    return _unpack(header.num_points, header.sh_degree, header.fractional_bits, header.version, blocks), header
+
+
+def _unpack(n: int, degree: int, bits: int, version: int, blocks: list[bytes]) -> GaussianScene:
+    pos, alpha, color, scale, rot, sh = blocks
     b = np.frombuffer(pos, np.uint8).reshape(n, 3, 3).astype(np.int32)
     fixed = b[..., 0] | (b[..., 1] << 8) | (b[..., 2] << 16)
     fixed = np.where(fixed >= 1 << 23, fixed - (1 << 24), fixed)
-    means = (fixed.astype(_F32) / _F32(1 << header.fractional_bits)).astype(_F32)
+    means = (fixed.astype(_F32) / _F32(1 << bits)).astype(_F32)
     a = np.clip(np.frombuffer(alpha, np.uint8).astype(_F32) / _F32(255.0), _F32(1e-6), _F32(1.0 - 1e-6))
     logits = np.log(a / (_F32(1.0) - a)).astype(_F32)
     dc = (np.frombuffer(color, np.uint8).reshape(n, 3).astype(_F32) / _F32(255.0) - _F32(0.5)) / COLOR_SCALE
     log_scales = np.frombuffer(scale, np.uint8).reshape(n, 3).astype(_F32) / _F32(16.0) - _F32(10.0)
-    quats = _unpack_rotations(np.frombuffer(rot, np.uint8), n, header.version)
+    quats = _unpack_rotations(np.frombuffer(rot, np.uint8), n, version)
     m = (degree + 1) ** 2
     coeffs = np.zeros((n, m, 3), _F32)
     coeffs[:, 0, :] = dc
     if degree > 0:
         coeffs[:, 1:, :] = ((np.frombuffer(sh, np.uint8).astype(_F32) - _F32(128.0)) / _F32(128.0)).reshape(n, m - 1, 3)
-    return GaussianScene(means, log_scales, quats, logits, coeffs), header
+    return GaussianScene(means, log_scales, quats, logits, coeffs)
 
 
-def spz_round_trip(scene: GaussianScene, version: int = DEFAULT_VERSION) -> GaussianScene:
-    """``scene`` as a viewer shows it after writing it to SPZ: every attribute quantized and read back."""
-    return decode_spz(encode_spz(scene, version))[0]
+def encoded_size(scene: GaussianScene, version: int = DEFAULT_VERSION, fractional_bits: int = FRACTIONAL_BITS,
+                 sh_bits: tuple[int, int, int] = REFERENCE_SH_BITS) -> int:
+    """The bytes of :func:`encode_spz` at :data:`FAST_GZIP_LEVEL` for versions 2–3 (the written file, at
+    :data:`GZIP_LEVEL`, is a little smaller): the size of a scene along the way, at a fraction of the time."""
+    return len(encode_spz(scene, version, fractional_bits=fractional_bits, sh_bits=sh_bits, level=FAST_GZIP_LEVEL))
+
+
+def spz_round_trip(scene: GaussianScene, version: int = DEFAULT_VERSION,
+                   sh_bits: tuple[int, int, int] = REFERENCE_SH_BITS) -> GaussianScene:
+    """``scene`` as a viewer shows it after writing it to SPZ: every attribute quantized and read back (the
+    blocks unpacked as :func:`decode_spz` does, without compressing them)."""
+    _check_sh_bits(sh_bits)
+    bits = position_bits(scene.means)
+    return _unpack(scene.num_splats, scene.sh_degree, bits, version, _blocks(scene, version, bits, sh_bits))

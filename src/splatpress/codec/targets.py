@@ -16,8 +16,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from splatpress.cameras import Camera
-from splatpress.codec import spz
+from splatpress.codec import octree, spz
 from splatpress.codec.files import class_sizes
 from splatpress.codec.params import CodecParams
 from splatpress.codec.quantize import round_trip
@@ -81,30 +83,64 @@ class SplatpressTarget:
                 for cls, sizes in class_sizes(written.header).items()}
 
 
+#: The SPZ target's SH bits (degrees 1, 2, 3): the reference's 5 bits for degree 1, and 5 instead of its 4 for
+#: degree 2, whose 4-bit rounding costs more dB per byte saved than degree 3's (docs/formats.md).
+SPZ_SH_BITS = (5, 5, 4)
+#: The SPZ target's position rule: the largest rounding error at most this many pixels for the median splat.
+SPZ_PIXEL_ERROR = 0.25
+
+
 @dataclass
 class SpzTarget:
-    """Niantic's SPZ (:mod:`splatpress.codec.spz`): what Spark, SuperSplat and splat-transform read."""
+    """Niantic's SPZ (:mod:`splatpress.codec.spz`): what Spark, SuperSplat and splat-transform read.
+
+    Two quantizations are the writer's to choose (every reader honours them), and the target chooses them for the
+    scene: the positions' fractional bits from ``position_cameras`` (:meth:`fractional_bits`: at most
+    ``pixel_error`` pixels of error for the median splat, at the cameras' focal length and that splat's distance
+    to its nearest camera; the reference's 12 bits without cameras or with ``pixel_error`` None) and the SH bits
+    of each degree (``sh_bits``). :meth:`reference` writes as the reference library does.
+    """
 
     version: int = spz.DEFAULT_VERSION
+    position_cameras: Sequence[Camera] | None = None
+    sh_bits: tuple[int, int, int] = SPZ_SH_BITS
+    pixel_error: float | None = SPZ_PIXEL_ERROR
     name: str = "spz"
     compacts: bool = True
     coarse: bool = True
-    #: The PF whose zero bucket compaction forces to zero: SPZ stores an AC coefficient as 128 (zero) when
-    #: round(128·v) is in −4…3 at degree 1 and −8…7 above, so |v| < 3.5/128, the tighter, is zero at every degree.
-    ac_pf: float = 128.0 / 7.0
     input_step: str = "input (written as SPZ)"
+
+    @classmethod
+    def reference(cls, version: int = spz.DEFAULT_VERSION) -> SpzTarget:
+        """The reference library's quantization: 12 fractional bits, SH at 5, 4 and 4 bits."""
+        return cls(version, None, spz.REFERENCE_SH_BITS, None)
+
+    @property
+    def ac_pf(self) -> float:
+        """The PF whose zero bucket compaction forces to zero: the largest |v| that every degree writes as the
+        zero byte (:func:`splatpress.codec.spz.sh_zero_threshold`) is 0.5/PF."""
+        return 0.5 / spz.sh_zero_threshold(self.sh_bits)
 
     @property
     def final_step(self) -> str:
         return f"write SPZ v{self.version} (positions quantized)"
 
+    def fractional_bits(self, scene: GaussianScene) -> int:
+        """The positions' fractional bits for ``scene`` (:func:`splatpress.codec.spz.pixel_bits`)."""
+        if not self.position_cameras or self.pixel_error is None or scene.num_splats == 0:
+            return spz.FRACTIONAL_BITS
+        centres = np.array([cam.center for cam in self.position_cameras], dtype=np.float64)
+        distance = float(np.median(octree.nearest_camera_distance(scene.means, centres)))
+        focal = float(np.median([0.5 * (cam.fx + cam.fy) for cam in self.position_cameras]))
+        return spz.pixel_bits(distance, focal, self.pixel_error)
+
     def size(self, scene: GaussianScene) -> int:
-        return len(spz.encode_spz(scene, self.version))
+        return spz.encoded_size(scene, self.version, self.fractional_bits(scene), self.sh_bits)
 
     def quantize(self, scene: GaussianScene, classes: tuple[str, ...]) -> GaussianScene:
         """``scene`` with the named classes as SPZ stores them (positions stay: they are quantized once, at the
         end, as the octree does for our codec)."""
-        q = spz.spz_round_trip(scene, self.version)
+        q = spz.spz_round_trip(scene, self.version, self.sh_bits)
         log_scales, quats, logits, sh = scene.log_scales, scene.quats, scene.opacity_logits, scene.sh.copy()
         for cls in classes:
             if cls == "scale":
@@ -122,7 +158,7 @@ class SpzTarget:
         return GaussianScene(scene.means, log_scales, quats, logits, sh)
 
     def write(self, scene: GaussianScene) -> Written:
-        data = spz.encode_spz(scene, self.version)
+        data = spz.encode_spz(scene, self.version, fractional_bits=self.fractional_bits(scene), sh_bits=self.sh_bits)
         return Written(data, spz.decode_spz(data)[0])
 
     def class_bytes(self, written: Written) -> dict[str, int]:
