@@ -12,7 +12,9 @@ Rows per fixture (``benchmarks/make_fixtures.py``; the input is its ``point_clou
 - splatpress's culled-and-compacted scene written through SPZ and SOG (and through splatpress's codec alone):
   :func:`preprocessed_ply`, the decoded default output unless ``--preprocessed NAME=PLY`` names one.
 - ``compress -o FILE.spz`` at its defaults: the same encoder quantizing as SPZ does, written by our own SPZ
-  writer (:mod:`splatpress.codec.spz`), beside splat-transform's SPZ of the same preprocessed scene.
+  writer (:mod:`splatpress.codec.spz`), beside splat-transform's SPZ of the same preprocessed scene;
+- rate-controlled points (:func:`rate_points`, unless ``--no-rate-points``): ``compress -o FILE.spz
+  --target-size`` at the bytes of SPZ of the original, and ``compress --target-size`` at SOG's bytes when SOG ran.
 
 Size is the bytes of the compressed file (SOG: the ``.sog`` bundle), the factor is input ``.ply`` bytes / size,
 bits per splat are over the input's splat count (so culling shows as fewer bits). Quality: PSNR and SSIM on the
@@ -30,7 +32,8 @@ table). ``--reuse`` takes the peers' files and times from an earlier run with th
 
 ``--smoke`` (CI): the fox smoke fixture (``make_fixtures.py --smoke``), SPZ and compressed.ply through the pinned
 splat-transform (``npm ci`` in ``benchmarks/node``), the codec alone and ``compress`` at its defaults with 2 culling
-iterations, and the preprocessed scene through SPZ and the codec; SOG is left out (it needs a WebGPU adapter, a
+iterations, the preprocessed scene through SPZ and the codec, and the rate-controlled point at SPZ's size; SOG is
+left out (it needs a WebGPU adapter, a
 Mesa lavapipe fetched into ``~/.cache``, and minutes per k-means iteration) and the output says so. Results go to
 the smoke folder.
 """
@@ -347,6 +350,9 @@ def run_fixture(name: str, args: argparse.Namespace, exe: Path, gpu: peers.GpuSe
                 row.error = f"{type(exc).__name__}: {exc}"
                 rows.append(row)
                 say(f"   splatpress → SPZ: FAILED: {exc}")
+        if not args.no_rate_points:
+            rate_points(rows, model, work, [*(args.pipeline_extra or []), "-s", str(source), "-r",
+                                            str(fixture_resolution(name))], args.reuse, score, say)
     else:
         variants = []
     pre = preprocessed_ply(model, source, args.preprocessed.get(name), variants)
@@ -367,6 +373,32 @@ def run_fixture(name: str, args: argparse.Namespace, exe: Path, gpu: peers.GpuSe
                 row.error = f"{type(exc).__name__}: {exc}"
                 rows.append(row)
     return rows
+
+
+#: Rate-controlled points: our ``.spz`` at the size of the peer's SPZ of the original, our ``.splatpress`` at SOG's
+#: (peer family, our suffix, label).
+RATE_POINTS = (("spz", ".spz", "splatpress compress → SPZ v3 at SPZ's size (--target-size)"),
+               ("sog", ".splatpress", "splatpress at SOG's size (--target-size)"))
+
+
+def rate_points(rows: list[Row], model: Path, work: Path, extra: list[str], reuse: bool, score, say) -> None:
+    """For each peer of :data:`RATE_POINTS` with a file on the original scene, ``compress --target-size`` of its
+    bytes: the quality at equal size in the same format (SPZ) or against the smallest peer (SOG)."""
+    for family, suffix, label in RATE_POINTS:
+        peer = next((r for r in rows if r.family == family and not r.preprocessed and r.bytes and not r.error), None)
+        if peer is None:
+            continue
+        args = [*extra, "--target-size", str(peer.bytes)]
+        row = Row(rows[0].fixture, "spz" if suffix == ".spz" else "splatpress", label,
+                  {"compress": " ".join(args)}, preprocessed=suffix == ".spz")
+        try:
+            file, decoded, enc, dec = _compress_decompress(model, work, f"rate_{family}", args, reuse, suffix=suffix)
+            row.file, row.bytes, row.encode_s, row.decode_s = str(file), file.stat().st_size, enc, dec
+            score(row, decoded)
+        except Exception as exc:
+            row.error = f"{type(exc).__name__}: {exc}"
+            rows.append(row)
+            say(f"   {label}: FAILED: {exc}")
 
 
 # ---------------------------------------------------------------------------------------------- output
@@ -612,6 +644,8 @@ def main(argv: list[str] | None = None) -> int:
                              "settings (splatpress: and the same committed src/)")
     parser.add_argument("--pipeline", type=int, nargs="+", choices=range(len(PIPELINE_SETTINGS)),
                         help="run only these of the full-pipeline settings (indices into PIPELINE_SETTINGS)")
+    parser.add_argument("--no-rate-points", action="store_true",
+                        help="leave out the rate-controlled points at the peers' sizes (--target-size)")
     parser.add_argument("-q", "--quiet", action="store_true")
     parser.add_argument("--smoke", action="store_true",
                         help="the fox smoke fixture, no SOG, compress with 2 culling iterations (CI)")

@@ -17,16 +17,21 @@ import numpy as np
 import pytest
 
 from splatpress.app.example import example_scene, make_example
+from splatpress.cameras import look_at
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.spz import (
     MAGIC,
+    REFERENCE_SH_BITS,
     decode_spz,
     encode_spz,
+    encoded_size,
+    pixel_bits,
     position_bits,
     read_header,
+    sh_zero_threshold,
     spz_round_trip,
 )
-from splatpress.codec.targets import SpzTarget
+from splatpress.codec.targets import SPZ_PIXEL_ERROR, SPZ_SH_BITS, SpzTarget
 from splatpress.errors import SplatpressError
 from splatpress.io.ply import read_ply, write_ply
 from splatpress.scene import GaussianScene
@@ -129,6 +134,68 @@ def test_positions_take_fewer_bits_when_far_and_never_wrap() -> None:
         encode_spz(scene, 3)
 
 
+def test_pixel_bits_is_the_fewest_bits_within_the_pixel_error() -> None:
+    """Against a direct scan: the fewest bits b ≤ 12 whose largest error √3/2·2⁻ᵇ, at ``distance`` through a focal
+    length of ``focal`` pixels, is at most the error asked; 12 when no camera says otherwise."""
+    for distance, focal, px in [(2.92, 596.0, 0.25), (2.5, 662.0, 0.25), (0.01, 5000.0, 0.1), (1e4, 10.0, 1.0),
+                                (3.0, 300.0, 0.5)]:
+        scan = next((b for b in range(13) if math.sqrt(3) / 2 * 2.0**-b * focal / distance <= px), 12)
+        assert pixel_bits(distance, focal, px) == scan
+    assert pixel_bits(2.92, 596.0, 0.5) == 9  # fox's median splat at its training cameras
+    assert pixel_bits(0.0, 596.0, 0.25) == pixel_bits(float("nan"), 596.0, 0.25) == 12
+
+
+@pytest.mark.parametrize("sh_bits", [REFERENCE_SH_BITS, SPZ_SH_BITS, (8, 8, 8), (3, 6, 2)])
+def test_sh_bytes_keep_each_degrees_bits(sh_bits: tuple[int, int, int]) -> None:
+    """Each degree's AC bytes are the nearest multiple of its bucket 2^(8−bits) to round(128·v) + 128 (halves up,
+    clamped to 255), computed here value by value; every value below :func:`sh_zero_threshold` in magnitude is
+    written as the zero byte, and no positive value above it at the finest degree (the bucket is one unit wider
+    below zero: round(128·v) in −b/2 … b/2 − 1)."""
+    rng = np.random.default_rng(9)
+    scene = example_scene(300, seed=8)
+    scene.sh[:, 1:] = rng.uniform(-0.3, 0.3, scene.sh[:, 1:].shape).astype(np.float32)
+    raw = gzip.decompress(encode_spz(scene, 3, sh_bits=sh_bits))
+    n = scene.num_splats
+    got = np.frombuffer(raw[-45 * n:], np.uint8).reshape(n, 15, 3)
+    for k in range(15):
+        degree = 1 if k < 3 else 2 if k < 8 else 3
+        bucket = 2 ** (8 - sh_bits[degree - 1])
+        for v, byte in zip(scene.sh[:, 1 + k].ravel()[:40], got[:, k].ravel()[:40], strict=True):
+            q = math.floor(abs(float(np.float32(v) * np.float32(128.0))) + 0.5) * (1 if v >= 0 else -1) + 128
+            want = min(255, (q + bucket // 2) // bucket * bucket)
+            assert byte == want, (k, v)
+    t = sh_zero_threshold(sh_bits)
+    finest = np.array([1, 2, 3])[np.argmax(sh_bits)]
+    lo = {1: 0, 2: 3, 3: 8}[finest]
+    grid = np.linspace(-0.2, 0.2, 40001, dtype=np.float32)
+    probe = example_scene(grid.size, seed=1)
+    probe.sh[:, 1:] = 0.0
+    probe.sh[:, 1 + lo, 0] = grid
+    written = np.frombuffer(gzip.decompress(encode_spz(probe, 3, sh_bits=sh_bits))[-45 * grid.size:],
+                            np.uint8).reshape(-1, 15, 3)[:, lo, 0]
+    assert np.all(written[np.abs(grid) < t] == 128) and not np.any(written[grid >= t + 1e-6] == 128)
+
+
+def test_target_chooses_position_bits_from_its_cameras() -> None:
+    """The target's bits are :func:`pixel_bits` at the median splat's distance to its nearest camera and the
+    cameras' median focal length; the file holds them, and every position is within half a step."""
+    scene = example_scene(400, seed=3)
+    cams = [look_at(np.array([0.0, 0.0, -d]), np.zeros(3), np.array([0.0, -1.0, 0.0]), 400, 300,
+                    math.radians(60.0))
+            for d in (6.0, 9.0, 12.0)]
+    target = SpzTarget(3, cams)
+    distance = np.median(np.min([np.linalg.norm(scene.means - c.center, axis=1) for c in cams], axis=0))
+    bits = target.fractional_bits(scene)
+    assert bits == pixel_bits(float(distance), cams[0].fx, SPZ_PIXEL_ERROR) and bits < 12
+    written = target.write(scene)
+    header = read_header(written.data)[0]
+    assert header.fractional_bits == bits
+    assert np.abs(written.decoded.means - scene.means).max() <= 0.5 / 2**bits + 1e-6
+    assert SpzTarget(3).fractional_bits(scene) == 12 and SpzTarget.reference(3).fractional_bits(scene) == 12
+    assert target.size(scene) == encoded_size(scene, 3, bits, SPZ_SH_BITS) >= len(written.data)
+    assert SpzTarget.reference().ac_pf == pytest.approx(128 / 7) == SpzTarget().ac_pf
+
+
 def _forgeries(good: bytes) -> list[bytes]:
     rng = np.random.default_rng(7)
     out = [good[:k] for k in (0, 1, 3, 10, 16, 31, 40, len(good) // 2, len(good) - 1)]
@@ -191,13 +258,18 @@ def _same_splats(a: GaussianScene, b: GaussianScene) -> None:
     np.testing.assert_allclose(a.quats, sign * b.quats, atol=1e-6)
 
 
-@pytest.mark.parametrize("version", [2, 3, 4])
-def test_splat_transform_reads_our_files(tmp_path: Path, version: int) -> None:
+@pytest.mark.parametrize(("version", "bits", "sh_bits"), [(2, 12, REFERENCE_SH_BITS), (3, 12, REFERENCE_SH_BITS),
+                                                           (4, 12, REFERENCE_SH_BITS), (3, 9, SPZ_SH_BITS),
+                                                           (4, 7, (8, 6, 4))])
+def test_splat_transform_reads_our_files(tmp_path: Path, version: int, bits: int,
+                                         sh_bits: tuple[int, int, int]) -> None:
     """splat-transform (3.10.2, the reference library's WebAssembly build) reads our file to the splats we
-    decode (to float32 rounding)."""
+    decode (to float32 rounding), at the reference's quantization and at the writer's own choices of position
+    and SH bits."""
     exe = _splat_transform()
     scene = example_scene(1500, seed=5)
-    (tmp_path / "ours.spz").write_bytes(encode_spz(scene, version))
+    (tmp_path / "ours.spz").write_bytes(encode_spz(scene, version, fractional_bits=bits, sh_bits=sh_bits))
+    assert read_header((tmp_path / "ours.spz").read_bytes())[0].fractional_bits == bits
     _run([str(exe), "-w", "ours.spz", "theirs.ply"], tmp_path)
     _same_splats(read_ply(tmp_path / "theirs.ply"), decode_spz((tmp_path / "ours.spz").read_bytes())[0])
 
@@ -241,6 +313,16 @@ def test_cli_writes_and_reads_spz(tmp_path: Path) -> None:
     bad = _cli("decompress", "bad.spz", "-o", "bad.ply", cwd=tmp_path)
     assert bad.returncode != 0 and "bad.spz" in bad.stderr and "Traceback" not in bad.stderr
     assert not (tmp_path / "bad.ply").exists()
+    # the positions' bits come from the model's cameras; --spz-reference writes as the reference library does
+    from splatpress.io.model_folder import load_model
+
+    loaded = load_model(model / "model")
+    assert loaded.cameras
+    assert read_header(data)[0].fractional_bits == SpzTarget(3, loaded.cameras).fractional_bits(loaded.scene)
+    proc = _cli("compress", "-q", "--no-cull", "--no-compact", "--spz-reference", "-m", str(model / "model"),
+                "-o", "ref.spz", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "ref.spz").read_bytes() == encode_spz(loaded.scene, 3)
 
 
 def test_encoder_writes_spz_with_spz_quantization(tmp_path: Path) -> None:

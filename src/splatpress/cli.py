@@ -153,8 +153,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "reads; 4 is zstd, read by splat-transform and the reference library)")
     p.add_argument("--spz-reference", action="store_true",
                    help="for a .spz output, quantize as the reference library writes (12 fractional bits, SH at "
-                        "5, 4, 4 bits per degree) instead of the encoder's choice (positions to a quarter pixel "
-                        "for the median splat at the cameras' focal length, SH at 5, 5, 4 bits)")
+                        "5, 4, 4 bits per degree) instead of the encoder's choice (positions to half a pixel "
+                        "for the median splat at the cameras' focal length, SH at 5 bits)")
     goal = p.add_mutually_exclusive_group()
     goal.add_argument("--target-size", type=_size, metavar="SIZE",
                       help="the largest file to write, in bytes or as 2MB, 800kB, 1.5MiB: culling goes as deep as "

@@ -83,11 +83,13 @@ class SplatpressTarget:
                 for cls, sizes in class_sizes(written.header).items()}
 
 
-#: The SPZ target's SH bits (degrees 1, 2, 3): the reference's 5 bits for degree 1, and 5 instead of its 4 for
-#: degree 2, whose 4-bit rounding costs more dB per byte saved than degree 3's (docs/formats.md).
-SPZ_SH_BITS = (5, 5, 4)
+#: The SPZ target's SH bits (degrees 1, 2, 3): the reference's 5 bits of degree 1 at every degree. Its 4 bits at
+#: degrees 2 and 3 cost more dB per byte saved than the positions' last bits and culling do
+#: (``benchmarks/spz_precision.py`` measures each choice); 5 bits keep the zero bucket of the reference's degree 1,
+#: which compaction already zeroes to, so compaction is unchanged.
+SPZ_SH_BITS = (5, 5, 5)
 #: The SPZ target's position rule: the largest rounding error at most this many pixels for the median splat.
-SPZ_PIXEL_ERROR = 0.25
+SPZ_PIXEL_ERROR = 0.5
 
 
 @dataclass
