@@ -33,9 +33,8 @@ table). ``--reuse`` takes the peers' files and times from an earlier run with th
 ``--smoke`` (CI): the fox smoke fixture (``make_fixtures.py --smoke``), SPZ and compressed.ply through the pinned
 splat-transform (``npm ci`` in ``benchmarks/node``), the codec alone and ``compress`` at its defaults with 2 culling
 iterations, the preprocessed scene through SPZ and the codec, and the rate-controlled point at SPZ's size; SOG is
-left out (it needs a WebGPU adapter, a
-Mesa lavapipe fetched into ``~/.cache``, and minutes per k-means iteration) and the output says so. Results go to
-the smoke folder.
+left out (it needs a WebGPU adapter, a Mesa lavapipe fetched into ``~/.cache``, and minutes per k-means iteration)
+and the output says so. Results go to the smoke folder.
 """
 
 from __future__ import annotations
