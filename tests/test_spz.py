@@ -28,6 +28,7 @@ from splatpress.codec.spz import (
     pixel_bits,
     position_bits,
     read_header,
+    sh_bits_used,
     sh_zero_threshold,
     spz_round_trip,
 )
@@ -174,6 +175,22 @@ def test_sh_bytes_keep_each_degrees_bits(sh_bits: tuple[int, int, int]) -> None:
     written = np.frombuffer(gzip.decompress(encode_spz(probe, 3, sh_bits=sh_bits))[-45 * grid.size:],
                             np.uint8).reshape(-1, 15, 3)[:, lo, 0]
     assert np.all(written[np.abs(grid) < t] == 128) and not np.any(written[grid >= t + 1e-6] == 128)
+
+
+@pytest.mark.parametrize("sh_bits", [REFERENCE_SH_BITS, SPZ_SH_BITS, (8, 8, 8), (3, 6, 2)])
+def test_the_sh_bits_are_read_back_from_the_bytes(sh_bits: tuple[int, int, int], tmp_path: Path) -> None:
+    """:func:`sh_bits_used` finds the bits each degree was written at, and ``info`` prints them; a degree whose
+    coefficients are all zero says so."""
+    scene = example_scene(400, seed=12)
+    scene.sh[:, 1:] = np.random.default_rng(3).uniform(-0.6, 0.6, scene.sh[:, 1:].shape).astype(np.float32)
+    data = encode_spz(scene, 3, sh_bits=sh_bits)
+    assert sh_bits_used(read_header(data)[1][5], 400, 3) == sh_bits
+    scene.sh[:, 9:] = 0.0
+    assert sh_bits_used(read_header(encode_spz(scene, 3, sh_bits=sh_bits))[1][5], 400, 3) == (*sh_bits[:2], None)
+    (tmp_path / "x.spz").write_bytes(data)
+    info = _cli("info", "x.spz", cwd=tmp_path)
+    assert info.returncode == 0, info.stderr
+    assert f"degree 1 {sh_bits[0]} bits, degree 2 {sh_bits[1]} bits, degree 3 {sh_bits[2]} bits" in info.stdout
 
 
 def test_target_chooses_position_bits_from_its_cameras() -> None:

@@ -90,12 +90,14 @@ def describe_spz(path: str | os.PathLike[str]) -> str:
     scene, h = spz.decode_spz(data, str(path))
     lo, hi = scene.bounds()
     n = h.num_points
+    used = spz.sh_bits_used(spz.read_header(data, str(path))[1][5], n, h.sh_degree)
+    sh_bits = ", ".join(f"degree {d + 1} {'all zero' if b is None else f'{b} bits'}" for d, b in enumerate(used))
     container_kind = "zstd, one frame per block" if h.version == 4 else "one gzip stream"
     lines = [
         f"file            {path}",
         f"format          SPZ v{h.version} ({container_kind})",
         f"splats          {n:,}",
-        f"sh degree       {h.sh_degree}",
+        f"sh degree       {h.sh_degree}" + (f" (AC bytes rounded to: {sh_bits})" if used else ""),
         f"positions       24-bit fixed point, {h.fractional_bits} fractional bits (step {2.0 ** -h.fractional_bits:g})",
         f"flags           {'antialiased' if h.antialiased else 'none'}",
         f"bounding box    min ({lo[0]:.4g}, {lo[1]:.4g}, {lo[2]:.4g})  max ({hi[0]:.4g}, {hi[1]:.4g}, {hi[2]:.4g})",

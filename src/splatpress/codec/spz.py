@@ -183,6 +183,27 @@ def _quantize_sh(ac: np.ndarray, sh_bits: tuple[int, int, int] = REFERENCE_SH_BI
     return np.clip(q, 0, 255).astype(np.uint8).reshape(len(ac), -1)
 
 
+def sh_bits_used(sh_block: bytes, n: int, degree: int) -> tuple[int | None, ...]:
+    """The bits each SH degree of a file's AC block was rounded to, read from its bytes: per degree, the fewest
+    bits b whose bucket 2^(8−b) divides every byte but the clamped 255; None for a degree whose bytes are all the
+    zero byte 128 (nothing to tell)."""
+    if degree == 0:
+        return ()
+    values = np.frombuffer(sh_block, np.uint8).reshape(n, (degree + 1) ** 2 - 1, 3).astype(np.int64)
+    out: list[int | None] = []
+    for lo, hi in ((0, 3), (3, 8), (8, 15))[:degree]:
+        v = values[:, lo:hi].ravel()
+        if np.all(v == 128):
+            out.append(None)
+            continue
+        v = v[v != 255]
+        bits = 8
+        while bits > 1 and np.all(v % (1 << (9 - bits)) == 0):
+            bits -= 1
+        out.append(bits)
+    return tuple(out)
+
+
 def _blocks(scene: GaussianScene, version: int, bits: int,
             sh_bits: tuple[int, int, int] = REFERENCE_SH_BITS) -> list[bytes]:
     n = scene.num_splats
