@@ -336,22 +336,14 @@ def run_fixture(name: str, args: argparse.Namespace, exe: Path, gpu: peers.GpuSe
             row = Row(name, "splatpress", v.label, dict(v.settings), file=str(v.file), bytes=v.file.stat().st_size,
                       encode_s=v.encode_s, decode_s=v.decode_s)
             score(row, v.decoded_ply)
+        extra = [*(args.pipeline_extra or []), "-s", str(source), "-r", str(fixture_resolution(name))]
         if "spz" not in args.skip:  # our encoder written as SPZ by our own writer, at compress's defaults
-            extra = [*(args.pipeline_extra or []), "-s", str(source), "-r", str(fixture_resolution(name))]
             row = Row(name, "spz", "splatpress compress → SPZ v3 (our writer)", {"compress": " ".join(extra)},
                       preprocessed=True)
-            try:
-                file, decoded, enc, dec = _compress_decompress(model, work, "splatpress_spz", extra, args.reuse,
-                                                               suffix=".spz")
-                row.file, row.bytes, row.encode_s, row.decode_s = str(file), file.stat().st_size, enc, dec
-                score(row, decoded)
-            except Exception as exc:
-                row.error = f"{type(exc).__name__}: {exc}"
-                rows.append(row)
-                say(f"   splatpress → SPZ: FAILED: {exc}")
+            splatpress_row(row, rows, model, work, "splatpress_spz", extra, args.reuse, ".spz", score,
+                           lambda exc: say(f"   splatpress → SPZ: FAILED: {exc}"))
         if not args.no_rate_points:
-            rate_points(rows, model, work, [*(args.pipeline_extra or []), "-s", str(source), "-r",
-                                            str(fixture_resolution(name))], args.reuse, score, say)
+            rate_points(rows, model, work, extra, args.reuse, score, say)
     else:
         variants = []
     pre = preprocessed_ply(model, source, args.preprocessed.get(name), variants)
@@ -363,15 +355,24 @@ def run_fixture(name: str, args: argparse.Namespace, exe: Path, gpu: peers.GpuSe
             extra = CODEC_ONLY[1]
             row = Row(name, "splatpress", "splatpress preprocessing → splatpress codec",
                       {"compress": " ".join(extra), "input": str(pre)}, preprocessed=True)
-            try:
-                file, decoded, enc, dec = _compress_decompress(_model_folder(pre, model, work), work,
-                                                               "pre_splatpress", extra)
-                row.file, row.bytes, row.encode_s, row.decode_s = str(file), file.stat().st_size, enc, dec
-                score(row, decoded)
-            except Exception as exc:
-                row.error = f"{type(exc).__name__}: {exc}"
-                rows.append(row)
+            splatpress_row(row, rows, _model_folder(pre, model, work), work, "pre_splatpress", extra, False,
+                           ".splatpress", score)
     return rows
+
+
+def splatpress_row(row: Row, rows: list[Row], model: Path, work: Path, stem: str, extra: list[str], reuse: bool,
+                   suffix: str, score, failed=None) -> None:
+    """Fill ``row`` from ``compress`` and ``decompress`` of ``model`` (:func:`_compress_decompress`) and score it
+    (``score`` adds it to ``rows``); on a failure the row keeps the error, is added, and ``failed(exc)`` is told."""
+    try:
+        file, decoded, enc, dec = _compress_decompress(model, work, stem, extra, reuse, suffix=suffix)
+        row.file, row.bytes, row.encode_s, row.decode_s = str(file), file.stat().st_size, enc, dec
+        score(row, decoded)
+    except Exception as exc:
+        row.error = f"{type(exc).__name__}: {exc}"
+        rows.append(row)
+        if failed is not None:
+            failed(exc)
 
 
 #: Rate-controlled points: our ``.spz`` at the size of the peer's SPZ of the original, our ``.splatpress`` at SOG's
@@ -390,14 +391,8 @@ def rate_points(rows: list[Row], model: Path, work: Path, extra: list[str], reus
         args = [*extra, "--target-size", str(peer.bytes)]
         row = Row(rows[0].fixture, "spz" if suffix == ".spz" else "splatpress", label,
                   {"compress": " ".join(args)}, preprocessed=suffix == ".spz")
-        try:
-            file, decoded, enc, dec = _compress_decompress(model, work, f"rate_{family}", args, reuse, suffix=suffix)
-            row.file, row.bytes, row.encode_s, row.decode_s = str(file), file.stat().st_size, enc, dec
-            score(row, decoded)
-        except Exception as exc:
-            row.error = f"{type(exc).__name__}: {exc}"
-            rows.append(row)
-            say(f"   {label}: FAILED: {exc}")
+        splatpress_row(row, rows, model, work, f"rate_{family}", args, reuse, suffix, score,
+                       lambda exc, label=label: say(f"   {label}: FAILED: {exc}"))
 
 
 # ---------------------------------------------------------------------------------------------- output

@@ -33,9 +33,9 @@ import numpy as np
 import zstandard
 from tqdm import tqdm
 
-from benchmarks.make_fixtures import FIXTURES, fixture_resolution, fixture_source, use_smoke_fixtures
+from benchmarks.make_fixtures import fixture_resolution, fixture_source
 from benchmarks.results_io import relative, write_results
-from benchmarks.spz_precision import default_file
+from benchmarks.spz_precision import add_fixture_file_arguments, fixture_files
 from splatpress import codec
 from splatpress.codec.files import class_sizes
 from splatpress.evaluate.views import evaluate_scene
@@ -169,20 +169,12 @@ def markdown(results: dict) -> str:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", nargs="*", default=None, help="fixtures (default: all)")
-    parser.add_argument("--files", nargs="*", default=[], metavar="NAME=FILE",
-                        help="a fixture's .splatpress file made by compress at the defaults")
-    parser.add_argument("--smoke", action="store_true", help="the smoke fixture, small codebooks (seconds)")
+    add_fixture_file_arguments(parser, "the smoke fixture, small codebooks (seconds)")
     parser.add_argument("-q", "--quiet", action="store_true")
     args = parser.parse_args()
-    names = args.only or [fx.name for fx in FIXTURES]
-    if args.smoke:
-        names = names[:1]
-        use_smoke_fixtures(names)
-    given = dict(item.split("=", 1) for item in args.files)
     sizes = SMOKE_SIZES if args.smoke else CODEBOOK_SIZES
-    fixtures = [run_fixture(n, Path(given[n]).expanduser() if n in given else default_file(n, args.smoke), sizes,
-                            not args.quiet and not args.smoke) for n in names]
+    fixtures = [run_fixture(name, file, sizes, not args.quiet and not args.smoke)
+                for name, file in fixture_files(args)]
     results = {"codebook_sizes": list(sizes), "iterations": ITERATIONS, "fixtures": fixtures}
     path = write_results("sh_vq_study", results, markdown(results), smoke=args.smoke)
     print(f"results: {relative(path)}")

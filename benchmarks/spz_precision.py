@@ -23,13 +23,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-
 from benchmarks.make_fixtures import FIXTURES, fixture_dir, fixture_resolution, fixture_source, use_smoke_fixtures
 from benchmarks.results_io import relative, write_results
 from splatpress.app.model_ops import compress_full
 from splatpress.codec import decode, spz
-from splatpress.codec.octree import nearest_camera_distance
 from splatpress.codec.targets import SPZ_PIXEL_ERROR, SPZ_SH_BITS, SpzTarget
 from splatpress.encoder import EncoderSettings
 from splatpress.evaluate.views import evaluate_scene
@@ -82,9 +79,7 @@ def run_fixture(name: str, file: Path) -> dict:
         r["db_per_pct"] = r["db_change"] / r["bytes_change_pct"] if abs(r["bytes_change_pct"]) > 1e-9 else None
         print(f"{name}: {r['variant']}: {r['bytes']:,} B ({r['bytes_change_pct']:+.2f} %), {r['psnr']:.3f} dB "
               f"({r['db_change']:+.3f})", flush=True)
-    centres = np.array([c.center for c in cameras])
-    distance = float(np.median(nearest_camera_distance(scene.means, centres)))
-    focal = float(np.median([0.5 * (c.fx + c.fy) for c in cameras]))
+    distance, focal = target.median_view(scene)
     return {"fixture": name, "file": relative(file), "splats": scene.num_splats, "test_views": len(views),
             "median_distance": distance, "focal": focal, "pixel_error": SPZ_PIXEL_ERROR, "chosen_bits": chosen,
             "rows": rows}
@@ -109,20 +104,30 @@ def markdown(results: dict) -> str:
     return "\n".join(out)
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_fixture_file_arguments(parser: argparse.ArgumentParser, smoke_help: str) -> None:
+    """``--only``, ``--files NAME=FILE`` and ``--smoke``: the arguments of a study of the defaults' files."""
     parser.add_argument("--only", nargs="*", default=None, help="fixtures (default: all)")
     parser.add_argument("--files", nargs="*", default=[], metavar="NAME=FILE",
                         help="a fixture's .splatpress file made by compress at the defaults")
-    parser.add_argument("--smoke", action="store_true", help="the smoke fixture, 2 culling iterations (seconds)")
-    args = parser.parse_args()
+    parser.add_argument("--smoke", action="store_true", help=smoke_help)
+
+
+def fixture_files(args: argparse.Namespace) -> list[tuple[str, Path]]:
+    """The fixtures asked for and each one's file: the one given, else :func:`default_file` (``--smoke``: the
+    first fixture's smoke stand-in)."""
     names = args.only or [fx.name for fx in FIXTURES]
     if args.smoke:
         names = names[:1]
         use_smoke_fixtures(names)
     given = dict(item.split("=", 1) for item in args.files)
-    fixtures = [run_fixture(n, Path(given[n]).expanduser() if n in given else default_file(n, args.smoke))
-                for n in names]
+    return [(n, Path(given[n]).expanduser() if n in given else default_file(n, args.smoke)) for n in names]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_fixture_file_arguments(parser, "the smoke fixture, 2 culling iterations (seconds)")
+    args = parser.parse_args()
+    fixtures = [run_fixture(name, file) for name, file in fixture_files(args)]
     results = {"fixtures": fixtures}
     path = write_results("spz_precision", results, markdown(results), smoke=args.smoke)
     print(f"results: {relative(path)}")

@@ -127,14 +127,20 @@ class SpzTarget:
     def final_step(self) -> str:
         return f"write SPZ v{self.version} (positions quantized)"
 
-    def fractional_bits(self, scene: GaussianScene) -> int:
-        """The positions' fractional bits for ``scene`` (:func:`splatpress.codec.spz.pixel_bits`)."""
-        if not self.position_cameras or self.pixel_error is None or scene.num_splats == 0:
-            return spz.FRACTIONAL_BITS
+    def median_view(self, scene: GaussianScene) -> tuple[float, float] | None:
+        """(distance, focal): the median splat's distance to its nearest camera and the cameras' median focal
+        length in pixels, what the position rule sees; None without cameras or splats."""
+        if not self.position_cameras or scene.num_splats == 0:
+            return None
         centres = np.array([cam.center for cam in self.position_cameras], dtype=np.float64)
         distance = float(np.median(octree.nearest_camera_distance(scene.means, centres)))
-        focal = float(np.median([0.5 * (cam.fx + cam.fy) for cam in self.position_cameras]))
-        return spz.pixel_bits(distance, focal, self.pixel_error)
+        return distance, float(np.median([0.5 * (cam.fx + cam.fy) for cam in self.position_cameras]))
+
+    def fractional_bits(self, scene: GaussianScene) -> int:
+        """The positions' fractional bits for ``scene`` (:func:`splatpress.codec.spz.pixel_bits` at
+        :meth:`median_view`)."""
+        view = self.median_view(scene) if self.pixel_error is not None else None
+        return spz.FRACTIONAL_BITS if view is None else spz.pixel_bits(*view, self.pixel_error)
 
     def size(self, scene: GaussianScene) -> int:
         return spz.encoded_size(scene, self.version, self.fractional_bits(scene), self.sh_bits)
