@@ -69,7 +69,7 @@ def run_fixture(name: str, goals: list[str], settings: EncoderSettings, report_p
             rc = report.rate_control
             row |= {"bytes": len(encoded.data), "loss": rc["input_psnr"] - report.steps[-1].psnr,
                     "psnr": report.steps[-1].psnr, "splats": report.steps[-1].splats, "reached": rc["reached"],
-                    "close": rc["close"], "tries": len(rc["probes"]), "stages": len(rc["culling_runs"]) - 1,
+                    "close": rc["close"], "tries": len(rc["probes"]), "stages": rc["stages"],
                     "seconds": time.perf_counter() - t0, "rate_control": rc}
         row["time_ratio"] = row["seconds"] / default["seconds"]
         print(json.dumps({k: v for k, v in row.items() if k not in ("rate_control", "default")}))

@@ -15,8 +15,7 @@ from splatpress.app.example import example_cameras, example_scene, make_example
 from splatpress.app.references import self_reference
 from splatpress.encoder import EncoderSettings
 from splatpress.rate_control import (
-    DEEPEN_STAGES,
-    CullPath,
+    MAX_PROBES,
     Goal,
     Probe,
     _proxy_aim,
@@ -25,6 +24,7 @@ from splatpress.rate_control import (
     parse_size,
 )
 from splatpress.stages.cull import cull
+from splatpress.stages.cull_path import DEEPEN_STAGES, CullPath
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -111,11 +111,13 @@ def test_batches_replay_the_culling_run() -> None:
     assert len(short.iterations) == 1 and report.final_splats < stopped.num_splats
 
 
-def test_cull_path_starts_as_the_encoder_culling_and_deepens() -> None:
+@pytest.mark.parametrize(("iterations", "budget"), [(3, None), (2, 5)])
+def test_cull_path_starts_as_the_encoder_culling_and_deepens(iterations: int, budget: int | None) -> None:
+    """The path's first run is the encoder's culling (all of it, or its part before compaction with the budget
+    spread over every iteration); deepening goes on from its end in stages, each test seeing the cut it names."""
     scene, views = _views()
-    settings = EncoderSettings(iterations=3, final_iterations=0, dmse_max=1e-7)
-    path = CullPath(scene, views, settings, progress=False)
-    culled, _ = cull(scene, views, iterations=3, dmse_max=1e-7, progress=False)
+    path = CullPath(scene, views, iterations, 1e-7, budget, progress=False)
+    culled, _ = cull(scene, views, iterations=iterations, dmse_max=1e-7, budget_iterations=budget, progress=False)
     np.testing.assert_array_equal(path.cut(path.order.size).means, culled.means)
     np.testing.assert_array_equal(path.cut(0).means, scene.means)
     start = path.order.size
@@ -129,12 +131,20 @@ def test_cull_path_starts_as_the_encoder_culling_and_deepens() -> None:
     assert path.deepen(reached)
     # every test, the ones a running stage asks after each batch included, sees the cut it names
     assert len(asked) > 2 and all(n == scene.num_splats - r for r, n in asked)
-    assert path.dmse_max > 1e-7 and len(path.reports) >= 2
+    assert path.dmse_max > 1e-7 and path.stages >= 1 and len(path.reports) == 1 + path.stages
     assert not path.deepen(lambda r: False)  # never: every stage runs, and no more
-    assert len(path.reports) == 1 + DEEPEN_STAGES and path.dmse_max == 1e-7 * 2**DEEPEN_STAGES
+    assert path.stages == DEEPEN_STAGES and path.dmse_max == 1e-7 * 2**DEEPEN_STAGES
     assert scene.num_splats - path.order.size <= goal < scene.num_splats - start
     np.testing.assert_array_equal(path.order[:start], np.concatenate(path.parts)[:start])
     assert np.unique(path.order).size == path.order.size
+
+
+def test_a_path_without_a_first_run_deepens_from_the_scene() -> None:
+    """No iterations (an encoder without culling after compaction): the path starts empty, at the scene itself."""
+    scene, views = _views()
+    path = CullPath(scene, views, 0, 1e-7, progress=False)
+    assert path.order.size == 0 and path.reports == [] and path.cut(0).num_splats == scene.num_splats
+    assert path.deepen(lambda r: r > 0) and path.stages >= 1 and path.order.size > 0
 
 
 @pytest.fixture(scope="module")
@@ -164,7 +174,7 @@ def test_encode_meets_the_goal_and_keeps_the_closest_probe(example, kind: str) -
     compaction: on this tiny scene compaction's loss dwarfs culling's, and the colour fit recovers more of it the
     fewer splats are left, so the loss does not grow with the cut.)"""
     _, model, refs, test = example
-    settings = EncoderSettings(iterations=3, final_iterations=0, compact=kind == "size")
+    settings = EncoderSettings(iterations=4, final_iterations=1, compact=kind == "size")
     size, loss = _free_encode(example, settings)
     goal = Goal("size", 0.9 * size) if kind == "size" else Goal("loss", loss + 0.3)
     encoded, report = compress_to_goal(model.scene, refs, test, None, goal, settings, progress=False)
@@ -172,10 +182,43 @@ def test_encode_meets_the_goal_and_keeps_the_closest_probe(example, kind: str) -
     reached = len(encoded.data) if kind == "size" else report.steps[0].psnr - report.steps[-1].psnr
     assert goal.met(reached) and rc["reached"] == pytest.approx(reached)
     assert report.steps[-1].bytes == len(encoded.data)
-    assert report.steps[1].name.startswith("cull (cut at") and report.steps[1].splats == encoded.decoded.num_splats
+    cuts = [st for st in report.steps if st.name.startswith("cull")]
+    assert cuts[-1].splats == encoded.decoded.num_splats and all("cut at" in st.name for st in cuts)
     met = [p["reached"] for p in rc["probes"] if goal.met(p["reached"])]
-    assert rc["reached"] == max(met) and 1 <= len(rc["probes"]) <= 3
+    assert rc["reached"] == max(met) and 1 <= len(rc["probes"]) <= MAX_PROBES
     assert rc["close"] == goal.close(reached)
+    # deeper than the junction (the encoder's file without its last iterations): cut after compaction, where
+    # the steps between the two culling runs are those of the encoder and ran once
+    junction = rc["probes"][0]
+    assert not junction["after_compaction"] and junction["cut"] == rc["culling_runs"][0]["initial_splats"] - \
+        rc["culling_runs"][0]["final_splats"]
+    assert rc["after_compaction"] == goal.beyond(junction["reached"])
+    chosen = rc["probes"][rc["chosen"]]
+    if chosen["after_compaction"]:
+        names = [st.name for st in report.steps]
+        assert names[1].startswith("cull (cut at") and names[-3].startswith("cull (after compaction, cut at")
+        assert report.steps[1].splats == junction["splats"]
+
+
+def test_the_pieces_of_a_cut_after_compaction_are_the_encoders(example) -> None:
+    """The encoder run step by step gives compress_scene's file; the culling run after compaction starts as the
+    encoder's final culling: so the try at the end of that run's first part is the default encode, byte for
+    byte."""
+    from splatpress.encoder import FINAL_CULL, Encoder, compress_scene, plan_steps
+
+    _, model, refs, test = example
+    settings = EncoderSettings(iterations=4, final_iterations=2)
+    whole, _ = compress_scene(model.scene, refs, test, None, settings, progress=False)
+    encoder = Encoder(refs, test, None, settings, progress=False)
+    steps = plan_steps(settings, encoder.target)
+    current = model.scene
+    for name in steps[: steps.index(FINAL_CULL)]:
+        current = encoder.run(name, current)
+    path = CullPath(current, refs, 2, settings.dmse_max, 2, progress=False)
+    current = path.cut(path.order.size)
+    for name in steps[steps.index(FINAL_CULL) + 1:]:
+        current = encoder.run(name, current)
+    assert encoder.finish(current)[0].data == whole.data
 
 
 def test_unreachable_size_is_an_error_and_writes_nothing(example, tmp_path: Path) -> None:

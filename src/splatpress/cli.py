@@ -158,8 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
     goal = p.add_mutually_exclusive_group()
     goal.add_argument("--target-size", type=_size, metavar="SIZE",
                       help="the largest file to write, in bytes or as 2MB, 800kB, 1.5MiB: culling goes as deep as "
-                           f"it must, landing within {SIZE_TOLERANCE * 100:g} %% below (all iterations run before "
-                           "compaction); a target that cannot be met is an error and writes nothing")
+                           f"it must, landing within {SIZE_TOLERANCE * 100:g} %% below; a target that cannot be met is "
+                           "an error and writes nothing")
     goal.add_argument("--target-loss", type=float, metavar="DB",
                       help="the most PSNR the file may lose against the model, in dB, on the report's evaluation views "
                            f"(held-out test views, else the references), landing within {LOSS_TOLERANCE:g} dB below")

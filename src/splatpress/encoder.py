@@ -22,6 +22,7 @@ report says what each step saved in bytes and lost in dB. Culling's budget is sp
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -40,7 +41,7 @@ from splatpress.render import render
 from splatpress.scene import GaussianScene
 from splatpress.stages.colour_fit import ITERATIONS as COLOUR_ITERATIONS
 from splatpress.stages.colour_fit import fit_colours
-from splatpress.stages.cull import DEFAULT_ITERATIONS, CullReport, cull
+from splatpress.stages.cull import DEFAULT_ITERATIONS, cull
 from splatpress.stages.observations import observe_blocks
 from splatpress.stages.scale_fit import fit_scale_offset, with_scale_offset
 from splatpress.stages.sh_fit import DEFAULT_ALPHA, DEFAULT_LAMBDA, ac_zero_fraction, compact
@@ -126,6 +127,133 @@ def compact_for(target: SplatpressTarget | SpzTarget | PlyTarget, scene: Gaussia
     return compact(scene, blocks, lam=settings.lam, alpha=settings.alpha, ac_pf=target.ac_pf)[0]
 
 
+#: The step names of the encoder's last culling iterations and its final colour fit (:func:`plan_steps`).
+FINAL_CULL = "cull (final)"
+FINAL_COLOUR = "colour (final)"
+
+
+def plan_steps(settings: EncoderSettings, target: SplatpressTarget | SpzTarget | PlyTarget,
+               after_cull: bool = False) -> list[str]:
+    """The names of the steps :class:`Encoder` runs, in order (the module's list; ``after_cull``: the scene is
+    already culled, so no culling step, the rest as after it)."""
+    compacts = settings.compact and target.compacts
+    culling = settings.cull and not after_cull
+    culled = (culling and settings.iterations > 0) or after_cull
+    steps = ["cull"] if culling and settings.iterations > settings.final_iterations else []
+    final = [FINAL_CULL] if culling and settings.final_iterations > 0 else []
+    if settings.compensate and culled:
+        (steps if steps or after_cull else final).extend(["compensate", "colour"])
+    if compacts:
+        steps += ["quantize", "compact", "quantize SH"]
+    elif target.coarse:  # without compaction, the final refit still sees the format's quantization
+        steps += ["quantize", "quantize SH"]
+    steps += final
+    if settings.compensate and (culled or compacts or target.coarse):
+        steps.append(FINAL_COLOUR)
+    return steps
+
+
+class Encoder:
+    """One encode's settings, format, views and report, and its steps (:func:`plan_steps`) run one at a time, each
+    recorded in the report (time, splats, bytes, evaluation PSNR): :func:`compress_scene` runs them all; the rate
+    control (:mod:`splatpress.rate_control`) runs the steps before the final culling once and the rest on each
+    cut it tries, from a copy (:meth:`fork`)."""
+
+    def __init__(self, references: Sequence[View], evaluation: Sequence[View],
+                 position_cameras: Sequence[Camera] | None, settings: EncoderSettings | None = None,
+                 iteration: int | None = None, references_kind: str = "", evaluation_kind: str = "",
+                 progress: bool = True, carry_cameras: Sequence[Camera] | None = None,
+                 target: SpzTarget | PlyTarget | None = None, background: np.ndarray | None = None,
+                 view_map: ViewMap | None = None) -> None:
+        self.references, self.evaluation = references, evaluation
+        self.settings = settings = settings or EncoderSettings()
+        self.progress, self.background, self.view_map = progress, background, view_map
+        self.target = target or default_target(position_cameras, settings.codec, carry_cameras, iteration,
+                                               background)
+        self.report = EncodeReport(references_kind, evaluation_kind, {k: v for k, v in asdict(settings).items()})
+        self.report.settings["format"] = self.target.name
+        self.report.settings["background"] = background_name(background)
+        self.seconds = 0.0
+
+    def fork(self) -> Encoder:
+        """A copy whose report goes on apart from this one's (the views, cameras and target are shared)."""
+        other = copy.copy(self)
+        other.report = copy.deepcopy(self.report)
+        return other
+
+    def record(self, name: str, current: GaussianScene, seconds: float) -> None:
+        self.report.steps.append(StepReport(name, seconds, current.num_splats, self.target.size(current),
+                                            evaluation_psnr(current, self.evaluation, self.background)))
+        self.seconds += seconds
+
+    def cull(self, current: GaussianScene, iterations: int, total: int) -> GaussianScene:
+        s = self.settings
+        out, log = cull(current, self.references, iterations=iterations, dmse_max=s.dmse_max,
+                        objective=s.objective, budget_iterations=total, progress=self.progress,
+                        background=self.background, view_map=self.view_map)
+        self.report.culling.append(log.summary())
+        return out
+
+    def colour_fit(self, current: GaussianScene):
+        return fit_colours(current, self.references, self.settings.objective, progress=self.progress,
+                           background=self.background, view_map=self.view_map,
+                           iterations=self.settings.colour_iterations)
+
+    def run(self, name: str, current: GaussianScene) -> GaussianScene:
+        """Step ``name`` of :func:`plan_steps` on ``current``, recorded; returns the scene after it."""
+        s, report, target = self.settings, self.report, self.target
+        t0 = time.perf_counter()
+        if name == "cull":
+            current = self.cull(current, s.iterations - s.final_iterations, s.iterations)
+            label = f"cull ({s.iterations - s.final_iterations} iterations)"
+        elif name == "compensate":
+            fit = fit_scale_offset(current, self.references, s.objective, progress=self.progress,
+                                   background=self.background, view_map=self.view_map)
+            current = with_scale_offset(current, fit.offset)
+            report.compensation = asdict(fit) | {"gain_db": fit.gain_db}
+            label = f"scale compensation (log-scale {fit.offset:+.4f})"
+        elif name == "colour":
+            current, colour = self.colour_fit(current)
+            report.colour_compensation = asdict(colour) | {"gain_db": colour.gain_db}
+            label = ("colour compensation" + (f" ({colour.iterations} CG iterations)" if colour.accepted
+                                              else " (not kept)"))
+        elif name == FINAL_COLOUR:
+            current, colour = self.colour_fit(current)
+            current = target.quantize(current, ("dc",))
+            report.final_colour_compensation = asdict(colour) | {"gain_db": colour.gain_db}
+            label = "final colour compensation" + (f" ({colour.iterations} CG it.)" if colour.accepted
+                                                    else " (not kept)")
+        elif name == "quantize":
+            current = target.quantize(current, ("scale", "opacity", "rotation"))
+            label = "quantize scale, opacity, rotation"
+        elif name == "compact":
+            current = compact_for(target, current, [cam for cam, _ in self.references], s, self.progress)
+            label = f"SH compaction (λ {s.lam:g}, α {s.alpha:g})"
+        elif name == "quantize SH":
+            current = target.quantize(current, ("dc", "ac"))
+            label = "quantize SH"
+        elif name == FINAL_CULL:
+            current = self.cull(current, s.final_iterations, s.final_iterations)
+            label = f"cull ({s.final_iterations} final iterations)"
+        else:
+            raise ValueError(f"no encoder step {name!r}")
+        self.record(label, current, time.perf_counter() - t0)
+        return current
+
+    def finish(self, current: GaussianScene) -> tuple[Encoded | Written, EncodeReport]:
+        """Write ``current`` in the target's format: the file, and the report with its last step."""
+        t0 = time.perf_counter()
+        encoded = self.target.write(current)
+        seconds = time.perf_counter() - t0
+        self.report.steps.append(StepReport(self.target.final_step, seconds, current.num_splats, len(encoded.data),
+                                            evaluation_psnr(encoded.decoded, self.evaluation, self.background)))
+        self.seconds += seconds
+        self.report.class_bytes = self.target.class_bytes(encoded)
+        ac_pf = self.target.ac_pf
+        self.report.ac_zero = ac_zero_fraction(current.sh, ac_pf) if current.sh_degree > 0 and ac_pf else {}
+        return encoded, self.report
+
+
 def compress_scene(scene: GaussianScene, references: Sequence[View],
                    evaluation: Sequence[View], position_cameras: Sequence[Camera] | None,
                    settings: EncoderSettings | None = None, iteration: int | None = None, references_kind: str = "",
@@ -150,100 +278,20 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
     ``view_map``: where the passes over ``references`` run — culling's, the scale fit's and the colour fits'
     (:mod:`splatpress.stages.view_map`; None: in this process); the same bytes wherever.
     """
-    settings = settings or EncoderSettings()
-    report = EncodeReport(references_kind, evaluation_kind, {k: v for k, v in asdict(settings).items()})
-    params = settings.codec
-    if target is None:
-        target = default_target(position_cameras, params, carry_cameras, iteration, background)
-    report.settings["format"] = target.name
-    report.settings["background"] = background_name(background)
-    compacts = settings.compact and target.compacts
-    start_all = time.perf_counter()
-    culling = settings.cull and not after_cull
-    culled = (culling and settings.iterations > 0) or after_cull
-    steps = ["cull"] if culling and settings.iterations > settings.final_iterations else []
-    final = ["cull (final)"] if culling and settings.final_iterations > 0 else []
-    if settings.compensate and culled:
-        (steps if steps or after_cull else final).extend(["compensate", "colour"])
-    if compacts:
-        steps += ["quantize", "compact", "quantize SH"]
-    elif target.coarse:  # without compaction, the final refit still sees the format's quantization
-        steps += ["quantize", "quantize SH"]
-    steps += final
-    if settings.compensate and (culled or compacts or target.coarse):
-        steps.append("colour (final)")
+    start = time.perf_counter()
+    encoder = Encoder(references, evaluation, position_cameras, settings, iteration, references_kind,
+                      evaluation_kind, progress, carry_cameras, target, background, view_map)
+    steps = plan_steps(encoder.settings, encoder.target, after_cull)
     bar = tqdm(total=len(steps) + 2, desc="compress", unit="step", disable=not progress)
-
-    def record(name: str, current: GaussianScene, seconds: float) -> None:
-        size = target.size(current)
-        report.steps.append(StepReport(name, seconds, current.num_splats, size,
-                                       evaluation_psnr(current, evaluation, background)))
+    encoder.record(encoder.target.input_step, scene, 0.0)
+    bar.update()
+    current = scene
+    for name in steps:
+        current = encoder.run(name, current)
         bar.set_postfix(step=name, splats=current.num_splats)
         bar.update()
-
-    def run_cull(current: GaussianScene, iterations: int, total: int) -> GaussianScene:
-        out, log = cull(current, references, iterations=iterations, dmse_max=settings.dmse_max,
-                        objective=settings.objective, budget_iterations=total, progress=progress,
-                        background=background, view_map=view_map)
-        report.culling.append(cull_summary(log))
-        return out
-
-    current = scene
-    record(target.input_step, current, 0.0)
-    for name in steps:
-        t0 = time.perf_counter()
-        if name == "cull":
-            current = run_cull(current, settings.iterations - settings.final_iterations, settings.iterations)
-            label = f"cull ({settings.iterations - settings.final_iterations} iterations)"
-        elif name == "compensate":
-            fit = fit_scale_offset(current, references, settings.objective, progress=progress, background=background,
-                                   view_map=view_map)
-            current = with_scale_offset(current, fit.offset)
-            report.compensation = asdict(fit) | {"gain_db": fit.gain_db}
-            label = f"scale compensation (log-scale {fit.offset:+.4f})"
-        elif name == "colour":
-            current, colour = fit_colours(current, references, settings.objective, progress=progress,
-                                          background=background, view_map=view_map,
-                                          iterations=settings.colour_iterations)
-            report.colour_compensation = asdict(colour) | {"gain_db": colour.gain_db}
-            label = ("colour compensation" + (f" ({colour.iterations} CG iterations)" if colour.accepted
-                                              else " (not kept)"))
-        elif name == "colour (final)":
-            current, colour = fit_colours(current, references, settings.objective, progress=progress,
-                                          background=background, view_map=view_map,
-                                          iterations=settings.colour_iterations)
-            current = target.quantize(current, ("dc",))
-            report.final_colour_compensation = asdict(colour) | {"gain_db": colour.gain_db}
-            label = "final colour compensation" + (f" ({colour.iterations} CG it.)" if colour.accepted
-                                                    else " (not kept)")
-        elif name == "quantize":
-            current = target.quantize(current, ("scale", "opacity", "rotation"))
-            label = "quantize scale, opacity, rotation"
-        elif name == "compact":
-            current = compact_for(target, current, [cam for cam, _ in references], settings, progress)
-            label = f"SH compaction (λ {settings.lam:g}, α {settings.alpha:g})"
-        elif name == "quantize SH":
-            current = target.quantize(current, ("dc", "ac"))
-            label = "quantize SH"
-        else:
-            current = run_cull(current, settings.final_iterations, settings.final_iterations)
-            label = f"cull ({settings.final_iterations} final iterations)"
-        record(label, current, time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    encoded = target.write(current)
-    seconds = time.perf_counter() - t0
-    report.steps.append(StepReport(target.final_step, seconds, current.num_splats, len(encoded.data),
-                                   evaluation_psnr(encoded.decoded, evaluation, background)))
+    encoded, report = encoder.finish(current)
     bar.update()
     bar.close()
-    report.class_bytes = target.class_bytes(encoded)
-    report.ac_zero = ac_zero_fraction(current.sh, target.ac_pf) if current.sh_degree > 0 and target.ac_pf else {}
-    report.seconds = time.perf_counter() - start_all
+    report.seconds = time.perf_counter() - start
     return encoded, report
-
-
-def cull_summary(log: CullReport) -> dict:
-    """The report's line for one culling run: splats and PSNR before and after, batches rejected, passes."""
-    data = log.to_json()
-    return {k: data[k] for k in ("initial_splats", "final_splats", "initial_psnr", "final_psnr", "rejected")} | {
-        "iterations": len(log.iterations)}

@@ -1,30 +1,34 @@
 """Rate control (beyond the thesis): the culling depth that meets a file size or a quality loss the user asks for.
 
 The encoder's trade between size and quality is set by ΔMSE_MAX (thesis 6.3), a number no user can ask for. Rate
-control turns "at most 2 MB" or "lose at most 0.3 dB" into a cut of one culling run (:class:`CullPath`):
+control turns "at most 2 MB" or "lose at most 0.3 dB" into a cut of a culling run (:class:`CullPath`). The
+encoder (thesis 8.4, :mod:`splatpress.encoder`) culls in two parts, most iterations before compensation and
+compaction and the last ones after; rate control cuts one of the two:
 
-1. the run starts as the encoder's own culling (the settings' ΔMSE_MAX over all the iterations) and, when a target
-   lies deeper, goes on in stages at twice the ΔMSE_MAX each, until its end passes the target. It records the order
-   in which splats were removed: each kept batch in the order design 1 chose it (cheapest first), so every prefix
-   of the order — the scene after each pass, and every point between two — is a candidate, and the search spends
-   no further scoring pass. A fresh run at a deeper ΔMSE_MAX would reach a given size in fewer, larger batches,
-   which the culling approximation (Eq. 6.6) prices worse; starting from the default's path keeps its quality for
-   targets near it;
-2. a cheap *proxy* ranks the cuts: the bytes of the file with the AC coefficients zeroed where compaction will
-   run, or the PSNR the cut scene loses on the evaluation views; bisection finds the cut at which the proxy meets
-   the aim, the middle of the band the target accepts. For a size, the proxy is first calibrated by compacting
-   the cut once (the ratio of compacted to zeroed bytes), since compaction keeps a scene-dependent share of AC;
-3. the rest of the encoder (:func:`splatpress.encoder.compress_scene` with ``after_cull``: compensation,
-   quantization, compaction, the final colour fit — "the tail") runs on that cut (for a loss, first on the end of
-   the encoder's own culling: what the tail recovers varies along the path, and can even turn culling into a gain
-   on an under-trained scene, so the first probe is the point a user knows), and what it reached corrects the
-   proxy for the next cut (by the ratio of final to proxy size, or the difference of final to proxy loss; once
-   two probes lie on either side of the target, by interpolating between them). At most ``MAX_PROBES`` tails run;
-   the probe kept is the one closest to the target without passing it.
+1. the culling before compaction runs as the encoder's own (its iterations, the budget spread over all of them)
+   and the steps after it — compensation, quantization, compaction — run once on its end. The tail (the final
+   colour fit and the write) on that scene is the first try, the *junction*: the encoder's file without its last
+   culling iterations;
+2. a target deeper than the junction (a smaller file, or more loss allowed) is cut from a culling run after
+   compaction, as the encoder's last iterations are: it starts as those (the settings' ΔMSE_MAX, their budget)
+   and, while its end falls short of the target, goes on in stages at twice the ΔMSE_MAX each. A try there costs
+   only the tail, and the proxy that ranks its cuts is close to what the tail makes of them: the bytes of the
+   cut as it is (quantized and compacted), or the PSNR it loses on the evaluation views;
+3. a shallower target (a larger file, or less loss) is cut from the run before compaction, each try running
+   compensation and compaction again on the cut; its proxy is the bytes with the AC coefficients zeroed where
+   compaction will run, or the PSNR the cut loses;
+4. along either run, every prefix of the order in which it removed splats is a candidate: each kept batch in the
+   order design 1 chose it (cheapest first), so the scene after each pass, and every point between two, is a cut,
+   and the search spends no further scoring pass. A fresh run at a deeper ΔMSE_MAX would reach a given size in
+   fewer, larger batches, which the culling approximation (Eq. 6.6) prices worse; going on from the encoder's
+   own path keeps its quality for targets near it. Bisection finds the cut at which the proxy meets the aim (the
+   middle of the band the target accepts), corrected by what the last try reached (the ratio of final to proxy
+   size, or the difference of final to proxy loss; once two tries lie on either side of the target, by
+   interpolating between them). At most ``MAX_PROBES`` tries run; the one kept is the closest to the target
+   without passing it.
 
-The file is never larger, and never loses more, than asked: when no probe meets the target, :class:`TargetMissed`
-says what the probes reached, and nothing is written. Every culling iteration runs before compaction here (the
-encoder's ``final_iterations`` are not split off), since the cut has to be chosen before the tail runs.
+The file is never larger, and never loses more, than asked: when no try meets the target, :class:`TargetMissed`
+says what the tries reached, and nothing is written.
 """
 
 from __future__ import annotations
@@ -42,26 +46,20 @@ from splatpress.cameras import Camera, View
 from splatpress.codec import Encoded
 from splatpress.codec.targets import PlyTarget, SpzTarget, Written
 from splatpress.encoder import (
+    FINAL_COLOUR,
+    Encoder,
     EncodeReport,
     EncoderSettings,
-    StepReport,
-    compact_for,
-    compress_scene,
-    cull_summary,
-    default_target,
     evaluation_psnr,
+    plan_steps,
 )
 from splatpress.errors import SplatpressError
 from splatpress.scene import GaussianScene
-from splatpress.stages.cull import cull
+from splatpress.stages.cull_path import CullPath
 from splatpress.stages.view_map import ViewMap
 
-#: Past the encoder's own culling, the path deepens in at most this many stages, each at twice the ΔMSE_MAX of
-#: the last (so down to 2⁵ times the settings'), each of ``STAGE_PASSES`` scoring passes.
-DEEPEN_STAGES = 5
-STAGE_PASSES = 4
-#: Tails run at most: the first from the proxy alone, the next two corrected by what the last one reached.
-MAX_PROBES = 3
+#: Tries at most: the junction, then cuts corrected by what the last try reached.
+MAX_PROBES = 4
 #: A size target is reached when the file is at most the target and at least this fraction below it.
 SIZE_TOLERANCE = 0.05
 #: A loss target is reached when the loss is at most the target and at least this many dB below it.
@@ -117,6 +115,11 @@ class Goal:
         low = self.value * (1.0 - SIZE_TOLERANCE) if self.kind == "size" else self.value - LOSS_TOLERANCE
         return low <= reached <= self.value
 
+    def beyond(self, reached: float) -> bool:
+        """Whether the target lies deeper along the culling than a file that reached ``reached``: that file is
+        too large, or lost less than the target allows."""
+        return reached > self.value if self.kind == "size" else reached <= self.value
+
     def show(self, x: float) -> str:
         return f"{x:,.0f} bytes" if self.kind == "size" else f"{x:.3f} dB"
 
@@ -132,6 +135,7 @@ class Probe:
     bytes: int
     psnr: float
     seconds: float
+    after_compaction: bool = False  # the cut is of the culling run after compaction (else of the one before)
 
 
 def find_cut(proxy: Callable[[int], float], length: int, aim: float, decreasing: bool,
@@ -170,63 +174,38 @@ def find_cut(proxy: Callable[[int], float], length: int, aim: float, decreasing:
         bar.close()
 
 
-class CullPath:
-    """One culling run that goes as deep as a target needs, and every cut along it.
+class _Search:
+    """The probes of one goal along one path: the proxy of each cut (memoised), the cut for a proxy aim, and the
+    correction from the probes run so far (:func:`_proxy_aim`)."""
 
-    It starts as the encoder's own culling (ΔMSE_MAX of the settings, all iterations, the budget spread over them),
-    so that a target near the default's size is cut from the default's path; :meth:`deepen` continues it in stages
-    of ``STAGE_PASSES`` passes, each at twice the last stage's ΔMSE_MAX, until a test on the scene at its end holds.
-    ``order`` is the original indices of the removed splats, batch after batch, each batch cheapest first."""
+    def __init__(self, goal: Goal, path: CullPath, proxy: Callable[[GaussianScene], float], deepens: bool,
+                 progress: bool) -> None:
+        self.goal, self.path, self.measure, self.deepens, self.progress = goal, path, proxy, deepens, progress
+        self.proxies: dict[int, float] = {}
+        self.probes: list[Probe] = []
 
-    def __init__(self, scene: GaussianScene, references: Sequence[View], settings: EncoderSettings,
-                 progress: bool = True, background: np.ndarray | None = None,
-                 view_map: ViewMap | None = None) -> None:
-        self.scene, self.references, self.settings, self.progress = scene, references, settings, progress
-        self.background = background
-        self.view_map = view_map
-        self.parts: list[np.ndarray] = []
-        self.order = np.zeros(0, np.int64)  # the parts, concatenated
-        self.reports: list[dict] = []
-        self.dmse_max = settings.dmse_max
-        self.seconds = 0.0
-        self._run(scene, settings.iterations, self.dmse_max, None)
-        self.default_end = self.order.size  # where the encoder's own culling ends
+    def proxy(self, r: int) -> float:
+        if r not in self.proxies:
+            self.proxies[r] = self.measure(self.path.cut(r))
+        return self.proxies[r]
 
-    def keep(self, r: int) -> np.ndarray:
-        keep = np.ones(self.scene.num_splats, bool)
-        keep[self.order[:r]] = False
-        return keep
+    def meets(self, aim: float) -> Callable[[int], bool]:
+        size = self.goal.kind == "size"
+        return lambda r: (self.proxy(r) <= aim) if size else (self.proxy(r) >= aim)
 
-    def cut(self, r: int) -> GaussianScene:
-        """The scene without the first ``r`` splats of the order, in the original order."""
-        return self.scene.subset(self.keep(r))
+    def next_cut(self) -> int | None:
+        """The cut to try next: where the proxy meets the aim the probes so far give (deepening the path first
+        when its end falls short); None when that cut was tried already (the probes cannot tell more)."""
+        aim = _proxy_aim(self.goal, self.probes, self.correction())
+        if self.deepens:
+            self.path.deepen(self.meets(aim))
+        r = find_cut(self.proxy, self.path.deepest, aim, self.goal.kind == "size", self.progress)
+        return None if any(p.cut == r for p in self.probes) else r
 
-    def _run(self, start: GaussianScene, iterations: int, dmse_max: float,
-             stop: Callable[[int], bool] | None) -> None:
-        rows = np.flatnonzero(self.keep(self.order.size))  # original index of each splat of `start`
-
-        def kept(_it: int, removed: np.ndarray) -> None:
-            # recorded at once, so that ``stop`` sees the cut at the run's current end
-            self.parts.append(rows[removed])
-            self.order = np.concatenate([self.order, self.parts[-1]])
-
-        t0 = time.perf_counter()
-        _, log = cull(start, self.references, iterations=iterations, dmse_max=dmse_max,
-                      objective=self.settings.objective, progress=self.progress, on_batch=kept,
-                      stop=None if stop is None else lambda: stop(self.order.size), background=self.background,
-                      view_map=self.view_map)
-        self.seconds += time.perf_counter() - t0
-        self.reports.append(cull_summary(log) | {"dmse_max": dmse_max})
-
-    def deepen(self, reached: Callable[[int], bool]) -> bool:
-        """Cull on past the end, stage by stage, until ``reached(cut)`` holds at the end; False if it does not
-        when the path has run all its ``DEEPEN_STAGES`` stages (over every call)."""
-        while len(self.reports) <= DEEPEN_STAGES:
-            if reached(self.order.size):
-                return True
-            self.dmse_max *= 2.0
-            self._run(self.cut(self.order.size), STAGE_PASSES, self.dmse_max, reached)
-        return reached(self.order.size)
+    def correction(self) -> float:
+        """What the tail did to the proxy at the last probe: a ratio (size) or a difference (loss)."""
+        last = self.probes[-1]
+        return last.reached / last.proxy if self.goal.kind == "size" else last.reached - last.proxy
 
 
 def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluation: Sequence[View],
@@ -237,103 +216,116 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
                      target: SpzTarget | PlyTarget | None = None,
                      background: np.ndarray | None = None,
                      view_map: ViewMap | None = None) -> tuple[Encoded | Written, EncodeReport]:
-    """The encoder (:func:`splatpress.encoder.compress_scene`, same arguments) at the cut of one culling run that
-    meets ``goal``; raises :class:`TargetMissed` when none of the probes does. The report is the kept probe's, its
-    first culling step the run cut there, and ``rate_control`` says what was asked, tried, chosen and reached."""
+    """The encoder (:func:`splatpress.encoder.compress_scene`, same arguments) at the cut of the culling runs that
+    meets ``goal``; raises :class:`TargetMissed` when none of the probes does. The report is the kept probe's: its
+    culling steps are the runs cut there, and ``rate_control`` says what was asked, tried, chosen and reached."""
     settings = settings or EncoderSettings()
     if not settings.cull or settings.iterations < 1:
         raise ValueError("a size or loss target needs culling (at least one iteration)")
-    if target is None:
-        target = default_target(position_cameras, settings.codec, carry_cameras, iteration, background)
     start = time.perf_counter()
+    encoder = Encoder(references, evaluation, position_cameras, settings, iteration, references_kind,
+                      evaluation_kind, progress, carry_cameras, target, background, view_map)
+    target = encoder.target
     base_psnr = evaluation_psnr(scene, evaluation, background)
     base_bytes = target.size(scene)
-    compacts = settings.compact and target.compacts and scene.sh_degree > 0
+    encoder.record(target.input_step, scene, 0.0)
     size_goal = goal.kind == "size"
-    path = CullPath(scene, references, settings, progress, background, view_map)
-    proxies: dict[int, float] = {}
-    calibrations: list[dict] = []
+    steps = plan_steps(settings, target, after_cull=True)
+    tail = steps[-1:] if steps and steps[-1] == FINAL_COLOUR else []
+    front = steps[: len(steps) - len(tail)]
+    compacts = "compact" in front and scene.sh_degree > 0
 
-    def proxy(r: int) -> float:
-        """Bytes with the AC coefficients zeroed (where compaction runs), or the dB the cut loses."""
-        if r not in proxies:
-            cut = path.cut(r)
-            if size_goal:
-                if compacts:
-                    cut.sh[:, 1:] = 0.0
-                proxies[r] = float(target.size(cut))
-            else:
-                proxies[r] = base_psnr - evaluation_psnr(cut, evaluation, background)
-        return proxies[r]
+    def loss(cut: GaussianScene) -> float:
+        return base_psnr - evaluation_psnr(cut, evaluation, background)
 
-    def compacted_ratio(r: int) -> float:
-        """Bytes of the cut after compaction and quantization over its proxy: how far the zeroed AC undershoots."""
-        cut = target.quantize(path.cut(r), ("scale", "opacity", "rotation"))
-        cut = compact_for(target, cut, [cam for cam, _ in references], settings, progress)
-        ratio = target.size(target.quantize(cut, ("dc", "ac"))) / proxy(r)
-        calibrations.append({"cut": r, "splats": scene.num_splats - r, "ratio": ratio})
-        return ratio
+    def early_proxy(cut: GaussianScene) -> float:
+        """Bytes with the AC coefficients zeroed where compaction will run (it keeps a scene-dependent share of
+        them, which the probes' ratio corrects), or the dB the cut loses."""
+        if not size_goal:
+            return loss(cut)
+        if compacts:
+            cut.sh[:, 1:] = 0.0  # a cut is a fresh copy
+        return float(target.size(cut))
 
-    def meets(aim: float) -> Callable[[int], bool]:
-        return lambda r: (proxy(r) <= aim) if size_goal else (proxy(r) >= aim)
+    def late_proxy(cut: GaussianScene) -> float:
+        """The cut's bytes as they are (quantized and compacted), or the dB it loses: only the tail is to come."""
+        return float(target.size(cut)) if size_goal else loss(cut)
 
-    def locate(aim: float) -> int:
-        """The cut for a proxy aim, deepening the path first when its end does not reach the aim."""
-        path.deepen(meets(aim))
-        return find_cut(proxy, min(path.order.size, scene.num_splats - 1), aim, size_goal, progress)  # ≥ 1 splat
-
-    correct = 1.0 if size_goal else 0.0  # what the tail does to the proxy: a ratio (size) or a difference (loss)
-    if size_goal and compacts:
-        first = locate(goal.aim)
-        correct = compacted_ratio(first)
-        r = locate(goal.aim / correct)
-        if abs((scene.num_splats - r) / (scene.num_splats - first) - 1.0) > SIZE_TOLERANCE / 4:
-            correct = compacted_ratio(r)  # the corrected cut keeps a share of splats far from the calibrated one
-    tail_settings = replace(settings, final_iterations=0)
+    # 1. the encoder's culling before compaction, and the steps after it on its end, once
+    early = CullPath(scene, references, settings.iterations - settings.final_iterations, settings.dmse_max,
+                     settings.iterations, settings.objective, progress, background, view_map)
+    early_search = _Search(goal, early, early_proxy, False, progress)
     probes: list[Probe] = []
-    best: tuple[Encoded | Written, EncodeReport] | None = None
-    best_probe: Probe | None = None
-    for _ in range(MAX_PROBES):
-        if not size_goal and not probes:  # a loss: first at the encoder's own point, the one a user knows
-            r = min(path.default_end, scene.num_splats - 1)
-        else:
-            r = locate(_proxy_aim(goal, probes, correct))
-        if any(p.cut == r for p in probes):
-            # the correction leads back to a cut already tried: the tail's effect varies along the path more
-            # than one probe can tell (culling with compensation can even gain); try the encoder's own point
-            r = min(path.default_end, scene.num_splats - 1)
-            if any(p.cut == r for p in probes):
-                break
-        t0 = time.perf_counter()
-        written, report = compress_scene(path.cut(r), references, evaluation, position_cameras, tail_settings,
-                                         iteration=iteration, references_kind=references_kind,
-                                         evaluation_kind=evaluation_kind, progress=progress,
-                                         carry_cameras=carry_cameras, target=target, after_cull=True,
-                                         background=background, view_map=view_map)
+    kept: tuple[Encoded | Written, EncodeReport, Probe] | None = None
+
+    def front_at(r: int) -> tuple[Encoder, GaussianScene]:
+        enc = encoder.fork()
+        current = early.cut(r)
+        enc.record(f"cull (cut at {current.num_splats:,} splats)", current, early.seconds)
+        for name in front:
+            current = enc.run(name, current)
+        return enc, current
+
+    def finish(enc: Encoder, current: GaussianScene, r: int, proxy: float, after: bool, t0: float) -> Probe:
+        nonlocal kept
+        for name in tail:
+            current = enc.run(name, current)
+        written, report = enc.finish(current)
         last = report.steps[-1]
         reached = float(last.bytes) if size_goal else base_psnr - last.psnr
-        probe = Probe(r, scene.num_splats - r, proxy(r), reached, last.bytes, last.psnr, time.perf_counter() - t0)
+        probe = Probe(r, current.num_splats, proxy, reached, last.bytes, last.psnr, time.perf_counter() - t0, after)
         probes.append(probe)
-        if goal.met(reached) and (best_probe is None or reached > best_probe.reached):
-            best, best_probe = (written, report), probe
-        del written, report
-        if goal.close(reached) or (goal.met(reached) and r == 0):
+        if goal.met(reached) and (kept is None or reached > kept[2].reached):
+            kept = (written, report, probe)
+        return probe
+
+    # 2. the junction: the tail on that end, with no culling after compaction
+    t0 = time.perf_counter()
+    end = early.order.size
+    front_encoder, compacted = front_at(end)
+    junction = finish(front_encoder.fork(), compacted, end, early_search.proxy(end), False, t0)
+    early_search.probes.append(junction)
+    # 3. deeper than the junction (a smaller file, or more loss allowed): cut a culling run after compaction, where
+    # a try costs only the tail; shallower: cut the run before it, each try compacting again
+    deeper = not goal.close(junction.reached) and goal.beyond(junction.reached)
+    late: CullPath | None = None
+    search = early_search
+    if deeper:
+        late = CullPath(compacted, references, settings.final_iterations, settings.dmse_max,
+                        settings.final_iterations, settings.objective, progress, background, view_map)
+        search = _Search(goal, late, late_proxy, True, progress)
+        search.probes.append(replace(junction, cut=0, proxy=search.proxy(0), after_compaction=True))
+    while not goal.close(search.probes[-1].reached) and len(probes) < MAX_PROBES:
+        r = search.next_cut()
+        if r is None:
             break
-        correct = reached / probe.proxy if size_goal else reached - probe.proxy
+        t0 = time.perf_counter()
+        if late is None:
+            probe = finish(*front_at(r), r, search.proxy(r), False, t0)
+        else:
+            enc = front_encoder.fork()
+            current = late.cut(r)
+            enc.record(f"cull (after compaction, cut at {current.num_splats:,} splats)", current, late.seconds)
+            probe = finish(enc, current, r, search.proxy(r), True, t0)
+        search.probes.append(probe)
+    paths = [early] if late is None else [early, late]
     summary = {"goal": goal.kind, "target": goal.value, "input_psnr": base_psnr, "input_bytes": base_bytes,
-               "order": int(path.order.size), "deepest_dmse_max": path.dmse_max, "cull_seconds": path.seconds,
-               "culling_runs": path.reports, "calibrations": calibrations, "probes": [asdict(p) for p in probes]}
-    if best is None or best_probe is None:
-        raise TargetMissed(_missed_message(goal, probes, path.order.size, scene.num_splats, path.dmse_max))
-    encoded, report = best
-    cut_step = report.steps[0]
-    cut_step.name = f"cull (cut at {best_probe.splats:,} splats)"
-    cut_step.seconds = path.seconds
-    report.steps.insert(0, StepReport(target.input_step, 0.0, scene.num_splats, base_bytes, base_psnr))
-    report.culling = path.reports
-    report.settings["final_iterations"] = 0
-    report.rate_control = summary | {"chosen": probes.index(best_probe), "reached": best_probe.reached,
-                                     "close": goal.close(best_probe.reached)}
+               "order": int(sum(p.order.size for p in paths)), "deepest_dmse_max": paths[-1].dmse_max,
+               "stages": 0 if late is None else late.stages, "after_compaction": late is not None,
+               "cull_seconds": sum(p.seconds for p in paths),
+               "culling_runs": [rep for p in paths for rep in p.reports], "probes": [asdict(p) for p in probes]}
+    if kept is None:
+        small = min(probes, key=lambda p: p.reached)
+        at_end = late is not None and small.after_compaction and small.cut >= late.deepest
+        raise TargetMissed(_missed_message(goal, probes, scene.num_splats, paths[-1].dmse_max, at_end))
+    encoded, report, chosen = kept
+    if chosen.after_compaction:
+        report.culling = summary["culling_runs"]
+    else:
+        report.culling = early.reports
+        report.settings["final_iterations"] = 0
+    report.rate_control = summary | {"chosen": probes.index(chosen), "reached": chosen.reached,
+                                     "close": goal.close(chosen.reached)}
     report.seconds = time.perf_counter() - start
     return encoded, report
 
@@ -357,13 +349,10 @@ def _proxy_aim(goal: Goal, probes: list[Probe], correct: float) -> float:
     return goal.aim / correct if goal.kind == "size" else goal.aim - correct
 
 
-def _missed_message(goal: Goal, probes: list[Probe], order: int, splats: int, depth: float) -> str:
-    if not probes:
-        return f"cannot reach {goal.kind} {goal.show(goal.value)}: no cut was tried"
+def _missed_message(goal: Goal, probes: list[Probe], splats: int, depth: float, at_end: bool) -> str:
     if goal.kind == "size":
         small = min(probes, key=lambda p: p.reached)
-        deepest = small.cut >= min(order, splats - 1)
-        where = (f"the deepest cut of culling at ΔMSE_MAX {depth:g}" if deepest
+        where = (f"the deepest cut of culling at ΔMSE_MAX {depth:g}" if at_end
                  else f"the smallest of {len(probes)} tries")
         advice = "ask for more" if small.splats == 1 else "ask for more, or cull deeper with a larger --dmse-max"
         return (f"cannot reach {goal.show(goal.value)}: {where} gave {goal.show(small.reached)} with "

@@ -248,10 +248,11 @@ def _rate_control_line(report) -> str:
     tries = ", ".join(f"{p['splats']:,} splats -> {p['reached']:,.0f} B" if rc["goal"] == "size"
                       else f"{p['splats']:,} splats -> {p['reached']:.3f} dB" for p in rc["probes"])
     note = "" if rc["close"] else " (the closest that does not pass it)"
-    stages = len(rc["culling_runs"]) - 1
+    stages = rc["stages"] if probe["after_compaction"] else 0
     depth = f", deepened in {stages} stage(s) to ΔMSE_MAX {rc['deepest_dmse_max']:g}" if stages else ""
-    return (f"rate control: asked {asked}; cut the culling run{depth} at {probe['splats']:,} splats, reaching "
-            f"{reached}{note}; tried {tries}")
+    run = "after compaction" if probe["after_compaction"] else "before compaction"
+    return (f"rate control: asked {asked}; cut the culling run {run}{depth} at {probe['splats']:,} splats, "
+            f"reaching {reached}{note}; tried {tries}")
 
 
 def cmd_decompress(args: argparse.Namespace) -> int:

@@ -7,6 +7,8 @@ stage takes its references as :class:`~splatpress.cameras.View` lists and knows 
 - ``scores.py``: the score pass of :mod:`splatpress.render.removal` summed over the views: contributions, ΔSE and
   the per-view objective that culling and the two fits share (thesis Eq. 5.3, 6.3).
 - ``cull.py``: the culling controller of thesis chapter 6 (scores from ``scores.py``).
+- ``cull_path.py``: a culling run that records its order of removal, so that it can be cut anywhere and continued
+  deeper (the path rate control searches).
 - ``scale_fit.py``: one log-scale offset for the splats left after culling.
 - ``colour_fit.py``: the least-squares base colours for the geometry left after culling.
 - ``compensation.py``: the two fits in turn, as ``splatpress cull`` runs them.

@@ -130,6 +130,12 @@ class CullReport:
         return {**{k: v for k, v in asdict(self).items() if k != "iterations"}, "rejected": self.rejected,
                 "iterations": [asdict(it) for it in self.iterations]}
 
+    def summary(self) -> dict:
+        """The encoder report's line for the run: splats and PSNR before and after, batches rejected, passes."""
+        return {"initial_splats": self.initial_splats, "final_splats": self.final_splats,
+                "initial_psnr": self.initial_psnr, "final_psnr": self.final_psnr, "rejected": self.rejected,
+                "iterations": len(self.iterations)}
+
 
 def _real_change(after: SceneScore, before: SceneScore, objective: str) -> float:
     """The measured cost of a batch, in the units of its estimate: the pooled MSE's change, or M·Δ(mean ln MSE_v)

@@ -1,0 +1,93 @@
+"""A culling run that can be cut anywhere along it and continued deeper: the path rate control searches.
+
+:func:`splatpress.stages.cull.cull` removes splats batch after batch; this run records the order (each kept batch
+in the order design 1 chose it, cheapest first), so that every prefix of it — the scene after each pass, and every
+point between two — is a scene that culling could have stopped at, and no further scoring pass is spent to reach
+it. Continuing in stages at a doubled ΔMSE_MAX (rather than a fresh run at a deeper one) keeps the batches small,
+which the culling approximation (Eq. 6.6) prices best, and keeps the run's start for targets near it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from splatpress.cameras import View
+from splatpress.scene import GaussianScene
+from splatpress.stages.cull import cull
+from splatpress.stages.view_map import ViewMap
+
+#: Past the encoder's own culling, the path deepens in at most this many stages, each at twice the ΔMSE_MAX of
+#: the last (so down to 2⁵ times the settings'), each of ``STAGE_PASSES`` scoring passes.
+DEEPEN_STAGES = 5
+STAGE_PASSES = 4
+
+
+class CullPath:
+    """One culling run that goes as deep as a target needs, and every cut along it.
+
+    It starts as ``iterations`` passes at ``dmse_max`` with the budget spread over ``budget_iterations`` (as the
+    encoder's own culling, or its part before or after compaction, runs), so that a target near the default's size
+    is cut from the default's path; :meth:`deepen` continues it in stages of ``STAGE_PASSES`` passes, each at twice
+    the last stage's ΔMSE_MAX, until a test on the scene at its end holds. ``order`` is the original indices of the
+    removed splats, batch after batch, each batch cheapest first."""
+
+    def __init__(self, scene: GaussianScene, references: Sequence[View], iterations: int, dmse_max: float,
+                 budget_iterations: int | None = None, objective: str = "views", progress: bool = True,
+                 background: np.ndarray | None = None, view_map: ViewMap | None = None) -> None:
+        self.scene, self.references, self.objective, self.progress = scene, references, objective, progress
+        self.background = background
+        self.view_map = view_map
+        self.parts: list[np.ndarray] = []
+        self.order = np.zeros(0, np.int64)  # the parts, concatenated
+        self.reports: list[dict] = []
+        self.stages = 0  # deepening stages run
+        self.dmse_max = dmse_max
+        self.seconds = 0.0
+        if iterations > 0:
+            self._run(scene, iterations, self.dmse_max, None, budget_iterations)
+
+    def keep(self, r: int) -> np.ndarray:
+        keep = np.ones(self.scene.num_splats, bool)
+        keep[self.order[:r]] = False
+        return keep
+
+    def cut(self, r: int) -> GaussianScene:
+        """The scene without the first ``r`` splats of the order, in the original order."""
+        return self.scene.subset(self.keep(r))
+
+    @property
+    def deepest(self) -> int:
+        """The deepest cut that keeps a splat."""
+        return min(self.order.size, self.scene.num_splats - 1)
+
+    def _run(self, start: GaussianScene, iterations: int, dmse_max: float,
+             stop: Callable[[int], bool] | None, budget_iterations: int | None = None) -> None:
+        rows = np.flatnonzero(self.keep(self.order.size))  # original index of each splat of `start`
+
+        def kept(_it: int, removed: np.ndarray) -> None:
+            # recorded at once, so that ``stop`` sees the cut at the run's current end
+            self.parts.append(rows[removed])
+            self.order = np.concatenate([self.order, self.parts[-1]])
+
+        t0 = time.perf_counter()
+        _, log = cull(start, self.references, iterations=iterations, dmse_max=dmse_max,
+                      objective=self.objective, budget_iterations=budget_iterations,
+                      progress=self.progress, on_batch=kept,
+                      stop=None if stop is None else lambda: stop(self.order.size), background=self.background,
+                      view_map=self.view_map)
+        self.seconds += time.perf_counter() - t0
+        self.reports.append(log.summary() | {"dmse_max": dmse_max})
+
+    def deepen(self, reached: Callable[[int], bool]) -> bool:
+        """Cull on past the end, stage by stage, until ``reached(cut)`` holds at the end; False if it does not
+        when the path has run all its ``DEEPEN_STAGES`` stages (over every call)."""
+        while self.stages < DEEPEN_STAGES:
+            if reached(self.order.size):
+                return True
+            self.dmse_max *= 2.0
+            self.stages += 1
+            self._run(self.cut(self.order.size), STAGE_PASSES, self.dmse_max, reached)
+        return reached(self.order.size)
