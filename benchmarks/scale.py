@@ -12,16 +12,17 @@ pixel count:
 - ``garden``: Mip-NeRF 360 garden at its 4× downscale: 5.8 M splats, 185 photos (161 training) of 1297×840;
 - ``memory``: the memory target, 6 M splats and 300 views of 1 megapixel (1155×866).
 
-The trained fixtures themselves are rows too, at their own views. Each row runs in a child process (its peak RSS
-is its own) and times, per view over a few sample views, every kind of pass the encoder makes — the plain render,
-culling's score pass, the colour fit's operator (a forward and the colour backward) and the compaction's
-contribution pass — at the full splat count and at the count left after culling, plus the compaction's solve
-and one codec run. The projection multiplies these by the encoder's pass counts at the defaults: culling's
-score passes (the splat count falling linearly between the two measured ones), the scale fit's trials, the two
-colour fits' CG iterations (at their cap unless ``--report`` gives a real encode's counts), the compaction and
-the evaluation renders and codec runs after every step. ``--workers N`` runs a score pass and a colour-fit product
-over 16 views of the Truck-like scene in this process and on a local Dask cluster of N workers, reports the bytes
-each moves, and projects the encode to k machines (:func:`cluster_projection`).
+The trained fixtures themselves are rows too, at their own views. Each row runs in a child process (its peak RSS is
+its own) and times, per view over a few sample views, every kind of pass the encoder makes — the plain render,
+culling's score pass, the colour fit's operator (its colour pass, and beside it the training forward and colour
+backward that computed it before) and the compaction's contribution pass — at the full splat count and at the count
+left after culling, plus the compaction's solve and one codec run. The projection multiplies these by the encoder's
+pass counts at the defaults: culling's score passes (the splat count falling linearly between the two measured
+ones), the scale fit's trials, the two colour fits' CG iterations (at their cap unless ``--report`` gives a real
+encode's counts), the compaction and the evaluation renders and codec runs after every step. ``--workers N`` runs a
+score pass and a colour-fit product over 16 views of the Truck-like scene in this process and on a local Dask
+cluster of N workers, reports the bytes each moves, and projects the encode to k machines
+(:func:`cluster_projection`).
 
 Memory: each row's peak RSS with its sample views' photos held (the renders stand for the photos as 8-bit
 :class:`~splatpress.cameras.Photo` objects, as a source's photos are held). For ``memory`` the projected peak at
@@ -129,13 +130,16 @@ def unit_costs(scene, views) -> dict:
     """Seconds per view of each pass kind on ``scene`` over ``views`` (camera, reference) pairs."""
     from splatpress.render import render
     from splatpress.render.backward import colour_gradient
+    from splatpress.render.colour_pass import colour_pass
     from splatpress.render.contribution import camera_contribution
     from splatpress.render.removal import score_camera
     from splatpress.render.train_forward import forward
 
     colours = np.full((scene.num_splats, 3), 0.5, np.float32)
 
-    def colour_op(view) -> None:
+    def colour_op_forward_backward(view) -> None:
+        """The colour fit's product as it was computed before its own pass: the training forward, then the
+        colour part of the backward."""
         state = forward(scene, view[0], colors=colours)
         colour_gradient(state, state.rgb)
 
@@ -147,7 +151,8 @@ def unit_costs(scene, views) -> dict:
 
     return {"render": _mean_seconds(lambda v: render(scene, v[0]), views),
             "score": _mean_seconds(score, views),
-            "colour_op": _mean_seconds(colour_op, views),
+            "colour_op": _mean_seconds(lambda v: colour_pass(scene, v[0], colours=colours), views),
+            "colour_op_forward_backward": _mean_seconds(colour_op_forward_backward, views),
             "observe": _mean_seconds(lambda v: camera_contribution(scene, v[0]), views),
             "composited_per_pixel": float(np.mean(hits))}
 
@@ -344,13 +349,14 @@ def run_child(args: list[str]) -> dict:
 
 def markdown(results: dict) -> str:
     lines = ["| row | splats | views × pixels | composited / px | render s/view | score s/view (× render) | "
-             "colour op s/view | peak RSS GiB | projected encode, 2 cores |",
+             "colour op s/view (forward + backward) | peak RSS GiB | projected encode, 2 cores |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for row in results["rows"]:
         f, p = row["full"], row["projection"]
         lines.append(f"| {row['row']} | {row['splats']:,} | {row['views']} × {row['width']}×{row['height']} | "
                      f"{f['composited_per_pixel']:.1f} | {f['render']:.2f} | {f['score']:.2f} "
-                     f"({f['score'] / f['render']:.2f}×) | {f['colour_op']:.2f} | "
+                     f"({f['score'] / f['render']:.2f}×) | {f['colour_op']:.2f} "
+                     f"({f.get('colour_op_forward_backward', float('nan')):.2f}) | "
                      f"{row['peak_rss_bytes'] / 2**30:.2f} | {p['total'] / 60:.0f} min |")
     lines += ["", "| row | " + " | ".join(k for k in results["rows"][0]["projection"] if k != "total") + " |",
               "|---|" + "---:|" * (len(results["rows"][0]["projection"]) - 1)]

@@ -13,6 +13,7 @@ import pytest
 from splatpress.cameras import Camera
 from splatpress.render import render
 from splatpress.render.backward import colour_gradient
+from splatpress.render.colour_pass import colour_pass
 from splatpress.render.train_forward import forward
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0
@@ -62,6 +63,52 @@ def test_forward_colours_and_colour_gradient_are_the_weight_matrix_and_its_trans
     np.testing.assert_allclose(colour_gradient(state, u), w.T @ u.reshape(-1, 3), rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="colors"):
         forward(scene, cam, colors=x[:-1])
+
+
+@pytest.mark.parametrize("white", [False, True])
+def test_the_colour_pass_is_the_weight_matrix_transposed(small, white: bool) -> None:
+    """The fit's one pass per view against the dense weight matrix of the plain renderer: Wᵀ(ref − clip(C)), the
+    columns' sums and the squared error for a reference; WᵀW·x for colours x on black; and against the training
+    forward and colour backward, the other way to the same products."""
+    scene, cameras = small
+    rng = np.random.default_rng(6)
+    background = np.ones(3, np.float32) if white else None
+    cam = cameras[2]
+    w = _weight_matrix(scene, cam)
+    ref = rng.uniform(0.0, 1.0, size=(cam.height, cam.width, 3)).astype(np.float32)
+    shown = np.clip(render(scene, cam, background).rgb, 0.0, 1.0).astype(np.float64)
+    residual = (ref - shown).reshape(-1, 3)
+    got = colour_pass(scene, cam, background=background, image=ref)
+    np.testing.assert_allclose(got.transpose, w.T @ residual, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(got.weight, w.sum(axis=0), rtol=1e-5, atol=1e-6)
+    assert got.squared_error == pytest.approx(float((residual ** 2).sum()), rel=1e-6)
+    x = rng.normal(0.0, 0.3, size=(scene.num_splats, 3))
+    normal = colour_pass(scene, cam, colours=x)
+    np.testing.assert_allclose(normal.transpose, w.T @ (w @ x), rtol=1e-5, atol=1e-5)
+    state = forward(scene, cam, colors=x)
+    np.testing.assert_allclose(normal.transpose, colour_gradient(state, state.rgb), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="colours"):
+        colour_pass(scene, cam, colours=x[:-1])
+    with pytest.raises(ValueError, match="reference image"):
+        colour_pass(scene, cam, image=ref[:-1])
+
+
+def test_the_colour_pass_grows_its_log_without_changing_a_bit(scene_factory, camera_factory) -> None:
+    """A log too short for a tile is grown and the tile run again: the same bytes as a log that never grows."""
+    import splatpress.render.colour_pass as cp
+
+    scene = scene_factory(34, n=3000, degree=1)
+    cam = next(iter(camera_factory(64, 48).values()))
+    ref = np.full((cam.height, cam.width, 3), 0.5, np.float32)
+    big = colour_pass(scene, cam, image=ref)
+    old = cp.LOG_ENTRIES
+    try:
+        cp.LOG_ENTRIES = cp.TILE_PIXELS  # the least a tile can start with: every tile of this scene grows it
+        small_log = colour_pass(scene, cam, image=ref)
+    finally:
+        cp.LOG_ENTRIES = old
+    assert np.array_equal(big.transpose, small_log.transpose) and np.array_equal(big.weight, small_log.weight)
+    assert big.squared_error == small_log.squared_error and big.weight.sum() > 0
 
 
 @pytest.mark.parametrize(("objective", "white"), [("views", False), ("pooled", False), ("views", True)])

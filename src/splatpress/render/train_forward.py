@@ -140,7 +140,7 @@ def record_colour(rec, j):
 
 
 @numba.njit(parallel=True, cache=True)
-def _gather_kernel(offsets, ids, means2d, conics, opacities, gates, colors, out, lanes):
+def gather_records(offsets, ids, means2d, conics, opacities, gates, colors, out, lanes):
     """out[j] = the splat record of intersection j: the compositing loops then read memory in order instead
     of jumping between splats (the lists are in depth order, the splats in storage order)."""
     next_item = np.zeros(1, np.int64)
@@ -258,7 +258,7 @@ def forward(
     order = balanced_tile_order(bins)
     records = np.empty((bins.num_intersections, RECORD_COLUMNS), np.float32)
     lanes = numba.get_num_threads()
-    _gather_kernel(bins.offsets, bins.ids, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors,
+    gather_records(bins.offsets, bins.ids, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors,
                    records, lanes)
     _forward_kernel(order, bins.offsets, records, w, h, bins.tiles_x, bg, rgb, final_t, n_contrib, lanes)
     return ForwardState(proj, bins, order, records, rgb, final_t, n_contrib, bg, camera, degree)

@@ -8,8 +8,8 @@ not clamped at 0) and the image by W_v·δ. The fit solves the weighted ridge pr
     min_δ  Σ_v ω_v ‖W_v δ − r_v‖² + λ Σ_k s_k ‖δ_k‖²,   r_v = ref_v − clip(C_v),   s_k = Σ_v ω_v Σ_p w_vk(p),
 
 whose normal equations (Σ_v ω_v W_vᵀW_v + λ·diag(s)) δ = Σ_v ω_v W_vᵀ r_v are solved by conjugate gradients
-preconditioned with diag(s): W_v·x is a render with the colours x (:func:`splatpress.render.train_forward.forward`'s
-``colors``), W_vᵀ·u the colour part of the renderer's backward (:func:`~splatpress.render.backward.colour_gradient`).
+preconditioned with diag(s): W_vᵀr_v, s and every product W_vᵀW_v·x come from one pass of
+:func:`splatpress.render.colour_pass.colour_pass` per view (a render with the colours, and its transpose).
 The view weights follow culling's objective: ω_v = 1 for the pooled MSE; for the mean per-view ln MSE,
 ω_v = 1/SE_v, its second-order model (Δ ln SE_v ≈ ΔSE_v / SE_v). The ridge s_k holds back the splats the views
 barely see. No step size and no training loop: the quadratic is solved, and the result is kept only if it lowers
@@ -31,8 +31,7 @@ import numpy as np
 from tqdm import tqdm
 
 from splatpress.cameras import View
-from splatpress.render.backward import colour_gradient
-from splatpress.render.train_forward import forward
+from splatpress.render.colour_pass import colour_pass
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0
 from splatpress.stages.scale_fit import FIT_MSE_FLOOR, objective_error, view_errors
@@ -106,15 +105,13 @@ def _colour_sums(scene: GaussianScene, views: Sequence[View], first: int, object
     n = scene.num_splats
     sums = ColourSums(np.zeros((n, 3)), np.zeros((n, 3)), [], [])
     for camera, image in views:
-        state = forward(scene, camera, background)
-        rgb = np.clip(state.rgb, 0.0, 1.0).astype(np.float64)
-        residual = np.asarray(image, dtype=np.float64) - rgb
-        se = float((residual ** 2).sum())
-        weight = _view_weight(se, residual.size, objective)
-        sums.errors.append((se, residual.size))
+        view = colour_pass(scene, camera, background=background, image=image)
+        values = camera.width * camera.height * 3
+        weight = _view_weight(view.squared_error, values, objective)
+        sums.errors.append((view.squared_error, values))
         sums.weights.append(weight)
-        sums.rhs += weight * colour_gradient(state, residual)
-        sums.seen += weight * colour_gradient(state, np.ones_like(state.rgb))
+        sums.rhs += weight * view.transpose
+        sums.seen += weight * view.weight[:, None]
     return sums
 
 
@@ -124,8 +121,7 @@ def _normal_products(scene: GaussianScene, views: Sequence[View], first: int, x:
     alone, on black, and taken back through the colour backward)."""
     out = np.zeros((scene.num_splats, 3))
     for i, (camera, _) in enumerate(views):
-        state = forward(scene, camera, colors=x)
-        out += weights[first + i] * colour_gradient(state, state.rgb)
+        out += weights[first + i] * colour_pass(scene, camera, colours=x).transpose
     return out
 
 
@@ -146,7 +142,7 @@ def fit_colours(scene: GaussianScene, views: Sequence[View], objective: str = "v
     operator renders the colours alone on black, since C = A·c + T_N·bg is affine in c and A is its linear part.
 
     Deterministic for any thread count and wherever ``view_map`` runs the views (None: in this process): the
-    renderer's forward and colour backward are, the views' sums are added in the view map's fixed tree, and the
+    colour pass is, the views' sums are added in the view map's fixed tree, and the
     solver is plain float64 numpy in a fixed order.
     """
     if objective not in OBJECTIVES:

@@ -1,0 +1,203 @@
+"""The colour fit's pass: one camera's image as a linear map of the splats' colours, and its transpose, in one kernel.
+
+With the geometry fixed, pixel p of a render is C(p) = Σ_k w_k(p)·c_k + T_N(p)·bg with w_k = T_k·α_k (thesis
+Eq. 3.4–3.6): linear in the colours c, W·c + T_N·bg. The colour fit (:mod:`splatpress.stages.colour_fit`) needs,
+per view, Wᵀg for an image g made from the render itself: the residual g = ref − clip(C) of the render with the
+splats' own colours (the right-hand side), or g = W·x, the render of colours x on black (the normal product
+WᵀW·x). The training forward and backward (:mod:`splatpress.render.train_forward`,
+:mod:`splatpress.render.backward`) give both, at the cost of a forward's stored state and a backward that
+computes every screen-space gradient to keep the colours'. This pass needs neither: it composites each tile
+with the renderer's per-pixel step once (:mod:`splatpress.render.pixel`, so the same float32 decisions and weights
+as the render, over the same α ≥ 1/255 ellipse spans as the training forward), logging each blend's pixel and
+weight; the image gives g at every pixel of the tile, and a walk over the log adds w_k(p)·g(p) and w_k(p) into
+each (tile, splat) intersection. Each
+intersection is written by one tile only and the per-splat reduction runs in intersection order in float64, so
+the result is the same for every thread count.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numba
+import numpy as np
+from numba import prange
+
+from splatpress.cameras import Camera
+from splatpress.kernels.schedule import claimed_in
+from splatpress.render.binning import balanced_tile_order, bin_tiles
+from splatpress.render.pixel import SKIP, STOP, pixel_step, power_at
+from splatpress.render.project import TILE, project
+from splatpress.render.train_forward import (
+    RECORD_COLUMNS,
+    ellipse_spans,
+    gather_records,
+    record_colour,
+    record_geometry,
+    tile_pixels,
+)
+from splatpress.scene import GaussianScene
+
+TILE_PIXELS = TILE * TILE
+
+
+@numba.njit(cache=True, inline="always")
+def _clip01(v: float) -> float:
+    return min(1.0, max(0.0, v))
+
+
+@numba.njit(cache=True)
+def _colour_tile(tile, offsets, rec, width, height, tiles_x, background, image, residual, out_g, out_w, xlo, xhi,
+                 log_p, log_w) -> tuple[float, bool]:
+    """One tile: pass 1 composites as the training forward does (its float32 image C), logging each blend's pixel
+    and weight w; g(p) is ref − clip(C) with ``residual`` (``image`` the reference), else C; pass 2 walks the log,
+    adding w·g (float64) and w into ``out_g`` and ``out_w`` at each intersection. Returns Σ g² over the tile
+    (with ``residual``, the render's squared error) and False, or, before writing anything, True when the log is
+    too short (the caller grows it and runs the tile again)."""
+    pxs, pys, inside, x0, y0 = tile_pixels(tile, tiles_x, width, height)
+    trans = np.ones(TILE_PIXELS, np.float32)
+    acc = np.zeros((TILE_PIXELS, 3), np.float32)
+    active = inside.copy()
+    n_active = 0
+    for p in range(TILE_PIXELS):
+        n_active += inside[p]
+    start = offsets[tile]
+    end = offsets[tile + 1]
+    starts = np.empty(end - start + 1, np.int64)  # each intersection's first log entry
+    n_log = 0
+    cap = log_p.shape[0]
+    stop_at = start  # one past the last intersection pass 1 visited
+    for j in range(start, end):
+        if n_active == 0:
+            break
+        starts[j - start] = n_log
+        stop_at = j + 1
+        mx, my, ca, cb, cc, op, gate = record_geometry(rec, j)
+        row_lo, row_hi = ellipse_spans(mx, my, ca, cb, cc, gate, x0, y0, width, height, xlo, xhi)
+        if row_lo >= row_hi:
+            continue
+        if n_log + TILE_PIXELS > cap:
+            return 0.0, True
+        cr, cg, cbl = record_colour(rec, j)
+        for ly in range(row_lo, row_hi):
+            if xlo[ly] > xhi[ly]:
+                continue
+            dy = my - pys[ly * TILE]
+            for p in range(ly * TILE + xlo[ly], ly * TILE + xhi[ly] + 1):
+                if not active[p]:
+                    continue
+                pw = power_at(ca, cb, cc, mx - pxs[p], dy)
+                step, _alpha, w, t_next = pixel_step(pw, op, gate, trans[p])
+                if step == SKIP:
+                    continue
+                if step == STOP:
+                    active[p] = False
+                    n_active -= 1
+                    continue
+                acc[p, 0] += cr * w
+                acc[p, 1] += cg * w
+                acc[p, 2] += cbl * w
+                trans[p] = t_next
+                log_p[n_log] = p
+                log_w[n_log] = w
+                n_log += 1
+    starts[stop_at - start] = n_log
+    g = np.zeros((TILE_PIXELS, 3), np.float64)
+    se = 0.0
+    for p in range(TILE_PIXELS):
+        if not inside[p]:
+            continue
+        x = x0 + p % TILE
+        y = y0 + p // TILE
+        t = trans[p]
+        for c in range(3):
+            shown = np.float64(acc[p, c] + t * background[c])
+            v = np.float64(image[y, x, c]) - _clip01(shown) if residual else shown
+            g[p, c] = v
+            se += v * v
+    for j in range(start, stop_at):
+        a0 = 0.0
+        a1 = 0.0
+        a2 = 0.0
+        aw = 0.0
+        for e in range(starts[j - start], starts[j - start + 1]):
+            p = log_p[e]
+            wf = np.float64(log_w[e])
+            a0 += wf * g[p, 0]
+            a1 += wf * g[p, 1]
+            a2 += wf * g[p, 2]
+            aw += wf
+        out_g[j, 0] = a0
+        out_g[j, 1] = a1
+        out_g[j, 2] = a2
+        out_w[j] = aw
+    return se, False
+
+
+#: The first size of each thread's log (entries): a tile of a trained scene at a megapixel fits.
+LOG_ENTRIES = 1 << 18
+
+
+@numba.njit(parallel=True, cache=True)
+def _colour_kernel(tile_order, offsets, rec, width, height, tiles_x, background, image, residual, out_g, out_w,
+                   tile_se, lanes, log_size):
+    next_item = np.zeros(1, np.int64)
+    for _lane in prange(lanes):
+        xlo = np.empty(TILE, np.int64)
+        xhi = np.empty(TILE, np.int64)
+        log_p = np.empty(log_size, np.int32)  # kept across the lane's tiles, grown when a tile needs more
+        log_w = np.empty(log_size, np.float32)
+        for tile in claimed_in(next_item, tile_order):
+            while True:
+                se, short = _colour_tile(tile, offsets, rec, width, height, tiles_x, background, image, residual,
+                                         out_g, out_w, xlo, xhi, log_p, log_w)
+                if not short:
+                    break
+                log_p = np.empty(2 * log_p.shape[0], np.int32)
+                log_w = np.empty(2 * log_w.shape[0], np.float32)
+            tile_se[tile] = se
+
+
+@dataclass
+class ColourPass:
+    """One camera's pass: Wᵀg (N, 3), the weights' sum Σ_p w_k(p) (N,) — the contribution of Eq. 5.2 in pixels —
+    and Σ_p g(p)² (with a reference, the render's squared error against it), all float64."""
+
+    transpose: np.ndarray
+    weight: np.ndarray
+    squared_error: float
+
+
+def colour_pass(scene: GaussianScene, camera: Camera, colours: np.ndarray | None = None,
+                background: np.ndarray | None = None, image: np.ndarray | None = None) -> ColourPass:
+    """Wᵀg for the render of ``scene`` from ``camera`` with ``colours`` (N, 3; any sign, no clamp) or, None, the
+    splats' own SH colours, composited on ``background`` (None: black): g = ``image`` − clip(C) given a reference
+    ``image`` (H, W, 3) in [0, 1], else g = C itself (on black, W·colours)."""
+    proj = project(scene, camera)
+    if colours is not None:
+        colours = np.ascontiguousarray(colours, dtype=np.float32)
+        if colours.shape != (scene.num_splats, 3):
+            raise ValueError(f"colours has shape {colours.shape}, expected {(scene.num_splats, 3)}")
+        proj = replace(proj, colors=colours)
+    if image is not None:
+        image = np.ascontiguousarray(image, dtype=np.float32)
+        if image.shape != (camera.height, camera.width, 3):
+            raise ValueError(f"reference image has shape {image.shape}, camera {camera.name} is "
+                             f"{camera.width}x{camera.height}")
+    bins = bin_tiles(proj)
+    bg = np.zeros(3, np.float32) if background is None else np.asarray(background, np.float32).reshape(3)
+    lanes = numba.get_num_threads()
+    records = np.empty((bins.num_intersections, RECORD_COLUMNS), np.float32)
+    gather_records(bins.offsets, bins.ids, proj.means2d, proj.conics, proj.opacities, bins.gates, proj.colors,
+                   records, lanes)
+    n_int = bins.num_intersections
+    out_g = np.zeros((n_int, 3), np.float64)
+    out_w = np.zeros(n_int, np.float64)
+    tile_se = np.zeros(bins.tiles_x * bins.tiles_y, np.float64)
+    _colour_kernel(balanced_tile_order(bins), bins.offsets, records, proj.width, proj.height, bins.tiles_x, bg,
+                   np.zeros((1, 1, 3), np.float32) if image is None else image, image is not None, out_g, out_w,
+                   tile_se, lanes, LOG_ENTRIES)
+    n = scene.num_splats
+    # intersection order is a fixed order, so each float64 sum is fixed (bincount adds sequentially)
+    transpose = np.stack([np.bincount(bins.ids, weights=out_g[:, c], minlength=n) for c in range(3)], axis=1)
+    return ColourPass(transpose, np.bincount(bins.ids, weights=out_w, minlength=n), float(tile_se.sum()))
