@@ -16,13 +16,14 @@ The trained fixtures themselves are rows too, at their own views. Each row runs 
 its own) and times, per view over a few sample views, every kind of pass the encoder makes — the plain render,
 culling's score pass, the colour fit's operator (its colour pass, and beside it the training forward and colour
 backward that computed it before) and the compaction's contribution pass — at the full splat count and at the count
-left after culling, plus the compaction's solve and one codec run. The projection multiplies these by the encoder's
-pass counts at the defaults: culling's score passes (the splat count falling linearly between the two measured
-ones), the scale fit's trials, the two colour fits' CG iterations (at their cap unless ``--report`` gives a real
-encode's counts), the compaction and the evaluation renders and codec runs after every step. ``--workers N`` runs a
-score pass and a colour-fit product over 16 views of the Truck-like scene in this process and on a local Dask
-cluster of N workers, reports the bytes each moves, and projects the encode to k machines
-(:func:`cluster_projection`).
+left after culling, plus the compaction's solve (timed with the observations of one sample view and of all, which
+separates its cost per observation from its cost per splat, each solve's kernels loaded beforehand) and one codec
+run. The projection multiplies these by the encoder's pass counts at the defaults: culling's score passes (the splat
+count falling linearly between the two measured ones), the scale fit's trials, the two colour fits' CG iterations
+(at their cap unless ``--report`` gives a real encode's counts), the compaction and the evaluation renders and codec
+runs after every step. ``--workers N`` runs a score pass and a colour-fit product over 16 views of the Truck-like
+scene in this process and on a local Dask cluster of N workers, reports the bytes each moves, and projects the
+encode to k machines (:func:`cluster_projection`).
 
 Memory: each row's peak RSS with its sample views' photos held (the renders stand for the photos as 8-bit
 :class:`~splatpress.cameras.Photo` objects, as a source's photos are held). For ``memory`` the projected peak at
@@ -179,12 +180,39 @@ def workload(name: str, sample: int, smoke: bool) -> tuple:
     return template.scene, views, {"views": len(ds.train), "test_views": len(ds.test)}, f"trained fixture {name}"
 
 
+def solve_costs(scene, cameras) -> dict:
+    """The compaction solve's cost model from two timed solves, the observations of the first sample view and of
+    all of them: per (camera, splat) pair (the rows) and per splat seen (the fixed part of each splat's
+    solve), in seconds. Its kernels are loaded on a small subset first, so that no timing holds a compilation."""
+    from splatpress.stages.observations import observe
+    from splatpress.stages.sh_fit import compact
+
+    small = scene.subset(np.arange(min(1000, scene.num_splats)))
+    compact(small, observe(small, cameras[:1], progress=False))
+    points = []
+    for k in sorted({1, len(cameras)}):
+        obs = observe(scene, cameras[:k], progress=False)
+        seen = int(np.count_nonzero(obs.total_weight()))
+        t0 = time.perf_counter()
+        compact(scene, obs)
+        points.append((obs.num_pairs, seen, time.perf_counter() - t0))
+        del obs
+    (p1, s1, t1), (p2, _, t2) = points[0], points[-1]
+    per_pair = max(t2 - t1, 0.0) / (p2 - p1) if p2 > p1 else 0.0
+    per_splat = max(t1 - per_pair * p1, 0.0) / max(s1, 1)
+    return {"per_pair": per_pair, "per_splat": per_splat, "pairs_per_view": p2 / len(cameras),
+            "timed": [{"pairs": p, "seen": n, "seconds": t} for p, n, t in points]}
+
+
+def solve_seconds(solve: dict, splats: int, pairs: float) -> float:
+    """The solve's projected seconds for ``splats`` splats (all seen) and ``pairs`` observations."""
+    return solve["per_splat"] * splats + solve["per_pair"] * pairs
+
+
 def measure_row(name: str, sample: int, smoke: bool) -> dict:
     """One row, in this (child) process: the scene, its sample views, the unit costs at two splat counts."""
     from splatpress.cameras import Photo
     from splatpress.codec import encode_scene
-    from splatpress.stages.observations import observe
-    from splatpress.stages.sh_fit import compact
 
     t0 = time.perf_counter()
     scene, views, counts, what = workload(name, sample, smoke)
@@ -193,12 +221,7 @@ def measure_row(name: str, sample: int, smoke: bool) -> dict:
     full = unit_costs(scene, views)
     left = scene.subset(np.arange(0, scene.num_splats, round(1 / CULLED_LEFT)))
     culled = unit_costs(left, views)
-    t1 = time.perf_counter()
-    obs = observe(left, [c for c, _ in views], progress=False)
-    pairs_per_view = obs.num_pairs / len(views)
-    compact(left, obs)
-    del obs
-    compaction = (time.perf_counter() - t1) / len(views)  # per view: the solve scales with the cameras weighed
+    solve = solve_costs(left, [c for c, _ in views])
     t1 = time.perf_counter()
     encode_scene(left, [c for c, _ in views])
     codec = time.perf_counter() - t1
@@ -206,8 +229,8 @@ def measure_row(name: str, sample: int, smoke: bool) -> dict:
     return {"encode_probe": None, "row": name, "what": what, "splats": scene.num_splats,
             "culled_splats": left.num_splats,
             "width": views[0][0].width, "height": views[0][0].height, "sample_views": len(views), **counts,
-            "full": full, "culled": culled, "compaction_per_view": compaction, "codec_seconds": codec,
-            "setup_seconds": setup, "observation_pairs_per_view": pairs_per_view,
+            "full": full, "culled": culled, "solve": solve, "codec_seconds": codec,
+            "setup_seconds": setup, "observation_pairs_per_view": solve["pairs_per_view"],
             "photo_bytes": int(image.pixels.nbytes if isinstance(image, Photo) else np.asarray(image).nbytes),
             "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}
 
@@ -269,7 +292,8 @@ def project(row: dict, counts: dict) -> dict:
         "cull": first * v * 0.5 * (f["score"] + c["score"]),
         "scale fit": counts["scale_trials"] * v * c["render"],
         "colour fits": sum(counts["cg"]) * v * c["colour_op"] + 2 * v * (c["colour_op"] + c["render"]),
-        "compaction": v * (c["observe"] + row["compaction_per_view"]),
+        "compaction": v * c["observe"] + solve_seconds(row["solve"], row["culled_splats"],
+                                                       row["observation_pairs_per_view"] * v),
         "final cull": (DEFAULT_FINAL_ITERATIONS + 1) * v * c["score"],
         "evaluation": counts["records"] * (t * c["render"] + row["codec_seconds"]),
     }
