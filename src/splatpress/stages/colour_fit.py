@@ -118,7 +118,7 @@ def _colour_sums(scene: GaussianScene, views: Sequence[View], first: int, object
 def _normal_products(scene: GaussianScene, views: Sequence[View], first: int, x: np.ndarray,
                      weights: np.ndarray) -> np.ndarray:
     """A :mod:`~splatpress.stages.view_map` task: Σ_v ω_v W_vᵀ W_v x over the group (the colours ``x`` rendered
-    alone, on black, and taken back through the colour backward)."""
+    alone, on black, and taken back through the transpose, in one colour pass per view)."""
     out = np.zeros((scene.num_splats, 3))
     for i, (camera, _) in enumerate(views):
         out += weights[first + i] * colour_pass(scene, camera, colours=x).transpose
