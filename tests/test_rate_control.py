@@ -188,16 +188,20 @@ def test_encode_meets_the_goal_and_keeps_the_closest_probe(example, kind: str) -
     assert rc["reached"] == max(met) and 1 <= len(rc["probes"]) <= MAX_PROBES
     assert rc["close"] == goal.close(reached)
     # deeper than the junction (the encoder's file without its last iterations): cut after compaction, where
-    # the steps between the two culling runs are those of the encoder and ran once
+    # the steps between the two culling runs are those of the encoder and ran once; a size target below the
+    # junction's compacted bytes goes there without trying the junction
+    first = rc["culling_runs"][0]
     junction = rc["probes"][0]
-    assert not junction["after_compaction"] and junction["cut"] == rc["culling_runs"][0]["initial_splats"] - \
-        rc["culling_runs"][0]["final_splats"]
-    assert rc["after_compaction"] == goal.beyond(junction["reached"])
+    if junction["after_compaction"]:
+        assert kind == "size" and rc["after_compaction"]
+    else:
+        assert junction["cut"] == first["initial_splats"] - first["final_splats"]
+        assert rc["after_compaction"] == goal.beyond(junction["reached"])
     chosen = rc["probes"][rc["chosen"]]
     if chosen["after_compaction"]:
         names = [st.name for st in report.steps]
         assert names[1].startswith("cull (cut at") and names[-3].startswith("cull (after compaction, cut at")
-        assert report.steps[1].splats == junction["splats"]
+        assert report.steps[1].splats == first["final_splats"]
 
 
 def test_the_pieces_of_a_cut_after_compaction_are_the_encoders(example) -> None:

@@ -8,7 +8,8 @@ compaction and the last ones after; rate control cuts one of the two:
 1. the culling before compaction runs as the encoder's own (its iterations, the budget spread over all of them)
    and the steps after it — compensation, quantization, compaction — run once on its end. The tail (the final
    colour fit and the write) on that scene is the first try, the *junction*: the encoder's file without its last
-   culling iterations;
+   culling iterations (not tried for a size below that scene's bytes as it is, which the tail, changing only base
+   colours, hardly moves);
 2. a target deeper than the junction (a smaller file, or more loss allowed) is cut from a culling run after
    compaction, as the encoder's last iterations are: it starts as those (the settings' ΔMSE_MAX, their budget)
    and, while its end falls short of the target, goes on in stages at twice the ΔMSE_MAX each. A try there costs
@@ -203,9 +204,13 @@ class _Search:
         return None if any(p.cut == r for p in self.probes) else r
 
     def correction(self) -> float:
-        """What the tail did to the proxy at the last probe: a ratio (size) or a difference (loss)."""
+        """What the tail did to the proxy at the last probe: a ratio (size) or a difference (loss); before any
+        probe, none (1 or 0)."""
+        size = self.goal.kind == "size"
+        if not self.probes:
+            return 1.0 if size else 0.0
         last = self.probes[-1]
-        return last.reached / last.proxy if self.goal.kind == "size" else last.reached - last.proxy
+        return last.reached / last.proxy if size else last.reached - last.proxy
 
 
 def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluation: Sequence[View],
@@ -279,23 +284,28 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
             kept = (written, report, probe)
         return probe
 
-    # 2. the junction: the tail on that end, with no culling after compaction
+    # 2. the junction: the tail on that end, with no culling after compaction. A size target below the bytes of
+    # that scene as it is lies deeper without trying it: the tail changes only base colours (a DC stream's bytes)
     t0 = time.perf_counter()
     end = early.order.size
     front_encoder, compacted = front_at(end)
-    junction = finish(front_encoder.fork(), compacted, end, early_search.proxy(end), False, t0)
-    early_search.probes.append(junction)
+    deeper = size_goal and late_proxy(compacted) > goal.value
+    junction: Probe | None = None
+    if not deeper:
+        junction = finish(front_encoder.fork(), compacted, end, early_search.proxy(end), False, t0)
+        early_search.probes.append(junction)
+        deeper = not goal.close(junction.reached) and goal.beyond(junction.reached)
     # 3. deeper than the junction (a smaller file, or more loss allowed): cut a culling run after compaction, where
     # a try costs only the tail; shallower: cut the run before it, each try compacting again
-    deeper = not goal.close(junction.reached) and goal.beyond(junction.reached)
     late: CullPath | None = None
     search = early_search
     if deeper:
         late = CullPath(compacted, references, settings.final_iterations, settings.dmse_max,
                         settings.final_iterations, settings.objective, progress, background, view_map)
         search = _Search(goal, late, late_proxy, True, progress)
-        search.probes.append(replace(junction, cut=0, proxy=search.proxy(0), after_compaction=True))
-    while not goal.close(search.probes[-1].reached) and len(probes) < MAX_PROBES:
+        if junction is not None:
+            search.probes.append(replace(junction, cut=0, proxy=search.proxy(0), after_compaction=True))
+    while not (search.probes and goal.close(search.probes[-1].reached)) and len(probes) < MAX_PROBES:
         r = search.next_cut()
         if r is None:
             break
@@ -315,6 +325,8 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
                "cull_seconds": sum(p.seconds for p in paths),
                "culling_runs": [rep for p in paths for rep in p.reports], "probes": [asdict(p) for p in probes]}
     if kept is None:
+        if not probes:
+            raise TargetMissed(f"cannot reach {goal.show(goal.value)}: no cut was tried")
         small = min(probes, key=lambda p: p.reached)
         at_end = late is not None and small.after_compaction and small.cut >= late.deepest
         raise TargetMissed(_missed_message(goal, probes, scene.num_splats, paths[-1].dmse_max, at_end))
