@@ -16,6 +16,7 @@ from splatpress.app.references import self_reference
 from splatpress.encoder import EncoderSettings
 from splatpress.rate_control import (
     MAX_PROBES,
+    SECANT_REACH,
     Goal,
     Probe,
     _proxy_aim,
@@ -255,13 +256,19 @@ def _probe(proxy: float, reached: float) -> Probe:
     return Probe(cut=0, splats=1, proxy=proxy, reached=reached, bytes=0, psnr=0.0, seconds=0.0)
 
 
-def test_proxy_aim_interpolates_inside_a_bracket_and_corrects_outside() -> None:
+def test_proxy_aim_interpolates_inside_a_bracket_and_extrapolates_outside() -> None:
     """Between a probe below the aim and one above, the next aim is where their line (proxy → reached) meets it;
-    with probes on one side only, the last correction applies (no secant through two nearby probes, which
-    would leave the range the probes have seen)."""
+    with probes on one side only, the line through the last two, its step capped at SECANT_REACH times their
+    distance; with one probe, or a line that does not rise, the last correction applies."""
     goal = Goal("loss", 0.0)  # aim −0.025 dB
-    one_side = [_probe(0.10, -0.388), _probe(0.14, -0.352)]
-    assert _proxy_aim(goal, one_side, correct=-0.352 - 0.14) == pytest.approx(-0.025 + 0.352 + 0.14)
+    one = [_probe(0.10, -0.388)]
+    assert _proxy_aim(goal, one, correct=-0.388 - 0.10) == pytest.approx(-0.025 + 0.388 + 0.10)
+    one_side = [*one, _probe(0.14, -0.352)]  # slope 0.9: the line meets the aim at 0.14 + 0.327 / 0.9
+    assert _proxy_aim(goal, one_side, correct=-0.352 - 0.14) == pytest.approx(0.14 + SECANT_REACH * 0.04)
+    near = [_probe(0.10, -0.100), _probe(0.14, -0.060)]  # slope 1: the aim within reach, met exactly
+    assert _proxy_aim(goal, near, correct=-0.060 - 0.14) == pytest.approx(0.14 + 0.035)
+    falling = [_probe(0.10, -0.352), _probe(0.14, -0.388)]  # deeper lost less: no line, the correction
+    assert _proxy_aim(goal, falling, correct=-0.388 - 0.14) == pytest.approx(-0.025 + 0.388 + 0.14)
     bracket = [*one_side, _probe(0.60, 0.523)]  # the nearest below is the second, the one above the third
     t = (-0.025 + 0.352) / (0.523 + 0.352)
     aim = _proxy_aim(goal, bracket, correct=0.523 - 0.60)

@@ -21,12 +21,12 @@ compaction and the last ones after; rate control cuts one of the two:
 4. along either run, every prefix of the order in which it removed splats is a candidate: each kept batch in the
    order design 1 chose it (cheapest first), so the scene after each pass, and every point between two, is a cut,
    and the search spends no further scoring pass. A fresh run at a deeper ΔMSE_MAX would reach a given size in
-   fewer, larger batches, which the culling approximation (Eq. 6.6) prices worse; going on from the encoder's
-   own path keeps its quality for targets near it. Bisection finds the cut at which the proxy meets the aim (the
-   middle of the band the target accepts), corrected by what the last try reached (the ratio of final to proxy
-   size, or the difference of final to proxy loss; once two tries lie on either side of the target, by
-   interpolating between them). At most ``MAX_PROBES`` tries run; the one kept is the closest to the target
-   without passing it.
+   fewer, larger batches, which the culling approximation (Eq. 6.6) prices worse; going on from the encoder's own
+   path keeps its quality for targets near it. Bisection finds the cut at which the proxy meets the aim (the middle
+   of the band the target accepts), corrected by what the tries reached (after one, the ratio of final to proxy size
+   or the difference of final to proxy loss; after two on one side of the target, the line through them; once two
+   lie on either side, interpolating between them: :func:`_proxy_aim`). At most ``MAX_PROBES`` tries run; the one
+   kept is the closest to the target without passing it.
 
 The file is never larger, and never loses more, than asked: when no try meets the target, :class:`TargetMissed`
 says what the tries reached, and nothing is written.
@@ -61,6 +61,8 @@ from splatpress.stages.view_map import ViewMap
 
 #: Tries at most: the junction, then cuts corrected by what the last try reached.
 MAX_PROBES = 4
+#: A secant step goes at most this many times the distance between the two probes it is drawn through.
+SECANT_REACH = 4.0
 #: A size target is reached when the file is at most the target and at least this fraction below it.
 SIZE_TOLERANCE = 0.05
 #: A loss target is reached when the loss is at most the target and at least this many dB below it.
@@ -346,10 +348,11 @@ def _proxy_aim(goal: Goal, probes: list[Probe], correct: float) -> float:
     """The proxy value to aim the next cut at. What a file reaches rises with its proxy (both fall with the cut
     for a size, both rise for a loss), so once one probe lies below the aim and another above it, the aim is
     between them: the point where the line through the nearest two (proxy → reached) meets it (regula falsi,
-    which never leaves the bracket). Before that, the last probe's correction (a ratio for size, a difference for
-    loss) moves from it by what it reached. A secant through two probes on the same side would extrapolate:
-    the tail's effect varies along the path (compensation recovers more the more is culled), and such a step
-    can overshoot by far."""
+    which never leaves the bracket). Before that, the line through the last two probes (a secant) extrapolates
+    to the aim, at most ``SECANT_REACH`` times as far past the last as the two lie apart: what the tail recovers
+    varies along the path, so a line through two nearby probes can point far beyond what they tell. With one
+    probe, or two whose line does not rise, the last probe's correction (a ratio for size, a difference for
+    loss) moves from it by what it reached."""
     below = [p for p in probes if p.reached <= goal.aim]
     above = [p for p in probes if p.reached > goal.aim]
     if below and above:
@@ -358,6 +361,13 @@ def _proxy_aim(goal: Goal, probes: list[Probe], correct: float) -> float:
         if hi.reached > lo.reached and hi.proxy != lo.proxy:
             return lo.proxy + (goal.aim - lo.reached) * (hi.proxy - lo.proxy) / (hi.reached - lo.reached)
         return 0.5 * (lo.proxy + hi.proxy)
+    if len(probes) >= 2:
+        a, b = probes[-2], probes[-1]
+        span = b.proxy - a.proxy
+        if span != 0.0 and (b.reached - a.reached) / span > 0.0:
+            step = (goal.aim - b.reached) * span / (b.reached - a.reached)
+            reach = SECANT_REACH * abs(span)
+            return b.proxy + max(-reach, min(reach, step))
     return goal.aim / correct if goal.kind == "size" else goal.aim - correct
 
 
