@@ -15,6 +15,7 @@ from splatpress.app.example import example_cameras, example_scene, make_example
 from splatpress.app.references import self_reference
 from splatpress.encoder import EncoderSettings
 from splatpress.rate_control import (
+    MAX_LATE_PROBES,
     MAX_PROBES,
     SECANT_REACH,
     Goal,
@@ -78,6 +79,10 @@ def test_find_cut_matches_brute_force(seed: int) -> None:
                 expected = max(ok) if ok else 0
             assert find_cut(proxy, n, aim, decreasing, progress=False) == expected
             assert len(calls) <= 2 + int(np.ceil(np.log2(n + 1)))
+            # values already at hand narrow the range, and never change the cut
+            known = {int(r): float(values[r]) for r in rng.choice(n + 1, size=min(n + 1, 5), replace=False)}
+            calls.clear()
+            assert find_cut(proxy, n, aim, decreasing, progress=False, known=known) == expected
 
 
 def _views(n: int = 4000, seed: int = 3):
@@ -186,7 +191,7 @@ def test_encode_meets_the_goal_and_keeps_the_closest_probe(example, kind: str) -
     cuts = [st for st in report.steps if st.name.startswith("cull")]
     assert cuts[-1].splats == encoded.decoded.num_splats and all("cut at" in st.name for st in cuts)
     met = [p["reached"] for p in rc["probes"] if goal.met(p["reached"])]
-    assert rc["reached"] == max(met) and 1 <= len(rc["probes"]) <= MAX_PROBES
+    assert rc["reached"] == max(met) and 1 <= len(rc["probes"]) <= max(MAX_PROBES, MAX_LATE_PROBES)
     assert rc["close"] == goal.close(reached)
     # deeper than the junction (the encoder's file without its last iterations): cut after compaction, where
     # the steps between the two culling runs are those of the encoder and ran once; a size target below the

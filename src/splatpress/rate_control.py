@@ -25,8 +25,8 @@ compaction and the last ones after; rate control cuts one of the two:
    path keeps its quality for targets near it. Bisection finds the cut at which the proxy meets the aim (the middle
    of the band the target accepts), corrected by what the tries reached (after one, the ratio of final to proxy size
    or the difference of final to proxy loss; after two on one side of the target, the line through them; once two
-   lie on either side, interpolating between them: :func:`_proxy_aim`). At most ``MAX_PROBES`` tries run; the one
-   kept is the closest to the target without passing it.
+   lie on either side, interpolating between them: :func:`_proxy_aim`). At most ``MAX_PROBES`` tries run before
+   compaction, ``MAX_LATE_PROBES`` after it; the one kept is the closest to the target without passing it.
 
 The file is never larger, and never loses more, than asked: when no try meets the target, :class:`TargetMissed`
 says what the tries reached, and nothing is written.
@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 import re
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
@@ -59,8 +59,10 @@ from splatpress.scene import GaussianScene
 from splatpress.stages.cull_path import CullPath
 from splatpress.stages.view_map import ViewMap
 
-#: Tries at most: the junction, then cuts corrected by what the last try reached.
+#: Tries at most: the junction, then cuts corrected by what the tries reached. A try of the culling after compaction
+#: costs only the final colour fit, a fraction of one before it (compensation and compaction again), so more run.
 MAX_PROBES = 4
+MAX_LATE_PROBES = 6
 #: A secant step goes at most this many times the distance between the two probes it is drawn through.
 SECANT_REACH = 4.0
 #: A size target is reached when the file is at most the target and at least this fraction below it.
@@ -142,11 +144,11 @@ class Probe:
 
 
 def find_cut(proxy: Callable[[int], float], length: int, aim: float, decreasing: bool,
-             progress: bool = True) -> int:
+             progress: bool = True, known: Mapping[int, float] | None = None) -> int:
     """The cut r in 0…``length`` at which ``proxy`` (monotone in r: ``decreasing`` for size, increasing for loss)
     meets ``aim``: the least culling whose proxy is at most the aim (size), or the most culling whose proxy is at
     most the aim (loss); the end of the range nearest the aim when no cut meets it. Bisection: about log₂(length)
-    proxy evaluations."""
+    proxy evaluations, fewer when ``known`` (cut → proxy, values already at hand) narrows the range first."""
     bar = tqdm(desc="rate control: find the cut", unit="eval", disable=not progress)
 
     def ok(r: int) -> bool:
@@ -166,6 +168,12 @@ def find_cut(proxy: Callable[[int], float], length: int, aim: float, decreasing:
             if not ok(0):
                 return 0
             lo, hi = 0, length  # ok(lo) True, ok(hi) False
+        for r, value in (known or {}).items():  # the same invariant, from values already at hand
+            if lo < r < hi:
+                if (value <= aim) == decreasing:
+                    hi = r
+                else:
+                    lo = r
         while hi - lo > 1:
             mid = (lo + hi) // 2
             if ok(mid) == decreasing:
@@ -202,7 +210,7 @@ class _Search:
         aim = _proxy_aim(self.goal, self.probes, self.correction())
         if self.deepens:
             self.path.deepen(self.meets(aim))
-        r = find_cut(self.proxy, self.path.deepest, aim, self.goal.kind == "size", self.progress)
+        r = find_cut(self.proxy, self.path.deepest, aim, self.goal.kind == "size", self.progress, self.proxies)
         return None if any(p.cut == r for p in self.probes) else r
 
     def correction(self) -> float:
@@ -307,7 +315,8 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
         search = _Search(goal, late, late_proxy, True, progress)
         if junction is not None:
             search.probes.append(replace(junction, cut=0, proxy=search.proxy(0), after_compaction=True))
-    while not (search.probes and goal.close(search.probes[-1].reached)) and len(probes) < MAX_PROBES:
+    most = MAX_PROBES if late is None else MAX_LATE_PROBES
+    while not (search.probes and goal.close(search.probes[-1].reached)) and len(probes) < most:
         r = search.next_cut()
         if r is None:
             break
