@@ -173,7 +173,6 @@ class Encoder:
         self.report = EncodeReport(references_kind, evaluation_kind, {k: v for k, v in asdict(settings).items()})
         self.report.settings["format"] = self.target.name
         self.report.settings["background"] = background_name(background)
-        self.seconds = 0.0
 
     def fork(self) -> Encoder:
         """A copy whose report goes on apart from this one's (the views, cameras and target are shared)."""
@@ -184,7 +183,6 @@ class Encoder:
     def record(self, name: str, current: GaussianScene, seconds: float) -> None:
         self.report.steps.append(StepReport(name, seconds, current.num_splats, self.target.size(current),
                                             evaluation_psnr(current, self.evaluation, self.background)))
-        self.seconds += seconds
 
     def cull(self, current: GaussianScene, iterations: int, total: int) -> GaussianScene:
         s = self.settings
@@ -247,7 +245,6 @@ class Encoder:
         seconds = time.perf_counter() - t0
         self.report.steps.append(StepReport(self.target.final_step, seconds, current.num_splats, len(encoded.data),
                                             evaluation_psnr(encoded.decoded, self.evaluation, self.background)))
-        self.seconds += seconds
         self.report.class_bytes = self.target.class_bytes(encoded)
         ac_pf = self.target.ac_pf
         self.report.ac_zero = ac_zero_fraction(current.sh, ac_pf) if current.sh_degree > 0 and ac_pf else {}

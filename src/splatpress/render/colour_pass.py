@@ -26,7 +26,7 @@ from numba import prange
 from splatpress.cameras import Camera
 from splatpress.kernels.schedule import claimed_in
 from splatpress.render.binning import balanced_tile_order, bin_tiles
-from splatpress.render.pixel import SKIP, STOP, pixel_step, power_at
+from splatpress.render.pixel import SKIP, STOP, clip01, pixel_step, power_at
 from splatpress.render.project import TILE, project
 from splatpress.render.train_forward import (
     RECORD_COLUMNS,
@@ -39,11 +39,6 @@ from splatpress.render.train_forward import (
 from splatpress.scene import GaussianScene
 
 TILE_PIXELS = TILE * TILE
-
-
-@numba.njit(cache=True, inline="always")
-def _clip01(v: float) -> float:
-    return min(1.0, max(0.0, v))
 
 
 @numba.njit(cache=True)
@@ -112,7 +107,7 @@ def _colour_tile(tile, offsets, rec, width, height, tiles_x, background, image, 
         t = trans[p]
         for c in range(3):
             shown = np.float64(acc[p, c] + t * background[c])
-            v = np.float64(image[y, x, c]) - _clip01(shown) if residual else shown
+            v = np.float64(image[y, x, c]) - clip01(shown) if residual else shown
             g[p, c] = v
             se += v * v
     for j in range(start, stop_at):

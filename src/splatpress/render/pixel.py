@@ -112,6 +112,12 @@ def blend_weight(alpha, t):
 
 
 @numba.njit(cache=True, inline="always")
+def clip01(v: float) -> float:
+    """A shown colour channel as it is displayed and scored: clamped to [0, 1]."""
+    return min(1.0, max(0.0, v))
+
+
+@numba.njit(cache=True, inline="always")
 def lifted_stop(alpha):
     """The stop once a splat of ``alpha`` is removed, as a bound on the transmittances T it left in place:
     removing it divides every later T by (1 − α), so a later splat stops where T < 1e-4·(1 − α)."""

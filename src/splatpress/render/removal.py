@@ -72,6 +72,7 @@ from splatpress.render.pixel import (
     SKIP,
     STOP,
     blend_weight,
+    clip01,
     composited,
     gaussian_power,
     lifted_stop,
@@ -92,11 +93,6 @@ TILE_PIXELS = TILE * TILE
 DENSE_ROW = 6
 #: The first size of each thread's pass-1 log (floats) and tail (entries): most tiles of a 1080p frame fit.
 SCRATCH = (1 << 18, 4 * TILE_PIXELS)
-
-
-@numba.njit(cache=True, inline="always")
-def _clip01(v: float) -> float:
-    return min(1.0, max(0.0, v))
 
 
 @numba.njit(cache=True, inline="always")
@@ -139,8 +135,8 @@ _P2 = 17  # pass 2, float64: R, the shown colour, the reference, the T of the fi
 def _channel_dse(shown, change, gt) -> float:
     """(clip(c + Δc) − gt)² − (clip(c) − gt)² as a product of the difference and the sum: exact to the rounding of
     Δc however small it is."""
-    u = _clip01(shown + change)
-    s = _clip01(shown)
+    u = clip01(shown + change)
+    s = clip01(shown)
     return (u - s) * (u + s - 2.0 * gt)
 
 
@@ -376,7 +372,7 @@ def score_tile(tile, offsets, ranks, pack, width, height, tiles_x, gt, backgroun
             v[_GG + lx] = float(gt[y0 + ly, x0 + lx, 1])
             v[_GB + lx] = float(gt[y0 + ly, x0 + lx, 2])
             for f, g in ((_SR, _GR), (_SG, _GG), (_SB, _GB)):
-                err = _clip01(v[f + lx]) - v[g + lx]
+                err = clip01(v[f + lx]) - v[g + lx]
                 tile_se += err * err
             p = ly * TILE + lx
             n = tail_start[p + 1] - tail_start[p]
