@@ -15,7 +15,8 @@ pixel count:
 The trained fixtures themselves are rows too, at their own views. Each row runs in a child process (its peak RSS is
 its own) and times, per view over a few sample views, every kind of pass the encoder makes — the plain render,
 culling's score pass, the colour fit's operator (its colour pass, and beside it the training forward and colour
-backward that computed it before) and the compaction's contribution pass — at the full splat count and at the count
+backward that computed it before; the pass keeping its log, the walk over a kept log, and the log's size) and the
+compaction's contribution pass — at the full splat count and at the count
 left after culling, plus the compaction's solve (timed with the observations of one sample view and of all, which
 separates its cost per observation from its cost per splat, each solve's kernels loaded beforehand) and one codec
 run. The projection multiplies these by the encoder's pass counts at the defaults: culling's score passes (the splat
@@ -59,6 +60,7 @@ from benchmarks.make_fixtures import (
     use_smoke_fixtures,
 )
 from benchmarks.results_io import write_results
+from splatpress.stages.colour_fit import LOG_BYTES, LogArena
 
 #: The template every workload multiplies.
 TEMPLATE = "fox"
@@ -150,12 +152,40 @@ def unit_costs(scene, views) -> dict:
         cs = score_camera(scene, view[0], view[1])
         hits.append(cs.hits.sum() / cs.pixels)
 
-    return {"render": _mean_seconds(lambda v: render(scene, v[0]), views),
-            "score": _mean_seconds(score, views),
-            "colour_op": _mean_seconds(lambda v: colour_pass(scene, v[0], colours=colours), views),
-            "colour_op_forward_backward": _mean_seconds(colour_op_forward_backward, views),
-            "observe": _mean_seconds(lambda v: camera_contribution(scene, v[0]), views),
-            "composited_per_pixel": float(np.mean(hits))}
+    arena, logs = LogArena(LOG_BYTES), []
+
+    def colour_op_keep(view) -> None:
+        """The right-hand side's pass keeping its log, in pages fresh as a fit's are (the arena is released)."""
+        arena.release(arena.token)
+        token = f"view {len(logs)}"
+        arena.keep(token, 0, colour_pass(scene, view[0], image=view[1], log_into=arena.lend(token)).log)
+        log = arena.log(token, 0)
+        logs.append((log, 5 * log.entries + 8 * log.ids.shape[0]) if log is not None else (None, math.inf))
+
+    costs = {"render": _mean_seconds(lambda v: render(scene, v[0]), views),
+             "score": _mean_seconds(score, views),
+             "colour_op": _mean_seconds(lambda v: colour_pass(scene, v[0], colours=colours), views),
+             "colour_op_forward_backward": _mean_seconds(colour_op_forward_backward, views),
+             "colour_op_keep": _mean_seconds(colour_op_keep, views),
+             "observe": _mean_seconds(lambda v: camera_contribution(scene, v[0]), views),
+             "composited_per_pixel": float(np.mean(hits))}
+    # the last view's log is still in the arena: its product, walked; the others' sizes were noted as kept
+    last = logs[-1][0]
+    costs["colour_op_log"] = (_mean_seconds(lambda _: last.normal_pass(colours), views) if last is not None
+                              else costs["colour_op"])
+    costs["colour_log_bytes"] = float(np.mean([b for _, b in logs]))
+    arena.release(arena.token)
+    return costs
+
+
+def colour_fit_seconds(c: dict, views: float, products: int, views_per_process: float) -> float:
+    """One colour fit over ``views`` with ``products`` CG products, in a process (a machine) holding
+    ``views_per_process`` of them: the views whose logs fit in :data:`LOG_BYTES` keep them in the right-hand
+    side's pass and walk them for each product; the others render every product. The final errors cost a
+    render (an upper bound: a kept log draws the image without binning)."""
+    kept = min(1.0, LOG_BYTES / max(c["colour_log_bytes"] * views_per_process, 1.0))
+    return views * (kept * (c["colour_op_keep"] + products * c["colour_op_log"])
+                    + (1.0 - kept) * (1 + products) * c["colour_op"] + c["render"])
 
 
 def workload(name: str, sample: int, smoke: bool) -> tuple:
@@ -240,7 +270,9 @@ def memory_projection(row: dict) -> dict:
     grows with the view count V: the other views' photos; the compaction's (camera, splat) pairs at the culled
     splat count, up to :data:`~splatpress.stages.observations.OBSERVATION_BUDGET_BYTES`; and the partial sums a
     pass's streamed tree holds beyond the sample's, one :class:`~splatpress.stages.scores.PartialScore` (4 × 8 B
-    per splat) per bit of the group count, at the full splat count."""
+    per splat) per bit of the group count, at the full splat count; and the larger of the observations and the
+    colour fits' logs at every view (up to :data:`~splatpress.stages.colour_fit.LOG_BYTES`), which are never
+    held at once."""
     from splatpress.stages.observations import OBSERVATION_BUDGET_BYTES, PAIR_BYTES
     from splatpress.stages.scores import GROUP_VIEWS
 
@@ -251,9 +283,11 @@ def memory_projection(row: dict) -> dict:
     groups = math.ceil(row["views"] / GROUP_VIEWS)
     sample_groups = math.ceil(row["sample_views"] / GROUP_VIEWS)
     partials = (groups.bit_length() - sample_groups.bit_length()) * row["splats"] * 4 * 8
+    logs = min(LOG_BYTES, row["culled"]["colour_log_bytes"] * row["views"])
     parts = {"measured": measured, "photos": photos, "observations": min(pairs, OBSERVATION_BUDGET_BYTES),
-             "observations_unblocked": pairs, "partial_sums": partials}
-    parts["total"] = measured + photos + parts["observations"] + partials
+             "observations_unblocked": pairs, "partial_sums": partials, "colour_logs": logs}
+    # the observations live during the compaction and the logs during a colour fit, each released after it
+    parts["total"] = measured + photos + max(parts["observations"], logs) + partials
     return parts
 
 
@@ -291,7 +325,7 @@ def project(row: dict, counts: dict) -> dict:
     steps = {
         "cull": first * v * 0.5 * (f["score"] + c["score"]),
         "scale fit": counts["scale_trials"] * v * c["render"],
-        "colour fits": sum(counts["cg"]) * v * c["colour_op"] + 2 * v * (c["colour_op"] + c["render"]),
+        "colour fits": sum(colour_fit_seconds(c, v, k, v) for k in counts["cg"]),
         "compaction": v * c["observe"] + solve_seconds(row["solve"], row["culled_splats"],
                                                        row["observation_pairs_per_view"] * v),
         "final cull": (DEFAULT_FINAL_ITERATIONS + 1) * v * c["score"],
@@ -360,7 +394,10 @@ def cluster_projection(truck: dict, c: dict, counts: dict, machines: int) -> flo
     traffic = (score_passes * (machines * c["score_sent_bytes_per_worker"] + levels * c["score_partial_bytes"])
                + colour_passes * (machines * c["colour_sent_bytes_per_worker"]
                                   + levels * c["colour_partial_bytes"])) / NETWORK if machines > 1 else 0.0
-    spread = p["cull"] + p["final cull"] + p["scale fit"] + p["colour fits"]
+    # each machine keeps the logs of its own share of the views, within its own budget
+    colour_fits = sum(colour_fit_seconds(truck["culled"], truck["views"], k, truck["views"] / machines)
+                      for k in counts["cg"])
+    spread = p["cull"] + p["final cull"] + p["scale fit"] + colour_fits
     return (spread / machines + traffic + p["compaction"] + p["evaluation"]) / 60
 
 
@@ -373,14 +410,17 @@ def run_child(args: list[str]) -> dict:
 
 def markdown(results: dict) -> str:
     lines = ["| row | splats | views × pixels | composited / px | render s/view | score s/view (× render) | "
-             "colour op s/view (forward + backward) | peak RSS GiB | projected encode, 2 cores |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "colour op s/view: pass (forward + backward) / kept log | log MB/view | peak RSS GiB | "
+             "projected encode, 2 cores |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for row in results["rows"]:
         f, p = row["full"], row["projection"]
         lines.append(f"| {row['row']} | {row['splats']:,} | {row['views']} × {row['width']}×{row['height']} | "
                      f"{f['composited_per_pixel']:.1f} | {f['render']:.2f} | {f['score']:.2f} "
                      f"({f['score'] / f['render']:.2f}×) | {f['colour_op']:.2f} "
-                     f"({f.get('colour_op_forward_backward', float('nan')):.2f}) | "
+                     f"({f.get('colour_op_forward_backward', float('nan')):.2f}) / "
+                     f"{f.get('colour_op_log', float('nan')):.3f} | "
+                     f"{f.get('colour_log_bytes', float('nan')) / 1e6:.0f} | "
                      f"{row['peak_rss_bytes'] / 2**30:.2f} | {p['total'] / 60:.0f} min |")
     lines += ["", "| row | " + " | ".join(k for k in results["rows"][0]["projection"] if k != "total") + " |",
               "|---|" + "---:|" * (len(results["rows"][0]["projection"]) - 1)]
@@ -393,7 +433,8 @@ def markdown(results: dict) -> str:
         lines += ["", f"{what}: projected peak {m['total']:.1f} GiB: the measured peak of a "
                       f"whole encode holding its sample views ({m['measured']:.1f}), the other views' 8-bit photos "
                       f"({m['photos']:.1f}), the compaction's observations within their budget "
-                      f"({m['observations']:.1f}; {m['observations_unblocked']:.1f} in one block) and the partial "
+                      f"({m['observations']:.1f}; {m['observations_unblocked']:.1f} in one block) or the colour "
+                      f"fits' logs within theirs ({m['colour_logs']:.1f}), whichever is larger, and the partial "
                       f"sums of a pass's tree ({m['partial_sums']:.1f})"]
     if results.get("cluster"):
         c = results["cluster"]

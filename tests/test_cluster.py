@@ -153,8 +153,8 @@ def test_local_map_sums_like_a_plain_loop() -> None:
     scene, views = _noisy_views(11, 800)
     x = np.random.default_rng(5).normal(size=(scene.num_splats, 3))
     weights = np.linspace(0.5, 2.0, len(views))
-    grouped = LocalMap(views).map_reduce(_normal_products, scene, x, weights)
-    plain = sum(_normal_products(scene, [view], i, x, weights) for i, view in enumerate(views))
+    grouped = LocalMap(views).map_reduce(_normal_products, scene, x, weights, "no logs")
+    plain = sum(_normal_products(scene, [view], i, x, weights, "no logs") for i, view in enumerate(views))
     np.testing.assert_allclose(grouped, plain, rtol=1e-12, atol=1e-14)
 
 

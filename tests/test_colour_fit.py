@@ -14,6 +14,7 @@ from splatpress.cameras import Camera
 from splatpress.render import render
 from splatpress.render.backward import colour_gradient
 from splatpress.render.colour_pass import colour_pass
+from splatpress.render.project import project
 from splatpress.render.train_forward import forward
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0
@@ -109,6 +110,85 @@ def test_the_colour_pass_grows_its_log_without_changing_a_bit(scene_factory, cam
         cp.LOG_ENTRIES = old
     assert np.array_equal(big.transpose, small_log.transpose) and np.array_equal(big.weight, small_log.weight)
     assert big.squared_error == small_log.squared_error and big.weight.sum() > 0
+
+
+def _buffers(entries: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.empty(entries, np.uint8), np.empty(entries, np.float32)
+
+
+def test_a_kept_log_is_the_pass_bit_for_bit(scene_factory, camera_factory) -> None:
+    """The log the right-hand side's pass keeps gives, for new colours, the normal product the colour pass
+    computes by rendering them (bit for bit), and the renderer's own image of the scene on any background."""
+    scene = scene_factory(35, n=2500, degree=2)
+    rng = np.random.default_rng(9)
+    for cam in list(camera_factory(64, 48, count=3).values()):
+        ref = rng.uniform(0.0, 1.0, size=(cam.height, cam.width, 3)).astype(np.float32)
+        kept = colour_pass(scene, cam, image=ref, log_into=_buffers(2_000_000))
+        plain = colour_pass(scene, cam, image=ref)
+        assert kept.log is not None and plain.log is None and kept.log.entries > 0
+        assert np.array_equal(kept.transpose, plain.transpose) and kept.squared_error == plain.squared_error
+        x = rng.normal(0.0, 0.3, size=(scene.num_splats, 3))
+        rendered = colour_pass(scene, cam, colours=x)
+        walked = kept.log.normal_pass(x)
+        assert np.array_equal(walked.transpose, rendered.transpose)
+        assert np.array_equal(walked.weight, rendered.weight) and walked.squared_error == rendered.squared_error
+        assert np.abs(walked.transpose).sum() > 0
+        for background in (None, np.ones(3, np.float32), np.array([0.2, 0.5, 0.9], np.float32)):
+            image = kept.log.image(project(scene, cam).colors, background)
+            assert np.array_equal(image, render(scene, cam, background).rgb)
+        with pytest.raises(ValueError, match="colours"):
+            kept.log.normal_pass(x[:-1])
+
+
+def test_a_log_that_does_not_fit_is_not_kept(scene_factory, camera_factory) -> None:
+    scene = scene_factory(36, n=2000, degree=1)
+    cam = next(iter(camera_factory(64, 48).values()))
+    whole = colour_pass(scene, cam, log_into=_buffers(4_000_000))
+    assert whole.log is not None
+    short = colour_pass(scene, cam, log_into=_buffers(whole.log.entries - 1))
+    exact = colour_pass(scene, cam, log_into=_buffers(whole.log.entries))
+    assert short.log is None and exact.log is not None and exact.log.entries == whole.log.entries
+    assert np.array_equal(short.transpose, whole.transpose)
+    with pytest.raises(ValueError, match="log_into"):
+        colour_pass(scene, cam, log_into=(np.empty(10, np.uint8), np.empty(9, np.float32)))
+
+
+@pytest.mark.parametrize("budget", [0, "some", "all"])
+def test_the_fit_is_the_same_whatever_the_logs_budget(scene_factory, camera_factory, monkeypatch,
+                                                       budget) -> None:
+    """No logs, the logs of some views (the others rendered for every product) or of all: the same colours and
+    the same report, to the bit; the arena keeps no more than its budget, and is empty after the fit."""
+    import splatpress.stages.colour_fit as cf
+
+    class Counting(cf.LogArena):
+        def __init__(self, size: int) -> None:
+            super().__init__(size)
+            self.kept: set[int] = set()
+            self.most = 0
+
+        def keep(self, token, view, log) -> None:
+            super().keep(token, view, log)
+            self.kept |= set(self.logs)
+            self.most = max(self.most, self.used_bytes)
+
+    scene = scene_factory(37, n=1500, degree=1)
+    cameras = list(camera_factory(48, 36).values())
+    views = _views(with_colour_change(scene, np.full((scene.num_splats, 3), 0.03)), cameras)
+    monkeypatch.setattr(cf, "_ARENA", cf.LogArena(0))
+    plain, plain_fit = fit_colours(scene, views, progress=False)
+    one_view = colour_pass(scene, cameras[0], log_into=_buffers(4_000_000)).log
+    size = {0: 0, "some": 3 * (5 * one_view.entries + 8 * one_view.ids.shape[0]), "all": 1 << 28}[budget]
+    arena = Counting(size)
+    monkeypatch.setattr(cf, "_ARENA", arena)
+    kept, kept_fit = fit_colours(scene, views, progress=False)
+    assert kept_fit == plain_fit and plain_fit.accepted
+    np.testing.assert_array_equal(kept.sh, plain.sh)
+    assert arena.most <= size and not arena.lent and not arena.logs and arena.used_bytes == 0
+    expected = {0: 0, "all": len(views)}.get(budget)
+    if expected is None:
+        assert 0 < len(arena.kept) < len(views)
+    else:
+        assert len(arena.kept) == expected
 
 
 @pytest.mark.parametrize(("objective", "white"), [("views", False), ("pooled", False), ("views", True)])

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from numba import prange
 
-from splatpress.kernels.schedule import block_count, block_range, claim, claimed, claimed_in
+from splatpress.kernels.schedule import block_count, block_range, claim, claim_span, claimed, claimed_in
 from tests.thread_counts import numba_threads
 
 
@@ -44,6 +44,35 @@ def test_every_item_claimed_exactly_once(threads: int) -> None:
     assert claims.sum() == n
     # each lane's last claim overshoots by one: the counter ends at n plus one per lane
     assert final[0] == n + lanes
+
+
+@numba.njit(parallel=True)
+def _spans_claimed(sizes, lanes, slots):
+    counter = np.zeros(1, np.int64)
+    item = np.zeros(1, np.int64)
+    for _lane in prange(lanes):
+        while True:
+            k = claim(item)
+            if k >= sizes.shape[0]:
+                break
+            at = claim_span(counter, sizes[k])
+            for s in range(at, at + sizes[k]):
+                slots[s] += k + 1  # a slot claimed twice would add twice
+    return counter
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_spans_claimed_are_disjoint_and_cover_the_buffer(threads: int) -> None:
+    """Two threads claiming spans of varying size (some empty) from one counter: every slot of the buffer is
+    claimed by exactly one span, of the right size, and the counter ends at the sizes' sum."""
+    sizes = np.random.default_rng(8).integers(0, 40, size=200_000).astype(np.int64)
+    slots = np.zeros(int(sizes.sum()), np.int64)
+    with numba_threads(threads):
+        final = _spans_claimed(sizes, numba.get_num_threads(), slots)
+    assert final[0] == sizes.sum()
+    owners, lengths = np.unique(slots, return_counts=True)
+    assert owners.min() >= 1
+    np.testing.assert_array_equal(lengths, sizes[owners - 1])
 
 
 def test_claim_rejects_other_arrays() -> None:

@@ -32,6 +32,7 @@ from tqdm import tqdm
 from splatpress.cameras import View
 from splatpress.errors import SplatpressError
 from splatpress.scene import GaussianScene
+from splatpress.stages.colour_fit import LOG_BYTES
 from splatpress.stages.cull import DISABLED_LOGIT
 from splatpress.stages.scores import PartialScore, SceneScore, score_group, tree_sum, view_groups
 
@@ -205,6 +206,7 @@ def cluster_map(views: Sequence[View], workers: int | None = None,
             threads = max(1, (os.cpu_count() or 1) // workers)
             cluster = stack.enter_context(LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                silence_logs=40, env={"NUMBA_NUM_THREADS": str(threads)}))
+                silence_logs=40,
+                env={"NUMBA_NUM_THREADS": str(threads), "SPLATPRESS_LOG_BYTES": str(LOG_BYTES // workers)}))
             client = stack.enter_context(Client(cluster))
         yield ClusterMap(client, views, threads)

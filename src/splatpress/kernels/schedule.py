@@ -9,8 +9,9 @@ other whatever their speeds (``benchmarks/render_speed.py`` measures the speedup
 The results do not depend on which thread takes an item as long as each item writes only its own outputs (a tile's
 pixels, a chunk's counts, a block of splats), which every caller here keeps to.
 
-Numba offers no atomic operations on the CPU, so :func:`claim` is LLVM's ``atomicrmw add`` on an int64 array
-element (monotonic ordering suffices: the counter orders nothing but itself).
+Numba offers no atomic operations on the CPU, so :func:`claim` (and :func:`claim_span`, which claims several
+slots at once) is LLVM's ``atomicrmw add`` on an int64 array element (monotonic ordering suffices: the counter
+orders nothing but itself, and what the claimed slots hold is read after the parallel loop has joined).
 
 Numba does not see the counter change (the intrinsic is opaque to its analyses), so a kernel uses a fresh
 counter per loop and never reads it back.
@@ -48,6 +49,24 @@ def claim(typingctx, counter):
         array = context.make_array(array_type)(context, builder, args[0])
         pointer = cgutils.get_item_pointer(context, builder, array_type, array, [context.get_constant(types.intp, 0)])
         return builder.atomic_rmw("add", pointer, context.get_constant(types.int64, 1), "monotonic")
+
+    return sig, codegen
+
+
+@intrinsic
+def claim_span(typingctx, counter, count):
+    """Atomically add ``count`` (int64) to ``counter[0]`` and return its previous value: a thread's claim of
+    ``count`` consecutive slots of a shared buffer."""
+    if not (isinstance(counter, types.Array) and counter.dtype == types.int64 and counter.ndim == 1
+            and isinstance(count, types.Integer)):
+        return None
+    sig = types.int64(counter, types.int64)
+
+    def codegen(context, builder, signature, args):
+        array_type = signature.args[0]
+        array = context.make_array(array_type)(context, builder, args[0])
+        pointer = cgutils.get_item_pointer(context, builder, array_type, array, [context.get_constant(types.intp, 0)])
+        return builder.atomic_rmw("add", pointer, args[1], "monotonic")
 
     return sig, codegen
 

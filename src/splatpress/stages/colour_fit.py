@@ -9,7 +9,10 @@ not clamped at 0) and the image by W_v·δ. The fit solves the weighted ridge pr
 
 whose normal equations (Σ_v ω_v W_vᵀW_v + λ·diag(s)) δ = Σ_v ω_v W_vᵀ r_v are solved by conjugate gradients
 preconditioned with diag(s): W_vᵀr_v, s and every product W_vᵀW_v·x come from one pass of
-:func:`splatpress.render.colour_pass.colour_pass` per view (a render with the colours, and its transpose).
+:func:`splatpress.render.colour_pass.colour_pass` per view (a render with the colours, and its transpose). W_v
+does not change during the solve, so the right-hand side's pass keeps each view's log of blends
+(:class:`~splatpress.render.colour_pass.ColourLog`) in a per-process arena of :data:`LOG_BYTES`, and the
+products of the views whose logs fitted walk the log instead of rendering again: the same sums, bit for bit.
 The view weights follow culling's objective: ω_v = 1 for the pooled MSE; for the mean per-view ln MSE,
 ω_v = 1/SE_v, its second-order model (Δ ln SE_v ≈ ΔSE_v / SE_v). The ridge s_k holds back the splats the views
 barely see. No step size and no training loop: the quadratic is solved, and the result is kept only if it lowers
@@ -24,6 +27,10 @@ fit's gain after culling (docs/results.md).
 from __future__ import annotations
 
 import math
+import mmap
+import os
+import threading
+import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -31,10 +38,11 @@ import numpy as np
 from tqdm import tqdm
 
 from splatpress.cameras import View
-from splatpress.render.colour_pass import colour_pass
+from splatpress.render.colour_pass import ColourLog, colour_pass
+from splatpress.render.project import project
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0
-from splatpress.stages.scale_fit import FIT_MSE_FLOOR, objective_error, view_errors
+from splatpress.stages.scale_fit import FIT_MSE_FLOOR, image_error, objective_error, view_errors
 from splatpress.stages.scores import OBJECTIVES
 from splatpress.stages.view_map import ViewMap, view_map_for
 
@@ -42,11 +50,101 @@ from splatpress.stages.view_map import ViewMap, view_map_for
 #: closely and needs more conjugate-gradient iterations.
 RIDGE = 0.03
 #: Conjugate-gradient iterations at most, and the relative residual ‖r‖/‖b‖ at which they stop. Each iteration
-#: is a render and a backward of every reference; the first few take most of the gain (CG reduces the largest
-#: error components first), so the cap is low. It was chosen on the trained fixtures' encodes, where a higher
-#: cap changed neither the splats culling removes nor the test PSNR beyond a run's noise.
+#: is a colour pass of every reference (or a walk over its kept log); the first few take most of the gain (CG
+#: reduces the largest error components first), so the cap is low. It was chosen on the trained fixtures'
+#: encodes, where a higher cap changed neither the splats culling removes nor the test PSNR beyond a run's noise.
 ITERATIONS = 4
 TOLERANCE = 0.02
+def _log_budget() -> int:
+    """``SPLATPRESS_LOG_BYTES`` when set (a local cluster sets it to its share for each worker), else 4 GiB, or
+    a quarter of the machine's memory where that is less."""
+    given = os.environ.get("SPLATPRESS_LOG_BYTES", "").strip()
+    if given.isdigit():
+        return int(given)
+    try:
+        memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        memory = 16 << 30
+    return int(min(4 << 30, memory // 4))
+
+
+#: Bytes the kept logs may take in a process: 5 per blend (its pixel in the tile and its weight) and 8 per
+#: tile–splat intersection. Views past it are rendered for every product, as without logs; the arena's pages
+#: are reused by every later fit in the process.
+LOG_BYTES = _log_budget()
+
+
+def _mapped(count: int, dtype: type) -> tuple[mmap.mmap, np.ndarray]:
+    """Anonymous memory for ``count`` items, whose pages the kernel allocates as they are first written, advised
+    against transparent huge pages: the log is written once and read in order, so large pages buy little, and
+    where the kernel compacts memory to make them (``defrag`` set to ``madvise``), first writes to a large buffer
+    slow down several times."""
+    buffer = mmap.mmap(-1, max(1, count * np.dtype(dtype).itemsize), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    if hasattr(buffer, "madvise") and hasattr(mmap, "MADV_NOHUGEPAGE"):
+        buffer.madvise(mmap.MADV_NOHUGEPAGE)
+    return buffer, np.frombuffer(buffer, dtype=dtype, count=count)
+
+
+class LogArena:
+    """The blends of the current fit's kept logs, in one pair of buffers mapped once per process, lent to one
+    pass at a time. A fit is named by a token; a new token starts the arena over, and :meth:`release` gives its
+    pages back to the system when the fit ends, so that the logs add to a fit's memory only, not to the peaks of
+    the steps after it. Thread-safe: a cluster worker may run several groups at once, and a pass that finds the
+    buffers lent keeps no log."""
+
+    def __init__(self, budget: int) -> None:
+        self.budget = budget
+        self.lock = threading.Lock()
+        self.maps: list[mmap.mmap] = []
+        self.pixels = np.empty(0, np.uint8)
+        self.weights = np.empty(0, np.float32)
+        self.token = ""
+        self.logs: dict[int, ColourLog] = {}
+        self.used_bytes = 0
+        self.used_entries = 0
+        self.lent = False
+
+    def lend(self, token: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """Buffers for one pass's log, or None when none is left (or another pass holds them)."""
+        with self.lock:
+            if token != self.token:
+                self.token, self.logs, self.used_bytes, self.used_entries = token, {}, 0, 0
+            room = (self.budget - self.used_bytes) // 5
+            if self.lent or room <= 0:
+                return None
+            if not self.maps:
+                (pixel_map, self.pixels), (weight_map, self.weights) = (_mapped(self.budget // 5, np.uint8),
+                                                                        _mapped(self.budget // 5, np.float32))
+                self.maps = [pixel_map, weight_map]
+            self.lent = True
+            end = self.used_entries + room
+            return self.pixels[self.used_entries:end], self.weights[self.used_entries:end]
+
+    def keep(self, token: str, view: int, log: ColourLog | None) -> None:
+        """Return the lent buffers, with the log the pass kept in them (None: it did not fit)."""
+        with self.lock:
+            self.lent = False
+            if log is not None and token == self.token:
+                self.logs[view] = log
+                self.used_entries += log.entries
+                self.used_bytes += 5 * log.entries + 8 * log.ids.shape[0]
+
+    def log(self, token: str, view: int) -> ColourLog | None:
+        with self.lock:
+            return self.logs.get(view) if token == self.token else None
+
+    def release(self, token: str) -> None:
+        """Forget fit ``token``'s logs and return the pages they were written in."""
+        with self.lock:
+            if token != self.token:
+                return
+            self.token, self.logs, self.used_bytes, self.used_entries = "", {}, 0, 0
+            if hasattr(mmap, "MADV_DONTNEED"):
+                for buffer in self.maps:
+                    buffer.madvise(mmap.MADV_DONTNEED)
+
+
+_ARENA = LogArena(LOG_BYTES)
 
 
 @dataclass
@@ -99,13 +197,14 @@ class ColourSums:
 
 
 def _colour_sums(scene: GaussianScene, views: Sequence[View], first: int, objective: str,
-                 background: np.ndarray | None) -> ColourSums:
+                 background: np.ndarray | None, token: str) -> ColourSums:
     """A :mod:`~splatpress.stages.view_map` task: the group's residuals against renders on ``background``,
-    weights and right-hand sides."""
+    weights and right-hand sides; each view's log kept for fit ``token`` where it fits."""
     n = scene.num_splats
     sums = ColourSums(np.zeros((n, 3)), np.zeros((n, 3)), [], [])
-    for camera, image in views:
-        view = colour_pass(scene, camera, background=background, image=image)
+    for i, (camera, image) in enumerate(views):
+        view = colour_pass(scene, camera, background=background, image=image, log_into=_ARENA.lend(token))
+        _ARENA.keep(token, first + i, view.log)
         values = camera.width * camera.height * 3
         weight = _view_weight(view.squared_error, values, objective)
         sums.errors.append((view.squared_error, values))
@@ -116,19 +215,36 @@ def _colour_sums(scene: GaussianScene, views: Sequence[View], first: int, object
 
 
 def _normal_products(scene: GaussianScene, views: Sequence[View], first: int, x: np.ndarray,
-                     weights: np.ndarray) -> np.ndarray:
+                     weights: np.ndarray, token: str) -> np.ndarray:
     """A :mod:`~splatpress.stages.view_map` task: Σ_v ω_v W_vᵀ W_v x over the group (the colours ``x`` rendered
-    alone, on black, and taken back through the transpose, in one colour pass per view)."""
+    alone, on black, and taken back through the transpose: from the view's kept log, else one colour pass)."""
     out = np.zeros((scene.num_splats, 3))
     for i, (camera, _) in enumerate(views):
-        out += weights[first + i] * colour_pass(scene, camera, colours=x).transpose
+        log = _ARENA.log(token, first + i)
+        view = colour_pass(scene, camera, colours=x) if log is None else log.normal_pass(x)
+        out += weights[first + i] * view.transpose
     return out
 
 
 def _changed_errors(scene: GaussianScene, views: Sequence[View], first: int, delta: np.ndarray,
-                    background: np.ndarray | None) -> list[tuple[float, int]]:
-    """A :mod:`~splatpress.stages.view_map` task: the group's view errors with the colour change applied."""
-    return view_errors(with_colour_change(scene, delta), views, background)
+                    background: np.ndarray | None, token: str) -> list[tuple[float, int]]:
+    """A :mod:`~splatpress.stages.view_map` task: the group's view errors with the colour change applied (from
+    the view's kept log and the changed scene's colours, else a render: the same image either way)."""
+    changed = with_colour_change(scene, delta)
+    errors = []
+    for i, view in enumerate(views):
+        log = _ARENA.log(token, first + i)
+        if log is None:
+            errors += view_errors(changed, [view], background)
+        else:
+            errors.append(image_error(log.image(project(changed, view[0]).colors, background), view[1]))
+    return errors
+
+
+def _release_logs(scene: GaussianScene, views: Sequence[View], first: int, token: str) -> int:
+    """A :mod:`~splatpress.stages.view_map` task: fit ``token`` is over in the process the group ran in."""
+    _ARENA.release(token)
+    return 0
 
 
 def fit_colours(scene: GaussianScene, views: Sequence[View], objective: str = "views",
@@ -151,42 +267,46 @@ def fit_colours(scene: GaussianScene, views: Sequence[View], objective: str = "v
     views_at = view_map_for(views, view_map)
     held = views_at.hold(scene)
     bar = tqdm(total=len(views) * (iterations + 1), desc="colour compensation", unit="view", disable=not progress)
-    sums = views_at.map_reduce(_colour_sums, held, objective, background, seen=bar.update)
-    weights = np.asarray(sums.weights)
-    rhs, seen = sums.rhs, sums.seen
-    before = objective_error(sums.errors, objective)
-    reg = ridge * seen
-    inverse = np.where(seen > 0.0, 1.0 / np.where(seen > 0.0, seen, 1.0), 0.0)  # Jacobi on diag(s)
+    token = uuid.uuid4().hex  # names this fit's logs in every process the views are in
+    try:
+        sums = views_at.map_reduce(_colour_sums, held, objective, background, token, seen=bar.update)
+        weights = np.asarray(sums.weights)
+        rhs, seen = sums.rhs, sums.seen
+        before = objective_error(sums.errors, objective)
+        reg = ridge * seen
+        inverse = np.where(seen > 0.0, 1.0 / np.where(seen > 0.0, seen, 1.0), 0.0)  # Jacobi on diag(s)
 
-    def normal_operator(x: np.ndarray) -> np.ndarray:
-        return reg * x + views_at.map_reduce(_normal_products, held, x, weights, seen=bar.update)
+        def normal_operator(x: np.ndarray) -> np.ndarray:
+            return reg * x + views_at.map_reduce(_normal_products, held, x, weights, token, seen=bar.update)
 
-    delta = np.zeros((n, 3))
-    r = rhs.copy()
-    z = inverse * r
-    p = z.copy()
-    rz = float((r * z).sum())
-    norm_b = float(np.sqrt((rhs ** 2).sum()))
-    done, rel = 0, (0.0 if norm_b == 0.0 else 1.0)
-    while done < iterations and norm_b > 0.0 and rel > tolerance:
-        q = normal_operator(p)
-        curvature = float((p * q).sum())
-        if not curvature > 0.0:
-            break
-        step = rz / curvature
-        delta += step * p
-        r -= step * q
-        done += 1
-        rel = float(np.sqrt((r ** 2).sum())) / norm_b
+        delta = np.zeros((n, 3))
+        r = rhs.copy()
         z = inverse * r
-        rz_next = float((r * z).sum())
-        p = z + (rz_next / rz) * p
-        rz = rz_next
-    bar.close()
-    if done == 0:
-        return scene, ColourFit(0, rel, before, before, False, 0.0)
-    fitted = with_colour_change(scene, delta)
-    after = objective_error(views_at.map_reduce(_changed_errors, held, delta, background), objective)
-    accepted = after < before
-    fit = ColourFit(done, rel, before, after, accepted, float(np.abs(delta).mean()))
-    return (fitted if accepted else scene), fit
+        p = z.copy()
+        rz = float((r * z).sum())
+        norm_b = float(np.sqrt((rhs ** 2).sum()))
+        done, rel = 0, (0.0 if norm_b == 0.0 else 1.0)
+        while done < iterations and norm_b > 0.0 and rel > tolerance:
+            q = normal_operator(p)
+            curvature = float((p * q).sum())
+            if not curvature > 0.0:
+                break
+            step = rz / curvature
+            delta += step * p
+            r -= step * q
+            done += 1
+            rel = float(np.sqrt((r ** 2).sum())) / norm_b
+            z = inverse * r
+            rz_next = float((r * z).sum())
+            p = z + (rz_next / rz) * p
+            rz = rz_next
+        bar.close()
+        if done == 0:
+            return scene, ColourFit(0, rel, before, before, False, 0.0)
+        fitted = with_colour_change(scene, delta)
+        after = objective_error(views_at.map_reduce(_changed_errors, held, delta, background, token), objective)
+        accepted = after < before
+        fit = ColourFit(done, rel, before, after, accepted, float(np.abs(delta).mean()))
+        return (fitted if accepted else scene), fit
+    finally:
+        views_at.map_reduce(_release_logs, held, token)

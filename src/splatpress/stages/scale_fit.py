@@ -64,11 +64,14 @@ def view_errors(scene: GaussianScene, views: Sequence[View],
                 background: np.ndarray | None = None) -> list[tuple[float, int]]:
     """Each view's (squared error, values) of ``scene``'s render, clamped to [0, 1] as the score pass clamps it and
     composited on ``background`` (None: black), against the view's reference."""
-    errors = []
-    for camera, image in views:
-        rgb = np.clip(render(scene, camera, background).rgb, 0.0, 1.0).astype(np.float64)
-        errors.append((float(((rgb - np.asarray(image, dtype=np.float64)) ** 2).sum()), rgb.size))
-    return errors
+    return [image_error(render(scene, camera, background).rgb, image) for camera, image in views]
+
+
+def image_error(rgb: np.ndarray, image: np.ndarray) -> tuple[float, int]:
+    """(squared error, values) of a render ``rgb`` (H, W, 3), clamped to [0, 1], against the reference ``image``:
+    one expression, so that every path to a view's error sums it in the same order."""
+    shown = np.clip(rgb, 0.0, 1.0).astype(np.float64)
+    return float(((shown - np.asarray(image, dtype=np.float64)) ** 2).sum()), shown.size
 
 
 def reference_error(scene: GaussianScene, views: Sequence[View],
