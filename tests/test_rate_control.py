@@ -22,11 +22,10 @@ from splatpress.rate_control import (
     Probe,
     _proxy_aim,
     compress_to_goal,
-    find_cut,
     parse_size,
 )
 from splatpress.stages.cull import cull
-from splatpress.stages.cull_path import DEEPEN_STAGES, CullPath
+from splatpress.stages.cull_path import DEEPEN_STAGES, CullPath, find_cut
 
 ROOT = Path(__file__).resolve().parents[1]
 

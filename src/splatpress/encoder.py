@@ -180,9 +180,13 @@ class Encoder:
         other.report = copy.deepcopy(self.report)
         return other
 
-    def record(self, name: str, current: GaussianScene, seconds: float) -> None:
-        self.report.steps.append(StepReport(name, seconds, current.num_splats, self.target.size(current),
-                                            evaluation_psnr(current, self.evaluation, self.background)))
+    def record(self, name: str, current: GaussianScene, seconds: float, size: int | None = None,
+               psnr: float | None = None) -> None:
+        """A step of the report: ``current``'s bytes in the target format and its test PSNR (``size`` and
+        ``psnr`` where the caller has just measured them on this scene)."""
+        self.report.steps.append(StepReport(
+            name, seconds, current.num_splats, self.target.size(current) if size is None else size,
+            evaluation_psnr(current, self.evaluation, self.background) if psnr is None else psnr))
 
     def cull(self, current: GaussianScene, iterations: int, total: int) -> GaussianScene:
         s = self.settings

@@ -37,11 +37,10 @@ from __future__ import annotations
 import math
 import re
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
-from tqdm import tqdm
 
 from splatpress.cameras import Camera, View
 from splatpress.codec import Encoded
@@ -56,7 +55,7 @@ from splatpress.encoder import (
 )
 from splatpress.errors import SplatpressError
 from splatpress.scene import GaussianScene
-from splatpress.stages.cull_path import CullPath
+from splatpress.stages.cull_path import CullPath, find_cut
 from splatpress.stages.view_map import ViewMap
 
 #: Tries at most: the junction, then cuts corrected by what the tries reached. A try of the culling after compaction
@@ -143,48 +142,6 @@ class Probe:
     after_compaction: bool = False  # the cut is of the culling run after compaction (else of the one before)
 
 
-def find_cut(proxy: Callable[[int], float], length: int, aim: float, decreasing: bool,
-             progress: bool = True, known: Mapping[int, float] | None = None) -> int:
-    """The cut r in 0…``length`` at which ``proxy`` (monotone in r: ``decreasing`` for size, increasing for loss)
-    meets ``aim``: the least culling whose proxy is at most the aim (size), or the most culling whose proxy is at
-    most the aim (loss); the end of the range nearest the aim when no cut meets it. Bisection: about log₂(length)
-    proxy evaluations, fewer when ``known`` (cut → proxy, values already at hand) narrows the range first."""
-    bar = tqdm(desc="rate control: find the cut", unit="eval", disable=not progress)
-
-    def ok(r: int) -> bool:
-        bar.update()
-        return proxy(r) <= aim
-
-    try:
-        if decreasing:  # ok is False … False True … True: the first True
-            if ok(0):
-                return 0
-            if not ok(length):
-                return length
-            lo, hi = 0, length  # ok(lo) False, ok(hi) True
-        else:  # ok is True … True False … False: the last True
-            if ok(length):
-                return length
-            if not ok(0):
-                return 0
-            lo, hi = 0, length  # ok(lo) True, ok(hi) False
-        for r, value in (known or {}).items():  # the same invariant, from values already at hand
-            if lo < r < hi:
-                if (value <= aim) == decreasing:
-                    hi = r
-                else:
-                    lo = r
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            if ok(mid) == decreasing:
-                hi = mid
-            else:
-                lo = mid
-        return hi if decreasing else lo
-    finally:
-        bar.close()
-
-
 class _Search:
     """The probes of one goal along one path: the proxy of each cut (memoised), the cut for a proxy aim, and the
     correction from the probes run so far (:func:`_proxy_aim`)."""
@@ -250,21 +207,33 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
     front = steps[: len(steps) - len(tail)]
     compacts = "compact" in front and scene.sh_degree > 0
 
-    def loss(cut: GaussianScene) -> float:
-        return base_psnr - evaluation_psnr(cut, evaluation, background)
+    # what the proxies measured on each cut, by path and splat count (a cut's count is its own on its path), so
+    # that recording a tried cut does not measure it again
+    psnrs: dict[tuple[str, int], float] = {}
+    sizes: dict[tuple[str, int], int] = {}
+
+    def loss(cut: GaussianScene, path: str) -> float:
+        psnrs[path, cut.num_splats] = evaluation_psnr(cut, evaluation, background)
+        return base_psnr - psnrs[path, cut.num_splats]
 
     def early_proxy(cut: GaussianScene) -> float:
         """Bytes with the AC coefficients zeroed where compaction will run (it keeps a scene-dependent share of
         them, which the probes' ratio corrects), or the dB the cut loses."""
         if not size_goal:
-            return loss(cut)
+            return loss(cut, "early")
         if compacts:
             cut.sh[:, 1:] = 0.0  # a cut is a fresh copy
         return float(target.size(cut))
 
     def late_proxy(cut: GaussianScene) -> float:
         """The cut's bytes as they are (quantized and compacted), or the dB it loses: only the tail is to come."""
-        return float(target.size(cut)) if size_goal else loss(cut)
+        if not size_goal:
+            return loss(cut, "late")
+        sizes["late", cut.num_splats] = target.size(cut)
+        return float(sizes["late", cut.num_splats])
+
+    def record_cut(enc: Encoder, name: str, cut: GaussianScene, path: str, seconds: float) -> None:
+        enc.record(name, cut, seconds, sizes.get((path, cut.num_splats)), psnrs.get((path, cut.num_splats)))
 
     # 1. the encoder's culling before compaction, and the steps after it on its end, once
     early = CullPath(scene, references, settings.iterations - settings.final_iterations, settings.dmse_max,
@@ -276,7 +245,7 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
     def front_at(r: int) -> tuple[Encoder, GaussianScene]:
         enc = encoder.fork()
         current = early.cut(r)
-        enc.record(f"cull (cut at {current.num_splats:,} splats)", current, early.seconds)
+        record_cut(enc, f"cull (cut at {current.num_splats:,} splats)", current, "early", early.seconds)
         for name in front:
             current = enc.run(name, current)
         return enc, current
@@ -326,7 +295,8 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
         else:
             enc = front_encoder.fork()
             current = late.cut(r)
-            enc.record(f"cull (after compaction, cut at {current.num_splats:,} splats)", current, late.seconds)
+            record_cut(enc, f"cull (after compaction, cut at {current.num_splats:,} splats)", current, "late",
+                       late.seconds)
             probe = finish(enc, current, r, search.proxy(r), True, t0)
         search.probes.append(probe)
     paths = [early] if late is None else [early, late]

@@ -13,6 +13,11 @@ weight; the image gives g at every pixel of the tile, and a walk over the log ad
 each (tile, splat) intersection. Each
 intersection is written by one tile only and the per-splat reduction runs in intersection order in float64, so
 the result is the same for every thread count.
+
+W depends on the geometry alone, so a fit that multiplies by it again and again can ask the pass to keep its log
+(:class:`ColourLog`: each blend's pixel in its tile and its weight, in blend order, and each pixel's T_N); later
+products replay the log — the same float32 sums per pixel in the same order, then the same walk — and the image
+for any colours is drawn from it, both bit for bit what the pass and the renderer give.
 """
 
 from __future__ import annotations

@@ -5,14 +5,16 @@ in the order design 1 chose it, cheapest first), so that every prefix of it — 
 point between two — is a scene that culling could have stopped at, and no further scoring pass is spent to reach
 it. Continuing in stages at a doubled ΔMSE_MAX (rather than a fresh run at a deeper one) keeps the batches small,
 which the culling approximation (Eq. 6.6) prices best, and keeps the run's start for targets near it.
+:func:`find_cut` bisects such a path for the cut at which a monotone measure of it meets an aim.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
+from tqdm import tqdm
 
 from splatpress.cameras import View
 from splatpress.scene import GaussianScene
@@ -91,3 +93,45 @@ class CullPath:
             self.stages += 1
             self._run(self.cut(self.order.size), STAGE_PASSES, self.dmse_max, reached)
         return reached(self.order.size)
+
+
+def find_cut(proxy: Callable[[int], float], length: int, aim: float, decreasing: bool,
+             progress: bool = True, known: Mapping[int, float] | None = None) -> int:
+    """The cut r in 0…``length`` at which ``proxy`` (monotone in r: ``decreasing`` for size, increasing for loss)
+    meets ``aim``: the least culling whose proxy is at most the aim (size), or the most culling whose proxy is at
+    most the aim (loss); the end of the range nearest the aim when no cut meets it. Bisection: about log₂(length)
+    proxy evaluations, fewer when ``known`` (cut → proxy, values already at hand) narrows the range first."""
+    bar = tqdm(desc="rate control: find the cut", unit="eval", disable=not progress)
+
+    def ok(r: int) -> bool:
+        bar.update()
+        return proxy(r) <= aim
+
+    try:
+        if decreasing:  # ok is False … False True … True: the first True
+            if ok(0):
+                return 0
+            if not ok(length):
+                return length
+            lo, hi = 0, length  # ok(lo) False, ok(hi) True
+        else:  # ok is True … True False … False: the last True
+            if ok(length):
+                return length
+            if not ok(0):
+                return 0
+            lo, hi = 0, length  # ok(lo) True, ok(hi) False
+        for r, value in (known or {}).items():  # the same invariant, from values already at hand
+            if lo < r < hi:
+                if (value <= aim) == decreasing:
+                    hi = r
+                else:
+                    lo = r
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if ok(mid) == decreasing:
+                hi = mid
+            else:
+                lo = mid
+        return hi if decreasing else lo
+    finally:
+        bar.close()
