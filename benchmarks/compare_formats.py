@@ -322,7 +322,7 @@ def run_fixture(name: str, args: argparse.Namespace, exe: Path, gpu: peers.GpuSe
         score(row, Path(run.decoded_ply))
 
     for fmt in ("spz", "sog", "compressed.ply"):
-        if fmt not in args.skip:
+        if fmt not in args.skip and not (fmt == "sog" and args.sog_on == "preprocessed"):
             peer(fmt, ply, False)
 
     if "splatpress" not in args.skip:
@@ -349,7 +349,7 @@ def run_fixture(name: str, args: argparse.Namespace, exe: Path, gpu: peers.GpuSe
     pre = preprocessed_ply(model, source, args.preprocessed.get(name), variants)
     if pre is not None:
         for fmt in ("spz", "sog"):
-            if fmt not in args.skip:
+            if fmt not in args.skip and not (fmt == "sog" and args.sog_on == "original"):
                 peer(fmt, pre, True)
         if "splatpress" not in args.skip:
             extra = CODEC_ONLY[1]
@@ -628,6 +628,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="SOG SH k-means iterations on a WebGPU adapter (default 10, splat-transform's own)")
     parser.add_argument("--sog-cpu-iterations", type=int, default=1,
                         help="SOG SH k-means iterations on a CPU adapter (lavapipe) or with -g cpu (default 1)")
+    parser.add_argument("--sog-on", choices=["both", "original", "preprocessed"], default="both",
+                        help="the scenes SOG encodes: the input, splatpress's preprocessed scene, or both (default; "
+                             "SOG's k-means costs the splats times its palette, which grows with them, so the "
+                             "preprocessed scene takes a fraction of the input's time)")
     parser.add_argument("--sog-timeout", type=float, default=4 * 3600, help="seconds per SOG command")
     parser.add_argument("--timeout", type=float, default=1800, help="seconds per other peer command")
     parser.add_argument("--no-fetch-mesa", action="store_true",
