@@ -337,7 +337,8 @@ def project(row: dict, counts: dict) -> dict:
 
 def cluster_row(sample: int, workers: int, smoke: bool) -> dict:
     """A score pass and a colour-fit product over ``sample`` views of the Truck-like scene, here and on
-    ``workers`` local workers (the same sums asserted), with the bytes each moves."""
+    ``workers`` local workers (the same sums asserted), with the bytes each moves. The product is rendered, as
+    for a view whose log the fit did not keep: what it sends and returns is the same either way."""
     from splatpress.app.references import self_reference
     from splatpress.cluster import cluster_map
     from splatpress.io.model_folder import load_model
@@ -364,7 +365,7 @@ def cluster_row(sample: int, workers: int, smoke: bool) -> dict:
             t0 = time.perf_counter()
             score = passes.score(scene, rows, enabled, "score")
             t1 = time.perf_counter()
-            product = views_at.map_reduce(_normal_products, held, x, weights)
+            product = views_at.map_reduce(_normal_products, held, x, weights, "no logs")
             timed[name] = (score, product, t1 - t0, time.perf_counter() - t1)
         traffic = {t.task: t for t in there_map.traffic[-2:]}
     (s0, p0, a0, b0), (s1, p1, a1, b1) = timed["local"], timed["cluster"]
