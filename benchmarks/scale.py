@@ -60,7 +60,7 @@ from benchmarks.make_fixtures import (
     use_smoke_fixtures,
 )
 from benchmarks.results_io import write_results
-from splatpress.stages.colour_fit import LOG_BYTES, LogArena
+from splatpress.stages.colour_logs import LOG_BYTES, LogArena
 
 #: The template every workload multiplies.
 TEMPLATE = "fox"
@@ -271,7 +271,7 @@ def memory_projection(row: dict) -> dict:
     splat count, up to :data:`~splatpress.stages.observations.OBSERVATION_BUDGET_BYTES`; and the partial sums a
     pass's streamed tree holds beyond the sample's, one :class:`~splatpress.stages.scores.PartialScore` (4 × 8 B
     per splat) per bit of the group count, at the full splat count; and the larger of the observations and the
-    colour fits' logs at every view (up to :data:`~splatpress.stages.colour_fit.LOG_BYTES`), which are never
+    colour fits' logs at every view (up to :data:`~splatpress.stages.colour_logs.LOG_BYTES`), which are never
     held at once."""
     from splatpress.stages.observations import OBSERVATION_BUDGET_BYTES, PAIR_BYTES
     from splatpress.stages.scores import GROUP_VIEWS

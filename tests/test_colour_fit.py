@@ -19,6 +19,7 @@ from splatpress.render.train_forward import forward
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0
 from splatpress.stages.colour_fit import fit_colours, with_colour_change
+from splatpress.stages.colour_logs import LogArena
 from splatpress.stages.scale_fit import reference_error
 from tests.thread_counts import numba_threads
 
@@ -160,7 +161,7 @@ def test_the_fit_is_the_same_whatever_the_logs_budget(scene_factory, camera_fact
     the same report, to the bit; the arena keeps no more than its budget, and is empty after the fit."""
     import splatpress.stages.colour_fit as cf
 
-    class Counting(cf.LogArena):
+    class Counting(LogArena):
         def __init__(self, size: int) -> None:
             super().__init__(size)
             self.kept: set[int] = set()
@@ -174,7 +175,7 @@ def test_the_fit_is_the_same_whatever_the_logs_budget(scene_factory, camera_fact
     scene = scene_factory(37, n=1500, degree=1)
     cameras = list(camera_factory(48, 36).values())
     views = _views(with_colour_change(scene, np.full((scene.num_splats, 3), 0.03)), cameras)
-    monkeypatch.setattr(cf, "_ARENA", cf.LogArena(0))
+    monkeypatch.setattr(cf, "_ARENA", LogArena(0))
     plain, plain_fit = fit_colours(scene, views, progress=False)
     one_view = colour_pass(scene, cameras[0], log_into=_buffers(4_000_000)).log
     size = {0: 0, "some": 3 * (5 * one_view.entries + 8 * one_view.ids.shape[0]), "all": 1 << 28}[budget]

@@ -32,7 +32,7 @@ from tqdm import tqdm
 from splatpress.cameras import View
 from splatpress.errors import SplatpressError
 from splatpress.scene import GaussianScene
-from splatpress.stages.colour_fit import LOG_BYTES
+from splatpress.stages.colour_logs import LOG_BYTES
 from splatpress.stages.cull import DISABLED_LOGIT
 from splatpress.stages.scores import PartialScore, SceneScore, score_group, tree_sum, view_groups
 

@@ -11,7 +11,8 @@ whose normal equations (Σ_v ω_v W_vᵀW_v + λ·diag(s)) δ = Σ_v ω_v W_vᵀ
 preconditioned with diag(s): W_vᵀr_v, s and every product W_vᵀW_v·x come from one pass of
 :func:`splatpress.render.colour_pass.colour_pass` per view (a render with the colours, and its transpose). W_v
 does not change during the solve, so the right-hand side's pass keeps each view's log of blends
-(:class:`~splatpress.render.colour_pass.ColourLog`) in a per-process arena of :data:`LOG_BYTES`, and the
+(:class:`~splatpress.render.colour_pass.ColourLog`) in a per-process arena
+(:mod:`splatpress.stages.colour_logs`), and the
 products of the views whose logs fitted walk the log instead of rendering again: the same sums, bit for bit.
 The view weights follow culling's objective: ω_v = 1 for the pooled MSE; for the mean per-view ln MSE,
 ω_v = 1/SE_v, its second-order model (Δ ln SE_v ≈ ΔSE_v / SE_v). The ridge s_k holds back the splats the views
@@ -27,9 +28,6 @@ fit's gain after culling (docs/results.md).
 from __future__ import annotations
 
 import math
-import mmap
-import os
-import threading
 import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -38,10 +36,11 @@ import numpy as np
 from tqdm import tqdm
 
 from splatpress.cameras import View
-from splatpress.render.colour_pass import ColourLog, colour_pass
+from splatpress.render.colour_pass import colour_pass
 from splatpress.render.project import project
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0
+from splatpress.stages.colour_logs import LOG_BYTES, LogArena
 from splatpress.stages.scale_fit import FIT_MSE_FLOOR, image_error, objective_error, view_errors
 from splatpress.stages.scores import OBJECTIVES
 from splatpress.stages.view_map import ViewMap, view_map_for
@@ -55,96 +54,7 @@ RIDGE = 0.03
 #: encodes, where a higher cap changed neither the splats culling removes nor the test PSNR beyond a run's noise.
 ITERATIONS = 4
 TOLERANCE = 0.02
-def _log_budget() -> int:
-    """``SPLATPRESS_LOG_BYTES`` when set (a local cluster sets it to its share for each worker), else 4 GiB, or
-    a quarter of the machine's memory where that is less."""
-    given = os.environ.get("SPLATPRESS_LOG_BYTES", "").strip()
-    if given.isdigit():
-        return int(given)
-    try:
-        memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (AttributeError, ValueError, OSError):
-        memory = 16 << 30
-    return int(min(4 << 30, memory // 4))
-
-
-#: Bytes the kept logs may take in a process: 5 per blend (its pixel in the tile and its weight) and 8 per
-#: tile–splat intersection. Views past it are rendered for every product, as without logs; the arena's pages
-#: are reused by every later fit in the process.
-LOG_BYTES = _log_budget()
-
-
-def _mapped(count: int, dtype: type) -> tuple[mmap.mmap, np.ndarray]:
-    """Anonymous memory for ``count`` items, whose pages the kernel allocates as they are first written, advised
-    against transparent huge pages: the log is written once and read in order, so large pages buy little, and
-    where the kernel compacts memory to make them (``defrag`` set to ``madvise``), first writes to a large buffer
-    slow down several times."""
-    buffer = mmap.mmap(-1, max(1, count * np.dtype(dtype).itemsize), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
-    if hasattr(buffer, "madvise") and hasattr(mmap, "MADV_NOHUGEPAGE"):
-        buffer.madvise(mmap.MADV_NOHUGEPAGE)
-    return buffer, np.frombuffer(buffer, dtype=dtype, count=count)
-
-
-class LogArena:
-    """The blends of the current fit's kept logs, in one pair of buffers mapped once per process, lent to one
-    pass at a time. A fit is named by a token; a new token starts the arena over, and :meth:`release` gives its
-    pages back to the system when the fit ends, so that the logs add to a fit's memory only, not to the peaks of
-    the steps after it. Thread-safe: a cluster worker may run several groups at once, and a pass that finds the
-    buffers lent keeps no log."""
-
-    def __init__(self, budget: int) -> None:
-        self.budget = budget
-        self.lock = threading.Lock()
-        self.maps: list[mmap.mmap] = []
-        self.pixels = np.empty(0, np.uint8)
-        self.weights = np.empty(0, np.float32)
-        self.token = ""
-        self.logs: dict[int, ColourLog] = {}
-        self.used_bytes = 0
-        self.used_entries = 0
-        self.lent = False
-
-    def lend(self, token: str) -> tuple[np.ndarray, np.ndarray] | None:
-        """Buffers for one pass's log, or None when none is left (or another pass holds them)."""
-        with self.lock:
-            if token != self.token:
-                self.token, self.logs, self.used_bytes, self.used_entries = token, {}, 0, 0
-            room = (self.budget - self.used_bytes) // 5
-            if self.lent or room <= 0:
-                return None
-            if not self.maps:
-                (pixel_map, self.pixels), (weight_map, self.weights) = (_mapped(self.budget // 5, np.uint8),
-                                                                        _mapped(self.budget // 5, np.float32))
-                self.maps = [pixel_map, weight_map]
-            self.lent = True
-            end = self.used_entries + room
-            return self.pixels[self.used_entries:end], self.weights[self.used_entries:end]
-
-    def keep(self, token: str, view: int, log: ColourLog | None) -> None:
-        """Return the lent buffers, with the log the pass kept in them (None: it did not fit)."""
-        with self.lock:
-            self.lent = False
-            if log is not None and token == self.token:
-                self.logs[view] = log
-                self.used_entries += log.entries
-                self.used_bytes += 5 * log.entries + 8 * log.ids.shape[0]
-
-    def log(self, token: str, view: int) -> ColourLog | None:
-        with self.lock:
-            return self.logs.get(view) if token == self.token else None
-
-    def release(self, token: str) -> None:
-        """Forget fit ``token``'s logs and return the pages they were written in."""
-        with self.lock:
-            if token != self.token:
-                return
-            self.token, self.logs, self.used_bytes, self.used_entries = "", {}, 0, 0
-            if hasattr(mmap, "MADV_DONTNEED"):
-                for buffer in self.maps:
-                    buffer.madvise(mmap.MADV_DONTNEED)
-
-
-_ARENA = LogArena(LOG_BYTES)
+_ARENA = LogArena(LOG_BYTES)  # this process's logs of the fit under way
 
 
 @dataclass
