@@ -14,7 +14,8 @@ Rows per fixture (``benchmarks/make_fixtures.py``; the input is its ``point_clou
 - ``compress -o FILE.spz`` at its defaults: the same encoder quantizing as SPZ does, written by our own SPZ
   writer (:mod:`splatpress.codec.spz`), beside splat-transform's SPZ of the same preprocessed scene;
 - rate-controlled points (:func:`rate_points`, unless ``--no-rate-points``): ``compress -o FILE.spz
-  --target-size`` at the bytes of SPZ of the original, and ``compress --target-size`` at SOG's bytes when SOG ran.
+  --target-size`` at the bytes of SPZ of the original, and ``compress --target-size`` at SOG's bytes when SOG ran
+  (of the original, else of the preprocessed scene).
 
 Size is the bytes of the compressed file (SOG: the ``.sog`` bundle), the factor is input ``.ply`` bytes / size,
 bits per splat are over the input's splat count (so culling shows as fewer bits). Quality: PSNR and SSIM on the
@@ -27,8 +28,11 @@ PSNR of its points at each size or less) beside them or in ``--out``.
 Run: ``python -m benchmarks.compare_formats [--only fox] [--out DIR] [--preprocessed fox=/path/culled.ply]``.
 
 SOG's SH k-means (a 64K palette for these 110K–143K splat scenes) on Mesa's lavapipe took 15–18 min per iteration
-on a shared 2-core machine, hence ``--sog-iterations 1`` there (splat-transform's default is 10; the count is in the
-table). ``--reuse`` takes the peers' files and times from an earlier run with the same input and settings.
+on a shared 2-core machine, hence ``--sog-cpu-iterations 1`` there by default (splat-transform's default is 10; the
+count is in the table). Its cost is the splats times the palette, which splat-transform sizes by the splat count
+(16K–32K for the preprocessed scenes), so ``--sog-on preprocessed --sog-cpu-iterations 10`` runs the default
+iterations on the preprocessed scenes only, in a fraction of the time. ``--reuse`` takes the peers' files and
+times from an earlier run with the same input and settings.
 
 ``--smoke`` (CI): the fox smoke fixture (``make_fixtures.py --smoke``), SPZ and compressed.ply through the pinned
 splat-transform (``npm ci`` in ``benchmarks/node``), the codec alone and ``compress`` at its defaults with 2 culling
@@ -342,8 +346,6 @@ def run_fixture(name: str, args: argparse.Namespace, exe: Path, gpu: peers.GpuSe
                       preprocessed=True)
             splatpress_row(row, rows, model, work, "splatpress_spz", extra, args.reuse, ".spz", score,
                            lambda exc: say(f"   splatpress → SPZ: FAILED: {exc}"))
-        if not args.no_rate_points:
-            rate_points(rows, model, work, extra, args.reuse, score, say)
     else:
         variants = []
     pre = preprocessed_ply(model, source, args.preprocessed.get(name), variants)
@@ -357,6 +359,9 @@ def run_fixture(name: str, args: argparse.Namespace, exe: Path, gpu: peers.GpuSe
                       {"compress": " ".join(extra), "input": str(pre)}, preprocessed=True)
             splatpress_row(row, rows, _model_folder(pre, model, work), work, "pre_splatpress", extra, False,
                            ".splatpress", score)
+    if "splatpress" not in args.skip and not args.no_rate_points:
+        extra = [*(args.pipeline_extra or []), "-s", str(source), "-r", str(fixture_resolution(name))]
+        rate_points(rows, model, work, extra, args.reuse, score, say)
     return rows
 
 
@@ -383,9 +388,14 @@ RATE_POINTS = (("spz", ".spz", "splatpress compress → SPZ v3 at SPZ's size (--
 
 def rate_points(rows: list[Row], model: Path, work: Path, extra: list[str], reuse: bool, score, say) -> None:
     """For each peer of :data:`RATE_POINTS` with a file on the original scene, ``compress --target-size`` of its
-    bytes: the quality at equal size in the same format (SPZ) or against the smallest peer (SOG)."""
+    bytes: the quality at equal size in the same format (SPZ) or against the smallest peer (SOG). Where SOG ran on
+    the preprocessed scene only (``--sog-on preprocessed``), its point is at that file's bytes, and says so."""
     for family, suffix, label in RATE_POINTS:
-        peer = next((r for r in rows if r.family == family and not r.preprocessed and r.bytes and not r.error), None)
+        done = [r for r in rows if r.family == family and r.bytes and not r.error]
+        peer = next((r for r in done if not r.preprocessed), None)
+        if peer is None and family == "sog":
+            peer = next((r for r in done if r.preprocessed), None)
+            label = label.replace("SOG's size", "the size of SOG of the preprocessed scene")
         if peer is None:
             continue
         args = [*extra, "--target-size", str(peer.bytes)]
