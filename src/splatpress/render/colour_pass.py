@@ -46,6 +46,27 @@ from splatpress.scene import GaussianScene
 TILE_PIXELS = TILE * TILE
 
 
+@numba.njit(cache=True, inline="always")
+def _walk(pixels, weights, lo, hi, g, out_g, out_w, j):
+    """Intersection ``j``'s Σ w·g (float64, per channel) and Σ w over log entries ``lo … hi − 1``, in log order,
+    into ``out_g[j]`` and ``out_w[j]``: the one walk of the pass and of its replay."""
+    a0 = 0.0
+    a1 = 0.0
+    a2 = 0.0
+    aw = 0.0
+    for e in range(lo, hi):
+        p = pixels[e]
+        wf = np.float64(weights[e])
+        a0 += wf * g[p, 0]
+        a1 += wf * g[p, 1]
+        a2 += wf * g[p, 2]
+        aw += wf
+    out_g[j, 0] = a0
+    out_g[j, 1] = a1
+    out_g[j, 2] = a2
+    out_w[j] = aw
+
+
 @numba.njit(cache=True)
 def _colour_tile(tile, offsets, rec, width, height, tiles_x, background, image, residual, out_g, out_w, counts,
                  out_t, xlo, xhi, log_p, log_w) -> tuple[float, bool, int]:
@@ -118,21 +139,7 @@ def _colour_tile(tile, offsets, rec, width, height, tiles_x, background, image, 
             g[p, c] = v
             se += v * v
     for j in range(start, stop_at):
-        a0 = 0.0
-        a1 = 0.0
-        a2 = 0.0
-        aw = 0.0
-        for e in range(starts[j - start], starts[j - start + 1]):
-            p = log_p[e]
-            wf = np.float64(log_w[e])
-            a0 += wf * g[p, 0]
-            a1 += wf * g[p, 1]
-            a2 += wf * g[p, 2]
-            aw += wf
-        out_g[j, 0] = a0
-        out_g[j, 1] = a1
-        out_g[j, 2] = a2
-        out_w[j] = aw
+        _walk(log_p, log_w, starts[j - start], starts[j - start + 1], g, out_g, out_w, j)
         counts[j] = starts[j - start + 1] - starts[j - start]
     return se, False, n_log
 
@@ -214,22 +221,8 @@ def _replay_tile(tile, offsets, ids, counts, at, pixels, weights, colours, tiles
             se += v * v
     e = at[tile]
     for j in range(offsets[tile], offsets[tile + 1]):
-        a0 = 0.0
-        a1 = 0.0
-        a2 = 0.0
-        aw = 0.0
-        for k in range(e, e + counts[j]):
-            p = pixels[k]
-            wf = np.float64(weights[k])
-            a0 += wf * g[p, 0]
-            a1 += wf * g[p, 1]
-            a2 += wf * g[p, 2]
-            aw += wf
+        _walk(pixels, weights, e, e + counts[j], g, out_g, out_w, j)
         e += counts[j]
-        out_g[j, 0] = a0
-        out_g[j, 1] = a1
-        out_g[j, 2] = a2
-        out_w[j] = aw
     return se
 
 
