@@ -11,9 +11,10 @@ import pytest
 
 from splatpress.app.example import example_scene, make_example
 from splatpress.cli import main
-from splatpress.codec import decode, encode_scene
+from splatpress.codec import decode, decode_classes, encode_scene
 from splatpress.codec.params import CodecParams
 from splatpress.codec.quantize import quantize, round_trip
+from splatpress.codec.scene_codec import splat_classes
 from splatpress.encoder import EncoderSettings, compress_scene
 from splatpress.evaluate.views import evaluate_scene
 from splatpress.io.dataset import load_dataset
@@ -21,7 +22,7 @@ from splatpress.io.model_folder import load_model
 from splatpress.io.ply import read_ply
 from splatpress.render import render
 from splatpress.scene import GaussianScene
-from splatpress.stages.observations import observe
+from splatpress.stages.observations import importance, observe
 from splatpress.stages.sh_fit import compact
 
 
@@ -126,7 +127,10 @@ def test_encoder_steps_report_and_determinism(example: Path) -> None:
     assert decoded.num_splats == last.splats
     psnr = evaluate_scene(decoded, ds.test, use_lpips=False, progress=False).mean("psnr")
     assert psnr == pytest.approx(last.psnr, abs=1e-9)
-    assert report.steps[0].bytes == len(encode_scene(model.scene, model.cameras).data)
+    # the input's bytes: the codec with each splat's precision class from its contribution to the references
+    weights = importance(model.scene, [cam for cam, _ in refs], progress=False)
+    assert report.steps[0].bytes == len(encode_scene(model.scene, model.cameras, importance=weights).data)
+    assert enc.header.precision_classes == 3 and decode_classes(enc.data).max() > 0
     assert last.bytes < report.steps[0].bytes  # culling and compaction made the codec's file smaller
     assert report.ac_zero["all"] > 0.5
     assert sum(report.class_bytes.values()) < len(enc.data)
@@ -144,10 +148,12 @@ def test_final_colour_fit_is_not_kept_when_the_references_are_its_start(example:
     cameras = list(model.cameras)[:6]
     settings = EncoderSettings(cull=False)
     params = settings.codec
-    start = round_trip(model.scene, params, ("scale", "opacity", "rotation"))
+    # no culling moves a splat, so each splat keeps the precision class of its contribution to the input
+    classes = splat_classes(importance(model.scene, cameras, progress=False), params)
+    start = round_trip(model.scene, params, ("scale", "opacity", "rotation"), classes)
     start, _ = compact(start, observe(start, cameras, progress=False), lam=settings.lam, alpha=settings.alpha,
                        ac_pf=params.ac_pf)
-    start = round_trip(start, params, ("dc", "ac"))
+    start = round_trip(start, params, ("dc", "ac"), classes)
     refs = [(cam, np.clip(render(start, cam).rgb, 0.0, 1.0)) for cam in cameras]
     enc, report = compress_scene(model.scene, refs, refs, model.cameras, settings, progress=False)
     names = [s.name for s in report.steps]

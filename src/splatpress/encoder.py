@@ -42,7 +42,7 @@ from splatpress.scene import GaussianScene
 from splatpress.stages.colour_fit import ITERATIONS as COLOUR_ITERATIONS
 from splatpress.stages.colour_fit import fit_colours
 from splatpress.stages.cull import DEFAULT_ITERATIONS, cull
-from splatpress.stages.observations import observe_blocks
+from splatpress.stages.observations import importance, observe_blocks
 from splatpress.stages.scale_fit import fit_scale_offset, with_scale_offset
 from splatpress.stages.sh_fit import DEFAULT_ALPHA, DEFAULT_LAMBDA, ac_zero_fraction, compact
 from splatpress.stages.view_map import ViewMap
@@ -113,10 +113,17 @@ def evaluation_psnr(scene: GaussianScene, views: Sequence[View], background: np.
 
 def default_target(position_cameras: Sequence[Camera] | None, params: CodecParams,
                    carry_cameras: Sequence[Camera] | None, iteration: int | None,
-                   background: np.ndarray | None) -> SplatpressTarget:
+                   background: np.ndarray | None, importance_cameras: Sequence[Camera] = (),
+                   progress: bool = True) -> SplatpressTarget:
     """Our own format, the encoder's target when none is given: positions by ``position_cameras`` (Eq. 8.1), the
-    cameras it carries, the model's iteration and the background flag."""
-    return SplatpressTarget(position_cameras, params, carry_cameras, iteration, is_white(background))
+    cameras it carries, the model's iteration and the background flag; each splat's precision class from its
+    contribution to ``importance_cameras`` (none: one class)."""
+    measure = None
+    if importance_cameras:
+        def measure(scene: GaussianScene) -> np.ndarray:
+            return importance(scene, importance_cameras, progress)
+    return SplatpressTarget(position_cameras, params, carry_cameras, iteration, is_white(background),
+                            importance=measure)
 
 
 def compact_for(target: SplatpressTarget | SpzTarget | PlyTarget, scene: GaussianScene, cameras: Sequence[Camera],
@@ -169,7 +176,7 @@ class Encoder:
         self.settings = settings = settings or EncoderSettings()
         self.progress, self.background, self.view_map = progress, background, view_map
         self.target = target or default_target(position_cameras, settings.codec, carry_cameras, iteration,
-                                               background)
+                                               background, [cam for cam, _ in references], progress)
         self.report = EncodeReport(references_kind, evaluation_kind, {k: v for k, v in asdict(settings).items()})
         self.report.settings["format"] = self.target.name
         self.report.settings["background"] = background_name(background)
@@ -220,6 +227,9 @@ class Encoder:
             label = ("colour compensation" + (f" ({colour.iterations} CG iterations)" if colour.accepted
                                               else " (not kept)"))
         elif name == FINAL_COLOUR:
+            if isinstance(target, SplatpressTarget) and target.importance is not None:
+                # the geometry is final: quantized at each splat's final precision class before the fit sees it
+                current = target.quantize(current, ("scale", "opacity", "rotation", "ac"))
             current, colour = self.colour_fit(current)
             current = target.quantize(current, ("dc",))
             report.final_colour_compensation = asdict(colour) | {"gain_db": colour.gain_db}

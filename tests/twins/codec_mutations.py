@@ -22,14 +22,15 @@ import numpy as np
 import zstandard
 
 from splatpress import codec
-from splatpress.codec import container, entropy
+from splatpress.codec import container, entropy, quantize
 from splatpress.codec.errors import CorruptFileError
+from splatpress.codec.params import CodecParams
 from splatpress.scene import GaussianScene
 
-# (offset, struct format) of every header field after the CRC
-HEADER_FIELDS = [(16, "<I"), (20, "<I"), (24, "<I"), (28, "<B"), (29, "<B"), (30, "<B"), (31, "<B"), (32, "<B"),
-                 (33, "<B"), (34, "<H"), *[(36 + 8 * i, "<d") for i in range(12)], (132, "<I"), (136, "<B"),
-                 (137, "<B"), (138, "<H")]
+# (offset, struct format) of the version and every header field after the CRC
+HEADER_FIELDS = [(8, "<H"), (16, "<I"), (20, "<I"), (24, "<I"), (28, "<B"), (29, "<B"), (30, "<B"), (31, "<B"),
+                 (32, "<B"), (33, "<B"), (34, "<B"), (35, "<B"), *[(36 + 8 * i, "<d") for i in range(12)],
+                 (132, "<I"), (136, "<B"), (137, "<B"), (138, "<H")]
 INT_VALUES = [0, 1, 2, 3, 7, 8, 31, 32, 33, 255, 256, 65535, 65536, 1 << 20, 1 << 24, 1 << 30, (1 << 30) + 1,
               (1 << 31) - 1, 1 << 31, (1 << 32) - 1]
 FLOAT_VALUES = [0.0, -0.0, 1.0, -1.0, 0.5, 1e-300, 1e300, 2.0**24, 2.0**24 - 1, 5e-324, -1e-3, float("inf"),
@@ -56,7 +57,8 @@ def seed_cameras(count: int) -> list:
 
 def seed_files() -> list[bytes]:
     """Valid files of every shape the format has: SH degrees 0–3, both framings, all layouts (and the encoder's
-    choice per stream), 0 to 600 splats, with and without cameras."""
+    choice per stream), 0 to 600 splats, with and without cameras; version 1, and version 2 with 2 to 4
+    precision classes on some or all of the attributes (importance drawn at random, some splats unseen)."""
     out = []
     shapes = [(0, 3), (1, 0), (2, 1), (40, 2), (300, 3), (600, 3), (150, 0)]
     for i, (n, degree) in enumerate(shapes):
@@ -66,7 +68,21 @@ def seed_files() -> list[bytes]:
             out.append(codec.encode_scene(scene, None, None, layout=(2 * i + frame_mode) % 16, frame_mode=frame_mode,
                                           carry_cameras=carry).data)
         out.append(codec.encode_scene(scene, None, None, carry_cameras=seed_cameras(2) if i % 2 else None).data)
+    for i, (n, degree) in enumerate(shapes[2:]):
+        scene = seed_scene(n, degree, 10 + i)
+        weights = np.random.default_rng(i).lognormal(0, 2, n) * (np.arange(n) % 7 != 0)
+        named = CodecParams().precision_attributes if i % 2 else tuple(quantize.ATTRIBUTES)
+        params = CodecParams(precision_classes=2 + i % 3, precision_attributes=named, full_precision_share=0.3)
+        for frame_mode in (container.SINGLE_FRAME, container.PER_STREAM):
+            out.append(codec.encode_scene(scene, None, params, layout=None if frame_mode else 3 * i % 8,
+                                          frame_mode=frame_mode, importance=weights,
+                                          carry_cameras=seed_cameras(1) if i % 2 else None).data)
     return out
+
+
+def _table(data: bytes | bytearray) -> int:
+    """Where the frame table starts: after the fixed header and two bytes per stream (the count at byte 136)."""
+    return container._FIXED.size + 2 * (data[136] if len(data) > 136 else len(container.STREAMS))
 
 
 def refix_crc(data: bytes | bytearray) -> bytes:
@@ -91,7 +107,7 @@ def _replace_frame(data: bytes, index: int, new: bytes) -> bytes:
     start, lengths = parsed
     index %= len(lengths)
     offsets = np.cumsum([start, *lengths]).tolist()
-    table = container._FIXED.size + 2 * len(container.STREAMS)
+    table = _table(data)
     out = bytearray(data[: offsets[index]] + new + data[offsets[index + 1]:])
     struct.pack_into("<Q", out, table + 8 * index, len(new))
     return bytes(out)
@@ -133,7 +149,7 @@ def mutate(data: bytes, rng: np.random.Generator) -> tuple[str, bytes]:
             struct.pack_into(fmt, b, offset, value)
         return "forge-header", refix_crc(b)
     if kind == 4:
-        pos = container._FIXED.size + int(rng.integers(2 * len(container.STREAMS)))
+        pos = container._FIXED.size + int(rng.integers(_table(b) - container._FIXED.size))
         if pos < len(b):
             b[pos] = int(rng.choice([0, 1, 2, 3, 4, 5, 8, 255]))
         return "forge-stream-table", refix_crc(b)
@@ -141,7 +157,7 @@ def mutate(data: bytes, rng: np.random.Generator) -> tuple[str, bytes]:
         parsed = _frames(data)
         if parsed is not None:
             _, lengths = parsed
-            table = container._FIXED.size + 2 * len(container.STREAMS)
+            table = _table(b)
             i = int(rng.integers(len(lengths)))
             choices = [0, 1, lengths[i] - 1, lengths[i] + 1, 1 << 40, (1 << 64) - 1]
             struct.pack_into("<Q", b, table + 8 * i, max(0, choices[int(rng.integers(len(choices)))]))

@@ -7,7 +7,13 @@ import { LAYOUT_BITS, LITTLE_ENDIAN, OCTREE_LAYOUT_BITS, WIDTHS, rawLength } fro
 import { FrameError, decompress } from './zstd.js';
 
 export const MAGIC = [0x89, 0x53, 0x50, 0x4c, 0x41, 0x54, 0x50, 0x0a]; // "\x89SPLATP\n"
-export const VERSION = 1;
+/** The newest version this build reads; version 1 files (no precision classes) are read too. */
+export const VERSION = 2;
+export const VERSIONS = [1, 2];
+/** At most this many precision classes (splatpress/codec/precision.py). */
+export const MAX_CLASSES = 4;
+/** Attribute → bit of the header's precision mask (byte 35). */
+export const PRECISION_BITS = { scale: 1, opacity: 2, rotation: 4, dc: 8, ac: 16 };
 export const MAX_SPLATS = 2 ** 30;
 export const FREE_SPLATS = 2 ** 16;
 export const SINGLE_FRAME = 0;
@@ -34,6 +40,13 @@ export const STREAMS = [
   ['dc', true],
   ['ac', true],
 ];
+/** The stream of the splats' precision classes, last, in version 2 files only. */
+export const PRECISION_STREAM = ['precision', false];
+
+/** [name, signed] of the streams of a file whose header says `precisionClasses`. */
+export function streamsOf(precisionClasses) {
+  return precisionClasses > 1 ? [...STREAMS, PRECISION_STREAM] : STREAMS;
+}
 
 // CRC-32 by slicing: table t holds the CRC of byte n followed by t zero bytes, so that sixteen bytes (four
 // little-endian words) are folded in per step (Kounavis and Berry, "A Systematic Approach to Building High
@@ -107,8 +120,8 @@ export function readHeader(bytes, name = 'input') {
   const version = view.getUint16(8, true);
   const headerSize = view.getUint16(10, true);
   const crc = view.getUint32(12, true);
-  if (version !== VERSION) {
-    throw fail(`unsupported container version ${version} (this build reads version ${VERSION})`);
+  if (!VERSIONS.includes(version)) {
+    throw fail(`unsupported container version ${version} (this build reads versions ${VERSIONS.join(', ')})`);
   }
   if (size < FIXED_SIZE) throw fail(`truncated header (${size} of ${FIXED_SIZE} bytes)`);
   if (crc32(bytes.subarray(PREFIX)) !== crc) throw fail('checksum mismatch (the file is corrupted or truncated)');
@@ -121,7 +134,8 @@ export function readHeader(bytes, name = 'input') {
   const frameMode = bytes[31];
   const flags = bytes[32];
   const rule = bytes[33];
-  const reserved = view.getUint16(34, true);
+  const classes = bytes[34];
+  const mask = bytes[35];
   const f64 = (i) => view.getFloat64(36 + 8 * i, true);
   const origin = [f64(0), f64(1), f64(2)];
   const side = f64(3);
@@ -143,13 +157,20 @@ export function readHeader(bytes, name = 'input') {
   if (colour >= COLOUR_SPACES.length) throw fail(`unknown colour space ${colour}`);
   if (channels !== 3) throw fail(`${channels} colour channels (3 supported)`);
   if (frameMode !== SINGLE_FRAME && frameMode !== PER_STREAM) throw fail(`unknown frame mode ${frameMode}`);
-  if (flags & ~(FLAG_DC_DIFFERENTIAL | FLAG_CAMERAS | FLAG_WHITE_BACKGROUND) || reserved || reserved2) {
+  if (flags & ~(FLAG_DC_DIFFERENTIAL | FLAG_CAMERAS | FLAG_WHITE_BACKGROUND) || reserved2) {
     throw fail('unknown flags or non-zero reserved fields');
   }
+  if (version === 1 && (classes || mask)) throw fail('precision classes in a version 1 file');
+  const allBits = Object.values(PRECISION_BITS).reduce((a, b) => a | b, 0);
+  if (version === 2 && !(classes >= 2 && classes <= MAX_CLASSES && mask && !(mask & ~allBits))) {
+    throw fail(`invalid precision classes (${classes} classes, attribute bits 0x${mask.toString(16)})`);
+  }
+  const precisionClasses = version === 2 ? classes : 1;
+  const streams = streamsOf(precisionClasses);
   if (rule !== 0 && rule !== 1) throw fail(`unknown position rule ${rule}`);
-  if (numStreams !== STREAMS.length) throw fail(`${numStreams} streams (expected ${STREAMS.length})`);
+  if (numStreams !== streams.length) throw fail(`${numStreams} streams (expected ${streams.length})`);
   const hasCameras = (flags & FLAG_CAMERAS) !== 0;
-  const streamFrames = frameMode === SINGLE_FRAME ? 1 : STREAMS.length;
+  const streamFrames = frameMode === SINGLE_FRAME ? 1 : streams.length;
   const expectedFrames = streamFrames + (hasCameras ? 1 : 0);
   if (numFrames !== expectedFrames) {
     throw fail(`${numFrames} frames (frame mode ${frameMode} has ${expectedFrames})`);
@@ -164,11 +185,11 @@ export function readHeader(bytes, name = 'input') {
   if (size < headerSize) throw fail(`truncated stream table (${size} of ${headerSize} bytes)`);
   const widths = [];
   const layouts = [];
-  STREAMS.forEach(([stream], i) => {
+  streams.forEach(([stream], i) => {
     const w = bytes[FIXED_SIZE + 2 * i];
     const lay = bytes[FIXED_SIZE + 2 * i + 1];
     const allowed = stream === 'octree' ? OCTREE_LAYOUT_BITS : LAYOUT_BITS;
-    if (!WIDTHS.includes(w) || lay & ~allowed || (stream === 'octree' && w !== 1)) {
+    if (!WIDTHS.includes(w) || lay & ~allowed || ((stream === 'octree' || stream === 'precision') && w !== 1)) {
       throw fail(`invalid width ${w} or layout ${lay} of the ${stream} stream`);
     }
     widths.push(w);
@@ -211,6 +232,10 @@ export function readHeader(bytes, name = 'input') {
     fileSize: size,
     hasCameras,
     streamFrames,
+    version,
+    precisionClasses,
+    precisionAttributes: Object.keys(PRECISION_BITS).filter((a) => mask & PRECISION_BITS[a]),
+    streams,
   };
 }
 
@@ -218,7 +243,8 @@ export function readHeader(bytes, name = 'input') {
 export function streamShapes(h) {
   const n = h.numSplats;
   const m = (h.shDegree + 1) ** 2;
-  return [[h.numNodes, 1], [h.numLeaves, 1], [n, 3], [n, 1], [n, 3], [n, 3], [n, 3 * (m - 1)]];
+  const shapes = [[h.numNodes, 1], [h.numLeaves, 1], [n, 3], [n, 1], [n, 3], [n, 3], [n, 3 * (m - 1)]];
+  return h.precisionClasses > 1 ? [...shapes, [n, 1]] : shapes;
 }
 
 export function rawLengths(h) {
@@ -267,7 +293,7 @@ export function readStreams(bytes, h, name = 'input') {
       }
       return out;
     }
-    return STREAMS.map(([stream], i) => {
+    return h.streams.map(([stream], i) => {
       try {
         return decompress(frames[i], lengths[i]);
       } catch (exc) {

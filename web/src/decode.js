@@ -16,7 +16,11 @@ export { isContainer, readHeader } from './container.js';
 const ALPHA_EPS = 2 ** -24;
 const DC = STREAMS.findIndex(([stream]) => stream === 'dc');
 const AC = STREAMS.findIndex(([stream]) => stream === 'ac');
+const PRECISION = STREAMS.length;
+/** Stream index of each attribute the precision classes may coarsen. */
+const ATTRIBUTE_STREAMS = { scale: 2, opacity: 3, rotation: 4, dc: DC, ac: AC };
 const EXACT = 2 ** 53;
+const INT32 = 2 ** 31;
 
 /** Cumulative sums along the octree order of the DC differences (thesis 8.2.1), per component, as float64
  * (int64 sums rounded to float64, as numpy's astype; BigInt only where a sum leaves float64's exact range). */
@@ -42,6 +46,41 @@ function dcFromDifferences(diff, n) {
     }
   }
   return out;
+}
+
+/** The permutation that lays splats out class by class, each class in octree order (a counting sort; the stable
+ * sort of splatpress/codec/precision.py's class_major): stream row r of a coarsened attribute is splat perm[r]. */
+function classMajor(classes, k) {
+  const starts = new Uint32Array(k + 1);
+  for (let j = 0; j < classes.length; j++) starts[classes[j] + 1]++;
+  for (let c = 1; c <= k; c++) starts[c] += starts[c - 1];
+  const perm = new Uint32Array(classes.length);
+  for (let j = 0; j < classes.length; j++) perm[starts[classes[j]]++] = j;
+  return perm;
+}
+
+/** A coarsened attribute's integers (`src`, stream order, `comps` per splat) back in octree order and on Eq. 8.2's
+ * grid, q·2^s, as float64 (exact); null when one leaves the 32-bit range (the Python decoder's refusal). */
+function unshiftRows(src, comps, perm, classes) {
+  const out = new Float64Array(src.length);
+  for (let r = 0; r < perm.length; r++) {
+    const j = perm[r];
+    const f = 1 << classes[j];
+    for (let c = 0; c < comps; c++) {
+      const v = src[r * comps + c] * f;
+      if (v < -INT32 || v >= INT32) return null;
+      out[j * comps + c] = v;
+    }
+  }
+  return out;
+}
+
+/** Integers of the 32-bit range as the dense little-endian zigzag stream of width 4 that streams.unpack reads. */
+function zigzagBytes(q) {
+  const raw = new Uint8Array(4 * q.length);
+  const view = new DataView(raw.buffer);
+  for (let i = 0; i < q.length; i++) view.setUint32(4 * i, q[i] >= 0 ? 2 * q[i] : -2 * q[i] - 1, true);
+  return raw;
 }
 
 /** Leaf centres origin + (2 cell + 1)·side·2^-(depth+1) in float64, rounded once to float32, one per splat
@@ -167,10 +206,11 @@ export function decode(bytes, name = 'input', onProgress = () => {}, timings = n
   const sh = new Float32Array(3 * m * n);
   let shFinite = true;
   const values = [];
+  const classed = h.precisionClasses > 1;
   for (const [i, [count, comps]] of streamShapes(h).entries()) {
     try {
-      if (i !== AC) {
-        values.push(unpack(raws[i], count, comps, h.widths[i], h.layouts[i], STREAMS[i][1]));
+      if (i !== AC || classed) { // with precision classes the lighting waits for the class of every splat
+        values.push(unpack(raws[i], count, comps, h.widths[i], h.layouts[i], h.streams[i][1]));
         continue;
       }
       // the AC stream goes straight into the SH array, which gets the DC too (so the streams stage includes the
@@ -181,7 +221,7 @@ export function decode(bytes, name = 'input', onProgress = () => {}, timings = n
       shFinite = unpackLighting(raws[i], count, comps, h.widths[i], h.layouts[i], h.acPf, dc, sums, h.dcPf,
         h.colourSpace === 'ycocg', sh);
     } catch (exc) {
-      throw fail(`the ${STREAMS[i][0]} stream: ${exc.message}`);
+      throw fail(`the ${h.streams[i][0]} stream: ${exc.message}`);
     }
   }
   lap('streams');
@@ -205,7 +245,38 @@ export function decode(bytes, name = 'input', onProgress = () => {}, timings = n
   const means = new Float32Array(3 * n);
   const meansFinite = leafCentres(tree, extra, h, means);
   lap('centres');
-  const [qScale, qOpacity, qRotation] = values.slice(2);
+  let [qScale, qOpacity, qRotation] = values.slice(2);
+  if (classed) {
+    // splatpress/codec/precision.py: coarsened attributes hold their rows class by class, at each class's step
+    const classes = values[PRECISION];
+    for (let j = 0; j < n; j++) {
+      if (classes[j] >= h.precisionClasses) {
+        let top = 0;
+        for (let t = 0; t < n; t++) top = Math.max(top, classes[t]);
+        throw fail(`a splat of precision class ${top}, the header has ${h.precisionClasses} classes`);
+      }
+    }
+    const perm = classMajor(classes, h.precisionClasses);
+    const rows = values.slice(0, AC + 1);
+    if (h.dcDifferential) rows[DC] = dcFromDifferences(values[DC], n);
+    for (const attr of h.precisionAttributes) {
+      const i = ATTRIBUTE_STREAMS[attr];
+      const back = unshiftRows(rows[i], streamShapes(h)[i][1], perm, classes);
+      if (back === null) throw fail(`a ${attr} value times its precision class's step leaves the 32-bit range`);
+      rows[i] = back;
+    }
+    [qScale, qOpacity, qRotation] = rows.slice(2);
+    const comps = streamShapes(h)[AC][1];
+    const coarseAc = h.precisionAttributes.includes('ac');
+    const raw = coarseAc ? zigzagBytes(rows[AC]) : raws[AC];
+    try {
+      shFinite = unpackLighting(raw, n, comps, coarseAc ? 4 : h.widths[AC], coarseAc ? 0 : h.layouts[AC], h.acPf,
+        rows[DC], false, h.dcPf, h.colourSpace === 'ycocg', sh);
+    } catch (exc) {
+      throw fail(`the ac stream: ${exc.message}`);
+    }
+    lap('lighting');
+  }
   const logScales = new Float32Array(3 * n);
   const opacityLogits = new Float32Array(n);
   const quats = new Float32Array(4 * n);

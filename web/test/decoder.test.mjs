@@ -224,6 +224,24 @@ test('the committed seed file decodes to the Python decoder\'s ply', () => {
   assert.equal(sha, readFileSync(join(here, 'data', 'seed.ply.sha256'), 'utf8').trim());
 });
 
+test('a version 2 file (four precision classes on every attribute) decodes to the Python decoder\'s ply', () => {
+  const v2 = new Uint8Array(readFileSync(join(here, 'data', 'seed_v2.splatpress')));
+  const scene = decode(v2, 'seed_v2.splatpress');
+  assert.equal(scene.header.version, 2);
+  assert.equal(scene.header.precisionClasses, 4);
+  assert.deepEqual(scene.header.precisionAttributes, ['scale', 'opacity', 'rotation', 'dc', 'ac']);
+  const sha = createHash('sha256').update(plyBytes(scene)).digest('hex');
+  assert.equal(sha, readFileSync(join(here, 'data', 'seed_v2.ply.sha256'), 'utf8').trim());
+  assert.equal(readHeader(v2, 'x').streams.length, 8);
+  // more classes than the format allows, or none named in a version 2 file: refused (checksum recomputed)
+  for (const [at, value] of [[34, 5], [34, 1], [35, 0], [35, 32]]) {
+    const b = v2.slice();
+    b[at] = value;
+    new DataView(b.buffer).setUint32(12, crc32(b.subarray(16)), true);
+    assert.throws(() => decode(b, 'x'), /invalid precision classes/);
+  }
+});
+
 test('header refusals: magic, version, checksum, truncation', () => {
   const h = readHeader(seed, 'x');
   assert.equal(h.numSplats, 300);
@@ -233,7 +251,7 @@ test('header refusals: magic, version, checksum, truncation', () => {
     return b;
   };
   assert.throws(() => decode(bad((b) => { b[0] = 0; }), 'x'), /bad magic/);
-  assert.throws(() => decode(bad((b) => { b[8] = 2; }), 'x'), /version 2/);
+  assert.throws(() => decode(bad((b) => { b[8] = 3; }), 'x'), /version 3/);
   assert.throws(() => decode(bad((b) => { b[500] ^= 1; }), 'x'), /checksum/);
   assert.throws(() => decode(seed.subarray(0, 100), 'x'), /truncated/);
   assert.throws(() => decode(seed.subarray(0, seed.length - 1), 'x'), CorruptFileError);

@@ -4,7 +4,7 @@ Layout, all little-endian (``python -m splatpress info FILE`` prints it for a fi
 
     offset  size  field
     0       8     magic b"\\x89SPLATP\\n"
-    8       2     version (1)
+    8       2     version (1, or 2 for a file with precision classes)
     10      2     header size H (fixed part + stream table + frame table)
     12      4     CRC-32 of every byte from offset 16 to the end of the file
     16      4     N, number of splats
@@ -17,14 +17,15 @@ Layout, all little-endian (``python -m splatpress info FILE`` prints it for a fi
     32      1     flags (bit 0: DC coefficients differentially coded; bit 1: the file carries cameras; bit 2: the
                   scene was trained on a white background, 3DGS's ``-w``; clear: black)
     33      1     position rule of Eq. 8.1 (0: nearest camera, 1: scene extent, no cameras)
-    34      2     reserved (0)
+    34      1     precision classes K (version 1: 0; version 2: 2–4, see :mod:`.precision`)
+    35      1     attributes the classes coarsen (version 1: 0; bits 0–4: scale, opacity, rotation, DC, AC)
     36      24    octree root corner (3 × f64)
     60      8     octree root side (f64)
     68      8     position PF (Eq. 8.1; informative, the tree carries the positions)
     76      8     R of the camera-free position rule (0 with cameras; informative)
     84      48    PF of scale, opacity, opacity boost b, PF of rotation, DC, AC (6 × f64; Eq. 8.2)
     132     4     training iteration of the source model (0xFFFFFFFF: unknown)
-    136     1     number of streams S (7)
+    136     1     number of streams S (7; 8 with precision classes)
     137     1     number of frames F (1 or S, plus 1 with cameras)
     138     2     reserved (0)
     140     2·S   per stream: value width in bytes (1, 2, 4), layout bits (1 component-major, 2 byte planes,
@@ -38,8 +39,11 @@ frame beyond :data:`CAMERAS_FREE_BYTES`) and one zstd frame of that many bytes.
 
 Streams, in this order, each contiguous: octree occupancy bytes (u8, depth first or level by level), splats per
 leaf minus one,
-log-scales (N × 3), opacity (N), quaternion x, y, z (N × 3), DC (N × 3), AC (N × 3(M−1)). Attribute streams are
-zigzag-coded signed integers. Element counts are never read from the file: they follow from N, the node and leaf
+log-scales (N × 3), opacity (N), quaternion x, y, z (N × 3), DC (N × 3), AC (N × 3(M−1)), and in version 2 the
+precision class of every splat (N bytes, octree order). Attribute streams are zigzag-coded signed integers; an
+attribute the classes coarsen holds its rows class by class (every class-0 splat in octree order, then class 1, …;
+DC differences run along that order) and its integers at the class's step (:mod:`.quantize`). Element counts are
+never read from the file: they follow from N, the node and leaf
 counts and the SH degree, and every length is checked against the real bytes before anything is allocated. Beyond
 65,536 splats a file must hold at least one byte per splat (real scenes take 5–25), so that a small file cannot make
 the decoder allocate for a huge scene; the encoder refuses scenes that would compress below that.
@@ -55,9 +59,13 @@ from dataclasses import dataclass, field
 from splatpress.codec import entropy, streams
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.octree import MAX_DEPTH
+from splatpress.codec.precision import MAX_CLASSES
 
 MAGIC = b"\x89SPLATP\n"
-VERSION = 1
+VERSION = 2
+#: Versions this build reads: 1 (no precision classes) and 2. The writer writes 1 for a file without classes, so
+#: that such files stay readable by every earlier decoder.
+VERSIONS = (1, 2)
 MAX_SPLATS = 1 << 30
 #: Decoder memory grows with the splat count, so a file must hold at least one byte per splat beyond this many
 #: splats (real scenes take 5–25): a small file cannot make the decoder allocate for a huge scene.
@@ -77,7 +85,7 @@ RULE_CAMERAS, RULE_EXTENT = 0, 1
 UNKNOWN_ITERATION = 0xFFFFFFFF
 COLOUR_SPACE_IDS = {"rgb": 0, "ycocg": 1}
 
-_FIXED = struct.Struct("<8sHHIIIIBBBBBBH12dIBBH")
+_FIXED = struct.Struct("<8sHHIIIIBBBBBBBB12dIBBH")
 _PREFIX = 16  # magic, version, header size, CRC
 
 #: (name, attribute class of Table 8.2, signed)
@@ -90,7 +98,11 @@ STREAMS = (
     ("dc", "dc", True),
     ("ac", "ac", True),
 )
+#: The stream of the splats' precision classes, last, in version 2 files only.
+PRECISION_STREAM = ("precision", "precision", False)
 CLASSES = ("position", "scale", "opacity", "rotation", "dc", "ac")
+#: Attribute → bit of the header's precision mask.
+PRECISION_BITS = {"scale": 1, "opacity": 2, "rotation": 4, "dc": 8, "ac": 16}
 #: float32 values per splat of each class in an INRIA ply (positions 3, quaternion 4, …); AC per (M − 1).
 PLY_FLOATS = {"position": 3, "scale": 3, "opacity": 1, "rotation": 4, "dc": 3, "ac": 3}
 
@@ -124,21 +136,34 @@ class Header:
     file_size: int = 0
     has_cameras: bool = False
     white_background: bool = False
+    #: K of :mod:`.precision` (1: none) and the attributes its classes coarsen.
+    precision_classes: int = 1
+    precision_attributes: tuple[str, ...] = ()
+
+    @property
+    def version(self) -> int:
+        return 2 if self.precision_classes > 1 else 1
+
+    @property
+    def streams(self) -> tuple[tuple[str, str, bool], ...]:
+        """(name, attribute class, signed) of the file's streams, in order."""
+        return STREAMS + (PRECISION_STREAM,) if self.precision_classes > 1 else STREAMS
 
     @property
     def stream_frames(self) -> int:
         """Frames of the streams (the cameras' frame, when there is one, follows them)."""
-        return 1 if self.frame_mode == SINGLE_FRAME else len(STREAMS)
+        return 1 if self.frame_mode == SINGLE_FRAME else len(self.streams)
 
     @property
     def header_size(self) -> int:
-        return _FIXED.size + 2 * len(STREAMS) + 8 * len(self.frame_lengths)
+        return _FIXED.size + 2 * len(self.streams) + 8 * len(self.frame_lengths)
 
     def stream_shapes(self) -> list[tuple[int, int]]:
         """(elements, components) of every stream, from the counts alone."""
         n = self.num_splats
         m = (self.sh_degree + 1) ** 2
-        return [(self.num_nodes, 1), (self.num_leaves, 1), (n, 3), (n, 1), (n, 3), (n, 3), (n, 3 * (m - 1))]
+        shapes = [(self.num_nodes, 1), (self.num_leaves, 1), (n, 3), (n, 1), (n, 3), (n, 3), (n, 3 * (m - 1))]
+        return shapes + [(n, 1)] if self.precision_classes > 1 else shapes
 
     def raw_lengths(self) -> list[int]:
         return [streams.raw_length(c, k, w, lay)
@@ -166,11 +191,16 @@ def write(header: Header, raw_streams: list[bytes], cameras_json: bytes | None =
     flags = ((FLAG_DC_DIFFERENTIAL if header.dc_differential else 0) | (FLAG_CAMERAS if header.has_cameras else 0)
              | (FLAG_WHITE_BACKGROUND if header.white_background else 0))
     iteration = UNKNOWN_ITERATION if header.iteration is None else header.iteration
+    classes, mask = header.precision_classes, sum(PRECISION_BITS[a] for a in header.precision_attributes)
+    if classes > 1 and not mask:
+        raise ValueError("precision classes without an attribute to coarsen")
     fixed = _FIXED.pack(
-        MAGIC, VERSION, header.header_size, 0, header.num_splats, header.num_nodes, header.num_leaves,
-        header.sh_degree, COLOUR_SPACE_IDS[header.colour_space], 3, header.frame_mode, flags, header.position_rule, 0,
+        MAGIC, header.version, header.header_size, 0, header.num_splats, header.num_nodes, header.num_leaves,
+        header.sh_degree, COLOUR_SPACE_IDS[header.colour_space], 3, header.frame_mode, flags, header.position_rule,
+        classes if classes > 1 else 0, mask if classes > 1 else 0,
         *header.origin, header.side, header.position_pf, header.extent_radius, header.scale_pf, header.opacity_pf,
-        header.opacity_boost, header.rotation_pf, header.dc_pf, header.ac_pf, iteration, len(STREAMS), len(frames), 0,
+        header.opacity_boost, header.rotation_pf, header.dc_pf, header.ac_pf, iteration, len(header.streams),
+        len(frames), 0,
     )
     table = b"".join(struct.pack("<BB", w, lay) for w, lay in zip(header.widths, header.layouts, strict=True))
     table += b"".join(struct.pack("<Q", n) for n in header.frame_lengths)
@@ -211,13 +241,14 @@ def read_header(data: bytes | memoryview, name: str = "input") -> Header:
     if size < _PREFIX:
         raise _fail(name, f"truncated header ({size} bytes)")
     version, header_size, crc = struct.unpack_from("<HHI", view, 8)
-    if version != VERSION:
-        raise _fail(name, f"unsupported container version {version} (this build reads version {VERSION})")
+    if version not in VERSIONS:
+        raise _fail(name, f"unsupported container version {version} (this build reads versions "
+                          f"{', '.join(map(str, VERSIONS))})")
     if size < _FIXED.size:
         raise _fail(name, f"truncated header ({size} of {_FIXED.size} bytes)")
     if zlib.crc32(view[_PREFIX:]) != crc:
         raise _fail(name, "checksum mismatch (the file is corrupted or truncated)")
-    (_, _, _, _, n, nodes, leaves, degree, colour, channels, frame_mode, flags, rule, reserved, ox, oy, oz, side,
+    (_, _, _, _, n, nodes, leaves, degree, colour, channels, frame_mode, flags, rule, classes, mask, ox, oy, oz, side,
      position_pf, radius, scale_pf, opacity_pf, boost, rotation_pf, dc_pf, ac_pf, iteration, num_streams,
      num_frames, reserved2) = _FIXED.unpack_from(view, 0)
     if n > MAX_SPLATS:
@@ -237,14 +268,20 @@ def read_header(data: bytes | memoryview, name: str = "input") -> Header:
         raise _fail(name, f"{channels} colour channels (3 supported)")
     if frame_mode not in (SINGLE_FRAME, PER_STREAM):
         raise _fail(name, f"unknown frame mode {frame_mode}")
-    if flags & ~(FLAG_DC_DIFFERENTIAL | FLAG_CAMERAS | FLAG_WHITE_BACKGROUND) or reserved or reserved2:
+    if flags & ~(FLAG_DC_DIFFERENTIAL | FLAG_CAMERAS | FLAG_WHITE_BACKGROUND) or reserved2:
         raise _fail(name, "unknown flags or non-zero reserved fields")
+    if version == 1 and (classes or mask):
+        raise _fail(name, "precision classes in a version 1 file")
+    if version == 2 and not (2 <= classes <= MAX_CLASSES and mask and not mask & ~sum(PRECISION_BITS.values())):
+        raise _fail(name, f"invalid precision classes ({classes} classes, attribute bits {mask:#x})")
+    precision_classes = classes if version == 2 else 1
+    file_streams = STREAMS + (PRECISION_STREAM,) if precision_classes > 1 else STREAMS
     if rule not in (RULE_CAMERAS, RULE_EXTENT):
         raise _fail(name, f"unknown position rule {rule}")
-    if num_streams != len(STREAMS):
-        raise _fail(name, f"{num_streams} streams (expected {len(STREAMS)})")
+    if num_streams != len(file_streams):
+        raise _fail(name, f"{num_streams} streams (expected {len(file_streams)})")
     has_cameras = bool(flags & FLAG_CAMERAS)
-    expected_frames = (1 if frame_mode == SINGLE_FRAME else len(STREAMS)) + has_cameras
+    expected_frames = (1 if frame_mode == SINGLE_FRAME else len(file_streams)) + has_cameras
     if num_frames != expected_frames:
         raise _fail(name, f"{num_frames} frames (frame mode {frame_mode} has {expected_frames})")
     origin = (ox, oy, oz)
@@ -259,10 +296,10 @@ def read_header(data: bytes | memoryview, name: str = "input") -> Header:
     if size < header_size:
         raise _fail(name, f"truncated stream table ({size} of {header_size} bytes)")
     widths, layouts = [], []
-    for i, (stream, _, _) in enumerate(STREAMS):
+    for i, (stream, _, _) in enumerate(file_streams):
         w, lay = struct.unpack_from("<BB", view, _FIXED.size + 2 * i)
         allowed = streams.OCTREE_LAYOUT_BITS if stream == "octree" else streams.LAYOUT_BITS
-        if w not in streams.WIDTHS or lay & ~allowed or (stream == "octree" and w != 1):
+        if w not in streams.WIDTHS or lay & ~allowed or (stream in ("octree", "precision") and w != 1):
             raise _fail(name, f"invalid width {w} or layout {lay} of the {stream} stream")
         widths.append(w)
         layouts.append(lay)
@@ -281,7 +318,8 @@ def read_header(data: bytes | memoryview, name: str = "input") -> Header:
         rotation_pf=_pf(name, "rotation", rotation_pf), dc_pf=_pf(name, "DC", dc_pf), ac_pf=_pf(name, "AC", ac_pf),
         iteration=None if iteration == UNKNOWN_ITERATION else iteration, widths=widths, layouts=layouts,
         frame_lengths=frame_lengths, file_size=size, has_cameras=has_cameras,
-        white_background=bool(flags & FLAG_WHITE_BACKGROUND),
+        white_background=bool(flags & FLAG_WHITE_BACKGROUND), precision_classes=precision_classes,
+        precision_attributes=tuple(a for a, bit in PRECISION_BITS.items() if mask & bit),
     )
     return header
 
@@ -321,7 +359,7 @@ def read_streams(data: bytes | memoryview, header: Header, name: str = "input") 
                 pos += n
             return out
         out = []
-        for (stream, _, _), frame, n in zip(STREAMS, frames, raw_lengths, strict=True):
+        for (stream, _, _), frame, n in zip(header.streams, frames, raw_lengths, strict=True):
             try:
                 out.append(memoryview(entropy.decompress(frame, n)))
             except entropy.FrameError as exc:

@@ -11,8 +11,10 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from splatpress.cameras import Camera
-from splatpress.codec import container, decode, decode_cameras, read_header, spz
+from splatpress.codec import container, decode, decode_cameras, decode_classes, read_header, spz
 from splatpress.codec.errors import CorruptFileError
 from splatpress.scene import GaussianScene
 
@@ -75,7 +77,9 @@ def class_sizes(header: container.Header) -> dict[str, tuple[int, int | None]]:
     """Per attribute class of Table 8.2: (serialized bytes, compressed bytes); compressed is None with one frame."""
     raw = header.raw_lengths()
     out: dict[str, list[int | None]] = {c: [0, 0] for c in container.CLASSES}
-    for i, (_, cls, _) in enumerate(container.STREAMS):
+    if header.precision_classes > 1:
+        out["precision"] = [0, 0]
+    for i, (_, cls, _) in enumerate(header.streams):
         out[cls][0] += raw[i]
         if header.frame_mode == container.PER_STREAM and out[cls][1] is not None:
             out[cls][1] += header.frame_lengths[i]
@@ -119,7 +123,7 @@ def describe(path: str | os.PathLike[str]) -> str:
             else f"scene extent (R = {h.extent_radius:.6g})")
     lines = [
         f"file            {path}",
-        f"format          splatpress container v{container.VERSION}",
+        f"format          splatpress container v{h.version}",
         f"splats          {n:,}",
         f"sh degree       {h.sh_degree}",
         f"colour space    {h.colour_space}",
@@ -128,6 +132,7 @@ def describe(path: str | os.PathLike[str]) -> str:
         f"positions       gamma = PF * l_min, PF {h.position_pf:g}, l_min from the {rule}",
         f"precision (PF)  scale {h.scale_pf:g}, opacity {h.opacity_pf:g} (boost {h.opacity_boost:g}), "
         f"rotation {h.rotation_pf:g}, DC {h.dc_pf:g}{' differential' if h.dc_differential else ''}, AC {h.ac_pf:g}",
+        f"precision       {_precision_line(data, h, str(path))}",
         f"frames          {'one zstd frame' if h.frame_mode == container.SINGLE_FRAME else 'one zstd frame per stream'}"
         f" (level 22)",
         f"iteration       {'unknown' if h.iteration is None else h.iteration}",
@@ -142,8 +147,8 @@ def describe(path: str | os.PathLike[str]) -> str:
     sizes = class_sizes(h)
     total_payload = h.file_size - h.header_size
     float_total = 0
-    for cls in container.CLASSES:
-        floats = container.PLY_FLOATS[cls] * ((m - 1) if cls == "ac" else 1)
+    for cls in sizes:
+        floats = container.PLY_FLOATS.get(cls, 0) * ((m - 1) if cls == "ac" else 1)
         f32 = 4 * floats * n
         float_total += f32
         raw, comp = sizes[cls]
@@ -156,6 +161,15 @@ def describe(path: str | os.PathLike[str]) -> str:
     lines.append(f"{'total':<16}{float_total:>14,}{sum(r for r, _ in sizes.values()):>13,}{h.file_size:>13,}"
                  f"{'100.0%':>11}{h.file_size / max(n, 1):>9.2f}{float_total / h.file_size:>7.1f}x")
     return "\n".join(lines)
+
+
+def _precision_line(data: bytes, header: container.Header, name: str) -> str:
+    if header.precision_classes == 1:
+        return "one class (every splat at the PFs above)"
+    counts = np.bincount(decode_classes(data, name), minlength=header.precision_classes)
+    share = ", ".join(f"class {k} (step x{1 << k}) {100 * c / max(header.num_splats, 1):.1f} %"
+                      for k, c in enumerate(counts))
+    return f"{header.precision_classes} classes on {', '.join(header.precision_attributes)}: {share}"
 
 
 def _cameras_line(data: bytes, header: container.Header, name: str) -> str:

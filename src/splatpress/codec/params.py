@@ -9,15 +9,24 @@ per splat on an error the cameras do not resolve. Rotation PF 64 and scale PF 16
 values) are chosen the same way. The lighting coefficients are coded in YCoCg, the colour model of the energy
 compaction, in which more AC coefficients quantize to zero at a matched error. The opacity boost defaults to 0: the
 thesis's b = 0.33 was tuned after culling, and on an unculled scene it costs more than it saves (same benchmark).
+
+Importance-aware precision (:mod:`splatpress.codec.precision`) coarsens the scale, rotation and lighting
+coefficients of the splats that show least, in up to three further classes, each doubling the step; half the
+splats keep the full precision. Opacity stays at one precision: it scales a splat's whole colour, and coarsening it
+costs more dB per bit saved than the others (``benchmarks/codec.py``). The classes need an importance per splat,
+so they apply where the encoder has cameras to measure it; elsewhere every splat is in class 0.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+from splatpress.codec.precision import MAX_CLASSES
 from splatpress.defaults import AC_PF
 
 COLOUR_SPACES = ("rgb", "ycocg")
+#: The attributes whose precision a splat's class may coarsen (opacity too, where asked).
+PRECISION_ATTRIBUTES = ("scale", "opacity", "rotation", "dc", "ac")
 
 #: No cameras: the distance l_j^min of Eq. 8.1 is replaced by max(R, |μ_j − m|), with m the per-axis median of
 #: the centres and R this percentile of the centres' distances to m (see :func:`splatpress.codec.octree.gamma`).
@@ -33,7 +42,9 @@ class CodecParams:
       log-scales, the opacity sigmoid(o), the quaternion's x, y, z (w ≥ 0 dropped), the DC and the AC lighting
       coefficients (in ``colour_space``);
     - ``opacity_boost``: b of 8.2.3, opacity reconstructed as (q + b)/PF;
-    - ``dc_differential``: DC coefficients coded as differences along the octree order (8.2.1).
+    - ``dc_differential``: DC coefficients coded as differences along the octree order (8.2.1);
+    - ``precision_classes``: K of :mod:`.precision` (1: every splat at the PFs above), applied to the attributes in
+      ``precision_attributes``, with ``full_precision_share`` of the splats, the most important, in class 0.
     """
 
     position_pf: float = 2e-4
@@ -45,6 +56,9 @@ class CodecParams:
     ac_pf: float = AC_PF
     colour_space: str = "ycocg"
     dc_differential: bool = True
+    precision_classes: int = 3
+    full_precision_share: float = 0.5
+    precision_attributes: tuple[str, ...] = ("scale", "rotation", "dc", "ac")
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -53,5 +67,14 @@ class CodecParams:
                 raise ValueError(f"{f.name} must be a positive number below 2^24, got {value!r}")
         if not 0.0 <= self.opacity_boost < 1.0:
             raise ValueError(f"opacity_boost must lie in [0, 1), got {self.opacity_boost!r}")
+        if not (isinstance(self.precision_classes, int) and 1 <= self.precision_classes <= MAX_CLASSES):
+            raise ValueError(f"precision_classes must be an integer in 1..{MAX_CLASSES}, "
+                             f"got {self.precision_classes!r}")
+        if not 0.0 < self.full_precision_share <= 1.0:
+            raise ValueError(f"full_precision_share must lie in (0, 1], got {self.full_precision_share!r}")
+        unknown = set(self.precision_attributes) - set(PRECISION_ATTRIBUTES)
+        if unknown:
+            raise ValueError(f"unknown precision attributes {sorted(unknown)}; expected some of "
+                             f"{PRECISION_ATTRIBUTES}")
         if self.colour_space not in COLOUR_SPACES:
             raise ValueError(f"colour_space must be one of {COLOUR_SPACES}, got {self.colour_space!r}")

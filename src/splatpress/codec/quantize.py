@@ -10,6 +10,10 @@ q(x) = ⌊½ + x·PF⌋ (Eq. 8.2) and x̂ = (q + b)/PF, with the boost b used fo
   differences along the octree order (8.2.1), undone here by a cumulative sum.
 
 :func:`dequantize` is the decoder's arithmetic; ``decode(encode(s))`` equals ``dequantize(quantize(s))`` bit for bit.
+
+With precision classes (:mod:`.precision`), a splat of class s stores q = ⌊½ + x·PF·2^−s⌋ for the attributes the
+parameters name, and the decoder multiplies it back by 2^s before the de-quantization above; ``shifts`` holds s per
+splat (in the quantized order), None for every splat in class 0.
 """
 
 from __future__ import annotations
@@ -73,8 +77,30 @@ def from_colour_space(sh: np.ndarray, colour_space: str) -> np.ndarray:
 BLOCK = 1 << 16
 
 
-def quantize(scene: GaussianScene, params: CodecParams, order: np.ndarray | None = None) -> QuantizedAttributes:
-    """Quantize every non-positional attribute of ``scene`` (taken in ``order``) with Eq. 8.2."""
+def quantize_shifted(x: np.ndarray, pf: float, shift: np.ndarray) -> np.ndarray:
+    """q = ⌊½ + x·PF·2^−s⌋ per row (``shift`` s per row of ``x``), float64 with an exact power-of-two scaling."""
+    s = np.asarray(shift, np.int64).reshape((-1,) + (1,) * (np.ndim(x) - 1))
+    return np.floor(0.5 + np.ldexp(np.asarray(x, dtype=np.float64) * pf, -s)).astype(np.int64)
+
+
+def unshift(q: np.ndarray, shift: np.ndarray | None) -> np.ndarray:
+    """The integer of Eq. 8.2's grid, q·2^s per row (int64)."""
+    if shift is None:
+        return q
+    s = np.asarray(shift, np.int64).reshape((-1,) + (1,) * (q.ndim - 1))
+    return np.left_shift(q.astype(np.int64), s)
+
+
+def _at_class(name: str, x: np.ndarray, pf: float, params: CodecParams, shift: np.ndarray | None) -> np.ndarray:
+    if shift is None or name not in params.precision_attributes:
+        return quantize_values(x, pf)
+    return quantize_shifted(x, pf, shift)
+
+
+def quantize(scene: GaussianScene, params: CodecParams, order: np.ndarray | None = None,
+             shifts: np.ndarray | None = None) -> QuantizedAttributes:
+    """Quantize every non-positional attribute of ``scene`` (taken in ``order``) with Eq. 8.2; the attributes of
+    ``params.precision_attributes`` at each splat's class in ``shifts`` (aligned with ``order``), if given."""
     n = scene.num_splats
     rows = np.arange(n) if order is None else np.asarray(order)
     m = scene.sh.shape[1]
@@ -87,16 +113,23 @@ def quantize(scene: GaussianScene, params: CodecParams, order: np.ndarray | None
         alpha = 1.0 / (1.0 + np.exp(-scene.opacity_logits[at].astype(np.float64)))
         quats = canonical_quaternions(scene.quats[at])
         sh = to_colour_space(scene.sh[at], params.colour_space)
-        q.scale[out] = quantize_values(scene.log_scales[at], params.scale_pf)
-        q.opacity[out] = quantize_values(alpha, params.opacity_pf)
-        q.rotation[out] = quantize_values(quats[:, 1:], params.rotation_pf)
-        q.dc[out] = quantize_values(sh[:, 0], params.dc_pf)
-        q.ac[out] = quantize_values(sh[:, 1:], params.ac_pf)
+        s = None if shifts is None else np.asarray(shifts)[out]
+        q.scale[out] = _at_class("scale", scene.log_scales[at], params.scale_pf, params, s)
+        q.opacity[out] = _at_class("opacity", alpha, params.opacity_pf, params, s)
+        q.rotation[out] = _at_class("rotation", quats[:, 1:], params.rotation_pf, params, s)
+        q.dc[out] = _at_class("dc", sh[:, 0], params.dc_pf, params, s)
+        q.ac[out] = _at_class("ac", sh[:, 1:], params.ac_pf, params, s)
     return q
 
 
-def dequantize(positions: np.ndarray, q: QuantizedAttributes, params: CodecParams) -> GaussianScene:
-    """The decoder's reconstruction of a scene from octree positions and the integers of Eq. 8.2."""
+def dequantize(positions: np.ndarray, q: QuantizedAttributes, params: CodecParams,
+               shifts: np.ndarray | None = None) -> GaussianScene:
+    """The decoder's reconstruction of a scene from octree positions and the integers of Eq. 8.2 (stored at each
+    splat's class in ``shifts`` for the attributes of ``params.precision_attributes``)."""
+    if shifts is not None:
+        named = params.precision_attributes
+        q = QuantizedAttributes(*(unshift(getattr(q, a), shifts) if a in named else getattr(q, a)
+                                  for a in ATTRIBUTES))
     n = q.dc.shape[0]
     m = q.ac.shape[1] + 1
     # float64 arithmetic rounded once into the scene's float32, as GaussianScene would round it
@@ -136,14 +169,16 @@ def dc_from_differences(diff: np.ndarray) -> np.ndarray:
     return np.cumsum(diff, axis=0, dtype=np.int64)
 
 
-def round_trip(scene: GaussianScene, params: CodecParams, classes: tuple[str, ...]) -> GaussianScene:
+def round_trip(scene: GaussianScene, params: CodecParams, classes: tuple[str, ...],
+               shifts: np.ndarray | None = None) -> GaussianScene:
     """A copy of ``scene`` with the attribute classes in ``classes`` (of ``ATTRIBUTES``) quantized and de-quantized
-    as the codec will (Eq. 8.2), in place and in the scene's order; positions are never touched here (the octree
-    quantizes them once, at serialization). Quantizing the result again gives the same integers."""
+    as the codec will (Eq. 8.2, at each splat's precision class in ``shifts``, scene order), in place and in the
+    scene's order; positions are never touched here (the octree quantizes them once, at serialization).
+    Quantizing the result again at the same classes gives the same integers."""
     unknown = set(classes) - set(ATTRIBUTES)
     if unknown:
         raise ValueError(f"unknown attribute classes {sorted(unknown)}; expected some of {ATTRIBUTES}")
-    d = dequantize(scene.means, quantize(scene, params), params)
+    d = dequantize(scene.means, quantize(scene, params, shifts=shifts), params, shifts)
     out = scene.copy()
     if "scale" in classes:
         out.log_scales = d.log_scales.astype(np.float32)

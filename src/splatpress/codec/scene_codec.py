@@ -2,9 +2,11 @@
 
 ``encode`` quantizes the positions as octree leaves (Eq. 8.1, :mod:`.octree`) and every other attribute uniformly
 (Eq. 8.2, :mod:`.quantize`), lays the integers out attribute by attribute in the octree order (:mod:`.streams`),
-compresses them with zstd level 22 (:mod:`.entropy`) and writes the container (:mod:`.container`). ``decode`` is its
-inverse up to the quantization: ``decode(encode(s))`` equals :func:`reconstruct` of ``s`` bit for bit, every
-position within γ_j of the original. The decoder raises only :class:`CorruptFileError` for a bad file.
+compresses them with zstd level 22 (:mod:`.entropy`) and writes the container (:mod:`.container`). Given each
+splat's importance, the attributes the parameters name are quantized at the splat's precision class
+(:mod:`.precision`). ``decode`` is its inverse up to the quantization: ``decode(encode(s))`` equals
+:func:`reconstruct` of ``s`` bit for bit, every position within γ_j of the original. The decoder raises only
+:class:`CorruptFileError` for a bad file.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from splatpress.cameras import Camera
-from splatpress.codec import container, entropy, octree, quantize, streams
+from splatpress.codec import container, entropy, octree, precision, quantize, streams
 from splatpress.codec.container import Header, read_header
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.params import EXTENT_PERCENTILE, CodecParams
@@ -65,16 +67,38 @@ def _check_scene(scene: GaussianScene) -> None:
         raise InputError(f"{scene.num_splats:,} splats is more than the format allows ({container.MAX_SPLATS:,})")
 
 
-def _attribute_arrays(q: quantize.QuantizedAttributes, params: CodecParams) -> list[np.ndarray]:
-    dc = quantize.dc_differences(q.dc) if params.dc_differential else q.dc
-    return [q.scale, q.opacity.reshape(-1, 1), q.rotation, dc, q.ac.reshape(q.ac.shape[0], 3 * q.ac.shape[1])]
+def _attribute_arrays(q: quantize.QuantizedAttributes, params: CodecParams,
+                      classes: np.ndarray | None) -> list[np.ndarray]:
+    """The attribute streams' rows: those ``params.precision_attributes`` names class by class when ``classes``
+    is given (:func:`.precision.class_major`), DC differences along the stream's own order."""
+    perm = None if classes is None else precision.class_major(classes)
+    arrays = {}
+    for name in quantize.ATTRIBUTES:
+        values = getattr(q, name)
+        if perm is not None and name in params.precision_attributes:
+            values = values[perm]
+        arrays[name] = values
+    dc = quantize.dc_differences(arrays["dc"]) if params.dc_differential else arrays["dc"]
+    ac = arrays["ac"]
+    return [arrays["scale"], arrays["opacity"].reshape(-1, 1), arrays["rotation"], dc,
+            ac.reshape(ac.shape[0], 3 * ac.shape[1])]
+
+
+def splat_classes(importance: np.ndarray | None, params: CodecParams) -> np.ndarray | None:
+    """Each splat's precision class (scene order) from its importance, or None where the scene has one class."""
+    if importance is None or params.precision_classes == 1 or not params.precision_attributes:
+        return None
+    return precision.precision_classes(importance, params.full_precision_share, params.precision_classes)
 
 
 def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, params: CodecParams | None = None,
                  iteration: int | None = None, layout: int | None = AUTO_LAYOUT,
                  frame_mode: int = DEFAULT_FRAME_MODE, carry_cameras: Sequence[Camera] | None = None,
-                 white_background: bool = False) -> Encoded:
+                 white_background: bool = False, importance: np.ndarray | None = None) -> Encoded:
     """Encode ``scene`` (positions per Eq. 8.1 with ``cameras`` or the extent rule, the rest per Eq. 8.2).
+
+    ``importance``: each splat's contribution (scene order, :mod:`.precision`); with it and more than one
+    precision class in ``params``, the file holds each splat's class. None: every splat at full precision.
 
     ``carry_cameras``: cameras stored in the file (as a ``cameras.json``) for the decoder to hand back;
     ``white_background``: the scene was trained on white (the header's flag, :mod:`splatpress.background`).
@@ -94,10 +118,23 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
     err = np.sqrt(((positions.astype(np.float64) - scene.means[order].astype(np.float64)) ** 2).sum(axis=1))
     if not (err < g).all():  # the octree guarantees this; a failure here is a bug, never a bad input
         raise AssertionError("octree position outside its tolerance")
-    q = quantize.quantize(scene, params, order)
-    arrays = [tree.occupancy.reshape(-1, 1), (tree.leaf_counts - 1).reshape(-1, 1), *_attribute_arrays(q, params)]
+    scene_classes = splat_classes(importance, params)
+    classes = None if scene_classes is None else scene_classes[order]
+    if classes is not None and not classes.any():
+        classes = None  # one class in use: a version 1 file says the same in fewer bytes
+    q = quantize.quantize(scene, params, order, classes)
+    for attr in params.precision_attributes if classes is not None else ():
+        if not _within_int32(quantize.unshift(getattr(q, attr), classes)):
+            raise InputError(f"cannot encode the {attr} attribute: a value needs more than 32 bits at its precision "
+                             "class; lower the precision factor")
+    arrays = [tree.occupancy.reshape(-1, 1), (tree.leaf_counts - 1).reshape(-1, 1),
+              *_attribute_arrays(q, params, classes)]
+    file_streams = container.STREAMS
+    if classes is not None:
+        arrays.append(classes.reshape(-1, 1))
+        file_streams = container.STREAMS + (container.PRECISION_STREAM,)
     raws, widths, layouts = [], [], []
-    for (name, _, signed), values in zip(container.STREAMS, arrays, strict=True):
+    for (name, _, signed), values in zip(file_streams, arrays, strict=True):
         try:
             raw, width = streams.pack(values, 0, signed)
         except ValueError as exc:
@@ -129,7 +166,8 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
         scale_pf=float(params.scale_pf), opacity_pf=float(params.opacity_pf),
         opacity_boost=float(params.opacity_boost), rotation_pf=float(params.rotation_pf), dc_pf=float(params.dc_pf),
         ac_pf=float(params.ac_pf), iteration=iteration, widths=widths, layouts=layouts,
-        white_background=white_background,
+        white_background=white_background, precision_classes=1 if classes is None else params.precision_classes,
+        precision_attributes=() if classes is None else tuple(params.precision_attributes),
     )
     cameras_json = None
     if carry_cameras:
@@ -143,20 +181,20 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
         data = container.write(header, raws, cameras_json)
     except ValueError as exc:
         raise InputError(f"cannot encode the scene: {exc}") from None
-    decoded = quantize.dequantize(positions, q, params)
+    decoded = quantize.dequantize(positions, q, params, classes)
     return Encoded(data, header, order, g, decoded)
 
 
 def encode(scene: GaussianScene, cameras: Sequence[Camera] | None = None, params: CodecParams | None = None,
-           iteration: int | None = None) -> bytes:
+           iteration: int | None = None, importance: np.ndarray | None = None) -> bytes:
     """The bytes of ``scene`` compressed (see :func:`encode_scene`)."""
-    return encode_scene(scene, cameras, params, iteration).data
+    return encode_scene(scene, cameras, params, iteration, importance=importance).data
 
 
 def reconstruct(scene: GaussianScene, cameras: Sequence[Camera] | None = None,
-                params: CodecParams | None = None) -> GaussianScene:
+                params: CodecParams | None = None, importance: np.ndarray | None = None) -> GaussianScene:
     """The de-quantized scene, in octree order: what ``decode(encode(scene))`` returns."""
-    return encode_scene(scene, cameras, params).decoded
+    return encode_scene(scene, cameras, params, importance=importance).decoded
 
 
 def params_of(header: Header) -> CodecParams:
@@ -164,7 +202,9 @@ def params_of(header: Header) -> CodecParams:
     return CodecParams(position_pf=header.position_pf,
                        scale_pf=header.scale_pf, opacity_pf=header.opacity_pf, opacity_boost=header.opacity_boost,
                        rotation_pf=header.rotation_pf, dc_pf=header.dc_pf, ac_pf=header.ac_pf,
-                       colour_space=header.colour_space, dc_differential=header.dc_differential)
+                       colour_space=header.colour_space, dc_differential=header.dc_differential,
+                       precision_classes=header.precision_classes,
+                       precision_attributes=header.precision_attributes or CodecParams().precision_attributes)
 
 
 def decode_cameras(data: bytes | memoryview, name: str = "input") -> list[Camera] | None:
@@ -189,7 +229,7 @@ def decode(data: bytes | memoryview, name: str = "input") -> GaussianScene:
     shapes = header.stream_shapes()
     values = []
     for raw, (count, comps), w, lay, (stream, _, signed) in zip(raws, shapes, header.widths, header.layouts,
-                                                                container.STREAMS, strict=True):
+                                                                header.streams, strict=True):
         try:
             values.append(streams.unpack(raw, count, comps, w, lay, signed))
         except ValueError as exc:
@@ -207,11 +247,22 @@ def decode(data: bytes | memoryview, name: str = "input") -> GaussianScene:
     if status != octree.OK:
         raise CorruptFileError(f"{name}: {octree.DECODE_ERRORS[status]}")
     origin = np.array(header.origin, dtype=np.float64)
-    scale, opacity, rotation, dc, ac = values[2:]
+    scale, opacity, rotation, dc, ac = values[2:7]
+    classes = _classes(values, header, name)
     if header.dc_differential:
         dc = quantize.dc_from_differences(dc)
-    q = quantize.QuantizedAttributes(scale, opacity.reshape(-1), rotation, dc,
-                                     ac.reshape(n, (header.sh_degree + 1) ** 2 - 1, 3))
+    rows = dict(zip(quantize.ATTRIBUTES, (scale, opacity.reshape(-1), rotation, dc,
+                                          ac.reshape(n, (header.sh_degree + 1) ** 2 - 1, 3)), strict=True))
+    if classes is not None:  # coarsened attributes are stored class by class: put their rows back in octree order
+        perm = precision.class_major(classes)
+        for attr in header.precision_attributes:
+            back = np.empty_like(rows[attr], dtype=np.int64)
+            back[perm] = rows[attr]
+            rows[attr] = quantize.unshift(back, classes)
+            if not _within_int32(rows[attr]):
+                raise CorruptFileError(f"{name}: a {attr} value times its precision class's step leaves the "
+                                       "32-bit range")
+    q = quantize.QuantizedAttributes(**rows)
     with np.errstate(all="ignore"):  # a forged root cube or PF may overflow: caught by the finiteness check
         positions = np.repeat(octree.leaf_centres(cells, depths, origin, header.side), extra + 1, axis=0)
         scene = quantize.dequantize(positions, q, params_of(header))
@@ -219,3 +270,33 @@ def decode(data: bytes | memoryview, name: str = "input") -> GaussianScene:
         if not np.isfinite(getattr(scene, attr)).all():
             raise CorruptFileError(f"{name}: decoded {attr.replace('_', ' ')} are not finite")
     return scene
+
+
+def _within_int32(q: np.ndarray) -> bool:
+    """Whether every integer lies in [−2^31, 2^31): the format's range for a value back on Eq. 8.2's grid."""
+    return not q.size or (int(q.min()) >= -(1 << 31) and int(q.max()) < 1 << 31)
+
+
+def _classes(values: list[np.ndarray], header: Header, name: str) -> np.ndarray | None:
+    """The precision class of every splat (octree order), checked against the header's class count."""
+    if header.precision_classes == 1:
+        return None
+    classes = values[7].reshape(-1)
+    if classes.size and int(classes.max()) >= header.precision_classes:
+        raise CorruptFileError(f"{name}: a splat of precision class {int(classes.max())}, the header has "
+                               f"{header.precision_classes} classes")
+    return classes.astype(np.uint8)
+
+
+def decode_classes(data: bytes | memoryview, name: str = "input") -> np.ndarray:
+    """Each splat's precision class in a compressed file (octree order; zeros for a file without classes).
+    Raises :class:`CorruptFileError` for a bad file."""
+    header = read_header(data, name)
+    if header.precision_classes == 1:
+        return np.zeros(header.num_splats, np.uint8)
+    raw = container.read_streams(data, header, name)[7]
+    try:
+        values = streams.unpack(raw, header.num_splats, 1, header.widths[7], header.layouts[7], False)
+    except ValueError as exc:
+        raise CorruptFileError(f"{name}: the precision stream: {exc}") from None
+    return _classes([None] * 7 + [values], header, name)  # type: ignore[list-item]

@@ -12,7 +12,8 @@ attribute class where the format keeps them apart (:meth:`Target.class_bytes`).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import hashlib
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from splatpress.codec import octree, spz
 from splatpress.codec.files import class_sizes
 from splatpress.codec.params import CodecParams
 from splatpress.codec.quantize import round_trip
-from splatpress.codec.scene_codec import encode_scene
+from splatpress.codec.scene_codec import encode_scene, splat_classes
 from splatpress.io.ply import ply_bytes
 from splatpress.scene import GaussianScene
 
@@ -38,6 +39,11 @@ class Written:
     data: bytes
     decoded: GaussianScene
     class_bytes: dict[str, int] = field(default_factory=dict)
+
+
+def positions_key(scene: GaussianScene) -> bytes:
+    """A digest of the splats' positions (in order)."""
+    return hashlib.blake2b(np.ascontiguousarray(scene.means).tobytes(), digest_size=16).digest()
 
 
 def format_of(path: str | Path) -> str:
@@ -62,21 +68,38 @@ class SplatpressTarget:
     coarse: bool = False
     input_step: str = "input (codec alone)"
     final_step: str = "serialize + zstd (positions quantized)"
+    #: Each splat's importance for a scene (:mod:`splatpress.codec.precision`), or None: one precision class.
+    importance: Callable[[GaussianScene], np.ndarray] | None = None
+    _measured: tuple[bytes, np.ndarray] | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def ac_pf(self) -> float:
         return self.params.ac_pf
 
+    def scene_importance(self, scene: GaussianScene) -> np.ndarray | None:
+        """:attr:`importance` of ``scene``, measured once per set of splat positions. Culling changes that set; the
+        fits and the quantization never move a splat, so the classes stay fixed while the encoder quantizes and
+        refits the culled scene, and what the final colour fit sees is what the file holds."""
+        if self.importance is None or self.params.precision_classes == 1:
+            return None
+        key = positions_key(scene)
+        if self._measured is None or self._measured[0] != key:
+            self._measured = (key, np.asarray(self.importance(scene), np.float64))
+        return self._measured[1]
+
     def size(self, scene: GaussianScene) -> int:
-        return len(encode_scene(scene, self.position_cameras, self.params, carry_cameras=self.carry_cameras).data)
+        return len(encode_scene(scene, self.position_cameras, self.params, carry_cameras=self.carry_cameras,
+                                importance=self.scene_importance(scene)).data)
 
     def quantize(self, scene: GaussianScene, classes: tuple[str, ...]) -> GaussianScene:
-        return round_trip(scene, self.params, classes)
+        return round_trip(scene, self.params, classes,
+                          splat_classes(self.scene_importance(scene), self.params))
 
     def write(self, scene: GaussianScene):
         """The :class:`~splatpress.codec.scene_codec.Encoded` file (its header, bytes and decoded scene)."""
         return encode_scene(scene, self.position_cameras, self.params, iteration=self.iteration,
-                            carry_cameras=self.carry_cameras, white_background=self.white_background)
+                            carry_cameras=self.carry_cameras, white_background=self.white_background,
+                            importance=self.scene_importance(scene))
 
     def class_bytes(self, written) -> dict[str, int]:
         return {cls: int(sizes[1] if sizes[1] is not None else sizes[0])

@@ -130,6 +130,16 @@ class ObservationBuilder:
         return Observations(centres, ptr, index, weight, self.num_splats)
 
 
+def importance(scene: GaussianScene, cameras: Sequence[Camera], progress: bool = True,
+               desc: str = "importance") -> np.ndarray:
+    """Each splat's contribution Σ T·α over ``cameras`` (Eq. 5.2, in pixels), float64, summed camera by camera in
+    the cameras' order: the importance that sets a splat's precision class (:mod:`splatpress.codec.precision`)."""
+    total = np.zeros(scene.num_splats)
+    for cam in tqdm(cameras, desc=desc, unit="view", disable=not progress, leave=False):
+        total += camera_contribution(scene, cam)
+    return total
+
+
 def observe(scene: GaussianScene, cameras: Sequence[Camera], progress: bool = True, desc: str = "contributions",
             reference_pixels: float = REFERENCE_PIXELS,
             on_camera: Callable[[int, np.ndarray], None] | None = None) -> Observations:

@@ -1,0 +1,66 @@
+"""Importance-aware precision: a few precision classes per splat, set by how much each splat shows.
+
+Eq. 8.2 gives every splat the same step 1/PF. A splat that covers a handful of pixels faintly costs as many bits as
+one that fills the screen, although the error its rounding adds to the images is far smaller. Class ``s`` of a
+splat quantizes its attribute with the step 2^s/PF:
+
+    q = ⌊½ + x·PF·2^−s⌋,   x̂ = (q·2^s)/PF,
+
+so the decoder recovers the integer of Eq. 8.2's grid as q·2^s and de-quantizes it as before.
+
+The classes follow the high-rate rule for a weighted squared error (Gersho and Gray, "Vector Quantization and
+Signal Compression", bit allocation): a uniform quantizer of step Δ adds an error of Δ²/12 per value, which
+reaches the images weighted by how much of them the splat makes, w_j; spending bits where −dD/dR is equal for
+every splat gives Δ_j ∝ w_j^−½, i.e. one class (a doubled step) per factor of 4 in importance. The importance is
+the splat's contribution Σ T·α over the reference cameras (thesis Eq. 5.2), the measure culling already ranks
+splats by. A share of the splats, the most important, keeps the full precision (class 0); below them
+
+    s_j = min(K − 1, ⌈½·log2(w_ref / w_j)⌉),   w_ref the importance at that share,
+
+and a splat no camera sees takes the coarsest class. The share is the codec's one free parameter here
+(:class:`~splatpress.codec.params.CodecParams`), chosen on the fixtures' test views with ``benchmarks/codec.py``.
+
+The file stores the class of each splat (a byte each, one zstd frame) and lays out each coarsened attribute's
+stream class by class (every class-0 splat in octree order, then class 1, …): the integers of one class share a
+scale, so zstd sees each class's distribution apart instead of a mixture of rescaled copies.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: At most this many classes: a class shifts its integers by at most 3 bits.
+MAX_CLASSES = 4
+
+
+def precision_classes(importance: np.ndarray, full_share: float, classes: int) -> np.ndarray:
+    """Each splat's class (uint8, 0 … ``classes`` − 1) from its importance w_j ≥ 0 (module docstring).
+
+    ``full_share``: the fraction of the splats kept at class 0, the most important (ties at the threshold all
+    stay there). One class, or no splats: every splat in class 0.
+    """
+    w = np.asarray(importance, dtype=np.float64)
+    if not 1 <= classes <= MAX_CLASSES:
+        raise ValueError(f"precision classes must lie in 1..{MAX_CLASSES}, got {classes}")
+    if not 0.0 < full_share <= 1.0:
+        raise ValueError(f"the full-precision share must lie in (0, 1], got {full_share}")
+    out = np.zeros(w.shape[0], np.uint8)
+    if classes == 1 or w.size == 0:
+        return out
+    # the (1 − share) quantile, taken as an order statistic so that it is one of the values (no interpolation)
+    k = min(w.size - 1, max(0, int(np.floor((1.0 - full_share) * w.size))))
+    ref = float(np.partition(w, k)[k])
+    seen = w > 0.0
+    if ref <= 0.0:
+        out[~seen] = classes - 1
+        return out
+    with np.errstate(divide="ignore"):
+        s = np.ceil(0.5 * np.log2(ref / np.where(seen, w, 1.0)))
+    s = np.clip(s, 0, classes - 1)
+    s[~seen] = classes - 1
+    return s.astype(np.uint8)
+
+
+def class_major(classes: np.ndarray) -> np.ndarray:
+    """The permutation that lays rows out class by class, each class in its original order (a stable sort)."""
+    return np.argsort(np.asarray(classes), kind="stable")

@@ -1,0 +1,220 @@
+"""Importance-aware precision (splatpress.codec.precision): the class rule on hand-made importances, the
+quantizer's integers against the formula, the class-by-class layout against a scene on the coarse grid, the
+version 2 container's refusals, and version 1 files still decoding."""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+import zlib
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from splatpress import codec
+from splatpress.cli import main
+from splatpress.codec import container, quantize
+from splatpress.codec.errors import CorruptFileError
+from splatpress.codec.params import CodecParams
+from splatpress.codec.precision import class_major, precision_classes
+from splatpress.errors import InputError
+from splatpress.scene import GaussianScene
+
+ROOT = Path(__file__).resolve().parents[1]
+FIELDS = ("means", "log_scales", "quats", "opacity_logits", "sh")
+
+
+def refix_crc(data: bytes | bytearray) -> bytes:
+    data = bytes(data)
+    return data[:12] + struct.pack("<I", zlib.crc32(data[16:])) + data[16:]
+
+
+def same_bits(a: GaussianScene, b: GaussianScene) -> bool:
+    return all(np.array_equal(getattr(a, f).view(np.uint32), getattr(b, f).view(np.uint32)) for f in FIELDS)
+
+
+@pytest.fixture(scope="module")
+def scene(scene_factory: Callable[..., GaussianScene]) -> GaussianScene:
+    return scene_factory(5, n=1200)
+
+
+@pytest.fixture(scope="module")
+def cameras(camera_factory):
+    return list(camera_factory(64, 48).values())
+
+
+def test_classes_by_hand() -> None:
+    """Half the splats at full precision: the reference is the 5th largest of 10 importances (15.9); below it one
+    class per factor of 4 (⌈½·log2(15.9/w)⌉: 4 → 1, 3.9 → 2, 1 → 2, 0.5 → 3), capped at K − 1; an unseen splat
+    takes the coarsest class."""
+    w = np.array([64.0, 16.0, 15.9, 4.0, 3.9, 1.0, 0.5, 0.0, 100.0, 32.0])
+    got = precision_classes(w, 0.5, 4)
+    assert got.tolist() == [0, 0, 0, 1, 2, 2, 3, 3, 0, 0]
+    assert precision_classes(w, 0.5, 3).tolist() == [0, 0, 0, 1, 2, 2, 2, 2, 0, 0]
+    assert precision_classes(w, 1.0, 4).tolist() == [0, 0, 0, 0, 0, 0, 0, 3, 0, 0]  # every seen splat at full
+    assert not precision_classes(w, 0.5, 1).any()
+    assert precision_classes(np.zeros(3), 0.5, 2).tolist() == [1, 1, 1]
+    # the rule against its closed form on random importances
+    rng = np.random.default_rng(1)
+    w = rng.lognormal(0, 3, 5000)
+    ref = np.sort(w)[int(np.floor(0.7 * w.size))]
+    expected = np.clip(np.ceil(0.5 * np.log2(ref / w)), 0, 3)
+    assert np.array_equal(precision_classes(w, 0.3, 4), expected)
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match="share"):
+            precision_classes(w, bad, 3)
+    with pytest.raises(ValueError, match="classes"):
+        precision_classes(w, 0.5, 5)
+
+
+def test_class_major_is_a_stable_sort() -> None:
+    classes = np.array([2, 0, 1, 0, 2, 1, 0], np.uint8)
+    assert class_major(classes).tolist() == [1, 3, 6, 2, 5, 0, 4]
+
+
+def test_quantized_integers_follow_the_formula(scene: GaussianScene) -> None:
+    """q = ⌊½ + x·PF·2^−s⌋ for the named attributes (Eq. 8.2 at the class's step), the class-free integers for the
+    others, and x̂ = q·2^s/PF: the de-quantized values lie within half a class step of the input."""
+    params = CodecParams()
+    rng = np.random.default_rng(3)
+    shifts = rng.integers(0, 3, scene.num_splats)
+    q = quantize.quantize(scene, params, shifts=shifts)
+    plain = quantize.quantize(scene, params)
+    step = 2.0 ** shifts
+    log_scales = scene.log_scales.astype(np.float64)
+    assert np.array_equal(q.scale, np.floor(0.5 + log_scales * params.scale_pf / step[:, None]).astype(np.int64))
+    assert np.array_equal(q.opacity, plain.opacity)  # not named by default
+    sh = quantize.to_colour_space(scene.sh, params.colour_space)
+    assert np.array_equal(q.dc, np.floor(0.5 + sh[:, 0] * params.dc_pf / step[:, None]).astype(np.int64))
+    assert np.array_equal(q.ac, np.floor(0.5 + sh[:, 1:] * params.ac_pf / step[:, None, None]).astype(np.int64))
+    out = quantize.round_trip(scene, params, ("scale", "rotation", "dc", "ac"), shifts)
+    err = np.abs(out.log_scales.astype(np.float64) - log_scales)
+    assert (err <= 0.5 * step[:, None] / params.scale_pf + 1e-6).all()
+    assert (err[shifts == 2] > 0.5 / params.scale_pf).any()  # coarser than class 0 where the class says so
+    # quantizing the result again at the same classes gives the same integers
+    again = quantize.quantize(out, params, shifts=shifts)
+    assert np.array_equal(again.scale, q.scale) and np.array_equal(again.ac, q.ac)
+
+
+def _on_coarse_grid(scene: GaussianScene, params: CodecParams, shifts: np.ndarray) -> GaussianScene:
+    """``scene`` with every named attribute already on its class's grid (and the rest on Eq. 8.2's). Rotations are
+    taken near the identity first, so that no rounded x, y, z leaves the unit ball (the decoder renormalises
+    those, off the grid)."""
+    scene = scene.copy()
+    q = quantize.canonical_quaternions(scene.quats)
+    q[:, 0] = 1.0
+    q[:, 1:] *= 0.3
+    scene.quats = quantize.canonical_quaternions(q).astype(np.float32)
+    return quantize.round_trip(quantize.round_trip(scene, params, quantize.ATTRIBUTES, shifts), params,
+                               quantize.ATTRIBUTES)
+
+
+@pytest.mark.parametrize("frame_mode", [container.SINGLE_FRAME, container.PER_STREAM])
+@pytest.mark.parametrize("named", [("scale", "rotation", "dc", "ac"), quantize.ATTRIBUTES, ("ac",)])
+def test_class_by_class_layout_decodes_to_the_same_scene(scene: GaussianScene, cameras, frame_mode: int,
+                                                         named: tuple[str, ...]) -> None:
+    """A scene already on each splat's class grid decodes from a version 2 file to the scene the version 1 file
+    of the same scene decodes to, bit for bit: the rows went out class by class and came back in octree order.
+    The classes the file holds are the rule's, in octree order."""
+    params = CodecParams(precision_classes=4, full_precision_share=0.4, precision_attributes=named)
+    weights = np.random.default_rng(0).lognormal(0, 2, scene.num_splats)
+    classes = precision_classes(weights, 0.4, 4)
+    on_grid = _on_coarse_grid(scene, params, classes)
+    v2 = codec.encode_scene(on_grid, cameras, params, frame_mode=frame_mode, importance=weights)
+    v1 = codec.encode_scene(on_grid, cameras, CodecParams(precision_classes=1), frame_mode=frame_mode)
+    assert v2.header.version == 2 and v1.header.version == 1
+    decoded = codec.decode(v2.data)
+    assert same_bits(decoded, v2.decoded) and same_bits(decoded, codec.decode(v1.data))
+    assert np.array_equal(codec.decode_classes(v2.data), classes[v2.order])
+    assert len(v2.data) < len(v1.data)  # the coarse classes' integers are smaller
+
+
+def test_without_importance_or_with_one_class_the_file_is_version_1(scene: GaussianScene, cameras) -> None:
+    plain = codec.encode(scene, cameras)
+    assert codec.read_header(plain).version == 1
+    everyone = np.ones(scene.num_splats)  # all at the reference: every splat in class 0
+    assert codec.encode(scene, cameras, importance=everyone) == plain
+    assert codec.encode(scene, cameras, CodecParams(precision_classes=1), importance=np.arange(1200.0)) == plain
+
+
+def test_version_1_files_still_decode() -> None:
+    """The committed version 1 seed file (written before precision classes existed) decodes to its recorded ply."""
+    from tests.test_web import _ply_bytes
+
+    data = (ROOT / "web" / "test" / "data" / "seed.splatpress").read_bytes()
+    assert codec.read_header(data).version == 1
+    sha = hashlib.sha256(_ply_bytes(codec.decode(data))).hexdigest()
+    assert sha == (ROOT / "web" / "test" / "data" / "seed.ply.sha256").read_text().strip()
+
+
+def _v2(scene: GaussianScene, cameras) -> bytes:
+    params = CodecParams(precision_classes=3)
+    weights = np.random.default_rng(2).lognormal(0, 2, scene.num_splats)
+    return codec.encode_scene(scene, cameras, params, frame_mode=container.PER_STREAM, importance=weights).data
+
+
+@pytest.mark.parametrize("at, value", [(34, 0), (34, 1), (34, 5), (35, 0), (35, 32), (8, 1)])
+def test_forged_precision_header_is_refused(scene: GaussianScene, cameras, at: int, value: int) -> None:
+    data = bytearray(_v2(scene, cameras))
+    data[at] = value
+    with pytest.raises(CorruptFileError, match="precision classes"):
+        codec.decode(refix_crc(data), "f.splatpress")
+
+
+def _replace_stream(data: bytes, index: int, raw: bytes) -> bytes:
+    from splatpress.codec import entropy
+
+    h = codec.read_header(data)
+    offsets = np.cumsum([h.header_size, *h.frame_lengths]).tolist()
+    frame = entropy.compress(raw)
+    out = bytearray(data[:offsets[index]] + frame + data[offsets[index + 1]:])
+    struct.pack_into("<Q", out, container._FIXED.size + 2 * len(h.streams) + 8 * index, len(frame))
+    return refix_crc(out)
+
+
+def test_forged_classes_and_ranges_are_refused(scene: GaussianScene, cameras) -> None:
+    data = _v2(scene, cameras)
+    h = codec.read_header(data)
+    raws = container.read_streams(data, h)
+    classes = codec.decode_classes(data).copy()
+    classes[5] = 3  # the header has 3 classes: 0, 1, 2
+    dense = bytearray(data)
+    dense[container._FIXED.size + 2 * 7 + 1] = 0  # the stream's layout: dense bytes
+    with pytest.raises(CorruptFileError, match="precision class 3"):
+        codec.decode(_replace_stream(refix_crc(dense), 7, classes.tobytes()))
+    assert raws[7]
+    # a 4-byte scale at the coarsest class: q·2^2 past 2^31
+    assert h.widths[2] in (1, 2, 4)
+    n = h.num_splats
+    values = np.zeros((n, 3), np.int64)
+    values[:, :] = 1 << 30
+    from splatpress.codec import streams
+
+    raw, width = streams.pack(values, 0, True)
+    forged = bytearray(data)
+    table = container._FIXED.size
+    forged[table + 2 * 2: table + 2 * 2 + 2] = bytes([width, 0])
+    with pytest.raises(CorruptFileError, match="32-bit range"):
+        codec.decode(_replace_stream(refix_crc(forged), 2, raw))
+
+
+def test_encoder_refuses_values_past_the_range(scene: GaussianScene, cameras) -> None:
+    big = scene.copy()
+    big.log_scales = big.log_scales.copy()
+    # splat 0 in class 1: its stored ⌊½ + x·PF/2⌋ fits 32 bits, but times 2 it leaves the format's range
+    big.log_scales[0] = 1.9e8
+    weights = np.ones(scene.num_splats)
+    weights[0] = 1e-9
+    with pytest.raises(InputError, match="32 bits"):
+        codec.encode_scene(big, cameras, CodecParams(precision_classes=2), importance=weights)
+
+
+def test_info_names_the_classes(scene: GaussianScene, cameras, tmp_path: Path, capsys) -> None:
+    path = tmp_path / "s.splatpress"
+    path.write_bytes(_v2(scene, cameras))
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "container v2" in out and "3 classes on scale, rotation, dc, ac" in out and "class 2 (step x4)" in out
+    assert "precision" in out.split("attribute class")[1]
