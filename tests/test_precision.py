@@ -218,3 +218,14 @@ def test_info_names_the_classes(scene: GaussianScene, cameras, tmp_path: Path, c
     out = capsys.readouterr().out
     assert "container v2" in out and "3 classes on scale, rotation, dc, ac" in out and "class 2 (step x4)" in out
     assert "precision" in out.split("attribute class")[1]
+
+
+def test_benchmark_order0_entropy_by_hand() -> None:
+    """benchmarks/precision.py's order-0 bits: a column of 4 symbols with counts 2, 1, 1 codes in 2·1 + 1·2 + 1·2
+    = 6 bits; given the rows' classes, each part is counted apart (a constant part costs nothing)."""
+    from benchmarks.precision import order0_bits
+
+    col = np.array([[5], [5], [7], [9]])
+    assert order0_bits(col) == pytest.approx(6.0)
+    assert order0_bits(np.hstack([col, col])) == pytest.approx(12.0)
+    assert order0_bits(col, np.array([0, 0, 1, 1])) == pytest.approx(2.0)

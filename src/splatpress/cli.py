@@ -13,6 +13,8 @@ from collections.abc import Sequence
 from splatpress import __version__
 from splatpress.app import commands
 from splatpress.app.sh_ops import DEGREE_ALPHA
+from splatpress.codec.params import CodecParams
+from splatpress.codec.precision import MAX_CLASSES
 from splatpress.codec.spz import DEFAULT_VERSION as SPZ_DEFAULT_VERSION
 from splatpress.codec.spz import VERSIONS as SPZ_VERSIONS
 from splatpress.defaults import COMPRESS_DMSE_MAX, DMSE_MAX
@@ -146,6 +148,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--colour-iterations", type=int, default=COLOUR_ITERATIONS, metavar="N",
                    help="conjugate-gradient iterations of each colour compensation at most: each costs a render "
                         f"and a backward of every reference (default {COLOUR_ITERATIONS})")
+    p.add_argument("--precision-classes", type=int, choices=range(1, MAX_CLASSES + 1),
+                   default=CodecParams().precision_classes, metavar="K",
+                   help="precision classes of a .splatpress output: the splats that contribute least to the "
+                        "reference views store scale, rotation and lighting at up to K - 1 doublings of the step "
+                        f"(default {CodecParams().precision_classes}; 1: every splat at full precision)")
     p.add_argument("--no-cameras", action="store_true",
                    help="do not store the cameras (the model's cameras.json, else the source's) in the file")
     p.add_argument("--spz-version", type=int, choices=SPZ_VERSIONS, default=SPZ_DEFAULT_VERSION,

@@ -13,7 +13,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 from splatpress.errors import InputError, SplatpressError
 
@@ -184,15 +184,18 @@ def _evaluate_compressed(args: argparse.Namespace, model, views, background) -> 
 def cmd_compress(args: argparse.Namespace) -> int:
     if args.no_cull and args.no_compact:
         from splatpress.app.model_ops import compress_codec_only
+        from splatpress.codec.params import CodecParams
 
-        encoded = compress_codec_only(_load_model(args), args.output, carry_cameras=not args.no_cameras,
-                                      spz_version=args.spz_version, white=args.white,
-                                      spz_reference=args.spz_reference)
+        encoded = compress_codec_only(_load_model(args), args.output,
+                                      replace(CodecParams(), precision_classes=args.precision_classes),
+                                      carry_cameras=not args.no_cameras, spz_version=args.spz_version,
+                                      white=args.white, spz_reference=args.spz_reference, progress=not args.quiet)
         n = encoded.decoded.num_splats
         print(f"compressed {n:,} splats to {args.output}: {len(encoded.data):,} bytes "
               f"({len(encoded.data) / max(n, 1):.2f} bytes per splat)")
         return 0
     from splatpress.app.model_ops import compress_full
+    from splatpress.codec.params import CodecParams
     from splatpress.encoder import EncoderSettings
     from splatpress.rate_control import Goal
 
@@ -202,7 +205,8 @@ def cmd_compress(args: argparse.Namespace) -> int:
                                    compact=not args.no_compact, iterations=args.iterations,
                                    final_iterations=min(args.final_iterations, args.iterations),
                                    dmse_max=args.dmse_max, lam=args.lam, alpha=args.alpha,
-                                   colour_iterations=args.colour_iterations)
+                                   colour_iterations=args.colour_iterations,
+                                   codec=replace(CodecParams(), precision_classes=args.precision_classes))
         if args.target_size is not None:
             goal = Goal("size", args.target_size)
         elif args.target_loss is not None:

@@ -32,6 +32,7 @@ from splatpress.scene import GaussianScene
 from splatpress.stages.colour_fit import ColourFit
 from splatpress.stages.compensation import compensate_culled
 from splatpress.stages.cull import DEFAULT_DESIGN, DEFAULT_ITERATIONS, CullReport, cull
+from splatpress.stages.observations import importance
 from splatpress.stages.scale_fit import ScaleFit
 
 
@@ -146,16 +147,31 @@ def compress_full(model_path: str | os.PathLike[str] | Model, output: str | os.P
     return encoded, report
 
 
+#: The longest image side at which the codec alone measures each splat's importance over a model's cameras: the
+#: precision classes rank splats by their share of the images, which a coarse render already gives.
+IMPORTANCE_SIDE = 480
+
+
+def importance_cameras(cameras: Sequence[Camera], side: int = IMPORTANCE_SIDE) -> list[Camera]:
+    """``cameras`` at most ``side`` pixels on their longest side (the field of view kept)."""
+    out = []
+    for cam in cameras:
+        k = min(1.0, side / max(cam.width, cam.height))
+        out.append(cam.resized(max(1, round(cam.width * k)), max(1, round(cam.height * k))) if k < 1.0 else cam)
+    return out
+
+
 def compress_codec_only(model: str | os.PathLike[str] | Model, output: str | os.PathLike[str],
                         params: CodecParams | None = None, carry_cameras: bool = True,
                         spz_version: int = spz.DEFAULT_VERSION, white: bool | None = None,
-                        spz_reference: bool = False) -> Encoded | Written:
+                        spz_reference: bool = False, progress: bool = True) -> Encoded | Written:
     """Compress an INRIA model folder or ``.ply`` to ``output`` with the codec alone (no culling, no compaction),
     or convert it to the SPZ or PLY its suffix names.
 
     Positions use the model's ``cameras.json`` for l_j^min of Eq. 8.1 when it has one, else the extent rule; the
     file carries those cameras unless ``carry_cameras`` is False, and records the background of
-    :func:`~splatpress.app.references.choose_background`.
+    :func:`~splatpress.app.references.choose_background`. With cameras, each splat's precision class comes from its
+    contribution to them (:mod:`splatpress.codec.precision`), rendered at most :data:`IMPORTANCE_SIDE` pixels wide.
     """
     loaded = load_model(model)
     target = output_target(output, spz_version, loaded.cameras, spz_reference)
@@ -163,9 +179,13 @@ def compress_codec_only(model: str | os.PathLike[str] | Model, output: str | os.
         written = target.write(loaded.scene)
         atomic_write_bytes(output, written.data)
         return written
+    params = params or CodecParams()
+    weights = None
+    if loaded.cameras and params.precision_classes > 1:
+        weights = importance(loaded.scene, importance_cameras(loaded.cameras), progress)
     encoded = encode_scene(loaded.scene, loaded.cameras, params, iteration=loaded.iteration,
                            carry_cameras=loaded.cameras if carry_cameras else None,
-                           white_background=is_white(choose_background(loaded, white)[0]))
+                           white_background=is_white(choose_background(loaded, white)[0]), importance=weights)
     atomic_write_bytes(output, encoded.data)
     return encoded
 

@@ -25,8 +25,9 @@ from splatpress.codec.precision import MAX_CLASSES
 from splatpress.defaults import AC_PF
 
 COLOUR_SPACES = ("rgb", "ycocg")
-#: The attributes whose precision a splat's class may coarsen (opacity too, where asked).
-PRECISION_ATTRIBUTES = ("scale", "opacity", "rotation", "dc", "ac")
+#: The attributes whose precision a splat's class may coarsen (opacity too, where asked). ``position`` doubles
+#: γ_j of Eq. 8.1 per class: the octree's leaves carry it, so the file needs no class for it.
+PRECISION_ATTRIBUTES = ("position", "scale", "opacity", "rotation", "dc", "ac")
 
 #: No cameras: the distance l_j^min of Eq. 8.1 is replaced by max(R, |μ_j − m|), with m the per-axis median of
 #: the centres and R this percentile of the centres' distances to m (see :func:`splatpress.codec.octree.gamma`).

@@ -111,6 +111,9 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
     params = params or CodecParams()
     _check_scene(scene)
     gamma, rule, radius = position_tolerance(scene, cameras, params)
+    scene_classes = splat_classes(importance, params)
+    if scene_classes is not None and "position" in params.precision_attributes:
+        gamma = gamma * np.exp2(scene_classes)  # γ_j of Eq. 8.1 doubled per class: the octree alone carries it
     tree = octree.build_octree(scene.means, gamma)
     positions = octree.decode_positions(tree.occupancy, tree.leaf_counts, tree.origin, tree.side)
     order = tree.order
@@ -118,12 +121,12 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
     err = np.sqrt(((positions.astype(np.float64) - scene.means[order].astype(np.float64)) ** 2).sum(axis=1))
     if not (err < g).all():  # the octree guarantees this; a failure here is a bug, never a bad input
         raise AssertionError("octree position outside its tolerance")
-    scene_classes = splat_classes(importance, params)
-    classes = None if scene_classes is None else scene_classes[order]
+    stored = tuple(a for a in params.precision_attributes if a in quantize.ATTRIBUTES)
+    classes = None if scene_classes is None or not stored else scene_classes[order]
     if classes is not None and not classes.any():
         classes = None  # one class in use: a version 1 file says the same in fewer bytes
     q = quantize.quantize(scene, params, order, classes)
-    for attr in params.precision_attributes if classes is not None else ():
+    for attr in stored if classes is not None else ():
         if not _within_int32(quantize.unshift(getattr(q, attr), classes)):
             raise InputError(f"cannot encode the {attr} attribute: a value needs more than 32 bits at its precision "
                              "class; lower the precision factor")
@@ -167,7 +170,7 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
         opacity_boost=float(params.opacity_boost), rotation_pf=float(params.rotation_pf), dc_pf=float(params.dc_pf),
         ac_pf=float(params.ac_pf), iteration=iteration, widths=widths, layouts=layouts,
         white_background=white_background, precision_classes=1 if classes is None else params.precision_classes,
-        precision_attributes=() if classes is None else tuple(params.precision_attributes),
+        precision_attributes=() if classes is None else stored,
     )
     cameras_json = None
     if carry_cameras:

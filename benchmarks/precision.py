@@ -1,0 +1,171 @@
+"""Importance-aware precision measured: bits per splat per attribute class and test dB, one precision class
+against several, on the defaults' culled scenes.
+
+Per fixture, the input is ``compress``'s output at the defaults with one precision class (every splat at Eq. 8.2's
+step: the codec before precision classes), decoded: the culled, compensated and compacted scene. Each splat's
+importance is its contribution Σ T·α over the training cameras at the fixture's resolution (thesis Eq. 5.2), the
+measure the encoder uses (:mod:`splatpress.codec.precision`). The scene is then encoded:
+
+1. with one class (the input's own codec, re-encoded: the reference row);
+2. with K = 3 classes and a sweep of the full-precision share, on the default attributes (scale, rotation, DC,
+   AC), and at the default share also with opacity, with positions (γ_j doubled per class), and with K = 4.
+
+Each row gives, per attribute class, the bits per splat of the class's zstd frames in the file and the order-0
+entropy of its stored symbols (per component; a class-by-class stream's given each symbol's class, the class
+stream's own entropy counted under ``precision``), the file's bits per splat, and test PSNR on the held-out photos
+with its change against the reference. No colour refit runs after the change (the encoder's final fit does): this
+measures the quantizer alone. Writes ``benchmarks/results/precision.{json,md}``.
+
+Run: ``python -m benchmarks.precision [--files fox=FILE snowmiku_plush=FILE]`` (files written with one precision
+class; a fixture without one is compressed first, minutes); ``--smoke``: the smoke fixture, 2 culling iterations.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.make_fixtures import FIXTURES, fixture_dir, fixture_resolution, fixture_source, use_smoke_fixtures
+from benchmarks.results_io import relative, write_results
+from benchmarks.spz_precision import CACHE, add_fixture_file_arguments
+from splatpress import codec
+from splatpress.app.model_ops import compress_full
+from splatpress.codec import container, streams
+from splatpress.codec.files import class_sizes
+from splatpress.codec.params import CodecParams
+from splatpress.encoder import EncoderSettings
+from splatpress.evaluate.views import evaluate_scene
+from splatpress.io.dataset import load_dataset
+from splatpress.stages.observations import importance
+
+SHARES = (0.75, 0.5, 0.35, 0.25)
+DEFAULT = CodecParams()
+CLASSES = (*container.CLASSES, "precision")
+
+
+def one_class_file(name: str, given: Path | None, smoke: bool) -> Path:
+    """``given`` (which must hold one precision class), else the fixture compressed at the defaults with one class
+    (cached beside the other studies' files)."""
+    if given is not None:
+        if codec.read_header(given.read_bytes(), str(given)).precision_classes != 1:
+            raise SystemExit(f"{given}: written with precision classes; give a file with one class")
+        return given
+    path = CACHE / ("smoke" if smoke else "") / f"{name}_one_class.splatpress"
+    if not path.is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        settings = EncoderSettings(iterations=2, final_iterations=1) if smoke else EncoderSettings()
+        settings = replace(settings, codec=CodecParams(precision_classes=1))
+        print(f"{name}: compress at the defaults with one precision class into {relative(path)} (minutes)",
+              flush=True)
+        compress_full(fixture_dir(name), path, source=fixture_source(name), resolution=fixture_resolution(name),
+                      settings=settings, progress=not smoke)
+    return path
+
+
+def order0_bits(values: np.ndarray, condition: np.ndarray | None = None) -> float:
+    """Σ over components of the empirical order-0 entropy of the column's symbols, in bits (given ``condition``,
+    one class per row, the sum over its values of each part's entropy)."""
+    total = 0.0
+    parts = [np.arange(values.shape[0])] if condition is None else [np.flatnonzero(condition == c)
+                                                                     for c in np.unique(condition)]
+    for rows in parts:
+        for col in values[rows].T:
+            _, counts = np.unique(col, return_counts=True)
+            p = counts / counts.sum()
+            total += float(-(counts * np.log2(p)).sum())
+    return total
+
+
+def class_entropy(data: bytes) -> dict[str, float]:
+    """Order-0 bits of the stored symbols per attribute class of a file (module docstring)."""
+    h = codec.read_header(data)
+    raws = container.read_streams(data, h)
+    classes = codec.decode_classes(data)
+    by_class = np.sort(classes)  # row r of a class-by-class stream belongs to a splat of this class
+    out = {c: 0.0 for c in CLASSES}
+    for i, ((stream, cls, signed), (count, comps)) in enumerate(zip(h.streams, h.stream_shapes(), strict=True)):
+        values = streams.unpack(raws[i], count, comps, h.widths[i], h.layouts[i], signed)
+        coarse = h.precision_classes > 1 and stream in h.precision_attributes
+        out[cls] += order0_bits(values, by_class if coarse else None)
+    return out
+
+
+def run_fixture(name: str, file: Path) -> dict:
+    data = file.read_bytes()
+    scene = codec.decode(data)
+    n = scene.num_splats
+    ds = load_dataset(fixture_source(name), resolution=fixture_resolution(name), eval_split=True, load_images=True)
+    cameras = [v.camera for v in ds.train]
+    weights = importance(scene, cameras, desc=f"{name}: importance")
+    variants = [("one class (reference)", CodecParams(precision_classes=1))]
+    variants += [(f"3 classes, share {s:g}", replace(DEFAULT, precision_classes=3, full_precision_share=s))
+                 for s in SHARES]
+    at = DEFAULT.full_precision_share
+    variants += [
+        (f"3 classes, share {at:g}, + opacity", replace(DEFAULT, precision_attributes=(
+            *DEFAULT.precision_attributes, "opacity"))),
+        (f"3 classes, share {at:g}, + position", replace(DEFAULT, precision_attributes=(
+            "position", *DEFAULT.precision_attributes))),
+        (f"4 classes, share {at:g}", replace(DEFAULT, precision_classes=4)),
+    ]
+    rows = []
+    for label, params in variants:
+        enc = codec.encode_scene(scene, cameras, params, importance=weights)
+        psnr = evaluate_scene(enc.decoded, ds.test, use_lpips=False, progress=False).mean("psnr")
+        sizes = class_sizes(enc.header)
+        entropy = class_entropy(enc.data)
+        classes = codec.decode_classes(enc.data)
+        row = {"variant": label, "params": {k: getattr(params, k) for k in (
+                   "precision_classes", "full_precision_share", "precision_attributes")},
+               "bytes": len(enc.data), "bits_per_splat": 8 * len(enc.data) / n, "psnr": psnr,
+               "class_shares": (np.bincount(classes, minlength=params.precision_classes) / max(n, 1)).tolist(),
+               "zstd_bits": {c: 8 * (sizes[c][1] or 0) / n for c in CLASSES if c in sizes},
+               "order0_bits": {c: v / n for c, v in entropy.items()}}
+        rows.append(row)
+        print(f"{name}: {label}: {row['bits_per_splat']:.2f} bits/splat, {psnr:.3f} dB", flush=True)
+    for r in rows:
+        r["db_change"] = r["psnr"] - rows[0]["psnr"]
+        r["bits_change"] = r["bits_per_splat"] - rows[0]["bits_per_splat"]
+    return {"fixture": name, "file": relative(file), "splats": n, "test_views": len(ds.test),
+            "training_views": len(cameras), "rows": rows}
+
+
+def markdown(results: dict) -> str:
+    out = []
+    for fx in results["fixtures"]:
+        out += [f"## {fx['fixture']}", "",
+                f"{fx['splats']:,} splats, importance over {fx['training_views']} training views, PSNR on "
+                f"{fx['test_views']} test views. Bits per splat per attribute class: zstd in the file / order-0 "
+                "entropy of the stored symbols.", "",
+                "| variant | " + " | ".join(CLASSES) + " | file bits/splat | change | test PSNR (dB) | dB change |",
+                "|---|" + "--:|" * (len(CLASSES) + 4)]
+        for r in fx["rows"]:
+            cells = [f"{r['zstd_bits'].get(c, 0.0):.2f} / {r['order0_bits'].get(c, 0.0):.2f}" for c in CLASSES]
+            out.append(f"| {r['variant']} | " + " | ".join(cells) + f" | {r['bits_per_splat']:.2f} | "
+                       f"{r['bits_change']:+.2f} | {r['psnr']:.3f} | {r['db_change']:+.3f} |")
+        out.append("")
+    return "\n".join(out)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_fixture_file_arguments(parser, "the smoke fixture, 2 culling iterations (seconds)")
+    args = parser.parse_args()
+    names = args.only or [fx.name for fx in FIXTURES]
+    if args.smoke:
+        names = names[:1]
+        use_smoke_fixtures(names)
+    given = {k: Path(v).expanduser() for k, v in (item.split("=", 1) for item in args.files)}
+    fixtures = [run_fixture(name, one_class_file(name, given.get(name), args.smoke)) for name in names]
+    results = {"fixtures": fixtures}
+    path = write_results("precision", results, markdown(results), smoke=args.smoke)
+    print(f"results: {relative(path)}")
+    return 0 if all(math.isfinite(r["psnr"]) for fx in fixtures for r in fx["rows"]) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
