@@ -7,8 +7,9 @@ importance is its contribution Σ T·α over the training cameras at the fixture
 measure the encoder uses (:mod:`splatpress.codec.precision`). The scene is then encoded:
 
 1. with one class (the input's own codec, re-encoded: the reference row);
-2. with K = 3 classes and a sweep of the full-precision share, on the default attributes (scale, rotation, DC,
-   AC), and at the default share also with opacity, with positions (γ_j doubled per class), and with K = 4.
+2. with K = 3 classes and a sweep of the full-precision share on scale, rotation, DC and AC; at the default share
+   also with opacity, with positions (γ_j doubled per class), with both (every attribute: the default), and with
+   K = 4.
 
 Each row gives, per attribute class, the bits per splat of the class's zstd frames in the file and the order-0
 entropy of its stored symbols (per component; a class-by-class stream's given each symbol's class, the class
@@ -16,14 +17,20 @@ stream's own entropy counted under ``precision``), the file's bits per splat, an
 with its change against the reference. No colour refit runs after the change (the encoder's final fit does): this
 measures the quantizer alone. Writes ``benchmarks/results/precision.{json,md}``.
 
-Run: ``python -m benchmarks.precision [--files fox=FILE snowmiku_plush=FILE]`` (files written with one precision
-class; a fixture without one is compressed first, minutes); ``--smoke``: the smoke fixture, 2 culling iterations.
+With ``--encode``, each fixture is also compressed at the defaults (precision classes, so the final colour fit
+sees them): the whole encoder's file against the one-class file, bytes, bits per splat, the factor against the
+input ``.ply`` and test PSNR, and the time of the encode.
+
+Run: ``python -m benchmarks.precision [--encode] [--files fox=FILE snowmiku_plush=FILE]`` (files written with one
+precision class; a fixture without one is compressed first, minutes); ``--smoke``: the smoke fixture, 2 culling
+iterations.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -44,6 +51,9 @@ from splatpress.stages.observations import importance
 
 SHARES = (0.75, 0.5, 0.35, 0.25)
 DEFAULT = CodecParams()
+#: The attributes of the share sweep; opacity and positions are added one at a time, then together.
+BASE = ("scale", "rotation", "dc", "ac")
+BASE_LABEL = "scale, rotation, DC, AC"
 CLASSES = (*container.CLASSES, "precision")
 
 
@@ -102,15 +112,17 @@ def run_fixture(name: str, file: Path) -> dict:
     cameras = [v.camera for v in ds.train]
     weights = importance(scene, cameras, desc=f"{name}: importance")
     variants = [("one class (reference)", CodecParams(precision_classes=1))]
-    variants += [(f"3 classes, share {s:g}", replace(DEFAULT, precision_classes=3, full_precision_share=s))
+    variants += [(f"3 classes, share {s:g}, {BASE_LABEL}", replace(DEFAULT, precision_classes=3,
+                                                                 full_precision_share=s, precision_attributes=BASE))
                  for s in SHARES]
     at = DEFAULT.full_precision_share
     variants += [
-        (f"3 classes, share {at:g}, + opacity", replace(DEFAULT, precision_attributes=(
-            *DEFAULT.precision_attributes, "opacity"))),
-        (f"3 classes, share {at:g}, + position", replace(DEFAULT, precision_attributes=(
-            "position", *DEFAULT.precision_attributes))),
-        (f"4 classes, share {at:g}", replace(DEFAULT, precision_classes=4)),
+        (f"3 classes, share {at:g}, {BASE_LABEL} + opacity", replace(DEFAULT, precision_attributes=(
+            *BASE, "opacity"))),
+        (f"3 classes, share {at:g}, {BASE_LABEL} + position", replace(DEFAULT, precision_attributes=(
+            "position", *BASE))),
+        (f"{DEFAULT.precision_classes} classes, share {at:g}, every attribute (the default)", DEFAULT),
+        (f"4 classes, share {at:g}, every attribute", replace(DEFAULT, precision_classes=4)),
     ]
     rows = []
     for label, params in variants:
@@ -134,6 +146,34 @@ def run_fixture(name: str, file: Path) -> dict:
             "training_views": len(cameras), "rows": rows}
 
 
+def encode_fixture(name: str, one_class: Path, smoke: bool) -> dict:
+    """The fixture compressed at the defaults (with precision classes) against its one-class file."""
+    from splatpress.io.model_folder import load_model
+
+    views = load_dataset(fixture_source(name), resolution=fixture_resolution(name), eval_split=True,
+                         load_images=True).test
+    ply_bytes = load_model(fixture_dir(name)).ply_path.stat().st_size
+    out = one_class.with_name(f"{name}_classes.splatpress")
+    settings = EncoderSettings(iterations=2, final_iterations=1) if smoke else EncoderSettings()
+    start = time.perf_counter()
+    compress_full(fixture_dir(name), out, source=fixture_source(name), resolution=fixture_resolution(name),
+                  settings=settings, progress=not smoke)
+    seconds = time.perf_counter() - start
+    rows = []
+    for label, path in (("one class", one_class), ("precision classes (the defaults)", out)):
+        data = path.read_bytes()
+        scene = codec.decode(data)
+        rows.append({"file": label, "path": relative(path), "bytes": len(data), "splats": scene.num_splats,
+                     "bits_per_splat": 8 * len(data) / scene.num_splats, "factor": ply_bytes / len(data),
+                     "psnr": evaluate_scene(scene, views, use_lpips=False, progress=False).mean("psnr"),
+                     "version": codec.read_header(data).version})
+    rows[1]["encode_seconds"] = seconds
+    print(f"{name}: compress at the defaults: {rows[1]['bytes']:,} B ({rows[1]['factor']:.1f}x, "
+          f"{rows[1]['psnr']:.3f} dB) against one class {rows[0]['bytes']:,} B ({rows[0]['factor']:.1f}x, "
+          f"{rows[0]['psnr']:.3f} dB)", flush=True)
+    return {"fixture": name, "input_ply_bytes": ply_bytes, "rows": rows}
+
+
 def markdown(results: dict) -> str:
     out = []
     for fx in results["fixtures"]:
@@ -148,20 +188,33 @@ def markdown(results: dict) -> str:
             out.append(f"| {r['variant']} | " + " | ".join(cells) + f" | {r['bits_per_splat']:.2f} | "
                        f"{r['bits_change']:+.2f} | {r['psnr']:.3f} | {r['db_change']:+.3f} |")
         out.append("")
+    if results.get("encodes"):
+        out += ["## The whole encoder at the defaults", "",
+                "| fixture | file | bytes | splats | bits/splat | factor vs input .ply | test PSNR (dB) |",
+                "|---|---|--:|--:|--:|--:|--:|"]
+        for fx in results["encodes"]:
+            out += [f"| {fx['fixture']} | {r['file']} | {r['bytes']:,} | {r['splats']:,} | "
+                    f"{r['bits_per_splat']:.2f} | {r['factor']:.1f}x | {r['psnr']:.3f} |" for r in fx["rows"]]
+        out.append("")
     return "\n".join(out)
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_fixture_file_arguments(parser, "the smoke fixture, 2 culling iterations (seconds)")
+    parser.add_argument("--encode", action="store_true",
+                        help="also compress each fixture at the defaults, against its one-class file (minutes)")
     args = parser.parse_args()
     names = args.only or [fx.name for fx in FIXTURES]
     if args.smoke:
         names = names[:1]
         use_smoke_fixtures(names)
     given = {k: Path(v).expanduser() for k, v in (item.split("=", 1) for item in args.files)}
-    fixtures = [run_fixture(name, one_class_file(name, given.get(name), args.smoke)) for name in names]
+    files = {name: one_class_file(name, given.get(name), args.smoke) for name in names}
+    fixtures = [run_fixture(name, files[name]) for name in names]
     results = {"fixtures": fixtures}
+    if args.encode or args.smoke:  # the smoke run checks this part too, on the smoke fixture
+        results["encodes"] = [encode_fixture(name, files[name], args.smoke) for name in names]
     path = write_results("precision", results, markdown(results), smoke=args.smoke)
     print(f"results: {relative(path)}")
     return 0 if all(math.isfinite(r["psnr"]) for fx in fixtures for r in fx["rows"]) else 1

@@ -77,7 +77,7 @@ def test_class_major_is_a_stable_sort() -> None:
 def test_quantized_integers_follow_the_formula(scene: GaussianScene) -> None:
     """q = ⌊½ + x·PF·2^−s⌋ for the named attributes (Eq. 8.2 at the class's step), the class-free integers for the
     others, and x̂ = q·2^s/PF: the de-quantized values lie within half a class step of the input."""
-    params = CodecParams()
+    params = CodecParams(precision_attributes=("scale", "rotation", "dc", "ac"))
     rng = np.random.default_rng(3)
     shifts = rng.integers(0, 3, scene.num_splats)
     q = quantize.quantize(scene, params, shifts=shifts)
@@ -85,7 +85,7 @@ def test_quantized_integers_follow_the_formula(scene: GaussianScene) -> None:
     step = 2.0 ** shifts
     log_scales = scene.log_scales.astype(np.float64)
     assert np.array_equal(q.scale, np.floor(0.5 + log_scales * params.scale_pf / step[:, None]).astype(np.int64))
-    assert np.array_equal(q.opacity, plain.opacity)  # not named by default
+    assert np.array_equal(q.opacity, plain.opacity)  # not named here
     sh = quantize.to_colour_space(scene.sh, params.colour_space)
     assert np.array_equal(q.dc, np.floor(0.5 + sh[:, 0] * params.dc_pf / step[:, None]).astype(np.int64))
     assert np.array_equal(q.ac, np.floor(0.5 + sh[:, 1:] * params.ac_pf / step[:, None, None]).astype(np.int64))
@@ -216,7 +216,8 @@ def test_info_names_the_classes(scene: GaussianScene, cameras, tmp_path: Path, c
     path.write_bytes(_v2(scene, cameras))
     assert main(["info", str(path)]) == 0
     out = capsys.readouterr().out
-    assert "container v2" in out and "3 classes on scale, rotation, dc, ac" in out and "class 2 (step x4)" in out
+    assert "container v2" in out and "3 classes on scale, opacity, rotation, dc, ac" in out
+    assert "class 2 (step x4)" in out
     assert "precision" in out.split("attribute class")[1]
 
 
@@ -229,3 +230,32 @@ def test_benchmark_order0_entropy_by_hand() -> None:
     assert order0_bits(col) == pytest.approx(6.0)
     assert order0_bits(np.hstack([col, col])) == pytest.approx(12.0)
     assert order0_bits(col, np.array([0, 0, 1, 1])) == pytest.approx(2.0)
+
+
+def test_codec_alone_takes_the_classes_from_the_models_cameras(scene: GaussianScene, tmp_path: Path) -> None:
+    """``compress --no-cull --no-compact`` on a model with cameras: each splat's class from its contribution to
+    those cameras (rendered at most 480 pixels wide), the file's classes equal to the rule's on that importance;
+    ``--precision-classes 1`` writes a version 1 file."""
+    from splatpress.app.example import example_cameras
+    from splatpress.app.model_ops import importance_cameras
+    from splatpress.io.cameras_json import write_cameras_json
+    from splatpress.io.ply import write_ply
+    from splatpress.stages.observations import importance
+
+    model = tmp_path / "model"
+    write_ply(scene, model / "point_cloud" / "iteration_7000" / "point_cloud.ply")
+    cams = example_cameras(6, 960, 720)
+    write_cameras_json(cams, model / "cameras.json")
+    small = importance_cameras(cams)
+    assert (small[0].width, small[0].height) == (480, 360) and small[0].fov_x == pytest.approx(cams[0].fov_x)
+    out, flat = tmp_path / "c.splatpress", tmp_path / "flat.splatpress"
+    assert main(["compress", "-q", "-m", str(model), "-o", str(out), "--no-cull", "--no-compact"]) == 0
+    assert main(["compress", "-q", "-m", str(model), "-o", str(flat), "--no-cull", "--no-compact",
+                 "--precision-classes", "1"]) == 0
+    data = out.read_bytes()
+    assert codec.read_header(data).version == 2 and codec.read_header(flat.read_bytes()).version == 1
+    loaded = codec.decode_cameras(data)
+    weights = importance(scene, importance_cameras(loaded), progress=False)
+    expected = codec.encode_scene(scene, loaded, CodecParams(), importance=weights)
+    assert np.array_equal(codec.decode_classes(data), codec.decode_classes(expected.data))
+    assert len(data) < len(flat.read_bytes())

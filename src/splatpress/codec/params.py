@@ -10,11 +10,11 @@ values) are chosen the same way. The lighting coefficients are coded in YCoCg, t
 compaction, in which more AC coefficients quantize to zero at a matched error. The opacity boost defaults to 0: the
 thesis's b = 0.33 was tuned after culling, and on an unculled scene it costs more than it saves (same benchmark).
 
-Importance-aware precision (:mod:`splatpress.codec.precision`) coarsens the scale, rotation and lighting
-coefficients of the splats that show least, in up to three further classes, each doubling the step; half the
-splats keep the full precision. Opacity stays at one precision: it scales a splat's whole colour, and coarsening it
-costs more dB per bit saved than the others (``benchmarks/codec.py``). The classes need an importance per splat,
-so they apply where the encoder has cameras to measure it; elsewhere every splat is in class 0.
+Importance-aware precision (:mod:`splatpress.codec.precision`) coarsens every attribute of the splats that show
+least, in two further classes, each doubling the step (and γ_j of the positions); half the splats keep the full
+precision. The share and the attributes are chosen with ``benchmarks/precision.py`` on the fixtures' test views.
+The classes need an importance per splat, so they apply where the encoder has cameras to measure it; elsewhere
+every splat is in class 0.
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ from splatpress.codec.precision import MAX_CLASSES
 from splatpress.defaults import AC_PF
 
 COLOUR_SPACES = ("rgb", "ycocg")
-#: The attributes whose precision a splat's class may coarsen (opacity too, where asked). ``position`` doubles
-#: γ_j of Eq. 8.1 per class: the octree's leaves carry it, so the file needs no class for it.
+#: The attributes whose precision a splat's class may coarsen. ``position`` doubles γ_j of Eq. 8.1 per class: the
+#: octree's leaves carry it, so the file needs no class for it.
 PRECISION_ATTRIBUTES = ("position", "scale", "opacity", "rotation", "dc", "ac")
 
 #: No cameras: the distance l_j^min of Eq. 8.1 is replaced by max(R, |μ_j − m|), with m the per-axis median of
@@ -59,7 +59,7 @@ class CodecParams:
     dc_differential: bool = True
     precision_classes: int = 3
     full_precision_share: float = 0.5
-    precision_attributes: tuple[str, ...] = ("scale", "rotation", "dc", "ac")
+    precision_attributes: tuple[str, ...] = PRECISION_ATTRIBUTES
 
     def __post_init__(self) -> None:
         for f in fields(self):
