@@ -329,6 +329,9 @@ def project(row: dict, counts: dict) -> dict:
         "compaction": v * c["observe"] + solve_seconds(row["solve"], row["culled_splats"],
                                                        row["observation_pairs_per_view"] * v),
         "final cull": (DEFAULT_FINAL_ITERATIONS + 1) * v * c["score"],
+        # the precision classes' importance: a contribution pass per view on each set of positions the encoder
+        # writes or sizes (the input, after the first culling and after the final one)
+        "importance": v * (f["observe"] + 2 * c["observe"]),
         "evaluation": counts["records"] * (t * c["render"] + row["codec_seconds"]),
     }
     steps["total"] = sum(steps.values())
@@ -384,7 +387,7 @@ def cluster_projection(truck: dict, c: dict, counts: dict, machines: int) -> flo
     """Minutes of the Truck-like encode on ``machines`` machines of this kind: the passes over the references
     divided among them, each pass also paying its traffic at :data:`NETWORK` (its arguments sent to every
     machine, then the tree's levels each moving one partial sum in parallel, and the last to the caller); the
-    compaction and the evaluation as on one."""
+    compaction, the evaluation and the precision classes' importance as on one."""
     from splatpress.stages.cull import DEFAULT_ITERATIONS
 
     p = truck["projection"]
@@ -399,7 +402,7 @@ def cluster_projection(truck: dict, c: dict, counts: dict, machines: int) -> flo
     colour_fits = sum(colour_fit_seconds(truck["culled"], truck["views"], k, truck["views"] / machines)
                       for k in counts["cg"])
     spread = p["cull"] + p["final cull"] + p["scale fit"] + colour_fits
-    return (spread / machines + traffic + p["compaction"] + p["evaluation"]) / 60
+    return (spread / machines + traffic + p["compaction"] + p["evaluation"] + p["importance"]) / 60
 
 
 def run_child(args: list[str]) -> dict:

@@ -2,7 +2,8 @@
 
 Scenes: the files given (``--files``: the fixtures' compressed files, say) and a generated scene of ``--splats``
 splats whose lighting coefficients are mostly zero, as after energy compaction (the streams then take the sparse
-layouts). The Python
+layouts), written without and with the default precision classes (container versions 1 and 2; the importance is
+drawn from a log-normal law). The Python
 decoder runs in this process, the JavaScript one in ``node web/bench/decode_speed.mjs``, one after the other on the
 same file; both are timed as the median of ``--repeats`` runs after a warm-up (the first decode in a fresh process,
 which is what the viewer page pays, is ``node_cold_s``). ``--baseline COMMIT`` times that commit's
@@ -174,6 +175,11 @@ def main() -> int:
         if args.splats > 0:  # the speed target's scene, beside any files given
             path = Path(tmp) / f"generated_{args.splats}.splatpress"
             path.write_bytes(codec.encode(generated_scene(args.splats)))
+            files.append(path)
+            # the same scene with the default precision classes (container version 2), from a drawn importance
+            path = Path(tmp) / f"generated_{args.splats}_classes.splatpress"
+            weights = np.random.default_rng(1).lognormal(0.0, 2.0, args.splats)
+            path.write_bytes(codec.encode(generated_scene(args.splats), importance=weights))
             files.append(path)
         baseline = baseline_sources(args.baseline, Path(tmp) / "baseline") if args.baseline else None
         for path in files:

@@ -6,7 +6,7 @@
 import { parseCamerasJson } from './cameras.js';
 import { readCamerasFrame, readHeader, readStreams, STREAMS, streamShapes } from './container.js';
 import { CorruptFileError } from './errors.js';
-import { unpackLighting } from './lighting.js';
+import { classedLighting, unpackLighting } from './lighting.js';
 import { DECODE_ERRORS, MAX_DEPTH, decodeLeaves, leavesFromLevelOrder } from './octree.js';
 import { LEVEL_ORDER, unpack } from './streams.js';
 
@@ -73,14 +73,6 @@ function unshiftRows(src, comps, perm, classes) {
     }
   }
   return out;
-}
-
-/** Integers of the 32-bit range as the dense little-endian zigzag stream of width 4 that streams.unpack reads. */
-function zigzagBytes(q) {
-  const raw = new Uint8Array(4 * q.length);
-  const view = new DataView(raw.buffer);
-  for (let i = 0; i < q.length; i++) view.setUint32(4 * i, q[i] >= 0 ? 2 * q[i] : -2 * q[i] - 1, true);
-  return raw;
 }
 
 /** Leaf centres origin + (2 cell + 1)·side·2^-(depth+1) in float64, rounded once to float32, one per splat
@@ -259,21 +251,26 @@ export function decode(bytes, name = 'input', onProgress = () => {}, timings = n
     const perm = classMajor(classes, h.precisionClasses);
     const rows = values.slice(0, AC + 1);
     if (h.dcDifferential) rows[DC] = dcFromDifferences(values[DC], n);
+    const range = (attr) => fail(`a ${attr} value times its precision class's step leaves the 32-bit range`);
     for (const attr of h.precisionAttributes) {
       const i = ATTRIBUTE_STREAMS[attr];
-      const back = unshiftRows(rows[i], streamShapes(h)[i][1], perm, classes);
-      if (back === null) throw fail(`a ${attr} value times its precision class's step leaves the 32-bit range`);
-      rows[i] = back;
+      if (i === AC) continue; // below, straight into the SH
+      rows[i] = unshiftRows(rows[i], streamShapes(h)[i][1], perm, classes);
+      if (rows[i] === null) throw range(attr);
     }
     [qScale, qOpacity, qRotation] = rows.slice(2);
     const comps = streamShapes(h)[AC][1];
-    const coarseAc = h.precisionAttributes.includes('ac');
-    const raw = coarseAc ? zigzagBytes(rows[AC]) : raws[AC];
-    try {
-      shFinite = unpackLighting(raw, n, comps, coarseAc ? 4 : h.widths[AC], coarseAc ? 0 : h.layouts[AC], h.acPf,
-        rows[DC], false, h.dcPf, h.colourSpace === 'ycocg', sh);
-    } catch (exc) {
-      throw fail(`the ac stream: ${exc.message}`);
+    const convert = h.colourSpace === 'ycocg';
+    if (h.precisionAttributes.includes('ac')) {
+      shFinite = classedLighting(rows[AC], comps, perm, classes, h.acPf, rows[DC], h.dcPf, convert, sh);
+      if (shFinite === 'range') throw range('ac');
+    } else {
+      try {
+        shFinite = unpackLighting(raws[AC], n, comps, h.widths[AC], h.layouts[AC], h.acPf, rows[DC], false, h.dcPf,
+          convert, sh);
+      } catch (exc) {
+        throw fail(`the ac stream: ${exc.message}`);
+      }
     }
     lap('lighting');
   }

@@ -197,3 +197,40 @@ export function unpackLighting(raw, count, components, width, layout, acPf, dc, 
   }
   return sum === 0;
 }
+
+/**
+ * The SH of a version 2 file whose AC the precision classes coarsen (docs/format.md, section 5a): `ac` holds the
+ * AC integers in stream order (class by class, `components` per splat, as streams.unpack reads them), row r being
+ * splat perm[r] of class classes[perm[r]]; each integer times 2^class is the value of Eq. 8.2's grid, written as
+ * unpackLighting writes it (all-zero coefficients skipped: the array holds them already). The DC from `dc`, its
+ * integers in splat order. Returns 'range' when an AC integer times its class's step leaves [−2^31, 2^31), else
+ * whether every value is finite.
+ */
+export function classedLighting(ac, components, perm, classes, acPf, dc, dcPf, convert, sh) {
+  const stride = components + 3;
+  const count = perm.length;
+  const pf = Math.fround(acPf);
+  let sum = count * components > 0 && pf === 0 ? NaN : 0; // the zeros are 0 / 0, as in unpackLighting
+  const limit = 2 ** 31;
+  for (let r = 0; r < count; r++) {
+    const j = perm[r];
+    const f = 2 ** classes[j];
+    for (let c = 0, at = r * components, d = j * stride + 3; c < components; c += 3, at += 3, d += 3) {
+      const a = ac[at];
+      const b = ac[at + 1];
+      const e = ac[at + 2];
+      if (a === 0 && b === 0 && e === 0) continue;
+      const qa = a * f;
+      const qb = b * f;
+      const qe = e * f;
+      if (qa < -limit || qa >= limit || qb < -limit || qb >= limit || qe < -limit || qe >= limit) return 'range';
+      sum += put(sh, d, Math.fround(Math.fround(qa) / pf), Math.fround(Math.fround(qb) / pf),
+        Math.fround(Math.fround(qe) / pf), convert);
+    }
+  }
+  for (let j = 0, d = 0; j < count; j++, d += stride) {
+    sum += put(sh, d, Math.fround(dc[3 * j] / dcPf), Math.fround(dc[3 * j + 1] / dcPf),
+      Math.fround(dc[3 * j + 2] / dcPf), convert);
+  }
+  return sum === 0;
+}
