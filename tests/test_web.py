@@ -28,6 +28,7 @@ from splatpress.codec import container
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.streams import SPARSE
 from splatpress.io.ply import scene_to_ply_array
+from splatpress.stages.observations import importance
 
 ROOT = Path(__file__).resolve().parents[1]
 WEB = ROOT / "web"
@@ -219,7 +220,7 @@ def _psnr(a: np.ndarray, b: np.ndarray) -> float:
 
 def _variant(example: Path, variant: str, folder: Path) -> Path:
     """The example file as it is, with its cameras' principal points off centre and fx ≠ fy (``"off-centre"``),
-    or flagged as trained on white (``"white"``)."""
+    flagged as trained on white (``"white"``), or with precision classes (``"classes"``, container version 2)."""
     if variant == "plain":
         return example
     from dataclasses import replace
@@ -229,13 +230,17 @@ def _variant(example: Path, variant: str, folder: Path) -> Path:
     assert cameras
     if variant == "off-centre":
         cameras = [replace(c, cx=0.44 * c.width, cy=0.57 * c.height, fx=1.12 * c.fx) for c in cameras]
-    encoded = codec.encode_scene(scene, cameras, carry_cameras=cameras, white_background=variant == "white")
+    # "classes": the precision classes of the encoder's default, from the splats' contribution to the cameras
+    weights = importance(scene, cameras, progress=False) if variant == "classes" else None
+    encoded = codec.encode_scene(scene, cameras, carry_cameras=cameras, white_background=variant == "white",
+                                 importance=weights)
+    assert encoded.header.version == (2 if variant == "classes" else 1)
     out = folder / "scene.splatpress"
     out.write_bytes(encoded.data)
     return out
 
 
-@pytest.mark.parametrize("variant", ["plain", "off-centre", "white"])
+@pytest.mark.parametrize("variant", ["plain", "off-centre", "white", "classes"])
 def test_page_renders_the_example_like_our_renderer(node: str, chromium: Path, example: Path, tmp_path: Path,
                                                     variant: str) -> None:
     """``splatpress view`` serves the page; headless Chromium renders the README example from its first carried
