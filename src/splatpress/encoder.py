@@ -227,7 +227,7 @@ class Encoder:
             label = ("colour compensation" + (f" ({colour.iterations} CG iterations)" if colour.accepted
                                               else " (not kept)"))
         elif name == FINAL_COLOUR:
-            if isinstance(target, SplatpressTarget) and target.importance is not None:
+            if isinstance(target, SplatpressTarget) and target.scene_importance(current) is not None:
                 # the geometry is final: quantized at each splat's final precision class before the fit sees it
                 current = target.quantize(current, ("scale", "opacity", "rotation", "ac"))
             current, colour = self.colour_fit(current)
