@@ -259,3 +259,23 @@ def test_codec_alone_takes_the_classes_from_the_models_cameras(scene: GaussianSc
     expected = codec.encode_scene(scene, loaded, CodecParams(), importance=weights)
     assert np.array_equal(codec.decode_classes(data), codec.decode_classes(expected.data))
     assert len(data) < len(flat.read_bytes())
+
+
+def test_restore_rows_against_numpy() -> None:
+    """The decoder's one-pass kernel against the same inverse written with numpy: scatter row r to splat perm[r]
+    and multiply by 2^class; None exactly when a product leaves the 32-bit range."""
+    from splatpress.codec.precision import restore_rows
+
+    rng = np.random.default_rng(4)
+    classes = rng.integers(0, 4, 500).astype(np.uint8)
+    perm = class_major(classes)
+    stored = rng.integers(-1000, 1000, (500, 3)).astype(np.int16)
+    want = np.empty((500, 3), np.int64)
+    want[perm] = stored.astype(np.int64) * (2 ** classes[perm].astype(np.int64))[:, None]
+    got = restore_rows(stored, perm, classes)
+    assert got is not None and got.dtype == np.int32 and np.array_equal(got, want)
+    edge = np.zeros((500, 1), np.int64)
+    edge[0] = (2**31 - 1) >> int(classes[perm[0]])  # the largest value that fits at that class
+    assert restore_rows(edge, perm, classes) is not None
+    edge[0] += 1 if classes[perm[0]] else 2**31
+    assert restore_rows(edge, perm, classes) is None

@@ -27,6 +27,7 @@ scale, so zstd sees each class's distribution apart instead of a mixture of resc
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 #: At most this many classes: a class shifts its integers by at most 3 bits.
@@ -64,3 +65,26 @@ def precision_classes(importance: np.ndarray, full_share: float, classes: int) -
 def class_major(classes: np.ndarray) -> np.ndarray:
     """The permutation that lays rows out class by class, each class in its original order (a stable sort)."""
     return np.argsort(np.asarray(classes), kind="stable")
+
+
+@numba.njit(cache=True, nogil=True)
+def _restore_kernel(stored, perm, classes, out) -> bool:
+    for r in range(stored.shape[0]):
+        j = perm[r]
+        shift = classes[j]
+        for c in range(stored.shape[1]):
+            v = np.int64(stored[r, c]) << shift
+            if v < -2147483648 or v > 2147483647:
+                return False
+            out[j, c] = v
+    return True
+
+
+def restore_rows(stored: np.ndarray, perm: np.ndarray, classes: np.ndarray) -> np.ndarray | None:
+    """The decoder's inverse of the class-by-class layout: row r of ``stored`` (N, C) belongs to splat
+    ``perm[r]``, whose integer times 2^class is its value on Eq. 8.2's grid. Returns those values in splat order
+    (int32, the format's range), or None when one leaves [−2^31, 2^31). One pass, whatever the classes."""
+    values = np.ascontiguousarray(stored.reshape(stored.shape[0], -1))
+    out = np.empty(values.shape, np.int32)
+    ok = _restore_kernel(values, perm.astype(np.int64), classes.astype(np.int64), out)
+    return out.reshape(stored.shape) if ok else None

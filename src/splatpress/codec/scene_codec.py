@@ -259,12 +259,11 @@ def decode(data: bytes | memoryview, name: str = "input") -> GaussianScene:
     if classes is not None:  # coarsened attributes are stored class by class: put their rows back in octree order
         perm = precision.class_major(classes)
         for attr in header.precision_attributes:
-            back = np.empty_like(rows[attr], dtype=np.int64)
-            back[perm] = rows[attr]
-            rows[attr] = quantize.unshift(back, classes)
-            if not _within_int32(rows[attr]):
+            restored = precision.restore_rows(rows[attr], perm, classes)
+            if restored is None:
                 raise CorruptFileError(f"{name}: a {attr} value times its precision class's step leaves the "
                                        "32-bit range")
+            rows[attr] = restored
     q = quantize.QuantizedAttributes(**rows)
     with np.errstate(all="ignore"):  # a forged root cube or PF may overflow: caught by the finiteness check
         positions = np.repeat(octree.leaf_centres(cells, depths, origin, header.side), extra + 1, axis=0)
