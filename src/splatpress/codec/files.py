@@ -155,7 +155,7 @@ def describe(path: str | os.PathLike[str]) -> str:
         if comp is None:
             lines.append(f"{cls:<16}{f32:>14,}{raw:>13,}{'(one frame)':>13}")
             continue
-        factor = f"{f32 / comp:.1f}x" if comp else "-"
+        factor = f"{f32 / comp:.1f}x" if comp and f32 else "-"
         lines.append(f"{cls:<16}{f32:>14,}{raw:>13,}{comp:>13,}{100 * comp / max(total_payload, 1):>10.1f}%"
                      f"{comp / max(n, 1):>9.2f}{factor:>8}")
     lines.append(f"{'total':<16}{float_total:>14,}{sum(r for r, _ in sizes.values()):>13,}{h.file_size:>13,}"
