@@ -31,7 +31,6 @@ from pathlib import Path
 
 import numpy as np
 import zstandard
-from tqdm import tqdm
 
 from benchmarks.make_fixtures import fixture_resolution, fixture_source
 from benchmarks.results_io import relative, write_results
@@ -40,8 +39,8 @@ from splatpress import codec
 from splatpress.codec.files import class_sizes
 from splatpress.evaluate.views import evaluate_scene
 from splatpress.io.dataset import load_dataset
-from splatpress.render.contribution import camera_contribution
 from splatpress.scene import GaussianScene
+from splatpress.stages import observations
 
 CODEBOOK_SIZES = (256, 1024, 4096)
 SMOKE_SIZES = (16, 64)
@@ -93,11 +92,8 @@ def weighted_kmeans(x: np.ndarray, w: np.ndarray, k: int, iterations: int = ITER
 
 
 def importance(scene: GaussianScene, cameras, progress: bool) -> np.ndarray:
-    """Each splat's contribution Σ T·α over ``cameras`` (Eq. 5.2, in pixels)."""
-    total = np.zeros(scene.num_splats)
-    for cam in tqdm(cameras, desc="contributions", unit="view", disable=not progress):
-        total += camera_contribution(scene, cam)
-    return total
+    """Each splat's contribution Σ T·α over ``cameras`` (Eq. 5.2, in pixels): the precision classes' importance."""
+    return observations.importance(scene, cameras, progress, desc="contributions")
 
 
 def run_fixture(name: str, file: Path, sizes: tuple[int, ...], progress: bool) -> dict:

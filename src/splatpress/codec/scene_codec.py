@@ -251,7 +251,7 @@ def decode(data: bytes | memoryview, name: str = "input") -> GaussianScene:
         raise CorruptFileError(f"{name}: {octree.DECODE_ERRORS[status]}")
     origin = np.array(header.origin, dtype=np.float64)
     scale, opacity, rotation, dc, ac = values[2:7]
-    classes = _classes(values, header, name)
+    classes = _classes(values[7], header, name) if header.precision_classes > 1 else None
     if header.dc_differential:
         dc = quantize.dc_from_differences(dc)
     rows = dict(zip(quantize.ATTRIBUTES, (scale, opacity.reshape(-1), rotation, dc,
@@ -279,11 +279,10 @@ def _within_int32(q: np.ndarray) -> bool:
     return not q.size or (int(q.min()) >= -(1 << 31) and int(q.max()) < 1 << 31)
 
 
-def _classes(values: list[np.ndarray], header: Header, name: str) -> np.ndarray | None:
-    """The precision class of every splat (octree order), checked against the header's class count."""
-    if header.precision_classes == 1:
-        return None
-    classes = values[7].reshape(-1)
+def _classes(stream: np.ndarray, header: Header, name: str) -> np.ndarray:
+    """The precision class of every splat (octree order) from the precision stream's values, checked against the
+    header's class count."""
+    classes = stream.reshape(-1)
     if classes.size and int(classes.max()) >= header.precision_classes:
         raise CorruptFileError(f"{name}: a splat of precision class {int(classes.max())}, the header has "
                                f"{header.precision_classes} classes")
@@ -301,4 +300,4 @@ def decode_classes(data: bytes | memoryview, name: str = "input") -> np.ndarray:
         values = streams.unpack(raw, header.num_splats, 1, header.widths[7], header.layouts[7], False)
     except ValueError as exc:
         raise CorruptFileError(f"{name}: the precision stream: {exc}") from None
-    return _classes([None] * 7 + [values], header, name)  # type: ignore[list-item]
+    return _classes(values, header, name)
