@@ -197,3 +197,25 @@ def test_view_objective_predicts_the_mean_per_view_psnr() -> None:
     # the pooled ΔMSE is a different ranking on such views
     pooled = scores.objective_dmse("pooled")
     assert not np.array_equal(np.argsort(pooled)[:50], np.argsort(est)[:50])
+
+
+def test_a_run_hands_its_last_pass_to_the_next() -> None:
+    """``on_end`` gives the last pass's scores of the returned scene, equal to a fresh pass over it; a run
+    started from them (``scores``) culls as one that scores its start itself."""
+    from splatpress.stages.scores import score_views
+
+    scene = example_scene(3000, seed=11)
+    views = self_reference(scene, example_cameras(5, 48, 40), progress=False)
+    ended = []
+    first, _ = cull(scene, views, iterations=3, dmse_max=1e-6, progress=False, on_end=ended.append)
+    assert first.num_splats < scene.num_splats
+    fresh = score_views(first, views, progress=False)
+    for name in ("contribution", "delta_se", "delta_rel", "hits", "view_mse"):
+        np.testing.assert_array_equal(getattr(ended[0], name), getattr(fresh, name))
+    assert ended[0].squared_error == fresh.squared_error
+    again, log = cull(first, views, iterations=2, dmse_max=4e-6, progress=False, scores=ended[0])
+    plain, plain_log = cull(first, views, iterations=2, dmse_max=4e-6, progress=False)
+    np.testing.assert_array_equal(again.means, plain.means)
+    assert log.to_json() == plain_log.to_json()
+    with pytest.raises(ValueError, match="scores of"):
+        cull(scene, views, iterations=1, progress=False, scores=ended[0])

@@ -57,7 +57,8 @@ def test_goal_band() -> None:
 
 @pytest.mark.parametrize("seed", range(6))
 def test_find_cut_matches_brute_force(seed: int) -> None:
-    """Bisection on monotone step functions with plateaus, against a scan of every cut."""
+    """The search on monotone step functions with plateaus, against a scan of every cut; with a resolution, a cut
+    that meets the aim within that many cuts of the exact one."""
     rng = np.random.default_rng(seed)
     n = int(rng.integers(1, 400))
     steps = np.cumsum(rng.integers(0, 3, n + 1)).astype(float)  # non-decreasing, with repeats
@@ -77,11 +78,39 @@ def test_find_cut_matches_brute_force(seed: int) -> None:
             else:
                 expected = max(ok) if ok else 0
             assert find_cut(proxy, n, aim, decreasing, progress=False) == expected
-            assert len(calls) <= 2 + int(np.ceil(np.log2(n + 1)))
+            assert len(calls) <= 2 + 2 * int(np.ceil(np.log2(n + 1)))
+            for resolution in (2, 7, 40):
+                r = find_cut(proxy, n, aim, decreasing, progress=False, resolution=resolution)
+                assert abs(r - expected) <= resolution
+                assert (values[r] <= aim) == (values[expected] <= aim)
             # values already at hand narrow the range, and never change the cut
             known = {int(r): float(values[r]) for r in rng.choice(n + 1, size=min(n + 1, 5), replace=False)}
             calls.clear()
             assert find_cut(proxy, n, aim, decreasing, progress=False, known=known) == expected
+
+
+@pytest.mark.parametrize("decreasing", [True, False])
+def test_find_cut_is_quick_on_a_smooth_proxy(decreasing: bool) -> None:
+    """On a smooth convex proxy with a little noise (as a culling path's bytes or loss), the interpolating search
+    finds the exact cut in a fraction of bisection's log₂(length) evaluations."""
+    n = 200_000
+    rng = np.random.default_rng(5)
+    r = np.arange(n + 1)
+    loss = 0.2 + 1.5 * (r / n) ** 2 + np.cumsum(rng.normal(0.0, 1e-5, n + 1))
+    values = np.maximum.accumulate(loss)
+    values = values[::-1].copy() if decreasing else values
+    calls: list[int] = []
+
+    def proxy(cut: int) -> float:
+        calls.append(cut)
+        return float(values[cut])
+
+    for aim in (0.3, 0.9, 1.6):
+        calls.clear()
+        ok = np.flatnonzero(values <= aim)
+        expected = int(ok.min()) if decreasing else int(ok.max())
+        assert find_cut(proxy, n, aim, decreasing, progress=False) == expected
+        assert len(calls) <= 12 < np.log2(n)
 
 
 def _views(n: int = 4000, seed: int = 3):
@@ -187,6 +216,7 @@ def test_encode_meets_the_goal_and_keeps_the_closest_probe(example, kind: str) -
     reached = len(encoded.data) if kind == "size" else report.steps[0].psnr - report.steps[-1].psnr
     assert goal.met(reached) and rc["reached"] == pytest.approx(reached)
     assert report.steps[-1].bytes == len(encoded.data)
+    assert all(st.bytes > 0 for st in report.steps)  # the kept try's deferred sizes were measured
     cuts = [st for st in report.steps if st.name.startswith("cull")]
     assert cuts[-1].splats == encoded.decoded.num_splats and all("cut at" in st.name for st in cuts)
     met = [p["reached"] for p in rc["probes"] if goal.met(p["reached"])]
@@ -228,6 +258,26 @@ def test_the_pieces_of_a_cut_after_compaction_are_the_encoders(example) -> None:
     for name in steps[steps.index(FINAL_CULL) + 1:]:
         current = encoder.run(name, current)
     assert encoder.finish(current)[0].data == whole.data
+
+
+def test_deferred_step_sizes_are_the_eager_ones(example) -> None:
+    """An encoder that defers its steps' sizes (as the rate control's tries do) reports, once it measures them,
+    the bytes an encoder measuring each step at once reports: the scenes it kept were not changed since."""
+    from splatpress.encoder import FINAL_CULL, Encoder, plan_steps
+
+    _, model, refs, test = example
+    settings = EncoderSettings(iterations=3, final_iterations=1)
+    eager, deferred = (Encoder(refs, test, None, settings, progress=False) for _ in range(2))
+    deferred.defer_sizes = True
+    steps = [name for name in plan_steps(settings, eager.target) if name != FINAL_CULL]
+    for encoder in (eager, deferred):
+        current = model.scene
+        for name in steps:
+            current = encoder.run(name, current)
+    assert all(st.bytes == -1 for st in deferred.report.steps)
+    deferred.size_steps()
+    assert [(st.name, st.splats, st.bytes, st.psnr) for st in deferred.report.steps] == \
+        [(st.name, st.splats, st.bytes, st.psnr) for st in eager.report.steps]
 
 
 def test_unreachable_size_is_an_error_and_writes_nothing(example, tmp_path: Path) -> None:

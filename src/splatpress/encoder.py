@@ -180,20 +180,35 @@ class Encoder:
         self.report = EncodeReport(references_kind, evaluation_kind, {k: v for k, v in asdict(settings).items()})
         self.report.settings["format"] = self.target.name
         self.report.settings["background"] = background_name(background)
+        #: With ``defer_sizes``, :meth:`record` keeps each step's scene instead of its bytes, and
+        #: :meth:`size_steps` measures them: the rate control defers them on its tries and measures only the kept
+        #: one's (a size is an encode of its own).
+        self.defer_sizes = False
+        self._unsized: list[tuple[int, GaussianScene]] = []
 
     def fork(self) -> Encoder:
         """A copy whose report goes on apart from this one's (the views, cameras and target are shared)."""
         other = copy.copy(self)
         other.report = copy.deepcopy(self.report)
+        other._unsized = list(self._unsized)
         return other
 
     def record(self, name: str, current: GaussianScene, seconds: float, size: int | None = None,
                psnr: float | None = None) -> None:
         """A step of the report: ``current``'s bytes in the target format and its test PSNR (``size`` and
         ``psnr`` where the caller has just measured them on this scene)."""
+        if size is None and self.defer_sizes:
+            self._unsized.append((len(self.report.steps), current))
+            size = -1
         self.report.steps.append(StepReport(
             name, seconds, current.num_splats, self.target.size(current) if size is None else size,
             evaluation_psnr(current, self.evaluation, self.background) if psnr is None else psnr))
+
+    def size_steps(self) -> None:
+        """The bytes of the steps :meth:`record` deferred (``defer_sizes``), into the report."""
+        for index, scene in self._unsized:
+            self.report.steps[index].bytes = self.target.size(scene)
+        self._unsized = []
 
     def cull(self, current: GaussianScene, iterations: int, total: int) -> GaussianScene:
         s = self.settings

@@ -22,11 +22,12 @@ compaction and the last ones after; rate control cuts one of the two:
    order design 1 chose it (cheapest first), so the scene after each pass, and every point between two, is a cut,
    and the search spends no further scoring pass. A fresh run at a deeper ΔMSE_MAX would reach a given size in
    fewer, larger batches, which the culling approximation (Eq. 6.6) prices worse; going on from the encoder's own
-   path keeps its quality for targets near it. Bisection finds the cut at which the proxy meets the aim (the middle
-   of the band the target accepts), corrected by what the tries reached (after one, the ratio of final to proxy size
-   or the difference of final to proxy loss; after two on one side of the target, the line through them; once two
-   lie on either side, interpolating between them: :func:`_proxy_aim`). At most ``MAX_PROBES`` tries run before
-   compaction, ``MAX_LATE_PROBES`` after it; the one kept is the closest to the target without passing it.
+   path keeps its quality for targets near it. A bracketing search (:func:`find_cut`) finds the cut at which the
+   proxy meets the aim (the middle of the band the target accepts), corrected by what the tries reached (after
+   one, the ratio of final to proxy size or the difference of final to proxy loss; after two on one side of the
+   target, the line through them; once two lie on either side, interpolating between them: :func:`_proxy_aim`).
+   At most ``MAX_PROBES`` tries run before compaction, ``MAX_LATE_PROBES`` after it; the one kept is the closest
+   to the target without passing it, and only its steps' bytes are measured for the report (each is an encode).
 
 The file is never larger, and never loses more, than asked: when no try meets the target, :class:`TargetMissed`
 says what the tries reached, and nothing is written.
@@ -62,6 +63,9 @@ from splatpress.stages.view_map import ViewMap
 #: costs only the final colour fit, a fraction of one before it (compensation and compaction again), so more run.
 MAX_PROBES = 4
 MAX_LATE_PROBES = 6
+#: The cut is searched to this fraction of the path (1/CUT_RESOLUTION of its splats): a proxy only ranks cuts,
+#: and cuts that close differ by a few splats, far less than a target's band tells apart.
+CUT_RESOLUTION = 1024
 #: A secant step goes at most this many times the distance between the two probes it is drawn through.
 SECANT_REACH = 4.0
 #: A size target is reached when the file is at most the target and at least this fraction below it.
@@ -163,12 +167,14 @@ class _Search:
 
     def next_cut(self) -> int | None:
         """The cut to try next: where the proxy meets the aim the probes so far give (deepening the path first
-        when its end falls short); None when that cut was tried already (the probes cannot tell more)."""
+        when its end falls short); None when a cut that close was tried already (the probes cannot tell more)."""
         aim = _proxy_aim(self.goal, self.probes, self.correction())
         if self.deepens:
             self.path.deepen(self.meets(aim))
-        r = find_cut(self.proxy, self.path.deepest, aim, self.goal.kind == "size", self.progress, self.proxies)
-        return None if any(p.cut == r for p in self.probes) else r
+        resolution = max(1, self.path.deepest // CUT_RESOLUTION)
+        r = find_cut(self.proxy, self.path.deepest, aim, self.goal.kind == "size", self.progress, self.proxies,
+                     resolution)
+        return None if any(abs(p.cut - r) < resolution for p in self.probes) else r
 
     def correction(self) -> float:
         """What the tail did to the proxy at the last probe: a ratio (size) or a difference (loss); before any
@@ -200,7 +206,7 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
     target = encoder.target
     base_psnr = evaluation_psnr(scene, evaluation, background)
     base_bytes = target.size(scene)
-    encoder.record(target.input_step, scene, 0.0)
+    encoder.record(target.input_step, scene, 0.0, base_bytes, base_psnr)
     size_goal = goal.kind == "size"
     steps = plan_steps(settings, target, after_cull=True)
     tail = steps[-1:] if steps and steps[-1] == FINAL_COLOUR else []
@@ -240,7 +246,7 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
                      settings.iterations, settings.objective, progress, background, view_map)
     early_search = _Search(goal, early, early_proxy, False, progress)
     probes: list[Probe] = []
-    kept: tuple[Encoded | Written, EncodeReport, Probe] | None = None
+    kept: tuple[Encoded | Written, EncodeReport, Probe, Encoder] | None = None
 
     def front_at(r: int) -> tuple[Encoder, GaussianScene]:
         enc = encoder.fork()
@@ -251,7 +257,10 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
         return enc, current
 
     def finish(enc: Encoder, current: GaussianScene, r: int, proxy: float, after: bool, t0: float) -> Probe:
+        """The tail on a try: its steps' bytes are measured only if it is the one kept (:meth:`Encoder.size_steps`);
+        its file's bytes, what the goal is checked against, always."""
         nonlocal kept
+        enc.defer_sizes = True
         for name in tail:
             current = enc.run(name, current)
         written, report = enc.finish(current)
@@ -260,7 +269,7 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
         probe = Probe(r, current.num_splats, proxy, reached, last.bytes, last.psnr, time.perf_counter() - t0, after)
         probes.append(probe)
         if goal.met(reached) and (kept is None or reached > kept[2].reached):
-            kept = (written, report, probe)
+            kept = (written, report, probe, enc)
         return probe
 
     # 2. the junction: the tail on that end, with no culling after compaction. A size target below the bytes of
@@ -294,6 +303,7 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
             probe = finish(*front_at(r), r, search.proxy(r), False, t0)
         else:
             enc = front_encoder.fork()
+            enc.defer_sizes = True
             current = late.cut(r)
             record_cut(enc, f"cull (after compaction, cut at {current.num_splats:,} splats)", current, "late",
                        late.seconds)
@@ -311,7 +321,8 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
         small = min(probes, key=lambda p: p.reached)
         at_end = late is not None and small.after_compaction and small.cut >= late.deepest
         raise TargetMissed(_missed_message(goal, probes, scene.num_splats, paths[-1].dmse_max, at_end))
-    encoded, report, chosen = kept
+    encoded, report, chosen, kept_encoder = kept
+    kept_encoder.size_steps()
     if chosen.after_compaction:
         report.culling = summary["culling_runs"]
     else:

@@ -157,7 +157,8 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
          on_batch: Callable[[int, np.ndarray], None] | None = None,
          stop: Callable[[], bool] | None = None,
          background: np.ndarray | None = None,
-         view_map: ViewMap | None = None) -> tuple[GaussianScene, CullReport]:
+         view_map: ViewMap | None = None, scores: SceneScore | None = None,
+         on_end: Callable[[SceneScore], None] | None = None) -> tuple[GaussianScene, CullReport]:
     """Remove splats whose removal costs little against the (camera, reference image) ``views``, whose images
     are composited on ``background`` (None: black): every score pass renders on it.
 
@@ -186,6 +187,11 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
     iterations (the rate control of :mod:`splatpress.rate_control` cuts there); ``stop()``, asked after each
     kept batch, ends the run there when it returns True (no further pass is spent).
 
+    ``scores``: the scores of ``scene`` against ``views`` at hand (a previous run's last pass, which ``on_end``
+    hands over: its scores of the scene it returns, in that scene's order), taken by the first pass instead of
+    scoring the same scene again; a run that goes on from another's end (:mod:`splatpress.stages.cull_path`)
+    spends no pass on its start.
+
     ``view_map``: where the score passes run (:mod:`splatpress.stages.view_map`, holding the same ``views``; None:
     in this process); the sums, and so the result, are the same bytes wherever they run.
     """
@@ -205,7 +211,12 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
     bar = tqdm(range(iterations + 1), desc="cull", unit="pass", disable=not progress)
     for it in bar:
         last_pass = it == iterations
-        scores = passes.score(work, index, enabled, "final score" if last_pass else f"score {it + 1}/{iterations}")
+        if it == 0 and scores is not None:
+            if scores.contribution.shape != (scene.num_splats,):
+                raise ValueError(f"scores of {scores.contribution.size:,} splats for a scene of {scene.num_splats:,}")
+        else:
+            scores = passes.score(work, index, enabled,
+                                  "final score" if last_pass else f"score {it + 1}/{iterations}")
         if report is None:
             start = scores.psnr(objective)
             report = CullReport(scene.num_splats, scene.num_splats, start, start)
@@ -257,4 +268,6 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
     report.final_splats = final.num_splats
     report.final_psnr = scores.psnr(objective)
     order = np.argsort(index[enabled], kind="stable")
+    if on_end is not None:
+        on_end(scores.subset(enabled).subset(order))
     return final.subset(order), report
