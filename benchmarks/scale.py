@@ -20,7 +20,8 @@ compaction's contribution pass — at the full splat count and at the count
 left after culling, plus the compaction's solve (timed with the observations of one sample view and of all, which
 separates its cost per observation from its cost per splat, each solve's kernels loaded beforehand) and one codec
 run. The projection multiplies these by the encoder's pass counts at the defaults: culling's score passes (the splat
-count falling linearly between the two measured ones), the scale fit's trials, the two colour fits' CG iterations
+count falling linearly between the two measured ones; with every view scored at every pass, as before view folds,
+and with ``--view-folds`` folds, the encoder's default: :func:`culling_seconds`), the scale fit's trials, the two colour fits' CG iterations
 (at their cap unless ``--report`` gives a real encode's counts), the compaction and the evaluation renders and codec
 runs after every step. ``--workers N`` runs a score pass and a colour-fit product over 16 views of the Truck-like
 scene in this process and on a local Dask cluster of N workers, reports the bytes each moves, and projects the
@@ -60,6 +61,7 @@ from benchmarks.make_fixtures import (
     use_smoke_fixtures,
 )
 from benchmarks.results_io import write_results
+from splatpress.defaults import VIEW_FOLDS
 from splatpress.stages.colour_logs import LOG_BYTES, LogArena
 
 #: The template every workload multiplies.
@@ -314,21 +316,32 @@ def _fit_pixels(width: int, height: int, pixels: int) -> tuple[int, int]:
     return max(8, round(width * s)), max(8, round(height * s))
 
 
-def project(row: dict, counts: dict) -> dict:
-    """The encode's seconds at the defaults from ``row``'s unit costs and the pass ``counts``."""
+def culling_seconds(iterations: int, views: int, score: float, render: float, folds: int) -> float:
+    """A culling run of ``iterations`` batches over ``views`` at ``score`` and ``render`` seconds per view: with
+    one fold, every pass scores every view (the last one measures the last batch); with k folds, the first pass
+    scores every view and each batch costs a plain render of the next fold's views and that fold's pass."""
+    if folds <= 1:
+        return (iterations + 1) * views * score
+    return views * score + iterations * (views / folds) * (score + render)
+
+
+def project(row: dict, counts: dict, folds: int = 1) -> dict:
+    """The encode's seconds at the defaults from ``row``'s unit costs and the pass ``counts``, culling with
+    ``folds`` view folds."""
     from splatpress.encoder import DEFAULT_FINAL_ITERATIONS
     from splatpress.stages.cull import DEFAULT_ITERATIONS
 
     v, t, f, c = row["views"], row["test_views"], row["full"], row["culled"]
-    first = DEFAULT_ITERATIONS - DEFAULT_FINAL_ITERATIONS + 1  # passes of the first run (the last one measures)
+    first = DEFAULT_ITERATIONS - DEFAULT_FINAL_ITERATIONS  # batches of the first run
     # the first run's splat count falls from full to culled: its passes cost the mean of the two on average
+    mean = {k: 0.5 * (f[k] + c[k]) for k in ("score", "render")}
     steps = {
-        "cull": first * v * 0.5 * (f["score"] + c["score"]),
+        "cull": culling_seconds(first, v, mean["score"], mean["render"], folds),
         "scale fit": counts["scale_trials"] * v * c["render"],
         "colour fits": sum(colour_fit_seconds(c, v, k, v) for k in counts["cg"]),
         "compaction": v * c["observe"] + solve_seconds(row["solve"], row["culled_splats"],
                                                        row["observation_pairs_per_view"] * v),
-        "final cull": (DEFAULT_FINAL_ITERATIONS + 1) * v * c["score"],
+        "final cull": culling_seconds(DEFAULT_FINAL_ITERATIONS, v, c["score"], c["render"], folds),
         # the precision classes' importance: a contribution pass per view on each set of positions the encoder
         # writes or sizes (the input, after the first culling and after the final one)
         "importance": v * (f["observe"] + 2 * c["observe"]),
@@ -383,17 +396,19 @@ def cluster_row(sample: int, workers: int, smoke: bool) -> dict:
             "colour_partial_bytes": colour_t.results / colour_t.groups}
 
 
-def cluster_projection(truck: dict, c: dict, counts: dict, machines: int) -> float:
+def cluster_projection(truck: dict, c: dict, counts: dict, machines: int, folds: int = 1) -> float:
     """Minutes of the Truck-like encode on ``machines`` machines of this kind: the passes over the references
     divided among them, each pass also paying its traffic at :data:`NETWORK` (its arguments sent to every
     machine, then the tree's levels each moving one partial sum in parallel, and the last to the caller); the
-    compaction, the evaluation and the precision classes' importance as on one."""
+    compaction, the evaluation and the precision classes' importance as on one. With ``folds``, culling's
+    passes as :func:`culling_seconds` counts them, each a pass's traffic (a fold's pass sends the same masks, and
+    its tree is no deeper), plus one more per batch for its plain renders."""
     from splatpress.stages.cull import DEFAULT_ITERATIONS
 
-    p = truck["projection"]
+    p = truck["projection"] if folds <= 1 else truck["projection_folds"]
     groups = math.ceil(truck["views"] / 8)
     levels = math.ceil(math.log2(max(groups, 2))) + 1
-    score_passes = DEFAULT_ITERATIONS + 2
+    score_passes = DEFAULT_ITERATIONS + 2 if folds <= 1 else 2 + 2 * DEFAULT_ITERATIONS
     colour_passes = sum(counts["cg"]) + 4  # the products, each fit's right-hand side and its final errors
     traffic = (score_passes * (machines * c["score_sent_bytes_per_worker"] + levels * c["score_partial_bytes"])
                + colour_passes * (machines * c["colour_sent_bytes_per_worker"]
@@ -413,10 +428,11 @@ def run_child(args: list[str]) -> dict:
 
 
 def markdown(results: dict) -> str:
+    folds = results.get("view_folds")  # absent from results written before culling had folds
     lines = ["| row | splats | views × pixels | composited / px | render s/view | score s/view (× render) | "
              "colour op s/view: pass (forward + backward) / kept log | log MB/view | peak RSS GiB | "
-             "projected encode, 2 cores |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "projected encode, 2 cores |" + (f" with {folds} view folds |" if folds else ""),
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---:|" if folds else "")]
     for row in results["rows"]:
         f, p = row["full"], row["projection"]
         lines.append(f"| {row['row']} | {row['splats']:,} | {row['views']} × {row['width']}×{row['height']} | "
@@ -425,12 +441,16 @@ def markdown(results: dict) -> str:
                      f"({f.get('colour_op_forward_backward', float('nan')):.2f}) / "
                      f"{f.get('colour_op_log', float('nan')):.3f} | "
                      f"{f.get('colour_log_bytes', float('nan')) / 1e6:.0f} | "
-                     f"{row['peak_rss_bytes'] / 2**30:.2f} | {p['total'] / 60:.0f} min |")
+                     f"{row['peak_rss_bytes'] / 2**30:.2f} | {p['total'] / 60:.0f} min |"
+                     + (f" {row['projection_folds']['total'] / 60:.0f} min |" if folds else ""))
     lines += ["", "| row | " + " | ".join(k for k in results["rows"][0]["projection"] if k != "total") + " |",
               "|---|" + "---:|" * (len(results["rows"][0]["projection"]) - 1)]
     for row in results["rows"]:
-        lines.append(f"| {row['row']} | " + " | ".join(f"{s / 60:.1f} min" for k, s in row["projection"].items()
-                                                       if k != "total") + " |")
+        for label, proj in ((row["row"], row["projection"]),
+                            (f"{row['row']}, {folds} view folds", row.get("projection_folds"))):
+            if proj is not None:
+                lines.append(f"| {label} | " + " | ".join(f"{s / 60:.1f} min" for k, s in proj.items()
+                                                          if k != "total") + " |")
     if "memory_projection" in results:
         m = {k: v / 2**30 for k, v in results["memory_projection"].items()}
         what = next(r["what"] for r in results["rows"] if r["row"] == "memory")
@@ -450,7 +470,9 @@ def markdown(results: dict) -> str:
                       f"{c['score_partial_bytes'] / 1e6:.0f} MB per partial sum, a colour product "
                       f"{c['colour_sent_bytes_per_worker'] / 1e6:.0f} MB and {c['colour_partial_bytes'] / 1e6:.0f} "
                       "MB. Truck-like encode on k machines: "
-                      + ", ".join(f"{k}: {m:.0f} min" for k, m in c["projection_minutes"].items())]
+                      + ", ".join(f"{k}: {m:.0f} min" for k, m in c["projection_minutes"].items())
+                      + (f"; with {folds} view folds: " + ", ".join(
+                          f"{k}: {m:.0f} min" for k, m in c["projection_minutes_folds"].items()) if folds else "")]
     return "\n".join(lines)
 
 
@@ -464,6 +486,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--report", help="a real encode's report (compress --report) of the template fixture: "
                                          "its scale trials and CG iterations replace the caps")
     parser.add_argument("--smoke", action="store_true", help="tiny workloads of the smoke fixture (CI)")
+    parser.add_argument("--view-folds", type=int, default=VIEW_FOLDS, metavar="K",
+                        help="project the encode with every view scored at every pass (as before view folds) and "
+                             f"with K view folds (default {VIEW_FOLDS}, the encoder's)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     parser.add_argument("--encode-child", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -496,9 +521,10 @@ def main(argv: list[str] | None = None) -> int:
             row["encode_probe"] = run_child(["--encode-child", name, "--views", str(args.views),
                                              *(["--smoke"] if args.smoke else [])])
         row["projection"] = project(row, counts)
+        row["projection_folds"] = project(row, counts, args.view_folds)
         print(json.dumps({k: row[k] for k in ("row", "splats", "full", "projection")}), flush=True)
         rows.append(row)
-    results = {"template": TEMPLATE, "counts": counts, "rows": rows,
+    results = {"template": TEMPLATE, "counts": counts, "rows": rows, "view_folds": args.view_folds,
                "load_average_at_end": os.getloadavg()}  # other jobs on the cores slow every unit alike
     mem = next((r for r in rows if r["row"] == "memory"), None)
     if mem is not None:
@@ -508,6 +534,8 @@ def main(argv: list[str] | None = None) -> int:
         truck = next((r for r in rows if r["row"] == "truck"), None)
         c["projection_minutes"] = ({k: cluster_projection(truck, c, counts, k) for k in (1, 2, 4, 8)}
                                    if truck is not None else {})
+        c["projection_minutes_folds"] = ({k: cluster_projection(truck, c, counts, k, args.view_folds)
+                                          for k in (1, 2, 4, 8)} if truck is not None else {})
         results["cluster"] = c
     md = markdown(results)
     print(md)

@@ -123,10 +123,12 @@ def test_cluster_scores_equal_one_process(local_cluster) -> None:
     assert traffic.sent < 2 * 2 * (scene.num_splats // 8 + 64)  # two bit masks to each worker
 
 
-def test_cluster_culling_equals_one_process(local_cluster) -> None:
+@pytest.mark.parametrize("folds", [1, 3])
+def test_cluster_culling_equals_one_process(local_cluster, folds: int) -> None:
+    """Every pass, a fold's score and its plain renders run on the workers (three folds: one group each)."""
     scene, views, views_at = local_cluster
-    here, log_here = cull(scene, views, iterations=4, progress=False)
-    there, log_there = cull(scene, views, iterations=4, progress=False, view_map=views_at)
+    here, log_here = cull(scene, views, iterations=4, progress=False, folds=folds)
+    there, log_there = cull(scene, views, iterations=4, progress=False, view_map=views_at, folds=folds)
     assert here.num_splats < scene.num_splats
     for name in FIELDS:
         np.testing.assert_array_equal(getattr(there, name), getattr(here, name), name)

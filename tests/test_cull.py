@@ -10,7 +10,7 @@ from splatpress.app.references import cameras_around, self_reference
 from splatpress.render import render
 from splatpress.render.removal import score_camera
 from splatpress.scene import GaussianScene
-from splatpress.stages.cull import cull, cull_budget, mapping, select_design1, select_design2
+from splatpress.stages.cull import cull, cull_budget, mapping, select_design1, select_design2, view_folds
 
 
 def test_mapping_eq_6_13() -> None:
@@ -200,7 +200,7 @@ def test_view_objective_predicts_the_mean_per_view_psnr() -> None:
 
 
 def test_a_run_hands_its_last_pass_to_the_next() -> None:
-    """``on_end`` gives the last pass's scores of the returned scene, equal to a fresh pass over it; a run
+    """``on_end`` gives the last pass's sums of the returned scene, equal to a fresh pass over it; a run
     started from them (``scores``) culls as one that scores its start itself."""
     from splatpress.stages.scores import score_views
 
@@ -208,14 +208,79 @@ def test_a_run_hands_its_last_pass_to_the_next() -> None:
     views = self_reference(scene, example_cameras(5, 48, 40), progress=False)
     ended = []
     first, _ = cull(scene, views, iterations=3, dmse_max=1e-6, progress=False, on_end=ended.append)
-    assert first.num_splats < scene.num_splats
-    fresh = score_views(first, views, progress=False)
+    assert first.num_splats < scene.num_splats and len(ended[0]) == 1
+    fresh, handed = score_views(first, views, progress=False), ended[0][0].finish()
     for name in ("contribution", "delta_se", "delta_rel", "hits", "view_mse"):
-        np.testing.assert_array_equal(getattr(ended[0], name), getattr(fresh, name))
-    assert ended[0].squared_error == fresh.squared_error
+        np.testing.assert_array_equal(getattr(handed, name), getattr(fresh, name))
+    assert handed.squared_error == fresh.squared_error
     again, log = cull(first, views, iterations=2, dmse_max=4e-6, progress=False, scores=ended[0])
     plain, plain_log = cull(first, views, iterations=2, dmse_max=4e-6, progress=False)
     np.testing.assert_array_equal(again.means, plain.means)
     assert log.to_json() == plain_log.to_json()
     with pytest.raises(ValueError, match="scores of"):
         cull(scene, views, iterations=1, progress=False, scores=ended[0])
+
+
+def test_view_folds_take_every_kth_group() -> None:
+    assert view_folds(19, 1) == [[0, 1, 2]]
+    assert view_folds(19, 2) == [[0, 2], [1]]
+    assert view_folds(19, 5) == [[0], [1], [2]]  # at most one fold per group
+    assert view_folds(80, 4) == [[0, 4, 8], [1, 5, 9], [2, 6], [3, 7]]
+
+
+@pytest.mark.parametrize("folds", [2, 4])
+def test_folded_culling_scores_one_fold_per_pass(monkeypatch, folds: int) -> None:
+    """With k folds the first pass scores every view and each later one the fold whose turn it is; before each
+    batch the next fold's views are rendered once (the verification's before), and nothing else is."""
+    import splatpress.stages.scores as scores_module
+
+    scene = example_scene(3000, seed=4)
+    views = self_reference(scene, example_cameras(32, 48, 40), progress=False)  # 4 groups of 8
+    noisy = scene.copy()
+    noisy.sh[:, 0] += np.random.default_rng(1).normal(0, 0.05, noisy.sh[:, 0].shape).astype(np.float32)
+    scored: list[int] = []
+    real_score = scores_module.score_camera
+    monkeypatch.setattr(scores_module, "score_camera",
+                        lambda s, cam, *a, **k: scored.append(int(cam.name.split("_")[-1])) or
+                        real_score(s, cam, *a, **k))
+    renders: list[int] = []
+    real_errors = scores_module.view_errors
+    monkeypatch.setattr(scores_module, "view_errors",
+                        lambda s, vs, bg=None: renders.extend(int(c.name.split("_")[-1]) for c, _ in vs) or
+                        real_errors(s, vs, bg))
+    iterations = 6
+    culled, log = cull(noisy, views, iterations=iterations, dmse_max=2e-6, progress=False, folds=folds)
+    assert culled.num_splats < noisy.num_splats and len(log.iterations) == iterations
+    fold_views = [[i for g in fold for i in range(8 * g, 8 * g + 8)] for fold in view_folds(32, folds)]
+    expected = [i for fold in fold_views for i in fold]  # the first pass: every fold, one after the other
+    assert sorted(expected) == list(range(32))
+    for it in range(1, iterations + 1):
+        expected += fold_views[it % folds]
+    assert scored == expected
+    assert renders == [i for it in range(iterations) for i in fold_views[(it + 1) % folds]]
+    # and every batch was verified on its fold
+    assert all(entry.real_dmse is not None for entry in log.iterations)
+
+
+def test_folded_culling_keeps_to_the_full_passes_trade() -> None:
+    """On the example, culling with 4 folds lands on the trade between splats left and reference PSNR (measured
+    afresh on every view) that culling scoring every view at every pass makes at its ΔMSE_MAX: at the splats it
+    keeps, no more than 0.3 dB under the full passes' line through their neighbouring points."""
+    from splatpress.stages.scores import score_views
+
+    scene = example_scene(4000, seed=6)
+    views = self_reference(scene, example_cameras(32, 64, 48), progress=False)
+    noisy = scene.copy()
+    noisy.sh[:, 0] += np.random.default_rng(2).normal(0, 0.1, noisy.sh[:, 0].shape).astype(np.float32)
+
+    def point(dmse_max: float, folds: int) -> tuple[int, float]:
+        culled, _ = cull(noisy, views, iterations=8, dmse_max=dmse_max, progress=False, folds=folds)
+        return culled.num_splats, score_views(culled, views, progress=False).psnr()
+
+    full = sorted(point(d, 1) for d in (1e-7, 2e-7, 4e-7))
+    assert full[0][0] < 0.7 * noisy.num_splats and full[0][1] < full[-1][1]
+    for d in (1e-7, 2e-7):
+        splats, psnr = point(d, 4)
+        assert full[0][0] <= splats <= full[-1][0]
+        line = np.interp(splats, [n for n, _ in full], [q for _, q in full])
+        assert psnr > line - 0.3, (d, splats, psnr, line)

@@ -17,7 +17,7 @@ from splatpress.codec.params import CodecParams
 from splatpress.codec.precision import MAX_CLASSES
 from splatpress.codec.spz import DEFAULT_VERSION as SPZ_DEFAULT_VERSION
 from splatpress.codec.spz import VERSIONS as SPZ_VERSIONS
-from splatpress.defaults import COMPRESS_DMSE_MAX, DMSE_MAX
+from splatpress.defaults import COMPRESS_DMSE_MAX, DMSE_MAX, VIEW_FOLDS
 from splatpress.encoder import COLOUR_ITERATIONS, DEFAULT_FINAL_ITERATIONS
 from splatpress.errors import SplatpressError
 from splatpress.io.dataset import AUTO_RESOLUTION, MAX_AUTO_SIDE
@@ -63,6 +63,13 @@ def add_resolution(p: argparse.ArgumentParser, what: str = "") -> None:
     p.add_argument("-r", "--resolution", type=int, default=AUTO_RESOLUTION,
                    help=f"3DGS resolution rule{what}: 1, 2, 4, 8, or {AUTO_RESOLUTION} (longest side at most "
                         f"{MAX_AUTO_SIDE})")
+
+
+def add_view_folds(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--view-folds", type=int, default=VIEW_FOLDS, metavar="K",
+                   help="culling scores every reference view at a run's first pass, then one of K folds of them "
+                        f"per pass in turn: passes about K times cheaper (default {VIEW_FOLDS}; 1 scores every view "
+                        "at every pass, as the thesis does)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -138,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
                         f"{DEFAULT_FINAL_ITERATIONS})")
     p.add_argument("--dmse-max", type=float, default=COMPRESS_DMSE_MAX,
                    help=f"largest ΔMSE a removal may cost (default {COMPRESS_DMSE_MAX:g})")
+    add_view_folds(p)
     p.add_argument("--lambda", dest="lam", type=float, default=DEFAULT_LAMBDA,
                    help=f"compaction's ridge λ (default {DEFAULT_LAMBDA})")
     p.add_argument("--alpha", type=float, default=DEFAULT_ALPHA,
@@ -215,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pooled", action="store_true",
                    help="cost a removal by the pooled ΔMSE of all pixels (the thesis) instead of its effect on the "
                         "mean per-view PSNR")
+    add_view_folds(p)
     p.add_argument("--no-verify", action="store_true",
                    help="keep every batch, even one that cost more than |S|·ΔMSE_MAX (the thesis's controller)")
     p.add_argument("--no-compensate", action="store_true",

@@ -34,7 +34,7 @@ from splatpress.errors import SplatpressError
 from splatpress.scene import GaussianScene
 from splatpress.stages.colour_logs import LOG_BYTES
 from splatpress.stages.cull import DISABLED_LOGIT
-from splatpress.stages.scores import PartialScore, SceneScore, score_group, tree_sum, view_groups
+from splatpress.stages.scores import PartialScore, SceneScore, score_group, tree_sum, view_errors, view_groups
 
 #: One pass at a time per worker process: numba's parallel layer may not be entered from two threads at once.
 _PASS_LOCK = threading.Lock()
@@ -75,6 +75,13 @@ def score_group_task(start: GaussianScene, views: Sequence[View], first: int, ma
     """A :mod:`~splatpress.stages.view_map` task: one group's share of a score pass, on the scene the masks
     rebuild from the run's first scene."""
     return score_group(masks.scene(start), views, exact, background)
+
+
+def view_errors_task(start: GaussianScene, views: Sequence[View], first: int, masks: PassMasks,
+                     background: np.ndarray | None) -> list[tuple[float, int]]:
+    """A :mod:`~splatpress.stages.view_map` task: each view's (squared error, values) of a plain render of the
+    scene the masks rebuild (culling's check of a batch on a fold of the views)."""
+    return view_errors(masks.scene(start), views, background)
 
 
 def _run_task(task, held, views: Sequence[View], first: int, args: tuple, threads: int | None):
@@ -128,16 +135,17 @@ class ClusterMap:
     def hold(self, scene: GaussianScene):
         return self.client.scatter(scene, broadcast=True, hash=False)
 
-    def map_reduce(self, task, held, *args, seen=None):
+    def map_reduce(self, task, held, *args, seen=None, groups=None):
         from distributed import as_completed
 
-        if not self.groups:
+        chosen = list(range(len(self.groups))) if groups is None else list(groups)
+        if not chosen:
             raise ValueError("no views to pass over")
         sent = self.client.scatter(args, broadcast=True, hash=False) if args else ()
-        parts = [self.client.submit(_run_task, task, held, views, g.start, sent, self.threads, pure=False)
-                 for views, g in zip(self._views, self.groups, strict=True)]
+        parts = [self.client.submit(_run_task, task, held, self._views[g], self.groups[g].start, sent,
+                                    self.threads, pure=False) for g in chosen]
         total = tree_sum(parts, lambda a, b: self.client.submit(operator.add, a, b, pure=False))
-        sizes = {part.key: len(g) for part, g in zip(parts, self.groups, strict=True)}
+        sizes = {part.key: len(self.groups[g]) for part, g in zip(parts, chosen, strict=True)}
         results = 0
         for future in as_completed(parts):
             results += _nbytes(future.result())  # a worker's error surfaces here
@@ -170,15 +178,27 @@ class ClusterPasses:
         self._count = scene.num_splats
         self.exact, self.background = exact, background
 
-    def score(self, work: GaussianScene, rows: np.ndarray, enabled: np.ndarray, desc: str) -> SceneScore:
+    def _masks(self, rows: np.ndarray, enabled: np.ndarray) -> PassMasks:
         if self._start is None:
-            raise RuntimeError("start() must come before score()")
-        masks = PassMasks.pack(self._count, rows, enabled)
-        with tqdm(total=len(self.views_at.views), desc=desc, unit="view", disable=not self.progress,
-                  leave=False) as bar:
-            total: PartialScore = self.views_at.map_reduce(score_group_task, self._start, masks, self.exact,
-                                                           self.background, seen=bar.update)
-        return total.finish()
+            raise RuntimeError("start() must come before a pass")
+        return PassMasks.pack(self._count, rows, enabled)
+
+    def partial(self, work: GaussianScene, rows: np.ndarray, enabled: np.ndarray, desc: str,
+                groups: Sequence[int] | None = None) -> PartialScore:
+        masks = self._masks(rows, enabled)
+        every = self.views_at.groups
+        views = sum(len(every[g]) for g in (range(len(every)) if groups is None else groups))
+        with tqdm(total=views, desc=desc, unit="view", disable=not self.progress, leave=False) as bar:
+            return self.views_at.map_reduce(score_group_task, self._start, masks, self.exact, self.background,
+                                            seen=bar.update, groups=groups)
+
+    def score(self, work: GaussianScene, rows: np.ndarray, enabled: np.ndarray, desc: str) -> SceneScore:
+        return self.partial(work, rows, enabled, desc).finish()
+
+    def errors(self, work: GaussianScene, rows: np.ndarray, enabled: np.ndarray,
+               groups: Sequence[int]) -> list[tuple[float, int]]:
+        return self.views_at.map_reduce(view_errors_task, self._start, self._masks(rows, enabled),
+                                        self.background, groups=groups)
 
 
 @contextlib.contextmanager

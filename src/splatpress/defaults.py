@@ -16,3 +16,9 @@ COMPRESS_DMSE_MAX = 1.5e-8
 #: quantizes to zero at it (:func:`splatpress.stages.sh_fit.compact`). Defined here, below both, so the two agree
 #: without the compaction stage importing the codec; its reason is in :mod:`splatpress.codec.params`.
 AC_PF = 48.0
+
+#: Culling's view folds (:func:`splatpress.stages.cull.cull`): each pass after a run's first scores one fold of
+#: the reference views in turn, the other folds' sums standing as their last pass left them. Two folds held the
+#: encoder's removal and test PSNR on both trained fixtures where four removed more at a loss on one
+#: (``benchmarks/view_folds.py``; docs/results.md). 1 scores every view at every pass, as the thesis does.
+VIEW_FOLDS = 2

@@ -35,7 +35,7 @@ from splatpress.cameras import Camera, View
 from splatpress.codec import Encoded
 from splatpress.codec.params import CodecParams
 from splatpress.codec.targets import PlyTarget, SplatpressTarget, SpzTarget, Written
-from splatpress.defaults import COMPRESS_DMSE_MAX
+from splatpress.defaults import COMPRESS_DMSE_MAX, VIEW_FOLDS
 from splatpress.evaluate.metrics import psnr
 from splatpress.render import render
 from splatpress.scene import GaussianScene
@@ -53,7 +53,8 @@ DEFAULT_FINAL_ITERATIONS = 4
 
 @dataclass(frozen=True)
 class EncoderSettings:
-    """What the encoder runs. ``iterations`` culling passes in all, ``final_iterations`` of them after compaction."""
+    """What the encoder runs. ``iterations`` culling passes in all, ``final_iterations`` of them after compaction;
+    ``view_folds``: each culling pass after a run's first scores that share of the references in turn."""
 
     cull: bool = True
     compensate: bool = True
@@ -66,8 +67,11 @@ class EncoderSettings:
     colour_iterations: int = COLOUR_ITERATIONS  # the colour fits' CG iterations at most
     alpha: float = DEFAULT_ALPHA
     codec: CodecParams = field(default_factory=CodecParams)
+    view_folds: int = VIEW_FOLDS
 
     def __post_init__(self) -> None:
+        if self.view_folds < 1:
+            raise ValueError(f"view folds must be 1 or more, not {self.view_folds}")
         if self.colour_iterations < 0:
             raise ValueError(f"colour iterations must be 0 or more, not {self.colour_iterations}")
         if self.iterations < 0 or not 0 <= self.final_iterations <= self.iterations:
@@ -214,7 +218,7 @@ class Encoder:
         s = self.settings
         out, log = cull(current, self.references, iterations=iterations, dmse_max=s.dmse_max,
                         objective=s.objective, budget_iterations=total, progress=self.progress,
-                        background=self.background, view_map=self.view_map)
+                        background=self.background, view_map=self.view_map, folds=s.view_folds)
         self.report.culling.append(log.summary())
         return out
 

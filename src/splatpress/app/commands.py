@@ -205,7 +205,7 @@ def cmd_compress(args: argparse.Namespace) -> int:
                                    compact=not args.no_compact, iterations=args.iterations,
                                    final_iterations=min(args.final_iterations, args.iterations),
                                    dmse_max=args.dmse_max, lam=args.lam, alpha=args.alpha,
-                                   colour_iterations=args.colour_iterations,
+                                   colour_iterations=args.colour_iterations, view_folds=args.view_folds,
                                    codec=replace(CodecParams(), precision_classes=args.precision_classes))
         if args.target_size is not None:
             goal = Goal("size", args.target_size)
@@ -297,7 +297,7 @@ def cmd_cull(args: argparse.Namespace) -> int:
                         exact=not args.thesis_formula, verify=not args.no_verify,
                         objective="pooled" if args.pooled else "views", compensate=not args.no_compensate,
                         progress=not args.quiet, white=args.white, workers=args.workers,
-                        scheduler=args.scheduler)
+                        scheduler=args.scheduler, folds=args.view_folds)
     _say_background(result.background)
     report, fit, colour, kind = result.report, result.scale, result.colour, result.references
     print(f"{'iter':>4} {'splats':>10} {'removed':>9} {'est. dMSE':>11} {'real dMSE':>11} {'PSNR':>8}")

@@ -41,8 +41,8 @@ from splatpress.render.project import project
 from splatpress.scene import GaussianScene
 from splatpress.sh import C0
 from splatpress.stages.colour_logs import LOG_BYTES, LogArena
-from splatpress.stages.scale_fit import FIT_MSE_FLOOR, image_error, objective_error, view_errors
-from splatpress.stages.scores import OBJECTIVES
+from splatpress.stages.scale_fit import FIT_MSE_FLOOR, objective_error
+from splatpress.stages.scores import OBJECTIVES, image_error, view_errors
 from splatpress.stages.view_map import ViewMap, view_map_for
 
 #: λ of the ridge, relative to each splat's (weighted) contribution s_k: a smaller λ fits the references more

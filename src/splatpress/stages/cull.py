@@ -10,6 +10,10 @@ a set S of splats:
 - design 2 instead takes as many candidates as possible that are pairwise far apart in space, through a k-d tree
   in which a splat descends only when |μ_i − P_i| > A·Σ_ii (Eq. 6.14).
 
+Beyond the thesis, the scores can come from folds of the views (:func:`view_folds`): after a run's first pass,
+each pass scores one fold in turn and the other folds' sums stand as their last pass left them (:func:`cull`'s
+``folds``).
+
 Removed splats are first disabled (opacity 0) and the arrays compacted once disabled splats exceed 5 %. Every
 iteration logs the splats left, the estimated ΔMSE of S (the culling approximation, Eq. 6.6), the real ΔMSE
 measured at the next scoring pass, and the PSNR against the references (Fig. 6.8).
@@ -27,7 +31,14 @@ from tqdm import tqdm
 from splatpress.cameras import View
 from splatpress.defaults import DMSE_MAX
 from splatpress.scene import GaussianScene
-from splatpress.stages.scores import OBJECTIVES, SceneScore
+from splatpress.stages.scores import (
+    OBJECTIVES,
+    VIEW_MSE_FLOOR,
+    PartialScore,
+    SceneScore,
+    tree_sum,
+    view_groups,
+)
 from splatpress.stages.view_map import ViewMap, view_map_for
 
 DISABLED_LOGIT = np.float32(-1e4)  # sigmoid → 0: the splat never reaches α ≥ 1/255
@@ -137,13 +148,67 @@ class CullReport:
                 "iterations": len(self.iterations)}
 
 
-def _real_change(after: SceneScore, before: SceneScore, objective: str) -> float:
+@dataclass
+class FoldError:
+    """What some views show of a scene: each one's MSE, and their squared error and values summed (the pooled
+    MSE's parts) — from a score pass's sums, or from plain renders (:meth:`of_errors`)."""
+
+    view_mse: np.ndarray
+    squared_error: float
+    values: int
+
+    @classmethod
+    def of(cls, part: PartialScore) -> FoldError:
+        return cls(part.view_mse, part.squared_error, part.values)
+
+    @classmethod
+    def of_errors(cls, errors: Sequence[tuple[float, int]]) -> FoldError:
+        return cls(np.asarray([se / max(n, 1) for se, n in errors], np.float64),
+                   float(sum(se for se, _ in errors)), int(sum(n for _, n in errors)))
+
+    def objective(self, objective: str) -> float:
+        """The pooled MSE, or the geometric mean of the per-view MSEs (floored as :class:`SceneScore`'s)."""
+        if objective == "pooled":
+            return self.squared_error / max(self.values, 1)
+        if self.view_mse.size == 0:
+            return 0.0
+        return float(np.exp(np.mean(np.log(np.maximum(self.view_mse, VIEW_MSE_FLOOR)))))
+
+
+def _real_change(after: FoldError, before: FoldError, objective: str) -> float:
     """The measured cost of a batch, in the units of its estimate: the pooled MSE's change, or M·Δ(mean ln MSE_v)
-    (M the geometric-mean MSE before; the estimate of :meth:`SceneScore.objective_dmse` is its first order)."""
+    (M the geometric-mean MSE before; the estimate of :meth:`SceneScore.objective_dmse` is its first order), on
+    the views of one fold (all of them with one fold)."""
+    m0, m1 = before.objective(objective), after.objective(objective)
     if objective == "pooled":
-        return after.mse - before.mse
-    m0, m1 = before.geo_mse, after.geo_mse
+        return m1 - m0
     return m0 * math.log(m1 / m0) if m0 > 0 and m1 > 0 else m1 - m0
+
+
+@dataclass
+class _Pending:
+    """A batch removed and not yet verified: its splats and their opacities, its log line, the folds' sums and
+    the scores it was chosen from (put back if it is rejected), and what the next fold showed before it."""
+
+    chosen: np.ndarray
+    logits: np.ndarray
+    log: CullIteration
+    slots: list[PartialScore]
+    scores: SceneScore
+    before: FoldError
+
+
+def _combined(slots: Sequence[PartialScore]) -> SceneScore:
+    """The folds' sums as one pass's scores (in :func:`tree_sum`'s order over the folds)."""
+    return tree_sum(list(slots), PartialScore.__add__).finish()
+
+
+def view_folds(count: int, folds: int) -> list[list[int]]:
+    """The folds of ``count`` views' groups (:func:`view_groups`): fold f holds groups f, f + k, f + 2k, … (k
+    ``folds``, at most one per group), so that each fold samples the whole camera path."""
+    groups = len(view_groups(count))
+    k = max(1, min(int(folds), groups))
+    return [list(range(f, groups, k)) for f in range(k)]
 
 
 REJECT_SHRINK = 0.25  # a rejected batch's budget is retried at this fraction; accepted batches double it back to 1
@@ -157,8 +222,8 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
          on_batch: Callable[[int, np.ndarray], None] | None = None,
          stop: Callable[[], bool] | None = None,
          background: np.ndarray | None = None,
-         view_map: ViewMap | None = None, scores: SceneScore | None = None,
-         on_end: Callable[[SceneScore], None] | None = None) -> tuple[GaussianScene, CullReport]:
+         view_map: ViewMap | None = None, folds: int = 1, scores: Sequence[PartialScore] | None = None,
+         on_end: Callable[[list[PartialScore]], None] | None = None) -> tuple[GaussianScene, CullReport]:
     """Remove splats whose removal costs little against the (camera, reference image) ``views``, whose images
     are composited on ``background`` (None: black): every score pass renders on it.
 
@@ -187,10 +252,19 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
     iterations (the rate control of :mod:`splatpress.rate_control` cuts there); ``stop()``, asked after each
     kept batch, ends the run there when it returns True (no further pass is spent).
 
-    ``scores``: the scores of ``scene`` against ``views`` at hand (a previous run's last pass, which ``on_end``
-    hands over: its scores of the scene it returns, in that scene's order), taken by the first pass instead of
-    scoring the same scene again; a run that goes on from another's end (:mod:`splatpress.stages.cull_path`)
-    spends no pass on its start.
+    ``folds`` (beyond the thesis): with k > 1 folds of the views (:func:`view_folds`), the first pass scores
+    every view and each later pass only one fold, in turn; the other folds' sums are those of their last pass,
+    restricted to the splats left. So a pass costs 1/k of a full one, plus a plain render of the next fold's
+    views before each batch, against which the next pass verifies that batch (the fold's views standing for all:
+    an estimate of the batch's real cost, exact with one fold). Each splat's score still sums every view, some of
+    them up to k − 1 batches old; the batches are small (the budget is spread over every iteration), so what a
+    batch changes in the scores of the splats left is mostly a neighbour's share, which the fold scored next
+    catches up on. The log's PSNRs are of those sums.
+
+    ``scores``: the folds' sums of ``scene`` against ``views`` at hand (a previous run's last passes, which
+    ``on_end`` hands over, in the order of the scene it returns), taken by the first pass instead of scoring
+    the same scene again: a run that goes on from another's end (:mod:`splatpress.stages.cull_path`) spends no
+    pass on its start.
 
     ``view_map``: where the score passes run (:mod:`splatpress.stages.view_map`, holding the same ``views``; None:
     in this process); the sums, and so the result, are the same bytes wherever they run.
@@ -204,70 +278,83 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
     index = np.arange(scene.num_splats)  # original index of each row of `work`
     enabled = np.ones(scene.num_splats, bool)
     report: CullReport | None = None
-    pending: tuple[np.ndarray, np.ndarray, CullIteration, SceneScore] | None = None  # the unverified batch
+    pending: _Pending | None = None  # the unverified batch
     shrink = 1.0
+    fold_groups = view_folds(len(views), folds)
     passes = view_map_for(views, view_map).score_passes(progress)
     passes.start(scene, exact, background)
+    if scores is not None and (len(scores) != len(fold_groups) or
+                               any(s.contribution.shape != (scene.num_splats,) for s in scores)):
+        raise ValueError(f"scores of {len(scores)} folds and {scores[0].contribution.size:,} splats for "
+                         f"{len(fold_groups)} folds and a scene of {scene.num_splats:,}")
+    slots: list[PartialScore] = list(scores) if scores is not None else []
     bar = tqdm(range(iterations + 1), desc="cull", unit="pass", disable=not progress)
     for it in bar:
         last_pass = it == iterations
-        if it == 0 and scores is not None:
-            if scores.contribution.shape != (scene.num_splats,):
-                raise ValueError(f"scores of {scores.contribution.size:,} splats for a scene of {scene.num_splats:,}")
-        else:
-            scores = passes.score(work, index, enabled,
-                                  "final score" if last_pass else f"score {it + 1}/{iterations}")
+        desc = "final score" if last_pass else f"score {it + 1}/{iterations}"
+        fold = it % len(fold_groups)
+        if not slots:
+            slots = [passes.partial(work, index, enabled, desc, g) for g in fold_groups]
+        elif it > 0:
+            slots[fold] = passes.partial(work, index, enabled, desc, fold_groups[fold])
+        scores_now = _combined(slots)
         if report is None:
-            start = scores.psnr(objective)
+            start = scores_now.psnr(objective)
             report = CullReport(scene.num_splats, scene.num_splats, start, start)
         if pending is not None:
-            chosen, logits, log, before = pending
-            pending = None
-            log.real_dmse = _real_change(scores, before, objective)
+            batch, pending = pending, None
+            log = batch.log
+            log.real_dmse = _real_change(FoldError.of(slots[fold]), batch.before, objective)
             if verify and log.real_dmse > log.allowance:
                 log.rejected = True
-                work.opacity_logits[chosen] = logits
-                enabled[chosen] = True
-                scores = before
+                work.opacity_logits[batch.chosen] = batch.logits
+                enabled[batch.chosen] = True
+                slots, scores_now = batch.slots, batch.scores
                 shrink *= REJECT_SHRINK
             else:
                 shrink = min(1.0, 2.0 * shrink)
                 if on_batch is not None:
-                    on_batch(log.iteration, index[chosen])
+                    on_batch(log.iteration, index[batch.chosen])
                 last_pass = last_pass or (stop is not None and stop())
                 if on_iteration is not None:
                     on_iteration(log.iteration, work.subset(enabled))
                 if int((~enabled).sum()) > COMPACT_FRACTION * enabled.size:
                     work = work.subset(enabled)
                     index = index[enabled]
-                    scores = scores.subset(enabled)
+                    slots = [slot.subset(enabled) for slot in slots]
+                    scores_now = scores_now.subset(enabled)
                     enabled = np.ones(work.num_splats, bool)
-        bar.set_postfix(splats=int(enabled.sum()), psnr=f"{scores.psnr(objective):.2f}")
+        bar.set_postfix(splats=int(enabled.sum()), psnr=f"{scores_now.psnr(objective):.2f}")
         if last_pass:
             break
-        dmse = np.where(enabled, scores.objective_dmse(objective), np.inf)
+        dmse = np.where(enabled, scores_now.objective_dmse(objective), np.inf)
         if design == 1:
-            chosen = select_design1(dmse, scores.contribution, dmse_max, total - it, a, shrink)
+            chosen = select_design1(dmse, scores_now.contribution, dmse_max, total - it, a, shrink)
         else:
             variances = np.exp(2.0 * work.log_scales.astype(np.float64)).max(axis=1)
             chosen = select_design2(dmse, dmse_max, work.means.astype(np.float64),
                                     np.repeat(variances[:, None], 3, axis=1), strictness)
         log = CullIteration(it, int(enabled.sum()), int(chosen.size),
                             float(dmse[chosen].sum()) if chosen.size else 0.0, None,
-                            scores.psnr(objective),
+                            scores_now.psnr(objective),
                             chosen.size * dmse_max)
         report.iterations.append(log)
         if chosen.size == 0:  # no candidate left: every later pass would score this same scene
             log.real_dmse = 0.0
             break
-        pending = (chosen, work.opacity_logits[chosen].copy(), log, scores)
+        # what the fold the next pass scores shows before the batch: that pass's own sums with one fold (fresh
+        # now), else a plain render of its views
+        following = fold_groups[(it + 1) % len(fold_groups)]
+        before = (FoldError.of(slots[0]) if len(fold_groups) == 1
+                  else FoldError.of_errors(passes.errors(work, index, enabled, following)))
+        pending = _Pending(chosen, work.opacity_logits[chosen].copy(), log, list(slots), scores_now, before)
         enabled[chosen] = False
         work.opacity_logits[chosen] = DISABLED_LOGIT
     assert report is not None
     final = work.subset(enabled)
     report.final_splats = final.num_splats
-    report.final_psnr = scores.psnr(objective)
+    report.final_psnr = scores_now.psnr(objective)
     order = np.argsort(index[enabled], kind="stable")
     if on_end is not None:
-        on_end(scores.subset(enabled).subset(order))
+        on_end([slot.subset(enabled).subset(order) for slot in slots])
     return final.subset(order), report

@@ -20,7 +20,7 @@ from tqdm import tqdm
 from splatpress.cameras import View
 from splatpress.scene import GaussianScene
 from splatpress.stages.cull import cull
-from splatpress.stages.scores import SceneScore
+from splatpress.stages.scores import PartialScore
 from splatpress.stages.view_map import ViewMap
 
 #: Past the encoder's own culling, the path deepens in at most this many stages, each at twice the ΔMSE_MAX of
@@ -43,8 +43,9 @@ class CullPath:
 
     def __init__(self, scene: GaussianScene, references: Sequence[View], iterations: int, dmse_max: float,
                  budget_iterations: int | None = None, objective: str = "views", progress: bool = True,
-                 background: np.ndarray | None = None, view_map: ViewMap | None = None) -> None:
+                 background: np.ndarray | None = None, view_map: ViewMap | None = None, folds: int = 1) -> None:
         self.scene, self.references, self.objective, self.progress = scene, references, objective, progress
+        self.folds = folds
         self.background = background
         self.view_map = view_map
         self.parts: list[np.ndarray] = []
@@ -53,7 +54,7 @@ class CullPath:
         self.stages = 0  # deepening stages run
         self.dmse_max = dmse_max
         self.seconds = 0.0
-        self._end_scores: SceneScore | None = None  # the last pass's scores of the scene at the end
+        self._end_scores: list[PartialScore] | None = None  # the last passes' fold sums of the scene at the end
         if iterations > 0:
             self._run(scene, iterations, self.dmse_max, None, budget_iterations)
 
@@ -80,18 +81,18 @@ class CullPath:
             self.parts.append(rows[removed])
             self.order = np.concatenate([self.order, self.parts[-1]])
 
-        def ended(scores: SceneScore) -> None:
+        def ended(scores: list[PartialScore]) -> None:
             self._end_scores = scores
 
-        # a run that goes on from the last one's end takes that run's last pass as its first
+        # a run that goes on from the last one's end takes that run's last passes as its first
         carried = self._end_scores if self._end_scores is not None and \
-            self._end_scores.contribution.size == start.num_splats else None
+            self._end_scores[0].contribution.size == start.num_splats else None
         t0 = time.perf_counter()
         _, log = cull(start, self.references, iterations=iterations, dmse_max=dmse_max,
                       objective=self.objective, budget_iterations=budget_iterations,
                       progress=self.progress, on_batch=kept,
                       stop=None if stop is None else lambda: stop(self.order.size), background=self.background,
-                      view_map=self.view_map, scores=carried, on_end=ended)
+                      view_map=self.view_map, folds=self.folds, scores=carried, on_end=ended)
         self.seconds += time.perf_counter() - t0
         self.reports.append(log.summary() | {"dmse_max": dmse_max})
 

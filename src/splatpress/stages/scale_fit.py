@@ -22,9 +22,8 @@ import numpy as np
 from tqdm import tqdm
 
 from splatpress.cameras import View
-from splatpress.render import render
 from splatpress.scene import GaussianScene
-from splatpress.stages.scores import OBJECTIVES
+from splatpress.stages.scores import OBJECTIVES, view_errors
 from splatpress.stages.view_map import ViewMap, view_map_for
 
 #: Grid step of the search, in log-scale units (a 1 % size step).
@@ -58,20 +57,6 @@ class ScaleFit:
 def with_scale_offset(scene: GaussianScene, offset: float) -> GaussianScene:
     """``scene`` with ``offset`` added to every log-scale (float32, as stored)."""
     return replace(scene, log_scales=(scene.log_scales.astype(np.float64) + offset).astype(np.float32))
-
-
-def view_errors(scene: GaussianScene, views: Sequence[View],
-                background: np.ndarray | None = None) -> list[tuple[float, int]]:
-    """Each view's (squared error, values) of ``scene``'s render, clamped to [0, 1] as the score pass clamps it and
-    composited on ``background`` (None: black), against the view's reference."""
-    return [image_error(render(scene, camera, background).rgb, image) for camera, image in views]
-
-
-def image_error(rgb: np.ndarray, image: np.ndarray) -> tuple[float, int]:
-    """(squared error, values) of a render ``rgb`` (H, W, 3), clamped to [0, 1], against the reference ``image``:
-    one expression, so that every path to a view's error sums it in the same order."""
-    shown = np.clip(rgb, 0.0, 1.0).astype(np.float64)
-    return float(((shown - np.asarray(image, dtype=np.float64)) ** 2).sum()), shown.size
 
 
 def reference_error(scene: GaussianScene, views: Sequence[View],

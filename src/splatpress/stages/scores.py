@@ -18,6 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from splatpress.cameras import View
+from splatpress.render import render
 from splatpress.render.removal import CameraScore, score_camera
 from splatpress.scene import GaussianScene
 
@@ -119,6 +120,11 @@ class PartialScore:
                             np.concatenate([self.view_mse, other.view_mse]), self.values + other.values,
                             self.squared_error + other.squared_error)
 
+    def subset(self, keep: np.ndarray) -> PartialScore:
+        """The per-splat sums restricted to ``keep`` (the per-view totals unchanged)."""
+        return replace(self, contribution=self.contribution[keep], delta_se=self.delta_se[keep],
+                       delta_rel=self.delta_rel[keep], hits=self.hits[keep])
+
     def finish(self) -> SceneScore:
         """The scene-level scores: I_k of Eq. 5.3 is the mean over the views."""
         return SceneScore(self.contribution / max(self.view_mse.size, 1), self.delta_se, self.values,
@@ -196,6 +202,20 @@ def score_group(scene: GaussianScene, views: Sequence[View], exact: bool = True,
     return PartialScore(contribution, delta_se, delta_rel, hits, view_mse, values, squared_error)
 
 
+def view_errors(scene: GaussianScene, views: Sequence[View],
+                background: np.ndarray | None = None) -> list[tuple[float, int]]:
+    """Each view's (squared error, values) of ``scene``'s render, clamped to [0, 1] as the score pass clamps it and
+    composited on ``background`` (None: black), against the view's reference."""
+    return [image_error(render(scene, camera, background).rgb, image) for camera, image in views]
+
+
+def image_error(rgb: np.ndarray, image: np.ndarray) -> tuple[float, int]:
+    """(squared error, values) of a render ``rgb`` (H, W, 3), clamped to [0, 1], against the reference ``image``:
+    one expression, so that every path to a view's error sums it in the same order."""
+    shown = np.clip(rgb, 0.0, 1.0).astype(np.float64)
+    return float(((shown - np.asarray(image, dtype=np.float64)) ** 2).sum()), shown.size
+
+
 def empty_score(num_splats: int) -> SceneScore:
     """The scores of no view at all."""
     zeros = np.zeros(num_splats, np.float64)
@@ -226,14 +246,22 @@ class ScorePasses(Protocol):
     (:class:`LocalPasses`) or on a cluster's workers (:class:`splatpress.cluster.ClusterPasses`), with the same
     sums in either.
 
-    ``start`` is told the scene a culling run begins with; each ``score`` then scores the scene the run holds,
+    ``start`` is told the scene a culling run begins with; each pass then runs on the scene the run holds,
     which is always ``scene.subset(rows)`` with the opacity of the rows not ``enabled`` set to the culled value,
-    so that a worker holding ``scene`` needs only the two masks to rebuild it.
+    so that a worker holding ``scene`` needs only the two masks to rebuild it. ``partial`` scores the views of
+    some of the groups (:func:`view_groups`; None: all), summed in :func:`tree_sum`'s order over them; ``score``
+    is every view's, finished; ``errors`` is each view's (squared error, values) of a plain render.
     """
 
     def start(self, scene: GaussianScene, exact: bool, background: np.ndarray | None) -> None: ...
 
+    def partial(self, work: GaussianScene, rows: np.ndarray, enabled: np.ndarray, desc: str,
+                groups: Sequence[int] | None = None) -> PartialScore: ...
+
     def score(self, work: GaussianScene, rows: np.ndarray, enabled: np.ndarray, desc: str) -> SceneScore: ...
+
+    def errors(self, work: GaussianScene, rows: np.ndarray, enabled: np.ndarray,
+               groups: Sequence[int]) -> list[tuple[float, int]]: ...
 
 
 class LocalPasses:
@@ -248,5 +276,28 @@ class LocalPasses:
     def start(self, scene: GaussianScene, exact: bool, background: np.ndarray | None) -> None:
         self.exact, self.background = exact, background
 
+    def partial(self, work: GaussianScene, rows: np.ndarray, enabled: np.ndarray, desc: str,
+                groups: Sequence[int] | None = None) -> PartialScore:
+        every = view_groups(len(self.views))
+        chosen = [every[g] for g in (range(len(every)) if groups is None else groups)]
+        if not chosen:
+            empty = empty_score(work.num_splats)
+            return PartialScore(empty.contribution, empty.delta_se, empty.delta_rel, empty.hits, empty.view_mse, 0,
+                                0.0)
+        bar = tqdm(total=sum(len(g) for g in chosen), desc=desc, unit="view", disable=not self.progress,
+                   leave=False)
+        total: TreeSum[PartialScore] = TreeSum(PartialScore.__add__)
+        for group in chosen:
+            total.push(score_group(work, [self.views[i] for i in group], self.exact, self.background,
+                                   lambda _i, _cs: bar.update()))
+        bar.close()
+        return total.total()
+
     def score(self, work: GaussianScene, rows: np.ndarray, enabled: np.ndarray, desc: str) -> SceneScore:
         return score_views(work, self.views, self.exact, self.background, self.progress, desc)
+
+    def errors(self, work: GaussianScene, rows: np.ndarray, enabled: np.ndarray,
+               groups: Sequence[int]) -> list[tuple[float, int]]:
+        every = view_groups(len(self.views))
+        return [error for g in groups for error in view_errors(work, [self.views[i] for i in every[g]],
+                                                                self.background)]

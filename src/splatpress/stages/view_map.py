@@ -33,9 +33,11 @@ class ViewMap(Protocol):
     def hold(self, scene: GaussianScene) -> Any:
         """Put ``scene`` where the tasks run; the handle :meth:`map_reduce` takes."""
 
-    def map_reduce(self, task: Task, held: Any, *args: Any, seen: Callable[[int], None] | None = None) -> Any:
-        """``task`` on every group against the held scene, the results added in the fixed tree; ``seen(n)`` is
-        told each group's view count as it finishes (for a progress bar)."""
+    def map_reduce(self, task: Task, held: Any, *args: Any, seen: Callable[[int], None] | None = None,
+                   groups: Sequence[int] | None = None) -> Any:
+        """``task`` on every group (or on the ``groups`` given, by index, in that order) against the held scene,
+        the results added in the fixed tree; ``seen(n)`` is told each group's view count as it finishes (for a
+        progress bar)."""
 
     def score_passes(self, progress: bool = True) -> ScorePasses:
         """Culling's score passes over the same views (:class:`~splatpress.stages.scores.ScorePasses`)."""
@@ -52,9 +54,9 @@ class LocalMap:
         return scene
 
     def map_reduce(self, task: Task, held: GaussianScene, *args: Any,
-                   seen: Callable[[int], None] | None = None) -> Any:
+                   seen: Callable[[int], None] | None = None, groups: Sequence[int] | None = None) -> Any:
         total: TreeSum[Any] = TreeSum(operator.add)
-        for group in self.groups:
+        for group in self.groups if groups is None else [self.groups[g] for g in groups]:
             total.push(task(held, [self.views[i] for i in group], group.start, *args))
             if seen is not None:
                 seen(len(group))

@@ -1,0 +1,94 @@
+"""Culling's view folds on the trained fixtures: the whole encoder with every view scored at every pass, and with
+the views in folds, side by side in one process.
+
+Per fixture (``benchmarks/make_fixtures.py``; against its training photos at its resolution, PSNR on its held-out
+test views), the encoder at ``compress``'s defaults but for ``--view-folds``, once per fold count asked (the first
+is the reference, 1 unless told): its wall time and the culling steps' share of it, the splats it keeps (and the
+share of the input's it removed), the file's bytes and its test PSNR, each against the reference run. What the
+folds must hold: at most 0.05 dB of test PSNR lost and at most one point of the input's splats removed fewer or
+more than the reference's, for a shorter encode. The runs alternate per fixture in the order asked, on one
+machine whose speed drifts: compare the times within a fixture.
+
+Writes ``benchmarks/results/view_folds.json`` and ``.md`` (``--smoke``: the first smoke fixture, 2 iterations, in
+the smoke folder).
+
+Run: ``python -m benchmarks.view_folds [--only fox] [--folds 1 4]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from benchmarks.make_fixtures import FIXTURES, fixture_dir, fixture_resolution, fixture_source, use_smoke_fixtures
+from benchmarks.results_io import relative, write_results
+from splatpress.app.model_ops import compress_full
+from splatpress.encoder import EncoderSettings
+
+
+def run(name: str, settings: EncoderSettings, work: Path) -> dict:
+    t0 = time.perf_counter()
+    encoded, report = compress_full(fixture_dir(name), work / f"{name}_{settings.view_folds}.splatpress",
+                                    source=fixture_source(name), resolution=fixture_resolution(name),
+                                    settings=settings)
+    seconds = time.perf_counter() - t0
+    culling = sum(s.seconds for s in report.steps if s.name.startswith("cull"))
+    return {"fixture": name, "folds": settings.view_folds, "seconds": seconds, "cull_seconds": culling,
+            "input_splats": report.steps[0].splats, "splats": report.steps[-1].splats, "bytes": len(encoded.data),
+            "psnr": report.steps[-1].psnr, "rejected": sum(c["rejected"] for c in report.culling),
+            "steps": [{"name": s.name, "seconds": s.seconds, "splats": s.splats, "bytes": s.bytes, "psnr": s.psnr}
+                      for s in report.steps]}
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| fixture | view folds | encode s | culling s | time / reference | splats kept (removed) | "
+             "removed vs reference | bytes | test PSNR (dB) | dB vs reference | batches put back |",
+             "|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|"]
+    reference: dict[str, dict] = {}
+    for row in rows:
+        ref = reference.setdefault(row["fixture"], row)
+        removed = 1.0 - row["splats"] / row["input_splats"]
+        ref_removed = 1.0 - ref["splats"] / ref["input_splats"]
+        lines.append(f"| {row['fixture']} | {row['folds']} | {row['seconds']:.0f} | {row['cull_seconds']:.0f} | "
+                     f"{row['seconds'] / ref['seconds']:.2f} | {row['splats']:,} ({100 * removed:.1f} %) | "
+                     f"{100 * (removed - ref_removed):+.2f} pt | {row['bytes']:,} | {row['psnr']:.3f} | "
+                     f"{row['psnr'] - ref['psnr']:+.3f} | {row['rejected']} |")
+    return "\n".join(lines)
+
+
+def markdown(results: dict) -> str:
+    """The table the docs quote, from a results file's ``results``."""
+    return table(results["rows"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--only", action="append", choices=[f.name for f in FIXTURES])
+    parser.add_argument("--folds", nargs="+", type=int, default=[1, 4],
+                        help="view fold counts, the first the reference (default 1 4)")
+    parser.add_argument("--smoke", action="store_true", help="the first smoke fixture, 2 culling iterations (CI)")
+    args = parser.parse_args(argv)
+    names = args.only or [f.name for f in FIXTURES]
+    settings = EncoderSettings()
+    if args.smoke:
+        names = names[:1]
+        use_smoke_fixtures(names)
+        settings = EncoderSettings(iterations=2, final_iterations=1)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in names:
+            for folds in args.folds:
+                rows.append(run(name, replace(settings, view_folds=folds), Path(tmp)))
+                print(table(rows[-1:]).splitlines()[-1], flush=True)
+    results = {"rows": rows, "settings": {"iterations": settings.iterations, "folds": args.folds}}
+    print(markdown(results))
+    path = write_results("view_folds", results, markdown(results), smoke=args.smoke)
+    print(f"wrote {relative(path)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
