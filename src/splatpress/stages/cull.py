@@ -119,7 +119,7 @@ class CullIteration:
     splats_left: int
     removed: int
     estimated_dmse: float  # Σ_{j ∈ S} ΔMSE_j
-    real_dmse: float | None  # MSE after the removal minus MSE before, measured at the next pass
+    real_dmse: float | None  # MSE after the removal minus MSE before, measured at the next pass (on its fold)
     psnr: float  # of the scene at the start of the iteration against the references
     allowance: float = 0.0  # |S|·ΔMSE_MAX: what the batch may cost before verification rejects it
     rejected: bool = False  # the batch cost more than its allowance and was put back
