@@ -16,16 +16,16 @@ The trained fixtures themselves are rows too, at their own views. Each row runs 
 its own) and times, per view over a few sample views, every kind of pass the encoder makes — the plain render,
 culling's score pass, the colour fit's operator (its colour pass, and beside it the training forward and colour
 backward that computed it before; the pass keeping its log, the walk over a kept log, and the log's size) and the
-compaction's contribution pass — at the full splat count and at the count
-left after culling, plus the compaction's solve (timed with the observations of one sample view and of all, which
-separates its cost per observation from its cost per splat, each solve's kernels loaded beforehand) and one codec
-run. The projection multiplies these by the encoder's pass counts at the defaults: culling's score passes (the splat
-count falling linearly between the two measured ones; with every view scored at every pass, as before view folds,
-and with ``--view-folds`` folds, the encoder's default: :func:`culling_seconds`), the scale fit's trials, the two colour fits' CG iterations
-(at their cap unless ``--report`` gives a real encode's counts), the compaction and the evaluation renders and codec
-runs after every step. ``--workers N`` runs a score pass and a colour-fit product over 16 views of the Truck-like
-scene in this process and on a local Dask cluster of N workers, reports the bytes each moves, and projects the
-encode to k machines (:func:`cluster_projection`).
+compaction's contribution pass — at the full splat count and at the count left after culling, plus the compaction's
+solve (timed with the observations of one sample view and of all, which separates its cost per observation from its
+cost per splat, each solve's kernels loaded beforehand) and one codec run. The projection multiplies these by the
+encoder's pass counts at the defaults: culling's score passes (the splat count falling linearly between the two
+measured ones; with every view scored at every pass, as before view folds, and with ``--view-folds`` folds, the
+encoder's default: :func:`culling_seconds`), the scale fit's trials, the two colour fits' CG iterations (at their cap
+unless ``--report`` gives a real encode's counts), the compaction and the evaluation renders and codec runs after
+every step. ``--workers N`` runs a score pass and a colour-fit product over 16 views of the Truck-like scene in this
+process and on a local Dask cluster of N workers, reports the bytes each moves, and projects the encode to k machines
+(:func:`cluster_projection`).
 
 Memory: each row's peak RSS with its sample views' photos held (the renders stand for the photos as 8-bit
 :class:`~splatpress.cameras.Photo` objects, as a source's photos are held). For ``memory`` the projected peak at
