@@ -126,10 +126,7 @@ def dequantize(positions: np.ndarray, q: QuantizedAttributes, params: CodecParam
                shifts: np.ndarray | None = None) -> GaussianScene:
     """The decoder's reconstruction of a scene from octree positions and the integers of Eq. 8.2 (stored at each
     splat's class in ``shifts`` for the attributes of ``params.precision_attributes``)."""
-    if shifts is not None:
-        named = params.precision_attributes
-        q = QuantizedAttributes(*(unshift(getattr(q, a), shifts) if a in named else getattr(q, a)
-                                  for a in ATTRIBUTES))
+    named = params.precision_attributes if shifts is not None else ()
     n = q.dc.shape[0]
     m = q.ac.shape[1] + 1
     # float64 arithmetic rounded once into the scene's float32, as GaussianScene would round it
@@ -139,11 +136,14 @@ def dequantize(positions: np.ndarray, q: QuantizedAttributes, params: CodecParam
     sh = np.empty((n, m, 3), dtype=np.float32)
     for start in range(0, n, BLOCK):
         b = slice(start, min(start + BLOCK, n))
-        log_scales[b] = dequantize_values(q.scale[b], params.scale_pf)
-        alpha = np.clip(dequantize_values(q.opacity[b], params.opacity_pf, params.opacity_boost), _ALPHA_EPS,
+        # back on Eq. 8.2's grid a block at a time (the whole at once would copy every attribute twice over)
+        qb = QuantizedAttributes(*(unshift(getattr(q, a)[b], shifts[b]) if a in named else getattr(q, a)[b]
+                                   for a in ATTRIBUTES))
+        log_scales[b] = dequantize_values(qb.scale, params.scale_pf)
+        alpha = np.clip(dequantize_values(qb.opacity, params.opacity_pf, params.opacity_boost), _ALPHA_EPS,
                         1.0 - _ALPHA_EPS)
         logits[b] = np.log(alpha) - np.log1p(-alpha)
-        xyz = dequantize_values(q.rotation[b], params.rotation_pf)
+        xyz = dequantize_values(qb.rotation, params.rotation_pf)
         n2 = (xyz * xyz).sum(axis=1, keepdims=True)
         over = n2 > 1.0
         xyz = np.where(over, xyz / np.sqrt(np.where(over, n2, 1.0)), xyz)
@@ -151,8 +151,8 @@ def dequantize(positions: np.ndarray, q: QuantizedAttributes, params: CodecParam
         quats[b, 1:] = xyz
         # the AC coefficients are most of the data: de-quantized in float32 (q/PF rounded once)
         block = np.empty((b.stop - b.start, m, 3), dtype=np.float32)
-        block[:, 0] = dequantize_values(q.dc[b], params.dc_pf)
-        np.divide(q.ac[b], np.float32(params.ac_pf), out=block[:, 1:], dtype=np.float32, casting="unsafe")
+        block[:, 0] = dequantize_values(qb.dc, params.dc_pf)
+        np.divide(qb.ac, np.float32(params.ac_pf), out=block[:, 1:], dtype=np.float32, casting="unsafe")
         sh[b] = from_colour_space(block, params.colour_space)
     return GaussianScene(positions, log_scales, quats, logits, sh)
 

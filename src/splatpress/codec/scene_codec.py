@@ -11,7 +11,8 @@ splat's importance, the attributes the parameters name are quantized at the spla
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import itertools
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,20 +69,22 @@ def _check_scene(scene: GaussianScene) -> None:
 
 
 def _attribute_arrays(q: quantize.QuantizedAttributes, params: CodecParams,
-                      classes: np.ndarray | None) -> list[np.ndarray]:
-    """The attribute streams' rows: those ``params.precision_attributes`` names class by class when ``classes``
-    is given (:func:`.precision.class_major`), DC differences along the stream's own order."""
+                      classes: np.ndarray | None) -> Iterator[np.ndarray]:
+    """The attribute streams' rows, one stream at a time (a permuted copy lives only while its stream is packed):
+    those ``params.precision_attributes`` names class by class when ``classes`` is given
+    (:func:`.precision.class_major`), DC differences along the stream's own order."""
     perm = None if classes is None else precision.class_major(classes)
-    arrays = {}
-    for name in quantize.ATTRIBUTES:
+
+    def rows(name: str) -> np.ndarray:
         values = getattr(q, name)
-        if perm is not None and name in params.precision_attributes:
-            values = values[perm]
-        arrays[name] = values
-    dc = quantize.dc_differences(arrays["dc"]) if params.dc_differential else arrays["dc"]
-    ac = arrays["ac"]
-    return [arrays["scale"], arrays["opacity"].reshape(-1, 1), arrays["rotation"], dc,
-            ac.reshape(ac.shape[0], 3 * ac.shape[1])]
+        return values[perm] if perm is not None and name in params.precision_attributes else values
+
+    yield rows("scale")
+    yield rows("opacity").reshape(-1, 1)
+    yield rows("rotation")
+    yield quantize.dc_differences(rows("dc")) if params.dc_differential else rows("dc")
+    ac = rows("ac")
+    yield ac.reshape(ac.shape[0], 3 * ac.shape[1])
 
 
 def splat_classes(importance: np.ndarray | None, params: CodecParams) -> np.ndarray | None:
@@ -127,14 +130,14 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
         classes = None  # one class in use: a version 1 file says the same in fewer bytes
     q = quantize.quantize(scene, params, order, classes)
     for attr in stored if classes is not None else ():
-        if not _within_int32(quantize.unshift(getattr(q, attr), classes)):
+        if not _unshifted_within_int32(getattr(q, attr), classes):
             raise InputError(f"cannot encode the {attr} attribute: a value needs more than 32 bits at its precision "
                              "class; lower the precision factor")
-    arrays = [tree.occupancy.reshape(-1, 1), (tree.leaf_counts - 1).reshape(-1, 1),
-              *_attribute_arrays(q, params, classes)]
+    arrays = itertools.chain([tree.occupancy.reshape(-1, 1), (tree.leaf_counts - 1).reshape(-1, 1)],
+                             _attribute_arrays(q, params, classes),
+                             [] if classes is None else [classes.reshape(-1, 1)])
     file_streams = container.STREAMS
     if classes is not None:
-        arrays.append(classes.reshape(-1, 1))
         file_streams = container.STREAMS + (container.PRECISION_STREAM,)
     raws, widths, layouts = [], [], []
     for (name, _, signed), values in zip(file_streams, arrays, strict=True):
@@ -272,6 +275,13 @@ def decode(data: bytes | memoryview, name: str = "input") -> GaussianScene:
         if not np.isfinite(getattr(scene, attr)).all():
             raise CorruptFileError(f"{name}: decoded {attr.replace('_', ' ')} are not finite")
     return scene
+
+
+def _unshifted_within_int32(q: np.ndarray, classes: np.ndarray) -> bool:
+    """:func:`_within_int32` of ``q`` back on Eq. 8.2's grid (:func:`.quantize.unshift`), a block of rows at a
+    time: the whole of it at once would be two more int64 copies of the attribute."""
+    return all(_within_int32(quantize.unshift(q[k:k + quantize.BLOCK], classes[k:k + quantize.BLOCK]))
+               for k in range(0, q.shape[0], quantize.BLOCK))
 
 
 def _within_int32(q: np.ndarray) -> bool:
