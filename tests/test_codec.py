@@ -215,9 +215,9 @@ def test_layout_per_stream_is_the_smallest(scene: GaussianScene) -> None:
     rng = np.random.default_rng(5)
     keep = (rng.random((scene.num_splats, 1, 1)) < 0.2) & (rng.random(compacted.sh[:, 1:].shape) < 0.3)
     compacted.sh[:, 1:] *= keep
-    auto = codec.encode_scene(compacted)
+    auto = codec.encode_scene(compacted, coder="zstd")
     for layout in range(8):
-        fixed = codec.encode_scene(compacted, layout=layout)
+        fixed = codec.encode_scene(compacted, layout=layout, coder="zstd")
         assert len(auto.data) <= len(fixed.data)
         assert bits_equal(codec.decode(fixed.data), auto.decoded)
     assert bits_equal(codec.decode(auto.data), auto.decoded)

@@ -122,8 +122,9 @@ def test_class_by_class_layout_decodes_to_the_same_scene(scene: GaussianScene, c
     weights = np.random.default_rng(0).lognormal(0, 2, scene.num_splats)
     classes = precision_classes(weights, 0.4, 4)
     on_grid = _on_coarse_grid(scene, params, classes)
-    v2 = codec.encode_scene(on_grid, cameras, params, frame_mode=frame_mode, importance=weights)
-    v1 = codec.encode_scene(on_grid, cameras, CodecParams(precision_classes=1), frame_mode=frame_mode)
+    v2 = codec.encode_scene(on_grid, cameras, params, frame_mode=frame_mode, importance=weights, coder="zstd")
+    v1 = codec.encode_scene(on_grid, cameras, CodecParams(precision_classes=1), frame_mode=frame_mode,
+                            coder="zstd")
     assert v2.header.version == 2 and v1.header.version == 1
     decoded = codec.decode(v2.data)
     assert same_bits(decoded, v2.decoded) and same_bits(decoded, codec.decode(v1.data))
@@ -132,8 +133,11 @@ def test_class_by_class_layout_decodes_to_the_same_scene(scene: GaussianScene, c
 
 
 def test_without_importance_or_with_one_class_the_file_is_version_1(scene: GaussianScene, cameras) -> None:
+    """Without classes, a zstd-only file is version 1 and a default one (context-coded streams) version 3
+    without classes; one class in use is no class."""
+    assert codec.encode_scene(scene, cameras, coder="zstd").header.version == 1
     plain = codec.encode(scene, cameras)
-    assert codec.read_header(plain).version == 1
+    assert codec.read_header(plain).version == 3 and codec.read_header(plain).precision_classes == 1
     everyone = np.ones(scene.num_splats)  # all at the reference: every splat in class 0
     assert codec.encode(scene, cameras, importance=everyone) == plain
     assert codec.encode(scene, cameras, CodecParams(precision_classes=1), importance=np.arange(1200.0)) == plain
@@ -152,7 +156,8 @@ def test_version_1_files_still_decode() -> None:
 def _v2(scene: GaussianScene, cameras) -> bytes:
     params = CodecParams(precision_classes=3)
     weights = np.random.default_rng(2).lognormal(0, 2, scene.num_splats)
-    return codec.encode_scene(scene, cameras, params, frame_mode=container.PER_STREAM, importance=weights).data
+    return codec.encode_scene(scene, cameras, params, frame_mode=container.PER_STREAM, importance=weights,
+                              coder="zstd").data
 
 
 @pytest.mark.parametrize("at, value", [(34, 0), (34, 1), (34, 5), (35, 0), (35, 32), (8, 1)])
@@ -235,7 +240,7 @@ def test_benchmark_order0_entropy_by_hand() -> None:
 def test_codec_alone_takes_the_classes_from_the_models_cameras(scene: GaussianScene, tmp_path: Path) -> None:
     """``compress --no-cull --no-compact`` on a model with cameras: each splat's class from its contribution to
     those cameras (rendered at most 480 pixels wide), the file's classes equal to the rule's on that importance;
-    ``--precision-classes 1`` writes a version 1 file."""
+    ``--precision-classes 1`` writes a file without classes."""
     from splatpress.app.example import example_cameras
     from splatpress.app.model_ops import importance_cameras
     from splatpress.io.cameras_json import write_cameras_json
@@ -253,7 +258,8 @@ def test_codec_alone_takes_the_classes_from_the_models_cameras(scene: GaussianSc
     assert main(["compress", "-q", "-m", str(model), "-o", str(flat), "--no-cull", "--no-compact",
                  "--precision-classes", "1"]) == 0
     data = out.read_bytes()
-    assert codec.read_header(data).version == 2 and codec.read_header(flat.read_bytes()).version == 1
+    assert codec.read_header(data).precision_classes == 3
+    assert codec.read_header(flat.read_bytes()).precision_classes == 1
     loaded = codec.decode_cameras(data)
     weights = importance(scene, importance_cameras(loaded), progress=False)
     expected = codec.encode_scene(scene, loaded, CodecParams(), importance=weights)

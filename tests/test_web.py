@@ -26,7 +26,7 @@ from plyfile import PlyData, PlyElement
 from splatpress import codec
 from splatpress.codec import container
 from splatpress.codec.errors import CorruptFileError
-from splatpress.codec.streams import SPARSE
+from splatpress.codec.streams import CONTEXT_CODED, SPARSE
 from splatpress.io.ply import scene_to_ply_array
 from splatpress.stages.observations import importance
 
@@ -82,7 +82,7 @@ def example(tmp_path_factory: pytest.TempPathFactory) -> Path:
     cameras = example_cameras(8)
     encoded = codec.encode_scene(scene, cameras, carry_cameras=cameras)
     layouts = codec.read_header(encoded.data).layouts
-    assert layouts[-1] & SPARSE  # the AC stream sparse, as after compaction
+    assert layouts[-1] & (SPARSE | CONTEXT_CODED)  # the AC stream sparse or context-coded, as after compaction
     out = tmp_path_factory.mktemp("web-example") / "scene.splatpress"
     out.write_bytes(encoded.data)
     return out
@@ -220,7 +220,8 @@ def _psnr(a: np.ndarray, b: np.ndarray) -> float:
 
 def _variant(example: Path, variant: str, folder: Path) -> Path:
     """The example file as it is, with its cameras' principal points off centre and fx ≠ fy (``"off-centre"``),
-    flagged as trained on white (``"white"``), or with precision classes (``"classes"``, container version 2)."""
+    flagged as trained on white (``"white"``), or with precision classes (``"classes"``); each as the encoder writes
+    it by default (context-coded streams, container version 3)."""
     if variant == "plain":
         return example
     from dataclasses import replace
@@ -234,7 +235,8 @@ def _variant(example: Path, variant: str, folder: Path) -> Path:
     weights = importance(scene, cameras, progress=False) if variant == "classes" else None
     encoded = codec.encode_scene(scene, cameras, carry_cameras=cameras, white_background=variant == "white",
                                  importance=weights)
-    assert encoded.header.version == (2 if variant == "classes" else 1)
+    assert encoded.header.version == 3
+    assert (encoded.header.precision_classes > 1) == (variant == "classes")
     out = folder / "scene.splatpress"
     out.write_bytes(encoded.data)
     return out

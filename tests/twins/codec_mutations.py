@@ -57,8 +57,10 @@ def seed_cameras(count: int) -> list:
 
 def seed_files() -> list[bytes]:
     """Valid files of every shape the format has: SH degrees 0–3, both framings, all layouts (and the encoder's
-    choice per stream), 0 to 600 splats, with and without cameras; version 1, and version 2 with 2 to 4
-    precision classes on some or all of the attributes (importance drawn at random, some splats unseen)."""
+    choice per stream), 0 to 600 splats, with and without cameras; version 1, version 2 with 2 to 4
+    precision classes on some or all of the attributes (importance drawn at random, some splats unseen), and
+    version 3 (context-coded streams: every stream, or the encoder's choice), with and without classes. The
+    entries before the version 3 ones are zstd-only, as they were before version 3 existed."""
     out = []
     shapes = [(0, 3), (1, 0), (2, 1), (40, 2), (300, 3), (600, 3), (150, 0)]
     for i, (n, degree) in enumerate(shapes):
@@ -66,8 +68,9 @@ def seed_files() -> list[bytes]:
         for frame_mode in (container.SINGLE_FRAME, container.PER_STREAM):
             carry = seed_cameras(1 + i) if (i + frame_mode) % 2 else None
             out.append(codec.encode_scene(scene, None, None, layout=(2 * i + frame_mode) % 16, frame_mode=frame_mode,
-                                          carry_cameras=carry).data)
-        out.append(codec.encode_scene(scene, None, None, carry_cameras=seed_cameras(2) if i % 2 else None).data)
+                                          carry_cameras=carry, coder="zstd").data)
+        out.append(codec.encode_scene(scene, None, None, carry_cameras=seed_cameras(2) if i % 2 else None,
+                                      coder="zstd").data)
     for i, (n, degree) in enumerate(shapes[2:]):
         scene = seed_scene(n, degree, 10 + i)
         weights = np.random.default_rng(i).lognormal(0, 2, n) * (np.arange(n) % 7 != 0)
@@ -76,7 +79,13 @@ def seed_files() -> list[bytes]:
         for frame_mode in (container.SINGLE_FRAME, container.PER_STREAM):
             out.append(codec.encode_scene(scene, None, params, layout=None if frame_mode else 3 * i % 8,
                                           frame_mode=frame_mode, importance=weights,
-                                          carry_cameras=seed_cameras(1) if i % 2 else None).data)
+                                          carry_cameras=seed_cameras(1) if i % 2 else None, coder="zstd").data)
+    for i, (n, degree) in enumerate(shapes[1:]):
+        scene = seed_scene(n, degree, 20 + i)
+        weights = np.random.default_rng(20 + i).lognormal(0, 2, n) if i % 2 else None
+        out.append(codec.encode_scene(scene, None, None, importance=weights, coder="context",
+                                      carry_cameras=seed_cameras(1) if i % 3 == 0 else None).data)
+        out.append(codec.encode_scene(scene, None, None, importance=weights).data)
     return out
 
 

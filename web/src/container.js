@@ -3,13 +3,14 @@
 // against the file's real size before anything is allocated.
 import { CorruptFileError } from './errors.js';
 import { MAX_DEPTH } from './octree.js';
-import { LAYOUT_BITS, LITTLE_ENDIAN, OCTREE_LAYOUT_BITS, WIDTHS, rawLength } from './streams.js';
+import { CONTEXT_CODED, LAYOUT_BITS, LITTLE_ENDIAN, OCTREE_LAYOUT_BITS, WIDTHS, rawLength } from './streams.js';
 import { FrameError, decompress } from './zstd.js';
 
 export const MAGIC = [0x89, 0x53, 0x50, 0x4c, 0x41, 0x54, 0x50, 0x0a]; // "\x89SPLATP\n"
-/** The newest version this build reads; version 1 files (no precision classes) are read too. */
-export const VERSION = 2;
-export const VERSIONS = [1, 2];
+/** The newest version this build reads (3: context-coded streams); versions 1 (no precision classes) and 2
+ * (precision classes) are read too. */
+export const VERSION = 3;
+export const VERSIONS = [1, 2, 3];
 /** At most this many precision classes (splatpress/codec/precision.py). */
 export const MAX_CLASSES = 4;
 /** Attribute → bit of the header's precision mask (byte 35). */
@@ -40,7 +41,7 @@ export const STREAMS = [
   ['dc', true],
   ['ac', true],
 ];
-/** The stream of the splats' precision classes, last, in version 2 files only. */
+/** The stream of the splats' precision classes, last, in files with classes only. */
 export const PRECISION_STREAM = ['precision', false];
 
 /** [name, signed] of the streams of a file whose header says `precisionClasses`. */
@@ -162,10 +163,11 @@ export function readHeader(bytes, name = 'input') {
   }
   if (version === 1 && (classes || mask)) throw fail('precision classes in a version 1 file');
   const allBits = Object.values(PRECISION_BITS).reduce((a, b) => a | b, 0);
-  if (version === 2 && !(classes >= 2 && classes <= MAX_CLASSES && mask && !(mask & ~allBits))) {
+  const withClasses = version === 2 || (version === 3 && (classes || mask));
+  if (withClasses && !(classes >= 2 && classes <= MAX_CLASSES && mask && !(mask & ~allBits))) {
     throw fail(`invalid precision classes (${classes} classes, attribute bits 0x${mask.toString(16)})`);
   }
-  const precisionClasses = version === 2 ? classes : 1;
+  const precisionClasses = withClasses ? classes : 1;
   const streams = streamsOf(precisionClasses);
   if (rule !== 0 && rule !== 1) throw fail(`unknown position rule ${rule}`);
   if (numStreams !== streams.length) throw fail(`${numStreams} streams (expected ${streams.length})`);
@@ -189,7 +191,9 @@ export function readHeader(bytes, name = 'input') {
     const w = bytes[FIXED_SIZE + 2 * i];
     const lay = bytes[FIXED_SIZE + 2 * i + 1];
     const allowed = stream === 'octree' ? OCTREE_LAYOUT_BITS : LAYOUT_BITS;
-    if (!WIDTHS.includes(w) || lay & ~allowed || ((stream === 'octree' || stream === 'precision') && w !== 1)) {
+    const codedOk = lay === CONTEXT_CODED && version === 3 && frameMode === PER_STREAM;
+    if (!WIDTHS.includes(w) || (lay & ~allowed && !codedOk) ||
+        ((stream === 'octree' || stream === 'precision') && w !== 1)) {
       throw fail(`invalid width ${w} or layout ${lay} of the ${stream} stream`);
     }
     widths.push(w);
@@ -204,6 +208,9 @@ export function readHeader(bytes, name = 'input') {
   }
   const frameLengths = big.map(Number); // each at most the file size now
   if (hasCameras && frameLengths[frameLengths.length - 1] < 4) throw fail('truncated cameras frame');
+  if (version === 3 && !layouts.some((lay) => lay & CONTEXT_CODED)) {
+    throw fail('a version 3 file without a context-coded stream');
+  }
   return {
     numSplats: n,
     numNodes: nodes,
@@ -294,6 +301,7 @@ export function readStreams(bytes, h, name = 'input') {
       return out;
     }
     return h.streams.map(([stream], i) => {
+      if (h.layouts[i] & CONTEXT_CODED) return frames[i]; // the context code itself (context.js)
       try {
         return decompress(frames[i], lengths[i]);
       } catch (exc) {

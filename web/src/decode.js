@@ -8,7 +8,8 @@ import { readCamerasFrame, readHeader, readStreams, STREAMS, streamShapes } from
 import { CorruptFileError } from './errors.js';
 import { classedLighting, unpackLighting } from './lighting.js';
 import { DECODE_ERRORS, MAX_DEPTH, decodeLeaves, leavesFromLevelOrder } from './octree.js';
-import { LEVEL_ORDER, unpack } from './streams.js';
+import { CONTEXT_CODED, LEVEL_ORDER, unpack } from './streams.js';
+import { decodeOctree, decodeValues } from './context.js';
 
 export { CorruptFileError } from './errors.js';
 export { isContainer, readHeader } from './container.js';
@@ -57,6 +58,14 @@ function classMajor(classes, k) {
   const perm = new Uint32Array(classes.length);
   for (let j = 0; j < classes.length; j++) perm[starts[classes[j]]++] = j;
   return perm;
+}
+
+/** Lighting from AC integers already decoded (a context-coded stream): classedLighting with every splat in class
+ * 0, in its own row. */
+function plainLighting(ac, components, n, acPf, dc, dcPf, convert, sh) {
+  const perm = new Uint32Array(n);
+  for (let j = 0; j < n; j++) perm[j] = j;
+  return classedLighting(ac, components, perm, new Uint8Array(n), acPf, dc, dcPf, convert, sh);
 }
 
 /** A coarsened attribute's integers (`src`, stream order, `comps` per splat) back in octree order and on Eq. 8.2's
@@ -201,6 +210,15 @@ export function decode(bytes, name = 'input', onProgress = () => {}, timings = n
   const classed = h.precisionClasses > 1;
   for (const [i, [count, comps]] of streamShapes(h).entries()) {
     try {
+      if (h.layouts[i] & CONTEXT_CODED) {
+        values.push(i === 0 ? decodeOctree(raws[i], count)
+          : decodeValues(raws[i], count, comps, h.widths[i], h.streams[i][1]));
+        if (i === AC && !classed) {
+          const dc = h.dcDifferential ? dcFromDifferences(values[DC], n) : values[DC];
+          shFinite = plainLighting(values[AC], comps, n, h.acPf, dc, h.dcPf, h.colourSpace === 'ycocg', sh);
+        }
+        continue;
+      }
       if (i !== AC || classed) { // with precision classes the lighting waits for the class of every splat
         values.push(unpack(raws[i], count, comps, h.widths[i], h.layouts[i], h.streams[i][1]));
         continue;
@@ -264,6 +282,8 @@ export function decode(bytes, name = 'input', onProgress = () => {}, timings = n
     if (h.precisionAttributes.includes('ac')) {
       shFinite = classedLighting(rows[AC], comps, perm, classes, h.acPf, rows[DC], h.dcPf, convert, sh);
       if (shFinite === 'range') throw range('ac');
+    } else if (h.layouts[AC] & CONTEXT_CODED) {
+      shFinite = plainLighting(rows[AC], comps, n, h.acPf, rows[DC], h.dcPf, convert, sh);
     } else {
       try {
         shFinite = unpackLighting(raws[AC], n, comps, h.widths[AC], h.layouts[AC], h.acPf, rows[DC], false, h.dcPf,

@@ -14,6 +14,8 @@ export const SPARSE = 4;
 export const LAYOUT_BITS = COMPONENT_MAJOR | BYTE_PLANES | SPARSE;
 export const LEVEL_ORDER = 8;
 export const OCTREE_LAYOUT_BITS = LEVEL_ORDER;
+/** A version 3 stream whose frame is the context code of its values (context.js), not zstd: this bit alone. */
+export const CONTEXT_CODED = 16;
 export const WIDTHS = [1, 2, 4];
 
 /** Whether typed arrays are little-endian here (the file's byte order), as they are on every common platform. */

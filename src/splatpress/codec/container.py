@@ -4,7 +4,7 @@ Layout, all little-endian (``python -m splatpress info FILE`` prints it for a fi
 
     offset  size  field
     0       8     magic b"\\x89SPLATP\\n"
-    8       2     version (1, or 2 for a file with precision classes)
+    8       2     version (1; 2 for a file with precision classes; 3 for one with a context-coded stream)
     10      2     header size H (fixed part + stream table + frame table)
     12      4     CRC-32 of every byte from offset 16 to the end of the file
     16      4     N, number of splats
@@ -17,8 +17,8 @@ Layout, all little-endian (``python -m splatpress info FILE`` prints it for a fi
     32      1     flags (bit 0: DC coefficients differentially coded; bit 1: the file carries cameras; bit 2: the
                   scene was trained on a white background, 3DGS's ``-w``; clear: black)
     33      1     position rule of Eq. 8.1 (0: nearest camera, 1: scene extent, no cameras)
-    34      1     precision classes K (version 1: 0; version 2: 2–4, see :mod:`.precision`)
-    35      1     attributes the classes coarsen (version 1: 0; bits 0–4: scale, opacity, rotation, DC, AC)
+    34      1     precision classes K (version 1: 0; version 2: 2–4; version 3: 0 or 2–4; see :mod:`.precision`)
+    35      1     attributes the classes coarsen (0 without classes; bits 0–4: scale, opacity, rotation, DC, AC)
     36      24    octree root corner (3 × f64)
     60      8     octree root side (f64)
     68      8     position PF (Eq. 8.1; informative, the tree carries the positions)
@@ -29,9 +29,13 @@ Layout, all little-endian (``python -m splatpress info FILE`` prints it for a fi
     137     1     number of frames F (1 or S, plus 1 with cameras)
     138     2     reserved (0)
     140     2·S   per stream: value width in bytes (1, 2, 4), layout bits (1 component-major, 2 byte planes,
-                  4 sparse; the octree's: 8 level order; see :mod:`.streams`)
+                  4 sparse; the octree's: 8 level order; 16 alone: context-coded, version 3 with one frame per
+                  stream; see :mod:`.streams`)
     …       8·F   per frame: compressed length
     H       …     the frames, back to back, to the end of the file
+
+A frame is one zstd frame of its stream's serialized bytes, or for a context-coded stream the range coder's
+bytes of its values (:mod:`.context_coding`).
 
 With flag bit 1 the last frame is the cameras the scene was made from, as the bytes of an INRIA ``cameras.json``:
 a little-endian u32 length (at most :data:`MAX_CAMERAS_JSON`, and at most :data:`CAMERAS_MAX_RATIO` times the
@@ -39,7 +43,7 @@ frame beyond :data:`CAMERAS_FREE_BYTES`) and one zstd frame of that many bytes.
 
 Streams, in this order, each contiguous: octree occupancy bytes (u8, depth first or level by level), splats per
 leaf minus one,
-log-scales (N × 3), opacity (N), quaternion x, y, z (N × 3), DC (N × 3), AC (N × 3(M−1)), and in version 2 the
+log-scales (N × 3), opacity (N), quaternion x, y, z (N × 3), DC (N × 3), AC (N × 3(M−1)), and with classes the
 precision class of every splat (N bytes, octree order). Attribute streams are zigzag-coded signed integers; an
 attribute the classes coarsen holds its rows class by class (every class-0 splat in octree order, then class 1, …;
 DC differences run along that order) and its integers at the class's step (:mod:`.quantize`). Element counts are
@@ -62,10 +66,11 @@ from splatpress.codec.octree import MAX_DEPTH
 from splatpress.codec.precision import MAX_CLASSES
 
 MAGIC = b"\x89SPLATP\n"
-VERSION = 2
-#: Versions this build reads: 1 (no precision classes) and 2. The writer writes 1 for a file without classes, so
-#: that such files stay readable by every earlier decoder.
-VERSIONS = (1, 2)
+VERSION = 3
+#: Versions this build reads: 1 (no precision classes), 2 (precision classes) and 3 (context-coded streams, with
+#: or without classes). The writer writes the lowest version that holds the file, so that a file without the
+#: newer features stays readable by every earlier decoder.
+VERSIONS = (1, 2, 3)
 MAX_SPLATS = 1 << 30
 #: Decoder memory grows with the splat count, so a file must hold at least one byte per splat beyond this many
 #: splats (real scenes take 5–25): a small file cannot make the decoder allocate for a huge scene.
@@ -98,7 +103,7 @@ STREAMS = (
     ("dc", "dc", True),
     ("ac", "ac", True),
 )
-#: The stream of the splats' precision classes, last, in version 2 files only.
+#: The stream of the splats' precision classes, last, in files with classes only.
 PRECISION_STREAM = ("precision", "precision", False)
 CLASSES = ("position", "scale", "opacity", "rotation", "dc", "ac")
 #: Attribute → bit of the header's precision mask.
@@ -142,7 +147,13 @@ class Header:
 
     @property
     def version(self) -> int:
+        if any(lay & streams.CONTEXT_CODED for lay in self.layouts):
+            return 3
         return 2 if self.precision_classes > 1 else 1
+
+    def context_coded(self, i: int) -> bool:
+        """Whether stream ``i``'s frame is context-coded (else zstd)."""
+        return bool(self.layouts[i] & streams.CONTEXT_CODED)
 
     @property
     def streams(self) -> tuple[tuple[str, str, bool], ...]:
@@ -170,13 +181,21 @@ class Header:
                 for (c, k), w, lay in zip(self.stream_shapes(), self.widths, self.layouts, strict=True)]
 
 
-def write(header: Header, raw_streams: list[bytes], cameras_json: bytes | None = None) -> bytes:
+def write(header: Header, raw_streams: list[bytes] | None, cameras_json: bytes | None = None,
+          stream_frames: list[bytes] | None = None) -> bytes:
     """Compress ``raw_streams`` (in :data:`STREAMS` order), and the bytes of a ``cameras.json`` if given, and
-    assemble the file."""
-    if header.frame_mode == SINGLE_FRAME:
-        frames = [entropy.compress(b"".join(raw_streams))]
+    assemble the file; or, with one frame per stream, take the streams' frames as they are (``stream_frames``:
+    zstd frames, or a context-coded stream's code, :mod:`.context_coding`)."""
+    if stream_frames is not None:
+        if header.frame_mode != PER_STREAM:
+            raise ValueError("ready frames need one frame per stream")
+        frames = list(stream_frames)
+    elif header.frame_mode == SINGLE_FRAME:
+        frames = [entropy.compress(b"".join(raw_streams or []))]
     else:
-        frames = [entropy.compress(raw) for raw in raw_streams]
+        frames = [entropy.compress(raw) for raw in raw_streams or []]
+    if any(header.layouts[i] & streams.CONTEXT_CODED for i in range(len(header.layouts))) and stream_frames is None:
+        raise ValueError("context-coded streams come as ready frames")
     header.has_cameras = cameras_json is not None
     if cameras_json is not None:
         if len(cameras_json) > MAX_CAMERAS_JSON:
@@ -272,9 +291,10 @@ def read_header(data: bytes | memoryview, name: str = "input") -> Header:
         raise _fail(name, "unknown flags or non-zero reserved fields")
     if version == 1 and (classes or mask):
         raise _fail(name, "precision classes in a version 1 file")
-    if version == 2 and not (2 <= classes <= MAX_CLASSES and mask and not mask & ~sum(PRECISION_BITS.values())):
+    with_classes = version == 2 or (version == 3 and (classes or mask))
+    if with_classes and not (2 <= classes <= MAX_CLASSES and mask and not mask & ~sum(PRECISION_BITS.values())):
         raise _fail(name, f"invalid precision classes ({classes} classes, attribute bits {mask:#x})")
-    precision_classes = classes if version == 2 else 1
+    precision_classes = classes if with_classes else 1
     file_streams = STREAMS + (PRECISION_STREAM,) if precision_classes > 1 else STREAMS
     if rule not in (RULE_CAMERAS, RULE_EXTENT):
         raise _fail(name, f"unknown position rule {rule}")
@@ -299,7 +319,9 @@ def read_header(data: bytes | memoryview, name: str = "input") -> Header:
     for i, (stream, _, _) in enumerate(file_streams):
         w, lay = struct.unpack_from("<BB", view, _FIXED.size + 2 * i)
         allowed = streams.OCTREE_LAYOUT_BITS if stream == "octree" else streams.LAYOUT_BITS
-        if w not in streams.WIDTHS or lay & ~allowed or (stream in ("octree", "precision") and w != 1):
+        coded_ok = lay == streams.CONTEXT_CODED and version == 3 and frame_mode == PER_STREAM
+        if w not in streams.WIDTHS or (lay & ~allowed and not coded_ok) or (stream in ("octree", "precision")
+                                                                              and w != 1):
             raise _fail(name, f"invalid width {w} or layout {lay} of the {stream} stream")
         widths.append(w)
         layouts.append(lay)
@@ -309,6 +331,8 @@ def read_header(data: bytes | memoryview, name: str = "input") -> Header:
                           "the header")
     if has_cameras and frame_lengths[-1] < 4:
         raise _fail(name, "truncated cameras frame")
+    if version == 3 and not any(lay & streams.CONTEXT_CODED for lay in layouts):
+        raise _fail(name, "a version 3 file without a context-coded stream")
     header = Header(
         num_splats=n, num_nodes=nodes, num_leaves=leaves, sh_degree=degree,
         colour_space=next(k for k, v in COLOUR_SPACE_IDS.items() if v == colour), frame_mode=frame_mode,
@@ -342,8 +366,8 @@ def read_cameras_frame(data: bytes | memoryview, header: Header, name: str = "in
 
 
 def read_streams(data: bytes | memoryview, header: Header, name: str = "input") -> list[memoryview]:
-    """Decompress the frames of a file whose header :func:`read_header` accepted; one raw buffer per stream,
-    each exactly as long as the counts imply."""
+    """Decompress the frames of a file whose header :func:`read_header` accepted; one buffer per stream: the
+    serialized bytes, exactly as long as the counts imply, or a context-coded stream's frame as it is."""
     view = memoryview(data)
     raw_lengths = header.raw_lengths()
     offsets = [header.header_size]
@@ -359,7 +383,10 @@ def read_streams(data: bytes | memoryview, header: Header, name: str = "input") 
                 pos += n
             return out
         out = []
-        for (stream, _, _), frame, n in zip(header.streams, frames, raw_lengths, strict=True):
+        for i, ((stream, _, _), frame, n) in enumerate(zip(header.streams, frames, raw_lengths, strict=True)):
+            if header.context_coded(i):
+                out.append(frame)
+                continue
             try:
                 out.append(memoryview(entropy.decompress(frame, n)))
             except entropy.FrameError as exc:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from splatpress.cameras import Camera
-from splatpress.codec import container, entropy, octree, precision, quantize, streams
+from splatpress.codec import container, context_coding, entropy, octree, precision, quantize, streams
 from splatpress.codec.container import Header, read_header
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.params import EXTENT_PERCENTILE, CodecParams
@@ -32,6 +32,10 @@ AUTO_LAYOUT = None
 CHOICE_LEVEL = 9
 #: Default framing: one zstd frame per stream (exact per-attribute sizes; see benchmarks/codec.py).
 DEFAULT_FRAME_MODE = container.PER_STREAM
+#: Stream coders: ``"auto"`` takes, per stream, the smaller of its zstd frame and its context code
+#: (:mod:`.context_coding`); ``"zstd"`` writes zstd frames only (a file every version-1/2 decoder reads);
+#: ``"context"`` context-codes every stream whose code is shorter than its serialized bytes.
+CODERS = ("auto", "zstd", "context")
 
 
 @dataclass
@@ -97,7 +101,8 @@ def splat_classes(importance: np.ndarray | None, params: CodecParams) -> np.ndar
 def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, params: CodecParams | None = None,
                  iteration: int | None = None, layout: int | None = AUTO_LAYOUT,
                  frame_mode: int = DEFAULT_FRAME_MODE, carry_cameras: Sequence[Camera] | None = None,
-                 white_background: bool = False, importance: np.ndarray | None = None) -> Encoded:
+                 white_background: bool = False, importance: np.ndarray | None = None,
+                 coder: str = "auto") -> Encoded:
     """Encode ``scene`` (positions per Eq. 8.1 with ``cameras`` or the extent rule, the rest per Eq. 8.2).
 
     ``importance``: each splat's contribution (scene order, :mod:`.precision`); with it and more than one
@@ -108,10 +113,14 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
     ``layout``: the layout bits of every stream (those a stream has: :data:`.streams.LEVEL_ORDER` for the octree,
     the others for the attributes), or :data:`AUTO_LAYOUT`: per stream, the candidate of
     :func:`.streams.candidate_layouts` whose zstd frame at :data:`CHOICE_LEVEL` is smallest (the first of equals).
+    ``coder``: one of :data:`CODERS` (with one frame per stream; one frame for all is zstd).
 
     Deterministic: the same scene, cameras and parameters give the same bytes, whatever the thread count.
     """
     params = params or CodecParams()
+    if coder not in CODERS:
+        raise ValueError(f"unknown stream coder {coder!r} (one of {', '.join(CODERS)})")
+    context = coder != "zstd" and frame_mode == container.PER_STREAM
     _check_scene(scene)
     gamma, rule, radius = position_tolerance(scene, cameras, params)
     scene_classes = splat_classes(importance, params)
@@ -139,7 +148,7 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
     file_streams = container.STREAMS
     if classes is not None:
         file_streams = container.STREAMS + (container.PRECISION_STREAM,)
-    raws, widths, layouts = [], [], []
+    raws, frames, widths, layouts = [], [], [], []
     for (name, _, signed), values in zip(file_streams, arrays, strict=True):
         try:
             raw, width = streams.pack(values, 0, signed)
@@ -161,9 +170,18 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
             if best is None or size < best[2]:
                 best = (lay, candidate, size)
         assert best is not None
-        raws.append(best[1])
+        lay, raw = best[0], best[1]
+        if frame_mode == container.PER_STREAM:
+            frame = entropy.compress(raw)
+            if context:
+                code = (context_coding.encode_octree(tree.occupancy) if name == "octree"
+                        else context_coding.encode_values(values, width, signed))
+                if code is not None and (coder == "context" or len(code) < len(frame)):
+                    lay, frame = streams.CONTEXT_CODED, code
+            frames.append(frame)
+        raws.append(raw)
         widths.append(width)
-        layouts.append(best[0])
+        layouts.append(lay)
     header = Header(
         num_splats=scene.num_splats, num_nodes=int(tree.occupancy.shape[0]), num_leaves=tree.num_leaves,
         sh_degree=scene.sh_degree, colour_space=params.colour_space, frame_mode=frame_mode,
@@ -184,7 +202,8 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
         except ValueError as exc:
             raise InputError(f"cannot store the cameras: {exc}") from None
     try:
-        data = container.write(header, raws, cameras_json)
+        data = container.write(header, raws, cameras_json,
+                               frames if frame_mode == container.PER_STREAM else None)
     except ValueError as exc:
         raise InputError(f"cannot encode the scene: {exc}") from None
     decoded = quantize.dequantize(positions, q, params, classes)
@@ -232,14 +251,7 @@ def decode(data: bytes | memoryview, name: str = "input") -> GaussianScene:
     header = read_header(data, name)
     raws = container.read_streams(data, header, name)
     n = header.num_splats
-    shapes = header.stream_shapes()
-    values = []
-    for raw, (count, comps), w, lay, (stream, _, signed) in zip(raws, shapes, header.widths, header.layouts,
-                                                                header.streams, strict=True):
-        try:
-            values.append(streams.unpack(raw, count, comps, w, lay, signed))
-        except ValueError as exc:
-            raise CorruptFileError(f"{name}: the {stream} stream: {exc}") from None
+    values = [_stream_values(raw, i, header, name) for i, raw in enumerate(raws)]
     occupancy = values[0].reshape(-1).astype(np.uint8)
     if header.layouts[0] & streams.LEVEL_ORDER:
         status, occupancy = octree.from_level_order(occupancy)
@@ -306,8 +318,18 @@ def decode_classes(data: bytes | memoryview, name: str = "input") -> np.ndarray:
     if header.precision_classes == 1:
         return np.zeros(header.num_splats, np.uint8)
     raw = container.read_streams(data, header, name)[7]
+    return _classes(_stream_values(raw, 7, header, name), header, name)
+
+
+def _stream_values(raw: bytes | memoryview, i: int, header: Header, name: str) -> np.ndarray:
+    """Stream ``i``'s (count, components) integers from its buffer of :func:`.container.read_streams`."""
+    (count, comps), w, lay = header.stream_shapes()[i], header.widths[i], header.layouts[i]
+    stream, _, signed = header.streams[i]
     try:
-        values = streams.unpack(raw, header.num_splats, 1, header.widths[7], header.layouts[7], False)
+        if not lay & streams.CONTEXT_CODED:
+            return streams.unpack(raw, count, comps, w, lay, signed)
+        if stream == "octree":
+            return context_coding.decode_octree(raw, count).reshape(-1, 1)
+        return context_coding.decode_values(raw, count, comps, w, signed)
     except ValueError as exc:
-        raise CorruptFileError(f"{name}: the precision stream: {exc}") from None
-    return _classes(values, header, name)
+        raise CorruptFileError(f"{name}: the {stream} stream: {exc}") from None

@@ -14,7 +14,11 @@ width of 1, 2 or 4 bytes. Three layout switches, measured in ``benchmarks/codec.
 The octree's bytes have one switch of their own, :data:`LEVEL_ORDER`: the nodes level by level instead of depth
 first (:func:`splatpress.codec.octree.to_level_order`); the splat order stays the depth-first leaf order.
 
-The encoder picks, per stream, the layout whose zstd frame is smallest (:func:`candidate_layouts`).
+A stream of a version 3 file may instead be :data:`CONTEXT_CODED` (that bit alone): its frame is not zstd but the
+context-modelled code of its values (:mod:`.context_coding`; the octree's in depth-first order).
+
+The encoder picks, per stream, the layout whose zstd frame is smallest (:func:`candidate_layouts`), then the
+context code where its frame is smaller still.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ SPARSE = 4
 LAYOUT_BITS = COMPONENT_MAJOR | BYTE_PLANES | SPARSE
 LEVEL_ORDER = 8
 OCTREE_LAYOUT_BITS = LEVEL_ORDER
+CONTEXT_CODED = 16
 WIDTHS = (1, 2, 4)
 _DTYPES = {1: np.dtype("<u1"), 2: np.dtype("<u2"), 4: np.dtype("<u4")}
 

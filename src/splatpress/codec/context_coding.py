@@ -1,0 +1,323 @@
+"""Context-modelled coding of the integer streams: what each bit is coded given, over :mod:`.rangecoder`.
+
+zstd sees a stream as bytes. These models see it as what it is, so each value is coded given what the decoder
+already knows about its neighbours:
+
+**Attribute values** (an (n, C) integer array in the stream's splat order). Value v of component c of splat j is
+coded as its magnitude m = |v| (v itself for an unsigned stream) in an adaptive Exp-Golomb binarization, then
+its sign:
+
+- the bit length e of m (0 for m = 0) in unary: bins "e > i" for i = 0, 1, … up to ``e_max`` = 8 × the stream's
+  width (at e = e_max the closing bin is left out);
+- the bits of m below its leading one, highest first: the first two with models of (context, e, the bit above),
+  the rest with models of (component, e, position) alone;
+- for a signed stream and m ≠ 0, the sign, with a model of (component, the previous splat's sign, the earlier
+  component's sign).
+
+The context of a value is the pair (a, b): a the magnitude level of the same component of the previous splat in
+the stream (:func:`_level`: octaves split in halves, 24 levels), b the bit length of component c − 1 of the same
+splat (capped; its own level for c = 0). Every model belongs to one component. Neighbouring splats in the
+octree order are neighbours in space, whose scales, rotations and colours are alike: the models learn
+p(v | the previous splat's v) per component, which is what zstd's byte matching gets only for exact repeats.
+
+**Octree occupancy** (the depth-first bytes). Each node's byte is coded as 8 bits, octant 0 first, each with a
+model of (depth, capped at 15; the parent's child count; the bits of the byte so far), as in the G-PCC
+occupancy coder: deep levels are denser than shallow ones, and the octants of a node are not independent.
+
+Both coders are specified by this docstring and :mod:`.rangecoder` to the bit: ``docs/format.md`` spells them out
+for other implementations.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from splatpress.codec.octree import MAX_DEPTH
+from splatpress.codec.rangecoder import (
+    decode_bit,
+    decoder_start,
+    encode_bit,
+    encoder_finish,
+    encoder_state,
+    new_models,
+)
+
+A_LEVELS = 24
+B_LEVELS = 8
+CONTEXTS = A_LEVELS * B_LEVELS
+#: Sign contexts: (previous splat's sign, earlier component's sign), each 0 (zero or none), 1 (+) or 2 (−).
+SIGN_CONTEXTS = 9
+OCTREE_DEPTHS = 16
+#: Decoder status.
+OK, ERR_RANGE, ERR_PAST_END = 0, 1, 2
+
+
+@numba.njit(cache=True, nogil=True)
+def _bitlen(m: int) -> int:
+    n = 0
+    while m:
+        m >>= 1
+        n += 1
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
+def _level(m: int) -> int:
+    """0 for 0, 1 for 1, then two levels per octave (the bit below the leading one), capped at A_LEVELS − 1."""
+    if m < 2:
+        return m
+    bl = _bitlen(m)
+    return min(2 * (bl - 1) + ((m >> (bl - 2)) & 1), A_LEVELS - 1)
+
+
+@numba.njit(cache=True, nogil=True)
+def _sign_class(v: int) -> int:
+    return 0 if v == 0 else (1 if v > 0 else 2)
+
+
+def _head_depth(emax: int) -> int:
+    """Levels of the tree that codes e − 1 ∈ [0, e_max − 1]."""
+    return max(1, (emax - 1).bit_length())
+
+
+def _model_count(components: int, emax: int) -> tuple[int, int, int, int]:
+    """Offsets of the mantissa, low-bit and sign models (the head models start at 0), and the total."""
+    e = emax + 1
+    mant = components * CONTEXTS * (1 << _head_depth(emax))
+    low = mant + components * CONTEXTS * e * 3
+    sign = low + components * e * emax
+    return mant, low, sign, sign + components * SIGN_CONTEXTS
+
+
+@numba.njit(cache=True, nogil=True)
+def _context(v: np.ndarray, j: int, c: int) -> int:
+    a = _level(abs(v[j - 1, c])) if j > 0 else 0
+    b = 0 if c == 0 else 1 + min(_bitlen(abs(v[j, c - 1])), B_LEVELS - 2)
+    return a * B_LEVELS + b
+
+
+@numba.njit(cache=True, nogil=True)
+def _sign_context(v: np.ndarray, j: int, c: int) -> int:
+    sa = _sign_class(v[j - 1, c]) if j > 0 else 0
+    sb = _sign_class(v[j, c - 1]) if c > 0 else 0
+    return sa * 3 + sb
+
+
+@numba.njit(cache=True, nogil=True)
+def _encode_values(v: np.ndarray, emax: int, signed: bool, offsets: np.ndarray, probs: np.ndarray,
+                   counts: np.ndarray, out: np.ndarray) -> int:
+    n, comps = v.shape
+    mant0, low0, sign0 = offsets[0], offsets[1], offsets[2]
+    e1 = emax + 1
+    depth = 1
+    while (1 << depth) < emax:
+        depth += 1
+    st = encoder_state()
+    for j in range(n):
+        for c in range(comps):
+            x = v[j, c]
+            m = abs(x)
+            ctx = c * CONTEXTS + _context(v, j, c)
+            head = ctx << depth
+            encode_bit(st, out, probs, counts, head, 1 if m != 0 else 0)
+            if m == 0:
+                continue
+            e = _bitlen(m)
+            node = 1
+            for level in range(depth - 1, -1, -1):
+                bit = ((e - 1) >> level) & 1
+                encode_bit(st, out, probs, counts, head + node, bit)
+                node = 2 * node + bit
+            if e >= 2:
+                mb = mant0 + (ctx * e1 + e) * 3
+                top = (m >> (e - 2)) & 1
+                encode_bit(st, out, probs, counts, mb, top)
+                if e >= 3:
+                    encode_bit(st, out, probs, counts, mb + 1 + top, (m >> (e - 3)) & 1)
+                lb = low0 + (c * e1 + e) * emax
+                for k in range(e - 4, -1, -1):
+                    encode_bit(st, out, probs, counts, lb + k, (m >> k) & 1)
+            if signed:
+                encode_bit(st, out, probs, counts, sign0 + c * SIGN_CONTEXTS + _sign_context(v, j, c),
+                           1 if x < 0 else 0)
+    return encoder_finish(st, out)
+
+
+@numba.njit(cache=True, nogil=True)
+def _decode_values(frame: np.ndarray, n: int, comps: int, emax: int, signed: bool, offsets: np.ndarray,
+                   probs: np.ndarray, counts: np.ndarray) -> tuple[int, np.ndarray]:
+    v = np.zeros((n, comps), np.int64)
+    mant0, low0, sign0 = offsets[0], offsets[1], offsets[2]
+    e1 = emax + 1
+    depth = 1
+    while (1 << depth) < emax:
+        depth += 1
+    code, rng, pos = decoder_start(frame)
+    top_value = np.int64(1) << emax  # zigzag(v) must stay below 2^(8·width)
+    for j in range(n):
+        if pos > frame.shape[0] + 8:  # past the end: stop now, not after every value of a forged count
+            return ERR_PAST_END, v
+        for c in range(comps):
+            ctx = c * CONTEXTS + _context(v, j, c)
+            head = ctx << depth
+            nz, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, head)
+            if nz == 0:
+                continue
+            node = 1
+            for _ in range(depth):
+                bit, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, head + node)
+                node = 2 * node + bit
+            e = node - (1 << depth) + 1
+            if e > emax:
+                return ERR_RANGE, v
+            m = np.int64(1)
+            if e >= 2:
+                mb = mant0 + (ctx * e1 + e) * 3
+                top, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, mb)
+                m = (m << 1) | top
+                if e >= 3:
+                    bit, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, mb + 1 + top)
+                    m = (m << 1) | bit
+                lb = low0 + (c * e1 + e) * emax
+                for k in range(e - 4, -1, -1):
+                    bit, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, lb + k)
+                    m = (m << 1) | bit
+            x = m
+            if signed:
+                neg, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts,
+                                                 sign0 + c * SIGN_CONTEXTS + _sign_context(v, j, c))
+                if neg == 1:
+                    x = -m
+                zz = 2 * x if x >= 0 else -2 * x - 1
+                if zz >= top_value:
+                    return ERR_RANGE, v
+            v[j, c] = x
+    if pos > frame.shape[0]:
+        return ERR_PAST_END, v
+    return OK, v
+
+
+def encode_values(values: np.ndarray, width: int, signed: bool) -> bytes | None:
+    """The context-coded frame of an (n, C) integer stream whose values (zigzagged if ``signed``) fit ``width``
+    bytes; None when it would take more bytes than the raw values (zstd then wins anyway) or has none."""
+    values = np.asarray(values)
+    comps = int(np.prod(values.shape[1:], dtype=np.int64))
+    if values.size == 0:
+        return None
+    v = np.ascontiguousarray(values.reshape(values.shape[0], comps), dtype=np.int64)
+    n = v.shape[0]
+    emax = 8 * width
+    *offsets, total = _model_count(comps, emax)
+    probs, counts = new_models(total)
+    cap = n * comps * width + 64
+    out = np.empty(cap, np.uint8)
+    length = _encode_values(v, emax, signed, np.array(offsets, np.int64), probs, counts, out)
+    return None if length > cap else out[:length].tobytes()
+
+
+def decode_values(frame: bytes | memoryview, count: int, components: int, width: int, signed: bool) -> np.ndarray:
+    """Inverse of :func:`encode_values`: an (count, components) int64 array. ValueError for a frame the encoder
+    cannot have written (a value outside the stream's width, or the frame read past its end)."""
+    emax = 8 * width
+    *offsets, total = _model_count(components, emax)
+    probs, counts = new_models(total)
+    buf = np.frombuffer(frame, dtype=np.uint8)
+    status, v = _decode_values(buf, count, components, emax, signed, np.array(offsets, np.int64), probs, counts)
+    if status == ERR_RANGE:
+        raise ValueError(f"a value does not fit the stream's {width}-byte width")
+    if status == ERR_PAST_END:
+        raise ValueError("the coded values end before the last value (truncated)")
+    return v
+
+
+@numba.njit(cache=True, nogil=True)
+def _octree_walk(d: int, byte: int, remaining: np.ndarray, parent: np.ndarray) -> int:
+    """The depth of the node after one at depth ``d`` with occupancy ``byte`` in the depth-first order."""
+    if byte != 0 and d < MAX_DEPTH:
+        pc = 0
+        for i in range(8):
+            pc += (byte >> i) & 1
+        remaining[d + 1] = pc
+        parent[d + 1] = pc
+        d += 1
+    else:
+        while d > 0 and remaining[d] == 0:
+            d -= 1
+    if d > 0:
+        remaining[d] -= 1
+    return d
+
+
+@numba.njit(cache=True, nogil=True)
+def _octree_context(d: int, parent: np.ndarray) -> int:
+    return (min(d, OCTREE_DEPTHS - 1) * 9 + (parent[d] if d > 0 else 0)) * 256
+
+
+@numba.njit(cache=True, nogil=True)
+def _encode_octree(occ: np.ndarray, probs: np.ndarray, counts: np.ndarray, out: np.ndarray) -> int:
+    remaining = np.zeros(MAX_DEPTH + 2, np.int64)
+    parent = np.zeros(MAX_DEPTH + 2, np.int64)
+    st = encoder_state()
+    d = 0
+    for k in range(occ.shape[0]):
+        byte = np.int64(occ[k])
+        base = _octree_context(d, parent)
+        t = 1
+        for i in range(8):
+            bit = (byte >> i) & 1
+            encode_bit(st, out, probs, counts, base + t, bit)
+            t = 2 * t + bit
+        d = _octree_walk(d, byte, remaining, parent)
+    return encoder_finish(st, out)
+
+
+@numba.njit(cache=True, nogil=True)
+def _decode_octree(frame: np.ndarray, nodes: int, probs: np.ndarray, counts: np.ndarray) -> tuple[int, np.ndarray]:
+    occ = np.zeros(nodes, np.uint8)
+    remaining = np.zeros(MAX_DEPTH + 2, np.int64)
+    parent = np.zeros(MAX_DEPTH + 2, np.int64)
+    code, rng, pos = decoder_start(frame)
+    d = 0
+    for k in range(nodes):
+        if pos > frame.shape[0] + 8:
+            return ERR_PAST_END, occ
+        base = _octree_context(d, parent)
+        t = 1
+        for _ in range(8):
+            bit, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, base + t)
+            t = 2 * t + bit
+        byte = 0
+        for i in range(8):  # t = 1 b0 b1 … b7 in binary: octant i's bit is bit 7 − i of t's low byte
+            byte |= ((t >> (7 - i)) & 1) << i
+        occ[k] = byte
+        d = _octree_walk(d, byte, remaining, parent)
+    if pos > frame.shape[0]:
+        return ERR_PAST_END, occ
+    return OK, occ
+
+
+def _octree_models() -> tuple[np.ndarray, np.ndarray]:
+    return new_models(OCTREE_DEPTHS * 9 * 256)
+
+
+def encode_octree(occupancy: np.ndarray) -> bytes | None:
+    """The context-coded frame of the depth-first occupancy bytes; None when longer than the bytes themselves."""
+    occ = np.ascontiguousarray(occupancy, dtype=np.uint8).reshape(-1)
+    if occ.size == 0:
+        return None
+    probs, counts = _octree_models()
+    cap = occ.shape[0] + 64
+    out = np.empty(cap, np.uint8)
+    length = _encode_octree(occ, probs, counts, out)
+    return None if length > cap else out[:length].tobytes()
+
+
+def decode_octree(frame: bytes | memoryview, nodes: int) -> np.ndarray:
+    """Inverse of :func:`encode_octree`: ``nodes`` occupancy bytes (uint8). ValueError for a frame read past its
+    end; the tree's structure is checked by the octree decoder."""
+    probs, counts = _octree_models()
+    status, occ = _decode_octree(np.frombuffer(frame, dtype=np.uint8), nodes, probs, counts)
+    if status != OK:
+        raise ValueError("the coded occupancy ends before the last node (truncated)")
+    return occ
