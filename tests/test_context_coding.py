@@ -190,3 +190,17 @@ def _refix(data: bytearray) -> bytearray:
 
     struct.pack_into("<I", data, 12, zlib.crc32(bytes(data[16:])))
     return data
+
+
+def test_info_names_each_streams_coder(scene: GaussianScene, cameras, tmp_path, capsys) -> None:
+    from splatpress.cli import main
+
+    enc = codec.encode_scene(scene, cameras)
+    path = tmp_path / "s.splatpress"
+    path.write_bytes(enc.data)
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if x.startswith("stream coders"))
+    for i, (name, _, _) in enumerate(enc.header.streams):
+        assert f"{name} {'context' if enc.header.context_coded(i) else 'zstd'}" in line
+    assert "container v3" in out

@@ -53,13 +53,14 @@ OCTREE_DEPTHS = 16
 OK, ERR_RANGE, ERR_PAST_END = 0, 1, 2
 
 
+#: Bit length of every 16-bit value (a table: numba has no count-leading-zeros).
+_BITLEN16 = np.array([int(v).bit_length() for v in range(1 << 16)], np.int64)
+
+
 @numba.njit(cache=True, nogil=True)
 def _bitlen(m: int) -> int:
-    n = 0
-    while m:
-        m >>= 1
-        n += 1
-    return n
+    """Bit length of 0 ≤ m < 2^32."""
+    return _BITLEN16[m] if m < 65536 else 16 + _BITLEN16[m >> 16]
 
 
 @numba.njit(cache=True, nogil=True)

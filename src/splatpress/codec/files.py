@@ -121,6 +121,8 @@ def describe(path: str | os.PathLike[str]) -> str:
     m = (h.sh_degree + 1) ** 2
     rule = ("nearest camera" if h.position_rule == container.RULE_CAMERAS
             else f"scene extent (R = {h.extent_radius:.6g})")
+    frames = ("one zstd frame (level 22)" if h.frame_mode == container.SINGLE_FRAME
+              else "one frame per stream, zstd (level 22) or context-coded")
     lines = [
         f"file            {path}",
         f"format          splatpress container v{h.version}",
@@ -133,8 +135,8 @@ def describe(path: str | os.PathLike[str]) -> str:
         f"precision (PF)  scale {h.scale_pf:g}, opacity {h.opacity_pf:g} (boost {h.opacity_boost:g}), "
         f"rotation {h.rotation_pf:g}, DC {h.dc_pf:g}{' differential' if h.dc_differential else ''}, AC {h.ac_pf:g}",
         f"precision       {_precision_line(data, h, str(path))}",
-        f"frames          {'one zstd frame' if h.frame_mode == container.SINGLE_FRAME else 'one zstd frame per stream'}"
-        f" (level 22)",
+        f"frames          {frames}",
+        f"stream coders   {_coders_line(h)}",
         f"iteration       {'unknown' if h.iteration is None else h.iteration}",
         f"background      {'white' if h.white_background else 'black'} (what the scene was trained on)",
         f"cameras         {_cameras_line(data, h, str(path))}",
@@ -161,6 +163,12 @@ def describe(path: str | os.PathLike[str]) -> str:
     lines.append(f"{'total':<16}{float_total:>14,}{sum(r for r, _ in sizes.values()):>13,}{h.file_size:>13,}"
                  f"{'100.0%':>11}{h.file_size / max(n, 1):>9.2f}{float_total / h.file_size:>7.1f}x")
     return "\n".join(lines)
+
+
+def _coders_line(header: container.Header) -> str:
+    """Each stream's coder: ``context`` (:mod:`.context_coding`) or ``zstd``."""
+    return ", ".join(f"{name} {'context' if header.context_coded(i) else 'zstd'}"
+                     for i, (name, _, _) in enumerate(header.streams))
 
 
 def _precision_line(data: bytes, header: container.Header, name: str) -> str:

@@ -121,15 +121,18 @@ def decode_bit(frame: np.ndarray, code: int, rng: int, pos: int, probs: np.ndarr
                m: int) -> tuple[int, int, int, int]:
     """The next bit coded with model ``m`` and the decoder's new (code, range, bytes read); adapts the model as
     the encoder did. The state travels in scalars, not an array, so that it stays in registers."""
-    bound = (rng >> PROB_BITS) * probs[m]
-    if code < bound:
-        rng = bound
-        bit = 0
-    else:
-        code -= bound
-        rng -= bound
-        bit = 1
-    _adapt(probs, counts, m, bit)
+    p = probs[m]
+    n = counts[m]
+    bound = (rng >> PROB_BITS) * p
+    # branch-free: the bits of well-mixed models are coin flips, which a branch predictor cannot learn
+    bit = np.int64(code >= bound)
+    mask = -bit
+    code -= bound & mask
+    rng = bound + ((rng - 2 * bound) & mask)
+    up = ((ONE - p) * RATES[n]) >> PROB_BITS
+    down = (p * RATES[n]) >> PROB_BITS
+    probs[m] = p + up - ((up + down) & mask)
+    counts[m] = n + (n < ADAPT_LIMIT)
     while rng < TOP:
         rng <<= 8
         code = ((code << 8) | (np.int64(frame[pos]) if pos < frame.shape[0] else 0)) & MASK32

@@ -12,7 +12,9 @@ splat's importance, the attributes the parameters name are quantized at the spla
 from __future__ import annotations
 
 import itertools
+import os
 from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -251,7 +253,7 @@ def decode(data: bytes | memoryview, name: str = "input") -> GaussianScene:
     header = read_header(data, name)
     raws = container.read_streams(data, header, name)
     n = header.num_splats
-    values = [_stream_values(raw, i, header, name) for i, raw in enumerate(raws)]
+    values = _all_stream_values(raws, header, name)
     occupancy = values[0].reshape(-1).astype(np.uint8)
     if header.layouts[0] & streams.LEVEL_ORDER:
         status, occupancy = octree.from_level_order(occupancy)
@@ -319,6 +321,20 @@ def decode_classes(data: bytes | memoryview, name: str = "input") -> np.ndarray:
         return np.zeros(header.num_splats, np.uint8)
     raw = container.read_streams(data, header, name)[7]
     return _classes(_stream_values(raw, 7, header, name), header, name)
+
+
+def _all_stream_values(raws: list[memoryview], header: Header, name: str) -> list[np.ndarray]:
+    """Every stream's integers; context-coded streams decode side by side on threads (their kernels release the
+    GIL and share nothing), the first bad stream in file order raising."""
+    coded = sum(header.context_coded(i) for i in range(len(raws)))
+    workers = min(coded, os.cpu_count() or 1)
+    if workers < 2:
+        return [_stream_values(raw, i, header, name) for i, raw in enumerate(raws)]
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        # the longest streams first, so that the last one to start is a short one
+        order = sorted(range(len(raws)), key=lambda i: -len(raws[i]))
+        futures = {i: pool.submit(_stream_values, raws[i], i, header, name) for i in order}
+        return [futures[i].result() for i in range(len(raws))]
 
 
 def _stream_values(raw: bytes | memoryview, i: int, header: Header, name: str) -> np.ndarray:
