@@ -81,8 +81,18 @@ def encode_values(values: np.ndarray, width: int, signed: bool) -> bytes:
     emax = 8 * width
     depth = max(1, (emax - 1).bit_length())
     enc = RangeEncoder()
+    group = 3 if len(v[0]) > 3 and len(v[0]) % 3 == 0 else 1
     for j, row in enumerate(v):
         for c, x in enumerate(row):
+            if group > 1:
+                g = c // group
+                members = range(g * group, (g + 1) * group)
+                if c % group == 0:
+                    above = int(j > 0 and any(v[j - 1][k] for k in members))
+                    left = int(g > 0 and any(row[k - group] for k in members))
+                    enc.bit(("group", g, above, left), int(any(row[k] for k in members)))
+                if not any(row[k] for k in members):
+                    continue
             a = _level(abs(v[j - 1][c])) if j else 0
             b = 1 + min(abs(row[c - 1]).bit_length(), 6) if c else 0
             m = abs(x)
@@ -111,18 +121,28 @@ def encode_values(values: np.ndarray, width: int, signed: bool) -> bytes:
 
 
 def encode_octree(occupancy: np.ndarray) -> bytes:
-    """Depth-first occupancy bytes, each node's 8 bits given (depth capped at 15, parent's child count, the byte's
-    bits so far); depths from an explicit stack of the children still to visit."""
+    """Depth-first occupancy bytes, given (depth capped at 15, parent's child count): a flag "one child"; then
+    that child's octant in 3 bits, high first; else a flag "leaf", and for two children or more the byte's 8 bits,
+    octant 0 first, each given the bits so far. Depths from an explicit stack of the children still to visit."""
     enc = RangeEncoder()
     stack: list[list[int]] = []  # per open level: [children left, the parent's child count]
     for byte in (int(b) for b in occupancy):
-        depth = len(stack)
-        parent = stack[-1][1] if stack else 0
-        prefix = ()
-        for i in range(8):
-            bit = (byte >> i) & 1
-            enc.bit(("occupancy", min(depth, 15), parent, prefix), bit)
-            prefix += (bit,)
+        ctx = (min(len(stack), 15), stack[-1][1] if stack else 0)
+        children = bin(byte).count("1")
+        enc.bit(("one child", *ctx), int(children == 1))
+        if children == 1:
+            octant = byte.bit_length() - 1
+            prefix = ()
+            for bit in ((octant >> 2) & 1, (octant >> 1) & 1, octant & 1):
+                enc.bit(("octant", *ctx, prefix), bit)
+                prefix += (bit,)
+        else:
+            enc.bit(("leaf", *ctx), int(children == 0))
+            prefix = ()
+            for i in range(8 if children else 0):
+                bit = (byte >> i) & 1
+                enc.bit(("occupancy", *ctx, prefix), bit)
+                prefix += (bit,)
         if stack:
             stack[-1][0] -= 1
         if byte:

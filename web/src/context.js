@@ -1,8 +1,8 @@
 // Context-coded streams: the decoders of splatpress/codec/context_coding.py (docs/format.md, "Context-coded
 // streams"). Values are coded as a zero flag, the bit length of the magnitude in a binary tree, the bits below the
 // leading one and a sign; each with adaptive models chosen by the previous splat's value and the splat's earlier
-// component. The octree's depth-first bytes are coded bit by bit given depth, the parent's child count and the
-// byte's bits so far.
+// component; the three colour channels of an AC coefficient share a flag first. The octree's depth-first bytes are
+// coded as "one child" (then its octant), "leaf", or the byte bit by bit, given depth and the parent's child count.
 import { MAX_DEPTH } from './octree.js';
 import { RangeDecoder, newModels } from './rangecoder.js';
 
@@ -39,13 +39,26 @@ export function decodeValues(frame, count, comps, width, signed) {
   const mant0 = comps * CONTEXTS * (1 << depth);
   const low0 = mant0 + comps * CONTEXTS * e1 * 3;
   const sign0 = low0 + comps * e1 * emax;
-  const models = newModels(sign0 + comps * SIGN_CONTEXTS);
+  const group0 = sign0 + comps * SIGN_CONTEXTS;
+  const models = newModels(group0 + 4 * comps);
+  const group = comps > 3 && comps % 3 === 0 ? 3 : 1; // the colour channels of an AC coefficient share a flag
   const out = new (signed ? SIGNED : UNSIGNED)[width](count * comps);
   const rc = new RangeDecoder(frame);
   const topValue = 2 ** emax; // zigzag(v) must stay below 2^(8·width)
   for (let j = 0, at = 0; j < count; j++) {
     if (rc.pastEnd(8)) throw new Error('the coded values end before the last value (truncated)');
+    let groupZero = false;
     for (let c = 0; c < comps; c++, at++) {
+      if (group > 1 && c % group === 0) {
+        let above = 0;
+        let left = 0;
+        for (let k = 0; k < group; k++) {
+          if (j > 0 && out[at - comps + k] !== 0) above = 1;
+          if (c > 0 && out[at - group + k] !== 0) left = 1;
+        }
+        groupZero = rc.bit(models, group0 + (c / group) * 4 + 2 * above + left) === 0;
+      }
+      if (groupZero) continue;
       const a = j > 0 ? level(Math.abs(out[at - comps])) : 0;
       const b = c === 0 ? 0 : 1 + Math.min(bitlen(Math.abs(out[at - 1])), B_LEVELS - 2);
       const ctx = c * CONTEXTS + a * B_LEVELS + b;
@@ -81,7 +94,7 @@ export function decodeValues(frame, count, comps, width, signed) {
 
 /** The `nodes` depth-first occupancy bytes of a context-coded octree stream (a Uint8Array). */
 export function decodeOctree(frame, nodes) {
-  const models = newModels(OCTREE_DEPTHS * 9 * 256);
+  const models = newModels(OCTREE_DEPTHS * 9 * 512);
   const remaining = new Int32Array(MAX_DEPTH + 2);
   const parent = new Int32Array(MAX_DEPTH + 2);
   const occ = new Uint8Array(nodes);
@@ -89,13 +102,19 @@ export function decodeOctree(frame, nodes) {
   let d = 0;
   for (let k = 0; k < nodes; k++) {
     if (rc.pastEnd(8)) throw new Error('the coded occupancy ends before the last node (truncated)');
-    const base = (Math.min(d, OCTREE_DEPTHS - 1) * 9 + (d > 0 ? parent[d] : 0)) * 256;
-    let t = 1;
+    const base = (Math.min(d, OCTREE_DEPTHS - 1) * 9 + (d > 0 ? parent[d] : 0)) * 512;
     let byte = 0;
-    for (let i = 0; i < 8; i++) {
-      const bit = rc.bit(models, base + t);
-      t = 2 * t + bit;
-      byte |= bit << i;
+    if (rc.bit(models, base) === 1) { // one child: its octant in 3 bits, high first
+      let t = 1;
+      for (let i = 0; i < 3; i++) t = 2 * t + rc.bit(models, base + 16 + t);
+      byte = 1 << (t - 8);
+    } else if (rc.bit(models, base + 1) === 0) { // not a leaf: the byte, octant 0 first
+      let t = 1;
+      for (let i = 0; i < 8; i++) {
+        const bit = rc.bit(models, base + 256 + t);
+        t = 2 * t + bit;
+        byte |= bit << i;
+      }
     }
     occ[k] = byte;
     if (byte !== 0 && d < MAX_DEPTH) {

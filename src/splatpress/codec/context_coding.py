@@ -4,25 +4,29 @@ zstd sees a stream as bytes. These models see it as what it is, so each value is
 already knows about its neighbours:
 
 **Attribute values** (an (n, C) integer array in the stream's splat order). Value v of component c of splat j is
-coded as its magnitude m = |v| (v itself for an unsigned stream) in an adaptive Exp-Golomb binarization, then
-its sign:
+coded as its magnitude m = |v| (v itself for an unsigned stream), then its sign:
 
-- the bit length e of m (0 for m = 0) in unary: bins "e > i" for i = 0, 1, … up to ``e_max`` = 8 × the stream's
-  width (at e = e_max the closing bin is left out);
-- the bits of m below its leading one, highest first: the first two with models of (context, e, the bit above),
-  the rest with models of (component, e, position) alone;
-- for a signed stream and m ≠ 0, the sign, with a model of (component, the previous splat's sign, the earlier
-  component's sign).
+- a flag m ≠ 0, with a model of (c, context);
+- for m ≠ 0, e − 1 in a binary tree of ⌈log2 e_max⌉ levels, high bit first, e the bit length of m and
+  ``e_max`` = 8 × the stream's width, with models of (c, context, tree node);
+- the bits of m below its leading one, highest first: the first two with models of (c, context, e, the bit
+  above), the rest with models of (c, e, position) alone;
+- for a signed stream, the sign, with a model of (c, the previous splat's sign, the earlier component's sign).
 
 The context of a value is the pair (a, b): a the magnitude level of the same component of the previous splat in
 the stream (:func:`_level`: octaves split in halves, 24 levels), b the bit length of component c − 1 of the same
-splat (capped; its own level for c = 0). Every model belongs to one component. Neighbouring splats in the
-octree order are neighbours in space, whose scales, rotations and colours are alike: the models learn
-p(v | the previous splat's v) per component, which is what zstd's byte matching gets only for exact repeats.
+splat (capped; its own level for c = 0). In a stream of more than 3 components (the AC coefficients, 3 colour
+channels each) every group of 3 components starts with a flag "some of the 3 is non-zero", with a model of (the
+group, whether the previous splat's group was non-zero, whether this splat's previous group was); the values of a
+zero group are not coded. Neighbouring splats in the octree order are neighbours in space, whose scales,
+rotations and colours are alike: the models learn p(v | the previous splat's v) per component, which zstd's byte
+matching gets only for exact repeats.
 
-**Octree occupancy** (the depth-first bytes). Each node's byte is coded as 8 bits, octant 0 first, each with a
-model of (depth, capped at 15; the parent's child count; the bits of the byte so far), as in the G-PCC
-occupancy coder: deep levels are denser than shallow ones, and the octants of a node are not independent.
+**Octree occupancy** (the depth-first bytes). Each node is coded given (its depth, capped at 15; its parent's
+child count) as in the G-PCC occupancy coder, where deep levels are denser than shallow ones: a flag "one child"
+(most nodes of a tree whose leaves hold single splats), then that child's octant in 3 bits, high bit first, each
+given the bits so far; else a flag "leaf", and for two children or more the byte's 8 bits, octant 0 first, each
+given the bits so far.
 
 Both coders are specified by this docstring and :mod:`.rangecoder` to the bit: ``docs/format.md`` spells them out
 for other implementations.
@@ -82,13 +86,20 @@ def _head_depth(emax: int) -> int:
     return max(1, (emax - 1).bit_length())
 
 
-def _model_count(components: int, emax: int) -> tuple[int, int, int, int]:
-    """Offsets of the mantissa, low-bit and sign models (the head models start at 0), and the total."""
+def group_size(components: int) -> int:
+    """Components that share a zero flag: the 3 colour channels of an AC coefficient (a stream of more than 3
+    components, a multiple of 3), else 1 (no group flags)."""
+    return 3 if components > 3 and components % 3 == 0 else 1
+
+
+def _model_count(components: int, emax: int) -> tuple[int, int, int, int, int]:
+    """Offsets of the mantissa, low-bit, sign and group-flag models (the head models start at 0), and the total."""
     e = emax + 1
     mant = components * CONTEXTS * (1 << _head_depth(emax))
     low = mant + components * CONTEXTS * e * 3
     sign = low + components * e * emax
-    return mant, low, sign, sign + components * SIGN_CONTEXTS
+    group = sign + components * SIGN_CONTEXTS
+    return mant, low, sign, group, group + 4 * components
 
 
 @numba.njit(cache=True, nogil=True)
@@ -106,17 +117,39 @@ def _sign_context(v: np.ndarray, j: int, c: int) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
+def _group_context(v: np.ndarray, j: int, c: int, group: int) -> int:
+    """2·(the previous splat's group c is non-zero) + (this splat's previous group is non-zero)."""
+    above = 0
+    left = 0
+    for k in range(group):
+        if j > 0 and v[j - 1, c + k] != 0:
+            above = 1
+        if c > 0 and v[j, c - group + k] != 0:
+            left = 1
+    return 2 * above + left
+
+
+@numba.njit(cache=True, nogil=True)
 def _encode_values(v: np.ndarray, emax: int, signed: bool, offsets: np.ndarray, probs: np.ndarray,
-                   counts: np.ndarray, out: np.ndarray) -> int:
+                   counts: np.ndarray, out: np.ndarray, group: int) -> int:
     n, comps = v.shape
-    mant0, low0, sign0 = offsets[0], offsets[1], offsets[2]
+    mant0, low0, sign0, group0 = offsets[0], offsets[1], offsets[2], offsets[3]
     e1 = emax + 1
     depth = 1
     while (1 << depth) < emax:
         depth += 1
     st = encoder_state()
     for j in range(n):
+        gz = False
         for c in range(comps):
+            if group > 1 and c % group == 0:
+                nz = 0
+                for k in range(group):
+                    nz |= v[j, c + k] != 0
+                encode_bit(st, out, probs, counts, group0 + (c // group) * 4 + _group_context(v, j, c, group), nz)
+                gz = nz == 0
+            if group > 1 and gz:
+                continue
             x = v[j, c]
             m = abs(x)
             ctx = c * CONTEXTS + _context(v, j, c)
@@ -147,9 +180,9 @@ def _encode_values(v: np.ndarray, emax: int, signed: bool, offsets: np.ndarray, 
 
 @numba.njit(cache=True, nogil=True)
 def _decode_values(frame: np.ndarray, n: int, comps: int, emax: int, signed: bool, offsets: np.ndarray,
-                   probs: np.ndarray, counts: np.ndarray) -> tuple[int, np.ndarray]:
+                   probs: np.ndarray, counts: np.ndarray, group: int) -> tuple[int, np.ndarray]:
     v = np.zeros((n, comps), np.int64)
-    mant0, low0, sign0 = offsets[0], offsets[1], offsets[2]
+    mant0, low0, sign0, group0 = offsets[0], offsets[1], offsets[2], offsets[3]
     e1 = emax + 1
     depth = 1
     while (1 << depth) < emax:
@@ -159,7 +192,14 @@ def _decode_values(frame: np.ndarray, n: int, comps: int, emax: int, signed: boo
     for j in range(n):
         if pos > frame.shape[0] + 8:  # past the end: stop now, not after every value of a forged count
             return ERR_PAST_END, v
+        gz = False
         for c in range(comps):
+            if group > 1 and c % group == 0:
+                gm = group0 + (c // group) * 4 + _group_context(v, j, c, group)
+                gnz, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, gm)
+                gz = gnz == 0
+            if gz:
+                continue
             ctx = c * CONTEXTS + _context(v, j, c)
             head = ctx << depth
             nz, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, head)
@@ -210,10 +250,11 @@ def encode_values(values: np.ndarray, width: int, signed: bool) -> bytes | None:
     n = v.shape[0]
     emax = 8 * width
     *offsets, total = _model_count(comps, emax)
+    group = group_size(comps)
     probs, counts = new_models(total)
     cap = n * comps * width + 64
     out = np.empty(cap, np.uint8)
-    length = _encode_values(v, emax, signed, np.array(offsets, np.int64), probs, counts, out)
+    length = _encode_values(v, emax, signed, np.array(offsets, np.int64), probs, counts, out, group)
     return None if length > cap else out[:length].tobytes()
 
 
@@ -224,7 +265,8 @@ def decode_values(frame: bytes | memoryview, count: int, components: int, width:
     *offsets, total = _model_count(components, emax)
     probs, counts = new_models(total)
     buf = np.frombuffer(frame, dtype=np.uint8)
-    status, v = _decode_values(buf, count, components, emax, signed, np.array(offsets, np.int64), probs, counts)
+    status, v = _decode_values(buf, count, components, emax, signed, np.array(offsets, np.int64), probs, counts,
+                               group_size(components))
     if status == ERR_RANGE:
         raise ValueError(f"a value does not fit the stream's {width}-byte width")
     if status == ERR_PAST_END:
@@ -252,7 +294,7 @@ def _octree_walk(d: int, byte: int, remaining: np.ndarray, parent: np.ndarray) -
 
 @numba.njit(cache=True, nogil=True)
 def _octree_context(d: int, parent: np.ndarray) -> int:
-    return (min(d, OCTREE_DEPTHS - 1) * 9 + (parent[d] if d > 0 else 0)) * 256
+    return (min(d, OCTREE_DEPTHS - 1) * 9 + (parent[d] if d > 0 else 0)) * 512
 
 
 @numba.njit(cache=True, nogil=True)
@@ -264,11 +306,27 @@ def _encode_octree(occ: np.ndarray, probs: np.ndarray, counts: np.ndarray, out: 
     for k in range(occ.shape[0]):
         byte = np.int64(occ[k])
         base = _octree_context(d, parent)
-        t = 1
+        pc = 0
         for i in range(8):
-            bit = (byte >> i) & 1
-            encode_bit(st, out, probs, counts, base + t, bit)
-            t = 2 * t + bit
+            pc += (byte >> i) & 1
+        encode_bit(st, out, probs, counts, base, 1 if pc == 1 else 0)
+        if pc == 1:
+            idx = 0
+            while ((byte >> idx) & 1) == 0:
+                idx += 1
+            t = 1
+            for level in range(2, -1, -1):
+                bit = (idx >> level) & 1
+                encode_bit(st, out, probs, counts, base + 16 + t, bit)
+                t = 2 * t + bit
+        else:
+            encode_bit(st, out, probs, counts, base + 1, 1 if pc == 0 else 0)
+            if pc != 0:
+                t = 1
+                for i in range(8):
+                    bit = (byte >> i) & 1
+                    encode_bit(st, out, probs, counts, base + 256 + t, bit)
+                    t = 2 * t + bit
         d = _octree_walk(d, byte, remaining, parent)
     return encoder_finish(st, out)
 
@@ -284,13 +342,22 @@ def _decode_octree(frame: np.ndarray, nodes: int, probs: np.ndarray, counts: np.
         if pos > frame.shape[0] + 8:
             return ERR_PAST_END, occ
         base = _octree_context(d, parent)
-        t = 1
-        for _ in range(8):
-            bit, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, base + t)
-            t = 2 * t + bit
+        single, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, base)
         byte = 0
-        for i in range(8):  # t = 1 b0 b1 … b7 in binary: octant i's bit is bit 7 − i of t's low byte
-            byte |= ((t >> (7 - i)) & 1) << i
+        if single == 1:
+            t = 1
+            for _ in range(3):
+                bit, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, base + 16 + t)
+                t = 2 * t + bit
+            byte = 1 << (t - 8)
+        else:
+            leaf, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, base + 1)
+            if leaf == 0:
+                t = 1
+                for i in range(8):
+                    bit, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, base + 256 + t)
+                    t = 2 * t + bit
+                    byte |= bit << i
         occ[k] = byte
         d = _octree_walk(d, byte, remaining, parent)
     if pos > frame.shape[0]:
@@ -299,7 +366,7 @@ def _decode_octree(frame: np.ndarray, nodes: int, probs: np.ndarray, counts: np.
 
 
 def _octree_models() -> tuple[np.ndarray, np.ndarray]:
-    return new_models(OCTREE_DEPTHS * 9 * 256)
+    return new_models(OCTREE_DEPTHS * 9 * 512)
 
 
 def encode_octree(occupancy: np.ndarray) -> bytes | None:
