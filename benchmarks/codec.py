@@ -18,7 +18,9 @@ non-zero values), the default's choice of the smallest layout per stream, and an
 static per-stream histograms (table cost included) and a block-adaptive model (counts of the previous blocks, no
 table). Decode speeds are measured side by side in this process and are noisy on a shared machine: read the ratios.
 
-Also measured: the alternatives to the default choices (opacity boost, DC differences, YCoCg). Run:
+``--stage`` runs only the entropy stage's table per attribute class (zstd, the context coder, order-0 entropy;
+``benchmarks/entropy_stage.py``, whose options follow). Also measured: the alternatives to the default choices
+(opacity boost, DC differences, YCoCg). Run:
 ``python -m benchmarks.codec [--calibrate] [--speed-splats 200000] [--json out.json]``. Writes
 ``benchmarks/results/codec.json``. ``--smoke`` (CI): the fox smoke fixture (``make_fixtures.py --smoke``), the
 trained scene self-referenced at 64×48, a 2,000-splat example at 64×48 (two views of each), the calibration sweep
@@ -386,7 +388,15 @@ def main() -> int:
     parser.add_argument("--speed-splats", type=int, default=200_000, help="generated scene size for decode speed")
     parser.add_argument("--json", help="also write every number as JSON to this file")
     parser.add_argument("--smoke", action="store_true", help="small scenes, a short sweep (CI)")
-    args = parser.parse_args()
+    parser.add_argument("--stage", action="store_true",
+                        help="only the entropy stage per attribute class (benchmarks/entropy_stage.py)")
+    args, rest = parser.parse_known_args()
+    if args.stage:
+        from benchmarks import entropy_stage
+
+        return entropy_stage.main(rest + (["--smoke"] if args.smoke else []))
+    if rest:
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
     if args.smoke:
         use_smoke_fixtures(["fox"])
         args.calibrate, args.speed_splats = True, 5000

@@ -1,0 +1,194 @@
+"""The entropy stage measured: per attribute class, bits per splat of zstd, of the context coder and the order-0
+entropy of the stored symbols, on the same quantized streams, side by side in one run.
+
+For each trained fixture (``~/.cache/splatpress/fixtures/<name>/``) two files are made in this run:
+
+- **defaults**: ``compress``'s defaults (culling, compensation, compaction, precision classes), the scene the web
+  would get;
+- **codec alone**: ``compress --no-cull --no-compact`` (no compensation either): the unculled scene, the codec's
+  own factor.
+
+Of each file's streams (the integers the decoder gets) this prints, per class (position = octree + splats per leaf,
+scale, opacity, rotation, DC, AC, precision classes): the zstd frame the encoder would write (the smallest of the
+candidate layouts at level 22), the context code (:mod:`splatpress.codec.context_coding`), the order-0 entropy of
+the symbols (each component's histogram, no model cost), and which the file holds. The stage is lossless: the
+file with context-coded streams decodes to the zstd-only file's scene bit for bit (checked here), so its PSNR is
+the zstd file's, and the factor against the input ``.ply`` is the only change. Decode speed: both files decoded
+side by side in this process, best of 5.
+
+Run: ``python -m benchmarks.entropy_stage [--fixtures fox snowmiku_plush]``; writes
+``benchmarks/results/entropy_stage.{json,md}``. ``--smoke``: the smoke fixture, results into the smoke folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.make_fixtures import FIXTURES, fixture_dir, fixture_resolution, fixture_source, use_smoke_fixtures
+from benchmarks.precision import order0_bits
+from benchmarks.results_io import write_results
+from splatpress import codec
+from splatpress.app.model_ops import compress_full
+from splatpress.codec import container, context_coding, entropy, octree, streams
+from splatpress.codec.scene_codec import _stream_values
+from splatpress.encoder import EncoderSettings
+
+SCENE_ATTRIBUTES = ("means", "log_scales", "quats", "opacity_logits", "sh")
+
+
+def zstd_twin(data: bytes) -> bytes:
+    """The same file with every context-coded stream as the zstd frame the encoder would write instead (the
+    smallest of the candidate layouts at level 22): the file a zstd-only encoder makes of the same streams."""
+    from copy import deepcopy
+
+    h = deepcopy(codec.read_header(data))
+    raws = container.read_streams(data, h)
+    offsets = np.cumsum([h.header_size, *h.frame_lengths]).tolist()
+    frames = []
+    for i, (name, _, signed) in enumerate(h.streams):
+        if not h.context_coded(i):
+            frames.append(bytes(data[offsets[i]:offsets[i + 1]]))
+            continue
+        values = _stream_values(raws[i], i, h, "file")
+        if name == "octree":
+            occ = values.reshape(-1).astype(np.uint8)
+            options = [(0, occ.tobytes()), (streams.LEVEL_ORDER, octree.to_level_order(occ).tobytes())]
+        else:
+            width = h.widths[i]
+            options = [(lay, streams.pack(values, lay, signed)[0]) for lay in streams.candidate_layouts(name, width)]
+        lay, frame = min(((lay, entropy.compress(raw)) for lay, raw in options), key=lambda o: len(o[1]))
+        h.layouts[i] = lay
+        frames.append(frame)
+    cameras = container.read_cameras_frame(data, h)
+    return container.write(h, None, cameras, stream_frames=frames)
+
+
+def stream_sizes(data: bytes) -> list[dict]:
+    """Per stream of a file: its class, zstd bytes (smallest candidate layout, level 22), context-coded bytes
+    (None: no shorter than its raw bytes), order-0 bits and the coder the file holds."""
+    h = codec.read_header(data)
+    raws = container.read_streams(data, h)
+    out = []
+    for i, (name, cls, signed) in enumerate(h.streams):
+        values = _stream_values(raws[i], i, h, "file")
+        if name == "octree":
+            occ = values.reshape(-1).astype(np.uint8)
+            zstd = min(len(entropy.compress(occ.tobytes())),
+                       len(entropy.compress(octree.to_level_order(occ).tobytes())))
+            coded = context_coding.encode_octree(occ)
+            bits0 = order0_bits(occ.reshape(-1, 1))
+        else:
+            packed, width = streams.pack(values, 0, signed)
+            zstd = min(len(entropy.compress(streams.pack(values, lay, signed)[0] if lay else packed))
+                       for lay in streams.candidate_layouts(name, width)) if values.size else 0
+            coded = context_coding.encode_values(values, width, signed)
+            bits0 = order0_bits(values) if values.size else 0.0
+        out.append({"stream": name, "class": cls, "zstd": zstd, "context": None if coded is None else len(coded),
+                    "order0_bits": bits0, "held": "context" if h.context_coded(i) else "zstd",
+                    "frame": h.frame_lengths[i]})
+    return out
+
+
+def class_table(rows: list[dict], n: int) -> dict[str, dict]:
+    """Bits per splat per class: zstd, context coder, order 0, the file's, and which coder the file holds."""
+    out: dict[str, dict] = {}
+    for r in rows:
+        c = out.setdefault(r["class"], {"zstd": 0.0, "context": 0.0, "order0": 0.0, "file": 0.0, "held": []})
+        c["zstd"] += 8 * r["zstd"] / n
+        c["context"] += 8 * (r["context"] if r["context"] is not None else r["zstd"]) / n
+        c["order0"] += r["order0_bits"] / n
+        c["file"] += 8 * r["frame"] / n
+        c["held"].append(f"{r['stream']}: {r['held']}")
+    return out
+
+
+def decode_seconds(data: bytes, repeats: int = 5) -> float:
+    codec.decode(data)
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        codec.decode(data)
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def measure(name: str, variant: str, settings: EncoderSettings, work: Path) -> dict:
+    path = work / f"{name}_{variant}.splatpress"
+    encoded, report = compress_full(fixture_dir(name), path, source=fixture_source(name),
+                                    resolution=fixture_resolution(name), settings=settings, progress=False)
+    data = path.read_bytes()
+    h = codec.read_header(data)
+    rows = stream_sizes(data)
+    plain = zstd_twin(data)
+    zstd_total = len(plain)
+    got, want = codec.decode(data), codec.decode(plain)
+    same = all(np.array_equal(getattr(got, a), getattr(want, a)) for a in SCENE_ATTRIBUTES)
+    ply = (fixture_dir(name) / "point_cloud").rglob("point_cloud.ply")
+    ply_bytes = max((p.stat().st_size for p in ply), default=0)
+    n = h.num_splats
+    t_auto = decode_seconds(data)
+    t_zstd = decode_seconds(plain)
+    return {"fixture": name, "variant": variant, "splats": n, "bytes": len(data), "zstd_bytes": zstd_total,
+            "ply_bytes": ply_bytes, "psnr": report.steps[-1].psnr, "streams": rows,
+            "classes": class_table(rows, n), "lossless_check": same,
+            "decode_splats_per_s": n / t_auto, "zstd_decode_splats_per_s": n / t_zstd,
+            "version": h.version}
+
+
+def markdown(results: dict) -> str:
+    parts = []
+    for r in results["runs"]:
+        n = r["splats"]
+        parts.append(f"### {r['fixture']}, {r['variant']}: {n:,} splats, test PSNR {r['psnr']:.3f} dB\n")
+        parts.append("| class | zstd | context coder | order-0 entropy | in the file | coder in the file |")
+        parts.append("|---|--:|--:|--:|--:|---|")
+        for cls, c in r["classes"].items():
+            parts.append(f"| {cls} | {c['zstd']:.2f} | {c['context']:.2f} | {c['order0']:.2f} | {c['file']:.2f} | "
+                         f"{', '.join(c['held'])} |")
+        z, f = 8 * r["zstd_bytes"] / n, 8 * r["bytes"] / n
+        parts.append(f"| **file** | {z:.2f} | | | {f:.2f} | {100 * (1 - r['bytes'] / r['zstd_bytes']):.1f} % "
+                     "smaller |")
+        parts.append("")
+        ratio = (f"{r['ply_bytes'] / r['zstd_bytes']:.1f}× → {r['ply_bytes'] / r['bytes']:.1f}×"
+                 if r["ply_bytes"] else "-")
+        same = "yes" if r["lossless_check"] else "NO"
+        parts.append(f"Bits per splat. File {r['zstd_bytes']:,} B with zstd only → {r['bytes']:,} B (container "
+                     f"v{r['version']}); against the input ply {ratio}. Decoded scene equal to the zstd-only "
+                     f"file's: {same}. Decode {r['zstd_decode_splats_per_s'] / 1e6:.2f} → "
+                     f"{r['decode_splats_per_s'] / 1e6:.2f} M splats/s (zstd only → this file).\n")
+    return "\n".join(parts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--fixtures", nargs="+", default=[f.name for f in FIXTURES])
+    parser.add_argument("--variants", nargs="+", default=["defaults", "codec alone"],
+                        choices=["defaults", "codec alone"])
+    parser.add_argument("--smoke", action="store_true", help="the smoke fixture (CI)")
+    args = parser.parse_args(argv)
+    if args.smoke:
+        use_smoke_fixtures(["fox"])
+        args.fixtures = ["fox"]
+    settings = {"defaults": EncoderSettings(),
+                "codec alone": replace(EncoderSettings(), cull=False, compensate=False, compact=False)}
+    runs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in args.fixtures:
+            for variant in args.variants:
+                r = measure(name, variant, settings[variant], Path(tmp))
+                runs.append(r)
+                print(markdown({"runs": [r]}), flush=True)
+    results = {"runs": runs}
+    path = write_results("entropy_stage", results, markdown(results), smoke=args.smoke)
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
