@@ -204,3 +204,26 @@ def test_info_names_each_streams_coder(scene: GaussianScene, cameras, tmp_path, 
     for i, (name, _, _) in enumerate(enc.header.streams):
         assert f"{name} {'context' if enc.header.context_coded(i) else 'zstd'}" in line
     assert "container v3" in out
+
+
+def test_compress_coder_zstd_writes_what_older_decoders_read(scene: GaussianScene, tmp_path) -> None:
+    """``compress --coder zstd`` (the codec alone here): a zstd-only file of version 2 (classes) that decodes to
+    the scene of the default, context-coded file."""
+    from splatpress.app.example import example_cameras
+    from splatpress.cli import main
+    from splatpress.io.cameras_json import write_cameras_json
+    from splatpress.io.ply import write_ply
+
+    model = tmp_path / "model"
+    write_ply(scene, model / "point_cloud" / "iteration_7000" / "point_cloud.ply")
+    write_cameras_json(example_cameras(4, 96, 72), model / "cameras.json")
+    auto, plain = tmp_path / "auto.splatpress", tmp_path / "plain.splatpress"
+    base = ["compress", "-q", "-m", str(model), "--no-cull", "--no-compact"]
+    assert main([*base, "-o", str(auto)]) == 0
+    assert main([*base, "-o", str(plain), "--coder", "zstd"]) == 0
+    a, p = codec.read_header(auto.read_bytes()), codec.read_header(plain.read_bytes())
+    assert a.version == 3 and p.version == 2 and not any(p.context_coded(i) for i in range(len(p.layouts)))
+    assert auto.stat().st_size < plain.stat().st_size
+    got, want = codec.decode(auto.read_bytes()), codec.decode(plain.read_bytes())
+    for attr in ("means", "log_scales", "quats", "opacity_logits", "sh"):
+        assert np.array_equal(getattr(got, attr), getattr(want, attr)), attr

@@ -161,6 +161,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="precision classes of a .splatpress output: the splats that contribute least to the "
                         "reference views store scale, rotation and lighting at up to K - 1 doublings of the step "
                         f"(default {CodecParams().precision_classes}; 1: every splat at full precision)")
+    p.add_argument("--coder", choices=["auto", "zstd"], default=CodecParams().coder,
+                   help="entropy coding of a .splatpress output: per stream the smaller of zstd and the context "
+                        "coder (auto, the default; container version 3), or zstd only, which decoders before "
+                        "version 3 read (the same scene, a larger file)")
     p.add_argument("--no-cameras", action="store_true",
                    help="do not store the cameras (the model's cameras.json, else the source's) in the file")
     p.add_argument("--spz-version", type=int, choices=SPZ_VERSIONS, default=SPZ_DEFAULT_VERSION,

@@ -187,7 +187,8 @@ def cmd_compress(args: argparse.Namespace) -> int:
         from splatpress.codec.params import CodecParams
 
         encoded = compress_codec_only(_load_model(args), args.output,
-                                      replace(CodecParams(), precision_classes=args.precision_classes),
+                                      replace(CodecParams(), precision_classes=args.precision_classes,
+                                              coder=args.coder),
                                       carry_cameras=not args.no_cameras, spz_version=args.spz_version,
                                       white=args.white, spz_reference=args.spz_reference, progress=not args.quiet)
         n = encoded.decoded.num_splats
@@ -206,7 +207,8 @@ def cmd_compress(args: argparse.Namespace) -> int:
                                    final_iterations=min(args.final_iterations, args.iterations),
                                    dmse_max=args.dmse_max, lam=args.lam, alpha=args.alpha,
                                    colour_iterations=args.colour_iterations, view_folds=args.view_folds,
-                                   codec=replace(CodecParams(), precision_classes=args.precision_classes))
+                                   codec=replace(CodecParams(), precision_classes=args.precision_classes,
+                                                       coder=args.coder))
         if args.target_size is not None:
             goal = Goal("size", args.target_size)
         elif args.target_loss is not None:

@@ -25,6 +25,10 @@ from splatpress.codec.precision import MAX_CLASSES
 from splatpress.defaults import AC_PF
 
 COLOUR_SPACES = ("rgb", "ycocg")
+#: Stream coders (:func:`splatpress.codec.scene_codec.encode_scene`): per stream the smaller of zstd and the
+#: context coder (a version 3 file), zstd only (what decoders before version 3 read), or the context coder
+#: wherever its code is shorter than the stream's bytes.
+CODERS = ("auto", "zstd", "context")
 #: The attributes whose precision a splat's class may coarsen. ``position`` doubles γ_j of Eq. 8.1 per class: the
 #: octree's leaves carry it, so the file needs no class for it.
 PRECISION_ATTRIBUTES = ("position", "scale", "opacity", "rotation", "dc", "ac")
@@ -45,7 +49,8 @@ class CodecParams:
     - ``opacity_boost``: b of 8.2.3, opacity reconstructed as (q + b)/PF;
     - ``dc_differential``: DC coefficients coded as differences along the octree order (8.2.1);
     - ``precision_classes``: K of :mod:`.precision` (1: every splat at the PFs above), applied to the attributes in
-      ``precision_attributes``, with ``full_precision_share`` of the splats, the most important, in class 0.
+      ``precision_attributes``, with ``full_precision_share`` of the splats, the most important, in class 0;
+    - ``coder``: one of :data:`CODERS`, how the streams are entropy-coded (the decoded scene is the same).
     """
 
     position_pf: float = 2e-4
@@ -60,6 +65,7 @@ class CodecParams:
     precision_classes: int = 3
     full_precision_share: float = 0.5
     precision_attributes: tuple[str, ...] = PRECISION_ATTRIBUTES
+    coder: str = "auto"
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -77,5 +83,7 @@ class CodecParams:
         if unknown:
             raise ValueError(f"unknown precision attributes {sorted(unknown)}; expected some of "
                              f"{PRECISION_ATTRIBUTES}")
+        if self.coder not in CODERS:
+            raise ValueError(f"coder must be one of {CODERS}, got {self.coder!r}")
         if self.colour_space not in COLOUR_SPACES:
             raise ValueError(f"colour_space must be one of {COLOUR_SPACES}, got {self.colour_space!r}")

@@ -23,7 +23,7 @@ from splatpress.cameras import Camera
 from splatpress.codec import container, context_coding, entropy, octree, precision, quantize, streams
 from splatpress.codec.container import Header, read_header
 from splatpress.codec.errors import CorruptFileError
-from splatpress.codec.params import EXTENT_PERCENTILE, CodecParams
+from splatpress.codec.params import CODERS, EXTENT_PERCENTILE, CodecParams
 from splatpress.errors import InputError
 from splatpress.scene import GaussianScene
 
@@ -34,10 +34,6 @@ AUTO_LAYOUT = None
 CHOICE_LEVEL = 9
 #: Default framing: one zstd frame per stream (exact per-attribute sizes; see benchmarks/codec.py).
 DEFAULT_FRAME_MODE = container.PER_STREAM
-#: Stream coders: ``"auto"`` takes, per stream, the smaller of its zstd frame and its context code
-#: (:mod:`.context_coding`); ``"zstd"`` writes zstd frames only (a file every version-1/2 decoder reads);
-#: ``"context"`` context-codes every stream whose code is shorter than its serialized bytes.
-CODERS = ("auto", "zstd", "context")
 
 
 @dataclass
@@ -104,7 +100,7 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
                  iteration: int | None = None, layout: int | None = AUTO_LAYOUT,
                  frame_mode: int = DEFAULT_FRAME_MODE, carry_cameras: Sequence[Camera] | None = None,
                  white_background: bool = False, importance: np.ndarray | None = None,
-                 coder: str = "auto") -> Encoded:
+                 coder: str | None = None) -> Encoded:
     """Encode ``scene`` (positions per Eq. 8.1 with ``cameras`` or the extent rule, the rest per Eq. 8.2).
 
     ``importance``: each splat's contribution (scene order, :mod:`.precision`); with it and more than one
@@ -115,11 +111,15 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
     ``layout``: the layout bits of every stream (those a stream has: :data:`.streams.LEVEL_ORDER` for the octree,
     the others for the attributes), or :data:`AUTO_LAYOUT`: per stream, the candidate of
     :func:`.streams.candidate_layouts` whose zstd frame at :data:`CHOICE_LEVEL` is smallest (the first of equals).
-    ``coder``: one of :data:`CODERS` (with one frame per stream; one frame for all is zstd).
+    ``coder``: one of :data:`.params.CODERS`, else ``params.coder``: ``"auto"`` takes, per stream, the smaller of
+    its zstd frame and its context code (:mod:`.context_coding`); ``"zstd"`` writes zstd frames only (a file
+    every version 1 or 2 decoder reads); ``"context"`` context-codes every stream whose code is shorter than its
+    serialized bytes. One frame for all streams is always zstd.
 
     Deterministic: the same scene, cameras and parameters give the same bytes, whatever the thread count.
     """
     params = params or CodecParams()
+    coder = params.coder if coder is None else coder
     if coder not in CODERS:
         raise ValueError(f"unknown stream coder {coder!r} (one of {', '.join(CODERS)})")
     context = coder != "zstd" and frame_mode == container.PER_STREAM
