@@ -227,3 +227,17 @@ def test_compress_coder_zstd_writes_what_older_decoders_read(scene: GaussianScen
     got, want = codec.decode(auto.read_bytes()), codec.decode(plain.read_bytes())
     for attr in ("means", "log_scales", "quats", "opacity_logits", "sh"):
         assert np.array_equal(getattr(got, attr), getattr(want, attr)), attr
+
+
+def test_committed_version_3_file_still_decodes() -> None:
+    """The committed version 3 seed decodes to its recorded ply, as the JavaScript decoder's test checks too: a
+    change of the coder that would strand files already written fails here."""
+    import hashlib
+    from pathlib import Path
+
+    from tests.test_web import _ply_bytes
+
+    data = (Path(__file__).parents[1] / "web" / "test" / "data" / "seed_v3.splatpress").read_bytes()
+    assert codec.read_header(data).version == 3
+    want = (Path(__file__).parents[1] / "web" / "test" / "data" / "seed_v3.ply.sha256").read_text().strip()
+    assert hashlib.sha256(_ply_bytes(codec.decode(data))).hexdigest() == want

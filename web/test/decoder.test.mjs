@@ -242,6 +242,25 @@ test('a version 2 file (four precision classes on every attribute) decodes to th
   }
 });
 
+test('a version 3 file (context-coded streams beside zstd ones) decodes to the Python decoder\'s ply', () => {
+  const v3 = new Uint8Array(readFileSync(join(here, 'data', 'seed_v3.splatpress')));
+  const scene = decode(v3, 'seed_v3.splatpress');
+  assert.equal(scene.header.version, 3);
+  assert.equal(scene.header.precisionClasses, 3);
+  const coded = scene.header.layouts.map((lay) => lay === 16);
+  assert.ok(coded.includes(true) && coded.includes(false));
+  const sha = createHash('sha256').update(plyBytes(scene)).digest('hex');
+  assert.equal(sha, readFileSync(join(here, 'data', 'seed_v3.ply.sha256'), 'utf8').trim());
+  // the context code cut short: refused, naming the stream
+  const i = coded.indexOf(true);
+  const h = readHeader(v3, 'x');
+  const start = h.headerSize + h.frameLengths.slice(0, i).reduce((a, b) => a + b, 0);
+  const b = v3.slice();
+  b.fill(0, start + Math.floor(h.frameLengths[i] / 2), start + h.frameLengths[i]);
+  new DataView(b.buffer).setUint32(12, crc32(b.subarray(16)), true);
+  assert.throws(() => decode(b, 'x'), CorruptFileError);
+});
+
 test('header refusals: magic, version, checksum, truncation', () => {
   const h = readHeader(seed, 'x');
   assert.equal(h.numSplats, 300);
