@@ -571,3 +571,30 @@ def test_blocked_quantize_pack_and_dequantize_equal_the_whole_array_formulas(sce
     np.divide(q.ac, np.float32(params.ac_pf), out=ac, dtype=np.float32, casting="unsafe")
     whole_sh = np.concatenate([(q.dc / params.dc_pf).astype(np.float32)[:, None], ac], axis=1)
     np.testing.assert_array_equal(d.sh, quantize.from_colour_space(whole_sh, params.colour_space))
+
+
+@pytest.mark.parametrize("colour_space", ["ycocg", "rgb"])
+def test_lighting_kernel_equals_the_numpy_steps(colour_space: str) -> None:
+    """The decoder's compiled lighting pass against the numpy steps it replaces, bit for bit: DC q / PF in float64
+    rounded to float32, AC float32(q) / float32(PF), then the colour conversion in float32."""
+    from splatpress.codec.quantize import from_colour_space, lighting
+
+    rng = np.random.default_rng(4)
+    dc = rng.integers(-40000, 40000, (500, 3))
+    ac = rng.integers(-300, 300, (500, 15, 3)) * (rng.random((500, 15, 3)) < 0.3)
+    block = np.empty((500, 16, 3), np.float32)
+    block[:, 0] = dc.astype(np.float64) / 64.0
+    np.divide(ac, np.float32(37.0), out=block[:, 1:], dtype=np.float32, casting="unsafe")
+    want = from_colour_space(block, colour_space)
+    got = lighting(dc, ac, 64.0, 37.0, colour_space)
+    assert got.dtype == np.float32 and np.array_equal(got.view(np.uint32), want.view(np.uint32))
+
+
+def test_an_ac_pf_below_float32s_range_is_refused_not_raised(scene: GaussianScene) -> None:
+    """A forged AC PF that passes the header's check (0 < PF) but is 0 as a float32: the lighting divides by zero,
+    which must give the non-finite refusal, never an exception of the compiled pass."""
+    data = bytearray(codec.encode(scene))
+    struct.pack_into("<d", data, 124, 1e-50)  # the AC PF, the last of the six PFs at offset 84
+    struct.pack_into("<I", data, 12, zlib.crc32(bytes(data[16:])))
+    with pytest.raises(CorruptFileError, match="not finite"):
+        codec.decode(bytes(data))

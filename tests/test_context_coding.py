@@ -83,11 +83,11 @@ def test_range_coder_is_within_bytes_of_the_ideal_code_length() -> None:
     rng = np.random.default_rng(1)
     for skew in (0.5, 0.9, 0.999):
         pairs = [(int(m), int(rng.random() < (1 - skew if m % 2 else skew))) for m in rng.integers(0, 8, 20000)]
-        probs, counts = rangecoder.new_models(8)
+        models = rangecoder.new_models(8)
         out = np.zeros(40000, np.uint8)
         st = rangecoder.encoder_state()
         for m, bit in pairs:
-            rangecoder.encode_bit(st, out, probs, counts, m, bit)
+            rangecoder.encode_bit(st, out, models, m, bit)
         length = rangecoder.encoder_finish(st, out)
         ideal = _ideal_bits(pairs) / 8
         assert ideal <= length <= ideal + 6 + 1e-3 * ideal, (skew, length, ideal)

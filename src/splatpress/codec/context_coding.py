@@ -130,8 +130,8 @@ def _group_context(v: np.ndarray, j: int, c: int, group: int) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
-def _encode_values(v: np.ndarray, emax: int, signed: bool, offsets: np.ndarray, probs: np.ndarray,
-                   counts: np.ndarray, out: np.ndarray, group: int) -> int:
+def _encode_values(v: np.ndarray, emax: int, signed: bool, offsets: np.ndarray, models: np.ndarray,
+                   out: np.ndarray, group: int) -> int:
     n, comps = v.shape
     mant0, low0, sign0, group0 = offsets[0], offsets[1], offsets[2], offsets[3]
     e1 = emax + 1
@@ -146,7 +146,7 @@ def _encode_values(v: np.ndarray, emax: int, signed: bool, offsets: np.ndarray, 
                 nz = 0
                 for k in range(group):
                     nz |= v[j, c + k] != 0
-                encode_bit(st, out, probs, counts, group0 + (c // group) * 4 + _group_context(v, j, c, group), nz)
+                encode_bit(st, out, models, group0 + (c // group) * 4 + _group_context(v, j, c, group), nz)
                 gz = nz == 0
             if group > 1 and gz:
                 continue
@@ -154,33 +154,33 @@ def _encode_values(v: np.ndarray, emax: int, signed: bool, offsets: np.ndarray, 
             m = abs(x)
             ctx = c * CONTEXTS + _context(v, j, c)
             head = ctx << depth
-            encode_bit(st, out, probs, counts, head, 1 if m != 0 else 0)
+            encode_bit(st, out, models, head, 1 if m != 0 else 0)
             if m == 0:
                 continue
             e = _bitlen(m)
             node = 1
             for level in range(depth - 1, -1, -1):
                 bit = ((e - 1) >> level) & 1
-                encode_bit(st, out, probs, counts, head + node, bit)
+                encode_bit(st, out, models, head + node, bit)
                 node = 2 * node + bit
             if e >= 2:
                 mb = mant0 + (ctx * e1 + e) * 3
                 top = (m >> (e - 2)) & 1
-                encode_bit(st, out, probs, counts, mb, top)
+                encode_bit(st, out, models, mb, top)
                 if e >= 3:
-                    encode_bit(st, out, probs, counts, mb + 1 + top, (m >> (e - 3)) & 1)
+                    encode_bit(st, out, models, mb + 1 + top, (m >> (e - 3)) & 1)
                 lb = low0 + (c * e1 + e) * emax
                 for k in range(e - 4, -1, -1):
-                    encode_bit(st, out, probs, counts, lb + k, (m >> k) & 1)
+                    encode_bit(st, out, models, lb + k, (m >> k) & 1)
             if signed:
-                encode_bit(st, out, probs, counts, sign0 + c * SIGN_CONTEXTS + _sign_context(v, j, c),
+                encode_bit(st, out, models, sign0 + c * SIGN_CONTEXTS + _sign_context(v, j, c),
                            1 if x < 0 else 0)
     return encoder_finish(st, out)
 
 
 @numba.njit(cache=True, nogil=True)
 def _decode_values(frame: np.ndarray, n: int, comps: int, emax: int, signed: bool, offsets: np.ndarray,
-                   probs: np.ndarray, counts: np.ndarray, group: int) -> tuple[int, np.ndarray]:
+                   models: np.ndarray, group: int) -> tuple[int, np.ndarray]:
     v = np.zeros((n, comps), np.int64)
     mant0, low0, sign0, group0 = offsets[0], offsets[1], offsets[2], offsets[3]
     e1 = emax + 1
@@ -196,18 +196,18 @@ def _decode_values(frame: np.ndarray, n: int, comps: int, emax: int, signed: boo
         for c in range(comps):
             if group > 1 and c % group == 0:
                 gm = group0 + (c // group) * 4 + _group_context(v, j, c, group)
-                gnz, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, gm)
+                gnz, code, rng, pos = decode_bit(frame, code, rng, pos, models, gm)
                 gz = gnz == 0
             if gz:
                 continue
             ctx = c * CONTEXTS + _context(v, j, c)
             head = ctx << depth
-            nz, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, head)
+            nz, code, rng, pos = decode_bit(frame, code, rng, pos, models, head)
             if nz == 0:
                 continue
             node = 1
             for _ in range(depth):
-                bit, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, head + node)
+                bit, code, rng, pos = decode_bit(frame, code, rng, pos, models, head + node)
                 node = 2 * node + bit
             e = node - (1 << depth) + 1
             if e > emax:
@@ -215,18 +215,18 @@ def _decode_values(frame: np.ndarray, n: int, comps: int, emax: int, signed: boo
             m = np.int64(1)
             if e >= 2:
                 mb = mant0 + (ctx * e1 + e) * 3
-                top, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, mb)
+                top, code, rng, pos = decode_bit(frame, code, rng, pos, models, mb)
                 m = (m << 1) | top
                 if e >= 3:
-                    bit, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, mb + 1 + top)
+                    bit, code, rng, pos = decode_bit(frame, code, rng, pos, models, mb + 1 + top)
                     m = (m << 1) | bit
                 lb = low0 + (c * e1 + e) * emax
                 for k in range(e - 4, -1, -1):
-                    bit, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, lb + k)
+                    bit, code, rng, pos = decode_bit(frame, code, rng, pos, models, lb + k)
                     m = (m << 1) | bit
             x = m
             if signed:
-                neg, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts,
+                neg, code, rng, pos = decode_bit(frame, code, rng, pos, models,
                                                  sign0 + c * SIGN_CONTEXTS + _sign_context(v, j, c))
                 if neg == 1:
                     x = -m
@@ -251,10 +251,10 @@ def encode_values(values: np.ndarray, width: int, signed: bool) -> bytes | None:
     emax = 8 * width
     *offsets, total = _model_count(comps, emax)
     group = group_size(comps)
-    probs, counts = new_models(total)
+    models = new_models(total)
     cap = n * comps * width + 64
     out = np.empty(cap, np.uint8)
-    length = _encode_values(v, emax, signed, np.array(offsets, np.int64), probs, counts, out, group)
+    length = _encode_values(v, emax, signed, np.array(offsets, np.int64), models, out, group)
     return None if length > cap else out[:length].tobytes()
 
 
@@ -263,9 +263,9 @@ def decode_values(frame: bytes | memoryview, count: int, components: int, width:
     cannot have written (a value outside the stream's width, or the frame read past its end)."""
     emax = 8 * width
     *offsets, total = _model_count(components, emax)
-    probs, counts = new_models(total)
+    models = new_models(total)
     buf = np.frombuffer(frame, dtype=np.uint8)
-    status, v = _decode_values(buf, count, components, emax, signed, np.array(offsets, np.int64), probs, counts,
+    status, v = _decode_values(buf, count, components, emax, signed, np.array(offsets, np.int64), models,
                                group_size(components))
     if status == ERR_RANGE:
         raise ValueError(f"a value does not fit the stream's {width}-byte width")
@@ -298,7 +298,7 @@ def _octree_context(d: int, parent: np.ndarray) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
-def _encode_octree(occ: np.ndarray, probs: np.ndarray, counts: np.ndarray, out: np.ndarray) -> int:
+def _encode_octree(occ: np.ndarray, models: np.ndarray, out: np.ndarray) -> int:
     remaining = np.zeros(MAX_DEPTH + 2, np.int64)
     parent = np.zeros(MAX_DEPTH + 2, np.int64)
     st = encoder_state()
@@ -309,7 +309,7 @@ def _encode_octree(occ: np.ndarray, probs: np.ndarray, counts: np.ndarray, out: 
         pc = 0
         for i in range(8):
             pc += (byte >> i) & 1
-        encode_bit(st, out, probs, counts, base, 1 if pc == 1 else 0)
+        encode_bit(st, out, models, base, 1 if pc == 1 else 0)
         if pc == 1:
             idx = 0
             while ((byte >> idx) & 1) == 0:
@@ -317,22 +317,22 @@ def _encode_octree(occ: np.ndarray, probs: np.ndarray, counts: np.ndarray, out: 
             t = 1
             for level in range(2, -1, -1):
                 bit = (idx >> level) & 1
-                encode_bit(st, out, probs, counts, base + 16 + t, bit)
+                encode_bit(st, out, models, base + 16 + t, bit)
                 t = 2 * t + bit
         else:
-            encode_bit(st, out, probs, counts, base + 1, 1 if pc == 0 else 0)
+            encode_bit(st, out, models, base + 1, 1 if pc == 0 else 0)
             if pc != 0:
                 t = 1
                 for i in range(8):
                     bit = (byte >> i) & 1
-                    encode_bit(st, out, probs, counts, base + 256 + t, bit)
+                    encode_bit(st, out, models, base + 256 + t, bit)
                     t = 2 * t + bit
         d = _octree_walk(d, byte, remaining, parent)
     return encoder_finish(st, out)
 
 
 @numba.njit(cache=True, nogil=True)
-def _decode_octree(frame: np.ndarray, nodes: int, probs: np.ndarray, counts: np.ndarray) -> tuple[int, np.ndarray]:
+def _decode_octree(frame: np.ndarray, nodes: int, models: np.ndarray) -> tuple[int, np.ndarray]:
     occ = np.zeros(nodes, np.uint8)
     remaining = np.zeros(MAX_DEPTH + 2, np.int64)
     parent = np.zeros(MAX_DEPTH + 2, np.int64)
@@ -342,20 +342,20 @@ def _decode_octree(frame: np.ndarray, nodes: int, probs: np.ndarray, counts: np.
         if pos > frame.shape[0] + 8:
             return ERR_PAST_END, occ
         base = _octree_context(d, parent)
-        single, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, base)
+        single, code, rng, pos = decode_bit(frame, code, rng, pos, models, base)
         byte = 0
         if single == 1:
             t = 1
             for _ in range(3):
-                bit, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, base + 16 + t)
+                bit, code, rng, pos = decode_bit(frame, code, rng, pos, models, base + 16 + t)
                 t = 2 * t + bit
             byte = 1 << (t - 8)
         else:
-            leaf, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, base + 1)
+            leaf, code, rng, pos = decode_bit(frame, code, rng, pos, models, base + 1)
             if leaf == 0:
                 t = 1
                 for i in range(8):
-                    bit, code, rng, pos = decode_bit(frame, code, rng, pos, probs, counts, base + 256 + t)
+                    bit, code, rng, pos = decode_bit(frame, code, rng, pos, models, base + 256 + t)
                     t = 2 * t + bit
                     byte |= bit << i
         occ[k] = byte
@@ -365,7 +365,7 @@ def _decode_octree(frame: np.ndarray, nodes: int, probs: np.ndarray, counts: np.
     return OK, occ
 
 
-def _octree_models() -> tuple[np.ndarray, np.ndarray]:
+def _octree_models() -> np.ndarray:
     return new_models(OCTREE_DEPTHS * 9 * 512)
 
 
@@ -374,18 +374,18 @@ def encode_octree(occupancy: np.ndarray) -> bytes | None:
     occ = np.ascontiguousarray(occupancy, dtype=np.uint8).reshape(-1)
     if occ.size == 0:
         return None
-    probs, counts = _octree_models()
+    models = _octree_models()
     cap = occ.shape[0] + 64
     out = np.empty(cap, np.uint8)
-    length = _encode_octree(occ, probs, counts, out)
+    length = _encode_octree(occ, models, out)
     return None if length > cap else out[:length].tobytes()
 
 
 def decode_octree(frame: bytes | memoryview, nodes: int) -> np.ndarray:
     """Inverse of :func:`encode_octree`: ``nodes`` occupancy bytes (uint8). ValueError for a frame read past its
     end; the tree's structure is checked by the octree decoder."""
-    probs, counts = _octree_models()
-    status, occ = _decode_octree(np.frombuffer(frame, dtype=np.uint8), nodes, probs, counts)
+    models = _octree_models()
+    status, occ = _decode_octree(np.frombuffer(frame, dtype=np.uint8), nodes, models)
     if status != OK:
         raise ValueError("the coded occupancy ends before the last node (truncated)")
     return occ

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from splatpress.codec.params import CodecParams
@@ -149,12 +150,43 @@ def dequantize(positions: np.ndarray, q: QuantizedAttributes, params: CodecParam
         xyz = np.where(over, xyz / np.sqrt(np.where(over, n2, 1.0)), xyz)
         quats[b, 0] = np.sqrt(np.maximum(0.0, 1.0 - (xyz * xyz).sum(axis=1)))
         quats[b, 1:] = xyz
-        # the AC coefficients are most of the data: de-quantized in float32 (q/PF rounded once)
-        block = np.empty((b.stop - b.start, m, 3), dtype=np.float32)
-        block[:, 0] = dequantize_values(qb.dc, params.dc_pf)
-        np.divide(qb.ac, np.float32(params.ac_pf), out=block[:, 1:], dtype=np.float32, casting="unsafe")
-        sh[b] = from_colour_space(block, params.colour_space)
+        sh[b] = lighting(qb.dc, qb.ac, params.dc_pf, params.ac_pf, params.colour_space)
     return GaussianScene(positions, log_scales, quats, logits, sh)
+
+
+def lighting(dc: np.ndarray, ac: np.ndarray, dc_pf: float, ac_pf: float, colour_space: str) -> np.ndarray:
+    """The (n, M, 3) float32 lighting coefficients, in RGB, from the DC (n, 3) and AC (n, M − 1, 3) integers:
+    the DC as q / PF in float64 rounded to float32, the AC (most of the data) in float32, float32(q) / float32(PF),
+    then YCoCg → RGB in float32 (:func:`splatpress.sh.ycocg_to_rgb`'s operations, in its order). One pass in
+    a compiled loop: numpy's version of the same steps made four temporaries of the whole array."""
+    return _lighting(dc, ac, float(dc_pf), np.float32(ac_pf),
+                     colour_space == "ycocg")
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")  # x / 0 is ±inf or NaN, as in numpy: never an exception
+def _lighting(dc: np.ndarray, ac: np.ndarray, dc_pf: float, ac_pf: np.float32, ycocg: bool) -> np.ndarray:
+    n, k = ac.shape[0], ac.shape[1]
+    out = np.empty((n, k + 1, 3), np.float32)
+    for j in range(n):
+        for i in range(k + 1):
+            if i == 0:
+                a = np.float32(np.float64(dc[j, 0]) / dc_pf)
+                b = np.float32(np.float64(dc[j, 1]) / dc_pf)
+                c = np.float32(np.float64(dc[j, 2]) / dc_pf)
+            else:
+                a = np.float32(ac[j, i - 1, 0]) / ac_pf
+                b = np.float32(ac[j, i - 1, 1]) / ac_pf
+                c = np.float32(ac[j, i - 1, 2]) / ac_pf
+            if ycocg:  # (y, co, cg) → (y − cg + co, y + cg, y − cg − co)
+                tmp = a - c
+                out[j, i, 0] = tmp + b
+                out[j, i, 1] = a + c
+                out[j, i, 2] = tmp - b
+            else:
+                out[j, i, 0] = a
+                out[j, i, 1] = b
+                out[j, i, 2] = c
+    return out
 
 
 def dc_differences(dc: np.ndarray) -> np.ndarray:

@@ -38,9 +38,14 @@ RATES = np.array([ONE // (n + 2) for n in range(ADAPT_LIMIT + 1)], np.int64)
 _LOW, _RANGE, _CACHE, _PENDING, _POS = 0, 1, 2, 3, 4
 
 
-def new_models(count: int) -> tuple[np.ndarray, np.ndarray]:
-    """``count`` fresh models: probabilities at ½ and no bits seen."""
-    return np.full(count, HALF, np.int64), np.zeros(count, np.int64)
+#: A model's state in one integer, p << 8 | n: one load and one store per coded bit, and half the cache lines.
+_COUNT_BITS = 8
+_COUNT_MASK = (1 << _COUNT_BITS) - 1
+
+
+def new_models(count: int) -> np.ndarray:
+    """``count`` fresh models (p = ½, n = 0), each a state p << 8 | n."""
+    return np.full(count, HALF << _COUNT_BITS, np.int64)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -71,29 +76,31 @@ def _shift_low(st: np.ndarray, out: np.ndarray) -> None:
     st[_LOW] = (low & 0x00FFFFFF) << 8
 
 
-@numba.njit(cache=True, nogil=True)
-def _adapt(probs: np.ndarray, counts: np.ndarray, m: int, bit: int) -> None:
-    p = probs[m]
-    n = counts[m]
+@numba.njit(cache=True, nogil=True, inline="always")
+def _adapted(state: int, bit: int) -> int:
+    """The state p << 8 | n after coding ``bit``."""
+    p = state >> _COUNT_BITS
+    n = state & _COUNT_MASK
+    rate = RATES[n]
     if bit == 0:
-        probs[m] = p + (((ONE - p) * RATES[n]) >> PROB_BITS)
+        p += ((ONE - p) * rate) >> PROB_BITS
     else:
-        probs[m] = p - ((p * RATES[n]) >> PROB_BITS)
-    if n < ADAPT_LIMIT:
-        counts[m] = n + 1
+        p -= (p * rate) >> PROB_BITS
+    return (p << _COUNT_BITS) | (n + (n < ADAPT_LIMIT))
 
 
 @numba.njit(cache=True, nogil=True)
-def encode_bit(st: np.ndarray, out: np.ndarray, probs: np.ndarray, counts: np.ndarray, m: int, bit: int) -> None:
+def encode_bit(st: np.ndarray, out: np.ndarray, models: np.ndarray, m: int, bit: int) -> None:
     """Code ``bit`` with model ``m`` and adapt the model."""
     rng = st[_RANGE]
-    bound = (rng >> PROB_BITS) * probs[m]
+    state = models[m]
+    bound = (rng >> PROB_BITS) * (state >> _COUNT_BITS)
     if bit == 0:
         st[_RANGE] = bound
     else:
         st[_LOW] += bound
         st[_RANGE] = rng - bound
-    _adapt(probs, counts, m, bit)
+    models[m] = _adapted(state, bit)
     while st[_RANGE] < TOP:
         st[_RANGE] <<= 8
         _shift_low(st, out)
@@ -117,22 +124,23 @@ def decoder_start(frame: np.ndarray) -> tuple[int, int, int]:
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def decode_bit(frame: np.ndarray, code: int, rng: int, pos: int, probs: np.ndarray, counts: np.ndarray,
+def decode_bit(frame: np.ndarray, code: int, rng: int, pos: int, models: np.ndarray,
                m: int) -> tuple[int, int, int, int]:
     """The next bit coded with model ``m`` and the decoder's new (code, range, bytes read); adapts the model as
     the encoder did. The state travels in scalars, not an array, so that it stays in registers."""
-    p = probs[m]
-    n = counts[m]
+    state = models[m]
+    p = state >> _COUNT_BITS
+    n = state & _COUNT_MASK
     bound = (rng >> PROB_BITS) * p
     # branch-free: the bits of well-mixed models are coin flips, which a branch predictor cannot learn
     bit = np.int64(code >= bound)
     mask = -bit
     code -= bound & mask
     rng = bound + ((rng - 2 * bound) & mask)
-    up = ((ONE - p) * RATES[n]) >> PROB_BITS
-    down = (p * RATES[n]) >> PROB_BITS
-    probs[m] = p + up - ((up + down) & mask)
-    counts[m] = n + (n < ADAPT_LIMIT)
+    rate = RATES[n]
+    up = ((ONE - p) * rate) >> PROB_BITS
+    down = (p * rate) >> PROB_BITS
+    models[m] = ((p + up - ((up + down) & mask)) << _COUNT_BITS) | (n + (n < ADAPT_LIMIT))
     while rng < TOP:
         rng <<= 8
         code = ((code << 8) | (np.int64(frame[pos]) if pos < frame.shape[0] else 0)) & MASK32
