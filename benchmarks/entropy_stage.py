@@ -135,7 +135,8 @@ def measure(name: str, variant: str, settings: EncoderSettings, work: Path) -> d
     t_auto = decode_seconds(data)
     t_zstd = decode_seconds(plain)
     return {"fixture": name, "variant": variant, "splats": n, "bytes": len(data), "zstd_bytes": zstd_total,
-            "ply_bytes": ply_bytes, "psnr": report.steps[-1].psnr, "streams": rows,
+            "ply_bytes": ply_bytes, "psnr": report.steps[-1].psnr, "input_psnr": report.steps[0].psnr,
+            "streams": rows,
             "classes": class_table(rows, n), "lossless_check": same,
             "decode_splats_per_s": n / t_auto, "zstd_decode_splats_per_s": n / t_zstd,
             "version": h.version}
@@ -145,7 +146,8 @@ def markdown(results: dict) -> str:
     parts = []
     for r in results["runs"]:
         n = r["splats"]
-        parts.append(f"### {r['fixture']}, {r['variant']}: {n:,} splats, test PSNR {r['psnr']:.3f} dB\n")
+        lost = f" ({r['input_psnr'] - r['psnr']:.3f} dB below the input's)" if "input_psnr" in r else ""
+        parts.append(f"### {r['fixture']}, {r['variant']}: {n:,} splats, test PSNR {r['psnr']:.3f} dB{lost}\n")
         parts.append("| class | zstd | context coder | order-0 entropy | in the file | coder in the file |")
         parts.append("|---|--:|--:|--:|--:|---|")
         for cls, c in r["classes"].items():

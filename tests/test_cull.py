@@ -284,3 +284,35 @@ def test_folded_culling_keeps_to_the_full_passes_trade() -> None:
         assert full[0][0] <= splats <= full[-1][0]
         line = np.interp(splats, [n for n, _ in full], [q for _, q in full])
         assert psnr > line - 0.3, (d, splats, psnr, line)
+
+
+def test_on_scores_sees_each_pass_and_reselects_from_other_scores() -> None:
+    """``on_scores`` (the fold-estimate benchmark's hook): with one fold the scores a batch is chosen from are a
+    full pass, so a full pass of the same scene, scored apart, equals them bit for bit and ``select`` picks the
+    same batch; with two folds the first pass is a full one (up to the order of the sums) and the later passes'
+    scores differ from a full pass."""
+    from splatpress.stages.scores import LocalPasses
+
+    scene = example_scene(2500, seed=8)
+    views = self_reference(scene, example_cameras(24, 48, 40), progress=False)
+    noisy = scene.copy()
+    noisy.sh[:, 0] += np.random.default_rng(3).normal(0, 0.05, noisy.sh[:, 0].shape).astype(np.float32)
+    for folds in (1, 2):
+        full = LocalPasses(views, progress=False)
+        full.start(noisy, True, None)
+        seen: list[tuple[int, bool, bool]] = []
+
+        def hook(it, work, enabled, scores, chosen, select, full=full, folds=folds, seen=seen):
+            truth = full.partial(work, np.arange(work.num_splats), enabled, "full").finish()
+            exact = np.array_equal(truth.objective_dmse(), scores.objective_dmse())
+            close = np.allclose(truth.objective_dmse(), scores.objective_dmse(), rtol=1e-9, atol=0.0)
+            same_scores = exact if folds == 1 else close  # the folds' sums add in another order
+            assert np.array_equal(select(scores), chosen)  # the hook's selection is the run's
+            seen.append((it, same_scores, np.array_equal(select(truth), chosen)))
+
+        cull(noisy, views, iterations=4, dmse_max=2e-6, progress=False, folds=folds, on_scores=hook)
+        assert [it for it, _, _ in seen] == list(range(len(seen))) and len(seen) >= 3
+        if folds == 1:
+            assert all(same and batch for _, same, batch in seen)
+        else:
+            assert seen[0][1] and not all(same for _, same, _ in seen[1:])

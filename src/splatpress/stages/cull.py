@@ -21,6 +21,7 @@ measured at the next scoring pass, and the PSNR against the references (Fig. 6.8
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -211,6 +212,17 @@ def view_folds(count: int, folds: int) -> list[list[int]]:
     return [list(range(f, groups, k)) for f in range(k)]
 
 
+def _chosen(scores: SceneScore, work: GaussianScene, enabled: np.ndarray, objective: str, design: int,
+            dmse_max: float, iterations_left: int, a: float, shrink: float, strictness: float) -> np.ndarray:
+    """The batch a pass takes from ``scores`` (design 1, Eq. 6.11–6.13, or design 2), among the ``enabled``."""
+    dmse = np.where(enabled, scores.objective_dmse(objective), np.inf)
+    if design == 1:
+        return select_design1(dmse, scores.contribution, dmse_max, iterations_left, a, shrink)
+    variances = np.exp(2.0 * work.log_scales.astype(np.float64)).max(axis=1)
+    return select_design2(dmse, dmse_max, work.means.astype(np.float64), np.repeat(variances[:, None], 3, axis=1),
+                          strictness)
+
+
 REJECT_SHRINK = 0.25  # a rejected batch's budget is retried at this fraction; accepted batches double it back to 1
 
 
@@ -223,7 +235,10 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
          stop: Callable[[], bool] | None = None,
          background: np.ndarray | None = None,
          view_map: ViewMap | None = None, folds: int = 1, scores: Sequence[PartialScore] | None = None,
-         on_end: Callable[[list[PartialScore]], None] | None = None) -> tuple[GaussianScene, CullReport]:
+         on_end: Callable[[list[PartialScore]], None] | None = None,
+         on_scores: Callable[[int, GaussianScene, np.ndarray, SceneScore, np.ndarray,
+                              Callable[[SceneScore], np.ndarray]], None] | None = None
+         ) -> tuple[GaussianScene, CullReport]:
     """Remove splats whose removal costs little against the (camera, reference image) ``views``, whose images
     are composited on ``background`` (None: black): every score pass renders on it.
 
@@ -268,6 +283,11 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
 
     ``view_map``: where the score passes run (:mod:`splatpress.stages.view_map`, holding the same ``views``; None:
     in this process); the sums, and so the result, are the same bytes wherever they run.
+
+    ``on_scores(it, work, enabled, scores, chosen, select)``, for measurements: after each pass's selection, the
+    scene the pass scored (``work`` with the rows not ``enabled`` culled), the scores the batch was chosen from,
+    the batch, and ``select``, the same selection applied to other scores of that scene (so that a benchmark can
+    compare the folds' estimate with a full pass, ``benchmarks/fold_estimate.py``).
     """
     if design not in (1, 2):
         raise ValueError(f"culling design must be 1 or 2, not {design}")
@@ -328,12 +348,12 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
         if last_pass:
             break
         dmse = np.where(enabled, scores_now.objective_dmse(objective), np.inf)
-        if design == 1:
-            chosen = select_design1(dmse, scores_now.contribution, dmse_max, total - it, a, shrink)
-        else:
-            variances = np.exp(2.0 * work.log_scales.astype(np.float64)).max(axis=1)
-            chosen = select_design2(dmse, dmse_max, work.means.astype(np.float64),
-                                    np.repeat(variances[:, None], 3, axis=1), strictness)
+        chosen = _chosen(scores_now, work, enabled, objective, design, dmse_max, total - it, a, shrink, strictness)
+        if on_scores is not None:
+            on_scores(it, work, enabled, scores_now, chosen,
+                      functools.partial(_chosen, work=work, enabled=enabled, objective=objective, design=design,
+                                        dmse_max=dmse_max, iterations_left=total - it, a=a, shrink=shrink,
+                                        strictness=strictness))
         log = CullIteration(it, int(enabled.sum()), int(chosen.size),
                             float(dmse[chosen].sum()) if chosen.size else 0.0, None,
                             scores_now.psnr(objective),
