@@ -104,8 +104,8 @@ def _model_count(components: int, emax: int) -> tuple[int, int, int, int, int]:
 
 @numba.njit(cache=True, nogil=True)
 def _context(v: np.ndarray, j: int, c: int) -> int:
-    a = _level(abs(v[j - 1, c])) if j > 0 else 0
-    b = 0 if c == 0 else 1 + min(_bitlen(abs(v[j, c - 1])), B_LEVELS - 2)
+    a = _level(abs(np.int64(v[j - 1, c]))) if j > 0 else 0
+    b = 0 if c == 0 else 1 + min(_bitlen(abs(np.int64(v[j, c - 1]))), B_LEVELS - 2)
     return a * B_LEVELS + b
 
 
@@ -179,9 +179,9 @@ def _encode_values(v: np.ndarray, emax: int, signed: bool, offsets: np.ndarray, 
 
 
 @numba.njit(cache=True, nogil=True)
-def _decode_values(frame: np.ndarray, n: int, comps: int, emax: int, signed: bool, offsets: np.ndarray,
+def _decode_values(frame: np.ndarray, v: np.ndarray, emax: int, signed: bool, offsets: np.ndarray,
                    models: np.ndarray, group: int) -> tuple[int, np.ndarray]:
-    v = np.zeros((n, comps), np.int64)
+    n, comps = v.shape
     mant0, low0, sign0, group0 = offsets[0], offsets[1], offsets[2], offsets[3]
     e1 = emax + 1
     depth = 1
@@ -259,13 +259,17 @@ def encode_values(values: np.ndarray, width: int, signed: bool) -> bytes | None:
 
 
 def decode_values(frame: bytes | memoryview, count: int, components: int, width: int, signed: bool) -> np.ndarray:
-    """Inverse of :func:`encode_values`: an (count, components) int64 array. ValueError for a frame the encoder
-    cannot have written (a value outside the stream's width, or the frame read past its end)."""
+    """Inverse of :func:`encode_values`: an (count, components) int32 array (int64 for an unsigned stream of
+    4-byte values). ValueError for a frame the encoder cannot have written (a value outside the stream's width,
+    or the frame read past its end)."""
     emax = 8 * width
     *offsets, total = _model_count(components, emax)
     models = new_models(total)
     buf = np.frombuffer(frame, dtype=np.uint8)
-    status, v = _decode_values(buf, count, components, emax, signed, np.array(offsets, np.int64), models,
+    # int32 holds every value of a signed stream (|v| ≤ 2^31) and of an unsigned one narrower than 4 bytes; the
+    # array is zeroed lazily by the system, so a forged count costs memory only as far as the frame decodes
+    v = np.zeros((count, components), np.int32 if signed or width < 4 else np.int64)
+    status, v = _decode_values(buf, v, emax, signed, np.array(offsets, np.int64), models,
                                group_size(components))
     if status == ERR_RANGE:
         raise ValueError(f"a value does not fit the stream's {width}-byte width")
