@@ -12,8 +12,9 @@ Of each file's streams (the integers the decoder gets) this prints, per class (p
 scale, opacity, rotation, DC, AC, precision classes): the zstd frame the encoder would write (the smallest of the
 candidate layouts at level 22), the context code (:mod:`splatpress.codec.context_coding`), the order-0 entropy of
 the symbols (each component's histogram, no model cost), and which the file holds. The stage is lossless: the
-file with context-coded streams decodes to the zstd-only file's scene bit for bit (checked here), so its PSNR is
-the zstd file's, and the factor against the input ``.ply`` is the only change. Decode speed: both files decoded
+file decodes to the scene of its zstd-only twin (:func:`splatpress.codec.transcode.transcode`: the same streams
+coded as ``--coder zstd`` codes them) bit for bit (checked here), so its PSNR is the zstd file's, and the factor
+against the input ``.ply`` is the only change. Decode speed: both files decoded
 side by side in this process, best of 5.
 
 Run: ``python -m benchmarks.entropy_stage [--fixtures fox snowmiku_plush]``; writes
@@ -37,36 +38,10 @@ from splatpress import codec
 from splatpress.app.model_ops import compress_full
 from splatpress.codec import container, context_coding, entropy, octree, streams
 from splatpress.codec.scene_codec import _stream_values
+from splatpress.codec.transcode import transcode
 from splatpress.encoder import EncoderSettings
 
 SCENE_ATTRIBUTES = ("means", "log_scales", "quats", "opacity_logits", "sh")
-
-
-def zstd_twin(data: bytes) -> bytes:
-    """The same file with every context-coded stream as the zstd frame the encoder would write instead (the
-    smallest of the candidate layouts at level 22): the file a zstd-only encoder makes of the same streams."""
-    from copy import deepcopy
-
-    h = deepcopy(codec.read_header(data))
-    raws = container.read_streams(data, h)
-    offsets = np.cumsum([h.header_size, *h.frame_lengths]).tolist()
-    frames = []
-    for i, (name, _, signed) in enumerate(h.streams):
-        if not h.context_coded(i):
-            frames.append(bytes(data[offsets[i]:offsets[i + 1]]))
-            continue
-        values = _stream_values(raws[i], i, h, "file")
-        if name == "octree":
-            occ = values.reshape(-1).astype(np.uint8)
-            options = [(0, occ.tobytes()), (streams.LEVEL_ORDER, octree.to_level_order(occ).tobytes())]
-        else:
-            width = h.widths[i]
-            options = [(lay, streams.pack(values, lay, signed)[0]) for lay in streams.candidate_layouts(name, width)]
-        lay, frame = min(((lay, entropy.compress(raw)) for lay, raw in options), key=lambda o: len(o[1]))
-        h.layouts[i] = lay
-        frames.append(frame)
-    cameras = container.read_cameras_frame(data, h)
-    return container.write(h, None, cameras, stream_frames=frames)
 
 
 def stream_sizes(data: bytes) -> list[dict]:
@@ -79,6 +54,8 @@ def stream_sizes(data: bytes) -> list[dict]:
         values = _stream_values(raws[i], i, h, "file")
         if name == "octree":
             occ = values.reshape(-1).astype(np.uint8)
+            if h.layouts[i] & streams.LEVEL_ORDER:
+                occ = octree.from_level_order(occ)[1]  # depth first, as the coders take it
             zstd = min(len(entropy.compress(occ.tobytes())),
                        len(entropy.compress(octree.to_level_order(occ).tobytes())))
             coded = context_coding.encode_octree(occ)
@@ -125,7 +102,7 @@ def measure(name: str, variant: str, settings: EncoderSettings, work: Path) -> d
     data = path.read_bytes()
     h = codec.read_header(data)
     rows = stream_sizes(data)
-    plain = zstd_twin(data)
+    plain = transcode(data, "zstd")
     zstd_total = len(plain)
     got, want = codec.decode(data), codec.decode(plain)
     same = all(np.array_equal(getattr(got, a), getattr(want, a)) for a in SCENE_ATTRIBUTES)

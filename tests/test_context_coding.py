@@ -241,3 +241,21 @@ def test_committed_version_3_file_still_decodes() -> None:
     assert codec.read_header(data).version == 3
     want = (Path(__file__).parents[1] / "web" / "test" / "data" / "seed_v3.ply.sha256").read_text().strip()
     assert hashlib.sha256(_ply_bytes(codec.decode(data))).hexdigest() == want
+
+
+@pytest.mark.parametrize("with_cameras", [False, True])
+def test_transcode_gives_the_file_the_encoder_writes_with_that_coder(scene: GaussianScene, cameras,
+                                                                       with_cameras: bool) -> None:
+    """Coding a file's streams again (nothing quantized again) gives, byte for byte, the file the encoder writes
+    with that coder, both ways, with and without precision classes and carried cameras."""
+    from splatpress.codec.params import CodecParams
+    from splatpress.codec.transcode import transcode
+
+    weights = np.random.default_rng(5).lognormal(0, 2, scene.num_splats)
+    carry = cameras if with_cameras else None
+    for params, importance in ((CodecParams(), None), (CodecParams(precision_classes=3), weights)):
+        files = {coder: codec.encode_scene(scene, cameras, params, importance=importance, coder=coder,
+                                           carry_cameras=carry).data for coder in ("auto", "zstd", "context")}
+        for source in files.values():
+            for coder, want in files.items():
+                assert transcode(source, coder) == want, coder

@@ -152,35 +152,9 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
         file_streams = container.STREAMS + (container.PRECISION_STREAM,)
     raws, frames, widths, layouts = [], [], [], []
     for (name, _, signed), values in zip(file_streams, arrays, strict=True):
-        try:
-            raw, width = streams.pack(values, 0, signed)
-        except ValueError as exc:
-            raise InputError(f"cannot encode the {name} attribute: {exc}") from None
-        if layout is AUTO_LAYOUT:
-            choices = streams.candidate_layouts(name, width)
-        elif name == "octree":
-            choices = [layout & streams.OCTREE_LAYOUT_BITS]
-        else:
-            choices = [layout & streams.LAYOUT_BITS]
-        best: tuple[int, bytes, int] | None = None
-        for lay in choices:
-            if name == "octree":
-                candidate = octree.to_level_order(tree.occupancy).tobytes() if lay & streams.LEVEL_ORDER else raw
-            else:
-                candidate = raw if lay == 0 else streams.pack(values, lay, signed)[0]
-            size = len(entropy.compress(candidate, CHOICE_LEVEL)) if len(choices) > 1 else 0
-            if best is None or size < best[2]:
-                best = (lay, candidate, size)
-        assert best is not None
-        lay, raw = best[0], best[1]
-        if frame_mode == container.PER_STREAM:
-            frame = entropy.compress(raw)
-            if context:
-                code = (context_coding.encode_octree(tree.occupancy) if name == "octree"
-                        else context_coding.encode_values(values, width, signed))
-                if code is not None and (coder == "context" or len(code) < len(frame)):
-                    lay, frame = streams.CONTEXT_CODED, code
-            frames.append(frame)
+        lay, raw, width, frame = stream_frame(name, values, signed, layout, coder if context else "zstd",
+                                              frame_mode == container.PER_STREAM)
+        frames.append(frame)
         raws.append(raw)
         widths.append(width)
         layouts.append(lay)
@@ -210,6 +184,47 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
         raise InputError(f"cannot encode the scene: {exc}") from None
     decoded = quantize.dequantize(positions, q, params, classes)
     return Encoded(data, header, order, g, decoded)
+
+
+def stream_frame(name: str, values: np.ndarray, signed: bool, layout: int | None, coder: str,
+                 framed: bool = True) -> tuple[int, bytes, int, bytes]:
+    """One stream of :func:`encode_scene`: (layout, serialized bytes, width, frame). The layout is ``layout``'s
+    bits that the stream has, or for :data:`AUTO_LAYOUT` the candidate whose zstd frame at :data:`CHOICE_LEVEL` is
+    smallest (the first of equals); the frame (``framed``: one frame per stream, else empty) its zstd frame at
+    level 22, or the context code where ``coder`` takes it (:data:`.params.CODERS`). The octree's ``values`` are
+    the depth-first bytes of a tree the decoder accepts (:func:`.octree.decode_leaves`): the level-order
+    conversion trusts them."""
+    try:
+        raw, width = streams.pack(values, 0, signed)
+    except ValueError as exc:
+        raise InputError(f"cannot encode the {name} attribute: {exc}") from None
+    if layout is AUTO_LAYOUT:
+        choices = streams.candidate_layouts(name, width)
+    elif name == "octree":
+        choices = [layout & streams.OCTREE_LAYOUT_BITS]
+    else:
+        choices = [layout & streams.LAYOUT_BITS]
+    occupancy = values.reshape(-1).astype(np.uint8) if name == "octree" else None
+    best: tuple[int, bytes, int] | None = None
+    for lay in choices:
+        if occupancy is not None:
+            candidate = octree.to_level_order(occupancy).tobytes() if lay & streams.LEVEL_ORDER else raw
+        else:
+            candidate = raw if lay == 0 else streams.pack(values, lay, signed)[0]
+        size = len(entropy.compress(candidate, CHOICE_LEVEL)) if len(choices) > 1 else 0
+        if best is None or size < best[2]:
+            best = (lay, candidate, size)
+    assert best is not None
+    lay, raw = best[0], best[1]
+    if not framed:
+        return lay, raw, width, b""
+    frame = entropy.compress(raw)
+    if coder != "zstd":
+        code = (context_coding.encode_octree(occupancy) if occupancy is not None
+                else context_coding.encode_values(values, width, signed))
+        if code is not None and (coder == "context" or len(code) < len(frame)):
+            lay, frame = streams.CONTEXT_CODED, code
+    return lay, raw, width, frame
 
 
 def encode(scene: GaussianScene, cameras: Sequence[Camera] | None = None, params: CodecParams | None = None,
