@@ -149,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fixtures", nargs="+", default=[f.name for f in FIXTURES])
     parser.add_argument("--variants", nargs="+", default=["defaults", "codec alone"],
                         choices=["defaults", "codec alone"])
+    parser.add_argument("--keep", metavar="DIR", help="also keep the files made, as DIR/<fixture>_<variant>.splatpress")
     parser.add_argument("--smoke", action="store_true", help="the smoke fixture (CI)")
     args = parser.parse_args(argv)
     if args.smoke:
@@ -162,6 +163,11 @@ def main(argv: list[str] | None = None) -> int:
             for variant in args.variants:
                 r = measure(name, variant, settings[variant], Path(tmp))
                 runs.append(r)
+                if args.keep:
+                    keep = Path(args.keep).expanduser()
+                    keep.mkdir(parents=True, exist_ok=True)
+                    made = Path(tmp) / f"{name}_{variant}.splatpress"
+                    (keep / made.name.replace(" ", "_")).write_bytes(made.read_bytes())
                 print(markdown({"runs": [r]}), flush=True)
     results = {"runs": runs}
     path = write_results("entropy_stage", results, markdown(results), smoke=args.smoke)

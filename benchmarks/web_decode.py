@@ -2,8 +2,9 @@
 
 Scenes: the files given (``--files``: the fixtures' compressed files, say) and a generated scene of ``--splats``
 splats whose lighting coefficients are mostly zero, as after energy compaction (the streams then take the sparse
-layouts), written without and with the default precision classes (container versions 1 and 2; the importance is
-drawn from a log-normal law). The Python
+layouts), written without and with the default precision classes (the importance is drawn from a log-normal law).
+``--coders auto zstd`` times each file coded again both ways (the same scene: context-coded streams, container
+version 3, and zstd only). The Python
 decoder runs in this process, the JavaScript one in ``node web/bench/decode_speed.mjs``, one after the other on the
 same file; both are timed as the median of ``--repeats`` runs after a warm-up (the first decode in a fresh process,
 which is what the viewer page pays, is ``node_cold_s``). ``--baseline COMMIT`` times that commit's
@@ -153,6 +154,12 @@ def markdown(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _label(path: Path, tmp: Path) -> str:
+    if path == tmp / "example.splatpress":
+        return "README example (splatpress example; compress --iterations 8 --final-iterations 2)"
+    return path.name if path.parent == tmp else relative(path)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--files", nargs="*", default=[], help=".splatpress files to time (default: a generated one)")
@@ -164,6 +171,10 @@ def main() -> int:
     parser.add_argument("--baseline", metavar="COMMIT", help="also time this commit's web/src, alternating")
     parser.add_argument("--example", action="store_true",
                         help="add the README example's file, made by its two commands (minutes)")
+    parser.add_argument("--coders", nargs="*", choices=["auto", "zstd"], default=[],
+                        help="time every file coded again by each of these stream coders instead "
+                             "(splatpress.codec.transcode: the same scene; auto is the encoder's default, container "
+                             "version 3; zstd what decoders before version 3 read)")
     args = parser.parse_args()
     if args.smoke:
         args.files, args.splats, args.repeats, args.example = [], 2_000, 1, False
@@ -176,21 +187,31 @@ def main() -> int:
             path = Path(tmp) / f"generated_{args.splats}.splatpress"
             path.write_bytes(codec.encode(generated_scene(args.splats)))
             files.append(path)
-            # the same scene with the default precision classes (container version 2), from a drawn importance
+            # the same scene with the default precision classes, from a drawn importance
             path = Path(tmp) / f"generated_{args.splats}_classes.splatpress"
             weights = np.random.default_rng(1).lognormal(0.0, 2.0, args.splats)
             path.write_bytes(codec.encode(generated_scene(args.splats), importance=weights))
             files.append(path)
         baseline = baseline_sources(args.baseline, Path(tmp) / "baseline") if args.baseline else None
+        names = {}
+        if args.coders:
+            from splatpress.codec.transcode import transcode
+
+            recoded = []
+            for path in files:
+                label = _label(path, Path(tmp))
+                for coder in args.coders:
+                    out = Path(tmp) / f"{path.stem}.{coder}.splatpress"
+                    out.write_bytes(transcode(path.read_bytes(), coder))
+                    names[out] = f"{label} ({'context-coded, v3' if coder == 'auto' else 'zstd only'})"
+                    recoded.append(out)
+            files = recoded
         for path in files:
             data = path.read_bytes()
             py, py_cpu = time_python(data, args.repeats)
             node = time_node(path, args.repeats, baseline)
             n, js, js_cpu = node["splats"], node["node_s"], node["node_cpu_s"]
-            if path == Path(tmp) / "example.splatpress":
-                name = "README example (splatpress example; compress --iterations 8 --final-iterations 2)"
-            else:
-                name = path.name if path.parent == Path(tmp) else relative(path)
+            name = names.get(path) or _label(path, Path(tmp))
             identical = same_ply(path, Path(tmp))
             row = {"file": name, "bytes": len(data), **node, "python_s": py, "node_splats_per_s": n / js,
                    "python_splats_per_s": n / py, "node_over_python": py / js, "python_cpu_s": py_cpu,
