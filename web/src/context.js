@@ -14,17 +14,14 @@ const OCTREE_DEPTHS = 16;
 const SIGNED = { 1: Int8Array, 2: Int16Array, 4: Int32Array };
 const UNSIGNED = { 1: Uint8Array, 2: Uint16Array, 4: Uint32Array };
 
-function bitlen(m) {
-  let n = 0;
-  for (; m >= 1; n++) m = Math.floor(m / 2);
-  return n;
-}
+/** Bit length of 0 ≤ m < 2^32. */
+const bitlen = (m) => 32 - Math.clz32(m);
 
 /** 0 for 0, 1 for 1, then two levels per octave (the bit below the leading one), capped at A_LEVELS − 1. */
 function level(m) {
   if (m < 2) return m;
   const bl = bitlen(m);
-  return Math.min(2 * (bl - 1) + (Math.floor(m / 2 ** (bl - 2)) & 1), A_LEVELS - 1);
+  return Math.min(2 * (bl - 1) + ((m >>> (bl - 2)) & 1), A_LEVELS - 1);
 }
 
 const signClass = (v) => (v === 0 ? 0 : v > 0 ? 1 : 2);

@@ -1,8 +1,8 @@
 // The adaptive binary range decoder of splatpress/codec/rangecoder.py (LZMA's range coder with 16-bit
 // probabilities and a Krichevsky–Trofimov start; docs/format.md, "Context-coded streams").
 //
-// The state is two numbers below 2^32 kept as doubles (never JavaScript's signed 32-bit operators on them):
-// bound = (range >>> 16) · p is below 2^32, so every step is exact.
+// The state is two numbers below 2^32 kept as doubles: bound = (range >>> 16) · p is below 2^32, so every step is
+// exact; the only 32-bit operators are >>> (unsigned) and & 0xffffff, which keeps low bits whatever the sign.
 
 export const PROB_BITS = 16;
 export const ONE = 1 << PROB_BITS;
@@ -24,7 +24,7 @@ export class RangeDecoder {
     this.pos = 0;
     this.code = 0;
     this.range = TWO32 - 1;
-    for (let k = 0; k < 5; k++) this.code = (this.code % TOP) * 256 + this.next();
+    for (let k = 0; k < 5; k++) this.code = (this.code & 0xffffff) * 256 + this.next();
   }
 
   next() {
@@ -52,7 +52,7 @@ export class RangeDecoder {
     if (n < ADAPT_LIMIT) counts[m] = n + 1;
     while (this.range < TOP) {
       this.range *= 256;
-      this.code = (this.code % TOP) * 256 + this.next();
+      this.code = (this.code & 0xffffff) * 256 + this.next(); // the low 24 bits, shifted: below 2^32
     }
     return bit;
   }
