@@ -134,6 +134,10 @@ def test_encoder_steps_report_and_determinism(example: Path) -> None:
     assert last.bytes < report.steps[0].bytes  # culling and compaction made the codec's file smaller
     assert report.ac_zero["all"] > 0.5
     assert sum(report.class_bytes.values()) < len(enc.data)
+    # which coder won each stream, as the file says
+    assert report.stream_coders == {name: "context" if enc.header.context_coded(i) else "zstd"
+                                    for i, (name, _, _) in enumerate(enc.header.streams)}
+    assert "context" in report.stream_coders.values()
     # identical input, identical file
     again, _ = compress_scene(model.scene, refs, test, model.cameras, settings, progress=False)
     assert again.data == enc.data

@@ -98,6 +98,7 @@ class EncodeReport:
     steps: list[StepReport] = field(default_factory=list)
     culling: list[dict] = field(default_factory=list)
     class_bytes: dict[str, int] = field(default_factory=dict)
+    stream_coders: dict[str, str] = field(default_factory=dict)  # .splatpress: each stream's coder, zstd or context
     ac_zero: dict[str, float] = field(default_factory=dict)
     compensation: dict = field(default_factory=dict)
     colour_compensation: dict = field(default_factory=dict)
@@ -279,6 +280,8 @@ class Encoder:
         self.report.steps.append(StepReport(self.target.final_step, seconds, current.num_splats, len(encoded.data),
                                             evaluation_psnr(encoded.decoded, self.evaluation, self.background)))
         self.report.class_bytes = self.target.class_bytes(encoded)
+        coders = getattr(self.target, "stream_coders", None)
+        self.report.stream_coders = coders(encoded) if coders is not None else {}
         ac_pf = self.target.ac_pf
         self.report.ac_zero = ac_zero_fraction(current.sh, ac_pf) if current.sh_degree > 0 and ac_pf else {}
         return encoded, self.report

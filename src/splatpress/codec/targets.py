@@ -67,7 +67,7 @@ class SplatpressTarget:
     #: before the final colour refit (ours: no, as the thesis's encoder; SPZ: yes, its 4-bit AC costs dB).
     coarse: bool = False
     input_step: str = "input (codec alone)"
-    final_step: str = "serialize + zstd (positions quantized)"
+    final_step: str = "serialize + entropy coding (positions quantized)"
     #: Each splat's importance for a scene (:mod:`splatpress.codec.precision`), or None: one precision class.
     importance: Callable[[GaussianScene], np.ndarray] | None = None
     _measured: tuple[bytes, np.ndarray] | None = field(default=None, init=False, repr=False, compare=False)
@@ -104,6 +104,11 @@ class SplatpressTarget:
     def class_bytes(self, written) -> dict[str, int]:
         return {cls: int(sizes[1] if sizes[1] is not None else sizes[0])
                 for cls, sizes in class_sizes(written.header).items()}
+
+    def stream_coders(self, written) -> dict[str, str]:
+        """Each stream's coder in the file: ``context`` or ``zstd`` (the smaller, by default)."""
+        h = written.header
+        return {stream: "context" if h.context_coded(i) else "zstd" for i, (stream, _, _) in enumerate(h.streams)}
 
 
 #: The SPZ target's SH bits (degrees 1, 2, 3): the reference's 5 bits of degree 1 at every degree. Its 4 bits at
