@@ -209,10 +209,7 @@ def calibrate(bench: Bench, params: CodecParams, baseline: float, per_attribute:
 
 def stream_values(enc: codec.Encoded) -> list[np.ndarray]:
     """The integer streams of an encoded file, (count, components), as the decoder sees them."""
-    raws = container.read_streams(enc.data, enc.header)
-    return [streams.unpack(r, c, k, w, lay, sg) for r, (c, k), w, lay, (_, _, sg) in
-            zip(raws, enc.header.stream_shapes(), enc.header.widths, enc.header.layouts, container.STREAMS,
-                strict=True)]
+    return codec.stream_values(enc.data)
 
 
 def _symbols(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -298,16 +295,20 @@ def entropy_table(scene: GaussianScene, cameras: list[Camera] | None, params: Co
                               (streams.COMPONENT_MAJOR | streams.BYTE_PLANES, "component-major planes"),
                               (streams.SPARSE | streams.COMPONENT_MAJOR | streams.BYTE_PLANES,
                                "sparse component-major planes")):
-            enc = codec.encode_scene(scene, cameras, params, layout=layout, frame_mode=frame_mode)
+            enc = codec.encode_scene(scene, cameras, params, layout=layout, frame_mode=frame_mode, coder="zstd")
             rows[f"zstd-22 {fname}, {lname}"] = {
                 "bytes_per_splat": len(enc.data) / n,
                 "per_stream": [x / n for x in enc.header.frame_lengths] if frame_mode == container.PER_STREAM
                 else None,
                 "decode_splats_per_s": n / decode_seconds(enc.data)}
-    base = codec.encode_scene(scene, cameras, params)  # the default: per-attribute frames, layout per stream
-    rows["zstd-22 per-attribute, layout per stream (default)"] = {
+    base = codec.encode_scene(scene, cameras, params, coder="zstd")  # per-attribute frames, layout per stream
+    rows["zstd-22 per-attribute, layout per stream"] = {
         "bytes_per_splat": len(base.data) / n, "per_stream": [x / n for x in base.header.frame_lengths],
         "layouts": base.header.layouts, "decode_splats_per_s": n / decode_seconds(base.data)}
+    auto = codec.encode_scene(scene, cameras, params)  # the default: the smaller of zstd and the context coder
+    rows["per stream, zstd or the context coder (default)"] = {
+        "bytes_per_splat": len(auto.data) / n, "per_stream": [x / n for x in auto.header.frame_lengths],
+        "layouts": auto.header.layouts, "decode_splats_per_s": n / decode_seconds(auto.data)}
     values = stream_values(base)
     zstd_dec = decode_seconds(base.data)
     try:

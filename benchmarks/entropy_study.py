@@ -231,14 +231,9 @@ class Scene:
 
 def scene_of_bytes(data: bytes, name: str) -> Scene:
     header = container.read_header(data, name)
-    raws = container.read_streams(data, header, name)
-    vals = [streams.unpack(r, c, k, w, lay, sg) for r, (c, k), w, lay, (_, _, sg) in
-            zip(raws, header.stream_shapes(), header.widths, header.layouts, container.STREAMS, strict=True)]
+    vals = codec.stream_values(data, name)[:len(container.STREAMS)]  # the octree depth first
     occ = vals[0].reshape(-1).astype(np.uint8)
     level = bool(header.layouts[0] & streams.LEVEL_ORDER)
-    if level:
-        status, occ = octree.from_level_order(occ)
-        assert status == octree.OK
     extra = vals[1].reshape(-1).astype(np.int64)
     positions = octree.decode_positions(occ, extra + 1, np.array(header.origin), header.side)
     stored = dict(zip(ATTRIBUTES, (v.astype(np.int64) for v in vals[2:]), strict=True))
@@ -248,7 +243,7 @@ def scene_of_bytes(data: bytes, name: str) -> Scene:
     if header.frame_mode == container.PER_STREAM:
         sizes = list(header.frame_lengths[:len(container.STREAMS)])
     else:  # one frame for all: each stream's own frame stands in
-        sizes = [len(entropy.compress(bytes(r))) for r in raws]
+        sizes = [len(entropy.compress(bytes(r))) for r in container.read_streams(data, header, name)]
     return Scene(name, header.num_splats, occ, level, extra, values, stored, positions, sizes, len(data),
                  header.header_size)
 

@@ -41,7 +41,7 @@ from benchmarks.results_io import relative, write_results
 from benchmarks.spz_precision import CACHE, add_fixture_file_arguments
 from splatpress import codec
 from splatpress.app.model_ops import compress_full
-from splatpress.codec import container, streams
+from splatpress.codec import container
 from splatpress.codec.files import class_sizes
 from splatpress.codec.params import CodecParams
 from splatpress.encoder import EncoderSettings
@@ -93,12 +93,11 @@ def order0_bits(values: np.ndarray, condition: np.ndarray | None = None) -> floa
 def class_entropy(data: bytes) -> dict[str, float]:
     """Order-0 bits of the stored symbols per attribute class of a file (module docstring)."""
     h = codec.read_header(data)
-    raws = container.read_streams(data, h)
+    stored = codec.stream_values(data)
     classes = codec.decode_classes(data)
     by_class = np.sort(classes)  # row r of a class-by-class stream belongs to a splat of this class
     out = {c: 0.0 for c in CLASSES}
-    for i, ((stream, cls, signed), (count, comps)) in enumerate(zip(h.streams, h.stream_shapes(), strict=True)):
-        values = streams.unpack(raws[i], count, comps, h.widths[i], h.layouts[i], signed)
+    for (stream, cls, _), values in zip(h.streams, stored, strict=True):
         coarse = h.precision_classes > 1 and stream in h.precision_attributes
         out[cls] += order0_bits(values, by_class if coarse else None)
     return out

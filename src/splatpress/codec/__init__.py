@@ -7,9 +7,12 @@ This ``__init__`` is the face only; the files, in the order the encoder uses the
 - ``quantize.py``: every other attribute, uniformly (Eq. 8.2), in RGB or YCoCg.
 - ``streams.py``: the integers laid out attribute by attribute in octree order, with the candidate layouts.
 - ``entropy.py``: zstd level 22 with bounded streaming decompression.
+- ``rangecoder.py`` and ``context_coding.py``: the other entropy coder, an adaptive binary range coder under
+  context models of the values (container version 3), kept per stream where it is smaller than zstd.
 - ``container.py``: the byte layout of a file (magic, header, CRC, frames) and its checked reader.
 - ``scene_codec.py``: :func:`encode_scene` / :func:`decode`, the steps above in order, and :func:`reconstruct`
   (what the decoder will return, without the bytes).
+- ``transcode.py``: a file's streams coded again by another coder (the same scene).
 - ``files.py``: a compressed file on disk, ours or SPZ (read it refusing what is not one, describe it).
 - ``spz.py``: Niantic's SPZ (versions 2–4), written and read, for the viewers that read it.
 - ``targets.py``: the formats the encoder can write (ours, SPZ, PLY), each with its own quantization.
@@ -31,7 +34,9 @@ from splatpress.codec.scene_codec import (
     params_of,
     position_tolerance,
     reconstruct,
+    stream_values,
 )
+from splatpress.codec.transcode import transcode
 
 __all__ = [
     "CodecParams",
@@ -47,4 +52,6 @@ __all__ = [
     "position_tolerance",
     "read_header",
     "reconstruct",
+    "stream_values",
+    "transcode",
 ]

@@ -338,6 +338,20 @@ def decode_classes(data: bytes | memoryview, name: str = "input") -> np.ndarray:
     return _classes(_stream_values(raw, 7, header, name), header, name)
 
 
+def stream_values(data: bytes | memoryview, name: str = "input") -> list[np.ndarray]:
+    """Every stream's integers as the file stores them, (count, components) each, whatever their coder; the
+    octree's bytes depth first (a level-order stream put back in that order). Raises :class:`CorruptFileError`
+    for a bad file."""
+    header = read_header(data, name)
+    values = _all_stream_values(container.read_streams(data, header, name), header, name)
+    if header.layouts[0] & streams.LEVEL_ORDER:
+        status, dfs = octree.from_level_order(values[0].reshape(-1).astype(np.uint8))
+        if status != octree.OK:
+            raise CorruptFileError(f"{name}: {octree.DECODE_ERRORS[status]}")
+        values[0] = dfs.reshape(-1, 1)
+    return values
+
+
 def _all_stream_values(raws: list[memoryview], header: Header, name: str) -> list[np.ndarray]:
     """Every stream's integers; context-coded streams decode side by side on threads (their kernels release the
     GIL and share nothing), the first bad stream in file order raising."""

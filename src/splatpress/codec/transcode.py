@@ -11,10 +11,10 @@ from __future__ import annotations
 
 from copy import deepcopy
 
-from splatpress.codec import container, octree, streams
+from splatpress.codec import container, octree
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.params import CODERS
-from splatpress.codec.scene_codec import AUTO_LAYOUT, _all_stream_values, stream_frame
+from splatpress.codec.scene_codec import AUTO_LAYOUT, stream_frame, stream_values
 
 
 def transcode(data: bytes | memoryview, coder: str, name: str = "input") -> bytes:
@@ -23,13 +23,8 @@ def transcode(data: bytes | memoryview, coder: str, name: str = "input") -> byte
     if coder not in CODERS:
         raise ValueError(f"unknown stream coder {coder!r} (one of {', '.join(CODERS)})")
     header = deepcopy(container.read_header(data, name))
-    values = _all_stream_values(container.read_streams(data, header, name), header, name)
+    values = stream_values(data, name)  # the octree's bytes depth first, as the coders take them
     cameras = container.read_cameras_frame(data, header, name)
-    if header.layouts[0] & streams.LEVEL_ORDER:  # the coders take the octree's bytes depth first
-        status, dfs = octree.from_level_order(values[0].reshape(-1).astype("u1"))
-        if status != octree.OK:
-            raise CorruptFileError(f"{name}: {octree.DECODE_ERRORS[status]}")
-        values[0] = dfs.reshape(-1, 1)
     status, _, _ = octree.decode_leaves(values[0].reshape(-1).astype("u1"), header.num_leaves)
     if status != octree.OK:  # a tree the encoder cannot have written: refused before it is coded again
         raise CorruptFileError(f"{name}: {octree.DECODE_ERRORS[status]}")
