@@ -40,7 +40,7 @@ export function decodeValues(frame, count, comps, width, signed) {
   const models = newModels(group0 + 4 * comps);
   const group = comps > 3 && comps % 3 === 0 ? 3 : 1; // the colour channels of an AC coefficient share a flag
   const out = new (signed ? SIGNED : UNSIGNED)[width](count * comps);
-  const rc = new RangeDecoder(frame);
+  const rc = new RangeDecoder(frame, models);
   const topValue = 2 ** emax; // zigzag(v) must stay below 2^(8·width)
   for (let j = 0, at = 0; j < count; j++) {
     if (rc.pastEnd(8)) throw new Error('the coded values end before the last value (truncated)');
@@ -53,32 +53,32 @@ export function decodeValues(frame, count, comps, width, signed) {
           if (j > 0 && out[at - comps + k] !== 0) above = 1;
           if (c > 0 && out[at - group + k] !== 0) left = 1;
         }
-        groupZero = rc.bit(models, group0 + (c / group) * 4 + 2 * above + left) === 0;
+        groupZero = rc.bit(group0 + (c / group) * 4 + 2 * above + left) === 0;
       }
       if (groupZero) continue;
       const a = j > 0 ? level(Math.abs(out[at - comps])) : 0;
       const b = c === 0 ? 0 : 1 + Math.min(bitlen(Math.abs(out[at - 1])), B_LEVELS - 2);
       const ctx = c * CONTEXTS + a * B_LEVELS + b;
       const head = ctx * (1 << depth);
-      if (rc.bit(models, head) === 0) continue; // out[at] is 0 already
+      if (rc.bit(head) === 0) continue; // out[at] is 0 already
       let node = 1;
-      for (let k = 0; k < depth; k++) node = 2 * node + rc.bit(models, head + node);
+      for (let k = 0; k < depth; k++) node = 2 * node + rc.bit(head + node);
       const e = node - (1 << depth) + 1;
       if (e > emax) throw new Error(`a value does not fit the stream's ${width}-byte width`);
       let m = 1;
       if (e >= 2) {
         const mb = mant0 + (ctx * e1 + e) * 3;
-        const top = rc.bit(models, mb);
+        const top = rc.bit(mb);
         m = 2 * m + top;
-        if (e >= 3) m = 2 * m + rc.bit(models, mb + 1 + top);
+        if (e >= 3) m = 2 * m + rc.bit(mb + 1 + top);
         const lb = low0 + (c * e1 + e) * emax;
-        for (let k = e - 4; k >= 0; k--) m = 2 * m + rc.bit(models, lb + k);
+        for (let k = e - 4; k >= 0; k--) m = 2 * m + rc.bit(lb + k);
       }
       let x = m;
       if (signed) {
         const sa = j > 0 ? signClass(out[at - comps]) : 0;
         const sb = c > 0 ? signClass(out[at - 1]) : 0;
-        if (rc.bit(models, sign0 + c * SIGN_CONTEXTS + sa * 3 + sb) === 1) x = -m;
+        if (rc.bit(sign0 + c * SIGN_CONTEXTS + sa * 3 + sb) === 1) x = -m;
         const zz = x >= 0 ? 2 * x : -2 * x - 1;
         if (zz >= topValue) throw new Error(`a value does not fit the stream's ${width}-byte width`);
       }
@@ -95,20 +95,20 @@ export function decodeOctree(frame, nodes) {
   const remaining = new Int32Array(MAX_DEPTH + 2);
   const parent = new Int32Array(MAX_DEPTH + 2);
   const occ = new Uint8Array(nodes);
-  const rc = new RangeDecoder(frame);
+  const rc = new RangeDecoder(frame, models);
   let d = 0;
   for (let k = 0; k < nodes; k++) {
     if (rc.pastEnd(8)) throw new Error('the coded occupancy ends before the last node (truncated)');
     const base = (Math.min(d, OCTREE_DEPTHS - 1) * 9 + (d > 0 ? parent[d] : 0)) * 512;
     let byte = 0;
-    if (rc.bit(models, base) === 1) { // one child: its octant in 3 bits, high first
+    if (rc.bit(base) === 1) { // one child: its octant in 3 bits, high first
       let t = 1;
-      for (let i = 0; i < 3; i++) t = 2 * t + rc.bit(models, base + 16 + t);
+      for (let i = 0; i < 3; i++) t = 2 * t + rc.bit(base + 16 + t);
       byte = 1 << (t - 8);
-    } else if (rc.bit(models, base + 1) === 0) { // not a leaf: the byte, octant 0 first
+    } else if (rc.bit(base + 1) === 0) { // not a leaf: the byte, octant 0 first
       let t = 1;
       for (let i = 0; i < 8; i++) {
-        const bit = rc.bit(models, base + 256 + t);
+        const bit = rc.bit(base + 256 + t);
         t = 2 * t + bit;
         byte |= bit << i;
       }

@@ -18,9 +18,12 @@ export function newModels(count) {
 }
 
 export class RangeDecoder {
-  /** Starts on `frame` (a Uint8Array): five bytes into `code`; bytes past the end read as 0. */
-  constructor(frame) {
+  /** Starts on `frame` (a Uint8Array) with `models` (newModels): five bytes into `code`; bytes past the end read
+   * as 0. */
+  constructor(frame, models) {
     this.frame = frame;
+    this.probs = models.probs;
+    this.counts = models.counts;
     this.pos = 0;
     this.code = 0;
     this.range = TWO32 - 1;
@@ -32,9 +35,10 @@ export class RangeDecoder {
     return pos < this.frame.length ? this.frame[pos] : 0;
   }
 
-  /** The next bit, coded with model `m` of `models`, which adapts as the encoder's did. */
-  bit(models, m) {
-    const { probs, counts } = models;
+  /** The next bit, coded with model `m`, which adapts as the encoder's did. */
+  bit(m) {
+    const probs = this.probs;
+    const counts = this.counts;
     const p = probs[m];
     const bound = (this.range >>> 16) * p;
     let bit;
