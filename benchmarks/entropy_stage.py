@@ -9,8 +9,9 @@ For each trained fixture (``~/.cache/splatpress/fixtures/<name>/``) two files ar
   own factor.
 
 Of each file's streams (the integers the decoder gets) this prints, per class (position = octree + splats per leaf,
-scale, opacity, rotation, DC, AC, precision classes): the zstd frame the encoder would write (the smallest of the
-candidate layouts at level 22), the context code (:mod:`splatpress.codec.context_coding`), the order-0 entropy of
+scale, opacity, rotation, DC, AC, precision classes): the smallest zstd frame of the candidate layouts at level 22
+(the encoder ranks them at level 9, so its own may be a little larger; the file row compares the real files, the
+carried cameras included), the context code (:mod:`splatpress.codec.context_coding`), the order-0 entropy of
 the symbols (each component's histogram, no model cost), and which the file holds. The stage is lossless: the
 file decodes to the scene of its zstd-only twin (:func:`splatpress.codec.transcode.transcode`: the same streams
 coded as ``--coder zstd`` codes them) bit for bit (checked here), so its PSNR is the zstd file's, and the factor
