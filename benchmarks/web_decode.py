@@ -143,12 +143,12 @@ def markdown(results: dict) -> str:
               + f"{r['python_splats_per_s'] / 1e6:.2f} | {r['node_over_python']:.2f} | {r['node_cold_s'] * 1e3:.0f} | "
               f"{r.get('page_interactive_ms', nan):.0f} | {'yes' if r['ply_identical'] else 'NO'} | "
               f"{r['load_average']:.1f} |" for r in rows]
-    stage_names = list(rows[0]["node_stages_ms"]) if rows else []
+    stage_names = list(dict.fromkeys(k for r in rows for k in r["node_stages_ms"]))  # every row's, in order
     lines += ["", "Stage times of the current decoder (median wall-clock ms, so under the load above): "
               + ", ".join(stage_names) + ".", "",
               "| file | " + " | ".join(stage_names) + " |", "| --- |" + " ---: |" * len(stage_names)]
-    lines += [f"| {r['file']} | " + " | ".join(f"{r['node_stages_ms'][k]:.1f}" for k in stage_names) + " |"
-              for r in rows]
+    lines += [f"| {r['file']} | " + " | ".join(f"{r['node_stages_ms'].get(k, 0.0):.1f}" for k in stage_names)
+              + " |" for r in rows]
     if before:
         lines += ["", f"Before: the decoder at commit {baseline}, timed in the same Node process, alternating."]
     return "\n".join(lines) + "\n"
