@@ -212,15 +212,24 @@ def view_folds(count: int, folds: int) -> list[list[int]]:
     return [list(range(f, groups, k)) for f in range(k)]
 
 
-def _chosen(scores: SceneScore, work: GaussianScene, enabled: np.ndarray, objective: str, design: int,
-            dmse_max: float, iterations_left: int, a: float, shrink: float, strictness: float) -> np.ndarray:
-    """The batch a pass takes from ``scores`` (design 1, Eq. 6.11–6.13, or design 2), among the ``enabled``."""
-    dmse = np.where(enabled, scores.objective_dmse(objective), np.inf)
+def _chosen(dmse: np.ndarray, contribution: np.ndarray, work: GaussianScene, design: int, dmse_max: float,
+            iterations_left: int, a: float, shrink: float, strictness: float) -> np.ndarray:
+    """The batch a pass takes (design 1, Eq. 6.11–6.13, or design 2) given each splat's objective ΔMSE ``dmse``
+    (inf for the splats already culled)."""
     if design == 1:
-        return select_design1(dmse, scores.contribution, dmse_max, iterations_left, a, shrink)
+        return select_design1(dmse, contribution, dmse_max, iterations_left, a, shrink)
     variances = np.exp(2.0 * work.log_scales.astype(np.float64)).max(axis=1)
     return select_design2(dmse, dmse_max, work.means.astype(np.float64), np.repeat(variances[:, None], 3, axis=1),
                           strictness)
+
+
+def _masked_dmse(scores: SceneScore, enabled: np.ndarray, objective: str) -> np.ndarray:
+    return np.where(enabled, scores.objective_dmse(objective), np.inf)
+
+
+def _reselect(scores: SceneScore, enabled: np.ndarray, objective: str, **selection) -> np.ndarray:
+    """:func:`_chosen` applied to other scores of the same scene (``cull``'s ``on_scores``)."""
+    return _chosen(_masked_dmse(scores, enabled, objective), scores.contribution, **selection)
 
 
 REJECT_SHRINK = 0.25  # a rejected batch's budget is retried at this fraction; accepted batches double it back to 1
@@ -347,13 +356,13 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
         bar.set_postfix(splats=int(enabled.sum()), psnr=f"{scores_now.psnr(objective):.2f}")
         if last_pass:
             break
-        dmse = np.where(enabled, scores_now.objective_dmse(objective), np.inf)
-        chosen = _chosen(scores_now, work, enabled, objective, design, dmse_max, total - it, a, shrink, strictness)
+        dmse = _masked_dmse(scores_now, enabled, objective)
+        selection = dict(work=work, design=design, dmse_max=dmse_max, iterations_left=total - it, a=a,
+                         shrink=shrink, strictness=strictness)
+        chosen = _chosen(dmse, scores_now.contribution, **selection)
         if on_scores is not None:
             on_scores(it, work, enabled, scores_now, chosen,
-                      functools.partial(_chosen, work=work, enabled=enabled, objective=objective, design=design,
-                                        dmse_max=dmse_max, iterations_left=total - it, a=a, shrink=shrink,
-                                        strictness=strictness))
+                      functools.partial(_reselect, enabled=enabled, objective=objective, **selection))
         log = CullIteration(it, int(enabled.sum()), int(chosen.size),
                             float(dmse[chosen].sum()) if chosen.size else 0.0, None,
                             scores_now.psnr(objective),
