@@ -26,19 +26,18 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks.codec import decode_seconds
 from benchmarks.make_fixtures import FIXTURES, fixture_dir, fixture_resolution, fixture_source, use_smoke_fixtures
 from benchmarks.precision import order0_bits
 from benchmarks.results_io import write_results
 from splatpress import codec
 from splatpress.app.model_ops import compress_full
-from splatpress.codec import container, context_coding, entropy, octree, streams
-from splatpress.codec.scene_codec import _stream_values
+from splatpress.codec import context_coding, entropy, octree, streams
 from splatpress.codec.transcode import transcode
 from splatpress.encoder import EncoderSettings
 
@@ -49,14 +48,13 @@ def stream_sizes(data: bytes) -> list[dict]:
     """Per stream of a file: its class, zstd bytes (smallest candidate layout, level 22), context-coded bytes
     (None: no shorter than its raw bytes), order-0 bits and the coder the file holds."""
     h = codec.read_header(data)
-    raws = container.read_streams(data, h)
+    stored = codec.stream_values(data)  # the octree's bytes depth first, as the coders take them
+    coders = h.stream_coders()
     out = []
     for i, (name, cls, signed) in enumerate(h.streams):
-        values = _stream_values(raws[i], i, h, "file")
+        values = stored[i]
         if name == "octree":
             occ = values.reshape(-1).astype(np.uint8)
-            if h.layouts[i] & streams.LEVEL_ORDER:
-                occ = octree.from_level_order(occ)[1]  # depth first, as the coders take it
             zstd = min(len(entropy.compress(occ.tobytes())),
                        len(entropy.compress(octree.to_level_order(occ).tobytes())))
             coded = context_coding.encode_octree(occ)
@@ -68,7 +66,7 @@ def stream_sizes(data: bytes) -> list[dict]:
             coded = context_coding.encode_values(values, width, signed)
             bits0 = order0_bits(values) if values.size else 0.0
         out.append({"stream": name, "class": cls, "zstd": zstd, "context": None if coded is None else len(coded),
-                    "order0_bits": bits0, "held": "context" if h.context_coded(i) else "zstd",
+                    "order0_bits": bits0, "held": coders[name],
                     "frame": h.frame_lengths[i]})
     return out
 
@@ -86,16 +84,6 @@ def class_table(rows: list[dict], n: int) -> dict[str, dict]:
     return out
 
 
-def decode_seconds(data: bytes, repeats: int = 5) -> float:
-    codec.decode(data)
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        codec.decode(data)
-        best = min(best, time.perf_counter() - t)
-    return best
-
-
 def measure(name: str, variant: str, settings: EncoderSettings, work: Path) -> dict:
     path = work / f"{name}_{variant}.splatpress"
     encoded, report = compress_full(fixture_dir(name), path, source=fixture_source(name),
@@ -110,8 +98,8 @@ def measure(name: str, variant: str, settings: EncoderSettings, work: Path) -> d
     ply = (fixture_dir(name) / "point_cloud").rglob("point_cloud.ply")
     ply_bytes = max((p.stat().st_size for p in ply), default=0)
     n = h.num_splats
-    t_auto = decode_seconds(data)
-    t_zstd = decode_seconds(plain)
+    t_auto = decode_seconds(data, repeats=5)
+    t_zstd = decode_seconds(plain, repeats=5)
     return {"fixture": name, "variant": variant, "splats": n, "bytes": len(data), "zstd_bytes": zstd_total,
             "ply_bytes": ply_bytes, "psnr": report.steps[-1].psnr, "input_psnr": report.steps[0].psnr,
             "streams": rows,

@@ -5,6 +5,7 @@
 // coded as "one child" (then its octant), "leaf", or the byte bit by bit, given depth and the parent's child count.
 import { MAX_DEPTH } from './octree.js';
 import { RangeDecoder, newModels } from './rangecoder.js';
+import { POPCOUNT } from './streams.js';
 
 const A_LEVELS = 24;
 const B_LEVELS = 8;
@@ -115,8 +116,7 @@ export function decodeOctree(frame, nodes) {
     }
     occ[k] = byte;
     if (byte !== 0 && d < MAX_DEPTH) {
-      let pc = 0;
-      for (let x = byte; x; x &= x - 1) pc++;
+      const pc = POPCOUNT[byte];
       remaining[d + 1] = pc;
       parent[d + 1] = pc;
       d++;

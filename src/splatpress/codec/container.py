@@ -155,6 +155,10 @@ class Header:
         """Whether stream ``i``'s frame is context-coded (else zstd)."""
         return bool(self.layouts[i] & streams.CONTEXT_CODED)
 
+    def stream_coders(self) -> dict[str, str]:
+        """Each stream's coder, by name: ``context`` or ``zstd``."""
+        return {name: "context" if self.context_coded(i) else "zstd" for i, (name, _, _) in enumerate(self.streams)}
+
     @property
     def streams(self) -> tuple[tuple[str, str, bool], ...]:
         """(name, attribute class, signed) of the file's streams, in order."""

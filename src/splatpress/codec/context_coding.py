@@ -37,7 +37,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from splatpress.codec.octree import MAX_DEPTH
+from splatpress.codec.octree import MAX_DEPTH, _popcount
 from splatpress.codec.rangecoder import (
     decode_bit,
     decoder_start,
@@ -130,14 +130,11 @@ def _group_context(v: np.ndarray, j: int, c: int, group: int) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
-def _encode_values(v: np.ndarray, emax: int, signed: bool, offsets: np.ndarray, models: np.ndarray,
+def _encode_values(v: np.ndarray, emax: int, depth: int, signed: bool, offsets: np.ndarray, models: np.ndarray,
                    out: np.ndarray, group: int) -> int:
     n, comps = v.shape
     mant0, low0, sign0, group0 = offsets[0], offsets[1], offsets[2], offsets[3]
     e1 = emax + 1
-    depth = 1
-    while (1 << depth) < emax:
-        depth += 1
     st = encoder_state()
     for j in range(n):
         gz = False
@@ -179,14 +176,11 @@ def _encode_values(v: np.ndarray, emax: int, signed: bool, offsets: np.ndarray, 
 
 
 @numba.njit(cache=True, nogil=True)
-def _decode_values(frame: np.ndarray, v: np.ndarray, emax: int, signed: bool, offsets: np.ndarray,
+def _decode_values(frame: np.ndarray, v: np.ndarray, emax: int, depth: int, signed: bool, offsets: np.ndarray,
                    models: np.ndarray, group: int) -> tuple[int, np.ndarray]:
     n, comps = v.shape
     mant0, low0, sign0, group0 = offsets[0], offsets[1], offsets[2], offsets[3]
     e1 = emax + 1
-    depth = 1
-    while (1 << depth) < emax:
-        depth += 1
     code, rng, pos = decoder_start(frame)
     top_value = np.int64(1) << emax  # zigzag(v) must stay below 2^(8·width)
     for j in range(n):
@@ -254,7 +248,7 @@ def encode_values(values: np.ndarray, width: int, signed: bool) -> bytes | None:
     models = new_models(total)
     cap = n * comps * width + 64
     out = np.empty(cap, np.uint8)
-    length = _encode_values(v, emax, signed, np.array(offsets, np.int64), models, out, group)
+    length = _encode_values(v, emax, _head_depth(emax), signed, np.array(offsets, np.int64), models, out, group)
     return None if length > cap else out[:length].tobytes()
 
 
@@ -269,7 +263,7 @@ def decode_values(frame: bytes | memoryview, count: int, components: int, width:
     # int32 holds every value of a signed stream (|v| ≤ 2^31) and of an unsigned one narrower than 4 bytes; the
     # array is zeroed lazily by the system, so a forged count costs memory only as far as the frame decodes
     v = np.zeros((count, components), np.int32 if signed or width < 4 else np.int64)
-    status, v = _decode_values(buf, v, emax, signed, np.array(offsets, np.int64), models,
+    status, v = _decode_values(buf, v, emax, _head_depth(emax), signed, np.array(offsets, np.int64), models,
                                group_size(components))
     if status == ERR_RANGE:
         raise ValueError(f"a value does not fit the stream's {width}-byte width")
@@ -282,9 +276,7 @@ def decode_values(frame: bytes | memoryview, count: int, components: int, width:
 def _octree_walk(d: int, byte: int, remaining: np.ndarray, parent: np.ndarray) -> int:
     """The depth of the node after one at depth ``d`` with occupancy ``byte`` in the depth-first order."""
     if byte != 0 and d < MAX_DEPTH:
-        pc = 0
-        for i in range(8):
-            pc += (byte >> i) & 1
+        pc = _popcount(byte)
         remaining[d + 1] = pc
         parent[d + 1] = pc
         d += 1
@@ -310,9 +302,7 @@ def _encode_octree(occ: np.ndarray, models: np.ndarray, out: np.ndarray) -> int:
     for k in range(occ.shape[0]):
         byte = np.int64(occ[k])
         base = _octree_context(d, parent)
-        pc = 0
-        for i in range(8):
-            pc += (byte >> i) & 1
+        pc = _popcount(byte)
         encode_bit(st, out, models, base, 1 if pc == 1 else 0)
         if pc == 1:
             idx = 0

@@ -136,7 +136,7 @@ def describe(path: str | os.PathLike[str]) -> str:
         f"rotation {h.rotation_pf:g}, DC {h.dc_pf:g}{' differential' if h.dc_differential else ''}, AC {h.ac_pf:g}",
         f"precision       {_precision_line(data, h, str(path))}",
         f"frames          {frames}",
-        f"stream coders   {_coders_line(h)}",
+        f"stream coders   {', '.join(f'{k} {v}' for k, v in h.stream_coders().items())}",
         f"iteration       {'unknown' if h.iteration is None else h.iteration}",
         f"background      {'white' if h.white_background else 'black'} (what the scene was trained on)",
         f"cameras         {_cameras_line(data, h, str(path))}",
@@ -163,12 +163,6 @@ def describe(path: str | os.PathLike[str]) -> str:
     lines.append(f"{'total':<16}{float_total:>14,}{sum(r for r, _ in sizes.values()):>13,}{h.file_size:>13,}"
                  f"{'100.0%':>11}{h.file_size / max(n, 1):>9.2f}{float_total / h.file_size:>7.1f}x")
     return "\n".join(lines)
-
-
-def _coders_line(header: container.Header) -> str:
-    """Each stream's coder: ``context`` (:mod:`.context_coding`) or ``zstd``."""
-    return ", ".join(f"{name} {'context' if header.context_coded(i) else 'zstd'}"
-                     for i, (name, _, _) in enumerate(header.streams))
 
 
 def _precision_line(data: bytes, header: container.Header, name: str) -> str:

@@ -78,15 +78,14 @@ def _shift_low(st: np.ndarray, out: np.ndarray) -> None:
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _adapted(state: int, bit: int) -> int:
-    """The state p << 8 | n after coding ``bit``."""
+    """The state p << 8 | n after coding ``bit``, without a branch on it (the decoder's bits are coin flips a
+    branch predictor cannot learn): p moves by ``up`` for a 0, by −``down`` for a 1."""
     p = state >> _COUNT_BITS
     n = state & _COUNT_MASK
     rate = RATES[n]
-    if bit == 0:
-        p += ((ONE - p) * rate) >> PROB_BITS
-    else:
-        p -= (p * rate) >> PROB_BITS
-    return (p << _COUNT_BITS) | (n + (n < ADAPT_LIMIT))
+    up = ((ONE - p) * rate) >> PROB_BITS
+    down = (p * rate) >> PROB_BITS
+    return ((p + up - ((up + down) & -bit)) << _COUNT_BITS) | (n + (n < ADAPT_LIMIT))
 
 
 @numba.njit(cache=True, nogil=True)
@@ -129,18 +128,12 @@ def decode_bit(frame: np.ndarray, code: int, rng: int, pos: int, models: np.ndar
     """The next bit coded with model ``m`` and the decoder's new (code, range, bytes read); adapts the model as
     the encoder did. The state travels in scalars, not an array, so that it stays in registers."""
     state = models[m]
-    p = state >> _COUNT_BITS
-    n = state & _COUNT_MASK
-    bound = (rng >> PROB_BITS) * p
-    # branch-free: the bits of well-mixed models are coin flips, which a branch predictor cannot learn
+    bound = (rng >> PROB_BITS) * (state >> _COUNT_BITS)
     bit = np.int64(code >= bound)
     mask = -bit
     code -= bound & mask
     rng = bound + ((rng - 2 * bound) & mask)
-    rate = RATES[n]
-    up = ((ONE - p) * rate) >> PROB_BITS
-    down = (p * rate) >> PROB_BITS
-    models[m] = ((p + up - ((up + down) & mask)) << _COUNT_BITS) | (n + (n < ADAPT_LIMIT))
+    models[m] = _adapted(state, bit)
     while rng < TOP:
         rng <<= 8
         code = ((code << 8) | (np.int64(frame[pos]) if pos < frame.shape[0] else 0)) & MASK32

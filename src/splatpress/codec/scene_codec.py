@@ -122,7 +122,6 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
     coder = params.coder if coder is None else coder
     if coder not in CODERS:
         raise ValueError(f"unknown stream coder {coder!r} (one of {', '.join(CODERS)})")
-    context = coder != "zstd" and frame_mode == container.PER_STREAM
     _check_scene(scene)
     gamma, rule, radius = position_tolerance(scene, cameras, params)
     scene_classes = splat_classes(importance, params)
@@ -152,7 +151,7 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
         file_streams = container.STREAMS + (container.PRECISION_STREAM,)
     raws, frames, widths, layouts = [], [], [], []
     for (name, _, signed), values in zip(file_streams, arrays, strict=True):
-        lay, raw, width, frame = stream_frame(name, values, signed, layout, coder if context else "zstd",
+        lay, raw, width, frame = stream_frame(name, values, signed, layout, coder,
                                               frame_mode == container.PER_STREAM)
         frames.append(frame)
         raws.append(raw)

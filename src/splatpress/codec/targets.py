@@ -107,8 +107,7 @@ class SplatpressTarget:
 
     def stream_coders(self, written) -> dict[str, str]:
         """Each stream's coder in the file: ``context`` or ``zstd`` (the smaller, by default)."""
-        h = written.header
-        return {stream: "context" if h.context_coded(i) else "zstd" for i, (stream, _, _) in enumerate(h.streams)}
+        return written.header.stream_coders()
 
 
 #: The SPZ target's SH bits (degrees 1, 2, 3): the reference's 5 bits of degree 1 at every degree. Its 4 bits at
