@@ -120,8 +120,8 @@ def markdown(results: dict) -> str:
         parts.append(f"- **{v['name']}**: {spec}")
     parts.append("")
     parts.append("| fixture | run | variant | bytes | splats | bits/splat | vs input .ply | test PSNR (dB) | "
-                 "dB vs " + names[0] + " | bits vs " + names[0] + " | encode s |")
-    parts.append("|---|---|---|--:|--:|--:|--:|--:|--:|--:|--:|")
+                 "dB vs " + names[0] + " | dB vs the input model | bits vs " + names[0] + " | encode s |")
+    parts.append("|---|---|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|")
     for fx in results["fixtures"]:
         for mode in ("defaults", "codec alone"):
             runs = [r for r in fx["runs"] if r["mode"] == mode]
@@ -131,7 +131,8 @@ def markdown(results: dict) -> str:
             for r in runs:
                 parts.append(f"| {fx['fixture']} | {mode} | {r['variant']} | {r['bytes']:,} | {r['splats']:,} | "
                              f"{r['bits_per_splat']:.2f} | {r['factor']:.1f}× | {r['psnr']:.3f} | "
-                             f"{r['psnr'] - ref['psnr']:+.3f} | {100 * (r['bytes'] / ref['bytes'] - 1):+.1f} % | "
+                             f"{r['psnr'] - ref['psnr']:+.3f} | {r['psnr'] - r['input_psnr']:+.3f} | "
+                             f"{100 * (r['bytes'] / ref['bytes'] - 1):+.1f} % | "
                              f"{r['seconds']:.0f} |")
     parts.append("")
     for fx in results["fixtures"]:

@@ -517,7 +517,8 @@ def run_on_full_disk(folder: Path, args: list[str | os.PathLike[str]]) -> tuple[
 def test_disk_full_mid_write(tmp_path: Path, command: list[str], output: str) -> None:
     src = tmp_path / "in" / "scene.ply"
     src.parent.mkdir()
-    write_ply(make_scene(0, 1000, 3), src)
+    splats = 2000
+    write_ply(make_scene(0, splats, 3), src)
     # the output is several times the tmpfs: the write starts, fills the disk and fails part-way through the file
     sizes = {"o.ply": src.stat().st_size, "model": src.stat().st_size}
     if output == "o.splatpress":
@@ -538,4 +539,4 @@ def test_disk_full_mid_write(tmp_path: Path, command: list[str], output: str) ->
     assert report["left"].strip() == "", f"left on the full disk: {report['left']}"
     assert int(report["free_after"]) == free  # the partial temporary file was removed, not just hidden
     assert snapshot(src) == before
-    assert read_ply(src).num_splats == 1000
+    assert read_ply(src).num_splats == splats

@@ -37,9 +37,10 @@ def _logit(a: float) -> float:
 
 
 def test_round_trip_is_eq_8_2_worked_by_hand() -> None:
-    """q(x) = ⌊½ + x·PF⌋ and x̂ = (q + b)/PF (Eq. 8.2) with the default PFs, each value worked out by hand; the
-    lighting coefficients chosen so that their YCoCg (Y = ¼r + ½g + ¼b, Co = ½r − ½b, Cg = −¼r + ½g − ¼b) is plain."""
-    params = CodecParams()
+    """q(x) = ⌊½ + x·PF⌋ and x̂ = (q + b)/PF (Eq. 8.2) at PFs chosen to work by hand (the defaults but for DC 64
+    and AC 48), each value worked out by hand; the lighting coefficients chosen so that their YCoCg
+    (Y = ¼r + ½g + ¼b, Co = ½r − ½b, Cg = −¼r + ½g − ¼b) is plain."""
+    params = CodecParams(dc_pf=64.0, ac_pf=48.0)
     assert (params.scale_pf, params.opacity_pf, params.opacity_boost, params.rotation_pf, params.dc_pf,
             params.ac_pf, params.colour_space) == (16, 128, 0, 64, 64, 48, "ycocg")
     log_scales = [[0.1, -0.1, 0.03125], [-0.03125, 2.0, -1.97], [0.09375, -0.09375, 0.7], [-5.0, 0.0, 1.0]]

@@ -15,7 +15,7 @@ COMPRESS_DMSE_MAX = 1.5e-8
 #: with it (:class:`splatpress.codec.params.CodecParams`) and SH energy compaction forces to exactly zero what
 #: quantizes to zero at it (:func:`splatpress.stages.sh_fit.compact`). Defined here, below both, so the two agree
 #: without the compaction stage importing the codec; its reason is in :mod:`splatpress.codec.params`.
-AC_PF = 48.0
+AC_PF = 34.0
 
 #: Culling's view folds (:func:`splatpress.stages.cull.cull`): each pass after a run's first scores one fold of
 #: the reference views in turn, the other folds' sums standing as their last pass left them. Two folds held the

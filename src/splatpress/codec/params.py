@@ -1,14 +1,19 @@
 """The codec's hyperparameters: one precision factor PF per attribute (thesis 8.1, Eq. 8.1 and 8.2).
 
-Defaults are chosen with ``benchmarks/codec.py`` on the trained fixtures (test views against the photos) and the
-trained scene in ``../shared/data/trained_ply_unpaired`` (self-referenced), so that each attribute's quantization
-alone costs little against the others (docs/codec.md). The position PF is 2·10⁻⁴, coarser than the thesis's
-3·10⁻⁵: a leaf centre is within γ_j = PF·l_j of the splat, which a camera of focal length f pixels sees as at most
-f·PF pixels (0.33 px for a 1920-pixel-wide view with a 60° field of view), and the thesis's value spends more bytes
-per splat on an error the cameras do not resolve. Rotation PF 64 and scale PF 16 (the thesis does not give its
-values) are chosen the same way. The lighting coefficients are coded in YCoCg, the colour model of the energy
-compaction, in which more AC coefficients quantize to zero at a matched error. The opacity boost defaults to 0: the
-thesis's b = 0.33 was tuned after culling, and on an unculled scene it costs more than it saves (same benchmark).
+The factors spread the file's bits over the attributes by equal slope: a set of quantizers spends its bits best
+when the last bit saved in each costs the images the same distortion (the Lagrangian condition of Shoham and
+Gersho, "Efficient bit allocation for an arbitrary set of quantizers"). ``benchmarks/bit_allocation.py`` measures,
+on the trained fixtures' culled scenes and their held-out photos, the bits each attribute's coarser step saves
+against the dB it costs: the positions, the DC and the AC coefficients save bits most cheaply, rotation and opacity
+least, so the first three are a step of √2 coarser than each attribute's quantization alone would suggest
+(``benchmarks/codec.py``), and the benchmark's whole encodes hold the test PSNR at the factors below. The position
+PF, 2.8·10⁻⁴, is coarser than the thesis's 3·10⁻⁵: a leaf centre is within γ_j = PF·l_j of the splat, which a
+camera of focal length f pixels sees as at most f·PF pixels (0.47 px for a 1920-pixel-wide view with a 60° field
+of view), and the thesis's value spends more bytes per splat on an error the cameras do not resolve. Rotation PF
+64 and scale PF 16 (the thesis does not give its values) are chosen the same way. The lighting coefficients are
+coded in YCoCg, the colour model of the energy compaction, in which more AC coefficients quantize to zero at a
+matched error. The opacity boost defaults to 0: the thesis's b = 0.33 was tuned after culling, and on an unculled
+scene it costs more than it saves (``benchmarks/codec.py``).
 
 Importance-aware precision (:mod:`splatpress.codec.precision`) coarsens every attribute of the splats that show
 least, in two further classes, each doubling the step (and γ_j of the positions); half the splats keep the full
@@ -53,12 +58,12 @@ class CodecParams:
     - ``coder``: one of :data:`CODERS`, how the streams are entropy-coded (the decoded scene is the same).
     """
 
-    position_pf: float = 2e-4
+    position_pf: float = 2.8e-4
     scale_pf: float = 16.0
     opacity_pf: float = 128.0
     opacity_boost: float = 0.0
     rotation_pf: float = 64.0
-    dc_pf: float = 64.0
+    dc_pf: float = 45.0
     ac_pf: float = AC_PF
     colour_space: str = "ycocg"
     dc_differential: bool = True
