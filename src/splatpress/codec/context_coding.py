@@ -178,26 +178,46 @@ def _encode_values(v: np.ndarray, emax: int, depth: int, signed: bool, offsets: 
 @numba.njit(cache=True, nogil=True)
 def _decode_values(frame: np.ndarray, v: np.ndarray, emax: int, depth: int, signed: bool, offsets: np.ndarray,
                    models: np.ndarray, group: int) -> tuple[int, np.ndarray]:
+    """The models' contexts of :func:`_context`, :func:`_sign_context` and :func:`_group_context`, carried from
+    the values as they decode instead of read back: the previous splat's level, sign and group flag per
+    component, and this splat's previous component's bit length and sign."""
     n, comps = v.shape
     mant0, low0, sign0, group0 = offsets[0], offsets[1], offsets[2], offsets[3]
     e1 = emax + 1
     code, rng, pos = decoder_start(frame)
     top_value = np.int64(1) << emax  # zigzag(v) must stay below 2^(8·width)
+    above_level = np.zeros(comps, np.int64)  # level of component c of the previous splat
+    above_sign = np.zeros(comps, np.int64)  # its sign class
+    above_group = np.zeros(max(comps // group, 1), np.int64)  # whether the previous splat's group was non-zero
     for j in range(n):
         if pos > frame.shape[0] + 8:  # past the end: stop now, not after every value of a forged count
             return ERR_PAST_END, v
         gz = False
+        left_group = 0
+        left_bits = 0  # 0 for c = 0, else 1 + the earlier component's bit length, capped
+        left_sign = 0
         for c in range(comps):
             if group > 1 and c % group == 0:
-                gm = group0 + (c // group) * 4 + _group_context(v, j, c, group)
+                g = c // group
+                gm = group0 + g * 4 + 2 * above_group[g] + left_group
                 gnz, code, rng, pos = decode_bit(frame, code, rng, pos, models, gm)
+                above_group[g] = gnz
+                left_group = gnz
                 gz = gnz == 0
-            if gz:
+            if gz:  # a zero group's values are 0 and not coded
+                above_level[c] = 0
+                above_sign[c] = 0
+                left_bits = 1
+                left_sign = 0
                 continue
-            ctx = c * CONTEXTS + _context(v, j, c)
+            ctx = c * CONTEXTS + above_level[c] * B_LEVELS + left_bits
             head = ctx << depth
             nz, code, rng, pos = decode_bit(frame, code, rng, pos, models, head)
             if nz == 0:
+                above_level[c] = 0
+                above_sign[c] = 0
+                left_bits = 1
+                left_sign = 0
                 continue
             node = 1
             for _ in range(depth):
@@ -207,10 +227,12 @@ def _decode_values(frame: np.ndarray, v: np.ndarray, emax: int, depth: int, sign
             if e > emax:
                 return ERR_RANGE, v
             m = np.int64(1)
+            level = 1
             if e >= 2:
                 mb = mant0 + (ctx * e1 + e) * 3
                 top, code, rng, pos = decode_bit(frame, code, rng, pos, models, mb)
                 m = (m << 1) | top
+                level = min(2 * (e - 1) + top, A_LEVELS - 1)
                 if e >= 3:
                     bit, code, rng, pos = decode_bit(frame, code, rng, pos, models, mb + 1 + top)
                     m = (m << 1) | bit
@@ -219,15 +241,21 @@ def _decode_values(frame: np.ndarray, v: np.ndarray, emax: int, depth: int, sign
                     bit, code, rng, pos = decode_bit(frame, code, rng, pos, models, lb + k)
                     m = (m << 1) | bit
             x = m
+            sign = 1
             if signed:
                 neg, code, rng, pos = decode_bit(frame, code, rng, pos, models,
-                                                 sign0 + c * SIGN_CONTEXTS + _sign_context(v, j, c))
+                                                 sign0 + c * SIGN_CONTEXTS + above_sign[c] * 3 + left_sign)
                 if neg == 1:
                     x = -m
+                    sign = 2
                 zz = 2 * x if x >= 0 else -2 * x - 1
                 if zz >= top_value:
                     return ERR_RANGE, v
             v[j, c] = x
+            above_level[c] = level
+            above_sign[c] = sign
+            left_bits = 1 + min(e, B_LEVELS - 2)
+            left_sign = sign
     if pos > frame.shape[0]:
         return ERR_PAST_END, v
     return OK, v

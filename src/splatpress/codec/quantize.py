@@ -128,30 +128,44 @@ def dequantize(positions: np.ndarray, q: QuantizedAttributes, params: CodecParam
     """The decoder's reconstruction of a scene from octree positions and the integers of Eq. 8.2 (stored at each
     splat's class in ``shifts`` for the attributes of ``params.precision_attributes``)."""
     named = params.precision_attributes if shifts is not None else ()
-    n = q.dc.shape[0]
-    m = q.ac.shape[1] + 1
-    # float64 arithmetic rounded once into the scene's float32, as GaussianScene would round it
-    log_scales = np.empty((n, 3), np.float32)
-    logits = np.empty(n, np.float32)
-    quats = np.empty((n, 4), np.float32)
-    sh = np.empty((n, m, 3), dtype=np.float32)
+    floats = {a: attribute_floats(a, getattr(q, a), params, shifts if a in named else None) for a in ATTRIBUTES}
+    sh = floats["ac"]
+    sh[:, 0] = floats["dc"][:, 0]
+    return GaussianScene(positions, floats["scale"], floats["rotation"], floats["opacity"], sh)
+
+
+def attribute_floats(attr: str, q: np.ndarray, params: CodecParams, shifts: np.ndarray | None = None) -> np.ndarray:
+    """One attribute of :func:`dequantize` from its integers (at each splat's class in ``shifts``, if given), in
+    the scene's float32: the log-scales, the opacity logits, the quaternions (w, x, y, z), or for ``dc`` its
+    (n, 1, 3) row and for ``ac`` the (n, M, 3) lighting coefficients with row 0 left for the DC's
+    (:func:`lighting`). Each attribute depends on its own integers alone, so the decoder makes them on as many
+    threads. Float64 arithmetic rounded once into float32, as GaussianScene would round it."""
+    n = q.shape[0]
+    shapes = {"scale": (n, 3), "opacity": (n,), "rotation": (n, 4), "dc": (n, 1, 3),
+              "ac": (n, (q.shape[1] if q.ndim > 1 else 0) + 1, 3)}
+    out = np.empty(shapes[attr], np.float32)
     for start in range(0, n, BLOCK):
         b = slice(start, min(start + BLOCK, n))
-        # back on Eq. 8.2's grid a block at a time (the whole at once would copy every attribute twice over)
-        qb = QuantizedAttributes(*(unshift(getattr(q, a)[b], shifts[b]) if a in named else getattr(q, a)[b]
-                                   for a in ATTRIBUTES))
-        log_scales[b] = dequantize_values(qb.scale, params.scale_pf)
-        alpha = np.clip(dequantize_values(qb.opacity, params.opacity_pf, params.opacity_boost), _ALPHA_EPS,
-                        1.0 - _ALPHA_EPS)
-        logits[b] = np.log(alpha) - np.log1p(-alpha)
-        xyz = dequantize_values(qb.rotation, params.rotation_pf)
-        n2 = (xyz * xyz).sum(axis=1, keepdims=True)
-        over = n2 > 1.0
-        xyz = np.where(over, xyz / np.sqrt(np.where(over, n2, 1.0)), xyz)
-        quats[b, 0] = np.sqrt(np.maximum(0.0, 1.0 - (xyz * xyz).sum(axis=1)))
-        quats[b, 1:] = xyz
-        sh[b] = lighting(qb.dc, qb.ac, params.dc_pf, params.ac_pf, params.colour_space)
-    return GaussianScene(positions, log_scales, quats, logits, sh)
+        # back on Eq. 8.2's grid a block at a time (the whole at once would copy the attribute twice over)
+        qb = q[b] if shifts is None else unshift(q[b], shifts[b])
+        if attr == "scale":
+            out[b] = dequantize_values(qb, params.scale_pf)
+        elif attr == "opacity":
+            alpha = np.clip(dequantize_values(qb, params.opacity_pf, params.opacity_boost), _ALPHA_EPS,
+                            1.0 - _ALPHA_EPS)
+            out[b] = np.log(alpha) - np.log1p(-alpha)
+        elif attr == "rotation":
+            xyz = dequantize_values(qb, params.rotation_pf)
+            n2 = (xyz * xyz).sum(axis=1, keepdims=True)
+            over = n2 > 1.0
+            xyz = np.where(over, xyz / np.sqrt(np.where(over, n2, 1.0)), xyz)
+            out[b, 0] = np.sqrt(np.maximum(0.0, 1.0 - (xyz * xyz).sum(axis=1)))
+            out[b, 1:] = xyz
+        elif attr == "dc":
+            dc_lighting_into(out[b], qb, params.dc_pf, params.colour_space)
+        else:
+            ac_lighting_into(out[b], qb, params.ac_pf, params.colour_space)
+    return out
 
 
 def lighting(dc: np.ndarray, ac: np.ndarray, dc_pf: float, ac_pf: float, colour_space: str) -> np.ndarray:
@@ -159,34 +173,49 @@ def lighting(dc: np.ndarray, ac: np.ndarray, dc_pf: float, ac_pf: float, colour_
     the DC as q / PF in float64 rounded to float32, the AC (most of the data) in float32, float32(q) / float32(PF),
     then YCoCg → RGB in float32 (:func:`splatpress.sh.ycocg_to_rgb`'s operations, in its order). One pass in
     a compiled loop: numpy's version of the same steps made four temporaries of the whole array."""
-    return _lighting(dc, ac, float(dc_pf), np.float32(ac_pf),
-                     colour_space == "ycocg")
+    out = np.empty((ac.shape[0], ac.shape[1] + 1, 3), np.float32)
+    dc_lighting_into(out, dc, dc_pf, colour_space)
+    ac_lighting_into(out, ac, ac_pf, colour_space)
+    return out
+
+
+def dc_lighting_into(out: np.ndarray, dc: np.ndarray, dc_pf: float, colour_space: str) -> None:
+    """:func:`lighting`'s coefficient 0 (the DC) into ``out[:, 0]``: the DC and AC rows depend on their own
+    integers alone, so the decoder fills them on two threads."""
+    _dc_lighting(out, dc, float(dc_pf), colour_space == "ycocg")
+
+
+def ac_lighting_into(out: np.ndarray, ac: np.ndarray, ac_pf: float, colour_space: str) -> None:
+    """:func:`lighting`'s coefficients 1 … M − 1 (the AC) into ``out[:, 1:]``."""
+    _ac_lighting(out, ac, np.float32(ac_pf), colour_space == "ycocg")
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _to_rgb(out: np.ndarray, j: int, i: int, a: np.float32, b: np.float32, c: np.float32, ycocg: bool) -> None:
+    if ycocg:  # (y, co, cg) → (y − cg + co, y + cg, y − cg − co)
+        tmp = a - c
+        out[j, i, 0] = tmp + b
+        out[j, i, 1] = a + c
+        out[j, i, 2] = tmp - b
+    else:
+        out[j, i, 0] = a
+        out[j, i, 1] = b
+        out[j, i, 2] = c
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")  # x / 0 is ±inf or NaN, as in numpy: never an exception
-def _lighting(dc: np.ndarray, ac: np.ndarray, dc_pf: float, ac_pf: np.float32, ycocg: bool) -> np.ndarray:
-    n, k = ac.shape[0], ac.shape[1]
-    out = np.empty((n, k + 1, 3), np.float32)
-    for j in range(n):
-        for i in range(k + 1):
-            if i == 0:
-                a = np.float32(np.float64(dc[j, 0]) / dc_pf)
-                b = np.float32(np.float64(dc[j, 1]) / dc_pf)
-                c = np.float32(np.float64(dc[j, 2]) / dc_pf)
-            else:
-                a = np.float32(ac[j, i - 1, 0]) / ac_pf
-                b = np.float32(ac[j, i - 1, 1]) / ac_pf
-                c = np.float32(ac[j, i - 1, 2]) / ac_pf
-            if ycocg:  # (y, co, cg) → (y − cg + co, y + cg, y − cg − co)
-                tmp = a - c
-                out[j, i, 0] = tmp + b
-                out[j, i, 1] = a + c
-                out[j, i, 2] = tmp - b
-            else:
-                out[j, i, 0] = a
-                out[j, i, 1] = b
-                out[j, i, 2] = c
-    return out
+def _dc_lighting(out: np.ndarray, dc: np.ndarray, dc_pf: float, ycocg: bool) -> None:
+    for j in range(dc.shape[0]):
+        _to_rgb(out, j, 0, np.float32(np.float64(dc[j, 0]) / dc_pf), np.float32(np.float64(dc[j, 1]) / dc_pf),
+                np.float32(np.float64(dc[j, 2]) / dc_pf), ycocg)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _ac_lighting(out: np.ndarray, ac: np.ndarray, ac_pf: np.float32, ycocg: bool) -> None:
+    for j in range(ac.shape[0]):
+        for i in range(ac.shape[1]):
+            _to_rgb(out, j, i + 1, np.float32(ac[j, i, 0]) / ac_pf, np.float32(ac[j, i, 1]) / ac_pf,
+                    np.float32(ac[j, i, 2]) / ac_pf, ycocg)
 
 
 def dc_differences(dc: np.ndarray) -> np.ndarray:

@@ -263,46 +263,89 @@ def decode_cameras(data: bytes | memoryview, name: str = "input") -> list[Camera
 
 
 def decode(data: bytes | memoryview, name: str = "input") -> GaussianScene:
-    """Decode a compressed scene. Raises :class:`CorruptFileError` (one line, naming ``name``) for any bad input."""
+    """Decode a compressed scene. Raises :class:`CorruptFileError` (one line, naming ``name``) for any bad input.
+
+    The streams decode side by side on threads (:func:`_decoded_scene`), each carrying on with what it alone
+    needs (the octree's leaves and centres; an attribute's rows back in octree order, then its floats) before the
+    scene is put together."""
     header = read_header(data, name)
     raws = container.read_streams(data, header, name)
+    return _decoded_scene(raws, header, name)
+
+
+#: The scene's name for each attribute's floats (for the decoder's messages).
+SCENE_NAMES = {"scale": "log_scales", "opacity": "opacity_logits", "rotation": "quats", "dc": "sh", "ac": "sh"}
+
+
+def _decoded_scene(raws: list[memoryview], header: Header, name: str) -> GaussianScene:
+    """The scene of a file's streams: the octree's positions, and each attribute's integers in octree order made
+    floats (:func:`.quantize.attribute_floats`, as :func:`.quantize.dequantize` makes them). The
+    leaf counts and the precision classes, which the other streams' steps need, come first; then every other
+    stream on a thread of its own (their kernels release the GIL), the first bad stream in file order raising."""
     n = header.num_splats
-    values = _all_stream_values(raws, header, name)
-    occupancy = values[0].reshape(-1).astype(np.uint8)
-    if header.layouts[0] & streams.LEVEL_ORDER:
-        status, occupancy = octree.from_level_order(occupancy)
-        if status != octree.OK:
-            raise CorruptFileError(f"{name}: {octree.DECODE_ERRORS[status]}")
-    extra = values[1].reshape(-1)
+    extra = _stream_values(raws[1], 1, header, name).reshape(-1)
     if int(extra.sum()) + header.num_leaves != n:  # values < 2^32 and leaves < 2^30: no int64 overflow
         raise CorruptFileError(f"{name}: the octree leaves hold {int(extra.sum()) + header.num_leaves:,} splats, "
                                f"the header says {n:,}")
-    status, depths, cells = octree.decode_leaves(occupancy, header.num_leaves)
-    if status != octree.OK:
-        raise CorruptFileError(f"{name}: {octree.DECODE_ERRORS[status]}")
-    origin = np.array(header.origin, dtype=np.float64)
-    scale, opacity, rotation, dc, ac = values[2:7]
-    classes = _classes(values[7], header, name) if header.precision_classes > 1 else None
-    if header.dc_differential:
-        dc = quantize.dc_from_differences(dc)
-    rows = dict(zip(quantize.ATTRIBUTES, (scale, opacity.reshape(-1), rotation, dc,
-                                          ac.reshape(n, (header.sh_degree + 1) ** 2 - 1, 3)), strict=True))
-    if classes is not None:  # coarsened attributes are stored class by class: put their rows back in octree order
-        perm = precision.class_major(classes)
-        for attr in header.precision_attributes:
-            restored = precision.restore_rows(rows[attr], perm, classes)
+    classes = (_classes(_stream_values(raws[7], 7, header, name), header, name)
+               if header.precision_classes > 1 else None)
+    perm = precision.class_major(classes) if classes is not None else None
+    params = params_of(header)
+
+    def finite(x: np.ndarray, attr: str) -> np.ndarray:
+        if not np.isfinite(x).all():
+            raise CorruptFileError(f"{name}: decoded {attr.replace('_', ' ')} are not finite")
+        return x
+
+    def positions() -> np.ndarray:
+        occupancy = _stream_values(raws[0], 0, header, name).reshape(-1).astype(np.uint8)
+        if header.layouts[0] & streams.LEVEL_ORDER:
+            status, occupancy = octree.from_level_order(occupancy)
+            if status != octree.OK:
+                raise CorruptFileError(f"{name}: {octree.DECODE_ERRORS[status]}")
+        status, depths, cells = octree.decode_leaves(occupancy, header.num_leaves)
+        if status != octree.OK:
+            raise CorruptFileError(f"{name}: {octree.DECODE_ERRORS[status]}")
+        origin = np.array(header.origin, dtype=np.float64)
+        with np.errstate(all="ignore"):  # a forged root cube may overflow: caught by the finiteness check
+            centres = octree.leaf_centres(cells, depths, origin, header.side).astype(np.float32)
+        return finite(np.repeat(centres, extra + 1, axis=0), "means")
+
+    def attribute(i: int) -> np.ndarray:
+        """Stream i's attribute as the scene's floats."""
+        attr = quantize.ATTRIBUTES[i - 2]
+        values = _stream_values(raws[i], i, header, name)
+        if attr == "opacity":
+            values = values.reshape(-1)
+        elif attr == "dc" and header.dc_differential:
+            values = quantize.dc_from_differences(values)
+        elif attr == "ac":
+            values = values.reshape(n, (header.sh_degree + 1) ** 2 - 1, 3)
+        if classes is not None and attr in header.precision_attributes:
+            # coarsened attributes are stored class by class: their rows go back in octree order
+            restored = precision.restore_rows(values, perm, classes)
             if restored is None:
                 raise CorruptFileError(f"{name}: a {attr} value times its precision class's step leaves the "
                                        "32-bit range")
-            rows[attr] = restored
-    q = quantize.QuantizedAttributes(**rows)
-    with np.errstate(all="ignore"):  # a forged root cube or PF may overflow: caught by the finiteness check
-        positions = np.repeat(octree.leaf_centres(cells, depths, origin, header.side), extra + 1, axis=0)
-        scene = quantize.dequantize(positions, q, params_of(header))
-    for attr in ("means", "log_scales", "quats", "opacity_logits", "sh"):
-        if not np.isfinite(getattr(scene, attr)).all():
-            raise CorruptFileError(f"{name}: decoded {attr.replace('_', ' ')} are not finite")
-    return scene
+            values = restored
+        with np.errstate(all="ignore"):  # per thread: a forged PF may overflow, caught by the finiteness check
+            floats = quantize.attribute_floats(attr, values, params)
+        finite(floats[:, 1:] if attr == "ac" else floats, SCENE_NAMES[attr])  # the AC's row 0 is the DC's
+        return floats
+
+    jobs = {0: positions, **{i: (lambda i=i: attribute(i)) for i in range(2, 2 + len(quantize.ATTRIBUTES))}}
+    workers = min(len(jobs), os.cpu_count() or 1)
+    if workers < 2 or not any(header.context_coded(i) for i in jobs):
+        done = {i: job() for i, job in jobs.items()}
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            # the longest streams first, so that the last one to start is a short one
+            futures = {i: pool.submit(jobs[i]) for i in sorted(jobs, key=lambda i: -len(raws[i]))}
+            done = {i: futures[i].result() for i in sorted(jobs)}
+    floats = {attr: done[i + 2] for i, attr in enumerate(quantize.ATTRIBUTES)}
+    sh = floats["ac"]
+    sh[:, 0] = floats["dc"][:, 0]
+    return GaussianScene(done[0], floats["scale"], floats["rotation"], floats["opacity"], sh)
 
 
 def _unshifted_within_int32(q: np.ndarray, classes: np.ndarray) -> bool:
