@@ -37,7 +37,7 @@ from benchmarks.precision import order0_bits
 from benchmarks.results_io import write_results
 from splatpress import codec
 from splatpress.app.model_ops import compress_full
-from splatpress.codec import context_coding, entropy, octree, streams
+from splatpress.codec import context_coding, entropy, octree, octree_coding, streams
 from splatpress.codec.transcode import transcode
 from splatpress.encoder import EncoderSettings
 
@@ -57,7 +57,7 @@ def stream_sizes(data: bytes) -> list[dict]:
             occ = values.reshape(-1).astype(np.uint8)
             zstd = min(len(entropy.compress(occ.tobytes())),
                        len(entropy.compress(octree.to_level_order(occ).tobytes())))
-            coded = context_coding.encode_octree(occ)
+            coded = octree_coding.encode_octree(occ)
             bits0 = order0_bits(occ.reshape(-1, 1))
         else:
             packed, width = streams.pack(values, 0, signed)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from splatpress import codec
-from splatpress.codec import container, context_coding, octree, rangecoder, streams
+from splatpress.codec import container, context_coding, octree, octree_coding, rangecoder, streams
 from splatpress.codec.errors import CorruptFileError
 from splatpress.scene import GaussianScene
 from tests.twins import context_twin
@@ -57,9 +57,9 @@ def test_octree_equals_the_twin_and_round_trips() -> None:
     rng = np.random.default_rng(3)
     means = np.concatenate([rng.normal(0, 1, (1500, 3)), rng.normal(4, 0.05, (500, 3))]).astype(np.float32)
     tree = octree.build_octree(means, np.full(2000, 0.01))
-    code = context_coding.encode_octree(tree.occupancy)
+    code = octree_coding.encode_octree(tree.occupancy)
     assert code is not None and code == context_twin.encode_octree(tree.occupancy)
-    assert np.array_equal(context_coding.decode_octree(code, tree.occupancy.size), tree.occupancy)
+    assert np.array_equal(octree_coding.decode_octree(code, tree.occupancy.size), tree.occupancy)
     assert len(code) < len(codec.entropy.compress(tree.occupancy.tobytes()))
 
 
@@ -116,10 +116,10 @@ def test_truncated_or_forged_frames_are_refused_or_decode_bounded() -> None:
             continue
         assert out.shape == (400, 3) and (np.abs(out) <= 1 << 15).all()
     occ = octree.build_octree(rng.normal(0, 1, (300, 3)).astype(np.float32), np.full(300, 0.01)).occupancy
-    occ_code = context_coding.encode_octree(occ)
+    occ_code = octree_coding.encode_octree(occ)
     assert occ_code is not None
     with pytest.raises(ValueError, match="truncated"):
-        context_coding.decode_octree(occ_code[:-1], occ.size)
+        octree_coding.decode_octree(occ_code[:-1], occ.size)
 
 
 def test_a_frame_that_claims_many_values_stops_early() -> None:

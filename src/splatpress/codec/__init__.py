@@ -7,11 +7,13 @@ This ``__init__`` is the face only; the files, in the order the encoder uses the
 - ``quantize.py``: every other attribute, uniformly (Eq. 8.2), in RGB or YCoCg.
 - ``streams.py``: the integers laid out attribute by attribute in octree order, with the candidate layouts.
 - ``entropy.py``: zstd level 22 with bounded streaming decompression.
-- ``rangecoder.py`` and ``context_coding.py``: the other entropy coder, an adaptive binary range coder under
-  context models of the values (container version 3), kept per stream where it is smaller than zstd.
+- ``rangecoder.py``, ``context_coding.py`` and ``octree_coding.py``: the other entropy coder, an adaptive binary
+  range coder under context models of the values and of the octree's occupancy (container version 3), kept per
+  stream where it is smaller than zstd.
 - ``container.py``: the byte layout of a file (magic, header, CRC, frames) and its checked reader.
-- ``scene_codec.py``: :func:`encode_scene` / :func:`decode`, the steps above in order, and :func:`reconstruct`
-  (what the decoder will return, without the bytes).
+- ``scene_codec.py``: :func:`encode_scene`, the steps above in order, and :func:`reconstruct` (what the decoder
+  will return, without the bytes).
+- ``scene_decode.py``: :func:`decode`, their inverse, each stream's steps on a thread of its own.
 - ``transcode.py``: a file's streams coded again by another coder (the same scene).
 - ``files.py``: a compressed file on disk, ours or SPZ (read it refusing what is not one, describe it).
 - ``spz.py``: Niantic's SPZ (versions 2–4), written and read, for the viewers that read it.
@@ -24,18 +26,8 @@ Folders (an INRIA model in, a ``.ply`` or model folder out) are the application'
 from splatpress.codec.container import Header, read_header
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.params import CodecParams
-from splatpress.codec.scene_codec import (
-    Encoded,
-    decode,
-    decode_cameras,
-    decode_classes,
-    encode,
-    encode_scene,
-    params_of,
-    position_tolerance,
-    reconstruct,
-    stream_values,
-)
+from splatpress.codec.scene_codec import Encoded, encode, encode_scene, position_tolerance, reconstruct
+from splatpress.codec.scene_decode import decode, decode_cameras, decode_classes, params_of, stream_values
 from splatpress.codec.transcode import transcode
 
 __all__ = [

@@ -14,7 +14,8 @@ from copy import deepcopy
 from splatpress.codec import container, octree
 from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.params import CODERS
-from splatpress.codec.scene_codec import AUTO_LAYOUT, stream_frame, stream_values
+from splatpress.codec.scene_codec import AUTO_LAYOUT, stream_frame
+from splatpress.codec.scene_decode import stream_values
 
 
 def transcode(data: bytes | memoryview, coder: str, name: str = "input") -> bytes:
