@@ -161,10 +161,10 @@ def attribute_floats(attr: str, q: np.ndarray, params: CodecParams, shifts: np.n
             xyz = np.where(over, xyz / np.sqrt(np.where(over, n2, 1.0)), xyz)
             out[b, 0] = np.sqrt(np.maximum(0.0, 1.0 - (xyz * xyz).sum(axis=1)))
             out[b, 1:] = xyz
-        elif attr == "dc":
-            dc_lighting_into(out[b], qb, params.dc_pf, params.colour_space)
-        else:
-            ac_lighting_into(out[b], qb, params.ac_pf, params.colour_space)
+        elif attr == "dc":  # one integer type and layout each, so the kernels compile once whatever the stream
+            dc_lighting_into(out[b], np.ascontiguousarray(qb, np.int64), params.dc_pf, params.colour_space)
+        else:  # on Eq. 8.2's grid every value lies in the int32 range (the format's)
+            ac_lighting_into(out[b], np.ascontiguousarray(qb, np.int32), params.ac_pf, params.colour_space)
     return out
 
 
