@@ -30,7 +30,15 @@ import time
 from dataclasses import fields, replace
 from pathlib import Path
 
-from benchmarks.make_fixtures import FIXTURES, fixture_dir, fixture_resolution, fixture_source, use_smoke_fixtures
+from benchmarks.make_fixtures import (
+    FIXTURES,
+    codec_alone,
+    fixture_dir,
+    fixture_ply_bytes,
+    fixture_resolution,
+    fixture_source,
+    use_smoke_fixtures,
+)
 from benchmarks.results_io import write_results
 from splatpress import codec
 from splatpress.app.model_ops import compress_full
@@ -39,7 +47,6 @@ from splatpress.codec.params import CodecParams
 from splatpress.encoder import EncoderSettings
 from splatpress.evaluate.views import evaluate_scene
 from splatpress.io.dataset import load_dataset
-from splatpress.io.model_folder import load_model
 from splatpress.stages.observations import importance
 
 PF_FIELDS = tuple(f.name for f in fields(CodecParams) if f.name.endswith("_pf"))
@@ -69,7 +76,7 @@ def codec_params(pfs: dict[str, float]) -> CodecParams:
 def encode_run(name: str, mode: str, pfs: dict[str, float], path: Path, smoke: bool) -> dict:
     settings = EncoderSettings(iterations=2, final_iterations=1) if smoke else EncoderSettings()
     if mode == "codec alone":
-        settings = replace(settings, cull=False, compensate=False, compact=False)
+        settings = codec_alone(settings)
     settings = replace(settings, codec=codec_params(pfs))
     start = time.perf_counter()
     _, report = compress_full(fixture_dir(name), path, source=fixture_source(name),
@@ -77,7 +84,7 @@ def encode_run(name: str, mode: str, pfs: dict[str, float], path: Path, smoke: b
     seconds = time.perf_counter() - start
     data = path.read_bytes()
     n = codec.read_header(data).num_splats
-    ply_bytes = load_model(fixture_dir(name)).ply_path.stat().st_size
+    ply_bytes = fixture_ply_bytes(name)
     return {"mode": mode, "bytes": len(data), "splats": n, "bits_per_splat": 8 * len(data) / n,
             "factor": ply_bytes / len(data), "psnr": report.steps[-1].psnr, "input_psnr": report.steps[0].psnr,
             "seconds": seconds}

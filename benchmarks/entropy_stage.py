@@ -26,13 +26,20 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from benchmarks.codec import decode_seconds
-from benchmarks.make_fixtures import FIXTURES, fixture_dir, fixture_resolution, fixture_source, use_smoke_fixtures
+from benchmarks.make_fixtures import (
+    FIXTURES,
+    codec_alone,
+    fixture_dir,
+    fixture_ply_bytes,
+    fixture_resolution,
+    fixture_source,
+    use_smoke_fixtures,
+)
 from benchmarks.precision import order0_bits
 from benchmarks.results_io import write_results
 from splatpress import codec
@@ -95,8 +102,7 @@ def measure(name: str, variant: str, settings: EncoderSettings, work: Path) -> d
     zstd_total = len(plain)
     got, want = codec.decode(data), codec.decode(plain)
     same = all(np.array_equal(getattr(got, a), getattr(want, a)) for a in SCENE_ATTRIBUTES)
-    ply = (fixture_dir(name) / "point_cloud").rglob("point_cloud.ply")
-    ply_bytes = max((p.stat().st_size for p in ply), default=0)
+    ply_bytes = fixture_ply_bytes(name)
     n = h.num_splats
     t_auto = decode_seconds(data, repeats=5)
     t_zstd = decode_seconds(plain, repeats=5)
@@ -145,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
         use_smoke_fixtures(["fox"])
         args.fixtures = ["fox"]
     settings = {"defaults": EncoderSettings(),
-                "codec alone": replace(EncoderSettings(), cull=False, compensate=False, compact=False)}
+                "codec alone": codec_alone(EncoderSettings())}
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.fixtures:

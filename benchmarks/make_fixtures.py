@@ -29,10 +29,14 @@ import os
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from benchmarks.results_io import relative, write_results
+
+if TYPE_CHECKING:
+    from splatpress.encoder import EncoderSettings
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
@@ -100,6 +104,19 @@ def fixture_source(name: str) -> Path:
 def fixture_resolution(name: str) -> int:
     """The ``-r`` fixture ``name`` was trained at (its ``fixture.json``): the resolution its views are loaded at."""
     return int(_fixture_meta(name)["settings"].get("resolution", RESOLUTION))
+
+
+def fixture_ply_bytes(name: str) -> int:
+    """The size of the ``point_cloud.ply`` the encoder reads from fixture ``name`` (its newest iteration): what
+    compression factors are taken against."""
+    from splatpress.io.model_folder import load_model
+
+    return load_model(fixture_dir(name)).ply_path.stat().st_size
+
+
+def codec_alone(settings: EncoderSettings) -> EncoderSettings:
+    """``settings`` without culling, colour compensation or SH compaction: the codec alone on the whole scene."""
+    return replace(settings, cull=False, compensate=False, compact=False)
 
 
 def _settings(fx: Fixture, data_root: Path, iterations: int, smoke: bool = False) -> dict:

@@ -36,7 +36,14 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.make_fixtures import FIXTURES, fixture_dir, fixture_resolution, fixture_source, use_smoke_fixtures
+from benchmarks.make_fixtures import (
+    FIXTURES,
+    fixture_dir,
+    fixture_ply_bytes,
+    fixture_resolution,
+    fixture_source,
+    use_smoke_fixtures,
+)
 from benchmarks.results_io import relative, write_results
 from benchmarks.spz_precision import CACHE, add_fixture_file_arguments
 from splatpress import codec
@@ -147,11 +154,10 @@ def run_fixture(name: str, file: Path) -> dict:
 
 def encode_fixture(name: str, one_class: Path, smoke: bool) -> dict:
     """The fixture compressed at the defaults (with precision classes) against its one-class file."""
-    from splatpress.io.model_folder import load_model
 
     views = load_dataset(fixture_source(name), resolution=fixture_resolution(name), eval_split=True,
                          load_images=True).test
-    ply_bytes = load_model(fixture_dir(name)).ply_path.stat().st_size
+    ply_bytes = fixture_ply_bytes(name)
     out = one_class.with_name(f"{name}_classes.splatpress")
     settings = EncoderSettings(iterations=2, final_iterations=1) if smoke else EncoderSettings()
     start = time.perf_counter()

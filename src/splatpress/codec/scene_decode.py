@@ -9,8 +9,11 @@ bit. Any bad input raises :class:`CorruptFileError`, one line naming the file, a
 
 from __future__ import annotations
 
+import functools
 import os
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from typing import TypeVar
 
 import numpy as np
 
@@ -21,6 +24,8 @@ from splatpress.codec.errors import CorruptFileError
 from splatpress.codec.params import CodecParams
 from splatpress.errors import InputError
 from splatpress.scene import GaussianScene
+
+T = TypeVar("T")
 
 
 def params_of(header: Header) -> CodecParams:
@@ -119,14 +124,8 @@ def _decoded_scene(raws: list[memoryview], header: Header, name: str) -> Gaussia
         return floats
 
     jobs = {0: positions, **{i: (lambda i=i: attribute(i)) for i in range(2, 2 + len(quantize.ATTRIBUTES))}}
-    workers = min(len(jobs), os.cpu_count() or 1)
-    if workers < 2 or not any(header.context_coded(i) for i in jobs):
-        done = {i: job() for i, job in jobs.items()}
-    else:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            # the longest streams first, so that the last one to start is a short one
-            futures = {i: pool.submit(jobs[i]) for i in sorted(jobs, key=lambda i: -len(raws[i]))}
-            done = {i: futures[i].result() for i in sorted(jobs)}
+    threaded = any(header.context_coded(i) for i in jobs)
+    done = _longest_first(jobs, raws, len(jobs) if threaded else 1)
     floats = {attr: done[i + 2] for i, attr in enumerate(quantize.ATTRIBUTES)}
     sh = floats["ac"]
     sh[:, 0] = floats["dc"][:, 0]
@@ -171,14 +170,21 @@ def _all_stream_values(raws: list[memoryview], header: Header, name: str) -> lis
     """Every stream's integers; context-coded streams decode side by side on threads (their kernels release the
     GIL and share nothing), the first bad stream in file order raising."""
     coded = sum(header.context_coded(i) for i in range(len(raws)))
-    workers = min(coded, os.cpu_count() or 1)
+    jobs = {i: functools.partial(_stream_values, raw, i, header, name) for i, raw in enumerate(raws)}
+    done = _longest_first(jobs, raws, coded)
+    return [done[i] for i in range(len(raws))]
+
+
+def _longest_first(jobs: dict[int, Callable[[], T]], raws: list[memoryview], threads: int) -> dict[int, T]:
+    """Each job's result by stream index, the jobs on up to ``threads`` threads (fewer than 2: in this one) taken
+    by the length of their stream, longest first, so that the last to start is a short one; the first failure in
+    stream order raises."""
+    workers = min(threads, len(jobs), os.cpu_count() or 1)
     if workers < 2:
-        return [_stream_values(raw, i, header, name) for i, raw in enumerate(raws)]
+        return {i: jobs[i]() for i in sorted(jobs)}
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        # the longest streams first, so that the last one to start is a short one
-        order = sorted(range(len(raws)), key=lambda i: -len(raws[i]))
-        futures = {i: pool.submit(_stream_values, raws[i], i, header, name) for i in order}
-        return [futures[i].result() for i in range(len(raws))]
+        futures = {i: pool.submit(jobs[i]) for i in sorted(jobs, key=lambda i: -len(raws[i]))}
+        return {i: futures[i].result() for i in sorted(jobs)}
 
 
 def _stream_values(raw: bytes | memoryview, i: int, header: Header, name: str) -> np.ndarray:
