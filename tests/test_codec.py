@@ -259,6 +259,25 @@ def test_identical_bytes_across_runs_and_thread_counts(scene: GaussianScene, cam
     assert one == two == codec.encode(scene.copy(), cameras)
 
 
+def test_streams_on_threads_give_the_serial_bytes(monkeypatch, scene: GaussianScene, cameras: list[Camera]) -> None:
+    """The encoder codes its streams on threads where there are cores (two in flight, each with its context code
+    beside its zstd frames): the same bytes as one stream after another on one core."""
+    from splatpress.codec import scene_codec
+
+    importance = np.random.default_rng(3).random(scene.num_splats)
+    calls: list[bool] = []
+    frame = scene_codec.stream_frame
+    monkeypatch.setattr(scene_codec, "stream_frame", lambda *a, **k: calls.append(len(a) > 6) or frame(*a, **k))
+    monkeypatch.setattr(scene_codec.os, "cpu_count", lambda: 4)
+    threaded = scene_codec.encode_scene(scene, cameras, importance=importance).data
+    assert calls and all(calls)  # each stream handed a pool for its context code
+    calls.clear()
+    monkeypatch.setattr(scene_codec.os, "cpu_count", lambda: 1)
+    serial = scene_codec.encode_scene(scene, cameras, importance=importance).data
+    assert calls and not any(calls)  # all in this thread
+    assert threaded == serial
+
+
 def test_identical_bytes_in_a_fresh_process(tmp_path: Path, scene: GaussianScene) -> None:
     ply = tmp_path / "s.ply"
     write_ply(scene, ply)

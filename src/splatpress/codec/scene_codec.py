@@ -10,8 +10,11 @@ equals :func:`reconstruct` of ``s`` bit for bit, every position within γ_j of t
 
 from __future__ import annotations
 
+import collections
 import itertools
-from collections.abc import Iterator, Sequence
+import os
+from collections.abc import Iterable, Iterator, Sequence
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -145,14 +148,10 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
     file_streams = container.STREAMS
     if classes is not None:
         file_streams = container.STREAMS + (container.PRECISION_STREAM,)
-    raws, frames, widths, layouts = [], [], [], []
-    for (name, _, signed), values in zip(file_streams, arrays, strict=True):
-        lay, raw, width, frame = stream_frame(name, values, signed, layout, coder,
-                                              frame_mode == container.PER_STREAM)
-        frames.append(frame)
-        raws.append(raw)
-        widths.append(width)
-        layouts.append(lay)
+    coded = _stream_frames(((name, values, signed) for (name, _, signed), values
+                            in zip(file_streams, arrays, strict=True)),
+                           layout, coder, frame_mode == container.PER_STREAM)
+    layouts, raws, widths, frames = (list(column) for column in zip(*coded, strict=True))
     header = Header(
         num_splats=scene.num_splats, num_nodes=int(tree.occupancy.shape[0]), num_leaves=tree.num_leaves,
         sh_degree=scene.sh_degree, colour_space=params.colour_space, frame_mode=frame_mode,
@@ -181,25 +180,58 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
     return Encoded(data, header, order, g, decoded)
 
 
+#: Streams :func:`encode_scene` codes at once: each holds its values (and a permuted copy) until it is done, so
+#: the memory of the largest stream and one more, never of all of them.
+STREAMS_IN_FLIGHT = 2
+
+
+def _stream_frames(named: Iterable[tuple[str, np.ndarray, bool]], layout: int | None, coder: str,
+                   framed: bool) -> list[tuple[int, bytes, int, bytes]]:
+    """:func:`stream_frame` of each (name, values, signed), in order. With more than one core the streams go to
+    threads, :data:`STREAMS_IN_FLIGHT` at a time, each stream's context code on a thread of its own beside its
+    zstd frames (zstd and the coders' kernels release the GIL); the results are the serial ones."""
+    if (os.cpu_count() or 1) < 2:
+        return [stream_frame(name, values, signed, layout, coder, framed) for name, values, signed in named]
+    done: list[tuple[int, bytes, int, bytes]] = []
+    # two pools: a stream's thread waits on its context code, which must never queue behind that wait
+    with (ThreadPoolExecutor(max_workers=STREAMS_IN_FLIGHT) as pool,
+          ThreadPoolExecutor(max_workers=STREAMS_IN_FLIGHT) as context_pool):
+        flight: collections.deque[Future] = collections.deque()
+        for name, values, signed in named:
+            if len(flight) == STREAMS_IN_FLIGHT:
+                done.append(flight.popleft().result())
+            flight.append(pool.submit(stream_frame, name, values, signed, layout, coder, framed, context_pool))
+        done.extend(f.result() for f in flight)
+    return done
+
+
 def stream_frame(name: str, values: np.ndarray, signed: bool, layout: int | None, coder: str,
-                 framed: bool = True) -> tuple[int, bytes, int, bytes]:
+                 framed: bool = True, pool: Executor | None = None) -> tuple[int, bytes, int, bytes]:
     """One stream of :func:`encode_scene`: (layout, serialized bytes, width, frame). The layout is ``layout``'s
     bits that the stream has, or for :data:`AUTO_LAYOUT` the candidate whose zstd frame at :data:`CHOICE_LEVEL` is
     smallest (the first of equals); the frame (``framed``: one frame per stream, else empty) its zstd frame at
     level 22, or the context code where ``coder`` takes it (:data:`.params.CODERS`). The octree's ``values`` are
     the depth-first bytes of a tree the decoder accepts (:func:`.octree.decode_leaves`): the level-order
-    conversion trusts them."""
+    conversion trusts them. ``pool``: the context code runs there while this thread makes the zstd frames."""
     try:
         raw, width = streams.pack(values, 0, signed)
     except ValueError as exc:
         raise InputError(f"cannot encode the {name} attribute: {exc}") from None
+    occupancy = values.reshape(-1).astype(np.uint8) if name == "octree" else None
+
+    def context_code() -> bytes | None:
+        return (octree_coding.encode_octree(occupancy) if occupancy is not None
+                else context_coding.encode_values(values, width, signed))
+
+    context = None
+    if framed and coder != "zstd":
+        context = pool.submit(context_code) if pool is not None else None
     if layout is AUTO_LAYOUT:
         choices = streams.candidate_layouts(name, width)
     elif name == "octree":
         choices = [layout & streams.OCTREE_LAYOUT_BITS]
     else:
         choices = [layout & streams.LAYOUT_BITS]
-    occupancy = values.reshape(-1).astype(np.uint8) if name == "octree" else None
     best: tuple[int, bytes, int] | None = None
     for lay in choices:
         if occupancy is not None:
@@ -215,8 +247,7 @@ def stream_frame(name: str, values: np.ndarray, signed: bool, layout: int | None
         return lay, raw, width, b""
     frame = entropy.compress(raw)
     if coder != "zstd":
-        code = (octree_coding.encode_octree(occupancy) if occupancy is not None
-                else context_coding.encode_values(values, width, signed))
+        code = context.result() if context is not None else context_code()
         if code is not None and (coder == "context" or len(code) < len(frame)):
             lay, frame = streams.CONTEXT_CODED, code
     return lay, raw, width, frame
