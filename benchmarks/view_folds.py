@@ -2,9 +2,9 @@
 every pass, with the views in folds, and with fewer passes, side by side in one process.
 
 Per fixture (``benchmarks/make_fixtures.py``; against its training photos at its resolution, PSNR on its held-out
-test views), the encoder at ``compress``'s defaults but for ``--view-folds`` and ``--iterations``, once per pair
-asked (every fold count with every iteration count; the first pair is the reference; the final iterations after
-compaction keep the defaults' share of them): its wall time and the culling steps' share of it, the splats it
+test views), the encoder at ``compress``'s defaults but for ``--view-folds``, ``--iterations`` and
+``--verify-shares``, once per combination asked (every fold count with every iteration count and verified share;
+the first is the reference; the final iterations after compaction keep the defaults' share of them): its wall time and the culling steps' share of it, the splats it
 keeps (and the share of the input's it removed), the file's bytes and its test PSNR, each against the reference
 run. What a faster culling must hold: at most 0.05 dB of test PSNR lost and at most one point of the input's
 splats removed fewer or more than the reference's. The runs alternate per fixture in the order asked, on one
@@ -13,7 +13,8 @@ machine whose speed drifts: compare the times within a fixture.
 Writes ``benchmarks/results/view_folds.json`` and ``.md`` (``--results NAME``: ``NAME.json`` and ``.md``;
 ``--smoke``: the first smoke fixture, 2 iterations, in the smoke folder).
 
-Run: ``python -m benchmarks.view_folds [--only fox] [--folds 1 4] [--iterations 32 16]``.
+Run: ``python -m benchmarks.view_folds [--only fox] [--folds 1 4] [--iterations 32 16] [--verify-shares 1 0.25]``
+(``--verify-shares``: the share of the next fold's views that verifies each batch, per run).
 """
 
 from __future__ import annotations
@@ -27,19 +28,21 @@ from pathlib import Path
 from benchmarks.make_fixtures import FIXTURES, fixture_dir, fixture_resolution, fixture_source, use_smoke_fixtures
 from benchmarks.results_io import relative, write_results
 from splatpress.app.model_ops import compress_full
+from splatpress.defaults import VERIFY_SHARE
 from splatpress.encoder import DEFAULT_FINAL_ITERATIONS, EncoderSettings
 from splatpress.stages.cull import DEFAULT_ITERATIONS
 
 
 def run(name: str, settings: EncoderSettings, work: Path) -> dict:
     t0 = time.perf_counter()
-    out = work / f"{name}_{settings.view_folds}_{settings.iterations}.splatpress"
+    out = work / f"{name}_{settings.view_folds}_{settings.iterations}_{settings.verify_share:g}.splatpress"
     encoded, report = compress_full(fixture_dir(name), out,
                                     source=fixture_source(name), resolution=fixture_resolution(name),
                                     settings=settings)
     seconds = time.perf_counter() - t0
     culling = sum(s.seconds for s in report.steps if s.name.startswith("cull"))
     return {"fixture": name, "folds": settings.view_folds, "iterations": settings.iterations,
+            "verify_share": settings.verify_share,
             "final_iterations": settings.final_iterations, "seconds": seconds, "cull_seconds": culling,
             "input_splats": report.steps[0].splats, "splats": report.steps[-1].splats, "bytes": len(encoded.data),
             "psnr": report.steps[-1].psnr, "rejected": sum(c["rejected"] for c in report.culling),
@@ -47,18 +50,24 @@ def run(name: str, settings: EncoderSettings, work: Path) -> dict:
                       for s in report.steps]}
 
 
-def table(rows: list[dict]) -> str:
-    lines = ["| fixture | view folds | culling iterations | encode s | culling s | time / reference | "
-             "splats kept (removed) | removed vs reference | bytes | test PSNR (dB) | dB vs reference | "
-             "batches put back |",
-             "|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|"]
+def table(rows: list[dict], shares: bool | None = None) -> str:
+    """The runs against each fixture's first; the verified share's column where a run changed it (``shares``
+    None) or where asked."""
+    if shares is None:
+        shares = any(row.get("verify_share", 1.0) != 1.0 for row in rows)
+    share_head, share_rule = ("verified share | ", "--:|") if shares else ("", "")
+    lines = ["| fixture | view folds | culling iterations | " + share_head + "encode s | culling s | "
+             "time / reference | splats kept (removed) | removed vs reference | bytes | test PSNR (dB) | "
+             "dB vs reference | batches put back |",
+             "|---|--:|--:|" + share_rule + "--:|--:|--:|--:|--:|--:|--:|--:|--:|"]
     reference: dict[str, dict] = {}
     for row in rows:
         ref = reference.setdefault(row["fixture"], row)
         removed = 1.0 - row["splats"] / row["input_splats"]
         ref_removed = 1.0 - ref["splats"] / ref["input_splats"]
         its = row.get("iterations", DEFAULT_ITERATIONS)
-        lines.append(f"| {row['fixture']} | {row['folds']} | {its} | {row['seconds']:.0f} | "
+        share = f"{row.get('verify_share', 1.0):g} | " if shares else ""
+        lines.append(f"| {row['fixture']} | {row['folds']} | {its} | {share}{row['seconds']:.0f} | "
                      f"{row['cull_seconds']:.0f} | {row['seconds'] / ref['seconds']:.2f} | "
                      f"{row['splats']:,} ({100 * removed:.1f} %) | {100 * (removed - ref_removed):+.2f} pt | "
                      f"{row['bytes']:,} | {row['psnr']:.3f} | "
@@ -78,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="view fold counts, the first the reference (default 1 4)")
     parser.add_argument("--iterations", nargs="+", type=int, default=[DEFAULT_ITERATIONS],
                         help=f"culling iteration counts (default {DEFAULT_ITERATIONS})")
+    parser.add_argument("--verify-shares", nargs="+", type=float, default=[VERIFY_SHARE],
+                        help=f"shares of the next fold's views that verify a batch (default {VERIFY_SHARE:g})")
     parser.add_argument("--results", default="view_folds", help="results file name (default view_folds)")
     parser.add_argument("--smoke", action="store_true", help="the first smoke fixture, 2 culling iterations (CI)")
     args = parser.parse_args(argv)
@@ -94,10 +105,12 @@ def main(argv: list[str] | None = None) -> int:
                 for its in ([settings.iterations] if args.smoke else args.iterations):
                     final = max(1, round(its * DEFAULT_FINAL_ITERATIONS / DEFAULT_ITERATIONS)) if its > 1 else 0
                     final = settings.final_iterations if args.smoke else final
-                    rows.append(run(name, replace(settings, view_folds=folds, iterations=its,
-                                                  final_iterations=final), Path(tmp)))
-                    print(table(rows[-1:]).splitlines()[-1], flush=True)
-    results = {"rows": rows, "settings": {"iterations": args.iterations, "folds": args.folds}}
+                    for share in args.verify_shares:
+                        rows.append(run(name, replace(settings, view_folds=folds, iterations=its,
+                                                      final_iterations=final, verify_share=share), Path(tmp)))
+                        print(table(rows[-1:], shares=True).splitlines()[-1], flush=True)
+    results = {"rows": rows, "settings": {"iterations": args.iterations, "folds": args.folds,
+                                          "verify_shares": args.verify_shares}}
     print(markdown(results))
     path = write_results(args.results, results, markdown(results), smoke=args.smoke)
     print(f"wrote {relative(path)}")

@@ -10,7 +10,16 @@ from splatpress.app.references import cameras_around, self_reference
 from splatpress.render import render
 from splatpress.render.removal import score_camera
 from splatpress.scene import GaussianScene
-from splatpress.stages.cull import cull, cull_budget, mapping, select_design1, select_design2, view_folds
+from splatpress.stages.cull import (
+    checked_groups,
+    cull,
+    cull_budget,
+    fold_rows,
+    mapping,
+    select_design1,
+    select_design2,
+    view_folds,
+)
 
 
 def test_mapping_eq_6_13() -> None:
@@ -260,6 +269,57 @@ def test_folded_culling_scores_one_fold_per_pass(monkeypatch, folds: int) -> Non
     assert renders == [i for it in range(iterations) for i in fold_views[(it + 1) % folds]]
     # and every batch was verified on its fold
     assert all(entry.real_dmse is not None for entry in log.iterations)
+
+
+def test_verified_share_takes_every_kth_group_of_the_fold() -> None:
+    assert checked_groups([1, 3, 5, 7], 1.0) == [1, 3, 5, 7]
+    assert checked_groups([1, 3, 5, 7], 0.5) == [1, 5]
+    assert checked_groups([1, 3, 5, 7], 0.3) == [1]  # every 4th
+    assert checked_groups([2], 0.1) == [2]  # never none
+    with pytest.raises(ValueError, match="verified share"):
+        checked_groups([0, 1], 0.0)
+    # a pass over groups 1 and 3 of 28 views (groups of 8: 8–15, 24–27) lists group 3's views at rows 8–11
+    assert fold_rows([1, 3], [3], 28).tolist() == [8, 9, 10, 11]
+    assert fold_rows([1, 3], [1, 3], 28).tolist() == list(range(12))
+
+
+def test_a_verified_share_checks_each_batch_on_those_views_alone(monkeypatch) -> None:
+    """With 2 folds and half of each fold verifying, only the checked groups' views are rendered before a batch,
+    and each batch's measured cost is the per-view objective's change over those views, recomputed here from
+    plain renders of the scenes before and after it."""
+    import math
+
+    import splatpress.stages.scores as scores_module
+    from splatpress.stages.scores import view_errors
+
+    scene = example_scene(3000, seed=4)
+    views = self_reference(scene, example_cameras(32, 48, 40), progress=False)  # 4 groups of 8
+    noisy = scene.copy()
+    noisy.sh[:, 0] += np.random.default_rng(1).normal(0, 0.05, noisy.sh[:, 0].shape).astype(np.float32)
+    renders: list[int] = []
+    real_errors = scores_module.view_errors
+    monkeypatch.setattr(scores_module, "view_errors",
+                        lambda s, vs, bg=None: renders.extend(int(c.name.split("_")[-1]) for c, _ in vs) or
+                        real_errors(s, vs, bg))
+    after: list[GaussianScene] = []
+    iterations = 5
+    _, log = cull(noisy, views, iterations=iterations, dmse_max=2e-6, progress=False, folds=2, verify_share=0.5,
+                  on_iteration=lambda _it, s: after.append(s))
+    folds = view_folds(32, 2)  # [[0, 2], [1, 3]]: half of each is its first group
+    checked = [[i for i in range(8 * f[0], 8 * f[0] + 8)] for f in folds]
+    assert renders == [i for it in range(iterations) for i in checked[(it + 1) % 2]]
+    kept = [it for it, entry in enumerate(log.iterations) if not entry.rejected]
+    assert len(after) == len(kept) >= 3
+
+    def geo_mse(s: GaussianScene, ids: list[int]) -> float:
+        errs = view_errors(s, [views[i] for i in ids])
+        return math.exp(np.mean([math.log(se / n) for se, n in errs]))
+
+    before = noisy  # a put-back batch leaves the scene as it was
+    for it, scene_after in zip(kept, after, strict=True):
+        m0, m1 = geo_mse(before, checked[(it + 1) % 2]), geo_mse(scene_after, checked[(it + 1) % 2])
+        assert log.iterations[it].real_dmse == pytest.approx(m0 * math.log(m1 / m0), abs=1e-6 * m0)
+        before = scene_after
 
 
 def test_folded_culling_keeps_to_the_full_passes_trade() -> None:

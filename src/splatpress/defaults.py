@@ -22,3 +22,7 @@ AC_PF = 34.0
 #: encoder's removal and test PSNR on both trained fixtures where four removed more at a loss on one
 #: (``benchmarks/view_folds.py``; docs/results.md). 1 scores every view at every pass, as the thesis does.
 VIEW_FOLDS = 2
+
+#: The share of the next fold's view groups that culling renders before each batch to verify it
+#: (:func:`splatpress.stages.cull.checked_groups`; with one fold the check is free and covers every view).
+VERIFY_SHARE = 1.0

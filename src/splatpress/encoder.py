@@ -35,7 +35,7 @@ from splatpress.cameras import Camera, View
 from splatpress.codec import Encoded
 from splatpress.codec.params import CodecParams
 from splatpress.codec.targets import PlyTarget, SplatpressTarget, SpzTarget, Written
-from splatpress.defaults import COMPRESS_DMSE_MAX, VIEW_FOLDS
+from splatpress.defaults import COMPRESS_DMSE_MAX, VERIFY_SHARE, VIEW_FOLDS
 from splatpress.evaluate.metrics import psnr
 from splatpress.render import render
 from splatpress.scene import GaussianScene
@@ -54,7 +54,8 @@ DEFAULT_FINAL_ITERATIONS = 4
 @dataclass(frozen=True)
 class EncoderSettings:
     """What the encoder runs. ``iterations`` culling passes in all, ``final_iterations`` of them after compaction;
-    ``view_folds``: each culling pass after a run's first scores that share of the references in turn."""
+    ``view_folds``: each culling pass after a run's first scores that share of the references in turn;
+    ``verify_share``: the share of the next fold's views rendered to verify each batch."""
 
     cull: bool = True
     compensate: bool = True
@@ -68,10 +69,13 @@ class EncoderSettings:
     alpha: float = DEFAULT_ALPHA
     codec: CodecParams = field(default_factory=CodecParams)
     view_folds: int = VIEW_FOLDS
+    verify_share: float = VERIFY_SHARE
 
     def __post_init__(self) -> None:
         if self.view_folds < 1:
             raise ValueError(f"view folds must be 1 or more, not {self.view_folds}")
+        if not 0.0 < self.verify_share <= 1.0:
+            raise ValueError(f"the verified share of a fold must be in (0, 1], not {self.verify_share}")
         if self.colour_iterations < 0:
             raise ValueError(f"colour iterations must be 0 or more, not {self.colour_iterations}")
         if self.iterations < 0 or not 0 <= self.final_iterations <= self.iterations:
@@ -219,7 +223,8 @@ class Encoder:
         s = self.settings
         out, log = cull(current, self.references, iterations=iterations, dmse_max=s.dmse_max,
                         objective=s.objective, budget_iterations=total, progress=self.progress,
-                        background=self.background, view_map=self.view_map, folds=s.view_folds)
+                        background=self.background, view_map=self.view_map, folds=s.view_folds,
+                        verify_share=s.verify_share)
         self.report.culling.append(log.summary())
         return out
 

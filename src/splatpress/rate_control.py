@@ -243,7 +243,8 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
 
     # 1. the encoder's culling before compaction, and the steps after it on its end, once
     early = CullPath(scene, references, settings.iterations - settings.final_iterations, settings.dmse_max,
-                     settings.iterations, settings.objective, progress, background, view_map, settings.view_folds)
+                     settings.iterations, settings.objective, progress, background, view_map, settings.view_folds,
+                     settings.verify_share)
     early_search = _Search(goal, early, early_proxy, False, progress)
     probes: list[Probe] = []
     kept: tuple[Encoded | Written, EncodeReport, Probe, Encoder] | None = None
@@ -290,7 +291,7 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
     if deeper:
         late = CullPath(compacted, references, settings.final_iterations, settings.dmse_max,
                         settings.final_iterations, settings.objective, progress, background, view_map,
-                        settings.view_folds)
+                        settings.view_folds, settings.verify_share)
         search = _Search(goal, late, late_proxy, True, progress)
         if junction is not None:
             search.probes.append(replace(junction, cut=0, proxy=search.proxy(0), after_compaction=True))

@@ -164,8 +164,17 @@ class FoldError:
 
     @classmethod
     def of_errors(cls, errors: Sequence[tuple[float, int]]) -> FoldError:
+        counts = np.asarray([n for _, n in errors], np.int64)
         return cls(np.asarray([se / max(n, 1) for se, n in errors], np.float64),
-                   float(sum(se for se, _ in errors)), int(sum(n for _, n in errors)))
+                   float(sum(se for se, _ in errors)), int(counts.sum()), counts)
+
+    counts: np.ndarray | None = None  # each view's values (from plain renders)
+
+    def views(self, rows: np.ndarray, like: FoldError) -> FoldError:
+        """These errors on the views at ``rows`` alone, which ``like`` (plain renders of them) has the values of."""
+        assert like.counts is not None
+        mse = self.view_mse[rows]
+        return FoldError(mse, float((mse * like.counts).sum()), int(like.counts.sum()), like.counts)
 
     def objective(self, objective: str) -> float:
         """The pooled MSE, or the geometric mean of the per-view MSEs (floored as :class:`SceneScore`'s)."""
@@ -197,6 +206,7 @@ class _Pending:
     slots: list[PartialScore]
     scores: SceneScore
     before: FoldError
+    rows: np.ndarray | None = None  # where the fold checks only some of its views: theirs in its pass's sums
 
 
 def _combined(slots: Sequence[PartialScore]) -> SceneScore:
@@ -210,6 +220,22 @@ def view_folds(count: int, folds: int) -> list[list[int]]:
     groups = len(view_groups(count))
     k = max(1, min(int(folds), groups))
     return [list(range(f, groups, k)) for f in range(k)]
+
+
+def checked_groups(fold: Sequence[int], share: float) -> list[int]:
+    """The groups of ``fold`` that verify a batch at ``share`` of them: every ⌈1/share⌉-th from its first (at
+    least one; all of them at a share of 1), so that they spread along the camera path as the fold does."""
+    if not 0.0 < share <= 1.0:
+        raise ValueError(f"the verified share of a fold must be in (0, 1], not {share}")
+    return list(fold[::max(1, math.ceil(1.0 / share - 1e-9))])
+
+
+def fold_rows(fold: Sequence[int], checked: Sequence[int], count: int) -> np.ndarray:
+    """The positions, in the per-view list of a pass over ``fold``'s groups of ``count`` views, of the views of
+    the ``checked`` groups."""
+    every = view_groups(count)
+    starts = np.cumsum([0] + [len(every[g]) for g in fold])
+    return np.concatenate([np.arange(starts[i], starts[i + 1]) for i, g in enumerate(fold) if g in checked])
 
 
 def _chosen(dmse: np.ndarray, contribution: np.ndarray, work: GaussianScene, design: int, dmse_max: float,
@@ -243,7 +269,8 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
          on_batch: Callable[[int, np.ndarray], None] | None = None,
          stop: Callable[[], bool] | None = None,
          background: np.ndarray | None = None,
-         view_map: ViewMap | None = None, folds: int = 1, scores: Sequence[PartialScore] | None = None,
+         view_map: ViewMap | None = None, folds: int = 1, verify_share: float = 1.0,
+         scores: Sequence[PartialScore] | None = None,
          on_end: Callable[[list[PartialScore]], None] | None = None,
          on_scores: Callable[[int, GaussianScene, np.ndarray, SceneScore, np.ndarray,
                               Callable[[SceneScore], np.ndarray]], None] | None = None
@@ -283,7 +310,9 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
     an estimate of the batch's real cost, exact with one fold). Each splat's score still sums every view, some of
     them up to k − 1 batches old; the batches are small (the budget is spread over every iteration), so what a
     batch changes in the scores of the splats left is mostly a neighbour's share, which the fold scored next
-    catches up on. The log's PSNRs are of those sums.
+    catches up on. The log's PSNRs are of those sums. ``verify_share``: the share of the next fold's view groups
+    rendered before a batch and so checked (:func:`checked_groups`; 1: all of them): a share s cuts those renders to
+    s of a fold, the check then standing on fewer views.
 
     ``scores``: the folds' sums of ``scene`` against ``views`` at hand (a previous run's last passes, which
     ``on_end`` hands over, in the order of the scene it returns), taken by the first pass instead of scoring
@@ -333,7 +362,10 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
         if pending is not None:
             batch, pending = pending, None
             log = batch.log
-            log.real_dmse = _real_change(FoldError.of(slots[fold]), batch.before, objective)
+            after = FoldError.of(slots[fold])
+            if batch.rows is not None:
+                after = after.views(batch.rows, batch.before)
+            log.real_dmse = _real_change(after, batch.before, objective)
             if verify and log.real_dmse > log.allowance:
                 log.rejected = True
                 work.opacity_logits[batch.chosen] = batch.logits
@@ -374,9 +406,15 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
         # what the fold the next pass scores shows before the batch: that pass's own sums with one fold (fresh
         # now), else a plain render of its views
         following = fold_groups[(it + 1) % len(fold_groups)]
-        before = (FoldError.of(slots[0]) if len(fold_groups) == 1
-                  else FoldError.of_errors(passes.errors(work, index, enabled, following)))
-        pending = _Pending(chosen, work.opacity_logits[chosen].copy(), log, list(slots), scores_now, before)
+        rows = None
+        if len(fold_groups) == 1:
+            before = FoldError.of(slots[0])
+        else:
+            checked = checked_groups(following, verify_share)
+            before = FoldError.of_errors(passes.errors(work, index, enabled, checked))
+            if checked != following:
+                rows = fold_rows(following, checked, len(views))
+        pending = _Pending(chosen, work.opacity_logits[chosen].copy(), log, list(slots), scores_now, before, rows)
         enabled[chosen] = False
         work.opacity_logits[chosen] = DISABLED_LOGIT
     assert report is not None

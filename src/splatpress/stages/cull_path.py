@@ -43,9 +43,10 @@ class CullPath:
 
     def __init__(self, scene: GaussianScene, references: Sequence[View], iterations: int, dmse_max: float,
                  budget_iterations: int | None = None, objective: str = "views", progress: bool = True,
-                 background: np.ndarray | None = None, view_map: ViewMap | None = None, folds: int = 1) -> None:
+                 background: np.ndarray | None = None, view_map: ViewMap | None = None, folds: int = 1,
+                 verify_share: float = 1.0) -> None:
         self.scene, self.references, self.objective, self.progress = scene, references, objective, progress
-        self.folds = folds
+        self.folds, self.verify_share = folds, verify_share
         self.background = background
         self.view_map = view_map
         self.parts: list[np.ndarray] = []
@@ -92,7 +93,8 @@ class CullPath:
                       objective=self.objective, budget_iterations=budget_iterations,
                       progress=self.progress, on_batch=kept,
                       stop=None if stop is None else lambda: stop(self.order.size), background=self.background,
-                      view_map=self.view_map, folds=self.folds, scores=carried, on_end=ended)
+                      view_map=self.view_map, folds=self.folds, verify_share=self.verify_share, scores=carried,
+                      on_end=ended)
         self.seconds += time.perf_counter() - t0
         self.reports.append(log.summary() | {"dmse_max": dmse_max})
 
