@@ -16,7 +16,8 @@ the symbols (each component's histogram, no model cost), and which the file hold
 file decodes to the scene of its zstd-only twin (:func:`splatpress.codec.transcode.transcode`: the same streams
 coded as ``--coder zstd`` codes them) bit for bit (checked here), so its PSNR is the zstd file's, and the factor
 against the input ``.ply`` is the only change. Decode speed: both files decoded
-side by side in this process, best of 5.
+side by side in this process, best of 5. Encode speed: the decoded scene encoded again (the fixture's training
+cameras, its importance on them) with the streams on threads and in one thread, alternated, best of 3.
 
 Run: ``python -m benchmarks.entropy_stage [--fixtures fox snowmiku_plush]``; writes
 ``benchmarks/results/entropy_stage.{json,md}``. ``--smoke``: the smoke fixture, results into the smoke folder.
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -45,8 +47,12 @@ from benchmarks.results_io import write_results
 from splatpress import codec
 from splatpress.app.model_ops import compress_full
 from splatpress.codec import context_coding, entropy, octree, octree_coding, streams
+from splatpress.codec.scene_codec import encode_scene
 from splatpress.codec.transcode import transcode
 from splatpress.encoder import EncoderSettings
+from splatpress.io.dataset import load_dataset
+from splatpress.scene import GaussianScene
+from splatpress.stages.observations import importance
 
 SCENE_ATTRIBUTES = ("means", "log_scales", "quats", "opacity_logits", "sh")
 
@@ -106,12 +112,29 @@ def measure(name: str, variant: str, settings: EncoderSettings, work: Path) -> d
     n = h.num_splats
     t_auto = decode_seconds(data, repeats=5)
     t_zstd = decode_seconds(plain, repeats=5)
+    threads, serial = encode_seconds(got, name)
     return {"fixture": name, "variant": variant, "splats": n, "bytes": len(data), "zstd_bytes": zstd_total,
+            "encode_seconds": threads, "serial_encode_seconds": serial,
             "ply_bytes": ply_bytes, "psnr": report.steps[-1].psnr, "input_psnr": report.steps[0].psnr,
             "streams": rows,
             "classes": class_table(rows, n), "lossless_check": same,
             "decode_splats_per_s": n / t_auto, "zstd_decode_splats_per_s": n / t_zstd,
             "version": h.version}
+
+
+def encode_seconds(scene: GaussianScene, name: str, repeats: int = 3) -> tuple[float, float]:
+    """The best of ``repeats`` encodes of ``scene`` (the fixture's training cameras for the positions, its
+    importance on them for the classes) with the streams on threads (the default) and in one thread, alternated."""
+    cameras = [v.camera for v in load_dataset(fixture_source(name), resolution=fixture_resolution(name),
+                                              eval_split=True, load_images=False).train]
+    weights = importance(scene, cameras, progress=False)
+    best = {1: np.inf, None: np.inf}
+    for _ in range(repeats):
+        for threads in best:
+            start = time.perf_counter()
+            encode_scene(scene, cameras, importance=weights, threads=threads)
+            best[threads] = min(best[threads], time.perf_counter() - start)
+    return best[None], best[1]
 
 
 def markdown(results: dict) -> str:
@@ -135,7 +158,10 @@ def markdown(results: dict) -> str:
         parts.append(f"Bits per splat. File {r['zstd_bytes']:,} B with zstd only → {r['bytes']:,} B (container "
                      f"v{r['version']}); against the input ply {ratio}. Decoded scene equal to the zstd-only "
                      f"file's: {same}. Decode {r['zstd_decode_splats_per_s'] / 1e6:.2f} → "
-                     f"{r['decode_splats_per_s'] / 1e6:.2f} M splats/s (zstd only → this file).\n")
+                     f"{r['decode_splats_per_s'] / 1e6:.2f} M splats/s (zstd only → this file)."
+                     + (f" Encode of the decoded scene {r['encode_seconds']:.2f} s with the streams on threads, "
+                        f"{r['serial_encode_seconds']:.2f} s in one thread." if "encode_seconds" in r else "")
+                     + "\n")
     return "\n".join(parts)
 
 

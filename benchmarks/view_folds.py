@@ -3,12 +3,12 @@ every pass, with the views in folds, and with fewer passes, side by side in one 
 
 Per fixture (``benchmarks/make_fixtures.py``; against its training photos at its resolution, PSNR on its held-out
 test views), the encoder at ``compress``'s defaults but for ``--view-folds``, ``--iterations`` and
-``--verify-shares``, once per combination asked (every fold count with every iteration count and verified share;
-the first is the reference; the final iterations after compaction keep the defaults' share of them): its wall time and the culling steps' share of it, the splats it
-keeps (and the share of the input's it removed), the file's bytes and its test PSNR, each against the reference
-run. What a faster culling must hold: at most 0.05 dB of test PSNR lost and at most one point of the input's
-splats removed fewer or more than the reference's. The runs alternate per fixture in the order asked, on one
-machine whose speed drifts: compare the times within a fixture.
+``--verify-shares``, once per combination asked (every fold count with every iteration count and verified share; the
+first is the reference; the final iterations after compaction keep the defaults' share of them): its wall time and
+the culling steps' share of it, the splats it keeps (and the share of the input's it removed), the file's bytes and
+its test PSNR, each against the reference run. What a faster culling must hold: at most 0.05 dB of test PSNR lost
+and at most one point of the input's splats removed fewer or more than the reference's. The runs alternate per
+fixture in the order asked, on one machine whose speed drifts: compare the times within a fixture.
 
 Writes ``benchmarks/results/view_folds.json`` and ``.md`` (``--results NAME``: ``NAME.json`` and ``.md``;
 ``--smoke``: the first smoke fixture, 2 iterations, in the smoke folder).

@@ -268,12 +268,10 @@ def test_streams_on_threads_give_the_serial_bytes(monkeypatch, scene: GaussianSc
     calls: list[bool] = []
     frame = scene_codec.stream_frame
     monkeypatch.setattr(scene_codec, "stream_frame", lambda *a, **k: calls.append(len(a) > 6) or frame(*a, **k))
-    monkeypatch.setattr(scene_codec.os, "cpu_count", lambda: 4)
-    threaded = scene_codec.encode_scene(scene, cameras, importance=importance).data
+    threaded = scene_codec.encode_scene(scene, cameras, importance=importance, threads=4).data
     assert calls and all(calls)  # each stream handed a pool for its context code
     calls.clear()
-    monkeypatch.setattr(scene_codec.os, "cpu_count", lambda: 1)
-    serial = scene_codec.encode_scene(scene, cameras, importance=importance).data
+    serial = scene_codec.encode_scene(scene, cameras, importance=importance, threads=1).data
     assert calls and not any(calls)  # all in this thread
     assert threaded == serial
 

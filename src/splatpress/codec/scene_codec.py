@@ -99,7 +99,7 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
                  iteration: int | None = None, layout: int | None = AUTO_LAYOUT,
                  frame_mode: int = DEFAULT_FRAME_MODE, carry_cameras: Sequence[Camera] | None = None,
                  white_background: bool = False, importance: np.ndarray | None = None,
-                 coder: str | None = None) -> Encoded:
+                 coder: str | None = None, threads: int | None = None) -> Encoded:
     """Encode ``scene`` (positions per Eq. 8.1 with ``cameras`` or the extent rule, the rest per Eq. 8.2).
 
     ``importance``: each splat's contribution (scene order, :mod:`.precision`); with it and more than one
@@ -113,7 +113,8 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
     ``coder``: one of :data:`.params.CODERS`, else ``params.coder``: ``"auto"`` takes, per stream, the smaller of
     its zstd frame and its context code (:mod:`.context_coding`); ``"zstd"`` writes zstd frames only (a file
     every version 1 or 2 decoder reads); ``"context"`` context-codes every stream whose code is shorter than its
-    serialized bytes. One frame for all streams is always zstd.
+    serialized bytes. One frame for all streams is always zstd. ``threads``: 1 codes the streams one after another
+    in this thread; otherwise (default: where there is more than one core) on threads (:func:`_stream_frames`).
 
     Deterministic: the same scene, cameras and parameters give the same bytes, whatever the thread count.
     """
@@ -150,7 +151,8 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
         file_streams = container.STREAMS + (container.PRECISION_STREAM,)
     coded = _stream_frames(((name, values, signed) for (name, _, signed), values
                             in zip(file_streams, arrays, strict=True)),
-                           layout, coder, frame_mode == container.PER_STREAM)
+                           layout, coder, frame_mode == container.PER_STREAM,
+                           (os.cpu_count() or 1) if threads is None else threads)
     layouts, raws, widths, frames = (list(column) for column in zip(*coded, strict=True))
     header = Header(
         num_splats=scene.num_splats, num_nodes=int(tree.occupancy.shape[0]), num_leaves=tree.num_leaves,
@@ -186,11 +188,11 @@ STREAMS_IN_FLIGHT = 2
 
 
 def _stream_frames(named: Iterable[tuple[str, np.ndarray, bool]], layout: int | None, coder: str,
-                   framed: bool) -> list[tuple[int, bytes, int, bytes]]:
-    """:func:`stream_frame` of each (name, values, signed), in order. With more than one core the streams go to
+                   framed: bool, threads: int) -> list[tuple[int, bytes, int, bytes]]:
+    """:func:`stream_frame` of each (name, values, signed), in order. With ``threads`` > 1 the streams go to
     threads, :data:`STREAMS_IN_FLIGHT` at a time, each stream's context code on a thread of its own beside its
     zstd frames (zstd and the coders' kernels release the GIL); the results are the serial ones."""
-    if (os.cpu_count() or 1) < 2:
+    if threads < 2:
         return [stream_frame(name, values, signed, layout, coder, framed) for name, values, signed in named]
     done: list[tuple[int, bytes, int, bytes]] = []
     # two pools: a stream's thread waits on its context code, which must never queue behind that wait
