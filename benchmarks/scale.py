@@ -61,7 +61,7 @@ from benchmarks.make_fixtures import (
     use_smoke_fixtures,
 )
 from benchmarks.results_io import write_results
-from splatpress.defaults import VIEW_FOLDS
+from splatpress.defaults import VERIFY_SHARE, VIEW_FOLDS
 from splatpress.stages.colour_logs import LOG_BYTES, LogArena
 
 #: The template every workload multiplies.
@@ -316,13 +316,15 @@ def _fit_pixels(width: int, height: int, pixels: int) -> tuple[int, int]:
     return max(8, round(width * s)), max(8, round(height * s))
 
 
-def culling_seconds(iterations: int, views: int, score: float, render: float, folds: int) -> float:
+def culling_seconds(iterations: int, views: int, score: float, render: float, folds: int,
+                    verify_share: float = VERIFY_SHARE) -> float:
     """A culling run of ``iterations`` batches over ``views`` at ``score`` and ``render`` seconds per view: with
     one fold, every pass scores every view (the last one measures the last batch); with k folds, the first pass
-    scores every view and each batch costs a plain render of the next fold's views and that fold's pass."""
+    scores every view and each batch costs a plain render of ``verify_share`` of the next fold's views (the
+    encoder's default) and that fold's pass."""
     if folds <= 1:
         return (iterations + 1) * views * score
-    return views * score + iterations * (views / folds) * (score + render)
+    return views * score + iterations * (views / folds) * (score + verify_share * render)
 
 
 def project(row: dict, counts: dict, folds: int = 1) -> dict:

@@ -276,6 +276,27 @@ def test_streams_on_threads_give_the_serial_bytes(monkeypatch, scene: GaussianSc
     assert threaded == serial
 
 
+def test_a_frame_memo_codes_again_only_the_streams_that_changed(scene: GaussianScene,
+                                                                 cameras: list[Camera]) -> None:
+    """A step that changes the scales alone: with the last encode's memo, every other stream is handed back, and
+    each file is byte for byte the one an encode without the memo writes; a scene of other splats misses."""
+    from splatpress.codec.scene_codec import FrameMemo, encode_scene
+
+    importance = np.random.default_rng(5).random(scene.num_splats)
+    memo = FrameMemo()
+    first = encode_scene(scene, cameras, importance=importance, memo=memo).data
+    assert memo.hits == 0 and first == encode_scene(scene, cameras, importance=importance).data
+    grown = scene.copy()
+    grown.log_scales += np.float32(0.25)
+    second = encode_scene(grown, cameras, importance=importance, memo=memo).data
+    assert second == encode_scene(grown, cameras, importance=importance).data != first
+    assert memo.hits == len(memo.frames) - 1  # all but the scale stream
+    fewer = scene.subset(np.arange(scene.num_splats) % 3 != 0)
+    third = encode_scene(fewer, cameras, importance=importance[: fewer.num_splats], memo=memo).data
+    assert memo.hits == len(memo.frames) - 1  # no new hit
+    assert third == encode_scene(fewer, cameras, importance=importance[: fewer.num_splats]).data
+
+
 def test_identical_bytes_in_a_fresh_process(tmp_path: Path, scene: GaussianScene) -> None:
     ply = tmp_path / "s.ply"
     write_ply(scene, ply)

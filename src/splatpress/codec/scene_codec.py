@@ -11,6 +11,7 @@ equals :func:`reconstruct` of ``s`` bit for bit, every position within γ_j of t
 from __future__ import annotations
 
 import collections
+import hashlib
 import itertools
 import os
 from collections.abc import Iterable, Iterator, Sequence
@@ -99,7 +100,8 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
                  iteration: int | None = None, layout: int | None = AUTO_LAYOUT,
                  frame_mode: int = DEFAULT_FRAME_MODE, carry_cameras: Sequence[Camera] | None = None,
                  white_background: bool = False, importance: np.ndarray | None = None,
-                 coder: str | None = None, threads: int | None = None) -> Encoded:
+                 coder: str | None = None, threads: int | None = None,
+                 memo: FrameMemo | None = None) -> Encoded:
     """Encode ``scene`` (positions per Eq. 8.1 with ``cameras`` or the extent rule, the rest per Eq. 8.2).
 
     ``importance``: each splat's contribution (scene order, :mod:`.precision`); with it and more than one
@@ -115,6 +117,8 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
     every version 1 or 2 decoder reads); ``"context"`` context-codes every stream whose code is shorter than its
     serialized bytes. One frame for all streams is always zstd. ``threads``: 1 codes the streams one after another
     in this thread; otherwise (default: where there is more than one core) on threads (:func:`_stream_frames`).
+    ``memo``: a :class:`FrameMemo` kept from one encode to the next, so that a stream whose integers did not change
+    is not coded again (an encoder sizing each step, where a step changes a few attributes).
 
     Deterministic: the same scene, cameras and parameters give the same bytes, whatever the thread count.
     """
@@ -152,7 +156,7 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
     coded = _stream_frames(((name, values, signed) for (name, _, signed), values
                             in zip(file_streams, arrays, strict=True)),
                            layout, coder, frame_mode == container.PER_STREAM,
-                           (os.cpu_count() or 1) if threads is None else threads)
+                           (os.cpu_count() or 1) if threads is None else threads, memo)
     layouts, raws, widths, frames = (list(column) for column in zip(*coded, strict=True))
     header = Header(
         num_splats=scene.num_splats, num_nodes=int(tree.occupancy.shape[0]), num_leaves=tree.num_leaves,
@@ -187,24 +191,73 @@ def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, 
 STREAMS_IN_FLIGHT = 2
 
 
+Frame = tuple[int, bytes, int, bytes]  # a stream's (layout, serialized bytes, width, frame)
+
+
+class FrameMemo:
+    """The frames of the last encode that used this memo, per stream: a stream whose integers, signedness and
+    coding choices match is handed its layout, width and frame again instead of being coded anew
+    (:func:`stream_frame` is a function of those alone, so the bytes are the same). Keys hold a digest of the
+    integers, not the integers."""
+
+    def __init__(self) -> None:
+        self.frames: dict[str, tuple[bytes, Frame]] = {}
+        self.hits = 0
+
+    @staticmethod
+    def key(values: np.ndarray, signed: bool, layout: int | None, coder: str, framed: bool) -> bytes:
+        v = np.ascontiguousarray(values)
+        digest = hashlib.blake2b(v.view(np.uint8).reshape(-1), digest_size=16)
+        digest.update(repr((v.shape, v.dtype.str, signed, layout, coder, framed)).encode())
+        return digest.digest()
+
+    def get(self, name: str, key: bytes) -> Frame | None:
+        held = self.frames.get(name)
+        if held is None or held[0] != key:
+            return None
+        self.hits += 1
+        return held[1]
+
+
 def _stream_frames(named: Iterable[tuple[str, np.ndarray, bool]], layout: int | None, coder: str,
-                   framed: bool, threads: int) -> list[tuple[int, bytes, int, bytes]]:
-    """:func:`stream_frame` of each (name, values, signed), in order. With ``threads`` > 1 the streams go to
-    threads, :data:`STREAMS_IN_FLIGHT` at a time, each stream's context code on a thread of its own beside its
-    zstd frames (zstd and the coders' kernels release the GIL); the results are the serial ones."""
-    if threads < 2:
-        return [stream_frame(name, values, signed, layout, coder, framed) for name, values, signed in named]
-    done: list[tuple[int, bytes, int, bytes]] = []
-    # two pools: a stream's thread waits on its context code, which must never queue behind that wait
-    with (ThreadPoolExecutor(max_workers=STREAMS_IN_FLIGHT) as pool,
-          ThreadPoolExecutor(max_workers=STREAMS_IN_FLIGHT) as context_pool):
-        flight: collections.deque[Future] = collections.deque()
+                   framed: bool, threads: int, memo: FrameMemo | None = None) -> list[Frame]:
+    """:func:`stream_frame` of each (name, values, signed), in order, or ``memo``'s frame where it holds the same
+    stream. With ``threads`` > 1 the streams go to threads, :data:`STREAMS_IN_FLIGHT` at a time, each stream's
+    context code on a thread of its own beside its zstd frames (zstd and the coders' kernels release the GIL);
+    the results are the serial ones. The memo serves framed streams alone, and holds their frames, not their
+    serialized bytes (which a file of one frame per stream does not use)."""
+    memo = memo if framed else None
+    keys: list[tuple[str, bytes]] = []
+
+    def jobs() -> Iterator[tuple[str, np.ndarray, bool, Frame | None]]:
         for name, values, signed in named:
-            if len(flight) == STREAMS_IN_FLIGHT:
-                done.append(flight.popleft().result())
-            flight.append(pool.submit(stream_frame, name, values, signed, layout, coder, framed, context_pool))
-        done.extend(f.result() for f in flight)
+            key = FrameMemo.key(values, signed, layout, coder, framed) if memo is not None else b""
+            keys.append((name, key))
+            yield name, values, signed, memo.get(name, key) if memo is not None else None
+
+    done: list[Frame] = []
+    if threads < 2:
+        done = [held or stream_frame(name, values, signed, layout, coder, framed)
+                for name, values, signed, held in jobs()]
+    else:
+        # two pools: a stream's thread waits on its context code, which must never queue behind that wait
+        with (ThreadPoolExecutor(max_workers=STREAMS_IN_FLIGHT) as pool,
+              ThreadPoolExecutor(max_workers=STREAMS_IN_FLIGHT) as context_pool):
+            flight: collections.deque[Future | Frame] = collections.deque()
+            for name, values, signed, held in jobs():
+                if len(flight) == STREAMS_IN_FLIGHT:
+                    done.append(_result(flight.popleft()))
+                flight.append(held or pool.submit(stream_frame, name, values, signed, layout, coder, framed,
+                                                  context_pool))
+            done.extend(_result(f) for f in flight)
+    if memo is not None:
+        memo.frames = {name: (key, (lay, b"", width, frame))
+                       for (name, key), (lay, _, width, frame) in zip(keys, done, strict=True)}
     return done
+
+
+def _result(item: Future | Frame) -> Frame:
+    return item.result() if isinstance(item, Future) else item
 
 
 def stream_frame(name: str, values: np.ndarray, signed: bool, layout: int | None, coder: str,

@@ -24,7 +24,7 @@ from splatpress.codec import octree, spz
 from splatpress.codec.files import class_sizes
 from splatpress.codec.params import CodecParams
 from splatpress.codec.quantize import round_trip
-from splatpress.codec.scene_codec import encode_scene, splat_classes
+from splatpress.codec.scene_codec import FrameMemo, encode_scene, splat_classes
 from splatpress.io.ply import ply_bytes
 from splatpress.scene import GaussianScene
 
@@ -71,6 +71,8 @@ class SplatpressTarget:
     #: Each splat's importance for a scene (:mod:`splatpress.codec.precision`), or None: one precision class.
     importance: Callable[[GaussianScene], np.ndarray] | None = None
     _measured: tuple[bytes, np.ndarray] | None = field(default=None, init=False, repr=False, compare=False)
+    #: The streams of the last encode: a step that changed a few attributes codes only those again.
+    _frames: FrameMemo = field(default_factory=FrameMemo, init=False, repr=False, compare=False)
 
     @property
     def ac_pf(self) -> float:
@@ -89,7 +91,7 @@ class SplatpressTarget:
 
     def size(self, scene: GaussianScene) -> int:
         return len(encode_scene(scene, self.position_cameras, self.params, carry_cameras=self.carry_cameras,
-                                importance=self.scene_importance(scene)).data)
+                                importance=self.scene_importance(scene), memo=self._frames).data)
 
     def quantize(self, scene: GaussianScene, classes: tuple[str, ...]) -> GaussianScene:
         return round_trip(scene, self.params, classes,
@@ -99,7 +101,7 @@ class SplatpressTarget:
         """The :class:`~splatpress.codec.scene_codec.Encoded` file (its header, bytes and decoded scene)."""
         return encode_scene(scene, self.position_cameras, self.params, iteration=self.iteration,
                             carry_cameras=self.carry_cameras, white_background=self.white_background,
-                            importance=self.scene_importance(scene))
+                            importance=self.scene_importance(scene), memo=self._frames)
 
     def class_bytes(self, written) -> dict[str, int]:
         return {cls: int(sizes[1] if sizes[1] is not None else sizes[0])
