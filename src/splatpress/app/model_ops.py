@@ -22,7 +22,7 @@ from splatpress.codec import Encoded, encode_scene, spz
 from splatpress.codec.files import load_compressed
 from splatpress.codec.params import CodecParams
 from splatpress.codec.targets import PlyTarget, SpzTarget, Written, format_of
-from splatpress.defaults import DMSE_MAX, VIEW_FOLDS
+from splatpress.defaults import DMSE_MAX, VERIFY_SHARE, VIEW_FOLDS
 from splatpress.encoder import EncodeReport, EncoderSettings, compress_scene
 from splatpress.io.atomic import atomic_write_bytes
 from splatpress.io.dataset import AUTO_RESOLUTION
@@ -61,11 +61,13 @@ def cull_model(model_path: str | os.PathLike[str] | Model, output: str | os.Path
                iterations: int = DEFAULT_ITERATIONS, dmse_max: float = DMSE_MAX, design: int = DEFAULT_DESIGN,
                exact: bool = True, verify: bool = True, objective: str = "views", compensate: bool = True,
                progress: bool = True, white: bool | None = None, workers: int | None = None,
-               scheduler: str | None = None, folds: int = VIEW_FOLDS) -> CullResult:
-    """Cull a model (``folds``: culling's view folds), then (with ``compensate``) fit the scale and colour compensations
+               scheduler: str | None = None, folds: int = VIEW_FOLDS,
+               verify_share: float = VERIFY_SHARE) -> CullResult:
+    """Cull a model (``folds``: culling's view folds; ``verify_share``: the share of a fold that verifies each
+    batch), then (with ``compensate``) fit the scale and colour compensations
     (:func:`splatpress.stages.compensation.compensate_culled`) on the same references, and write the result (a
-    ``.ply`` or a model folder). ``workers`` or ``scheduler``: the passes over the references on a
-    Dask cluster (:func:`splatpress.cluster.cluster_map`), with the same result."""
+    ``.ply`` or a model folder). ``workers`` or ``scheduler``: the passes over the references on a Dask cluster
+    (:func:`splatpress.cluster.cluster_map`), with the same result."""
     model = load_model(model_path)
     background, why = choose_background(model, white)
     refs = with_self_references(choose_views(model, source, resolution, background=background), model.scene,
@@ -74,7 +76,8 @@ def cull_model(model_path: str | os.PathLike[str] | Model, output: str | os.Path
     with cluster_map(refs.views, workers, scheduler) as view_map:
         culled, report = cull(model.scene, refs.views, iterations=iterations, dmse_max=dmse_max, design=design,
                               exact=exact, verify=verify, objective=objective, progress=progress,
-                              background=background, view_map=view_map, folds=folds)
+                              background=background, view_map=view_map, folds=folds,
+                              verify_share=verify_share)
         if compensate and iterations > 0:
             culled, scale, colour = compensate_culled(culled, refs.views, objective, progress=progress,
                                                       background=background, view_map=view_map)
