@@ -10,7 +10,7 @@ a set S of splats:
 - design 2 instead takes as many candidates as possible that are pairwise far apart in space, through a k-d tree
   in which a splat descends only when |μ_i − P_i| > A·Σ_ii (Eq. 6.14).
 
-Beyond the thesis, the scores can come from folds of the views (:func:`view_folds`): after a run's first pass,
+Beyond the thesis, the scores can come from folds of the views (:mod:`.cull_folds`): after a run's first pass,
 each pass scores one fold in turn and the other folds' sums stand as their last pass left them (:func:`cull`'s
 ``folds``).
 
@@ -22,7 +22,6 @@ measured at the next scoring pass, and the PSNR against the references (Fig. 6.8
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 
@@ -32,13 +31,12 @@ from tqdm import tqdm
 from splatpress.cameras import View
 from splatpress.defaults import DMSE_MAX
 from splatpress.scene import GaussianScene
+from splatpress.stages.cull_folds import FoldError, checked_groups, fold_rows, real_change, view_folds
 from splatpress.stages.scores import (
     OBJECTIVES,
-    VIEW_MSE_FLOOR,
     PartialScore,
     SceneScore,
     tree_sum,
-    view_groups,
 )
 from splatpress.stages.view_map import ViewMap, view_map_for
 
@@ -150,52 +148,6 @@ class CullReport:
 
 
 @dataclass
-class FoldError:
-    """What some views show of a scene: each one's MSE, and their squared error and values summed (the pooled
-    MSE's parts) — from a score pass's sums, or from plain renders (:meth:`of_errors`)."""
-
-    view_mse: np.ndarray
-    squared_error: float
-    values: int
-
-    @classmethod
-    def of(cls, part: PartialScore) -> FoldError:
-        return cls(part.view_mse, part.squared_error, part.values)
-
-    @classmethod
-    def of_errors(cls, errors: Sequence[tuple[float, int]]) -> FoldError:
-        counts = np.asarray([n for _, n in errors], np.int64)
-        return cls(np.asarray([se / max(n, 1) for se, n in errors], np.float64),
-                   float(sum(se for se, _ in errors)), int(counts.sum()), counts)
-
-    counts: np.ndarray | None = None  # each view's values (from plain renders)
-
-    def views(self, rows: np.ndarray, like: FoldError) -> FoldError:
-        """These errors on the views at ``rows`` alone, which ``like`` (plain renders of them) has the values of."""
-        assert like.counts is not None
-        mse = self.view_mse[rows]
-        return FoldError(mse, float((mse * like.counts).sum()), int(like.counts.sum()), like.counts)
-
-    def objective(self, objective: str) -> float:
-        """The pooled MSE, or the geometric mean of the per-view MSEs (floored as :class:`SceneScore`'s)."""
-        if objective == "pooled":
-            return self.squared_error / max(self.values, 1)
-        if self.view_mse.size == 0:
-            return 0.0
-        return float(np.exp(np.mean(np.log(np.maximum(self.view_mse, VIEW_MSE_FLOOR)))))
-
-
-def _real_change(after: FoldError, before: FoldError, objective: str) -> float:
-    """The measured cost of a batch, in the units of its estimate: the pooled MSE's change, or M·Δ(mean ln MSE_v)
-    (M the geometric-mean MSE before; the estimate of :meth:`SceneScore.objective_dmse` is its first order), on
-    the views of one fold (all of them with one fold)."""
-    m0, m1 = before.objective(objective), after.objective(objective)
-    if objective == "pooled":
-        return m1 - m0
-    return m0 * math.log(m1 / m0) if m0 > 0 and m1 > 0 else m1 - m0
-
-
-@dataclass
 class _Pending:
     """A batch removed and not yet verified: its splats and their opacities, its log line, the folds' sums and
     the scores it was chosen from (put back if it is rejected), and what the next fold showed before it."""
@@ -212,30 +164,6 @@ class _Pending:
 def _combined(slots: Sequence[PartialScore]) -> SceneScore:
     """The folds' sums as one pass's scores (in :func:`tree_sum`'s order over the folds)."""
     return tree_sum(list(slots), PartialScore.__add__).finish()
-
-
-def view_folds(count: int, folds: int) -> list[list[int]]:
-    """The folds of ``count`` views' groups (:func:`view_groups`): fold f holds groups f, f + k, f + 2k, … (k
-    ``folds``, at most one per group), so that each fold samples the whole camera path."""
-    groups = len(view_groups(count))
-    k = max(1, min(int(folds), groups))
-    return [list(range(f, groups, k)) for f in range(k)]
-
-
-def checked_groups(fold: Sequence[int], share: float) -> list[int]:
-    """The groups of ``fold`` that verify a batch at ``share`` of them: every ⌈1/share⌉-th from its first (at
-    least one; all of them at a share of 1), so that they spread along the camera path as the fold does."""
-    if not 0.0 < share <= 1.0:
-        raise ValueError(f"the verified share of a fold must be in (0, 1], not {share}")
-    return list(fold[::max(1, math.ceil(1.0 / share - 1e-9))])
-
-
-def fold_rows(fold: Sequence[int], checked: Sequence[int], count: int) -> np.ndarray:
-    """The positions, in the per-view list of a pass over ``fold``'s groups of ``count`` views, of the views of
-    the ``checked`` groups."""
-    every = view_groups(count)
-    starts = np.cumsum([0] + [len(every[g]) for g in fold])
-    return np.concatenate([np.arange(starts[i], starts[i + 1]) for i, g in enumerate(fold) if g in checked])
 
 
 def _chosen(dmse: np.ndarray, contribution: np.ndarray, work: GaussianScene, design: int, dmse_max: float,
@@ -311,8 +239,8 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
     them up to k − 1 batches old; the batches are small (the budget is spread over every iteration), so what a
     batch changes in the scores of the splats left is mostly a neighbour's share, which the fold scored next
     catches up on. The log's PSNRs are of those sums. ``verify_share``: the share of the next fold's view groups
-    rendered before a batch and so checked (:func:`checked_groups`; 1: all of them): a share s cuts those renders to
-    s of a fold, the check then standing on fewer views.
+    rendered before a batch and so checked (:func:`.cull_folds.checked_groups`; 1: all of them): a share s cuts
+    those renders to s of a fold, the check then standing on fewer views.
 
     ``scores``: the folds' sums of ``scene`` against ``views`` at hand (a previous run's last passes, which
     ``on_end`` hands over, in the order of the scene it returns), taken by the first pass instead of scoring
@@ -365,7 +293,7 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
             after = FoldError.of(slots[fold])
             if batch.rows is not None:
                 after = after.views(batch.rows, batch.before)
-            log.real_dmse = _real_change(after, batch.before, objective)
+            log.real_dmse = real_change(after, batch.before, objective)
             if verify and log.real_dmse > log.allowance:
                 log.rejected = True
                 work.opacity_logits[batch.chosen] = batch.logits
