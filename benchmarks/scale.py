@@ -319,12 +319,13 @@ def _fit_pixels(width: int, height: int, pixels: int) -> tuple[int, int]:
 def culling_seconds(iterations: int, views: int, score: float, render: float, folds: int,
                     verify_share: float = VERIFY_SHARE) -> float:
     """A culling run of ``iterations`` batches over ``views`` at ``score`` and ``render`` seconds per view: with
-    one fold, every pass scores every view (the last one measures the last batch); with k folds, the first pass
-    scores every view and each batch costs a plain render of ``verify_share`` of the next fold's views (the
-    encoder's default) and that fold's pass."""
+    one fold, every pass scores every view; with k folds, the first pass scores every view and each batch costs a
+    plain render of ``verify_share`` of the next fold's views (the encoder's default) and that fold's pass. The
+    last pass, which only measures the last batch, renders its views instead of scoring them."""
     if folds <= 1:
-        return (iterations + 1) * views * score
-    return views * score + iterations * (views / folds) * (score + verify_share * render)
+        return iterations * views * score + views * render
+    fold = views / folds
+    return views * score + (iterations - 1) * fold * score + fold * render + iterations * fold * verify_share * render
 
 
 def project(row: dict, counts: dict, folds: int = 1) -> dict:

@@ -232,7 +232,8 @@ def test_view_folds_take_every_kth_group() -> None:
 @pytest.mark.parametrize("folds", [2, 4])
 def test_folded_culling_scores_one_fold_per_pass(monkeypatch, folds: int) -> None:
     """With k folds the first pass scores every view and each later one the fold whose turn it is; before each
-    batch the next fold's views are rendered once (the verification's before), and nothing else is."""
+    batch the next fold's views are rendered once (the verification's before), and the last pass, which only
+    measures the last batch, renders its fold instead of scoring it; nothing else is rendered or scored."""
     import splatpress.stages.scores as scores_module
 
     scene = example_scene(3000, seed=4)
@@ -255,10 +256,11 @@ def test_folded_culling_scores_one_fold_per_pass(monkeypatch, folds: int) -> Non
     fold_views = [[i for g in fold for i in range(8 * g, 8 * g + 8)] for fold in view_folds(32, folds)]
     expected = [i for fold in fold_views for i in fold]  # the first pass: every fold, one after the other
     assert sorted(expected) == list(range(32))
-    for it in range(1, iterations + 1):
+    for it in range(1, iterations):
         expected += fold_views[it % folds]
     assert scored == expected
-    assert renders == [i for it in range(iterations) for i in fold_views[(it + 1) % folds]]
+    assert renders == [i for it in range(iterations) for i in fold_views[(it + 1) % folds]] + \
+        fold_views[iterations % folds]
     # and every batch was verified on its fold
     assert all(entry.real_dmse is not None for entry in log.iterations)
 
@@ -299,7 +301,8 @@ def test_a_verified_share_checks_each_batch_on_those_views_alone(monkeypatch) ->
                   on_iteration=lambda _it, s: after.append(s))
     folds = view_folds(32, 2)  # [[0, 2], [1, 3]]: half of each is its first group
     checked = [[i for i in range(8 * f[0], 8 * f[0] + 8)] for f in folds]
-    assert renders == [i for it in range(iterations) for i in checked[(it + 1) % 2]]
+    last_fold = [i for g in folds[iterations % 2] for i in range(8 * g, 8 * g + 8)]  # the last pass: its fold
+    assert renders == [i for it in range(iterations) for i in checked[(it + 1) % 2]] + last_fold
     kept = [it for it, entry in enumerate(log.iterations) if not entry.rejected]
     assert len(after) == len(kept) >= 3
 
@@ -312,6 +315,25 @@ def test_a_verified_share_checks_each_batch_on_those_views_alone(monkeypatch) ->
         m0, m1 = geo_mse(before, checked[(it + 1) % 2]), geo_mse(scene_after, checked[(it + 1) % 2])
         assert log.iterations[it].real_dmse == pytest.approx(m0 * math.log(m1 / m0), abs=1e-6 * m0)
         before = scene_after
+
+
+@pytest.mark.parametrize("folds", [1, 2])
+def test_the_last_pass_measures_by_render_what_a_score_pass_measures(folds: int) -> None:
+    """A run whose last passes' sums no one takes (no ``on_end``) measures its last batch and its final PSNR with
+    plain renders of the fold: the same scene, and the same costs and PSNR to float rounding, as the score pass
+    that a run handing its sums on makes there."""
+    scene = example_scene(3000, seed=4)
+    views = self_reference(scene, example_cameras(32, 48, 40), progress=False)
+    noisy = scene.copy()
+    noisy.sh[:, 0] += np.random.default_rng(1).normal(0, 0.05, noisy.sh[:, 0].shape).astype(np.float32)
+    settings = dict(iterations=4, dmse_max=2e-6, progress=False, folds=folds)
+    rendered, by_render = cull(noisy, views, **settings)
+    scored, by_score = cull(noisy, views, **settings, on_end=lambda _slots: None)
+    assert rendered.num_splats == scored.num_splats < noisy.num_splats
+    np.testing.assert_array_equal(rendered.means, scored.means)
+    last_r, last_s = by_render.iterations[-1], by_score.iterations[-1]
+    assert last_r.real_dmse == pytest.approx(last_s.real_dmse, rel=1e-6, abs=1e-12)
+    assert by_render.final_psnr == pytest.approx(by_score.final_psnr, abs=1e-6)
 
 
 def test_folded_culling_keeps_to_the_full_passes_trade() -> None:

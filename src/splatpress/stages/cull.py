@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 from tqdm import tqdm
@@ -161,6 +161,12 @@ class _Pending:
     rows: np.ndarray | None = None  # where the fold checks only some of its views: theirs in its pass's sums
 
 
+def _rendered(slot: PartialScore, errors: Sequence[tuple[float, int]]) -> PartialScore:
+    """``slot`` with the per-view errors of plain renders of its views (in its order) in place of its own."""
+    fresh = FoldError.of_errors(errors)
+    return replace(slot, view_mse=fresh.view_mse, squared_error=fresh.squared_error, values=fresh.values)
+
+
 def _combined(slots: Sequence[PartialScore]) -> SceneScore:
     """The folds' sums as one pass's scores (in :func:`tree_sum`'s order over the folds)."""
     return tree_sum(list(slots), PartialScore.__add__).finish()
@@ -206,7 +212,8 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
     """Remove splats whose removal costs little against the (camera, reference image) ``views``, whose images
     are composited on ``background`` (None: black): every score pass renders on it.
 
-    ``iterations`` is the number of score passes (plus one final pass that measures the last batch). With
+    ``iterations`` is the number of score passes (plus one final pass that measures the last batch: plain renders
+    of its fold, or, where ``on_end`` takes the last passes' sums, a score pass). With
     ``verify`` (beyond the thesis), each batch S is checked at the next pass against the promise of ΔMSE_MAX —
     at most ΔMSE_MAX per removed splat, i.e. real ΔMSE_S ≤ |S|·ΔMSE_MAX: a batch for which the culling
     approximation (Eq. 6.6) failed worse than that is put back, and the batch is chosen again from the scores of
@@ -281,6 +288,10 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
         fold = it % len(fold_groups)
         if not slots:
             slots = [passes.partial(work, index, enabled, desc, g) for g in fold_groups]
+        elif last_pass and on_end is None:
+            # the last pass only measures the last batch and the final PSNR: plain renders of the fold give both
+            # (its per-splat sums, which no one reads after it, stay as they were)
+            slots[fold] = _rendered(slots[fold], passes.errors(work, index, enabled, fold_groups[fold]))
         elif it > 0:
             slots[fold] = passes.partial(work, index, enabled, desc, fold_groups[fold])
         scores_now = _combined(slots)
