@@ -229,6 +229,28 @@ def test_view_folds_take_every_kth_group() -> None:
     assert view_folds(80, 4) == [[0, 4, 8], [1, 5, 9], [2, 6], [3, 7]]
 
 
+def _noisy_folded_case() -> tuple[GaussianScene, list]:
+    """The example scene with noisy base colours, and its own renders from 32 cameras (4 groups of 8) as the
+    references: a case culling removes from in a few passes."""
+    scene = example_scene(3000, seed=4)
+    views = self_reference(scene, example_cameras(32, 48, 40), progress=False)
+    noisy = scene.copy()
+    noisy.sh[:, 0] += np.random.default_rng(1).normal(0, 0.05, noisy.sh[:, 0].shape).astype(np.float32)
+    return noisy, views
+
+
+def _recorded_renders(monkeypatch) -> list[int]:
+    """The camera numbers of every plain render culling makes from now on (through ``view_errors``), in order."""
+    import splatpress.stages.scores as scores_module
+
+    renders: list[int] = []
+    real_errors = scores_module.view_errors
+    monkeypatch.setattr(scores_module, "view_errors",
+                        lambda s, vs, bg=None: renders.extend(int(c.name.split("_")[-1]) for c, _ in vs) or
+                        real_errors(s, vs, bg))
+    return renders
+
+
 @pytest.mark.parametrize("folds", [2, 4])
 def test_folded_culling_scores_one_fold_per_pass(monkeypatch, folds: int) -> None:
     """With k folds the first pass scores every view and each later one the fold whose turn it is; before each
@@ -236,20 +258,13 @@ def test_folded_culling_scores_one_fold_per_pass(monkeypatch, folds: int) -> Non
     measures the last batch, renders its fold instead of scoring it; nothing else is rendered or scored."""
     import splatpress.stages.scores as scores_module
 
-    scene = example_scene(3000, seed=4)
-    views = self_reference(scene, example_cameras(32, 48, 40), progress=False)  # 4 groups of 8
-    noisy = scene.copy()
-    noisy.sh[:, 0] += np.random.default_rng(1).normal(0, 0.05, noisy.sh[:, 0].shape).astype(np.float32)
+    noisy, views = _noisy_folded_case()
     scored: list[int] = []
     real_score = scores_module.score_camera
     monkeypatch.setattr(scores_module, "score_camera",
                         lambda s, cam, *a, **k: scored.append(int(cam.name.split("_")[-1])) or
                         real_score(s, cam, *a, **k))
-    renders: list[int] = []
-    real_errors = scores_module.view_errors
-    monkeypatch.setattr(scores_module, "view_errors",
-                        lambda s, vs, bg=None: renders.extend(int(c.name.split("_")[-1]) for c, _ in vs) or
-                        real_errors(s, vs, bg))
+    renders = _recorded_renders(monkeypatch)
     iterations = 6
     culled, log = cull(noisy, views, iterations=iterations, dmse_max=2e-6, progress=False, folds=folds)
     assert culled.num_splats < noisy.num_splats and len(log.iterations) == iterations
@@ -283,18 +298,10 @@ def test_a_verified_share_checks_each_batch_on_those_views_alone(monkeypatch) ->
     plain renders of the scenes before and after it."""
     import math
 
-    import splatpress.stages.scores as scores_module
     from splatpress.stages.scores import view_errors
 
-    scene = example_scene(3000, seed=4)
-    views = self_reference(scene, example_cameras(32, 48, 40), progress=False)  # 4 groups of 8
-    noisy = scene.copy()
-    noisy.sh[:, 0] += np.random.default_rng(1).normal(0, 0.05, noisy.sh[:, 0].shape).astype(np.float32)
-    renders: list[int] = []
-    real_errors = scores_module.view_errors
-    monkeypatch.setattr(scores_module, "view_errors",
-                        lambda s, vs, bg=None: renders.extend(int(c.name.split("_")[-1]) for c, _ in vs) or
-                        real_errors(s, vs, bg))
+    noisy, views = _noisy_folded_case()
+    renders = _recorded_renders(monkeypatch)
     after: list[GaussianScene] = []
     iterations = 5
     _, log = cull(noisy, views, iterations=iterations, dmse_max=2e-6, progress=False, folds=2, verify_share=0.5,
@@ -322,10 +329,7 @@ def test_the_last_pass_measures_by_render_what_a_score_pass_measures(folds: int)
     """A run whose last passes' sums no one takes (no ``on_end``) measures its last batch and its final PSNR with
     plain renders of the fold: the same scene, and the same costs and PSNR to float rounding, as the score pass
     that a run handing its sums on makes there."""
-    scene = example_scene(3000, seed=4)
-    views = self_reference(scene, example_cameras(32, 48, 40), progress=False)
-    noisy = scene.copy()
-    noisy.sh[:, 0] += np.random.default_rng(1).normal(0, 0.05, noisy.sh[:, 0].shape).astype(np.float32)
+    noisy, views = _noisy_folded_case()
     settings = dict(iterations=4, dmse_max=2e-6, progress=False, folds=folds)
     rendered, by_render = cull(noisy, views, **settings)
     scored, by_score = cull(noisy, views, **settings, on_end=lambda _slots: None)
