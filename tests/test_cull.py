@@ -292,13 +292,20 @@ def test_verified_share_takes_every_kth_group_of_the_fold() -> None:
     assert fold_rows([1, 3], [1, 3], 28).tolist() == list(range(12))
 
 
+def _geo_mse(scene: GaussianScene, views: list, ids: list[int]) -> float:
+    """The geometric mean of the MSEs of plain renders of ``views[ids]`` (the per-view objective's M)."""
+    import math
+
+    from splatpress.stages.scores import view_errors
+
+    return math.exp(np.mean([math.log(se / n) for se, n in view_errors(scene, [views[i] for i in ids])]))
+
+
 def test_a_verified_share_checks_each_batch_on_those_views_alone(monkeypatch) -> None:
     """With 2 folds and half of each fold verifying, only the checked groups' views are rendered before a batch,
     and each batch's measured cost is the per-view objective's change over those views, recomputed here from
     plain renders of the scenes before and after it."""
     import math
-
-    from splatpress.stages.scores import view_errors
 
     noisy, views = _noisy_folded_case()
     renders = _recorded_renders(monkeypatch)
@@ -313,15 +320,70 @@ def test_a_verified_share_checks_each_batch_on_those_views_alone(monkeypatch) ->
     kept = [it for it, entry in enumerate(log.iterations) if not entry.rejected]
     assert len(after) == len(kept) >= 3
 
-    def geo_mse(s: GaussianScene, ids: list[int]) -> float:
-        errs = view_errors(s, [views[i] for i in ids])
-        return math.exp(np.mean([math.log(se / n) for se, n in errs]))
-
     before = noisy  # a put-back batch leaves the scene as it was
     for it, scene_after in zip(kept, after, strict=True):
-        m0, m1 = geo_mse(before, checked[(it + 1) % 2]), geo_mse(scene_after, checked[(it + 1) % 2])
+        m0 = _geo_mse(before, views, checked[(it + 1) % 2])
+        m1 = _geo_mse(scene_after, views, checked[(it + 1) % 2])
         assert log.iterations[it].real_dmse == pytest.approx(m0 * math.log(m1 / m0), abs=1e-6 * m0)
         before = scene_after
+
+
+def test_unrendered_checks_measure_each_fold_since_its_last_pass(monkeypatch) -> None:
+    """With 2 folds and ``verify_share`` 0 nothing is rendered before a batch: the only plain renders are the last
+    pass's fold and, after a batch is put back, that fold's views once. Each accepted batch's measured cost is its
+    fold's per-view objective change since the fold was last measured, less the costs measured for the batches
+    accepted in between; both recomputed here from plain renders of the scenes along the run."""
+    import math
+
+    noisy, views = _noisy_folded_case()
+    renders = _recorded_renders(monkeypatch)
+    after: list[GaussianScene] = []
+    iterations = 6
+    _, log = cull(noisy, views, iterations=iterations, dmse_max=2e-6, progress=False, folds=2, verify_share=0.0,
+                  on_iteration=lambda _it, s: after.append(s))
+    assert len(log.iterations) == iterations
+    fold_views = [[i for g in fold for i in range(8 * g, 8 * g + 8)] for fold in view_folds(32, 2)]
+    rejected = [it for it, entry in enumerate(log.iterations) if entry.rejected]
+    assert rejected and len(after) == iterations - len(rejected)
+    expected: list[int] = []
+    for it in range(iterations):
+        if it + 1 == iterations:
+            expected += fold_views[iterations % 2]
+        if it in rejected:
+            expected += fold_views[(it + 1) % 2]
+    assert renders == expected
+
+    measured_at = [noisy, noisy]  # each fold's last measurement: the scene then
+    since: list[list[float]] = [[], []]  # the costs measured since, of the batches accepted on the other fold
+    current, kept = noisy, iter(after)
+    for it, entry in enumerate(log.iterations):
+        f = (it + 1) % 2
+        if entry.rejected:
+            assert entry.real_dmse > entry.allowance
+            measured_at[f], since[f] = current, []
+            continue
+        scene_after = next(kept)
+        m0, m1 = _geo_mse(measured_at[f], views, fold_views[f]), _geo_mse(scene_after, views, fold_views[f])
+        assert entry.checked == len(since[f]) + 1
+        assert entry.real_dmse == pytest.approx(m0 * math.log(m1 / m0) - sum(since[f]), abs=1e-6 * m0)
+        assert entry.real_dmse <= entry.allowance
+        since[1 - f].append(entry.real_dmse)
+        measured_at[f], since[f], current = scene_after, [], scene_after
+    assert max(entry.checked for entry in log.iterations) == 2
+
+
+def test_unrendered_checks_of_a_run_handed_sums_render_every_fold_once(monkeypatch) -> None:
+    """A run that starts from another's sums (``scores``), some of its folds older than the scene, renders each
+    fold once at its start for its first checks, and culls on."""
+    noisy, views = _noisy_folded_case()
+    ended: list = []
+    first, _ = cull(noisy, views, iterations=2, dmse_max=2e-6, progress=False, folds=2, verify_share=0.0,
+                    on_end=ended.append)
+    renders = _recorded_renders(monkeypatch)
+    again, log = cull(first, views, iterations=4, dmse_max=8e-6, progress=False, folds=2, verify_share=0.0,
+                      scores=ended[0])
+    assert renders[:32] == [i for fold in view_folds(32, 2) for g in fold for i in range(8 * g, 8 * g + 8)]
+    assert again.num_splats < first.num_splats and all(e.real_dmse is not None for e in log.iterations)
 
 
 @pytest.mark.parametrize("folds", [1, 2])

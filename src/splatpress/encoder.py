@@ -55,7 +55,8 @@ DEFAULT_FINAL_ITERATIONS = 4
 class EncoderSettings:
     """What the encoder runs. ``iterations`` culling passes in all, ``final_iterations`` of them after compaction;
     ``view_folds``: each culling pass after a run's first scores that share of the references in turn;
-    ``verify_share``: the share of the next fold's views rendered to verify each batch."""
+    ``verify_share``: the share of the next fold's views rendered to verify each batch (0: none, each pass checking
+    the batches since its fold's last pass together, :func:`splatpress.stages.cull.cull`)."""
 
     cull: bool = True
     compensate: bool = True
@@ -74,8 +75,8 @@ class EncoderSettings:
     def __post_init__(self) -> None:
         if self.view_folds < 1:
             raise ValueError(f"view folds must be 1 or more, not {self.view_folds}")
-        if not 0.0 < self.verify_share <= 1.0:
-            raise ValueError(f"the verified share of a fold must be in (0, 1], not {self.verify_share}")
+        if not 0.0 <= self.verify_share <= 1.0:
+            raise ValueError(f"the verified share of a fold must be in [0, 1], not {self.verify_share}")
         if self.colour_iterations < 0:
             raise ValueError(f"colour iterations must be 0 or more, not {self.colour_iterations}")
         if self.iterations < 0 or not 0 <= self.final_iterations <= self.iterations:

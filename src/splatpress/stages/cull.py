@@ -118,10 +118,13 @@ class CullIteration:
     splats_left: int
     removed: int
     estimated_dmse: float  # Σ_{j ∈ S} ΔMSE_j
-    real_dmse: float | None  # MSE after the removal minus MSE before, measured at the next pass (on its fold)
+    # MSE after the removal minus MSE before, measured at the next pass (on its fold; with ``verify_share`` 0, the
+    # fold's change since its last measurement less the real costs of the other batches since)
+    real_dmse: float | None
     psnr: float  # of the scene at the start of the iteration against the references
     allowance: float = 0.0  # |S|·ΔMSE_MAX: what the batch may cost before verification rejects it
     rejected: bool = False  # the batch cost more than its allowance and was put back
+    checked: int = 1  # the batches its fold's change was measured over: itself, and those since the fold's last pass
 
 
 @dataclass
@@ -149,16 +152,27 @@ class CullReport:
 
 @dataclass
 class _Pending:
-    """A batch removed and not yet verified: its splats and their opacities, its log line, the folds' sums and
-    the scores it was chosen from (put back if it is rejected), and what the next fold showed before it."""
+    """A batch removed and not yet verified: its splats and their opacities, its log line, and the folds' sums and
+    the scores it was chosen from (put back if it is rejected)."""
 
     chosen: np.ndarray
     logits: np.ndarray
     log: CullIteration
     slots: list[PartialScore]
     scores: SceneScore
+
+
+@dataclass
+class _Check:
+    """What a fold's next pass checks a batch against: the fold's errors at its last measurement on the current
+    path (its own pass, or plain renders of its checked views, whose positions in the pass's per-view list are
+    ``rows`` where they are not all of them), the batches removed since, and the real costs of those of them
+    checked already (on other folds)."""
+
     before: FoldError
-    rows: np.ndarray | None = None  # where the fold checks only some of its views: theirs in its pass's sums
+    rows: np.ndarray | None = None
+    batches: int = 0
+    measured: float = 0.0
 
 
 def _rendered(slot: PartialScore, errors: Sequence[tuple[float, int]]) -> PartialScore:
@@ -247,7 +261,11 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
     batch changes in the scores of the splats left is mostly a neighbour's share, which the fold scored next
     catches up on. The log's PSNRs are of those sums. ``verify_share``: the share of the next fold's view groups
     rendered before a batch and so checked (:func:`.cull_folds.checked_groups`; 1: all of them): a share s cuts
-    those renders to s of a fold, the check then standing on fewer views.
+    those renders to s of a fold, the check then standing on fewer views. At 0 nothing is rendered for the
+    checks: a pass measures its fold's change since the fold's last measurement (over the last k batches with k
+    folds), and a batch's real cost is that change less the real costs of the others, as their own checks on the
+    other folds measured them. A put-back batch is the newest; the fold's views are then rendered once, so that
+    its next change is measured from the scene put back.
 
     ``scores``: the folds' sums of ``scene`` against ``views`` at hand (a previous run's last passes, which
     ``on_end`` hands over, in the order of the scene it returns), taken by the first pass instead of scoring
@@ -281,6 +299,13 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
         raise ValueError(f"scores of {len(scores)} folds and {scores[0].contribution.size:,} splats for "
                          f"{len(fold_groups)} folds and a scene of {scene.num_splats:,}")
     slots: list[PartialScore] = list(scores) if scores is not None else []
+    # what each fold's next pass checks against: set before each batch for the fold that checks it, or, with
+    # verify_share 0 (beyond one fold), at each fold's own passes, so that a pass checks every batch since its
+    # fold's last one together and no view is rendered for it
+    windowed = verify_share == 0.0 and len(fold_groups) > 1
+    checks: list[_Check | None] = [None] * len(fold_groups)
+    if windowed and slots:  # given sums, some older than the scene: the folds' errors now are rendered
+        checks = [_Check(FoldError.of_errors(passes.errors(work, index, enabled, g))) for g in fold_groups]
     bar = tqdm(range(iterations + 1), desc="cull", unit="pass", disable=not progress)
     for it in bar:
         last_pass = it == iterations
@@ -288,6 +313,8 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
         fold = it % len(fold_groups)
         if not slots:
             slots = [passes.partial(work, index, enabled, desc, g) for g in fold_groups]
+            if windowed:
+                checks = [_Check(FoldError.of(slot)) for slot in slots]
         elif last_pass and on_end is None:
             # the last pass only measures the last batch and the final PSNR: plain renders of the fold give both
             # (its per-splat sums, which no one reads after it, stay as they were)
@@ -300,18 +327,30 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
             report = CullReport(scene.num_splats, scene.num_splats, start, start)
         if pending is not None:
             batch, pending = pending, None
-            log = batch.log
+            log, check = batch.log, checks[fold]
+            assert check is not None
             after = FoldError.of(slots[fold])
-            if batch.rows is not None:
-                after = after.views(batch.rows, batch.before)
-            log.real_dmse = real_change(after, batch.before, objective)
+            change = real_change(after if check.rows is None else after.views(check.rows, check.before),
+                                 check.before, objective)
+            log.real_dmse, log.checked = change - check.measured, check.batches
             if verify and log.real_dmse > log.allowance:
                 log.rejected = True
                 work.opacity_logits[batch.chosen] = batch.logits
                 enabled[batch.chosen] = True
                 slots, scores_now = batch.slots, batch.scores
                 shrink *= REJECT_SHRINK
+                for other in checks:  # the batch never happened
+                    if other is not None:
+                        other.batches -= 1
+                if windowed:  # this fold's errors on the scene put back, for its next check
+                    checks[fold] = _Check(FoldError.of_errors(passes.errors(work, index, enabled,
+                                                                            fold_groups[fold])))
             else:
+                for f, other in enumerate(checks):
+                    if other is not None and f != fold:
+                        other.measured += log.real_dmse
+                if windowed:
+                    checks[fold] = _Check(after)
                 shrink = min(1.0, 2.0 * shrink)
                 if on_batch is not None:
                     on_batch(log.iteration, index[batch.chosen])
@@ -343,17 +382,19 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
             log.real_dmse = 0.0
             break
         # what the fold the next pass scores shows before the batch: that pass's own sums with one fold (fresh
-        # now), else a plain render of its views
-        following = fold_groups[(it + 1) % len(fold_groups)]
-        rows = None
+        # now), else a plain render of its views, or, windowed, its last measurement
+        following = (it + 1) % len(fold_groups)
         if len(fold_groups) == 1:
-            before = FoldError.of(slots[0])
-        else:
-            checked = checked_groups(following, verify_share)
-            before = FoldError.of_errors(passes.errors(work, index, enabled, checked))
-            if checked != following:
-                rows = fold_rows(following, checked, len(views))
-        pending = _Pending(chosen, work.opacity_logits[chosen].copy(), log, list(slots), scores_now, before, rows)
+            checks[0] = _Check(FoldError.of(slots[0]))
+        elif not windowed:
+            groups = fold_groups[following]
+            checked = checked_groups(groups, verify_share)
+            checks[following] = _Check(FoldError.of_errors(passes.errors(work, index, enabled, checked)),
+                                       fold_rows(groups, checked, len(views)) if checked != groups else None)
+        for check in checks:
+            if check is not None:
+                check.batches += 1
+        pending = _Pending(chosen, work.opacity_logits[chosen].copy(), log, list(slots), scores_now)
         enabled[chosen] = False
         work.opacity_logits[chosen] = DISABLED_LOGIT
     assert report is not None
