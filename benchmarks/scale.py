@@ -69,6 +69,8 @@ TEMPLATE = "fox"
 #: Of the splats, the share left after culling at the defaults where no real encode's report says: inside the
 #: thesis's 54–84 % removed.
 CULLED_LEFT = 0.35
+#: A held scene's bytes per splat on the wire: float32 position, scale, rotation, opacity and SH of degree 3.
+SPLAT_BYTES = 4 * (3 + 3 + 4 + 1 + 48)
 #: Bytes per second between machines for the cluster projection (1 Gbit/s).
 NETWORK = 1.25e8
 #: Views a cluster pass scores: two groups.
@@ -410,8 +412,9 @@ def cluster_row(sample: int, workers: int, smoke: bool) -> dict:
 def cluster_projection(truck: dict, c: dict, counts: dict, machines: int, folds: int = 1) -> float:
     """Minutes of the Truck-like encode on ``machines`` machines of this kind: the passes over the references
     divided among them, each pass also paying its traffic at :data:`NETWORK` (its arguments sent to every
-    machine, then the tree's levels each moving one partial sum in parallel, and the last to the caller); the
-    compaction, the evaluation and the precision classes' importance as on one. With ``folds``, culling's
+    machine, then the tree's levels each moving one partial sum in parallel, and the last to the caller), the
+    precision classes' importance among them too (its scenes sent to every machine); the compaction and the
+    evaluation as on one. With ``folds``, culling's
     passes as :func:`culling_seconds` counts them, each a pass's traffic (a fold's pass sends the same masks, and
     its tree is no deeper), plus one more per batch for its plain renders (or per batch put back, where no view is
     rendered to check a batch)."""
@@ -429,8 +432,12 @@ def cluster_projection(truck: dict, c: dict, counts: dict, machines: int, folds:
     # each machine keeps the logs of its own share of the views, within its own budget
     colour_fits = sum(colour_fit_seconds(truck["culled"], truck["views"], k, truck["views"] / machines)
                       for k in counts["cg"])
-    spread = p["cull"] + p["final cull"] + p["scale fit"] + colour_fits
-    return (spread / machines + traffic + p["compaction"] + p["evaluation"] + p["importance"]) / 60
+    # the precision classes' importance: each of its scenes (the input, after the first culling and after the
+    # final one) held on every machine, and one float64 per splat up the tree
+    held = (truck["splats"], truck["culled_splats"], truck["culled_splats"])
+    traffic += sum(machines * n * SPLAT_BYTES + levels * 8 * n for n in held) / NETWORK if machines > 1 else 0.0
+    spread = p["cull"] + p["final cull"] + p["scale fit"] + colour_fits + p["importance"]
+    return (spread / machines + traffic + p["compaction"] + p["evaluation"]) / 60
 
 
 def run_child(args: list[str]) -> dict:

@@ -148,6 +148,18 @@ def test_cluster_compensation_equals_one_process(local_cluster) -> None:
     assert {"_offset_errors", "_colour_sums", "_normal_products", "_changed_errors"} <= tasks
 
 
+def test_cluster_importance_equals_one_process_and_the_plain_sum(local_cluster) -> None:
+    """The precision classes' importance measured on the workers: the same bytes as in this process, and the
+    plain camera-by-camera sum of the contributions to rounding."""
+    from splatpress.stages.observations import importance, view_importance
+
+    scene, views, views_at = local_cluster
+    there = view_importance(scene, views_at, progress=False)
+    np.testing.assert_array_equal(there, view_importance(scene, LocalMap(views), progress=False))
+    np.testing.assert_allclose(there, importance(scene, [c for c, _ in views], progress=False), rtol=1e-12)
+    assert (there > 0).mean() > 0.5 and views_at.traffic[-1].task == "_importance_task"
+
+
 def test_local_map_sums_like_a_plain_loop() -> None:
     """The colour fit's grouped sums against the plain sum over views they replace (to rounding)."""
     from splatpress.stages.colour_fit import _normal_products

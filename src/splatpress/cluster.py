@@ -105,8 +105,9 @@ def _nbytes(value) -> int:
 
 @dataclass
 class PassTraffic:
-    """Bytes one pass moves: its arguments to every worker, and the groups' results between workers and to this
-    process (an upper bound: a sum added on the worker that made it moves nothing)."""
+    """Bytes one pass moves: its arguments to every worker, and the groups' results, added in a tree across the
+    workers (an upper bound: a sum added on the worker that made it moves nothing), of which only the total comes
+    to this process."""
 
     task: str
     sent: int
@@ -145,12 +146,14 @@ class ClusterMap:
         parts = [self.client.submit(_run_task, task, held, self._views[g], self.groups[g].start, sent,
                                     self.threads, pure=False) for g in chosen]
         total = tree_sum(parts, lambda a, b: self.client.submit(operator.add, a, b, pure=False))
-        sizes = {part.key: len(self.groups[g]) for part, g in zip(parts, chosen, strict=True)}
+        # each part's size is measured where it lies: only the total comes to this process
+        sizes = [self.client.submit(_nbytes, part, pure=False) for part in parts]
+        views = {size.key: len(self.groups[g]) for size, g in zip(sizes, chosen, strict=True)}
         results = 0
-        for future in as_completed(parts):
-            results += _nbytes(future.result())  # a worker's error surfaces here
+        for future in as_completed(sizes):
+            results += future.result()  # a worker's error surfaces here
             if seen is not None:
-                seen(sizes[future.key])
+                seen(views[future.key])
         value = total.result()
         self.traffic.append(PassTraffic(task.__name__, _nbytes(args) * self.workers, results, len(parts)))
         return value

@@ -42,10 +42,10 @@ from splatpress.scene import GaussianScene
 from splatpress.stages.colour_fit import ITERATIONS as COLOUR_ITERATIONS
 from splatpress.stages.colour_fit import fit_colours
 from splatpress.stages.cull import DEFAULT_ITERATIONS, cull
-from splatpress.stages.observations import importance, observe_blocks
+from splatpress.stages.observations import observe_blocks, view_importance
 from splatpress.stages.scale_fit import fit_scale_offset, with_scale_offset
 from splatpress.stages.sh_fit import DEFAULT_ALPHA, DEFAULT_LAMBDA, ac_zero_fraction, compact
-from splatpress.stages.view_map import ViewMap
+from splatpress.stages.view_map import ViewMap, view_map_for
 
 #: Of the culling iterations, how many run after quantization and compaction (thesis 8.4).
 DEFAULT_FINAL_ITERATIONS = 4
@@ -123,15 +123,15 @@ def evaluation_psnr(scene: GaussianScene, views: Sequence[View], background: np.
 
 def default_target(position_cameras: Sequence[Camera] | None, params: CodecParams,
                    carry_cameras: Sequence[Camera] | None, iteration: int | None,
-                   background: np.ndarray | None, importance_cameras: Sequence[Camera] = (),
+                   background: np.ndarray | None, importance_views: ViewMap | None = None,
                    progress: bool = True) -> SplatpressTarget:
     """Our own format, the encoder's target when none is given: positions by ``position_cameras`` (Eq. 8.1), the
     cameras it carries, the model's iteration and the background flag; each splat's precision class from its
-    contribution to ``importance_cameras`` (none: one class)."""
+    contribution to the cameras of ``importance_views``, measured where those views are (none: one class)."""
     measure = None
-    if importance_cameras:
+    if importance_views is not None and importance_views.views:
         def measure(scene: GaussianScene) -> np.ndarray:
-            return importance(scene, importance_cameras, progress)
+            return view_importance(scene, importance_views, progress)
     return SplatpressTarget(position_cameras, params, carry_cameras, iteration, is_white(background),
                             importance=measure)
 
@@ -186,7 +186,7 @@ class Encoder:
         self.settings = settings = settings or EncoderSettings()
         self.progress, self.background, self.view_map = progress, background, view_map
         self.target = target or default_target(position_cameras, settings.codec, carry_cameras, iteration,
-                                               background, [cam for cam, _ in references], progress)
+                                               background, view_map_for(references, view_map), progress)
         self.report = EncodeReport(references_kind, evaluation_kind, {k: v for k, v in asdict(settings).items()})
         self.report.settings["format"] = self.target.name
         self.report.settings["background"] = background_name(background)

@@ -43,9 +43,10 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from splatpress.cameras import Camera
+from splatpress.cameras import Camera, View
 from splatpress.render.contribution import camera_contribution
 from splatpress.scene import GaussianScene
+from splatpress.stages.view_map import ViewMap
 
 F32 = np.float32
 
@@ -138,6 +139,21 @@ def importance(scene: GaussianScene, cameras: Sequence[Camera], progress: bool =
     for cam in tqdm(cameras, desc=desc, unit="view", disable=not progress, leave=False):
         total += camera_contribution(scene, cam)
     return total
+
+
+def _importance_task(scene: GaussianScene, views: Sequence[View], first: int) -> np.ndarray:
+    """A :mod:`~splatpress.stages.view_map` task: the group's cameras' contributions, summed in their order."""
+    total = np.zeros(scene.num_splats)
+    for cam, _ in views:
+        total += camera_contribution(scene, cam)
+    return total
+
+
+def view_importance(scene: GaussianScene, view_map: ViewMap, progress: bool = True) -> np.ndarray:
+    """:func:`importance` over the cameras of ``view_map``'s views, run where they are (on a cluster's workers,
+    or here), the groups' sums added in the map's fixed tree: the same bytes wherever it runs."""
+    with tqdm(total=len(view_map.views), desc="importance", unit="view", disable=not progress, leave=False) as bar:
+        return view_map.map_reduce(_importance_task, view_map.hold(scene), seen=bar.update)
 
 
 def observe(scene: GaussianScene, cameras: Sequence[Camera], progress: bool = True, desc: str = "contributions",
