@@ -18,14 +18,15 @@ culling's score pass, the colour fit's operator (its colour pass, and beside it 
 backward that computed it before; the pass keeping its log, the walk over a kept log, and the log's size) and the
 compaction's contribution pass — at the full splat count and at the count left after culling, plus the compaction's
 solve (timed with the observations of one sample view and of all, which separates its cost per observation from its
-cost per splat, each solve's kernels loaded beforehand) and one codec run. The projection multiplies these by the
-encoder's pass counts at the defaults: culling's score passes (the splat count falling linearly between the two
-measured ones; with every view scored at every pass, as before view folds, and with ``--view-folds`` folds, the
-encoder's default: :func:`culling_seconds`), the scale fit's trials, the two colour fits' CG iterations (at their cap
-unless ``--report`` gives a real encode's counts), the compaction and the evaluation renders and codec runs after
-every step. ``--workers N`` runs a score pass and a colour-fit product over 16 views of the Truck-like scene in this
-process and on a local Dask cluster of N workers, reports the bytes each moves, and projects the encode to k machines
-(:func:`cluster_projection`).
+cost per splat, each solve's kernels loaded beforehand) and the codec runs a default encode makes with its frame
+memo (:func:`codec_costs`). The projection multiplies these by the encoder's pass counts at the defaults: culling's
+score passes (the splat count falling linearly between the two measured ones; with every view scored at every pass,
+as before view folds, and with ``--view-folds`` folds, the encoder's default: :func:`culling_seconds`), the scale
+fit's trials, the two colour fits' CG iterations (at their cap unless ``--report`` gives a real encode's counts),
+the compaction and the evaluation renders and codec runs after every step (the codec coding again only the streams a
+step changed, :data:`MEMO_CODES`). ``--workers N`` runs a score pass and a colour-fit product over 16 views of the
+Truck-like scene in this process and on a local Dask cluster of N workers, reports the bytes each moves, and
+projects the encode to k machines (:func:`cluster_projection`).
 
 Memory: each row's peak RSS with its sample views' photos held (the renders stand for the photos as 8-bit
 :class:`~splatpress.cameras.Photo` objects, as a source's photos are held). For ``memory`` the projected peak at
@@ -49,7 +50,7 @@ import resource
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -243,10 +244,42 @@ def solve_seconds(solve: dict, splats: int, pairs: float) -> float:
     return solve["per_splat"] * splats + solve["per_pair"] * pairs
 
 
+#: The encodes a default encode's records make, by what each codes again (its frame memo hands back every stream
+#: whose integers did not change, :func:`splatpress.encoder.plan_steps`): the input scene whole; the scene after
+#: each culling whole; the scales after the scale fit, the base colours after each colour fit, every SH
+#: coefficient after the compaction (which refits the base colours too); nothing after the quantize steps and at
+#: the final write.
+MEMO_CODES = {"input": 1, "culled": 2, "scale": 1, "dc": 2, "sh": 1}
+
+
+def codec_costs(scene, left, cameras) -> dict:
+    """Seconds of the encodes of :data:`MEMO_CODES`: ``scene`` whole, ``left`` (a culled scene) whole, and
+    ``left`` again with its memo after a change of its scales alone, its base colours alone or all its SH."""
+    from splatpress.codec.scene_codec import FrameMemo, encode_scene
+    from splatpress.stages.scale_fit import with_scale_offset
+
+    def timed(s, memo=None) -> float:
+        t0 = time.perf_counter()
+        encode_scene(s, cameras, memo=memo)
+        return time.perf_counter() - t0
+
+    def sh_moved(s, coefficients: slice):
+        sh = s.sh.copy()
+        sh[:, coefficients] += np.float32(0.01)
+        return replace(s, sh=sh)
+
+    out = {"input": timed(scene), "culled": timed(left)}
+    for what, changed in (("scale", with_scale_offset(left, 0.02)), ("dc", sh_moved(left, slice(0, 1))),
+                          ("sh", sh_moved(left, slice(0, None)))):
+        memo = FrameMemo()
+        encode_scene(left, cameras, memo=memo)
+        out[what] = timed(changed, memo)
+    return out
+
+
 def measure_row(name: str, sample: int, smoke: bool) -> dict:
     """One row, in this (child) process: the scene, its sample views, the unit costs at two splat counts."""
     from splatpress.cameras import Photo
-    from splatpress.codec import encode_scene
 
     t0 = time.perf_counter()
     scene, views, counts, what = workload(name, sample, smoke)
@@ -256,14 +289,12 @@ def measure_row(name: str, sample: int, smoke: bool) -> dict:
     left = scene.subset(np.arange(0, scene.num_splats, round(1 / CULLED_LEFT)))
     culled = unit_costs(left, views)
     solve = solve_costs(left, [c for c, _ in views])
-    t1 = time.perf_counter()
-    encode_scene(left, [c for c, _ in views])
-    codec = time.perf_counter() - t1
+    codec = codec_costs(scene, left, [c for c, _ in views])
     image = views[0][1]
     return {"encode_probe": None, "row": name, "what": what, "splats": scene.num_splats,
             "culled_splats": left.num_splats,
             "width": views[0][0].width, "height": views[0][0].height, "sample_views": len(views), **counts,
-            "full": full, "culled": culled, "solve": solve, "codec_seconds": codec,
+            "full": full, "culled": culled, "solve": solve, "codec_seconds": codec["culled"], "codec": codec,
             "setup_seconds": setup, "observation_pairs_per_view": solve["pairs_per_view"],
             "photo_bytes": int(image.pixels.nbytes if isinstance(image, Photo) else np.asarray(image).nbytes),
             "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}
@@ -358,7 +389,10 @@ def project(row: dict, counts: dict, folds: int = 1) -> dict:
         # the precision classes' importance: a contribution pass per view on each set of positions the encoder
         # writes or sizes (the input, after the first culling and after the final one)
         "importance": v * (f["observe"] + 2 * c["observe"]),
-        "evaluation": counts["records"] * (t * c["render"] + row["codec_seconds"]),
+        # each record renders the test views and sizes the scene; rows measured before the memo, a whole encode
+        "evaluation": counts["records"] * t * c["render"] + (
+            sum(n * row["codec"][k] for k, n in MEMO_CODES.items()) if "codec" in row
+            else counts["records"] * row["codec_seconds"]),
     }
     steps["total"] = sum(steps.values())
     return steps
