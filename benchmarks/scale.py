@@ -62,7 +62,7 @@ from benchmarks.make_fixtures import (
     use_smoke_fixtures,
 )
 from benchmarks.results_io import write_results
-from splatpress.defaults import VERIFY_SHARE, VIEW_FOLDS
+from splatpress.defaults import VIEW_FOLDS
 from splatpress.stages.colour_logs import LOG_BYTES, LogArena
 
 #: The template every workload multiplies.
@@ -356,10 +356,10 @@ PUT_BACK_SHARE = 5 / 32
 
 
 def culling_seconds(iterations: int, views: int, score: float, render: float, folds: int,
-                    verify_share: float = VERIFY_SHARE) -> float:
+                    verify_share: float = 1.0) -> float:
     """A culling run of ``iterations`` batches over ``views`` at ``score`` and ``render`` seconds per view: with
     one fold, every pass scores every view; with k folds, the first pass scores every view and each batch costs a
-    plain render of ``verify_share`` of the next fold's views (the encoder's default) and that fold's pass; at a
+    plain render of ``verify_share`` of the next fold's views and that fold's pass; at a
     share of 0, no render but one of a fold per batch put back (:data:`PUT_BACK_SHARE`). The last pass, which only
     measures the last batch, renders its views instead of scoring them."""
     if folds <= 1:
@@ -369,9 +369,9 @@ def culling_seconds(iterations: int, views: int, score: float, render: float, fo
     return views * score + (iterations - 1) * fold * score + fold * render + checks
 
 
-def project(row: dict, counts: dict, folds: int = 1) -> dict:
+def project(row: dict, counts: dict, folds: int = 1, verify_share: float = 1.0) -> dict:
     """The encode's seconds at the defaults from ``row``'s unit costs and the pass ``counts``, culling with
-    ``folds`` view folds."""
+    ``folds`` view folds, each batch checked on ``verify_share`` of the next fold's views rendered for it."""
     from splatpress.encoder import DEFAULT_FINAL_ITERATIONS
     from splatpress.stages.cull import DEFAULT_ITERATIONS
 
@@ -380,12 +380,12 @@ def project(row: dict, counts: dict, folds: int = 1) -> dict:
     # the first run's splat count falls from full to culled: its passes cost the mean of the two on average
     mean = {k: 0.5 * (f[k] + c[k]) for k in ("score", "render")}
     steps = {
-        "cull": culling_seconds(first, v, mean["score"], mean["render"], folds),
+        "cull": culling_seconds(first, v, mean["score"], mean["render"], folds, verify_share),
         "scale fit": counts["scale_trials"] * v * c["render"],
         "colour fits": sum(colour_fit_seconds(c, v, k, v) for k in counts["cg"]),
         "compaction": v * c["observe"] + solve_seconds(row["solve"], row["culled_splats"],
                                                        row["observation_pairs_per_view"] * v),
-        "final cull": culling_seconds(DEFAULT_FINAL_ITERATIONS, v, c["score"], c["render"], folds),
+        "final cull": culling_seconds(DEFAULT_FINAL_ITERATIONS, v, c["score"], c["render"], folds, verify_share),
         # the precision classes' importance: a contribution pass per view on each set of positions the encoder
         # writes or sizes (the input, after the first culling and after the final one)
         "importance": v * (f["observe"] + 2 * c["observe"]),
@@ -443,21 +443,22 @@ def cluster_row(sample: int, workers: int, smoke: bool) -> dict:
             "colour_partial_bytes": colour_t.results / colour_t.groups}
 
 
-def cluster_projection(truck: dict, c: dict, counts: dict, machines: int, folds: int = 1) -> float:
+def cluster_projection(truck: dict, c: dict, counts: dict, machines: int, folds: int = 1,
+                       projection: str = "projection_folds", verify_share: float = 1.0) -> float:
     """Minutes of the Truck-like encode on ``machines`` machines of this kind: the passes over the references
     divided among them, each pass also paying its traffic at :data:`NETWORK` (its arguments sent to every
     machine, then the tree's levels each moving one partial sum in parallel, and the last to the caller), the
     precision classes' importance among them too (its scenes sent to every machine); the compaction and the
-    evaluation as on one. With ``folds``, culling's
-    passes as :func:`culling_seconds` counts them, each a pass's traffic (a fold's pass sends the same masks, and
-    its tree is no deeper), plus one more per batch for its plain renders (or per batch put back, where no view is
-    rendered to check a batch)."""
+    evaluation as on one. With ``folds``, culling's passes as :func:`culling_seconds` counts them (``truck``'s
+    ``projection`` at ``verify_share``), each a pass's traffic (a fold's pass sends the same masks, and its tree is
+    no deeper), plus one more per batch for its plain renders (or per batch put back, where no view is rendered to
+    check a batch)."""
     from splatpress.stages.cull import DEFAULT_ITERATIONS
 
-    p = truck["projection"] if folds <= 1 else truck["projection_folds"]
+    p = truck["projection"] if folds <= 1 else truck[projection]
     groups = math.ceil(truck["views"] / 8)
     levels = math.ceil(math.log2(max(groups, 2))) + 1
-    checks = 1.0 if VERIFY_SHARE > 0 else PUT_BACK_SHARE  # a batch's renders, as passes moving their traffic
+    checks = 1.0 if verify_share > 0 else PUT_BACK_SHARE  # a batch's renders, as passes moving their traffic
     score_passes = DEFAULT_ITERATIONS + 2 if folds <= 1 else 2 + (1 + checks) * DEFAULT_ITERATIONS
     colour_passes = sum(counts["cg"]) + 4  # the products, each fit's right-hand side and its final errors
     traffic = (score_passes * (machines * c["score_sent_bytes_per_worker"] + levels * c["score_partial_bytes"])
@@ -483,10 +484,13 @@ def run_child(args: list[str]) -> dict:
 
 def markdown(results: dict) -> str:
     folds = results.get("view_folds")  # absent from results written before culling had folds
+    unrendered = all("projection_unrendered" in row for row in results["rows"])  # likewise before share 0
     lines = ["| row | splats | views × pixels | composited / px | render s/view | score s/view (× render) | "
              "colour op s/view: pass (forward + backward) / kept log | log MB/view | peak RSS GiB | "
-             "projected encode, 2 cores |" + (f" with {folds} view folds |" if folds else ""),
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---:|" if folds else "")]
+             "projected encode, 2 cores |" + (f" with {folds} view folds |" if folds else "")
+             + (" and checks unrendered |" if unrendered else ""),
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---:|" if folds else "")
+             + ("---:|" if unrendered else "")]
     for row in results["rows"]:
         f, p = row["full"], row["projection"]
         lines.append(f"| {row['row']} | {row['splats']:,} | {row['views']} × {row['width']}×{row['height']} | "
@@ -496,12 +500,15 @@ def markdown(results: dict) -> str:
                      f"{f.get('colour_op_log', float('nan')):.3f} | "
                      f"{f.get('colour_log_bytes', float('nan')) / 1e6:.0f} | "
                      f"{row['peak_rss_bytes'] / 2**30:.2f} | {p['total'] / 60:.0f} min |"
-                     + (f" {row['projection_folds']['total'] / 60:.0f} min |" if folds else ""))
+                     + (f" {row['projection_folds']['total'] / 60:.0f} min |" if folds else "")
+                     + (f" {row['projection_unrendered']['total'] / 60:.0f} min |" if unrendered else ""))
     lines += ["", "| row | " + " | ".join(k for k in results["rows"][0]["projection"] if k != "total") + " |",
               "|---|" + "---:|" * (len(results["rows"][0]["projection"]) - 1)]
     for row in results["rows"]:
         for label, proj in ((row["row"], row["projection"]),
-                            (f"{row['row']}, {folds} view folds", row.get("projection_folds"))):
+                            (f"{row['row']}, {folds} view folds", row.get("projection_folds")),
+                            (f"{row['row']}, {folds} view folds, checks unrendered",
+                             row.get("projection_unrendered"))):
             if proj is not None:
                 lines.append(f"| {label} | " + " | ".join(f"{s / 60:.1f} min" for k, s in proj.items()
                                                           if k != "total") + " |")
@@ -526,7 +533,10 @@ def markdown(results: dict) -> str:
                       "MB. Truck-like encode on k machines: "
                       + ", ".join(f"{k}: {m:.0f} min" for k, m in c["projection_minutes"].items())
                       + (f"; with {folds} view folds: " + ", ".join(
-                          f"{k}: {m:.0f} min" for k, m in c["projection_minutes_folds"].items()) if folds else "")]
+                          f"{k}: {m:.0f} min" for k, m in c["projection_minutes_folds"].items()) if folds else "")
+                      + ("; and checks unrendered: " + ", ".join(
+                          f"{k}: {m:.0f} min" for k, m in c["projection_minutes_unrendered"].items())
+                         if c.get("projection_minutes_unrendered") else "")]
     return "\n".join(lines)
 
 
@@ -576,6 +586,7 @@ def main(argv: list[str] | None = None) -> int:
                                              *(["--smoke"] if args.smoke else [])])
         row["projection"] = project(row, counts)
         row["projection_folds"] = project(row, counts, args.view_folds)
+        row["projection_unrendered"] = project(row, counts, args.view_folds, 0.0)
         print(json.dumps({k: row[k] for k in ("row", "splats", "full", "projection")}), flush=True)
         rows.append(row)
     results = {"template": TEMPLATE, "counts": counts, "rows": rows, "view_folds": args.view_folds,
@@ -590,6 +601,9 @@ def main(argv: list[str] | None = None) -> int:
                                    if truck is not None else {})
         c["projection_minutes_folds"] = ({k: cluster_projection(truck, c, counts, k, args.view_folds)
                                           for k in (1, 2, 4, 8)} if truck is not None else {})
+        c["projection_minutes_unrendered"] = ({k: cluster_projection(truck, c, counts, k, args.view_folds,
+                                                                     "projection_unrendered", 0.0)
+                                               for k in (1, 2, 4, 8)} if truck is not None else {})
         results["cluster"] = c
     md = markdown(results)
     print(md)
