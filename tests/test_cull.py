@@ -329,47 +329,56 @@ def test_a_verified_share_checks_each_batch_on_those_views_alone(monkeypatch) ->
 
 
 def test_unrendered_checks_measure_each_fold_since_its_last_pass(monkeypatch) -> None:
-    """With 2 folds and ``verify_share`` 0 nothing is rendered before a batch: the only plain renders are the last
-    pass's fold and, after a batch is put back, that fold's views once. Each accepted batch's measured cost is its
-    fold's per-view objective change since the fold was last measured, less the costs measured for the batches
-    accepted in between; both recomputed here from plain renders of the scenes along the run."""
+    """With 2 folds and ``verify_share`` 0 nothing is rendered before a batch. Each batch's cost is first estimated
+    as its fold's per-view objective change since the fold was last measured, less the costs measured for the
+    batches accepted in between; where that exceeds the allowance, the fold is rendered without the batch and its
+    own cost decides. The only other render is the last pass's fold (and a fold whose single batch is put back).
+    Costs and renders are recomputed here from plain renders of the scenes along the run."""
     import math
 
     noisy, views = _noisy_folded_case()
     renders = _recorded_renders(monkeypatch)
     after: list[GaussianScene] = []
-    iterations = 6
+    iterations = 8
     _, log = cull(noisy, views, iterations=iterations, dmse_max=2e-6, progress=False, folds=2, verify_share=0.0,
                   on_iteration=lambda _it, s: after.append(s))
     assert len(log.iterations) == iterations
     fold_views = [[i for g in fold for i in range(8 * g, 8 * g + 8)] for fold in view_folds(32, 2)]
-    rejected = [it for it, entry in enumerate(log.iterations) if entry.rejected]
-    assert rejected and len(after) == iterations - len(rejected)
+    entries = log.iterations
+    assert len(after) == sum(not e.rejected for e in entries)
+    assert any(e.rendered for e in entries) and any(e.checked == 2 for e in entries) and log.rejected >= 1
     expected: list[int] = []
-    for it in range(iterations):
+    for it, entry in enumerate(entries):
         if it + 1 == iterations:
             expected += fold_views[iterations % 2]
-        if it in rejected:
+        if entry.rendered or entry.rejected:
             expected += fold_views[(it + 1) % 2]
     assert renders == expected
+
+    def change(before: GaussianScene, now: GaussianScene, f: int) -> float:
+        m0, m1 = _geo_mse(before, views, fold_views[f]), _geo_mse(now, views, fold_views[f])
+        return m0 * math.log(m1 / m0)
 
     measured_at = [noisy, noisy]  # each fold's last measurement: the scene then
     since: list[list[float]] = [[], []]  # the costs measured since, of the batches accepted on the other fold
     current, kept = noisy, iter(after)
-    for it, entry in enumerate(log.iterations):
+    for it, entry in enumerate(entries):
         f = (it + 1) % 2
         if entry.rejected:
-            assert entry.real_dmse > entry.allowance
+            assert entry.real_dmse > entry.allowance and (entry.rendered or entry.checked == 1)
             measured_at[f], since[f] = current, []
             continue
         scene_after = next(kept)
-        m0, m1 = _geo_mse(measured_at[f], views, fold_views[f]), _geo_mse(scene_after, views, fold_views[f])
-        assert entry.checked == len(since[f]) + 1
-        assert entry.real_dmse == pytest.approx(m0 * math.log(m1 / m0) - sum(since[f]), abs=1e-6 * m0)
+        if entry.rendered:  # the batch's own cost on its fold
+            assert entry.checked == 1 and len(since[f]) >= 1
+            expect = change(current, scene_after, f)
+        else:
+            assert entry.checked == len(since[f]) + 1
+            expect = change(measured_at[f], scene_after, f) - sum(since[f])
+        assert entry.real_dmse == pytest.approx(expect, abs=1e-6 * _geo_mse(current, views, fold_views[f]))
         assert entry.real_dmse <= entry.allowance
         since[1 - f].append(entry.real_dmse)
         measured_at[f], since[f], current = scene_after, [], scene_after
-    assert max(entry.checked for entry in log.iterations) == 2
 
 
 def test_unrendered_checks_of_a_run_handed_sums_render_every_fold_once(monkeypatch) -> None:

@@ -125,6 +125,7 @@ class CullIteration:
     allowance: float = 0.0  # |S|·ΔMSE_MAX: what the batch may cost before verification rejects it
     rejected: bool = False  # the batch cost more than its allowance and was put back
     checked: int = 1  # the batches its fold's change was measured over: itself, and those since the fold's last pass
+    rendered: bool = False  # its fold was rendered without it, to measure its own cost (an estimate had failed)
 
 
 @dataclass
@@ -173,6 +174,13 @@ class _Check:
     rows: np.ndarray | None = None
     batches: int = 0
     measured: float = 0.0
+
+
+def _mask(rows: np.ndarray, like: np.ndarray) -> np.ndarray:
+    """A mask shaped as ``like``, true at ``rows``."""
+    out = np.zeros_like(like)
+    out[rows] = True
+    return out
 
 
 def _rendered(slot: PartialScore, errors: Sequence[tuple[float, int]]) -> PartialScore:
@@ -264,8 +272,9 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
     those renders to s of a fold, the check then standing on fewer views. At 0 nothing is rendered for the
     checks: a pass measures its fold's change since the fold's last measurement (over the last k batches with k
     folds), and a batch's real cost is that change less the real costs of the others, as their own checks on the
-    other folds measured them. A put-back batch is the newest; the fold's views are then rendered once, so that
-    its next change is measured from the scene put back.
+    other folds measured them. Where that estimate exceeds the batch's allowance, the fold's views are rendered
+    without the batch, which gives its own cost on them exactly, and that decides: so a batch is put back only on
+    its own measured cost, and the render is the fold's measurement of the scene put back.
 
     ``scores``: the folds' sums of ``scene`` against ``views`` at hand (a previous run's last passes, which
     ``on_end`` hands over, in the order of the scene it returns), taken by the first pass instead of scoring
@@ -333,6 +342,15 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
             change = real_change(after if check.rows is None else after.views(check.rows, check.before),
                                  check.before, objective)
             log.real_dmse, log.checked = change - check.measured, check.batches
+            without = None  # the fold's errors with the batch put back, where they were rendered
+            if verify and log.real_dmse > log.allowance and log.checked > 1:
+                # the estimate leans on the other batches' costs measured on other folds: before the batch is put
+                # back, its own cost on this fold is measured, exactly, from a render of the fold without it
+                work.opacity_logits[batch.chosen] = batch.logits
+                without = FoldError.of_errors(passes.errors(work, index, enabled | _mask(batch.chosen, enabled),
+                                                            fold_groups[fold]))
+                work.opacity_logits[batch.chosen] = DISABLED_LOGIT
+                log.real_dmse, log.checked, log.rendered = real_change(after, without, objective), 1, True
             if verify and log.real_dmse > log.allowance:
                 log.rejected = True
                 work.opacity_logits[batch.chosen] = batch.logits
@@ -343,8 +361,8 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
                     if other is not None:
                         other.batches -= 1
                 if windowed:  # this fold's errors on the scene put back, for its next check
-                    checks[fold] = _Check(FoldError.of_errors(passes.errors(work, index, enabled,
-                                                                            fold_groups[fold])))
+                    checks[fold] = _Check(without if without is not None else FoldError.of_errors(
+                        passes.errors(work, index, enabled, fold_groups[fold])))
             else:
                 for f, other in enumerate(checks):
                     if other is not None and f != fold:
