@@ -253,9 +253,10 @@ def _recorded_renders(monkeypatch) -> list[int]:
 
 @pytest.mark.parametrize("folds", [2, 4])
 def test_folded_culling_scores_one_fold_per_pass(monkeypatch, folds: int) -> None:
-    """With k folds the first pass scores every view and each later one the fold whose turn it is; before each
-    batch the next fold's views are rendered once (the verification's before), and the last pass, which only
-    measures the last batch, renders its fold instead of scoring it; nothing else is rendered or scored."""
+    """With k folds the first pass scores every view and each later one the fold whose turn it is; with the whole
+    fold verifying, before each batch the next fold's views are rendered once (the verification's before), and the
+    last pass, which only measures the last batch, renders its fold instead of scoring it; nothing else is
+    rendered or scored."""
     import splatpress.stages.scores as scores_module
 
     noisy, views = _noisy_folded_case()
@@ -266,7 +267,8 @@ def test_folded_culling_scores_one_fold_per_pass(monkeypatch, folds: int) -> Non
                         real_score(s, cam, *a, **k))
     renders = _recorded_renders(monkeypatch)
     iterations = 6
-    culled, log = cull(noisy, views, iterations=iterations, dmse_max=2e-6, progress=False, folds=folds)
+    culled, log = cull(noisy, views, iterations=iterations, dmse_max=2e-6, progress=False, folds=folds,
+                       verify_share=1.0)
     assert culled.num_splats < noisy.num_splats and len(log.iterations) == iterations
     fold_views = [[i for g in fold for i in range(8 * g, 8 * g + 8)] for fold in view_folds(32, folds)]
     expected = [i for fold in fold_views for i in fold]  # the first pass: every fold, one after the other

@@ -24,5 +24,8 @@ AC_PF = 34.0
 VIEW_FOLDS = 2
 
 #: The share of the next fold's view groups that culling renders before each batch to verify it
-#: (:func:`splatpress.stages.cull.checked_groups`; with one fold the check is free and covers every view).
-VERIFY_SHARE = 1.0
+#: (:func:`splatpress.stages.cull_folds.checked_groups`; with one fold the check is free and covers every view).
+#: 0 renders none: each pass estimates a batch's cost from its fold's last pass, and renders the fold only to
+#: measure a batch whose estimate fails (:func:`splatpress.stages.cull.cull`). On both trained fixtures it
+#: made the same files as rendering the whole fold, in less time (``benchmarks/view_folds.py``; docs/results.md).
+VERIFY_SHARE = 0.0

@@ -29,7 +29,7 @@ import numpy as np
 from tqdm import tqdm
 
 from splatpress.cameras import View
-from splatpress.defaults import DMSE_MAX
+from splatpress.defaults import DMSE_MAX, VERIFY_SHARE
 from splatpress.scene import GaussianScene
 from splatpress.stages.cull_folds import FoldError, checked_groups, fold_rows, real_change, view_folds
 from splatpress.stages.scores import (
@@ -225,7 +225,7 @@ def cull(scene: GaussianScene, views: Sequence[View], iterations: int = DEFAULT_
          on_batch: Callable[[int, np.ndarray], None] | None = None,
          stop: Callable[[], bool] | None = None,
          background: np.ndarray | None = None,
-         view_map: ViewMap | None = None, folds: int = 1, verify_share: float = 1.0,
+         view_map: ViewMap | None = None, folds: int = 1, verify_share: float = VERIFY_SHARE,
          scores: Sequence[PartialScore] | None = None,
          on_end: Callable[[list[PartialScore]], None] | None = None,
          on_scores: Callable[[int, GaussianScene, np.ndarray, SceneScore, np.ndarray,

@@ -18,6 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from splatpress.cameras import View
+from splatpress.defaults import VERIFY_SHARE
 from splatpress.scene import GaussianScene
 from splatpress.stages.cull import cull
 from splatpress.stages.scores import PartialScore
@@ -44,7 +45,7 @@ class CullPath:
     def __init__(self, scene: GaussianScene, references: Sequence[View], iterations: int, dmse_max: float,
                  budget_iterations: int | None = None, objective: str = "views", progress: bool = True,
                  background: np.ndarray | None = None, view_map: ViewMap | None = None, folds: int = 1,
-                 verify_share: float = 1.0) -> None:
+                 verify_share: float = VERIFY_SHARE) -> None:
         self.scene, self.references, self.objective, self.progress = scene, references, objective, progress
         self.folds, self.verify_share = folds, verify_share
         self.background = background
