@@ -35,7 +35,8 @@ views it does not hold, the compaction's (camera, splat) pairs up to the observa
 the streamed tree of a pass holds (one per bit of the group count).
 
 Run: ``python -m benchmarks.scale [--only truck] [--views 2] [--workers 2] [--report FOX_REPORT.json]
-[--results NAME]``;
+[--results NAME]``; ``--from NAME`` measures nothing and projects an earlier results file's unit costs again with
+this version's pass counts (rows measured before the codec's memo keep a whole encode per record);
 ``--smoke`` (CI): the smoke fixture multiplied to tiny workloads, and the cluster row on 2 workers. Writes
 ``benchmarks/results/scale.json`` and ``.md``.
 """
@@ -61,7 +62,7 @@ from benchmarks.make_fixtures import (
     fixture_source,
     use_smoke_fixtures,
 )
-from benchmarks.results_io import write_results
+from benchmarks.results_io import read_results, write_results
 from splatpress.defaults import VIEW_FOLDS
 from splatpress.stages.colour_logs import LOG_BYTES, LogArena
 
@@ -540,6 +541,32 @@ def markdown(results: dict) -> str:
     return "\n".join(lines)
 
 
+def project_all(rows: list[dict], counts: dict, folds: int, cluster: dict | None) -> dict:
+    """The results of measured ``rows`` (and the ``cluster`` row): each row's encode projected with every view
+    scored at every pass, with ``folds`` view folds and each batch's check rendered, and with the checks
+    unrendered; the memory projection; the Truck-like encode on k machines."""
+    for row in rows:
+        row["projection"] = project(row, counts)
+        row["projection_folds"] = project(row, counts, folds)
+        row["projection_unrendered"] = project(row, counts, folds, 0.0)
+    results = {"template": TEMPLATE, "counts": counts, "rows": rows, "view_folds": folds}
+    mem = next((r for r in rows if r["row"] == "memory"), None)
+    if mem is not None:
+        results["memory_projection"] = memory_projection(mem)
+    if cluster is not None:
+        c = dict(cluster)
+        truck = next((r for r in rows if r["row"] == "truck"), None)
+        c["projection_minutes"] = ({k: cluster_projection(truck, c, counts, k) for k in (1, 2, 4, 8)}
+                                   if truck is not None else {})
+        c["projection_minutes_folds"] = ({k: cluster_projection(truck, c, counts, k, folds)
+                                          for k in (1, 2, 4, 8)} if truck is not None else {})
+        c["projection_minutes_unrendered"] = ({k: cluster_projection(truck, c, counts, k, folds,
+                                                                     "projection_unrendered", 0.0)
+                                               for k in (1, 2, 4, 8)} if truck is not None else {})
+        results["cluster"] = c
+    return results
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", action="append", help="rows to run (workloads and fixture names)")
@@ -553,6 +580,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--view-folds", type=int, default=VIEW_FOLDS, metavar="K",
                         help="project the encode with every view scored at every pass (as before view folds) and "
                              f"with K view folds (default {VIEW_FOLDS}, the encoder's)")
+    parser.add_argument("--from", dest="from_results", metavar="NAME",
+                        help="measure nothing: project again the unit costs of the results file NAME (in "
+                             "benchmarks/results) with this version's pass counts and cost model")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     parser.add_argument("--encode-child", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -576,35 +606,26 @@ def main(argv: list[str] | None = None) -> int:
                   "cg": [report["colour_compensation"]["iterations"],
                          report["final_colour_compensation"]["iterations"]],
                   "records": len(report["steps"]), "from": "a real encode's report"}
-    names = args.only or [*(SMOKE if args.smoke else WORKLOADS), TEMPLATE]
-    rows = []
-    for name in names:
-        print(f"--- {name}", flush=True)
-        row = run_child(["--child", name, "--views", str(args.views), *(["--smoke"] if args.smoke else [])])
-        if name == "memory":
-            row["encode_probe"] = run_child(["--encode-child", name, "--views", str(args.views),
-                                             *(["--smoke"] if args.smoke else [])])
-        row["projection"] = project(row, counts)
-        row["projection_folds"] = project(row, counts, args.view_folds)
-        row["projection_unrendered"] = project(row, counts, args.view_folds, 0.0)
-        print(json.dumps({k: row[k] for k in ("row", "splats", "full", "projection")}), flush=True)
-        rows.append(row)
-    results = {"template": TEMPLATE, "counts": counts, "rows": rows, "view_folds": args.view_folds,
-               "load_average_at_end": os.getloadavg()}  # other jobs on the cores slow every unit alike
-    mem = next((r for r in rows if r["row"] == "memory"), None)
-    if mem is not None:
-        results["memory_projection"] = memory_projection(mem)
-    if args.workers:
-        c = cluster_row(CLUSTER_VIEWS, args.workers, args.smoke)
-        truck = next((r for r in rows if r["row"] == "truck"), None)
-        c["projection_minutes"] = ({k: cluster_projection(truck, c, counts, k) for k in (1, 2, 4, 8)}
-                                   if truck is not None else {})
-        c["projection_minutes_folds"] = ({k: cluster_projection(truck, c, counts, k, args.view_folds)
-                                          for k in (1, 2, 4, 8)} if truck is not None else {})
-        c["projection_minutes_unrendered"] = ({k: cluster_projection(truck, c, counts, k, args.view_folds,
-                                                                     "projection_unrendered", 0.0)
-                                               for k in (1, 2, 4, 8)} if truck is not None else {})
-        results["cluster"] = c
+    if args.from_results:
+        # the unit costs another run measured, projected again with this version's pass counts and model
+        source = read_results(args.from_results)
+        results = project_all(source["results"]["rows"], counts if args.report else source["results"]["counts"],
+                              args.view_folds, source["results"].get("cluster"))
+        results["measured_by"] = {k: source[k] for k in ("command", "commit", "date")}
+    else:
+        names = args.only or [*(SMOKE if args.smoke else WORKLOADS), TEMPLATE]
+        rows = []
+        for name in names:
+            print(f"--- {name}", flush=True)
+            row = run_child(["--child", name, "--views", str(args.views), *(["--smoke"] if args.smoke else [])])
+            if name == "memory":
+                row["encode_probe"] = run_child(["--encode-child", name, "--views", str(args.views),
+                                                 *(["--smoke"] if args.smoke else [])])
+            print(json.dumps({k: row[k] for k in ("row", "splats", "full")}), flush=True)
+            rows.append(row)
+        cluster = cluster_row(CLUSTER_VIEWS, args.workers, args.smoke) if args.workers else None
+        results = project_all(rows, counts, args.view_folds, cluster)
+        results["load_average_at_end"] = os.getloadavg()  # other jobs on the cores slow every unit alike
     md = markdown(results)
     print(md)
     path = write_results(args.results, results, markdown=md, smoke=args.smoke)
