@@ -350,23 +350,23 @@ def _fit_pixels(width: int, height: int, pixels: int) -> tuple[int, int]:
     return max(8, round(width * s)), max(8, round(height * s))
 
 
-#: The share of a culling run's batches put back, for the render of a fold each costs when no view is rendered to
-#: check a batch (``verify_share`` 0): the fixtures' encodes put back 2 to 5 of their 32 at the defaults
-#: (``benchmarks/results/view_folds.md``).
-PUT_BACK_SHARE = 5 / 32
+#: The share of a culling run's batches whose estimated cost fails where no view is rendered to check a batch
+#: (``verify_share`` 0), each then costing a render of its fold: the batches put back (2 to 5 of 32 in the
+#: fixtures' encodes at the defaults, ``benchmarks/results/verify_unrendered.md``) and the few accepted after it.
+RENDERED_CHECK_SHARE = 5 / 32
 
 
 def culling_seconds(iterations: int, views: int, score: float, render: float, folds: int,
                     verify_share: float = 1.0) -> float:
     """A culling run of ``iterations`` batches over ``views`` at ``score`` and ``render`` seconds per view: with
     one fold, every pass scores every view; with k folds, the first pass scores every view and each batch costs a
-    plain render of ``verify_share`` of the next fold's views and that fold's pass; at a
-    share of 0, no render but one of a fold per batch put back (:data:`PUT_BACK_SHARE`). The last pass, which only
-    measures the last batch, renders its views instead of scoring them."""
+    plain render of ``verify_share`` of the next fold's views and that fold's pass; at a share of 0, no render but
+    one of a fold per batch whose estimate fails (:data:`RENDERED_CHECK_SHARE`). The last pass, which only measures
+    the last batch, renders its views instead of scoring them."""
     if folds <= 1:
         return iterations * views * score + views * render
     fold = views / folds
-    checks = iterations * fold * render * (verify_share if verify_share > 0 else PUT_BACK_SHARE)
+    checks = iterations * fold * render * (verify_share if verify_share > 0 else RENDERED_CHECK_SHARE)
     return views * score + (iterations - 1) * fold * score + fold * render + checks
 
 
@@ -452,14 +452,14 @@ def cluster_projection(truck: dict, c: dict, counts: dict, machines: int, folds:
     precision classes' importance among them too (its scenes sent to every machine); the compaction and the
     evaluation as on one. With ``folds``, culling's passes as :func:`culling_seconds` counts them (``truck``'s
     ``projection`` at ``verify_share``), each a pass's traffic (a fold's pass sends the same masks, and its tree is
-    no deeper), plus one more per batch for its plain renders (or per batch put back, where no view is rendered to
-    check a batch)."""
+    no deeper), plus one more per batch for its plain renders (or per batch whose estimate fails, where no view is
+    rendered to check a batch)."""
     from splatpress.stages.cull import DEFAULT_ITERATIONS
 
     p = truck["projection"] if folds <= 1 else truck[projection]
     groups = math.ceil(truck["views"] / 8)
     levels = math.ceil(math.log2(max(groups, 2))) + 1
-    checks = 1.0 if verify_share > 0 else PUT_BACK_SHARE  # a batch's renders, as passes moving their traffic
+    checks = 1.0 if verify_share > 0 else RENDERED_CHECK_SHARE  # a batch's renders, as passes moving their traffic
     score_passes = DEFAULT_ITERATIONS + 2 if folds <= 1 else 2 + (1 + checks) * DEFAULT_ITERATIONS
     colour_passes = sum(counts["cg"]) + 4  # the products, each fit's right-hand side and its final errors
     traffic = (score_passes * (machines * c["score_sent_bytes_per_worker"] + levels * c["score_partial_bytes"])
