@@ -1,13 +1,13 @@
 """The passes over the reference views on a Dask cluster: a map over groups of views, a reduce in a fixed order.
 
-Culling's score passes, the scale fit's trials and the colour fit's products are sums over the reference views, so
-they split (:mod:`splatpress.stages.view_map`): each worker holds its share of the views (groups of
-:data:`splatpress.stages.scores.GROUP_VIEWS` consecutive views, scattered once) and the scene of the step at
-hand; each pass sends what changed — culling's two bit masks (the splats left, the splats culled), a scale
-offset, the colour fit's vector — and every group's result comes back as one partial sum. The partial sums are
-added on the workers in the tree of :func:`~splatpress.stages.scores.tree_sum`, the order a single process uses
-too, so every sum, and every byte of the file after them, is the same whatever the number of workers. The
-compaction's observation pass and the report's evaluation renders still run in the calling process.
+Culling's score passes, the scale fit's trials, the colour fit's products and the precision classes' importance are
+sums over the reference views, so they split (:mod:`splatpress.stages.view_map`): each worker holds its share of the
+views (groups of :data:`splatpress.stages.scores.GROUP_VIEWS` consecutive views, scattered once) and the scene of
+the step at hand; each pass sends what changed — culling's two bit masks (the splats left, the splats culled), a
+scale offset, the colour fit's vector — and every group's result is one partial sum. The partial sums are added on
+the workers in the tree of :func:`~splatpress.stages.scores.tree_sum`, the order a single process uses too, so every
+sum, and every byte of the file after them, is the same whatever the number of workers, and only the total comes
+back. The compaction's observation pass and the report's evaluation renders still run in the calling process.
 
 ``--workers N`` starts a local cluster of N worker processes (one task at a time each, the cores shared among
 them); ``--scheduler tcp://HOST:8786`` joins a cluster that ``dask-scheduler`` and ``dask-worker`` started, whose

@@ -1,9 +1,9 @@
 """Passes over the reference views, run where the views are: in this process, or on a cluster's workers.
 
-Every pass of culling, of the scale fit and of the colour fit is a sum over the reference views. A
-:class:`ViewMap` holds the views in groups of :data:`~splatpress.stages.scores.GROUP_VIEWS` consecutive views,
-runs a task on each group against a scene it holds, and adds the groups' results in the fixed tree of
-:func:`~splatpress.stages.scores.tree_sum`. Float addition does not associate; this one order is the same
+Every pass of culling, of the scale fit and of the colour fit, and the precision classes' importance, is a sum over
+the reference views. A :class:`ViewMap` holds the views in groups of :data:`~splatpress.stages.scores.GROUP_VIEWS`
+consecutive views, runs a task on each group against a scene it holds, and adds the groups' results in the fixed
+tree of :func:`~splatpress.stages.scores.tree_sum`. Float addition does not associate; this one order is the same
 wherever the groups run, so the sums are the same bytes in one process (:class:`LocalMap`) and on any number of
 workers (:class:`splatpress.cluster.ClusterMap`).
 
