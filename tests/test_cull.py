@@ -10,8 +10,9 @@ from splatpress.app.references import cameras_around, self_reference
 from splatpress.render import render
 from splatpress.render.removal import score_camera
 from splatpress.scene import GaussianScene
-from splatpress.stages.cull import cull, cull_budget, mapping, select_design1, select_design2
+from splatpress.stages.cull import cull
 from splatpress.stages.cull_folds import checked_groups, fold_rows, view_folds
+from splatpress.stages.cull_select import cull_budget, mapping, select_design1, select_design2
 
 
 def test_mapping_eq_6_13() -> None:
