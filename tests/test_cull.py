@@ -304,18 +304,31 @@ def _geo_mse(scene: GaussianScene, views: list, ids: list[int]) -> float:
     return math.exp(np.mean([math.log(se / n) for se, n in view_errors(scene, [views[i] for i in ids])]))
 
 
+def _objective_change(before: GaussianScene, now: GaussianScene, views: list, ids: list[int]) -> float:
+    """The per-view objective's change M·Δ(mean ln MSE) over ``views[ids]`` from plain renders of both scenes."""
+    import math
+
+    m0, m1 = _geo_mse(before, views, ids), _geo_mse(now, views, ids)
+    return m0 * math.log(m1 / m0)
+
+
+def _folded_run(monkeypatch, iterations: int, share: float):
+    """Culling of the noisy folded case with 2 folds at ``share``: the case's references, the plain renders the
+    run made, the scenes after each kept batch, and the run's log."""
+    noisy, views = _noisy_folded_case()
+    renders = _recorded_renders(monkeypatch)
+    after: list[GaussianScene] = []
+    _, log = cull(noisy, views, iterations=iterations, dmse_max=2e-6, progress=False, folds=2, verify_share=share,
+                  on_iteration=lambda _it, s: after.append(s))
+    return noisy, views, renders, after, log
+
+
 def test_a_verified_share_checks_each_batch_on_those_views_alone(monkeypatch) -> None:
     """With 2 folds and half of each fold verifying, only the checked groups' views are rendered before a batch,
     and each batch's measured cost is the per-view objective's change over those views, recomputed here from
     plain renders of the scenes before and after it."""
-    import math
-
-    noisy, views = _noisy_folded_case()
-    renders = _recorded_renders(monkeypatch)
-    after: list[GaussianScene] = []
     iterations = 5
-    _, log = cull(noisy, views, iterations=iterations, dmse_max=2e-6, progress=False, folds=2, verify_share=0.5,
-                  on_iteration=lambda _it, s: after.append(s))
+    noisy, views, renders, after, log = _folded_run(monkeypatch, iterations, 0.5)
     folds = view_folds(32, 2)  # [[0, 2], [1, 3]]: half of each is its first group
     checked = [[i for i in range(8 * f[0], 8 * f[0] + 8)] for f in folds]
     last_fold = [i for g in folds[iterations % 2] for i in range(8 * g, 8 * g + 8)]  # the last pass: its fold
@@ -326,8 +339,8 @@ def test_a_verified_share_checks_each_batch_on_those_views_alone(monkeypatch) ->
     before = noisy  # a put-back batch leaves the scene as it was
     for it, scene_after in zip(kept, after, strict=True):
         m0 = _geo_mse(before, views, checked[(it + 1) % 2])
-        m1 = _geo_mse(scene_after, views, checked[(it + 1) % 2])
-        assert log.iterations[it].real_dmse == pytest.approx(m0 * math.log(m1 / m0), abs=1e-6 * m0)
+        expect = _objective_change(before, scene_after, views, checked[(it + 1) % 2])
+        assert log.iterations[it].real_dmse == pytest.approx(expect, abs=1e-6 * m0)
         before = scene_after
 
 
@@ -337,14 +350,8 @@ def test_unrendered_checks_measure_each_fold_since_its_last_pass(monkeypatch) ->
     batches accepted in between; where that exceeds the allowance, the fold is rendered without the batch and its
     own cost decides. The only other render is the last pass's fold (and a fold whose single batch is put back).
     Costs and renders are recomputed here from plain renders of the scenes along the run."""
-    import math
-
-    noisy, views = _noisy_folded_case()
-    renders = _recorded_renders(monkeypatch)
-    after: list[GaussianScene] = []
     iterations = 8
-    _, log = cull(noisy, views, iterations=iterations, dmse_max=2e-6, progress=False, folds=2, verify_share=0.0,
-                  on_iteration=lambda _it, s: after.append(s))
+    noisy, views, renders, after, log = _folded_run(monkeypatch, iterations, 0.0)
     assert len(log.iterations) == iterations
     fold_views = [[i for g in fold for i in range(8 * g, 8 * g + 8)] for fold in view_folds(32, 2)]
     entries = log.iterations
@@ -358,10 +365,6 @@ def test_unrendered_checks_measure_each_fold_since_its_last_pass(monkeypatch) ->
             expected += fold_views[(it + 1) % 2]
     assert renders == expected
 
-    def change(before: GaussianScene, now: GaussianScene, f: int) -> float:
-        m0, m1 = _geo_mse(before, views, fold_views[f]), _geo_mse(now, views, fold_views[f])
-        return m0 * math.log(m1 / m0)
-
     measured_at = [noisy, noisy]  # each fold's last measurement: the scene then
     since: list[list[float]] = [[], []]  # the costs measured since, of the batches accepted on the other fold
     current, kept = noisy, iter(after)
@@ -374,10 +377,10 @@ def test_unrendered_checks_measure_each_fold_since_its_last_pass(monkeypatch) ->
         scene_after = next(kept)
         if entry.rendered:  # the batch's own cost on its fold
             assert entry.checked == 1 and len(since[f]) >= 1
-            expect = change(current, scene_after, f)
+            expect = _objective_change(current, scene_after, views, fold_views[f])
         else:
             assert entry.checked == len(since[f]) + 1
-            expect = change(measured_at[f], scene_after, f) - sum(since[f])
+            expect = _objective_change(measured_at[f], scene_after, views, fold_views[f]) - sum(since[f])
         assert entry.real_dmse == pytest.approx(expect, abs=1e-6 * _geo_mse(current, views, fold_views[f]))
         assert entry.real_dmse <= entry.allowance
         since[1 - f].append(entry.real_dmse)
