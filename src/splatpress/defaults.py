@@ -18,10 +18,11 @@ COMPRESS_DMSE_MAX = 1.5e-8
 AC_PF = 34.0
 
 #: Culling's view folds (:func:`splatpress.stages.cull.cull`): each pass after a run's first scores one fold of
-#: the reference views in turn, the other folds' sums standing as their last pass left them. Two folds held the
-#: encoder's removal and test PSNR on both trained fixtures where four removed more at a loss on one
+#: the reference views in turn, the other folds' sums standing as their last pass left them. With each batch
+#: checked without renders of its own (:data:`VERIFY_SHARE` 0), three folds held the encoder's removal and test
+#: PSNR against two on both trained fixtures, where four folds (with rendered checks) removed more at a loss on one
 #: (``benchmarks/view_folds.py``; docs/results.md). 1 scores every view at every pass, as the thesis does.
-VIEW_FOLDS = 2
+VIEW_FOLDS = 3
 
 #: The share of the next fold's view groups that culling renders before each batch to verify it
 #: (:func:`splatpress.stages.cull_folds.checked_groups`; with one fold the check is free and covers every view).
