@@ -22,11 +22,12 @@ cost per splat, each solve's kernels loaded beforehand) and the codec runs a def
 memo (:func:`codec_costs`). The projection multiplies these by the encoder's pass counts at the defaults: culling's
 score passes (the splat count falling linearly between the two measured ones; with every view scored at every pass,
 as before view folds, and with ``--view-folds`` folds, the encoder's default: :func:`culling_seconds`), the scale
-fit's trials, the two colour fits' CG iterations (at their cap unless ``--report`` gives a real encode's counts),
-the compaction and the evaluation renders and codec runs after every step (the codec coding again only the streams a
-step changed, :data:`MEMO_CODES`). ``--workers N`` runs a score pass and a colour-fit product over 16 views of the
-Truck-like scene in this process and on a local Dask cluster of N workers, reports the bytes each moves, and
-projects the encode to k machines (:func:`cluster_projection`).
+fit's trials (on one fold with folds), the two colour fits' CG iterations (at their cap unless ``--report`` gives a
+real encode's counts), the compaction, the evaluation renders after every step and the codec's run on the file (the
+steps' sizes, ``EncoderSettings.step_sizes``, are off by default; with them the codec would run after every step,
+coding again only the streams a step changed, :data:`MEMO_CODES`). ``--workers N`` runs a score pass and a
+colour-fit product over 16 views of the Truck-like scene in this process and on a local Dask cluster of N workers,
+reports the bytes each moves, and projects the encode to k machines (:func:`cluster_projection`).
 
 Memory: each row's peak RSS with its sample views' photos held (the renders stand for the photos as 8-bit
 :class:`~splatpress.cameras.Photo` objects, as a source's photos are held). For ``memory`` the projected peak at
@@ -245,11 +246,11 @@ def solve_seconds(solve: dict, splats: int, pairs: float) -> float:
     return solve["per_splat"] * splats + solve["per_pair"] * pairs
 
 
-#: The encodes a default encode's records make, by what each codes again (its frame memo hands back every stream
-#: whose integers did not change, :func:`splatpress.encoder.plan_steps`): the input scene whole; the scene after
-#: each culling whole; the scales after the scale fit, the base colours after each colour fit, every SH
-#: coefficient after the compaction (which refits the base colours too); nothing after the quantize steps and at
-#: the final write.
+#: The encodes a default encode's records make with the steps' sizes (``EncoderSettings.step_sizes``), by what each
+#: codes again (its frame memo hands back every stream whose integers did not change,
+#: :func:`splatpress.encoder.plan_steps`): the input scene whole; the scene after each culling whole; the scales after
+#: the scale fit, the base colours after each colour fit, every SH coefficient after the compaction (which refits the
+#: base colours too); nothing after the quantize steps and at the final write.
 MEMO_CODES = {"input": 1, "culled": 2, "scale": 1, "dc": 2, "sh": 1}
 
 
@@ -370,9 +371,11 @@ def culling_seconds(iterations: int, views: int, score: float, render: float, fo
     return views * score + (iterations - 1) * fold * score + fold * render + checks
 
 
-def project(row: dict, counts: dict, folds: int = 1, verify_share: float = 1.0) -> dict:
+def project(row: dict, counts: dict, folds: int = 1, verify_share: float = 1.0, step_sizes: bool = False) -> dict:
     """The encode's seconds at the defaults from ``row``'s unit costs and the pass ``counts``, culling with
-    ``folds`` view folds, each batch checked on ``verify_share`` of the next fold's views rendered for it."""
+    ``folds`` view folds, each batch checked on ``verify_share`` of the next fold's views rendered for it, and the
+    scale fit's trials on one fold; with ``step_sizes``, every step's file sized for the report
+    (``EncoderSettings.step_sizes``), else only the file written."""
     from splatpress.encoder import DEFAULT_FINAL_ITERATIONS
     from splatpress.stages.cull import DEFAULT_ITERATIONS
 
@@ -382,18 +385,20 @@ def project(row: dict, counts: dict, folds: int = 1, verify_share: float = 1.0) 
     mean = {k: 0.5 * (f[k] + c[k]) for k in ("score", "render")}
     steps = {
         "cull": culling_seconds(first, v, mean["score"], mean["render"], folds, verify_share),
-        "scale fit": counts["scale_trials"] * v * c["render"],
+        "scale fit": counts["scale_trials"] * (v / folds if folds > 1 else v) * c["render"],
         "colour fits": sum(colour_fit_seconds(c, v, k, v) for k in counts["cg"]),
         "compaction": v * c["observe"] + solve_seconds(row["solve"], row["culled_splats"],
                                                        row["observation_pairs_per_view"] * v),
         "final cull": culling_seconds(DEFAULT_FINAL_ITERATIONS, v, c["score"], c["render"], folds, verify_share),
         # the precision classes' importance: a contribution pass per view on each set of positions the encoder
-        # writes or sizes (the input, after the first culling and after the final one)
-        "importance": v * (f["observe"] + 2 * c["observe"]),
-        # each record renders the test views and sizes the scene; rows measured before the memo, a whole encode
+        # writes (after the final culling) or sizes (the input and after the first culling, with step sizes)
+        "importance": v * ((f["observe"] + 2 * c["observe"]) if step_sizes else c["observe"]),
+        # each record renders the test views and, with step sizes, sizes the scene (rows measured before the
+        # memo: a whole encode each); the file is coded whole once
         "evaluation": counts["records"] * t * c["render"] + (
-            sum(n * row["codec"][k] for k, n in MEMO_CODES.items()) if "codec" in row
-            else counts["records"] * row["codec_seconds"]),
+            (sum(n * row["codec"][k] for k, n in MEMO_CODES.items()) if "codec" in row
+             else counts["records"] * row["codec_seconds"]) if step_sizes
+            else (row["codec"]["culled"] if "codec" in row else row["codec_seconds"])),
     }
     steps["total"] = sum(steps.values())
     return steps
@@ -468,9 +473,9 @@ def cluster_projection(truck: dict, c: dict, counts: dict, machines: int, folds:
     # each machine keeps the logs of its own share of the views, within its own budget
     colour_fits = sum(colour_fit_seconds(truck["culled"], truck["views"], k, truck["views"] / machines)
                       for k in counts["cg"])
-    # the precision classes' importance: each of its scenes (the input, after the first culling and after the
-    # final one) held on every machine, and one float64 per splat up the tree
-    held = (truck["splats"], truck["culled_splats"], truck["culled_splats"])
+    # the precision classes' importance: its scene (the final one; the steps' sizes are off by default) held on
+    # every machine, and one float64 per splat up the tree
+    held = (truck["culled_splats"],)
     traffic += sum(machines * n * SPLAT_BYTES + levels * 8 * n for n in held) / NETWORK if machines > 1 else 0.0
     spread = p["cull"] + p["final cull"] + p["scale fit"] + colour_fits + p["importance"]
     return (spread / machines + traffic + p["compaction"] + p["evaluation"]) / 60

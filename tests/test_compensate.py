@@ -13,7 +13,10 @@ from splatpress.cameras import Camera
 from splatpress.evaluate.metrics import psnr
 from splatpress.render import render
 from splatpress.scene import GaussianScene
+from splatpress.stages.cull_folds import view_folds
 from splatpress.stages.scale_fit import STEP, fit_scale_offset, reference_error, with_scale_offset
+from splatpress.stages.scores import view_groups
+from tests.conftest import make_cameras
 
 
 @pytest.fixture(scope="module")
@@ -63,3 +66,17 @@ def test_deterministic(case) -> None:
     a = fit_scale_offset(scene, views, progress=False)
     b = fit_scale_offset(scene, views, progress=False)
     assert a == b
+
+
+def test_a_fold_of_the_views_is_the_fit_on_those_views_alone(case) -> None:
+    """With view folds the trials render the first fold only (every k-th group of views): the same trials and
+    offset as the fit handed that fold's views, and a different set of errors from the fit on every view."""
+    scene, _ = case
+    cameras = list(make_cameras(48, 36, count=40).values())
+    views = _views(with_scale_offset(scene, 0.03), cameras)
+    fold = [i for g in view_folds(len(views), 3)[0] for i in view_groups(len(views))[g]]
+    assert fold == [*range(0, 8), *range(24, 32)]
+    folded = fit_scale_offset(scene, views, progress=False, folds=3)
+    assert folded == fit_scale_offset(scene, [views[i] for i in fold], progress=False)
+    assert folded.trials != fit_scale_offset(scene, views, progress=False).trials
+    assert abs(folded.offset - 0.03) < 0.25 * STEP

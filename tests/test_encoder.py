@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -103,7 +104,7 @@ def test_encoder_steps_report_and_determinism(example: Path) -> None:
     ds = load_dataset(example / "data", resolution=1, eval_split=True, load_images=True)
     refs = [(v.camera, v.image) for v in ds.train]
     test = [(v.camera, v.image) for v in ds.test]
-    settings = EncoderSettings(iterations=4, final_iterations=1, dmse_max=2e-8)
+    settings = EncoderSettings(iterations=4, final_iterations=1, dmse_max=2e-8, step_sizes=True)
     enc, report = compress_scene(model.scene, refs, test, model.cameras, settings, progress=False)
     names = [s.name for s in report.steps]
     assert names[0].startswith("input") and names[1].startswith("cull (3") and "SH compaction" in names[5]
@@ -139,9 +140,13 @@ def test_encoder_steps_report_and_determinism(example: Path) -> None:
     assert report.stream_coders == {name: "context" if enc.header.context_coded(i) else "zstd"
                                     for i, (name, _, _) in enumerate(enc.header.streams)}
     assert "context" in report.stream_coders.values()
-    # identical input, identical file
-    again, _ = compress_scene(model.scene, refs, test, model.cameras, settings, progress=False)
+    # identical input, identical file; without the steps' sizes (the default) the same file and PSNRs, and only
+    # the file's bytes are measured
+    again, unsized = compress_scene(model.scene, refs, test, model.cameras, replace(settings, step_sizes=False),
+                                    progress=False)
     assert again.data == enc.data
+    assert [(s.name, s.splats, s.psnr) for s in unsized.steps] == [(s.name, s.splats, s.psnr) for s in report.steps]
+    assert [s.bytes for s in unsized.steps] == [None] * (len(report.steps) - 1) + [len(enc.data)]
 
 
 def test_final_colour_fit_is_not_kept_when_the_references_are_its_start(example: Path) -> None:
@@ -151,7 +156,7 @@ def test_final_colour_fit_is_not_kept_when_the_references_are_its_start(example:
     step changes nothing."""
     model = load_model(example / "model")
     cameras = list(model.cameras)[:6]
-    settings = EncoderSettings(cull=False)
+    settings = EncoderSettings(cull=False, step_sizes=True)
     params = settings.codec
     # no culling moves a splat, so each splat keeps the precision class of its contribution to the input
     classes = splat_classes(importance(model.scene, cameras, progress=False), params)
@@ -179,6 +184,7 @@ def test_compress_decompress_evaluate_commands(example: Path, tmp_path: Path,
     assert "SH compaction" in text and "smaller than the input ply" in text
     data = json.loads(report.read_text())
     assert data["steps"][-1]["bytes"] == out.stat().st_size
+    assert all(step["bytes"] is None for step in data["steps"][:-1])  # the steps' sizes only when asked
     assert main(["decompress", str(out), "-o", str(tmp_path / "back.ply")]) == 0
     assert read_ply(tmp_path / "back.ply").num_splats == data["steps"][-1]["splats"]
     # the file carries the source's cameras (training and test): a folder output gets them as cameras.json
@@ -192,6 +198,10 @@ def test_compress_decompress_evaluate_commands(example: Path, tmp_path: Path,
     table = capsys.readouterr().out
     for column in ("PSNR", "SSIM", "LPIPS", "size", "compression factor", "splats", "render ms", "runtime"):
         assert column in table
-    # self-referenced compaction only, no source
+    # self-referenced compaction only, no source; every step's size asked for
+    sized = tmp_path / "sized.json"
     assert main(["compress", "-q", "-m", str(example / "model"), "-o", str(tmp_path / "b.splatpress"),
-                 "--no-cull"]) == 0
+                 "--no-cull", "--step-sizes", "--report", str(sized)]) == 0
+    steps = json.loads(sized.read_text())["steps"]
+    assert all(isinstance(step["bytes"], int) and step["bytes"] > 0 for step in steps)
+    assert steps[-1]["bytes"] == (tmp_path / "b.splatpress").stat().st_size

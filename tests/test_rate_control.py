@@ -208,7 +208,7 @@ def test_encode_meets_the_goal_and_keeps_the_closest_probe(example, kind: str) -
     compaction: on this tiny scene compaction's loss dwarfs culling's, and the colour fit recovers more of it the
     fewer splats are left, so the loss does not grow with the cut.)"""
     _, model, refs, test = example
-    settings = EncoderSettings(iterations=4, final_iterations=1, compact=kind == "size")
+    settings = EncoderSettings(iterations=4, final_iterations=1, compact=kind == "size", step_sizes=True)
     size, loss = _free_encode(example, settings)
     goal = Goal("size", 0.9 * size) if kind == "size" else Goal("loss", loss + 0.3)
     encoded, report = compress_to_goal(model.scene, refs, test, None, goal, settings, progress=False)
@@ -266,7 +266,7 @@ def test_deferred_step_sizes_are_the_eager_ones(example) -> None:
     from splatpress.encoder import FINAL_CULL, Encoder, plan_steps
 
     _, model, refs, test = example
-    settings = EncoderSettings(iterations=3, final_iterations=1)
+    settings = EncoderSettings(iterations=3, final_iterations=1, step_sizes=True)
     eager, deferred = (Encoder(refs, test, None, settings, progress=False) for _ in range(2))
     deferred.defer_sizes = True
     steps = [name for name in plan_steps(settings, eager.target) if name != FINAL_CULL]

@@ -153,6 +153,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-compensate", action="store_true",
                    help="leave the splats' sizes and colours as they are after culling (no scale or colour "
                         "compensation)")
+    p.add_argument("--step-sizes", action="store_true",
+                   help="measure every step's file size for the report, each an encode of its own (with precision "
+                        "classes, after a pass over the references for each new set of splats); by default only "
+                        "the file's")
     p.add_argument("--colour-iterations", type=int, default=COLOUR_ITERATIONS, metavar="N",
                    help="conjugate-gradient iterations of each colour compensation at most: each costs a render "
                         f"and a backward of every reference (default {COLOUR_ITERATIONS})")

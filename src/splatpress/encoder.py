@@ -15,9 +15,12 @@
    again;
 7. serialization and zstd (8.2, 8.3).
 
-After each step the scene is encoded (its file size) and rendered from the evaluation views (its PSNR), so the
-report says what each step saved in bytes and lost in dB. Culling's budget is spread over all the iterations
-(:func:`splatpress.stages.cull.cull`'s ``budget_iterations``), so splitting them does not change the first part.
+After each step the scene is rendered from the evaluation views (its PSNR), so the report says what each step lost
+in dB; with ``EncoderSettings.step_sizes`` it is also encoded (its file size), to say what each step saved in bytes.
+That costs an encode per step, and with precision classes a contribution pass over the references for each new set
+of splats (the input's, the first culling's), so by default only the file's bytes are measured. Culling's budget is
+spread over all the iterations (:func:`splatpress.stages.cull.cull`'s ``budget_iterations``), so splitting them does
+not change the first part.
 """
 
 from __future__ import annotations
@@ -71,6 +74,12 @@ class EncoderSettings:
     codec: CodecParams = field(default_factory=CodecParams)
     view_folds: int = VIEW_FOLDS
     verify_share: float = VERIFY_SHARE
+    #: The scale fit's trials render the first of the ``view_folds`` folds (False: every reference view).
+    scale_fit_fold: bool = True
+    #: Every step's file bytes in the report, each an encode of its own (with precision classes, after a
+    #: contribution pass over the references for each new set of splats); False measures only the file's, and the
+    #: other steps report None.
+    step_sizes: bool = False
 
     def __post_init__(self) -> None:
         if self.view_folds < 1:
@@ -91,7 +100,7 @@ class StepReport:
     name: str
     seconds: float
     splats: int
-    bytes: int
+    bytes: int | None  # None: not measured (``EncoderSettings.step_sizes``)
     psnr: float
 
 
@@ -204,14 +213,28 @@ class Encoder:
         return other
 
     def record(self, name: str, current: GaussianScene, seconds: float, size: int | None = None,
-               psnr: float | None = None) -> None:
-        """A step of the report: ``current``'s bytes in the target format and its test PSNR (``size`` and
-        ``psnr`` where the caller has just measured them on this scene)."""
-        if size is None and self.defer_sizes:
-            self._unsized.append((len(self.report.steps), current))
-            size = -1
+               psnr: float | None = None, input_scene: bool = False) -> None:
+        """A step of the report: ``current``'s test PSNR and, with ``step_sizes``, its bytes in the target format
+        (``size`` and ``psnr`` where the caller has just measured them on this scene).
+
+        A set of splats keeps the precision classes of its importance as the step that made it left it (the scene
+        a culling step returns; :meth:`SplatpressTarget.scene_importance` measures it once per set), whether or
+        not the report sizes that scene: so the file is the same with and without ``step_sizes``. The input's set
+        (``input_scene``) is measured where the codec first needs it, which is on the input scene itself when no
+        culling changes the set first."""
+        if not input_scene:
+            fix_classes = getattr(self.target, "scene_importance", None)
+            if fix_classes is not None:
+                fix_classes(current)
+        measured: int | None = size
+        if size is None and self.settings.step_sizes:
+            if self.defer_sizes:
+                self._unsized.append((len(self.report.steps), current))
+                measured = -1
+            else:
+                measured = self.target.size(current)
         self.report.steps.append(StepReport(
-            name, seconds, current.num_splats, self.target.size(current) if size is None else size,
+            name, seconds, current.num_splats, measured,
             evaluation_psnr(current, self.evaluation, self.background) if psnr is None else psnr))
 
     def size_steps(self) -> None:
@@ -243,7 +266,8 @@ class Encoder:
             label = f"cull ({s.iterations - s.final_iterations} iterations)"
         elif name == "compensate":
             fit = fit_scale_offset(current, self.references, s.objective, progress=self.progress,
-                                   background=self.background, view_map=self.view_map)
+                                   background=self.background, view_map=self.view_map,
+                                   folds=s.view_folds if s.scale_fit_fold else 1)
             current = with_scale_offset(current, fit.offset)
             report.compensation = asdict(fit) | {"gain_db": fit.gain_db}
             label = f"scale compensation (log-scale {fit.offset:+.4f})"
@@ -322,7 +346,7 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
                       evaluation_kind, progress, carry_cameras, target, background, view_map)
     steps = plan_steps(encoder.settings, encoder.target, after_cull)
     bar = tqdm(total=len(steps) + 2, desc="compress", unit="step", disable=not progress)
-    encoder.record(encoder.target.input_step, scene, 0.0)
+    encoder.record(encoder.target.input_step, scene, 0.0, input_scene=True)
     bar.update()
     current = scene
     for name in steps:

@@ -206,7 +206,7 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
     target = encoder.target
     base_psnr = evaluation_psnr(scene, evaluation, background)
     base_bytes = target.size(scene)
-    encoder.record(target.input_step, scene, 0.0, base_bytes, base_psnr)
+    encoder.record(target.input_step, scene, 0.0, base_bytes, base_psnr, input_scene=True)
     size_goal = goal.kind == "size"
     steps = plan_steps(settings, target, after_cull=True)
     tail = steps[-1:] if steps and steps[-1] == FINAL_COLOUR else []

@@ -207,6 +207,7 @@ def cmd_compress(args: argparse.Namespace) -> int:
                                    final_iterations=min(args.final_iterations, args.iterations),
                                    dmse_max=args.dmse_max, lam=args.lam, alpha=args.alpha,
                                    colour_iterations=args.colour_iterations, view_folds=args.view_folds,
+                                   step_sizes=args.step_sizes,
                                    codec=replace(CodecParams(), precision_classes=args.precision_classes,
                                                        coder=args.coder))
         if args.target_size is not None:
@@ -225,11 +226,15 @@ def cmd_compress(args: argparse.Namespace) -> int:
           f"{report.settings['background_from']}")
     print(f"{'step':<42} {'time s':>8} {'splats':>10} {'file bytes':>12} {'saved':>11} {'PSNR':>8} {'dB lost':>8}")
     prev = None
+    sized = None  # the last step whose bytes were measured
     for st in report.steps:
-        saved = f"{prev.bytes - st.bytes:11,d}" if prev else f"{'':>11}"
+        saved = (f"{sized.bytes - st.bytes:11,d}" if sized is not None and st.bytes is not None
+                 else f"{'':>11}")
         lost = f"{prev.psnr - st.psnr:8.3f}" if prev else f"{'':>8}"
-        print(f"{st.name:<42} {st.seconds:8.1f} {st.splats:10,d} {st.bytes:12,d} {saved} {st.psnr:8.3f} {lost}")
+        size = f"{st.bytes:12,d}" if st.bytes is not None else f"{'-':>12}"
+        print(f"{st.name:<42} {st.seconds:8.1f} {st.splats:10,d} {size} {saved} {st.psnr:8.3f} {lost}")
         prev = st
+        sized = st if st.bytes is not None else sized
     ply_bytes = report.settings["input_ply_bytes"]
     first, last = report.steps[0], report.steps[-1]
     print(f"wrote {args.output}: {len(encoded.data):,} bytes, {ply_bytes / len(encoded.data):.1f}x smaller than the "

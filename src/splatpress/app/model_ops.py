@@ -80,7 +80,7 @@ def cull_model(model_path: str | os.PathLike[str] | Model, output: str | os.Path
                               verify_share=verify_share)
         if compensate and iterations > 0:
             culled, scale, colour = compensate_culled(culled, refs.views, objective, progress=progress,
-                                                      background=background, view_map=view_map)
+                                                      background=background, view_map=view_map, folds=folds)
     ply = write_model(culled, output, cameras=model.cameras, iteration=model.iteration,
                       white_background=is_white(background))
     return CullResult(report, scale, colour, ply, refs.kind, why)

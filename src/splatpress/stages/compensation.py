@@ -22,11 +22,13 @@ from splatpress.stages.view_map import ViewMap
 def compensate_culled(scene: GaussianScene, views: Sequence[View], objective: str = "views",
                       progress: bool = True,
                       background: np.ndarray | None = None,
-                      view_map: ViewMap | None = None) -> tuple[GaussianScene, ScaleFit, ColourFit]:
+                      view_map: ViewMap | None = None, folds: int = 1) -> tuple[GaussianScene, ScaleFit, ColourFit]:
     """Both compensations after culling, on the same references: the scale offset of
-    :mod:`splatpress.stages.scale_fit`, then the base colours of :mod:`splatpress.stages.colour_fit`
-    for the grown splats, both on the references' ``background`` (None: black), where ``view_map`` runs the views."""
-    scale = fit_scale_offset(scene, views, objective, progress=progress, background=background, view_map=view_map)
+    :mod:`splatpress.stages.scale_fit` (on the first of ``folds`` view folds), then the base colours of
+    :mod:`splatpress.stages.colour_fit` for the grown splats, both on the references' ``background`` (None: black),
+    where ``view_map`` runs the views."""
+    scale = fit_scale_offset(scene, views, objective, progress=progress, background=background, view_map=view_map,
+                             folds=folds)
     scene = with_scale_offset(scene, scale.offset)
     scene, colour = fit_colours(scene, views, objective, progress=progress, background=background,
                                 view_map=view_map)

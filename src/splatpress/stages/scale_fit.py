@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from splatpress.cameras import View
 from splatpress.scene import GaussianScene
+from splatpress.stages.cull_folds import view_folds
 from splatpress.stages.scores import OBJECTIVES, view_errors
 from splatpress.stages.view_map import ViewMap, view_map_for
 
@@ -87,17 +88,21 @@ def objective_error(errors: Sequence[tuple[float, int]], objective: str) -> floa
 
 def fit_scale_offset(scene: GaussianScene, views: Sequence[View], objective: str = "views",
                      progress: bool = True, background: np.ndarray | None = None,
-                     view_map: ViewMap | None = None) -> ScaleFit:
+                     view_map: ViewMap | None = None, folds: int = 1) -> ScaleFit:
     """The offset δ that minimises :func:`reference_error` of ``with_scale_offset(scene, δ)``.
 
     A walk on a grid of ``STEP`` from δ = 0, up or down, while the error falls (at most ``MAX_OFFSET``), then one
     trial at the vertex of the parabola through the best grid point and its neighbours. The best trial wins; δ = 0
-    unless some offset lowers the error. Every trial renders all ``views``, where ``view_map`` runs them (None: in
-    this process; the same errors wherever).
+    unless some offset lowers the error. Every trial renders all ``views``, or with ``folds`` above 1 the first of
+    that many view folds (:func:`~splatpress.stages.cull_folds.view_folds`, every k-th group of views along the
+    camera path): one scalar is fitted, and a fold that samples the whole path measures it as every view does, at
+    a k-th of the renders. ``view_map`` runs them where the views are (None: in this process; the same errors
+    wherever).
     """
     if objective not in OBJECTIVES:
         raise ValueError(f"objective must be one of {OBJECTIVES}, not {objective!r}")
     views_at = view_map_for(views, view_map)
+    groups = view_folds(len(views), folds)[0] if folds > 1 else None
     held = views_at.hold(scene)
     bar = tqdm(desc="scale compensation", unit="trial", disable=not progress)
     trials: dict[float, float] = {}
@@ -105,7 +110,8 @@ def fit_scale_offset(scene: GaussianScene, views: Sequence[View], objective: str
     def error(offset: float) -> float:
         offset = round(offset, 6)
         if offset not in trials:
-            trials[offset] = objective_error(views_at.map_reduce(_offset_errors, held, offset, background), objective)
+            trials[offset] = objective_error(views_at.map_reduce(_offset_errors, held, offset, background,
+                                                                  groups=groups), objective)
             bar.update()
             bar.set_postfix(offset=f"{offset:+.3f}")
         return trials[offset]
