@@ -18,8 +18,10 @@ Per trained fixture (``~/.cache/splatpress/fixtures/<name>/``), in one run:
    saved and the test dB lost, and their ratio in dB per bit. The scene is on the reference's grid already, so a
    coarser step re-rounds rounded values; this ranks the attributes, and part 1 measures the result.
 
-Run: ``python -m benchmarks.bit_allocation [--fixtures fox snowmiku_plush] [--variants NAME=pf=v,pf=v ...]``;
-writes ``benchmarks/results/bit_allocation.{json,md}``. ``--smoke``: the smoke fixture, 2 culling iterations.
+Run: ``python -m benchmarks.bit_allocation [--fixtures fox snowmiku_plush] [--variants NAME=pf=v,pf=v ...]``
+(a variant may also set ``fundamental_zone=0|1``, :mod:`splatpress.codec.symmetry`); writes
+``benchmarks/results/bit_allocation.{json,md}`` (``--results NAME``: ``NAME.{json,md}``). ``--smoke``: the smoke
+fixture, 2 culling iterations.
 """
 
 from __future__ import annotations
@@ -57,14 +59,23 @@ PREVIOUS = {"position_pf": 2e-4, "scale_pf": 16.0, "opacity_pf": 128.0, "rotatio
 STEPS = (2 ** 0.5, 2.0)
 
 
+#: Switches of the codec a variant may set besides the factors (0 or 1).
+SWITCHES = ("fundamental_zone",)
+
+
 def parse_variant(text: str) -> tuple[str, dict[str, float]]:
-    """``NAME=pf=value,pf=value`` (``NAME=`` alone: the defaults) to a name and its precision factors."""
+    """``NAME=pf=value,pf=value`` (``NAME=`` alone: the defaults) to a name and its precision factors (and any
+    of :data:`SWITCHES`, 0 or 1)."""
     name, _, spec = text.partition("=")
     pfs: dict[str, float] = {}
     for item in filter(None, spec.split(",")):
         key, _, value = item.partition("=")
+        if key in SWITCHES:
+            pfs[key] = bool(int(value))
+            continue
         if key not in PF_FIELDS:
-            raise SystemExit(f"variant {name!r}: unknown precision factor {key!r}; expected one of {PF_FIELDS}")
+            raise SystemExit(f"variant {name!r}: unknown precision factor {key!r}; expected one of "
+                             f"{PF_FIELDS + SWITCHES}")
         pfs[key] = float(value)
     return name, pfs
 
@@ -83,11 +94,13 @@ def encode_run(name: str, mode: str, pfs: dict[str, float], path: Path, smoke: b
                               resolution=fixture_resolution(name), settings=settings, progress=False)
     seconds = time.perf_counter() - start
     data = path.read_bytes()
-    n = codec.read_header(data).num_splats
+    header = codec.read_header(data)
+    n = header.num_splats
     ply_bytes = fixture_ply_bytes(name)
+    classes = {c: 8 * (s[1] if s[1] is not None else s[0]) / n for c, s in class_sizes(header).items()}
     return {"mode": mode, "bytes": len(data), "splats": n, "bits_per_splat": 8 * len(data) / n,
             "factor": ply_bytes / len(data), "psnr": report.steps[-1].psnr, "input_psnr": report.steps[0].psnr,
-            "seconds": seconds}
+            "seconds": seconds, "class_bits": classes}
 
 
 def slopes(name: str, file: Path, variant: dict[str, float]) -> list[dict]:
@@ -142,6 +155,17 @@ def markdown(results: dict) -> str:
                              f"{100 * (r['bytes'] / ref['bytes'] - 1):+.1f} % | "
                              f"{r['seconds']:.0f} |")
     parts.append("")
+    if any("class_bits" in r for fx in results["fixtures"] for r in fx["runs"]):
+        classes = list(next(r["class_bits"] for fx in results["fixtures"] for r in fx["runs"] if "class_bits" in r))
+        parts.append("Bits per splat per attribute class, as the file stores them:\n")
+        parts.append("| fixture | run | variant | " + " | ".join(classes) + " |")
+        parts.append("|---|---|---|" + "--:|" * len(classes))
+        for fx in results["fixtures"]:
+            for r in fx["runs"]:
+                if "class_bits" in r:
+                    parts.append(f"| {fx['fixture']} | {r['mode']} | {r['variant']} | "
+                                 + " | ".join(f"{r['class_bits'].get(c, 0.0):.2f}" for c in classes) + " |")
+        parts.append("")
     for fx in results["fixtures"]:
         if not fx.get("slopes"):
             continue
@@ -163,6 +187,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="named precision factors; the first is the reference")
     parser.add_argument("--modes", nargs="+", default=["defaults", "codec alone"], choices=["defaults", "codec alone"])
     parser.add_argument("--no-slopes", action="store_true", help="skip the slope study")
+    parser.add_argument("--results", default="bit_allocation", help="results file name (default bit_allocation)")
     parser.add_argument("--smoke", action="store_true", help="the smoke fixture (CI)")
     args = parser.parse_args(argv)
     if args.smoke:
@@ -184,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
                 ref = Path(tmp) / f"{name}_defaults_{variants[0][0]}.splatpress"
                 fx["slopes"] = slopes(name, ref, variants[0][1])
             results["fixtures"].append(fx)
-    path = write_results("bit_allocation", results, markdown(results), smoke=args.smoke)
+    path = write_results(args.results, results, markdown(results), smoke=args.smoke)
     print(markdown(results))
     print(f"wrote {path}")
     return 0

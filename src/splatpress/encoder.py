@@ -345,6 +345,7 @@ def compress_scene(scene: GaussianScene, references: Sequence[View],
     encoder = Encoder(references, evaluation, position_cameras, settings, iteration, references_kind,
                       evaluation_kind, progress, carry_cameras, target, background, view_map)
     steps = plan_steps(encoder.settings, encoder.target, after_cull)
+    scene = encoder.target.prepare(scene)
     bar = tqdm(total=len(steps) + 2, desc="compress", unit="step", disable=not progress)
     encoder.record(encoder.target.input_step, scene, 0.0, input_scene=True)
     bar.update()

@@ -204,6 +204,7 @@ def compress_to_goal(scene: GaussianScene, references: Sequence[View], evaluatio
     encoder = Encoder(references, evaluation, position_cameras, settings, iteration, references_kind,
                       evaluation_kind, progress, carry_cameras, target, background, view_map)
     target = encoder.target
+    scene = target.prepare(scene)
     base_psnr = evaluation_psnr(scene, evaluation, background)
     base_bytes = target.size(scene)
     encoder.record(target.input_step, scene, 0.0, base_bytes, base_psnr, input_scene=True)

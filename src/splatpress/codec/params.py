@@ -55,7 +55,9 @@ class CodecParams:
     - ``dc_differential``: DC coefficients coded as differences along the octree order (8.2.1);
     - ``precision_classes``: K of :mod:`.precision` (1: every splat at the PFs above), applied to the attributes in
       ``precision_attributes``, with ``full_precision_share`` of the splats, the most important, in class 0;
-    - ``coder``: one of :data:`CODERS`, how the streams are entropy-coded (the decoded scene is the same).
+    - ``coder``: one of :data:`CODERS`, how the streams are entropy-coded (the decoded scene is the same);
+    - ``fundamental_zone``: the encoder writes each splat's rotation nearest the identity of the 24 that give the
+      same Gaussian, its scales permuted to match (:mod:`.symmetry`), before it quantizes anything.
     """
 
     position_pf: float = 2.8e-4
@@ -71,6 +73,7 @@ class CodecParams:
     full_precision_share: float = 0.5
     precision_attributes: tuple[str, ...] = PRECISION_ATTRIBUTES
     coder: str = "auto"
+    fundamental_zone: bool = True
 
     def __post_init__(self) -> None:
         for f in fields(self):

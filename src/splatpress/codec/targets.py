@@ -25,6 +25,7 @@ from splatpress.codec.files import class_sizes
 from splatpress.codec.params import CodecParams
 from splatpress.codec.quantize import round_trip
 from splatpress.codec.scene_codec import FrameMemo, encode_scene, splat_classes
+from splatpress.codec.symmetry import in_fundamental_zone
 from splatpress.io.ply import ply_bytes
 from splatpress.scene import GaussianScene
 
@@ -77,6 +78,11 @@ class SplatpressTarget:
     @property
     def ac_pf(self) -> float:
         return self.params.ac_pf
+
+    def prepare(self, scene: GaussianScene) -> GaussianScene:
+        """The input scene as the encoder works on it: each splat written nearest the identity of the rotations
+        that give it (:mod:`~splatpress.codec.symmetry`, ``params.fundamental_zone``), the same Gaussians."""
+        return in_fundamental_zone(scene) if self.params.fundamental_zone else scene
 
     def scene_importance(self, scene: GaussianScene) -> np.ndarray | None:
         """:attr:`importance` of ``scene``, measured once per set of splat positions. Culling changes that set; the
@@ -171,6 +177,10 @@ class SpzTarget:
         view = self.median_view(scene) if self.pixel_error is not None else None
         return spz.FRACTIONAL_BITS if view is None else spz.pixel_bits(*view, self.pixel_error)
 
+    def prepare(self, scene: GaussianScene) -> GaussianScene:
+        """The scene as given (SPZ's quaternion code is its own)."""
+        return scene
+
     def size(self, scene: GaussianScene) -> int:
         return spz.encoded_size(scene, self.version, self.fractional_bits(scene), self.sh_bits)
 
@@ -212,6 +222,10 @@ class PlyTarget:
     ac_pf: float = 0.0
     input_step: str = "input (written as PLY)"
     final_step: str = "write PLY (float32)"
+
+    def prepare(self, scene: GaussianScene) -> GaussianScene:
+        """The scene as given: a ``.ply`` keeps the model's own values."""
+        return scene
 
     def size(self, scene: GaussianScene) -> int:
         return len(ply_bytes(scene))
