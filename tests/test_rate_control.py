@@ -250,7 +250,7 @@ def test_the_pieces_of_a_cut_after_compaction_are_the_encoders(example) -> None:
     whole, _ = compress_scene(model.scene, refs, test, None, settings, progress=False)
     encoder = Encoder(refs, test, None, settings, progress=False)
     steps = plan_steps(settings, encoder.target)
-    current = model.scene
+    current = encoder.target.prepare(model.scene)  # the input as compress_scene hands it to the steps
     for name in steps[: steps.index(FINAL_CULL)]:
         current = encoder.run(name, current)
     path = CullPath(current, refs, 2, settings.dmse_max, 2, progress=False)

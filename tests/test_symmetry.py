@@ -84,7 +84,22 @@ def test_the_codec_stores_fewer_rotation_bits_for_the_same_renders() -> None:
     assert len(written.data) < len(plain.data)
     rot = [SplatpressTarget(cameras, params).class_bytes(enc)["rotation"] for enc in (plain, written)]
     assert rot[1] < 0.85 * rot[0]
-    # the encoder's preparation is this rewrite, and only where the parameters ask for it
-    assert np.array_equal(SplatpressTarget(cameras, params).prepare(scene).quats, zoned.quats)
-    off = SplatpressTarget(cameras, replace(params, fundamental_zone=False))
-    assert off.prepare(scene) is scene
+    # the encoder's preparation is this rewrite, and only where the parameters ask for it (not by default)
+    on = SplatpressTarget(cameras, replace(params, fundamental_zone=True))
+    assert np.array_equal(on.prepare(scene).quats, zoned.quats)
+    assert SplatpressTarget(cameras, params).prepare(scene) is scene
+
+
+def test_alike_neighbours_written_apart_cost_more_on_the_generated_example(tmp_path) -> None:
+    """Why the rewrite is off by default: the README's example lies along surfaces, its neighbours written alike
+    (each disc's smallest scale on the same axis); rewritten, its rotation and scale streams take more bytes."""
+    from splatpress.app.example import make_example
+    from splatpress.io.model_folder import load_model
+
+    make_example(tmp_path, num_splats=3000, num_views=12, width=96, height=72, show_progress=False)
+    model = load_model(tmp_path / "model")
+    params = replace(CodecParams(), precision_classes=1)
+    target = SplatpressTarget(model.cameras, params)
+    plain, zoned = (target.class_bytes(encode_scene(s, model.cameras, params))
+                    for s in (model.scene, in_fundamental_zone(model.scene)))
+    assert zoned["rotation"] + zoned["scale"] > plain["rotation"] + plain["scale"]

@@ -57,7 +57,10 @@ class CodecParams:
       ``precision_attributes``, with ``full_precision_share`` of the splats, the most important, in class 0;
     - ``coder``: one of :data:`CODERS`, how the streams are entropy-coded (the decoded scene is the same);
     - ``fundamental_zone``: the encoder writes each splat's rotation nearest the identity of the 24 that give the
-      same Gaussian, its scales permuted to match (:mod:`.symmetry`), before it quantizes anything.
+      same Gaussian, its scales permuted to match (:mod:`.symmetry`), before it quantizes anything. Off by default:
+      it saves rotation bits on the trained fixtures, but where neighbouring splats are written alike (surfaces of
+      aligned discs, as the generated example's) the rewrite tells them apart and the context models lose more in
+      rotation and scale than the smaller values save (``benchmarks/bit_allocation.py``; docs/results.md).
     """
 
     position_pf: float = 2.8e-4
@@ -73,7 +76,7 @@ class CodecParams:
     full_precision_share: float = 0.5
     precision_attributes: tuple[str, ...] = PRECISION_ATTRIBUTES
     coder: str = "auto"
-    fundamental_zone: bool = True
+    fundamental_zone: bool = False
 
     def __post_init__(self) -> None:
         for f in fields(self):

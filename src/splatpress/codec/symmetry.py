@@ -14,9 +14,13 @@ quaternion's x, y, z, the integers the codec stores (Eq. 8.2 after w is dropped)
 24th of the rotations, so for rotations spread evenly the stored x, y, z need about log2(24) ≈ 4.6 bits fewer per
 splat at the same step; the quantization error of a splat's Gaussian is the same whichever writing is stored.
 
-The encoder rewrites a scene this way once, before anything is quantized (:meth:`SplatpressTarget.prepare`): the
-quantizer itself stays a fixed map, so that quantizing a quantized scene again gives the same integers. The
-decoder is unchanged: a file written this way is an ordinary file of its version.
+Smaller values are not always fewer bits: the context coder codes each value given the previous splat's in the
+octree order, and where neighbours are written alike (a surface of aligned discs, each with its smallest scale
+on the same axis) the rewrite can give two alike splats different writings, and so break the likeness the models
+feed on. It is therefore a switch of the codec (``CodecParams.fundamental_zone``, off by default). With it on, the
+encoder rewrites a scene once, before anything is quantized (:meth:`SplatpressTarget.prepare`): the quantizer
+itself stays a fixed map, so that quantizing a quantized scene again gives the same integers. The decoder is
+unchanged: a file written this way is an ordinary file of its version.
 """
 
 from __future__ import annotations
