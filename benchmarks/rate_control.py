@@ -15,7 +15,9 @@ Each row: the target, what the file reached (bytes, dB lost), whether it is with
 gives that run's time: compare only runs made under the same load). Writes ``benchmarks/results/rate_control.json``
 and ``.md`` (``--smoke``: the first asked fixture's smoke stand-in, 2 culling iterations, into the smoke folder).
 
-Run: ``python -m benchmarks.rate_control [--only fox] [--goals size loss] [--default-report fox=REPORT.json]``.
+Run: ``python -m benchmarks.rate_control [--only fox] [--goals size loss] [--default-report fox=REPORT.json]
+[--reference FIELD=VALUE ...]`` (``--reference``: the first encode with those settings, e.g. ``view_folds=1``, and
+the goals its own bytes or loss: the defaults held against it at one size instead of at one ΔMSE_MAX).
 """
 
 from __future__ import annotations
@@ -24,10 +26,12 @@ import argparse
 import json
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from benchmarks.make_fixtures import FIXTURES, fixture_dir, fixture_resolution, fixture_source, use_smoke_fixtures
 from benchmarks.results_io import relative, write_results
+from benchmarks.view_folds import parse_changes
 from splatpress.app.model_ops import compress_full
 from splatpress.encoder import EncoderSettings
 from splatpress.rate_control import Goal, TargetMissed
@@ -46,20 +50,30 @@ def _default(name: str, model: Path, source: Path, resolution: int, settings: En
     encoded, report = compress_full(model, work / f"{name}_default.splatpress", source=source, resolution=resolution,
                                     settings=settings)
     return {"bytes": len(encoded.data), "loss": report.steps[0].psnr - report.steps[-1].psnr,
-            "splats": report.steps[-1].splats, "seconds": time.perf_counter() - t0, "from": "this run"}
+            "psnr": report.steps[-1].psnr, "splats": report.steps[-1].splats, "seconds": time.perf_counter() - t0,
+            "from": "this run"}
 
 
 def run_fixture(name: str, goals: list[str], settings: EncoderSettings, report_path: Path | None,
-                work: Path) -> list[dict]:
+                work: Path, reference: dict | None = None) -> list[dict]:
+    """The rows of one fixture; with ``reference`` (encoder settings changed), the first encode is made with those
+    settings and each goal is that encode's own bytes or loss, reached at the defaults: two encoders compared at
+    one size or one loss instead of at one ΔMSE_MAX."""
     model, source, resolution = fixture_dir(name), fixture_source(name), fixture_resolution(name)
-    default = _default(name, model, source, resolution, settings, report_path, work)
+    first = replace(settings, **reference) if reference else settings
+    default = _default(name, model, source, resolution, first, None if reference else report_path, work)
     print(f"{name}: default {default['bytes']:,} bytes, {default['loss']:.3f} dB lost, {default['seconds']:.0f} s")
-    wanted = [Goal("size", round(f * default["bytes"])) for f in SIZE_FRACTIONS] if "size" in goals else []
-    wanted += [Goal("loss", round(default["loss"] + d, 3)) for d in LOSS_OFFSETS] if "loss" in goals else []
+    if reference:
+        wanted = [Goal("size", default["bytes"])] if "size" in goals else []
+        wanted += [Goal("loss", round(default["loss"], 3))] if "loss" in goals else []
+    else:
+        wanted = [Goal("size", round(f * default["bytes"])) for f in SIZE_FRACTIONS] if "size" in goals else []
+        wanted += [Goal("loss", round(default["loss"] + d, 3)) for d in LOSS_OFFSETS] if "loss" in goals else []
     rows = []
     for goal in wanted:
         t0 = time.perf_counter()
-        row = {"fixture": name, "goal": goal.kind, "target": goal.value, "default": default}
+        row = {"fixture": name, "goal": goal.kind, "target": goal.value, "default": default,
+               "reference": " ".join(f"{k}={v}" for k, v in (reference or {}).items())}
         try:
             encoded, report = compress_full(model, work / f"{name}_{goal.kind}.splatpress", source=source,
                                             resolution=resolution, settings=settings, goal=goal)
@@ -84,7 +98,9 @@ def table(rows: list[dict]) -> str:
         unit = (lambda x: f"{x:,.0f} B") if r["goal"] == "size" else (lambda x: f"{x:.3f} dB lost")
         d = r["default"]
         at_default = d["bytes"] if r["goal"] == "size" else d["loss"]
-        target = f"{r['goal']} ≤ {unit(r['target'])} (default: {unit(at_default)})"
+        of = (f"reference {r['reference']}: {unit(at_default)}, {d['psnr']:.3f} dB" if r.get("reference")
+              else f"default: {unit(at_default)}")
+        target = f"{r['goal']} ≤ {unit(r['target'])} ({of})"
         if "missed" in r:
             out.append(f"| {r['fixture']} | {target} | missed: {r['missed']} | no | | | {r['time_ratio']:.2f} |")
             continue
@@ -105,6 +121,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--goals", nargs="+", choices=["size", "loss"], default=["size", "loss"])
     parser.add_argument("--default-report", action="append", default=[], metavar="FIXTURE=JSON",
                         help="a compress --report of the default encode, instead of running it here")
+    parser.add_argument("--reference", nargs="+", default=[], metavar="FIELD=VALUE",
+                        help="the first encode with these encoder settings changed (e.g. view_folds=1), and each "
+                             "goal its own bytes or loss, reached at the defaults: two encoders at one size")
     parser.add_argument("--name", default="rate_control", help="results file name (default rate_control)")
     parser.add_argument("--smoke", action="store_true", help="the first smoke fixture, 2 culling iterations (CI)")
     args = parser.parse_args(argv)
@@ -119,8 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for name in names:
             rows += run_fixture(name, args.goals, settings, Path(reports[name]) if name in reports else None,
-                                Path(tmp))
-    results = {"rows": rows, "settings": {"iterations": settings.iterations}}
+                                Path(tmp), parse_changes(args.reference))
+    results = {"rows": rows, "settings": {"iterations": settings.iterations, "reference": args.reference}}
     print(markdown(results))
     path = write_results(args.name, results, markdown(results), smoke=args.smoke)
     print(f"wrote {relative(path)}")

@@ -41,7 +41,7 @@ def parse_changes(pairs: list[str]) -> dict:
     for pair in pairs:
         key, _, value = pair.partition("=")
         if not hasattr(defaults, key) or not value:
-            raise SystemExit(f"--before: {pair!r} is not FIELD=VALUE of an encoder setting")
+            raise SystemExit(f"{pair!r} is not FIELD=VALUE of an encoder setting")
         kind = type(getattr(defaults, key))
         out[key] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value)
     return out
