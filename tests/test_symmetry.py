@@ -10,15 +10,15 @@ import numpy as np
 
 from splatpress.codec import encode_scene
 from splatpress.codec.params import CodecParams
-from splatpress.codec.symmetry import CUBE, in_fundamental_zone, nearest_identity, rotation_matrices
+from splatpress.codec.symmetry import CUBE, in_fundamental_zone, nearest_identity
 from splatpress.codec.targets import SplatpressTarget
 from splatpress.render import render
+from splatpress.train.densify import quat_to_rotmat
 from tests.conftest import make_cameras, make_scene
 
 
 def _covariances(quats: np.ndarray, log_scales: np.ndarray) -> np.ndarray:
-    q = np.asarray(quats, np.float64)
-    r = rotation_matrices(q / np.linalg.norm(q, axis=1, keepdims=True))
+    r = quat_to_rotmat(quats)  # the trainer's matrices, written apart from the module under test
     s2 = np.exp(2.0 * np.asarray(log_scales, np.float64))
     return np.einsum("nij,nj,nkj->nik", r, s2, r)
 
@@ -29,7 +29,7 @@ def _random_rotations(n: int, seed: int) -> np.ndarray:
 
 
 def test_the_cube_rotations_are_the_signed_permutations_of_determinant_one() -> None:
-    mats = rotation_matrices(CUBE)
+    mats = quat_to_rotmat(CUBE)
     assert np.allclose(np.abs(mats).sum(axis=1), 1.0) and np.allclose(np.abs(mats).sum(axis=2), 1.0)
     assert np.allclose(np.linalg.det(mats), 1.0)
     keys = {tuple(np.rint(m).astype(int).ravel()) for m in mats}
@@ -52,9 +52,9 @@ def test_each_splat_keeps_its_gaussian_and_takes_the_writing_nearest_the_identit
     # the scales are only moved: each splat's three values are its own, reordered
     assert np.array_equal(np.sort(s, axis=1), np.sort(log_scales, axis=1))
     # brute force on the matrices: trace(R·G) = 4w² − 1 is largest for the writing chosen
-    r = rotation_matrices(quats.astype(np.float64) / np.linalg.norm(quats, axis=1, keepdims=True))
-    traces = np.einsum("nij,gji->ng", r, rotation_matrices(CUBE))
-    chosen = np.einsum("nii->n", rotation_matrices(q.astype(np.float64)))
+    r = quat_to_rotmat(quats)
+    traces = np.einsum("nij,gji->ng", r, quat_to_rotmat(CUBE))
+    chosen = np.einsum("nii->n", quat_to_rotmat(q))
     assert np.all(chosen >= traces.max(axis=1) - 1e-5)
     # every rotation lies within the zone: at most 62.8° from the identity, the largest misorientation under cubic
     # symmetry (Mackenzie, "Second paper on statistics associated with the random disorientation of cubes"), so

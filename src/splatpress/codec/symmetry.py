@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from splatpress.codec.quantize import canonical_quaternions
 from splatpress.scene import GaussianScene
 
 
@@ -85,9 +86,7 @@ def nearest_identity(quats: np.ndarray, log_scales: np.ndarray) -> tuple[np.ndar
     """Each splat's writing with the largest |w| of the 24 (module docstring), as float32 quaternions with w ≥ 0
     and log-scales permuted to match (exact: the scales are only moved). Ties go to the earlier rotation of
     :data:`CUBE`, the identity first, so a splat already in the zone keeps its writing."""
-    q = np.asarray(quats, np.float64)
-    norm = np.linalg.norm(q, axis=1, keepdims=True)
-    q = np.where(norm > 0, q / np.where(norm > 0, norm, 1.0), np.array([1.0, 0.0, 0.0, 0.0]))
+    q = canonical_quaternions(quats)
     out_q = np.empty(q.shape, np.float32)
     out_s = np.empty(np.shape(log_scales), np.float32)
     for start in range(0, q.shape[0], BLOCK):
