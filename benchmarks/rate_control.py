@@ -55,24 +55,25 @@ def _default(name: str, model: Path, source: Path, resolution: int, settings: En
 
 
 def run_fixture(name: str, goals: list[str], settings: EncoderSettings, report_path: Path | None,
-                work: Path, reference: dict | None = None) -> list[dict]:
+                work: Path, reference: dict | None = None, band: float | None = None) -> list[dict]:
     """The rows of one fixture; with ``reference`` (encoder settings changed), the first encode is made with those
     settings and each goal is that encode's own bytes or loss, reached at the defaults: two encoders compared at
-    one size or one loss instead of at one ΔMSE_MAX."""
+    one size or one loss instead of at one ΔMSE_MAX. ``band``: each goal's band below its target (the rate
+    control's default if None)."""
     model, source, resolution = fixture_dir(name), fixture_source(name), fixture_resolution(name)
     first = replace(settings, **reference) if reference else settings
     default = _default(name, model, source, resolution, first, None if reference else report_path, work)
     print(f"{name}: default {default['bytes']:,} bytes, {default['loss']:.3f} dB lost, {default['seconds']:.0f} s")
     if reference:
-        wanted = [Goal("size", default["bytes"])] if "size" in goals else []
-        wanted += [Goal("loss", round(default["loss"], 3))] if "loss" in goals else []
+        wanted = [Goal("size", default["bytes"], band)] if "size" in goals else []
+        wanted += [Goal("loss", round(default["loss"], 3), band)] if "loss" in goals else []
     else:
-        wanted = [Goal("size", round(f * default["bytes"])) for f in SIZE_FRACTIONS] if "size" in goals else []
-        wanted += [Goal("loss", round(default["loss"] + d, 3)) for d in LOSS_OFFSETS] if "loss" in goals else []
+        wanted = [Goal("size", round(f * default["bytes"]), band) for f in SIZE_FRACTIONS] if "size" in goals else []
+        wanted += [Goal("loss", round(default["loss"] + d, 3), band) for d in LOSS_OFFSETS] if "loss" in goals else []
     rows = []
     for goal in wanted:
         t0 = time.perf_counter()
-        row = {"fixture": name, "goal": goal.kind, "target": goal.value, "default": default,
+        row = {"fixture": name, "goal": goal.kind, "target": goal.value, "band": goal.tolerance, "default": default,
                "reference": " ".join(f"{k}={v}" for k, v in (reference or {}).items())}
         try:
             encoded, report = compress_full(model, work / f"{name}_{goal.kind}.splatpress", source=source,
@@ -91,6 +92,13 @@ def run_fixture(name: str, goals: list[str], settings: EncoderSettings, report_p
     return rows
 
 
+def _band(row: dict) -> str:
+    """The band of a row's goal where the results file has it (older files: the rate control's default)."""
+    if "band" not in row:
+        return ""
+    return f" ({100 * row['band']:g} %)" if row["goal"] == "size" else f" ({row['band']:g} dB)"
+
+
 def table(rows: list[dict]) -> str:
     out = ["| fixture | target | reached | within band | splats | tries (stages) | time / default |",
            "|---|---|---|---|---|---|---|"]
@@ -105,7 +113,7 @@ def table(rows: list[dict]) -> str:
             out.append(f"| {r['fixture']} | {target} | missed: {r['missed']} | no | | | {r['time_ratio']:.2f} |")
             continue
         out.append(f"| {r['fixture']} | {target} | {unit(r['reached'])} ({r['psnr']:.2f} dB) | "
-                   f"{'yes' if r['close'] else 'no'} | {r['splats']:,} | {r['tries']} ({r['stages']}) | "
+                   f"{'yes' if r['close'] else 'no'}{_band(r)} | {r['splats']:,} | {r['tries']} ({r['stages']}) | "
                    f"{r['time_ratio']:.2f} |")
     return "\n".join(out)
 
@@ -124,6 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--reference", nargs="+", default=[], metavar="FIELD=VALUE",
                         help="the first encode with these encoder settings changed (e.g. view_folds=1), and each "
                              "goal its own bytes or loss, reached at the defaults: two encoders at one size")
+    parser.add_argument("--band", type=float, default=None,
+                        help="each goal's band below its target: a fraction of a size or dB of a loss (default "
+                             "the rate control's); a narrow one holds two encoders at one size")
     parser.add_argument("--name", default="rate_control", help="results file name (default rate_control)")
     parser.add_argument("--smoke", action="store_true", help="the first smoke fixture, 2 culling iterations (CI)")
     args = parser.parse_args(argv)
@@ -138,8 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for name in names:
             rows += run_fixture(name, args.goals, settings, Path(reports[name]) if name in reports else None,
-                                Path(tmp), parse_changes(args.reference))
-    results = {"rows": rows, "settings": {"iterations": settings.iterations, "reference": args.reference}}
+                                Path(tmp), parse_changes(args.reference), args.band)
+    results = {"rows": rows, "settings": {"iterations": settings.iterations, "reference": args.reference,
+                                          "band": args.band}}
     print(markdown(results))
     path = write_results(args.name, results, markdown(results), smoke=args.smoke)
     print(f"wrote {relative(path)}")

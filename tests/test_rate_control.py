@@ -55,6 +55,35 @@ def test_goal_band() -> None:
             Goal(kind, value)
 
 
+def test_a_narrower_band() -> None:
+    """A band given replaces the default one, below the target only, and its aim is its middle."""
+    size = Goal("size", 1_000_000, 0.01)
+    assert size.close(990_000) and size.close(1_000_000) and not size.close(989_999)
+    assert not size.close(1_000_001) and 990_000 < size.aim < 1_000_000
+    loss = Goal("loss", 0.3, 0.01)
+    assert loss.close(0.29) and not loss.close(0.2899) and 0.29 < loss.aim < 0.3
+    for kind, band in (("size", 0.0), ("size", 1.0), ("size", -0.1), ("loss", 0.0), ("loss", float("inf"))):
+        with pytest.raises(ValueError, match="band"):
+            Goal(kind, 1000.0, band)
+
+
+@pytest.mark.parametrize("flags", [["--no-cull", "--no-compact", "--target-size", "1MB"],
+                                   ["--band", "0.01"]])
+def test_a_target_the_command_cannot_follow_is_refused(example, tmp_path: Path, flags: list[str]) -> None:
+    """A target without culling (the codec alone cannot aim at a size) or a band without a target: one line,
+    no output, before any work."""
+    root = example[0]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), *sys.path])}
+    out = tmp_path / "out.splatpress"
+    proc = subprocess.run([sys.executable, "-m", "splatpress", "compress", "-q", "-m", str(root / "model"),
+                           "-s", str(root / "data"), "-o", str(out), *flags],
+                          capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().count("\n") == 0
+    assert ("needs culling" if "--no-cull" in flags else "--band applies") in proc.stderr
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_find_cut_matches_brute_force(seed: int) -> None:
     """The search on monotone step functions with plateaus, against a scan of every cut; with a resolution, a cut

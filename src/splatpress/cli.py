@@ -186,6 +186,10 @@ def build_parser() -> argparse.ArgumentParser:
     goal.add_argument("--target-loss", type=float, metavar="DB",
                       help="the most PSNR the file may lose against the model, in dB, on the report's evaluation views "
                            f"(held-out test views, else the references), landing within {LOSS_TOLERANCE:g} dB below")
+    p.add_argument("--band", type=float, metavar="B",
+                   help="with a target, how far below it the file may land: a fraction of --target-size (default "
+                        f"{SIZE_TOLERANCE:g}) or dB of --target-loss (default {LOSS_TOLERANCE:g}); narrower costs "
+                        "more tries")
     p.add_argument("--report", help="write the step report as JSON")
     p.set_defaults(func=commands.cmd_compress)
 

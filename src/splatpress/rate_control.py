@@ -96,10 +96,14 @@ def parse_size(text: str) -> int:
 @dataclass(frozen=True)
 class Goal:
     """What the user asks for: ``size``, the file's bytes at most; ``loss``, the dB of evaluation PSNR lost at most
-    (against the input scene on the report's evaluation views; below 0, a gain the colour fits must make)."""
+    (against the input scene on the report's evaluation views; below 0, a gain the colour fits must make).
+    ``band`` is how far below the target a file may land: a fraction of the size (default
+    :data:`SIZE_TOLERANCE`) or dB (default :data:`LOSS_TOLERANCE`). A narrower band costs more tries; comparing two
+    encoders at one size needs one."""
 
     kind: str
     value: float
+    band: float | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in GOALS:
@@ -107,20 +111,30 @@ class Goal:
         if not math.isfinite(self.value) or (self.kind == "size" and self.value < 1):
             raise ValueError(f"a {self.kind} target must be a finite number"
                              f"{' of at least one byte' if self.kind == 'size' else ' of dB'}, got {self.value!r}")
+        if self.band is not None and not (0.0 < self.band < (1.0 if self.kind == "size" else math.inf)):
+            raise ValueError(f"a {self.kind} band must be "
+                             f"{'a fraction in (0, 1)' if self.kind == 'size' else 'positive dB'}, got {self.band!r}")
+
+    @property
+    def tolerance(self) -> float:
+        """The band below the target: a fraction of a size, or dB of a loss."""
+        if self.band is not None:
+            return self.band
+        return SIZE_TOLERANCE if self.kind == "size" else LOSS_TOLERANCE
 
     @property
     def aim(self) -> float:
         """The middle of the band the target accepts: what the proxy is asked to meet."""
         if self.kind == "size":
-            return self.value * (1.0 - SIZE_TOLERANCE / 2)
-        return self.value - LOSS_TOLERANCE / 2
+            return self.value * (1.0 - self.tolerance / 2)
+        return self.value - self.tolerance / 2
 
     def met(self, reached: float) -> bool:
         return reached <= self.value
 
     def close(self, reached: float) -> bool:
-        """Met and within the tolerance below the target."""
-        low = self.value * (1.0 - SIZE_TOLERANCE) if self.kind == "size" else self.value - LOSS_TOLERANCE
+        """Met and within the band below the target."""
+        low = self.value * (1.0 - self.tolerance) if self.kind == "size" else self.value - self.tolerance
         return low <= reached <= self.value
 
     def beyond(self, reached: float) -> bool:

@@ -182,6 +182,11 @@ def _evaluate_compressed(args: argparse.Namespace, model, views, background) -> 
 
 
 def cmd_compress(args: argparse.Namespace) -> int:
+    asked = "size" if args.target_size is not None else "loss" if args.target_loss is not None else None
+    if asked is not None and (args.no_cull or args.iterations < 1):
+        raise SplatpressError(f"--target-{asked} needs culling: leave out --no-cull, and give --iterations >= 1")
+    if asked is None and args.band is not None:
+        raise SplatpressError("--band applies to a --target-size or --target-loss; give one")
     if args.no_cull and args.no_compact:
         from splatpress.app.model_ops import compress_codec_only
         from splatpress.codec.params import CodecParams
@@ -210,14 +215,10 @@ def cmd_compress(args: argparse.Namespace) -> int:
                                    step_sizes=args.step_sizes,
                                    codec=replace(CodecParams(), precision_classes=args.precision_classes,
                                                        coder=args.coder))
-        if args.target_size is not None:
-            goal = Goal("size", args.target_size)
-        elif args.target_loss is not None:
-            goal = Goal("loss", args.target_loss)
+        if asked is not None:
+            goal = Goal(asked, args.target_size if asked == "size" else args.target_loss, args.band)
     except ValueError as exc:
         raise SplatpressError(str(exc)) from None
-    if goal is not None and (args.no_cull or args.iterations < 1):
-        raise SplatpressError(f"--target-{goal.kind} needs culling: leave out --no-cull, and give --iterations >= 1")
     encoded, report = compress_full(_load_model(args), args.output, source=args.source, resolution=args.resolution,
                                     settings=settings, progress=not args.quiet, carry_cameras=not args.no_cameras,
                                     spz_version=args.spz_version, spz_reference=args.spz_reference, goal=goal,
