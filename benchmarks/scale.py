@@ -546,15 +546,17 @@ def markdown(results: dict) -> str:
     return "\n".join(lines)
 
 
-def project_all(rows: list[dict], counts: dict, folds: int, cluster: dict | None) -> dict:
+def project_all(rows: list[dict], counts: dict, folds: int, cluster: dict | None,
+                step_sizes: bool = False) -> dict:
     """The results of measured ``rows`` (and the ``cluster`` row): each row's encode projected with every view
     scored at every pass, with ``folds`` view folds and each batch's check rendered, and with the checks
-    unrendered; the memory projection; the Truck-like encode on k machines."""
+    unrendered (each with every step sized, as ``compress --step-sizes``, if ``step_sizes``); the memory
+    projection; the Truck-like encode on k machines."""
     for row in rows:
-        row["projection"] = project(row, counts)
-        row["projection_folds"] = project(row, counts, folds)
-        row["projection_unrendered"] = project(row, counts, folds, 0.0)
-    results = {"template": TEMPLATE, "counts": counts, "rows": rows, "view_folds": folds}
+        row["projection"] = project(row, counts, step_sizes=step_sizes)
+        row["projection_folds"] = project(row, counts, folds, step_sizes=step_sizes)
+        row["projection_unrendered"] = project(row, counts, folds, 0.0, step_sizes=step_sizes)
+    results = {"template": TEMPLATE, "counts": counts, "rows": rows, "view_folds": folds, "step_sizes": step_sizes}
     mem = next((r for r in rows if r["row"] == "memory"), None)
     if mem is not None:
         results["memory_projection"] = memory_projection(mem)
@@ -588,6 +590,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--from", dest="from_results", metavar="NAME",
                         help="measure nothing: project again the unit costs of the results file NAME (in "
                              "benchmarks/results) with this version's pass counts and cost model")
+    parser.add_argument("--step-sizes", action="store_true",
+                        help="project an encode that sizes every step for its report (compress --step-sizes), "
+                             "its codec runs and importance passes counted with the frame memo (MEMO_CODES)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     parser.add_argument("--encode-child", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -615,7 +620,7 @@ def main(argv: list[str] | None = None) -> int:
         # the unit costs another run measured, projected again with this version's pass counts and model
         source = read_results(args.from_results)
         results = project_all(source["results"]["rows"], counts if args.report else source["results"]["counts"],
-                              args.view_folds, source["results"].get("cluster"))
+                              args.view_folds, source["results"].get("cluster"), args.step_sizes)
         results["measured_by"] = {k: source[k] for k in ("command", "commit", "date")}
     else:
         names = args.only or [*(SMOKE if args.smoke else WORKLOADS), TEMPLATE]
@@ -629,7 +634,7 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps({k: row[k] for k in ("row", "splats", "full")}), flush=True)
             rows.append(row)
         cluster = cluster_row(CLUSTER_VIEWS, args.workers, args.smoke) if args.workers else None
-        results = project_all(rows, counts, args.view_folds, cluster)
+        results = project_all(rows, counts, args.view_folds, cluster, args.step_sizes)
         results["load_average_at_end"] = os.getloadavg()  # other jobs on the cores slow every unit alike
     md = markdown(results)
     print(md)

@@ -13,12 +13,12 @@ from splatpress.codec.params import CodecParams
 from splatpress.codec.symmetry import CUBE, in_fundamental_zone, nearest_identity
 from splatpress.codec.targets import SplatpressTarget
 from splatpress.render import render
-from splatpress.train.densify import quat_to_rotmat
 from tests.conftest import make_cameras, make_scene
+from tests.twins.numpy_render import quat_to_rotmat
 
 
 def _covariances(quats: np.ndarray, log_scales: np.ndarray) -> np.ndarray:
-    r = quat_to_rotmat(quats)  # the trainer's matrices, written apart from the module under test
+    r = quat_to_rotmat(quats)  # the numpy twin's matrices, written apart from the module under test
     s2 = np.exp(2.0 * np.asarray(log_scales, np.float64))
     return np.einsum("nij,nj,nkj->nik", r, s2, r)
 

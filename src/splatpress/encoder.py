@@ -222,10 +222,8 @@ class Encoder:
         not the report sizes that scene: so the file is the same with and without ``step_sizes``. The input's set
         (``input_scene``) is measured where the codec first needs it, which is on the input scene itself when no
         culling changes the set first."""
-        if not input_scene:
-            fix_classes = getattr(self.target, "scene_importance", None)
-            if fix_classes is not None:
-                fix_classes(current)
+        if not input_scene and isinstance(self.target, SplatpressTarget):
+            self.target.scene_importance(current)
         measured: int | None = size
         if size is None and self.settings.step_sizes:
             if self.defer_sizes:
@@ -310,8 +308,8 @@ class Encoder:
         self.report.steps.append(StepReport(self.target.final_step, seconds, current.num_splats, len(encoded.data),
                                             evaluation_psnr(encoded.decoded, self.evaluation, self.background)))
         self.report.class_bytes = self.target.class_bytes(encoded)
-        coders = getattr(self.target, "stream_coders", None)
-        self.report.stream_coders = coders(encoded) if coders is not None else {}
+        self.report.stream_coders = (self.target.stream_coders(encoded) if isinstance(self.target, SplatpressTarget)
+                                     else {})
         ac_pf = self.target.ac_pf
         self.report.ac_zero = ac_zero_fraction(current.sh, ac_pf) if current.sh_degree > 0 and ac_pf else {}
         return encoded, self.report

@@ -91,3 +91,15 @@ class GaussianScene:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned bounding box of the centres."""
         return self.means.min(axis=0), self.means.max(axis=0)
+
+
+def rotation_matrices(quats: np.ndarray) -> np.ndarray:
+    """R(q), shape (…, 3, 3), of quaternions q = (w, x, y, z), shape (…, 4), normalised first, as the reference
+    3DGS builds the rotation of Σ = R·S·Sᵀ·Rᵀ (Eq. 4.1). The trainer's splits and the codec's rewrite of a
+    rotation both use it."""
+    q = np.asarray(quats, np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)

@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from splatpress.codec.quantize import canonical_quaternions
-from splatpress.scene import GaussianScene
+from splatpress.scene import GaussianScene, rotation_matrices
 
 
 def _cube_quaternions() -> np.ndarray:
@@ -65,14 +65,6 @@ def quaternion_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                      aw * bx + ax * bw + ay * bz - az * by,
                      aw * by - ax * bz + ay * bw + az * bx,
                      aw * bz + ax * by - ay * bx + az * bw], axis=-1)
-
-
-def rotation_matrices(q: np.ndarray) -> np.ndarray:
-    """R(q) for (…, 4) unit quaternions (w, x, y, z), as 3DGS builds it."""
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
 
 
 #: For each rotation of :data:`CUBE`, the scale each new axis takes: s'_j = s[AXES[g, j]].

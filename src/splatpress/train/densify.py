@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from splatpress.scene import rotation_matrices
 from splatpress.train.optim import Adam
 
 PARAM_NAMES = ("means", "log_scales", "quats", "opacity_logits", "sh")
@@ -32,18 +33,6 @@ def inverse_sigmoid(x: float | np.ndarray) -> np.ndarray:
     """log(x/(1 − x))."""
     x = np.asarray(x, np.float64)
     return np.log(x / (1.0 - x))
-
-
-def quat_to_rotmat(quats: np.ndarray) -> np.ndarray:
-    """Rotation matrices (N, 3, 3) of raw quaternions (w, x, y, z), normalised first."""
-    q = np.asarray(quats, np.float64)
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = q.T
-    return np.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], axis=1).reshape(-1, 3, 3)
 
 
 @dataclass
@@ -106,7 +95,7 @@ def densify_and_prune(
     # split: 2 samples from N(μ, Σ) each, scales / (0.8·2)
     split_idx = np.flatnonzero(split)
     scales = np.exp(params["log_scales"][split_idx].astype(np.float64))
-    rot = quat_to_rotmat(params["quats"][split_idx])
+    rot = rotation_matrices(params["quats"][split_idx])
     samples = rng.normal(size=(2, split_idx.size, 3)) * scales[None]
     new_means = (np.einsum("nij,knj->kni", rot, samples) + params["means"][split_idx].astype(np.float64)[None])
     new_log_scales = np.log(scales / (0.8 * 2))
