@@ -19,7 +19,7 @@ Per trained fixture (``~/.cache/splatpress/fixtures/<name>/``), in one run:
    coarser step re-rounds rounded values; this ranks the attributes, and part 1 measures the result.
 
 Run: ``python -m benchmarks.bit_allocation [--fixtures fox snowmiku_plush] [--variants NAME=pf=v,pf=v ...]``
-(a variant may also set ``fundamental_zone=0|1``, :mod:`splatpress.codec.symmetry`); writes
+(a variant may also set ``fundamental_zone=off|on|auto``, :mod:`splatpress.codec.symmetry`); writes
 ``benchmarks/results/bit_allocation.{json,md}`` (``--results NAME``: ``NAME.{json,md}``). ``--smoke``: the smoke
 fixture, 2 culling iterations.
 """
@@ -59,19 +59,19 @@ PREVIOUS = {"position_pf": 2e-4, "scale_pf": 16.0, "opacity_pf": 128.0, "rotatio
 STEPS = (2 ** 0.5, 2.0)
 
 
-#: Switches of the codec a variant may set besides the factors (0 or 1).
+#: Switches of the codec a variant may set besides the factors (one of its values, e.g. off, on, auto).
 SWITCHES = ("fundamental_zone",)
 
 
 def parse_variant(text: str) -> tuple[str, dict[str, float]]:
     """``NAME=pf=value,pf=value`` (``NAME=`` alone: the defaults) to a name and its precision factors (and any
-    of :data:`SWITCHES`, 0 or 1)."""
+    of :data:`SWITCHES`, by value)."""
     name, _, spec = text.partition("=")
     pfs: dict[str, float] = {}
     for item in filter(None, spec.split(",")):
         key, _, value = item.partition("=")
         if key in SWITCHES:
-            pfs[key] = bool(int(value))
+            pfs[key] = value
             continue
         if key not in PF_FIELDS:
             raise SystemExit(f"variant {name!r}: unknown precision factor {key!r}; expected one of "
@@ -136,7 +136,8 @@ def markdown(results: dict) -> str:
     names = [v["name"] for v in results["variants"]]
     parts.append("Variants (precision factors; the rest as the defaults):\n")
     for v in results["variants"]:
-        spec = ", ".join(f"{k} {val:g}" for k, val in v["pfs"].items()) or "the defaults"
+        spec = ", ".join(f"{k} {val:g}" if isinstance(val, float) else f"{k} {val}"
+                         for k, val in v["pfs"].items()) or "the defaults"
         parts.append(f"- **{v['name']}**: {spec}")
     parts.append("")
     parts.append("| fixture | run | variant | bytes | splats | bits/splat | vs input .ply | test PSNR (dB) | "

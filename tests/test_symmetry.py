@@ -84,15 +84,22 @@ def test_the_codec_stores_fewer_rotation_bits_for_the_same_renders() -> None:
     assert len(written.data) < len(plain.data)
     rot = [SplatpressTarget(cameras, params).class_bytes(enc)["rotation"] for enc in (plain, written)]
     assert rot[1] < 0.85 * rot[0]
-    # the encoder's preparation is this rewrite, and only where the parameters ask for it (not by default)
-    on = SplatpressTarget(cameras, replace(params, fundamental_zone=True))
+    # the encoder's preparation is this rewrite where the parameters ask for it, and where it measures it smaller
+    on = SplatpressTarget(cameras, replace(params, fundamental_zone="on"))
     assert np.array_equal(on.prepare(scene).quats, zoned.quats)
-    assert SplatpressTarget(cameras, params).prepare(scene) is scene
+    assert SplatpressTarget(cameras, replace(params, fundamental_zone="off")).prepare(scene) is scene
+    auto = SplatpressTarget(cameras, params)
+    assert params.fundamental_zone == "auto" and np.array_equal(auto.prepare(scene).quats, zoned.quats)
+    sizes = [SplatpressTarget(cameras, params).class_bytes(enc) for enc in (plain, written)]
+    assert auto.rotation_writing == {"as given": sizes[0]["rotation"] + sizes[0]["scale"],
+                                     "nearest the identity": sizes[1]["rotation"] + sizes[1]["scale"],
+                                     "chosen": "nearest the identity"}
 
 
 def test_alike_neighbours_written_apart_cost_more_on_the_generated_example(tmp_path) -> None:
-    """Why the rewrite is off by default: the README's example lies along surfaces, its neighbours written alike
-    (each disc's smallest scale on the same axis); rewritten, its rotation and scale streams take more bytes."""
+    """Why the rewrite is measured, not always made: the README's example lies along surfaces, its neighbours
+    written alike (each disc's smallest scale on the same axis); rewritten, its rotation and scale streams take more
+    bytes, and the encoder's measured choice keeps the scene as given."""
     from splatpress.app.example import make_example
     from splatpress.io.model_folder import load_model
 
@@ -103,3 +110,4 @@ def test_alike_neighbours_written_apart_cost_more_on_the_generated_example(tmp_p
     plain, zoned = (target.class_bytes(encode_scene(s, model.cameras, params))
                     for s in (model.scene, in_fundamental_zone(model.scene)))
     assert zoned["rotation"] + zoned["scale"] > plain["rotation"] + plain["scale"]
+    assert target.prepare(model.scene) is model.scene and target.rotation_writing["chosen"] == "as given"

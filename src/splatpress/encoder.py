@@ -118,6 +118,7 @@ class EncodeReport:
     colour_compensation: dict = field(default_factory=dict)
     final_colour_compensation: dict = field(default_factory=dict)
     rate_control: dict = field(default_factory=dict)  # :mod:`splatpress.rate_control`: asked, tried, chosen
+    rotation_writing: dict = field(default_factory=dict)  # .splatpress: each writing's rotation + scale bytes
     seconds: float = 0.0
 
     def to_json(self) -> dict:
@@ -308,8 +309,9 @@ class Encoder:
         self.report.steps.append(StepReport(self.target.final_step, seconds, current.num_splats, len(encoded.data),
                                             evaluation_psnr(encoded.decoded, self.evaluation, self.background)))
         self.report.class_bytes = self.target.class_bytes(encoded)
-        self.report.stream_coders = (self.target.stream_coders(encoded) if isinstance(self.target, SplatpressTarget)
-                                     else {})
+        if isinstance(self.target, SplatpressTarget):
+            self.report.stream_coders = self.target.stream_coders(encoded)
+            self.report.rotation_writing = dict(self.target.rotation_writing)
         ac_pf = self.target.ac_pf
         self.report.ac_zero = ac_zero_fraction(current.sh, ac_pf) if current.sh_degree > 0 and ac_pf else {}
         return encoded, self.report

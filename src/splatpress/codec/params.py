@@ -34,6 +34,9 @@ COLOUR_SPACES = ("rgb", "ycocg")
 #: context coder (a version 3 file), zstd only (what decoders before version 3 read), or the context coder
 #: wherever its code is shorter than the stream's bytes.
 CODERS = ("auto", "zstd", "context")
+#: How the encoder writes the rotations (:attr:`CodecParams.fundamental_zone`): as given, nearest the identity of the
+#: 24 writings (:mod:`.symmetry`), or whichever codes the input's rotation and scale streams smaller.
+ZONE_CHOICES = ("off", "on", "auto")
 #: The attributes whose precision a splat's class may coarsen. ``position`` doubles γ_j of Eq. 8.1 per class: the
 #: octree's leaves carry it, so the file needs no class for it.
 PRECISION_ATTRIBUTES = ("position", "scale", "opacity", "rotation", "dc", "ac")
@@ -56,11 +59,14 @@ class CodecParams:
     - ``precision_classes``: K of :mod:`.precision` (1: every splat at the PFs above), applied to the attributes in
       ``precision_attributes``, with ``full_precision_share`` of the splats, the most important, in class 0;
     - ``coder``: one of :data:`CODERS`, how the streams are entropy-coded (the decoded scene is the same);
-    - ``fundamental_zone``: the encoder writes each splat's rotation nearest the identity of the 24 that give the
-      same Gaussian, its scales permuted to match (:mod:`.symmetry`), before it quantizes anything. Off by default:
-      it saves rotation bits on the trained fixtures, but where neighbouring splats are written alike (surfaces of
-      aligned discs, as the generated example's) the rewrite tells them apart and the context models lose more in
-      rotation and scale than the smaller values save (``benchmarks/bit_allocation.py``; docs/results.md).
+    - ``fundamental_zone``: one of :data:`ZONE_CHOICES`, how the encoder writes each splat's rotation before it
+      quantizes anything: as given (``off``), nearest the identity of the 24 writings of the same Gaussian, its
+      scales permuted to match (``on``, :mod:`.symmetry`), or whichever of the two codes the input's rotation and
+      scale streams smaller (``auto``, the default). The rewrite saves rotation bits on the trained fixtures, but
+      where neighbouring splats are written alike (surfaces of aligned discs, as the generated example's) it tells
+      them apart and the context models lose more in rotation and scale than the smaller values save
+      (``benchmarks/bit_allocation.py``; docs/results.md): which one wins is a property of the scene, so the
+      encoder measures it.
     """
 
     position_pf: float = 2.8e-4
@@ -76,7 +82,7 @@ class CodecParams:
     full_precision_share: float = 0.5
     precision_attributes: tuple[str, ...] = PRECISION_ATTRIBUTES
     coder: str = "auto"
-    fundamental_zone: bool = False
+    fundamental_zone: str = "auto"
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -96,5 +102,7 @@ class CodecParams:
                              f"{PRECISION_ATTRIBUTES}")
         if self.coder not in CODERS:
             raise ValueError(f"coder must be one of {CODERS}, got {self.coder!r}")
+        if self.fundamental_zone not in ZONE_CHOICES:
+            raise ValueError(f"fundamental_zone must be one of {ZONE_CHOICES}, got {self.fundamental_zone!r}")
         if self.colour_space not in COLOUR_SPACES:
             raise ValueError(f"colour_space must be one of {COLOUR_SPACES}, got {self.colour_space!r}")

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +72,9 @@ class SplatpressTarget:
     #: Each splat's importance for a scene (:mod:`splatpress.codec.precision`), or None: one precision class.
     importance: Callable[[GaussianScene], np.ndarray] | None = None
     _measured: tuple[bytes, np.ndarray] | None = field(default=None, init=False, repr=False, compare=False)
+    #: With ``fundamental_zone="auto"``, what :meth:`prepare` measured: the rotation and scale bytes of each
+    #: writing, and the one chosen.
+    rotation_writing: dict = field(default_factory=dict, init=False, compare=False)
     #: The streams of the last encode: a step that changed a few attributes codes only those again.
     _frames: FrameMemo = field(default_factory=FrameMemo, init=False, repr=False, compare=False)
 
@@ -80,9 +83,25 @@ class SplatpressTarget:
         return self.params.ac_pf
 
     def prepare(self, scene: GaussianScene) -> GaussianScene:
-        """The input scene as the encoder works on it: each splat written nearest the identity of the rotations
-        that give it (:mod:`~splatpress.codec.symmetry`, ``params.fundamental_zone``), the same Gaussians."""
-        return in_fundamental_zone(scene) if self.params.fundamental_zone else scene
+        """The input scene as the encoder works on it: as given, or each splat written nearest the identity of the
+        rotations that give it (:mod:`~splatpress.codec.symmetry`), the same Gaussians, as
+        ``params.fundamental_zone`` says. With ``auto``, the writing whose rotation and scale streams the codec
+        codes smaller on this scene at one precision class (the integers the choice changes; the other streams
+        are coded once, through a frame memo), as given where they tie; :attr:`rotation_writing` keeps both sizes
+        for the report."""
+        choice = self.params.fundamental_zone
+        if choice == "off":
+            return scene
+        zoned = in_fundamental_zone(scene)
+        if choice == "on":
+            return zoned
+        params = replace(self.params, precision_classes=1)
+        memo = FrameMemo()
+        cost = [sum(self.class_bytes(encode_scene(s, self.position_cameras, params, memo=memo))[c]
+                    for c in ("rotation", "scale")) for s in (scene, zoned)]
+        self.rotation_writing = {"as given": cost[0], "nearest the identity": cost[1],
+                                 "chosen": "nearest the identity" if cost[1] < cost[0] else "as given"}
+        return zoned if cost[1] < cost[0] else scene
 
     def scene_importance(self, scene: GaussianScene) -> np.ndarray | None:
         """:attr:`importance` of ``scene``, measured once per set of splat positions. Culling changes that set; the
