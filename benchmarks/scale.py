@@ -456,27 +456,48 @@ def cluster_projection(truck: dict, c: dict, counts: dict, machines: int, folds:
     machine, then the tree's levels each moving one partial sum in parallel, and the last to the caller), the
     precision classes' importance among them too (its scenes sent to every machine); the compaction and the
     evaluation as on one. With ``folds``, culling's passes as :func:`culling_seconds` counts them (``truck``'s
-    ``projection`` at ``verify_share``), each a pass's traffic (a fold's pass sends the same masks, and its tree is
-    no deeper), plus one more per batch for its plain renders (or per batch whose estimate fails, where no view is
-    rendered to check a batch)."""
+    ``projection`` at ``verify_share``): each run's first pass over every group of views, then a fold's groups per
+    pass (a shallower tree), and per batch (or per batch whose estimate fails, where no view is rendered to check a
+    batch) plain renders of a fold, which send the masks and return only each view's error.
+
+    A partial sum holds a value per splat the pass scores, and culling drops its culled rows as it goes (within
+    ``COMPACT_FRACTION`` of the splats left), so the first run's partial sums shrink from the whole scene's to the
+    culled one's (the mean of the two on average, as its passes' costs), the final run's are the culled scene's, and
+    so are the colour fits' (``c`` measured them on the whole scene: each scaled by the share of splats)."""
+    from splatpress.encoder import DEFAULT_FINAL_ITERATIONS
     from splatpress.stages.cull import DEFAULT_ITERATIONS
 
     p = truck["projection"] if folds <= 1 else truck[projection]
+
+    def levels(groups: int) -> int:
+        return math.ceil(math.log2(max(groups, 2))) + 1
+
     groups = math.ceil(truck["views"] / 8)
-    levels = math.ceil(math.log2(max(groups, 2))) + 1
-    checks = 1.0 if verify_share > 0 else RENDERED_CHECK_SHARE  # a batch's renders, as passes moving their traffic
-    score_passes = DEFAULT_ITERATIONS + 2 if folds <= 1 else 2 + (1 + checks) * DEFAULT_ITERATIONS
+    every, fold = levels(groups), levels(math.ceil(groups / max(folds, 1)))
+    kept = truck["culled_splats"] / truck["splats"]
+    first_share, final_share = 0.5 * (1.0 + kept), kept
+    checks = 1.0 if verify_share > 0 else RENDERED_CHECK_SHARE  # a batch's renders: masks out, errors back
+    runs = ((DEFAULT_ITERATIONS - DEFAULT_FINAL_ITERATIONS, first_share), (DEFAULT_FINAL_ITERATIONS, final_share))
+    score_sums = 0.0  # partial sums moved up the trees, in units of the whole scene's
+    score_sends = 0.0  # passes sending the masks
+    for iterations, share in runs:
+        if folds <= 1:
+            score_sums += (iterations + 1) * every * share
+            score_sends += iterations + 1
+        else:
+            score_sums += (every + iterations * fold) * share
+            score_sends += 1 + (1 + checks) * iterations
     colour_passes = sum(counts["cg"]) + 4  # the products, each fit's right-hand side and its final errors
-    traffic = (score_passes * (machines * c["score_sent_bytes_per_worker"] + levels * c["score_partial_bytes"])
-               + colour_passes * (machines * c["colour_sent_bytes_per_worker"]
-                                  + levels * c["colour_partial_bytes"])) / NETWORK if machines > 1 else 0.0
+    traffic = (score_sends * machines * c["score_sent_bytes_per_worker"] + score_sums * c["score_partial_bytes"]
+               + colour_passes * kept * (machines * c["colour_sent_bytes_per_worker"]
+                                         + every * c["colour_partial_bytes"])) / NETWORK if machines > 1 else 0.0
     # each machine keeps the logs of its own share of the views, within its own budget
     colour_fits = sum(colour_fit_seconds(truck["culled"], truck["views"], k, truck["views"] / machines)
                       for k in counts["cg"])
     # the precision classes' importance: its scene (the final one; the steps' sizes are off by default) held on
     # every machine, and one float64 per splat up the tree
     held = (truck["culled_splats"],)
-    traffic += sum(machines * n * SPLAT_BYTES + levels * 8 * n for n in held) / NETWORK if machines > 1 else 0.0
+    traffic += sum(machines * n * SPLAT_BYTES + every * 8 * n for n in held) / NETWORK if machines > 1 else 0.0
     spread = p["cull"] + p["final cull"] + p["scale fit"] + colour_fits + p["importance"]
     return (spread / machines + traffic + p["compaction"] + p["evaluation"]) / 60
 
@@ -537,11 +558,11 @@ def markdown(results: dict) -> str:
                       f"{c['score_partial_bytes'] / 1e6:.0f} MB per partial sum, a colour product "
                       f"{c['colour_sent_bytes_per_worker'] / 1e6:.0f} MB and {c['colour_partial_bytes'] / 1e6:.0f} "
                       "MB. Truck-like encode on k machines: "
-                      + ", ".join(f"{k}: {m:.0f} min" for k, m in c["projection_minutes"].items())
+                      + ", ".join(f"{k}: {m:.1f} min" for k, m in c["projection_minutes"].items())
                       + (f"; with {folds} view folds: " + ", ".join(
-                          f"{k}: {m:.0f} min" for k, m in c["projection_minutes_folds"].items()) if folds else "")
+                          f"{k}: {m:.1f} min" for k, m in c["projection_minutes_folds"].items()) if folds else "")
                       + ("; and checks unrendered: " + ", ".join(
-                          f"{k}: {m:.0f} min" for k, m in c["projection_minutes_unrendered"].items())
+                          f"{k}: {m:.1f} min" for k, m in c["projection_minutes_unrendered"].items())
                          if c.get("projection_minutes_unrendered") else "")]
     return "\n".join(lines)
 

@@ -121,6 +121,16 @@ def test_cluster_scores_equal_one_process(local_cluster) -> None:
     assert traffic.groups == -(-len(views) // GROUP_VIEWS) == 3
     assert traffic.results >= 3 * scene.num_splats * 32  # four float64 or int64 sums per splat and group
     assert traffic.sent < 2 * 2 * (scene.num_splats // 8 + 64)  # two bit masks to each worker
+    # what the cluster projection of benchmarks/scale.py counts on: the partial sums hold the rows the run still
+    # holds (culling drops its culled rows within COMPACT_FRACTION of those left), so a pass over a third of the
+    # rows moves a third of the bytes (its masks: a bit per splat of the first scene and one per row held)
+    third = rows[::3]
+    part = passes.partial(work.subset(third), third, enabled[third], "score")
+    local_part = local.partial(work.subset(third), third, enabled[third], "score")
+    np.testing.assert_array_equal(part.delta_se, local_part.delta_se)
+    smaller = views_at.traffic[-1]
+    assert 32 * third.size * 3 <= smaller.results <= 32 * third.size * 3 + 3 * 1024
+    assert smaller.sent < traffic.sent
 
 
 @pytest.mark.parametrize("folds", [1, 3])
