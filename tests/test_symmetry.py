@@ -110,4 +110,6 @@ def test_alike_neighbours_written_apart_cost_more_on_the_generated_example(tmp_p
     plain, zoned = (target.class_bytes(encode_scene(s, model.cameras, params))
                     for s in (model.scene, in_fundamental_zone(model.scene)))
     assert zoned["rotation"] + zoned["scale"] > plain["rotation"] + plain["scale"]
-    assert target.prepare(model.scene) is model.scene and target.rotation_writing["chosen"] == "as given"
+    assert target.prepare(model.scene) is model.scene and target.rotation_writing == {
+        "as given": plain["rotation"] + plain["scale"], "nearest the identity": zoned["rotation"] + zoned["scale"],
+        "chosen": "as given"}  # the streams' bytes measured apart are the file's

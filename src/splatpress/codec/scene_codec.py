@@ -308,6 +308,32 @@ def stream_frame(name: str, values: np.ndarray, signed: bool, layout: int | None
     return lay, raw, width, frame
 
 
+def geometry_stream_bytes(writings: Sequence[GaussianScene], cameras: Sequence[Camera] | None,
+                          params: CodecParams) -> list[int]:
+    """For writings of one scene (the same positions, other rotations and scales: :mod:`.symmetry`), the bytes of
+    the scale and rotation streams :func:`encode_scene` would write for each at one precision class, coded as it
+    codes them. The octree is built once, for the order the streams take; no other attribute is quantized, so this
+    holds six integers per splat, not the scene's streams (its lighting coefficients most of all)."""
+    if not writings:
+        return []
+    first = writings[0]
+    for scene in writings:
+        _check_scene(scene)
+        if scene.means is not first.means and not np.array_equal(scene.means, first.means):
+            raise ValueError("the writings of a scene share its positions")
+    gamma, _, _ = position_tolerance(first, cameras, params)
+    order = octree.build_octree(first.means, gamma).order
+    signed = {name: flag for name, _, flag in container.STREAMS}
+    sizes = []
+    for scene in writings:
+        q = {"scale": quantize.quantize_values(scene.log_scales[order], params.scale_pf),
+             "rotation": quantize.quantize_values(quantize.canonical_quaternions(scene.quats[order])[:, 1:],
+                                                  params.rotation_pf)}
+        sizes.append(sum(len(stream_frame(name, values, signed[name], AUTO_LAYOUT, params.coder)[3])
+                         for name, values in q.items()))
+    return sizes
+
+
 def encode(scene: GaussianScene, cameras: Sequence[Camera] | None = None, params: CodecParams | None = None,
            iteration: int | None = None, importance: np.ndarray | None = None) -> bytes:
     """The bytes of ``scene`` compressed (see :func:`encode_scene`)."""

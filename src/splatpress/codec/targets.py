@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +24,7 @@ from splatpress.codec import octree, spz
 from splatpress.codec.files import class_sizes
 from splatpress.codec.params import CodecParams
 from splatpress.codec.quantize import round_trip
-from splatpress.codec.scene_codec import FrameMemo, encode_scene, splat_classes
+from splatpress.codec.scene_codec import FrameMemo, encode_scene, geometry_stream_bytes, splat_classes
 from splatpress.codec.symmetry import in_fundamental_zone
 from splatpress.io.ply import ply_bytes
 from splatpress.scene import GaussianScene
@@ -85,9 +85,9 @@ class SplatpressTarget:
     def prepare(self, scene: GaussianScene) -> GaussianScene:
         """The input scene as the encoder works on it: as given, or each splat written nearest the identity of the
         rotations that give it (:mod:`~splatpress.codec.symmetry`), the same Gaussians, as
-        ``params.fundamental_zone`` says. With ``auto``, the writing whose rotation and scale streams the codec
-        codes smaller on this scene at one precision class (the integers the choice changes; the other streams
-        are coded once, through a frame memo), as given where they tie; :attr:`rotation_writing` keeps both sizes
+        ``params.fundamental_zone`` says. With ``auto``, the writing whose rotation and scale streams (the integers
+        the choice changes) the codec codes smaller on this scene at one precision class, as given where they tie
+        (:func:`~splatpress.codec.scene_codec.geometry_stream_bytes`); :attr:`rotation_writing` keeps both sizes
         for the report."""
         choice = self.params.fundamental_zone
         if choice == "off":
@@ -95,10 +95,7 @@ class SplatpressTarget:
         zoned = in_fundamental_zone(scene)
         if choice == "on":
             return zoned
-        params = replace(self.params, precision_classes=1)
-        memo = FrameMemo()
-        cost = [sum(self.class_bytes(encode_scene(s, self.position_cameras, params, memo=memo))[c]
-                    for c in ("rotation", "scale")) for s in (scene, zoned)]
+        cost = geometry_stream_bytes([scene, zoned], self.position_cameras, self.params)
         self.rotation_writing = {"as given": cost[0], "nearest the identity": cost[1],
                                  "chosen": "nearest the identity" if cost[1] < cost[0] else "as given"}
         return zoned if cost[1] < cost[0] else scene
