@@ -63,11 +63,11 @@ STEPS = (2 ** 0.5, 2.0)
 SWITCHES = ("fundamental_zone",)
 
 
-def parse_variant(text: str) -> tuple[str, dict[str, float]]:
+def parse_variant(text: str) -> tuple[str, dict[str, float | str]]:
     """``NAME=pf=value,pf=value`` (``NAME=`` alone: the defaults) to a name and its precision factors (and any
     of :data:`SWITCHES`, by value)."""
     name, _, spec = text.partition("=")
-    pfs: dict[str, float] = {}
+    pfs: dict[str, float | str] = {}
     for item in filter(None, spec.split(",")):
         key, _, value = item.partition("=")
         if key in SWITCHES:

@@ -98,6 +98,15 @@ def _at_class(name: str, x: np.ndarray, pf: float, params: CodecParams, shift: n
     return quantize_shifted(x, pf, shift)
 
 
+def geometry_integers(log_scales: np.ndarray, quats: np.ndarray, params: CodecParams,
+                      shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The scale (N, 3) and rotation (N, 3) integers of Eq. 8.2 for these log-scales and quaternions (the
+    quaternion made canonical, its w dropped), at each row's class in ``shift`` where the parameters name the
+    attribute: what :func:`quantize` stores, and what the encoder's choice of rotation writing compares."""
+    return (_at_class("scale", log_scales, params.scale_pf, params, shift),
+            _at_class("rotation", canonical_quaternions(quats)[:, 1:], params.rotation_pf, params, shift))
+
+
 def quantize(scene: GaussianScene, params: CodecParams, order: np.ndarray | None = None,
              shifts: np.ndarray | None = None) -> QuantizedAttributes:
     """Quantize every non-positional attribute of ``scene`` (taken in ``order``) with Eq. 8.2; the attributes of
@@ -112,12 +121,10 @@ def quantize(scene: GaussianScene, params: CodecParams, order: np.ndarray | None
         at = rows[start:start + BLOCK]
         out = slice(start, start + at.shape[0])
         alpha = 1.0 / (1.0 + np.exp(-scene.opacity_logits[at].astype(np.float64)))
-        quats = canonical_quaternions(scene.quats[at])
         sh = to_colour_space(scene.sh[at], params.colour_space)
         s = None if shifts is None else np.asarray(shifts)[out]
-        q.scale[out] = _at_class("scale", scene.log_scales[at], params.scale_pf, params, s)
+        q.scale[out], q.rotation[out] = geometry_integers(scene.log_scales[at], scene.quats[at], params, s)
         q.opacity[out] = _at_class("opacity", alpha, params.opacity_pf, params, s)
-        q.rotation[out] = _at_class("rotation", quats[:, 1:], params.rotation_pf, params, s)
         q.dc[out] = _at_class("dc", sh[:, 0], params.dc_pf, params, s)
         q.ac[out] = _at_class("ac", sh[:, 1:], params.ac_pf, params, s)
     return q

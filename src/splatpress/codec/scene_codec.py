@@ -308,29 +308,22 @@ def stream_frame(name: str, values: np.ndarray, signed: bool, layout: int | None
     return lay, raw, width, frame
 
 
-def geometry_stream_bytes(writings: Sequence[GaussianScene], cameras: Sequence[Camera] | None,
-                          params: CodecParams) -> list[int]:
-    """For writings of one scene (the same positions, other rotations and scales: :mod:`.symmetry`), the bytes of
-    the scale and rotation streams :func:`encode_scene` would write for each at one precision class, coded as it
-    codes them. The octree is built once, for the order the streams take; no other attribute is quantized, so this
-    holds six integers per splat, not the scene's streams (its lighting coefficients most of all)."""
-    if not writings:
-        return []
-    first = writings[0]
-    for scene in writings:
-        _check_scene(scene)
-        if scene.means is not first.means and not np.array_equal(scene.means, first.means):
-            raise ValueError("the writings of a scene share its positions")
-    gamma, _, _ = position_tolerance(first, cameras, params)
-    order = octree.build_octree(first.means, gamma).order
+def geometry_stream_bytes(scene: GaussianScene, writings: Sequence[tuple[np.ndarray, np.ndarray]],
+                          cameras: Sequence[Camera] | None, params: CodecParams) -> list[int]:
+    """For writings of ``scene``'s Gaussians, (quaternions, log-scales) each (:mod:`.symmetry`), the bytes of the
+    scale and rotation streams :func:`encode_scene` would write for each at one precision class, coded as it
+    codes them. The octree of the scene's positions is built once, for the order the streams take; no other
+    attribute is quantized, and no scene is copied, so this holds six integers per splat, not the scene's streams
+    (its lighting coefficients most of all)."""
+    _check_scene(scene)
+    gamma, _, _ = position_tolerance(scene, cameras, params)
+    order = octree.build_octree(scene.means, gamma).order
     signed = {name: flag for name, _, flag in container.STREAMS}
     sizes = []
-    for scene in writings:
-        q = {"scale": quantize.quantize_values(scene.log_scales[order], params.scale_pf),
-             "rotation": quantize.quantize_values(quantize.canonical_quaternions(scene.quats[order])[:, 1:],
-                                                  params.rotation_pf)}
+    for quats, log_scales in writings:
+        scale, rotation = quantize.geometry_integers(log_scales[order], quats[order], params)
         sizes.append(sum(len(stream_frame(name, values, signed[name], AUTO_LAYOUT, params.coder)[3])
-                         for name, values in q.items()))
+                         for name, values in (("scale", scale), ("rotation", rotation))))
     return sizes
 
 

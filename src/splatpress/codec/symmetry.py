@@ -17,10 +17,11 @@ splat at the same step; the quantization error of a splat's Gaussian is the same
 Smaller values are not always fewer bits: the context coder codes each value given the previous splat's in the
 octree order, and where neighbours are written alike (a surface of aligned discs, each with its smallest scale
 on the same axis) the rewrite can give two alike splats different writings, and so break the likeness the models
-feed on. It is therefore a switch of the codec (``CodecParams.fundamental_zone``, off by default). With it on, the
-encoder rewrites a scene once, before anything is quantized (:meth:`SplatpressTarget.prepare`): the quantizer
-itself stays a fixed map, so that quantizing a quantized scene again gives the same integers. The decoder is
-unchanged: a file written this way is an ordinary file of its version.
+feed on. So by default (``CodecParams.fundamental_zone = "auto"``) the encoder measures, on the input, which
+writing codes its rotation and scale streams smaller; where the rewrite wins, the encoder rewrites the scene once,
+before anything is quantized (:meth:`SplatpressTarget.prepare`): the quantizer itself stays a fixed map, so that
+quantizing a quantized scene again gives the same integers. The decoder is unchanged: a file written this way is
+an ordinary file of its version.
 """
 
 from __future__ import annotations
@@ -91,9 +92,13 @@ def nearest_identity(quats: np.ndarray, log_scales: np.ndarray) -> tuple[np.ndar
     return out_q, out_s
 
 
-def in_fundamental_zone(scene: GaussianScene) -> GaussianScene:
-    """``scene`` with every splat written nearest the identity (:func:`nearest_identity`); the rest shared."""
-    quats, log_scales = nearest_identity(scene.quats, scene.log_scales)
+def written(scene: GaussianScene, quats: np.ndarray, log_scales: np.ndarray) -> GaussianScene:
+    """A copy of ``scene`` with its Gaussians in another writing: these quaternions and log-scales."""
     out = scene.copy()
     out.quats, out.log_scales = quats, log_scales
     return out
+
+
+def in_fundamental_zone(scene: GaussianScene) -> GaussianScene:
+    """A copy of ``scene`` with every splat written nearest the identity (:func:`nearest_identity`)."""
+    return written(scene, *nearest_identity(scene.quats, scene.log_scales))

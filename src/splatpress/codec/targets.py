@@ -25,7 +25,7 @@ from splatpress.codec.files import class_sizes
 from splatpress.codec.params import CodecParams
 from splatpress.codec.quantize import round_trip
 from splatpress.codec.scene_codec import FrameMemo, encode_scene, geometry_stream_bytes, splat_classes
-from splatpress.codec.symmetry import in_fundamental_zone
+from splatpress.codec.symmetry import nearest_identity, written
 from splatpress.io.ply import ply_bytes
 from splatpress.scene import GaussianScene
 
@@ -92,13 +92,15 @@ class SplatpressTarget:
         choice = self.params.fundamental_zone
         if choice == "off":
             return scene
-        zoned = in_fundamental_zone(scene)
-        if choice == "on":
-            return zoned
-        cost = geometry_stream_bytes([scene, zoned], self.position_cameras, self.params)
-        self.rotation_writing = {"as given": cost[0], "nearest the identity": cost[1],
-                                 "chosen": "nearest the identity" if cost[1] < cost[0] else "as given"}
-        return zoned if cost[1] < cost[0] else scene
+        zone = nearest_identity(scene.quats, scene.log_scales)
+        if choice == "auto":
+            cost = geometry_stream_bytes(scene, [(scene.quats, scene.log_scales), zone], self.position_cameras,
+                                         self.params)
+            self.rotation_writing = {"as given": cost[0], "nearest the identity": cost[1],
+                                     "chosen": "nearest the identity" if cost[1] < cost[0] else "as given"}
+            if cost[1] >= cost[0]:
+                return scene
+        return written(scene, *zone)
 
     def scene_importance(self, scene: GaussianScene) -> np.ndarray | None:
         """:attr:`importance` of ``scene``, measured once per set of splat positions. Culling changes that set; the
