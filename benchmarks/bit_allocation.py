@@ -19,7 +19,8 @@ Per trained fixture (``~/.cache/splatpress/fixtures/<name>/``), in one run:
    coarser step re-rounds rounded values; this ranks the attributes, and part 1 measures the result.
 
 Run: ``python -m benchmarks.bit_allocation [--fixtures fox snowmiku_plush] [--variants NAME=pf=v,pf=v ...]``
-(a variant may also set ``fundamental_zone=off|on|auto``, :mod:`splatpress.codec.symmetry`); writes
+(a variant may also set ``fundamental_zone=off|on|auto``, :mod:`splatpress.codec.symmetry`, and the precision
+classes' ``precision_classes`` and ``full_precision_fraction``, :mod:`splatpress.codec.precision`); writes
 ``benchmarks/results/bit_allocation.{json,md}`` (``--results NAME``: ``NAME.{json,md}``). ``--smoke``: the smoke
 fixture, 2 culling iterations.
 """
@@ -52,15 +53,20 @@ from splatpress.io.dataset import load_dataset
 from splatpress.stages.observations import importance
 
 PF_FIELDS = tuple(f.name for f in fields(CodecParams) if f.name.endswith("_pf"))
-#: The precision factors before this benchmark chose them (the reference variant by default).
-PREVIOUS = {"position_pf": 2e-4, "scale_pf": 16.0, "opacity_pf": 128.0, "rotation_pf": 64.0, "dc_pf": 64.0,
-            "ac_pf": 48.0}
+#: The precision factors and classes before this benchmark's second round chose the present ones (the reference
+#: variant by default): one AC factor whether or not the lighting was compacted, and three classes.
+PREVIOUS = {"position_pf": 2.8e-4, "scale_pf": 16.0, "opacity_pf": 128.0, "rotation_pf": 64.0, "dc_pf": 45.0,
+            "ac_pf": 34.0, "dense_ac_pf": 34.0, "precision_classes": 3}
 #: Steps of the slope study: a factor made coarser by these (PF divided; the position PF multiplied).
 STEPS = (2 ** 0.5, 2.0)
 
 
 #: Switches of the codec a variant may set besides the factors (one of its values, e.g. off, on, auto).
 SWITCHES = ("fundamental_zone",)
+#: Numbers of the precision classes a variant may set (:mod:`splatpress.codec.precision`), with their types.
+CLASS_SETTINGS = {"precision_classes": int, "full_precision_fraction": float}
+#: The factors of the slope study: those the codec applies to the culled (compacted) scene it re-encodes.
+SLOPE_FIELDS = tuple(f for f in PF_FIELDS if f != "dense_ac_pf")
 
 
 def parse_variant(text: str) -> tuple[str, dict[str, float | str]]:
@@ -73,9 +79,12 @@ def parse_variant(text: str) -> tuple[str, dict[str, float | str]]:
         if key in SWITCHES:
             pfs[key] = value
             continue
+        if key in CLASS_SETTINGS:
+            pfs[key] = CLASS_SETTINGS[key](value)
+            continue
         if key not in PF_FIELDS:
             raise SystemExit(f"variant {name!r}: unknown precision factor {key!r}; expected one of "
-                             f"{PF_FIELDS + SWITCHES}")
+                             f"{PF_FIELDS + SWITCHES + tuple(CLASS_SETTINGS)}")
         pfs[key] = float(value)
     return name, pfs
 
@@ -120,7 +129,7 @@ def slopes(name: str, file: Path, variant: dict[str, float]) -> list[dict]:
 
     bits0, psnr0, _ = measure(base)
     rows = []
-    for pf in PF_FIELDS:
+    for pf in SLOPE_FIELDS:
         for step in STEPS:
             value = getattr(base, pf) * step if pf == "position_pf" else getattr(base, pf) / step
             bits, psnr, _ = measure(replace(base, **{pf: value}))

@@ -7,9 +7,9 @@ importance is its contribution Σ T·α over the training cameras at the fixture
 measure the encoder uses (:mod:`splatpress.codec.precision`). The scene is then encoded:
 
 1. with one class (the input's own codec, re-encoded: the reference row);
-2. with K = 3 classes and a sweep of the full-precision share on scale, rotation, DC and AC; at the default share
-   also with opacity, with positions (γ_j doubled per class), with both (every attribute: the default), and with
-   K = 4.
+2. with K = 3 classes and a sweep of the full-precision fraction f (class 0 from f times the mean importance) on
+   scale, rotation, DC and AC; at the default fraction also with opacity, with positions (γ_j doubled per class),
+   with both (every attribute), and with K = 3 and 4 classes.
 
 Each row gives, per attribute class, the bits per splat of the class's zstd frames in the file and the order-0
 entropy of its stored symbols (per component; a class-by-class stream's given each symbol's class, the class
@@ -56,9 +56,9 @@ from splatpress.evaluate.views import evaluate_scene
 from splatpress.io.dataset import load_dataset
 from splatpress.stages.observations import importance
 
-SHARES = (0.75, 0.5, 0.35, 0.25)
+FRACTIONS = (0.2, 0.4, 0.7, 1.0)
 DEFAULT = CodecParams()
-#: The attributes of the share sweep; opacity and positions are added one at a time, then together.
+#: The attributes of the fraction sweep; opacity and positions are added one at a time, then together.
 BASE = ("scale", "rotation", "dc", "ac")
 BASE_LABEL = "scale, rotation, DC, AC"
 CLASSES = (*container.CLASSES, "precision")
@@ -118,18 +118,20 @@ def run_fixture(name: str, file: Path) -> dict:
     cameras = [v.camera for v in ds.train]
     weights = importance(scene, cameras, desc=f"{name}: importance")
     variants = [("one class (reference)", CodecParams(precision_classes=1))]
-    variants += [(f"3 classes, share {s:g}, {BASE_LABEL}", replace(DEFAULT, precision_classes=3,
-                                                                 full_precision_share=s, precision_attributes=BASE))
-                 for s in SHARES]
-    at = DEFAULT.full_precision_share
+    variants += [(f"3 classes, fraction {f:g}, {BASE_LABEL}", replace(DEFAULT, precision_classes=3,
+                                                                    full_precision_fraction=f,
+                                                                    precision_attributes=BASE))
+                 for f in FRACTIONS]
+    at = DEFAULT.full_precision_fraction
     variants += [
-        (f"3 classes, share {at:g}, {BASE_LABEL} + opacity", replace(DEFAULT, precision_attributes=(
-            *BASE, "opacity"))),
-        (f"3 classes, share {at:g}, {BASE_LABEL} + position", replace(DEFAULT, precision_attributes=(
-            "position", *BASE))),
-        (f"{DEFAULT.precision_classes} classes, share {at:g}, every attribute (the default)", DEFAULT),
-        (f"4 classes, share {at:g}, every attribute", replace(DEFAULT, precision_classes=4)),
+        (f"3 classes, fraction {at:g}, {BASE_LABEL} + opacity", replace(DEFAULT, precision_classes=3,
+                                                                       precision_attributes=(*BASE, "opacity"))),
+        (f"3 classes, fraction {at:g}, {BASE_LABEL} + position", replace(DEFAULT, precision_classes=3,
+                                                                        precision_attributes=("position", *BASE))),
+        (f"3 classes, fraction {at:g}, every attribute", replace(DEFAULT, precision_classes=3)),
+        (f"4 classes, fraction {at:g}, every attribute", replace(DEFAULT, precision_classes=4)),
     ]
+    variants = [(label + (" (the default)" if params == DEFAULT else ""), params) for label, params in variants]
     rows = []
     for label, params in variants:
         enc = codec.encode_scene(scene, cameras, params, importance=weights)
@@ -138,7 +140,7 @@ def run_fixture(name: str, file: Path) -> dict:
         entropy = class_entropy(enc.data)
         classes = codec.decode_classes(enc.data)
         row = {"variant": label, "params": {k: getattr(params, k) for k in (
-                   "precision_classes", "full_precision_share", "precision_attributes")},
+                   "precision_classes", "full_precision_fraction", "precision_attributes")},
                "bytes": len(enc.data), "bits_per_splat": 8 * len(enc.data) / n, "psnr": psnr,
                "class_shares": (np.bincount(classes, minlength=params.precision_classes) / max(n, 1)).tolist(),
                "zstd_bits": {c: 8 * (sizes[c][1] or 0) / n for c in CLASSES if c in sizes},

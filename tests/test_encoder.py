@@ -38,10 +38,10 @@ def _logit(a: float) -> float:
 
 
 def test_round_trip_is_eq_8_2_worked_by_hand() -> None:
-    """q(x) = ⌊½ + x·PF⌋ and x̂ = (q + b)/PF (Eq. 8.2) at PFs chosen to work by hand (the defaults but for DC 64
-    and AC 48), each value worked out by hand; the lighting coefficients chosen so that their YCoCg
+    """q(x) = ⌊½ + x·PF⌋ and x̂ = (q + b)/PF (Eq. 8.2) at PFs chosen to work by hand (the defaults but for opacity
+    128, DC 64 and AC 48), each value worked out by hand; the lighting coefficients chosen so that their YCoCg
     (Y = ¼r + ½g + ¼b, Co = ½r − ½b, Cg = −¼r + ½g − ¼b) is plain."""
-    params = CodecParams(dc_pf=64.0, ac_pf=48.0)
+    params = CodecParams(opacity_pf=128.0, dc_pf=64.0, ac_pf=48.0)
     assert (params.scale_pf, params.opacity_pf, params.opacity_boost, params.rotation_pf, params.dc_pf,
             params.ac_pf, params.colour_space) == (16, 128, 0, 64, 64, 48, "ycocg")
     log_scales = [[0.1, -0.1, 0.03125], [-0.03125, 2.0, -1.97], [0.09375, -0.09375, 0.7], [-5.0, 0.0, 1.0]]
@@ -80,6 +80,21 @@ def test_round_trip_is_eq_8_2_worked_by_hand() -> None:
     np.testing.assert_allclose(out.quats, want_quats, rtol=0, atol=1e-7)
     np.testing.assert_array_equal(out.sh[:, 0], want_dc.astype(np.float32))
     np.testing.assert_array_equal(out.sh[:, 1:], want_ac)
+
+
+def test_lighting_pf_follows_the_compaction() -> None:
+    """The AC coefficients quantize at ``ac_pf`` where the encoder compacts them and at ``dense_ac_pf`` where it
+    does not (the codec alone, ``--no-compact``); a caller's own values are kept."""
+    from splatpress.defaults import AC_PF, DENSE_AC_PF
+    from splatpress.encoder import Encoder
+
+    params = CodecParams()
+    assert params.ac_pf == AC_PF and params.dense_ac_pf == DENSE_AC_PF and DENSE_AC_PF > AC_PF
+    assert params.for_lighting(True) == params and params.for_lighting(False).ac_pf == DENSE_AC_PF
+    custom = CodecParams(ac_pf=30.0, dense_ac_pf=50.0)
+    assert custom.for_lighting(True).ac_pf == 30.0 and custom.for_lighting(False).ac_pf == 50.0
+    for compacts, want in ((True, AC_PF), (False, DENSE_AC_PF)):
+        assert Encoder([], [], None, EncoderSettings(compact=compacts), progress=False).target.ac_pf == want
 
 
 def test_round_trip_is_stable() -> None:
@@ -132,7 +147,7 @@ def test_encoder_steps_report_and_determinism(example: Path) -> None:
     # the input's bytes: the codec with each splat's precision class from its contribution to the references
     weights = importance(model.scene, [cam for cam, _ in refs], progress=False)
     assert report.steps[0].bytes == len(encode_scene(model.scene, model.cameras, importance=weights).data)
-    assert enc.header.precision_classes == 3 and decode_classes(enc.data).max() > 0
+    assert enc.header.precision_classes == CodecParams().precision_classes and decode_classes(enc.data).max() > 0
     assert last.bytes < report.steps[0].bytes  # culling and compaction made the codec's file smaller
     assert report.ac_zero["all"] > 0.5
     assert sum(report.class_bytes.values()) < len(enc.data)

@@ -46,24 +46,29 @@ def cameras(camera_factory):
 
 
 def test_classes_by_hand() -> None:
-    """Half the splats at full precision: the reference is the 5th largest of 10 importances (15.9); below it one
-    class per factor of 4 (⌈½·log2(15.9/w)⌉: 4 → 1, 3.9 → 2, 1 → 2, 0.5 → 3), capped at K − 1; an unseen splat
-    takes the coarsest class."""
-    w = np.array([64.0, 16.0, 15.9, 4.0, 3.9, 1.0, 0.5, 0.0, 100.0, 32.0])
-    got = precision_classes(w, 0.5, 4)
-    assert got.tolist() == [0, 0, 0, 1, 2, 2, 3, 3, 0, 0]
-    assert precision_classes(w, 0.5, 3).tolist() == [0, 0, 0, 1, 2, 2, 2, 2, 0, 0]
-    assert precision_classes(w, 1.0, 4).tolist() == [0, 0, 0, 0, 0, 0, 0, 3, 0, 0]  # every seen splat at full
+    """The reference is f times the mean importance (here 160 / 10 = 16). At f = 1, 16 stays at full precision (a
+    tie keeps class 0) and below it one class per factor of 4 (⌈½·log2(16/w)⌉: 15.9 → 1, 4 → 1, 3.9 → 2, 1 → 2,
+    0.5 → 3), capped at K − 1; an unseen splat takes the coarsest class. At f = ½ the reference is 8: 15.9 → 0,
+    4 and 3.9 → 1, 1 → 2 (1.5 rounds up), 0.5 → 2."""
+    w = np.array([64.0, 16.0, 15.9, 4.0, 3.9, 1.0, 0.5, 0.0, 22.7, 32.0])
+    assert w.sum() == pytest.approx(160.0)
+    assert precision_classes(w, 1.0, 4).tolist() == [0, 0, 1, 1, 2, 2, 3, 3, 0, 0]
+    assert precision_classes(w, 1.0, 3).tolist() == [0, 0, 1, 1, 2, 2, 2, 2, 0, 0]
+    assert precision_classes(w, 0.5, 4).tolist() == [0, 0, 0, 1, 1, 2, 2, 3, 0, 0]
+    assert precision_classes(w, 1e-9, 4).tolist() == [0, 0, 0, 0, 0, 0, 0, 3, 0, 0]  # every seen splat at full
     assert not precision_classes(w, 0.5, 1).any()
     assert precision_classes(np.zeros(3), 0.5, 2).tolist() == [1, 1, 1]
-    # the rule against its closed form on random importances
+    # the rule against its closed form on random importances, and the anchor's independence of the splat count:
+    # splats no view sees change the mean, so the same reference needs f scaled by the count
     rng = np.random.default_rng(1)
     w = rng.lognormal(0, 3, 5000)
-    ref = np.sort(w)[int(np.floor(0.7 * w.size))]
+    ref = 0.3 * w.mean()
     expected = np.clip(np.ceil(0.5 * np.log2(ref / w)), 0, 3)
     assert np.array_equal(precision_classes(w, 0.3, 4), expected)
-    for bad in (0.0, 1.5):
-        with pytest.raises(ValueError, match="share"):
+    padded = precision_classes(np.concatenate([w, np.zeros(5000)]), 0.6, 4)
+    assert np.array_equal(padded[:5000], expected) and (padded[5000:] == 3).all()
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="fraction"):
             precision_classes(w, bad, 3)
     with pytest.raises(ValueError, match="classes"):
         precision_classes(w, 0.5, 5)
@@ -118,9 +123,9 @@ def test_class_by_class_layout_decodes_to_the_same_scene(scene: GaussianScene, c
     """A scene already on each splat's class grid decodes from a version 2 file to the scene the version 1 file
     of the same scene decodes to, bit for bit: the rows went out class by class and came back in octree order.
     The classes the file holds are the rule's, in octree order."""
-    params = CodecParams(precision_classes=4, full_precision_share=0.4, precision_attributes=named)
+    params = CodecParams(precision_classes=4, full_precision_fraction=0.6, precision_attributes=named)
     weights = np.random.default_rng(0).lognormal(0, 2, scene.num_splats)
-    classes = precision_classes(weights, 0.4, 4)
+    classes = precision_classes(weights, params.full_precision_fraction, 4)
     on_grid = _on_coarse_grid(scene, params, classes)
     v2 = codec.encode_scene(on_grid, cameras, params, frame_mode=frame_mode, importance=weights, coder="zstd")
     v1 = codec.encode_scene(on_grid, cameras, CodecParams(precision_classes=1), frame_mode=frame_mode,
@@ -258,7 +263,8 @@ def test_codec_alone_takes_the_classes_from_the_models_cameras(scene: GaussianSc
     assert main(["compress", "-q", "-m", str(model), "-o", str(flat), "--no-cull", "--no-compact",
                  "--precision-classes", "1"]) == 0
     data = out.read_bytes()
-    assert codec.read_header(data).precision_classes == 3
+    assert codec.read_header(data).precision_classes == CodecParams().precision_classes
+    assert codec.read_header(data).ac_pf == CodecParams().dense_ac_pf  # the lighting is not compacted
     assert codec.read_header(flat.read_bytes()).precision_classes == 1
     loaded = codec.decode_cameras(data)
     weights = importance(scene, importance_cameras(loaded), progress=False)

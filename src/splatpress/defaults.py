@@ -17,6 +17,12 @@ COMPRESS_DMSE_MAX = 1.5e-8
 #: without the compaction stage importing the codec; its reason is in :mod:`splatpress.codec.params`.
 AC_PF = 34.0
 
+#: The AC precision factor where the encoder does not compact the lighting (``compress --no-compact``, the codec
+#: alone): the coefficients are then the training's, dense and not fit to the step, so every one of them carries
+#: its rounding error into the images, where compaction zeroes most exactly and refits the rest. Finer than
+#: :data:`AC_PF` for that reason; measured with ``benchmarks/bit_allocation.py`` (docs/results.md).
+DENSE_AC_PF = 40.0
+
 #: Culling's view folds (:func:`splatpress.stages.cull.cull`): each pass after a run's first scores one fold of
 #: the reference views in turn, the other folds' sums standing as their last pass left them. With each batch
 #: checked without renders of its own (:data:`VERIFY_SHARE` 0), three folds held the encoder's removal and test

@@ -195,7 +195,8 @@ class Encoder:
         self.references, self.evaluation = references, evaluation
         self.settings = settings = settings or EncoderSettings()
         self.progress, self.background, self.view_map = progress, background, view_map
-        self.target = target or default_target(position_cameras, settings.codec, carry_cameras, iteration,
+        codec = settings.codec.for_lighting(settings.compact)
+        self.target = target or default_target(position_cameras, codec, carry_cameras, iteration,
                                                background, view_map_for(references, view_map), progress)
         self.report = EncodeReport(references_kind, evaluation_kind, {k: v for k, v in asdict(settings).items()})
         self.report.settings["format"] = self.target.name

@@ -75,7 +75,7 @@ def seed_files() -> list[bytes]:
         scene = seed_scene(n, degree, 10 + i)
         weights = np.random.default_rng(i).lognormal(0, 2, n) * (np.arange(n) % 7 != 0)
         named = CodecParams().precision_attributes if i % 2 else tuple(quantize.ATTRIBUTES)
-        params = CodecParams(precision_classes=2 + i % 3, precision_attributes=named, full_precision_share=0.3)
+        params = CodecParams(precision_classes=2 + i % 3, precision_attributes=named, full_precision_fraction=0.8)
         for frame_mode in (container.SINGLE_FRAME, container.PER_STREAM):
             out.append(codec.encode_scene(scene, None, params, layout=None if frame_mode else 3 * i % 8,
                                           frame_mode=frame_mode, importance=weights,

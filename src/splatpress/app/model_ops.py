@@ -173,8 +173,10 @@ def compress_codec_only(model: str | os.PathLike[str] | Model, output: str | os.
 
     Positions use the model's ``cameras.json`` for l_j^min of Eq. 8.1 when it has one, else the extent rule; the
     file carries those cameras unless ``carry_cameras`` is False, and records the background of
-    :func:`~splatpress.app.references.choose_background`. With cameras, each splat's precision class comes from its
-    contribution to them (:mod:`splatpress.codec.precision`), rendered at most :data:`IMPORTANCE_SIDE` pixels wide.
+    :func:`~splatpress.app.references.choose_background`. The lighting is not compacted, so its AC coefficients
+    quantize at ``params.dense_ac_pf`` (:meth:`~splatpress.codec.params.CodecParams.for_lighting`). With
+    cameras, each splat's precision class comes from its contribution to them (:mod:`splatpress.codec.precision`),
+    rendered at most :data:`IMPORTANCE_SIDE` pixels wide.
     """
     loaded = load_model(model)
     target = output_target(output, spz_version, loaded.cameras, spz_reference)
@@ -182,7 +184,7 @@ def compress_codec_only(model: str | os.PathLike[str] | Model, output: str | os.
         written = target.write(loaded.scene)
         atomic_write_bytes(output, written.data)
         return written
-    params = params or CodecParams()
+    params = (params or CodecParams()).for_lighting(compacted=False)
     weights = None
     if loaded.cameras and params.precision_classes > 1:
         weights = importance(loaded.scene, importance_cameras(loaded.cameras), progress)

@@ -13,12 +13,17 @@ Signal Compression", bit allocation): a uniform quantizer of step Δ adds an err
 reaches the images weighted by how much of them the splat makes, w_j; spending bits where −dD/dR is equal for
 every splat gives Δ_j ∝ w_j^−½, i.e. one class (a doubled step) per factor of 4 in importance. The importance is
 the splat's contribution Σ T·α over the reference cameras (thesis Eq. 5.2), the measure culling already ranks
-splats by. A share of the splats, the most important, keeps the full precision (class 0); below them
+splats by. The splats whose importance reaches a fraction f of the mean splat's keep the full precision (class 0);
+below them
 
-    s_j = min(K − 1, ⌈½·log2(w_ref / w_j)⌉),   w_ref the importance at that share,
+    s_j = min(K − 1, ⌈½·log2(w_ref / w_j)⌉),   w_ref = f·(1/N)·Σ_i w_i,
 
-and a splat no camera sees takes the coarsest class. The share is the codec's one free parameter here
-(:class:`~splatpress.codec.params.CodecParams`), chosen on the fixtures' test views with ``benchmarks/codec.py``.
+and a splat no camera sees takes the coarsest class. The rule sets the steps relative to each other; where class 0
+begins is the codec's free parameter here (:class:`~splatpress.codec.params.CodecParams`), chosen on the fixtures'
+test views with ``benchmarks/precision.py``. It is anchored to the mean, not to a share of the splats: Σ_i w_i is
+about the pixels the views cover, whatever the splat count, so the anchor is about an absolute share of the images.
+A share of the splats would move with the count: an unculled scene holds many splats that hardly show, its median
+splat shows far less than a culled scene's, and a quantile rule kept many of those at full precision.
 
 The file stores the class of each splat (a byte each, one zstd frame) and lays out each coarsened attribute's
 stream class by class (every class-0 splat in octree order, then class 1, …): the integers of one class share a
@@ -34,25 +39,23 @@ import numpy as np
 MAX_CLASSES = 4
 
 
-def precision_classes(importance: np.ndarray, full_share: float, classes: int) -> np.ndarray:
+def precision_classes(importance: np.ndarray, full_fraction: float, classes: int) -> np.ndarray:
     """Each splat's class (uint8, 0 … ``classes`` − 1) from its importance w_j ≥ 0 (module docstring).
 
-    ``full_share``: the fraction of the splats kept at class 0, the most important (ties at the threshold all
-    stay there). One class, or no splats: every splat in class 0.
+    ``full_fraction``: f, a splat whose importance is at least f times the mean importance keeps class 0. One
+    class, or no splats: every splat in class 0.
     """
     w = np.asarray(importance, dtype=np.float64)
     if not 1 <= classes <= MAX_CLASSES:
         raise ValueError(f"precision classes must lie in 1..{MAX_CLASSES}, got {classes}")
-    if not 0.0 < full_share <= 1.0:
-        raise ValueError(f"the full-precision share must lie in (0, 1], got {full_share}")
+    if not (np.isfinite(full_fraction) and full_fraction > 0.0):
+        raise ValueError(f"the full-precision fraction of the mean importance must be positive, got {full_fraction}")
     out = np.zeros(w.shape[0], np.uint8)
     if classes == 1 or w.size == 0:
         return out
-    # the (1 − share) quantile, taken as an order statistic so that it is one of the values (no interpolation)
-    k = min(w.size - 1, max(0, int(np.floor((1.0 - full_share) * w.size))))
-    ref = float(np.partition(w, k)[k])
+    ref = full_fraction * float(np.mean(w))
     seen = w > 0.0
-    if ref <= 0.0:
+    if not ref > 0.0:
         out[~seen] = classes - 1
         return out
     with np.errstate(divide="ignore"):

@@ -93,7 +93,7 @@ def splat_classes(importance: np.ndarray | None, params: CodecParams) -> np.ndar
     """Each splat's precision class (scene order) from its importance, or None where the scene has one class."""
     if importance is None or params.precision_classes == 1 or not params.precision_attributes:
         return None
-    return precision.precision_classes(importance, params.full_precision_share, params.precision_classes)
+    return precision.precision_classes(importance, params.full_precision_fraction, params.precision_classes)
 
 
 def encode_scene(scene: GaussianScene, cameras: Sequence[Camera] | None = None, params: CodecParams | None = None,
