@@ -71,7 +71,7 @@ SLOPE_FIELDS = tuple(f for f in PF_FIELDS if f != "dense_ac_pf")
 
 def parse_variant(text: str) -> tuple[str, dict[str, float | str]]:
     """``NAME=pf=value,pf=value`` (``NAME=`` alone: the defaults) to a name and its precision factors (and any
-    of :data:`SWITCHES`, by value)."""
+    of :data:`SWITCHES`, by value, and of :data:`CLASS_SETTINGS`, as their types)."""
     name, _, spec = text.partition("=")
     pfs: dict[str, float | str] = {}
     for item in filter(None, spec.split(",")):

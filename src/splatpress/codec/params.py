@@ -102,7 +102,8 @@ class CodecParams:
             raise ValueError(f"precision_classes must be an integer in 1..{MAX_CLASSES}, "
                              f"got {self.precision_classes!r}")
         if not (isinstance(self.full_precision_fraction, (int, float)) and 0.0 < self.full_precision_fraction < 1e6):
-            raise ValueError(f"full_precision_fraction must be a positive number, got {self.full_precision_fraction!r}")
+            raise ValueError(f"full_precision_fraction must be a positive number below 10^6, "
+                             f"got {self.full_precision_fraction!r}")
         unknown = set(self.precision_attributes) - set(PRECISION_ATTRIBUTES)
         if unknown:
             raise ValueError(f"unknown precision attributes {sorted(unknown)}; expected some of "

@@ -20,8 +20,9 @@ below them
 
 and a splat no camera sees takes the coarsest class. The rule sets the steps relative to each other; where class 0
 begins is the codec's free parameter here (:class:`~splatpress.codec.params.CodecParams`), chosen on the fixtures'
-test views with ``benchmarks/precision.py``. It is anchored to the mean, not to a share of the splats: Σ_i w_i is
-about the pixels the views cover, whatever the splat count, so the anchor is about an absolute share of the images.
+test views with ``benchmarks/bit_allocation.py`` and ``benchmarks/precision.py``. It is anchored to the mean, not
+to a share of the splats: Σ_i w_i is about the pixels the views cover, whatever the splat count, so the anchor is
+about an absolute share of the images.
 A share of the splats would move with the count: an unculled scene holds many splats that hardly show, its median
 splat shows far less than a culled scene's, and a quantile rule kept many of those at full precision.
 

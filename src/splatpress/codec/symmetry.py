@@ -92,7 +92,7 @@ def nearest_identity(quats: np.ndarray, log_scales: np.ndarray) -> tuple[np.ndar
     return out_q, out_s
 
 
-def written(scene: GaussianScene, quats: np.ndarray, log_scales: np.ndarray) -> GaussianScene:
+def rewritten(scene: GaussianScene, quats: np.ndarray, log_scales: np.ndarray) -> GaussianScene:
     """A copy of ``scene`` with its Gaussians in another writing: these quaternions and log-scales."""
     out = scene.copy()
     out.quats, out.log_scales = quats, log_scales
@@ -101,4 +101,4 @@ def written(scene: GaussianScene, quats: np.ndarray, log_scales: np.ndarray) -> 
 
 def in_fundamental_zone(scene: GaussianScene) -> GaussianScene:
     """A copy of ``scene`` with every splat written nearest the identity (:func:`nearest_identity`)."""
-    return written(scene, *nearest_identity(scene.quats, scene.log_scales))
+    return rewritten(scene, *nearest_identity(scene.quats, scene.log_scales))

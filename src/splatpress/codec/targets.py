@@ -25,7 +25,7 @@ from splatpress.codec.files import class_sizes
 from splatpress.codec.params import CodecParams
 from splatpress.codec.quantize import round_trip
 from splatpress.codec.scene_codec import FrameMemo, encode_scene, geometry_stream_bytes, splat_classes
-from splatpress.codec.symmetry import nearest_identity, written
+from splatpress.codec.symmetry import nearest_identity, rewritten
 from splatpress.io.ply import ply_bytes
 from splatpress.scene import GaussianScene
 
@@ -100,7 +100,7 @@ class SplatpressTarget:
                                      "chosen": "nearest the identity" if cost[1] < cost[0] else "as given"}
             if cost[1] >= cost[0]:
                 return scene
-        return written(scene, *zone)
+        return rewritten(scene, *zone)
 
     def scene_importance(self, scene: GaussianScene) -> np.ndarray | None:
         """:attr:`importance` of ``scene``, measured once per set of splat positions. Culling changes that set; the
